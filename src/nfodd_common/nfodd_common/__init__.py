@@ -1,0 +1,1 @@
+"""Shared constants, topic names and parameter metadata of the nfodd packages (no ROS imports)."""

@@ -1,0 +1,60 @@
+"""Shared physical and timing constants of the NFODD rig (one source of truth).
+
+Every package imports these rather than re-typing numbers. Units are in the names.
+"""
+
+#: A/D-D/A sample period of the rig (paper section 4: "the sampling rate is 10 kHz").
+SAMPLE_PERIOD_S = 1.0e-4
+SAMPLE_RATE_HZ = 10_000.0
+SAMPLE_PERIOD_NS = 100_000
+
+#: Spindle speed (paper section 4: 5400 rpm).
+SPINDLE_RPM = 5400.0
+SPINDLE_HZ = SPINDLE_RPM / 60.0  # 90 Hz
+#: Non-integer on purpose: 10 kHz / 90 Hz = 111.11 samples per revolution.
+SAMPLES_PER_REV = SAMPLE_RATE_HZ / SPINDLE_HZ
+
+#: Reference model M(z) = z^-20 (paper section 4).
+REFERENCE_DELAY_SAMPLES = 20
+
+#: Adaptive filters (paper eq. 40-41 and section 4).
+MODEL_TAPS = 100
+CONTROLLER_TAPS = 100
+NLMS_ALPHA = 0.004
+NLMS_GAMMA = 1.0
+
+#: Pipeline latency of the outer AIC loop: the drive computed from the measurements of
+#: sample k is applied by the D/A at sample k + DRIVE_LATENCY_SAMPLES. A real DSP needs at
+#: least one sample; more lets the node graph pipeline samples across processes. The
+#: in-process runner uses the same value, so both backends compute the same samples.
+DRIVE_LATENCY_SAMPLES = 10
+
+#: The modeler publishes its weights every MODEL_COPY_PERIOD_SAMPLES samples; the
+#: controller's model copy takes them MODEL_COPY_LATENCY_SAMPLES after the sample they were
+#: computed at (the "copy" of figure 4, refreshed at a fixed, deterministic schedule).
+MODEL_COPY_PERIOD_SAMPLES = 100
+MODEL_COPY_LATENCY_SAMPLES = 100
+
+#: Unit scale used inside the adaptive filters. With gamma = 1 (eq. 41) the NLMS step
+#: depends on signal units; in micrometres X^T X of a 100-tap line of ~1 um signals is
+#: ~100, so gamma is a small regulariser as intended. Topics carry nanometres.
+AIC_UNIT_NM = 1000.0
+
+#: Flying-height setpoint limits accepted by topic and service (nm).
+SETPOINT_MIN_NM = 100.0
+SETPOINT_MAX_NM = 3000.0
+
+
+def sample_time_s(k: int) -> float:
+    """Simulated time of sample k (sample k is at k x 100 us)."""
+    return k * SAMPLE_PERIOD_S
+
+
+def sample_time_ns(k: int) -> int:
+    """Simulated time of sample k in integer nanoseconds (exact, for bag log times)."""
+    return k * SAMPLE_PERIOD_NS
+
+
+def samples(duration_s: float) -> int:
+    """Number of whole samples in a duration."""
+    return int(round(duration_s / SAMPLE_PERIOD_S))

@@ -1,0 +1,58 @@
+"""Topic and service names of the NFODD graph, with their units (one source of truth).
+
+Every per-sample signal is its own ``std_msgs/msg/Float64`` topic carrying exactly one
+message per 100 us sample, in sample order. The n-th message on a per-sample topic is
+sample n (t = n x 100 us); no header is needed and none is sent.
+
+Sign convention (REP 103 style, z up): displacements are positive away from the disk
+platter's rest plane, towards the slider; flying height is slider minus disk.
+"""
+
+NAMESPACE = "/nfodd"
+
+# --- per-sample Float64 topics: (name, unit, publisher, what) -------------------------
+PLANT_DISK_NM = "/nfodd/plant/disk_displacement_nm"
+PLANT_SLIDER_NM = "/nfodd/plant/slider_displacement_nm"
+PLANT_FLYING_HEIGHT_NM = "/nfodd/plant/flying_height_nm"
+SPINDLE_INDEX = "/nfodd/spindle/index"
+LDV_DISK_NM = "/nfodd/ldv/disk_displacement_nm"
+LDV_SLIDER_NM = "/nfodd/ldv/slider_displacement_nm"
+LDV_FLYING_HEIGHT_NM = "/nfodd/ldv/flying_height_nm"
+PZT_DRIVE = "/nfodd/pzt/drive"
+AIC_COMMAND_NM = "/nfodd/aic/command_nm"
+AIC_SYSTEM_ERROR_NM = "/nfodd/aic/system_error_nm"
+AIC_MODEL_ERROR_NM = "/nfodd/aic/model_error_nm"
+
+#: Ordered table of the per-sample topics: name -> (unit, publishing node, description).
+PER_SAMPLE_TOPICS = {
+    PLANT_DISK_NM: ("nm", "plant_sim", "true disk surface displacement under the beam spot"),
+    PLANT_SLIDER_NM: ("nm", "plant_sim", "true slider (pickup head) displacement"),
+    PLANT_FLYING_HEIGHT_NM: ("nm", "plant_sim", "true flying height, slider minus disk; <= 0 is contact"),
+    SPINDLE_INDEX: ("1", "plant_sim", "spindle index pulse: 1.0 on the sample of the once-per-revolution mark, else 0.0"),
+    LDV_DISK_NM: ("nm", "ldv_sensors", "disk displacement measured by LDV beam 2"),
+    LDV_SLIDER_NM: ("nm", "ldv_sensors", "slider displacement measured by LDV beam 1"),
+    LDV_FLYING_HEIGHT_NM: ("nm", "ldv_sensors", "measured flying height, beam 1 minus beam 2"),
+    PZT_DRIVE: ("nm", "inverse_controller", "drive to the compensated PZT head loop (commanded bender displacement, nm)"),
+    AIC_COMMAND_NM: ("nm", "inverse_controller", "AIC command input x(k): desired slider displacement, led by the reference delay"),
+    AIC_SYSTEM_ERROR_NM: ("nm", "inverse_controller", "system error e_s(k) = M x(k) - d(k) (fig. 4)"),
+    AIC_MODEL_ERROR_NM: ("nm", "adaptive_modeler", "modelling error e(k) = d(k) - y_hat(k) (eq. 10)"),
+}
+
+# --- low-rate and event topics --------------------------------------------------------
+MODEL_WEIGHTS = "/nfodd/aic/model_weights"  # nfodd_interfaces/msg/FilterWeights
+CONTROLLER_WEIGHTS = "/nfodd/aic/controller_weights"  # nfodd_interfaces/msg/FilterWeights
+FLYING_HEIGHT_SETPOINT = "/nfodd/flying_height_setpoint"  # std_msgs/msg/Float64, nm (input)
+FLOW_CREDIT = "/nfodd/flow/recorder_progress"  # std_msgs/msg/UInt64, samples recorded
+CLOCK = "/clock"
+DIAGNOSTICS = "/diagnostics"
+
+# --- services ---------------------------------------------------------------------------
+SET_FLYING_HEIGHT = "/nfodd/set_flying_height"  # nfodd_interfaces/srv/SetFlyingHeight
+START_IDENTIFICATION = "/nfodd/aic/start_identification"  # std_srvs/srv/Trigger
+STOP_IDENTIFICATION = "/nfodd/aic/stop_identification"  # std_srvs/srv/Trigger
+ENABLE_CONTROL = "/nfodd/aic/enable_control"  # std_srvs/srv/SetBool
+RESET_MODEL = "/nfodd/aic/reset_model"  # std_srvs/srv/Trigger
+RESET_CONTROLLER = "/nfodd/aic/reset_controller"  # std_srvs/srv/Trigger
+
+FLOAT64_TYPE = "std_msgs/msg/Float64"
+FILTER_WEIGHTS_TYPE = "nfodd_interfaces/msg/FilterWeights"

@@ -1,0 +1,15 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>nfodd_common</name>
+  <version>0.1.0</version>
+  <description>Shared constants (sample rate, spindle speed, filter sizes), topic names with units and declarative parameter metadata for the nfodd packages. Pure Python, no ROS imports.</description>
+  <maintainer email="maintainers@nfodd-project.org">nfodd maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
