@@ -1,0 +1,1 @@
+"""CLI, scenarios, in-process runner, graph launcher, recorder, bag I/O and analysis of nfodd."""

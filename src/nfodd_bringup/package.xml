@@ -1,0 +1,31 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>nfodd_bringup</name>
+  <version>0.1.0</version>
+  <description>Command-line tool, paper scenarios (YAML), in-process runner, graph launcher and launch file, MCAP recorder and bag analysis for the nfodd adaptive inverse control graph.</description>
+  <maintainer email="maintainers@nfodd-project.org">nfodd maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>nfodd_common</exec_depend>
+  <exec_depend>nfodd_interfaces</exec_depend>
+  <exec_depend>nfodd_plant_sim</exec_depend>
+  <exec_depend>nfodd_sensors</exec_depend>
+  <exec_depend>nfodd_aic</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- mcap and rosbags have no rosdep keys on every platform; scripts/setup.sh installs them with pip -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
