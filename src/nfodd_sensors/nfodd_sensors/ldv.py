@@ -1,0 +1,615 @@
+"""Dual laser Doppler vibrometer (LDV) and A/D card of the nfodd rig (paper section 4, fig. 5/11).
+
+Beam 1 looks at the slider (pickup head), beam 2 at the disk surface under the head. Each
+beam's displacement output is sampled by an A/D card at 10 kHz; the flying height is beam 1
+minus beam 2 (sign convention of ``nfodd_common.topics``: slider minus disk).
+
+What is modelled, per beam, in signal order (each stage is a config field; 0 disables it)
+-----------------------------------------------------------------------------------------
+The plant hands us the true displacement x(k) at the sample instants t_k = k x 100 us.
+
+1. **Doppler / velocity channel.** An LDV senses velocity: the Doppler shift
+   f_D = 2 v / lambda. In discrete time the motion between two samples is the increment
+   dx(k) = x(k) - x(k-1) = v_mean(k) * T_s, so the decoder is simulated on dx (nm per
+   sample = velocity x T_s). Before the first sample the surface is taken to be at rest
+   (dx(0) = 0), which is also the only start-up transient of the model.
+2. **Velocity (tracking) range** ``velocity_range_m_per_s``: a decoder can only follow
+   Doppler frequencies up to its range (e.g. 0.5 m/s). Faster motion is clipped to the
+   range - the excess motion is lost (a slew-rate limit on the displacement output) and
+   the sample is flagged as saturated.
+3. **Decoder bandwidth** ``decoder_bandwidth_hz``: the demodulator's output low-pass, a
+   2nd-order Butterworth (default 20 kHz, a typical velocity-decoder bandwidth). A 20 kHz
+   filter is above the 5 kHz Nyquist frequency of this 10 kHz simulation and cannot be
+   realised as such; what it does in band is a group delay of sqrt(2) / (2 pi f_c)
+   (11.3 us = 0.11 samples at 20 kHz) with a magnitude within 0.03 % of 1 up to 3 kHz. So
+   for f_c > 0.45 f_s the decoder is realised as a first-order Thiran all-pass with exactly
+   that DC group delay D (in samples): H(z) = (a + z^-1) / (1 + a z^-1), a = (1 - D)/(1 + D)
+   - unit magnitude, phase delay within 0.3 % of the true filter's at 318 Hz, 3 % at 1 kHz
+   and 9 % at 1.6 kHz (the head resonances), i.e. phase errors below 0.6 degree in band. For f_c <= 0.45 f_s it is a digital (bilinear,
+   pre-warped) Butterworth. 0 = ideal. Both have unity DC gain and are linear, so
+   filtering the velocity and then integrating equals filtering the displacement: no drift.
+4. **Velocity noise floor** ``velocity_noise_um_per_s_rms``: white noise at the decoder
+   output, rms over the sampled band 0 ... f_s/2 (density = rms / sqrt(f_s/2)). It is
+   *integrated* by step 5, so it produces a random walk of the displacement
+   (std grows as T_s * rms * sqrt(k)). Default 0, see "drift" below.
+5. **Integration to displacement** (the displacement decoder):
+   x_d(k) = a * x_d(k-1) + dx(k) with a = exp(-2 pi f_leak T_s). With
+   ``integrator_leak_hz`` = 0 (default) a = 1 exactly and, with the other stages ideal,
+   the rectangular sum of the backward differences returns x(k) - x(0) to float rounding.
+6. **Calibration** ``zero_at_start`` / ``zero_offset_nm``: an interferometer measures
+   displacement *changes* only, so the displacement decoder is reset at start: the first
+   sample reads ``zero_offset_nm`` and later samples read x(k) - x(0) + zero_offset_nm.
+   With the slider resting on the disk at start (contact start-stop, before spin-up)
+   both beams zero at the contact position and the measured flying height is the true
+   gap. ``zero_at_start`` = False instead initialises the decoder with the true value
+   x(0) + ``zero_offset_nm`` (an idealised absolute calibration, e.g. against a reference
+   gauge; not something an LDV does by itself, but convenient for simulation).
+7. **Displacement noise floor** ``displacement_noise_nm_rms``: the decoder's resolution
+   (phase noise of the fringe interpolation + output electronics), white, not integrated.
+8. **Displacement output range** ``displacement_range_nm``: the analog output clips at
+   +/- range (e.g. +/- 10 V for +/- 20 um); clipped samples are flagged.
+9. **Anti-alias filter** (optional, ``antialias_cutoff_hz`` > 0): Butterworth of
+   ``antialias_order`` in front of the A/D. As for the decoder, content above Nyquist
+   never reaches this model (the plant is already sampled), so only the filter's in-band
+   magnitude and phase are reproduced (bilinear, pre-warped). Its state starts in steady
+   state at the calibrated start value, so it adds no start-up transient.
+10. **Sample-and-hold + A/D** ``adc_bits`` / ``adc_full_scale_nm``: the track-and-hold
+    takes the analog value at t_k (one conversion per 100 us, held until the next; the
+    D/A-side ZOH is the plant's business). A mid-tread quantiser with step
+    q = 2 * full_scale / 2**bits maps to codes round(x / q) (round half to even) clipped
+    to [-2**(bits-1), 2**(bits-1) - 1]; over-range samples are flagged. ``adc_bits`` = 0
+    is an ideal converter (no quantisation, no over-range).
+11. **Speckle dropout** ``dropout_probability`` / ``dropout_max_samples``: on a rough or
+    moving surface the speckle pattern can put a dark speckle on the detector and the
+    Doppler signal fades. At every sample that is not already in a dropout a dropout
+    starts with probability p; it lasts 1 ... ``dropout_max_samples`` samples (uniform).
+    During a dropout the acquisition holds the last good sample (the signal-level monitor
+    flags "no signal", the sample is held) and ``dropout`` is True; ``dropout_count``
+    counts onsets. ``dropout_loses_motion`` chooses what the decoder does meanwhile:
+    False (default) - the fade is shallow enough for the decoder to stay in lock, so the
+    output rejoins the true displacement when the signal returns; True - the decoder
+    loses the fringe count, the motion during the dropout is missing forever (a
+    permanent offset, as with a real fringe counter; bled off only by a leaky
+    integrator). No dropout can start at the very first (calibration) sample.
+
+Drift, honestly
+---------------
+Integrating an analog velocity signal drifts (noise -> random walk, bias -> ramp). A
+displacement decoder avoids that by counting/interpolating the interference phase, which
+*is* the displacement; its noise is bounded and white (stage 7). That is what the paper's
+LDVs are used as ("a single laser beam for displacement sensing"), and it is what we
+model by default: the integrator of stage 5 is exact (no leak) and only integrates the
+noise-free Doppler increments, so the default instrument is DC-coupled and drift-free -
+which matters, because the controller regulates the *average* flying height, a DC value
+that a high-pass (leaky integrator) would erase. If you switch on the velocity noise
+(studying a velocity-integrating instrument) you get the physical random walk; a leak
+``integrator_leak_hz`` bounds it at the price of high-passing the displacement with that
+corner (keep it far below the 90 Hz spindle frequency, and know the mean flying height
+then decays towards zero with time constant 1 / (2 pi f_leak)).
+
+Configuration
+-------------
+:class:`LdvConfig` per beam, :class:`DualLdvConfig` with ``slider`` (beam 1) and ``disk``
+(beam 2). Flat overrides (YAML, ROS parameters) via :func:`dual_ldv_config_from_mapping`:
+``<field>`` sets both beams, ``slider_<field>`` / ``disk_<field>`` one beam (and wins).
+
+Randomness and speed
+--------------------
+Every noise source of every beam has its own ``numpy.random.Generator`` spawned from one
+``SeedSequence(seed)``; numbers are drawn in blocks and consumed one per sample (or, for
+the dropout length, one per onset). A stream's values do not depend on how it is chunked,
+so :meth:`Ldv.step` and the vectorised :meth:`Ldv.measure` give bit-identical results and
+may be mixed freely. Disabled sources draw nothing. ``step`` works on Python floats only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional, Union
+
+import numpy as np
+from scipy import signal
+
+from nfodd_common.constants import SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
+from nfodd_common.params import ConfigError, check_value, describe, param
+
+_NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ  # keep digital stand-ins clearly below Nyquist
+_BLOCK = 4096  # random numbers drawn per refill
+
+SeedLike = Union[int, np.random.SeedSequence, None]
+
+
+@dataclass
+class LdvConfig:
+    """One LDV beam plus its A/D channel. 0 disables a stage (see the module docstring)."""
+
+    velocity_range_m_per_s: float = param(
+        0.5, "velocity decoder tracking range (m/s); faster motion is clipped and flagged; 0 = unlimited",
+        0.0, 100.0)
+    decoder_bandwidth_hz: float = param(
+        20000.0, "velocity decoder bandwidth (Hz), 2nd-order Butterworth; above 4.5 kHz realised as its "
+        "in-band group delay (Thiran all-pass), below as a digital Butterworth; 0 = ideal", 0.0, 1.0e6)
+    velocity_noise_um_per_s_rms: float = param(
+        0.0, "white velocity noise at the decoder output, rms over 0..5 kHz (um/s); integrated, so it "
+        "random-walks the displacement", 0.0, 1.0e6)
+    integrator_leak_hz: float = param(
+        0.0, "corner of the leaky displacement integrator (Hz); 0 = exact, DC-coupled integration", 0.0, 10.0)
+    zero_at_start: bool = param(
+        True, "true: the displacement decoder is reset at the first sample (reads zero_offset_nm); "
+        "false: it starts at the true displacement + zero_offset_nm")
+    zero_offset_nm: float = param(0.0, "reading of the first sample relative to the calibration (nm)",
+                                  -1.0e7, 1.0e7)
+    displacement_noise_nm_rms: float = param(
+        1.0, "white displacement noise of the displacement decoder output, rms (nm)", 0.0, 1.0e5)
+    displacement_range_nm: float = param(
+        20000.0, "displacement output range, +/- (nm); beyond it the output clips and is flagged; 0 = unlimited",
+        0.0, 1.0e8)
+    antialias_cutoff_hz: float = param(
+        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter", 0.0, _NYQUIST_LIMIT_HZ)
+    antialias_order: int = param(2, "anti-alias filter order", 1, 8)
+    adc_bits: int = param(16, "A/D resolution (bits); 0 = ideal converter (no quantisation, no over-range)",
+                          0, 32)
+    adc_full_scale_nm: float = param(
+        10000.0, "A/D full scale, +/- (nm); quantisation step = 2 * full scale / 2**bits", 1.0e-3, 1.0e8)
+    dropout_probability: float = param(
+        1.0e-5, "probability per sample (outside a dropout) that a speckle dropout starts", 0.0, 0.5)
+    dropout_max_samples: int = param(4, "a dropout lasts 1..this many samples (uniform)", 1, 10000)
+    dropout_loses_motion: bool = param(
+        False, "true: the decoder loses the fringe count during a dropout (permanent offset); "
+        "false: only the A/D sample is held and the output rejoins the truth")
+
+
+def _disk_beam_default() -> LdvConfig:
+    # The disk beam looks at a rotating surface: the speckle pattern sweeps across the
+    # detector, so signal fades are more frequent than on the (nearly still) slider.
+    return LdvConfig(dropout_probability=5.0e-5)
+
+
+@dataclass
+class DualLdvConfig:
+    """Beam 1 (slider) and beam 2 (disk). Flat overrides: see :func:`dual_ldv_config_from_mapping`."""
+
+    slider: LdvConfig = dataclasses.field(
+        default_factory=LdvConfig, metadata={"description": "beam 1, on the slider (pickup head)"})
+    disk: LdvConfig = dataclasses.field(
+        default_factory=_disk_beam_default, metadata={"description": "beam 2, on the disk surface"})
+
+
+BEAMS = ("slider", "disk")
+
+
+def dual_ldv_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> DualLdvConfig:
+    """Build a :class:`DualLdvConfig` from defaults and a flat (YAML / ROS parameter) mapping.
+
+    Scheme: ``<field>`` (an :class:`LdvConfig` field name, e.g. ``adc_bits``) sets both beams;
+    ``slider_<field>`` / ``disk_<field>`` set one beam and win over the unprefixed key,
+    whatever the order. Nested ``{"slider": {...}, "disk": {...}}`` mappings are accepted
+    too. Every value is validated (type and range); unknown keys raise ``ConfigError``.
+    """
+    values = dict(values or {})
+    common: dict = {}
+    per_beam: dict = {b: {} for b in BEAMS}
+    field_names = {f.name for f in dataclasses.fields(LdvConfig)}
+    for key, value in values.items():
+        if key in BEAMS and isinstance(value, Mapping):
+            for sub, v in value.items():
+                per_beam[key][sub] = check_value(LdvConfig, sub, v)
+            continue
+        for beam in BEAMS:
+            prefix = beam + "_"
+            if key.startswith(prefix) and key[len(prefix):] in field_names:
+                per_beam[beam][key[len(prefix):]] = check_value(LdvConfig, key[len(prefix):], value)
+                break
+        else:
+            if key not in field_names:
+                raise ConfigError(
+                    f"DualLdvConfig: unknown parameter '{key}' (use <field>, slider_<field> or "
+                    f"disk_<field> with <field> one of: {', '.join(sorted(field_names))})")
+            common[key] = check_value(LdvConfig, key, value)
+    defaults = DualLdvConfig()
+    beams = {}
+    for beam in BEAMS:
+        merged = dataclasses.asdict(getattr(defaults, beam))
+        merged.update(common)
+        merged.update(per_beam[beam])
+        beams[beam] = LdvConfig(**merged)
+    return DualLdvConfig(**beams)
+
+
+def dual_ldv_config_to_mapping(cfg: DualLdvConfig) -> dict:
+    """The config as a flat ``slider_<field>`` / ``disk_<field>`` dict (inverse of the above)."""
+    out = {}
+    for beam in BEAMS:
+        for name, value in dataclasses.asdict(getattr(cfg, beam)).items():
+            out[f"{beam}_{name}"] = value
+    return out
+
+
+def describe_dual_ldv_config() -> list[dict]:
+    """Flat parameter metadata (name, default, type, description, lo, hi) for node declarations."""
+    defaults = DualLdvConfig()
+    out = []
+    for beam in BEAMS:
+        beam_default = getattr(defaults, beam)
+        for d in describe(LdvConfig):
+            d = dict(d)
+            d["default"] = getattr(beam_default, d["name"])
+            d["description"] = f"beam {'1 (slider)' if beam == 'slider' else '2 (disk)'}: {d['description']}"
+            d["name"] = f"{beam}_{d['name']}"
+            out.append(d)
+    return out
+
+
+class _Stream:
+    """One random stream, drawn in blocks; scalar ``next()`` and array ``take(n)`` interleave freely."""
+
+    __slots__ = ("_draw", "_buf", "_i")
+
+    def __init__(self, draw):
+        self._draw = draw  # draw(n) -> ndarray of the next n values of the stream
+        self._buf: list = []
+        self._i = 0
+
+    def next(self) -> float:
+        i = self._i
+        if i >= len(self._buf):
+            self._buf = self._draw(_BLOCK).tolist()
+            i = 0
+        self._i = i + 1
+        return self._buf[i]
+
+    def take(self, n: int) -> np.ndarray:
+        rest = self._buf[self._i:self._i + n]
+        self._i += len(rest)
+        if len(rest) == n:
+            return np.array(rest, dtype=float)
+        return np.concatenate((np.array(rest, dtype=float), self._draw(n - len(rest))))
+
+
+def _sos_or_none(cutoff_hz: float, order: int) -> Optional[np.ndarray]:
+    if cutoff_hz <= 0.0:
+        return None
+    return signal.butter(order, cutoff_hz, btype="low", fs=SAMPLE_RATE_HZ, output="sos")
+
+
+def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
+    """Velocity decoder as one second-order section (see stage 3 of the module docstring)."""
+    if cutoff_hz <= 0.0:
+        return None
+    if cutoff_hz <= _NYQUIST_LIMIT_HZ:
+        return signal.butter(2, cutoff_hz, btype="low", fs=SAMPLE_RATE_HZ, output="sos")
+    # DC group delay of a 2nd-order Butterworth, sqrt(2)/omega_c, in samples (< 0.5 here).
+    delay = math.sqrt(2.0) / (2.0 * math.pi * cutoff_hz * SAMPLE_PERIOD_S)
+    a = (1.0 - delay) / (1.0 + delay)
+    return np.array([[a, 1.0, 0.0, 1.0, a, 0.0]])
+
+
+class Ldv:
+    """One LDV beam + A/D channel. ``step(true_nm) -> measured_nm`` once per 100 us sample.
+
+    Per-sample flags of the last sample: ``dropout``, ``saturated`` (any of velocity range,
+    displacement range, A/D over-range). Counters: ``dropout_count`` (onsets),
+    ``dropout_samples``, ``velocity_saturation_count``, ``range_saturation_count``,
+    ``adc_overrange_count``, ``samples``. After :meth:`measure`, ``last_dropout_mask`` and
+    ``last_saturated_mask`` hold the per-sample flags of that block.
+    """
+
+    def __init__(self, config: Optional[LdvConfig] = None, seed: SeedLike = 0):
+        self.config = config if config is not None else LdvConfig()
+        seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        # Spawned once: SeedSequence.spawn is stateful, reset() must re-seed the same children.
+        self._stream_seqs = seq.spawn(4)
+        c = self.config
+        # Units inside: nm per sample for the Doppler increments (velocity x T_s).
+        self._dx_max = c.velocity_range_m_per_s * 1.0e9 * SAMPLE_PERIOD_S
+        self._vn_sigma = c.velocity_noise_um_per_s_rms * 1.0e3 * SAMPLE_PERIOD_S
+        self._leak = math.exp(-2.0 * math.pi * c.integrator_leak_hz * SAMPLE_PERIOD_S) \
+            if c.integrator_leak_hz > 0.0 else 1.0
+        self._dn_sigma = c.displacement_noise_nm_rms
+        self._range = c.displacement_range_nm
+        self._dec_sos = _decoder_sos(c.decoder_bandwidth_hz)
+        self._aa_sos = _sos_or_none(c.antialias_cutoff_hz, c.antialias_order)
+        self._dec = [float(v) for v in self._dec_sos[0]] if self._dec_sos is not None else None
+        self._aa = [[float(v) for v in s] for s in self._aa_sos] if self._aa_sos is not None else None
+        if c.adc_bits > 0:
+            self.quantisation_step_nm = 2.0 * c.adc_full_scale_nm / (2 ** c.adc_bits)
+            self._code_min = -(2 ** (c.adc_bits - 1))
+            self._code_max = 2 ** (c.adc_bits - 1) - 1
+        else:
+            self.quantisation_step_nm = 0.0
+            self._code_min = self._code_max = 0
+        self._p_drop = c.dropout_probability
+        self._drop_max = c.dropout_max_samples
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to power-on: streams restart from the seed, decoder not yet zeroed."""
+        gens = [np.random.Generator(np.random.PCG64(s)) for s in self._stream_seqs]
+        self._vn = _Stream(gens[0].standard_normal)
+        self._dn = _Stream(gens[1].standard_normal)
+        self._du = _Stream(gens[2].random)  # dropout onset test, one per sample
+        self._dl = _Stream(gens[3].random)  # dropout length, one per onset
+        self._started = False
+        self._prev_true = 0.0
+        self._x_int = 0.0
+        self._offset = 0.0
+        self._dz0 = self._dz1 = 0.0
+        self._aaz = [[0.0, 0.0] for _ in (self._aa or [])]
+        self._drop_left = 0
+        self._last_out = 0.0
+        self.dropout = False
+        self.saturated = False
+        self.dropout_count = 0
+        self.dropout_samples = 0
+        self.velocity_saturation_count = 0
+        self.range_saturation_count = 0
+        self.adc_overrange_count = 0
+        self.samples = 0
+        self._saturated_samples = 0
+        self.last_dropout_mask = np.zeros(0, dtype=bool)
+        self.last_saturated_mask = np.zeros(0, dtype=bool)
+
+    def _start(self, true0: float) -> None:
+        # Calibration (stage 6): the decoder is zeroed at the first sample.
+        c = self.config
+        self._offset = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
+        self._prev_true = true0
+        if self._aa_sos is not None:
+            # Steady state at the start level: the anti-alias filter adds no start transient.
+            zi = signal.sosfilt_zi(self._aa_sos) * self._offset
+            self._aaz = [[float(a), float(b)] for a, b in zi]
+        self._started = True
+
+    @property
+    def saturation_count(self) -> int:
+        """Samples on which any stage saturated (velocity, range or A/D)."""
+        return self._saturated_samples
+
+    # ------------------------------------------------------------------ per sample
+    def step(self, true_nm: float) -> float:
+        """Measured displacement (nm) of one sample, given the true displacement (nm) at t_k."""
+        if self._started:
+            dx = true_nm - self._prev_true
+            first = False
+        else:
+            self._start(true_nm)
+            dx = 0.0  # at rest before the first sample
+            first = True
+        self._prev_true = true_nm
+        sat = False
+        # (2) Doppler frequency beyond the decoder's tracking range is lost.
+        m = self._dx_max
+        if m > 0.0:
+            if dx > m:
+                dx = m
+                sat = True
+                self.velocity_saturation_count += 1
+            elif dx < -m:
+                dx = -m
+                sat = True
+                self.velocity_saturation_count += 1
+        # (3) decoder output low-pass, direct form II transposed (same arithmetic as sosfilt).
+        s = self._dec
+        if s is not None:
+            y = s[0] * dx + self._dz0
+            self._dz0 = s[1] * dx - s[4] * y + self._dz1
+            self._dz1 = s[2] * dx - s[5] * y
+            dx = y
+        # (4) velocity noise floor at the decoder output.
+        if self._vn_sigma > 0.0:
+            dx = dx + self._vn_sigma * self._vn.next()
+        # (11) speckle dropout: one onset draw per sample; length drawn at onset.
+        drop = False
+        if self._p_drop > 0.0:
+            u = self._du.next()
+            if self._drop_left > 0:
+                self._drop_left -= 1
+                drop = True
+            elif u < self._p_drop and not first:
+                self._drop_left = int(self._dl.next() * self._drop_max)  # length - 1
+                drop = True
+                self.dropout_count += 1
+            if drop:
+                self.dropout_samples += 1
+                if self.config.dropout_loses_motion:
+                    dx = 0.0
+        # (5) displacement decoder: (leaky) integration of the increments.
+        x = self._x_int * self._leak + dx
+        self._x_int = x
+        x = x + self._offset
+        # (7) displacement noise floor.
+        if self._dn_sigma > 0.0:
+            x = x + self._dn_sigma * self._dn.next()
+        # (8) output range.
+        r = self._range
+        if r > 0.0:
+            if x > r:
+                x = r
+                sat = True
+                self.range_saturation_count += 1
+            elif x < -r:
+                x = -r
+                sat = True
+                self.range_saturation_count += 1
+        # (9) anti-alias filter.
+        if self._aa is not None:
+            for s, z in zip(self._aa, self._aaz):
+                y = s[0] * x + z[0]
+                z[0] = s[1] * x - s[4] * y + z[1]
+                z[1] = s[2] * x - s[5] * y
+                x = y
+        # (10) sample-and-hold + quantiser.
+        q = self.quantisation_step_nm
+        if q > 0.0:
+            code = round(x / q)
+            if code > self._code_max:
+                code = self._code_max
+                sat = True
+                self.adc_overrange_count += 1
+            elif code < self._code_min:
+                code = self._code_min
+                sat = True
+                self.adc_overrange_count += 1
+            x = code * q
+        if drop:
+            x = self._last_out
+        self._last_out = x
+        self.dropout = drop
+        self.saturated = sat
+        if sat:
+            self._saturated_samples += 1
+        self.samples += 1
+        return x
+
+    # ------------------------------------------------------------------ vectorised
+    def measure(self, true_nm) -> np.ndarray:
+        """Vectorised :meth:`step` over an array; bit-identical to repeated ``step`` calls."""
+        t = np.asarray(true_nm, dtype=float).ravel()
+        n = t.size
+        if n == 0:
+            return np.zeros(0)
+        first = not self._started
+        dx = np.empty(n)
+        if first:
+            self._start(float(t[0]))
+            dx[0] = 0.0
+        else:
+            dx[0] = t[0] - self._prev_true
+        dx[1:] = t[1:] - t[:-1]
+        self._prev_true = float(t[-1])
+        sat = np.zeros(n, dtype=bool)
+        m = self._dx_max
+        if m > 0.0:
+            over = (dx > m) | (dx < -m)
+            self.velocity_saturation_count += int(over.sum())
+            sat |= over
+            dx = np.clip(dx, -m, m)
+        if self._dec is not None:
+            dx, zf = signal.sosfilt(self._dec_sos, dx, zi=np.array([[self._dz0, self._dz1]]))
+            self._dz0, self._dz1 = float(zf[0, 0]), float(zf[0, 1])
+        if self._vn_sigma > 0.0:
+            dx = dx + self._vn_sigma * self._vn.take(n)
+        drop = np.zeros(n, dtype=bool)
+        if self._p_drop > 0.0:
+            u = self._du.take(n)
+            k = 0  # first index not covered by a running dropout
+            left = self._drop_left
+            if left > 0:
+                k = min(left, n)
+                drop[:k] = True
+                left -= k
+            for c in np.flatnonzero(u < self._p_drop).tolist():
+                if c < k or (first and c == 0):
+                    continue
+                length = 1 + int(self._dl.next() * self._drop_max)
+                drop[c:c + length] = True
+                self.dropout_count += 1
+                k = c + length
+                left = max(0, k - n)
+            self._drop_left = left
+            self.dropout_samples += int(drop.sum())
+            if self.config.dropout_loses_motion:
+                dx = np.where(drop, 0.0, dx)
+        if self._leak == 1.0:
+            # Sequential sum from the carried state, the same additions as step().
+            x = np.cumsum(np.concatenate(([self._x_int], dx)))[1:]
+        else:
+            x = np.empty(n)
+            acc, a = self._x_int, self._leak
+            for i, v in enumerate(dx.tolist()):
+                acc = acc * a + v
+                x[i] = acc
+        self._x_int = float(x[-1])
+        x = x + self._offset
+        if self._dn_sigma > 0.0:
+            x = x + self._dn_sigma * self._dn.take(n)
+        r = self._range
+        if r > 0.0:
+            over = (x > r) | (x < -r)
+            self.range_saturation_count += int(over.sum())
+            sat |= over
+            x = np.clip(x, -r, r)
+        if self._aa is not None:
+            x, zf = signal.sosfilt(self._aa_sos, x, zi=np.array(self._aaz))
+            self._aaz = [[float(a), float(b)] for a, b in zf]
+        q = self.quantisation_step_nm
+        if q > 0.0:
+            code = np.round(x / q)
+            over = (code > self._code_max) | (code < self._code_min)
+            self.adc_overrange_count += int(over.sum())
+            sat |= over
+            x = np.clip(code, self._code_min, self._code_max) * q
+        if drop.any():
+            # Hold the last good sample (forward fill; before the block: the carried value).
+            idx = np.where(drop, -1, np.arange(n))
+            idx = np.maximum.accumulate(idx)
+            held = np.where(idx >= 0, x[np.maximum(idx, 0)], self._last_out)
+            x = np.where(drop, held, x)
+        self._last_out = float(x[-1])
+        self.dropout = bool(drop[-1])
+        self.saturated = bool(sat[-1])
+        self._saturated_samples += int(sat.sum())
+        self.samples += n
+        self.last_dropout_mask = drop
+        self.last_saturated_mask = sat
+        return x
+
+
+class DualLdv:
+    """Beam 1 on the slider and beam 2 on the disk; flying height = beam 1 - beam 2 (nm)."""
+
+    def __init__(self, config: Optional[DualLdvConfig] = None, seed: SeedLike = 0):
+        self.config = config if config is not None else DualLdvConfig()
+        seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        slider_seq, disk_seq = seq.spawn(2)
+        self.slider = Ldv(self.config.slider, slider_seq)
+        self.disk = Ldv(self.config.disk, disk_seq)
+
+    def reset(self) -> None:
+        self.slider.reset()
+        self.disk.reset()
+
+    def step(self, disk_true_nm: float, slider_true_nm: float) -> tuple[float, float, float]:
+        """(disk_meas_nm, slider_meas_nm, flying_height_meas_nm) of one 100 us sample."""
+        d = self.disk.step(disk_true_nm)
+        s = self.slider.step(slider_true_nm)
+        return d, s, s - d
+
+    def measure(self, disk_true_nm, slider_true_nm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised :meth:`step`: arrays (disk_meas_nm, slider_meas_nm, flying_height_meas_nm)."""
+        d = self.disk.measure(disk_true_nm)
+        s = self.slider.measure(slider_true_nm)
+        if d.shape != s.shape:
+            raise ValueError("disk and slider records must have the same length")
+        return d, s, s - d
+
+    @property
+    def dropout(self) -> bool:
+        """Either beam is in a dropout on the last sample."""
+        return self.disk.dropout or self.slider.dropout
+
+    @property
+    def saturated(self) -> bool:
+        """Either beam saturated on the last sample."""
+        return self.disk.saturated or self.slider.saturated
+
+    def status(self) -> dict:
+        """Counters and flags per beam (for diagnostics)."""
+        out = {}
+        for name in BEAMS:
+            b: Ldv = getattr(self, name)
+            out[name] = {
+                "samples": b.samples,
+                "dropout": b.dropout,
+                "saturated": b.saturated,
+                "dropout_count": b.dropout_count,
+                "dropout_samples": b.dropout_samples,
+                "saturation_count": b.saturation_count,
+                "velocity_saturation_count": b.velocity_saturation_count,
+                "range_saturation_count": b.range_saturation_count,
+                "adc_overrange_count": b.adc_overrange_count,
+            }
+        return out

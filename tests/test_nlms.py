@@ -1,0 +1,283 @@
+"""Tests of the adaptive FIR core (nfodd_aic.nlms) and the training signals (nfodd_aic.training)."""
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from nfodd_common.constants import MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA, SAMPLE_RATE_HZ
+from nfodd_aic.nlms import (FirFilter, LmsFilter, NlmsConfig, NlmsFilter, TapDelayLine,
+                            autocorrelation_matrix, lms_mean_stability_bound, regressor_matrix)
+from nfodd_aic.training import TrainingConfig, TrainingSignal, band_limited_noise, prbs
+
+
+def fir_plant(n_taps=20, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal(n_taps) * np.exp(-np.arange(n_taps) / 6.0)
+
+
+def filtered(h, x):
+    return signal.lfilter(h, [1.0], x)
+
+
+def weight_error_curve(flt, h, x, d):
+    """||W(k) - h|| along a run (from run()'s weight history)."""
+    _, _, hist = flt.run(d, x)
+    return np.linalg.norm(hist - h, axis=1)
+
+
+# ----------------------------------------------------------------------------- tap delay line
+def test_tap_delay_line_regressor_and_energy():
+    n_taps = 7
+    x = np.random.default_rng(1).standard_normal(500) * 3.0
+    tdl = TapDelayLine(n_taps)
+    for k in range(x.size):
+        X = tdl.push(x[k])
+        explicit = np.array([x[k - m] if k - m >= 0 else 0.0 for m in range(n_taps)])
+        np.testing.assert_array_equal(X, explicit)
+        np.testing.assert_array_equal(tdl.regressor, explicit)
+        assert tdl.energy == pytest.approx(np.sum(explicit ** 2), rel=1e-12, abs=1e-12)
+        assert X.flags.c_contiguous and X.size == n_taps
+    # the regressor is a view into the buffer, not a copy
+    assert np.shares_memory(tdl.push(1.0), tdl.regressor)
+
+
+def test_tap_delay_line_energy_recompute_removes_rounding():
+    n_taps = 5
+    tdl = TapDelayLine(n_taps, recompute_every=64)
+    for v in [1e8] * 10 + [1e-3] * 100:  # huge samples leave rounding residue in the running sum
+        tdl.push(v)
+    exact = float(np.dot(tdl.regressor, tdl.regressor))
+    # 110 pushes: the last exact recompute was at push 64 (while huge values were long gone)
+    assert tdl.count == 110
+    assert tdl.energy == pytest.approx(exact, rel=1e-9)
+    # deterministic schedule: recomputed exactly at multiples of recompute_every
+    tdl2 = TapDelayLine(n_taps, recompute_every=7)
+    for i in range(70):
+        tdl2.push(np.sin(i) * 1e6 if i < 20 else np.cos(i))
+        if tdl2.count % 7 == 0:
+            assert tdl2.energy == float(np.dot(tdl2.regressor, tdl2.regressor))
+    assert TapDelayLine(100)._recompute_every == 6400
+
+
+def test_regressor_matrix_matches_tap_delay_line():
+    x = np.random.default_rng(2).standard_normal(50)
+    m = regressor_matrix(x, 9)
+    tdl = TapDelayLine(9)
+    for k in range(x.size):
+        np.testing.assert_array_equal(m[k], tdl.push(x[k]))
+
+
+# ----------------------------------------------------------------------------- NLMS / LMS
+def test_defaults_come_from_constants():
+    f = NlmsFilter()
+    assert (f.n_taps, f.alpha, f.gamma) == (MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA) == (100, 0.004, 1.0)
+    cfg = NlmsConfig()
+    assert (cfg.n_taps, cfg.alpha, cfg.gamma) == (100, 0.004, 1.0)
+    # eq. 41 exactly
+    assert f.step_size(99.0) == 0.004 / (1.0 + 99.0)
+
+
+def test_nlms_identifies_known_fir_noise_free():
+    h = fir_plant(20)
+    x = np.random.default_rng(3).standard_normal(3000)
+    d = filtered(h, x)
+    f = NlmsFilter(n_taps=20, alpha=0.5, gamma=1.0)
+    _, e, _ = f.run(d, x)
+    np.testing.assert_allclose(f.w, h, atol=1e-8)
+    assert np.max(np.abs(e[-200:])) < 1e-7
+
+
+def test_nlms_paper_step_converges_at_predicted_rate():
+    # alpha = 0.004: with white unit input and X^T X = N >> gamma each weight-error mode
+    # decays by (1 - alpha / (gamma + N)) per sample.
+    n_taps, n = 20, 20000
+    h = fir_plant(n_taps, seed=4)
+    x = np.random.default_rng(4).standard_normal(n)
+    d = filtered(h, x)
+    f = NlmsFilter(n_taps=n_taps)  # paper alpha = 0.004, gamma = 1
+    err = weight_error_curve(f, h, x, d)
+    predicted = np.exp(-n * NLMS_ALPHA / (NLMS_GAMMA + n_taps))  # ~ 0.022
+    ratio = err[-1] / err[0]
+    assert 0.6 * predicted < ratio < 1.6 * predicted
+
+
+def test_nlms_with_measurement_noise_stays_within_misadjustment_bound():
+    n_taps, n, alpha, sigma_n = 20, 20000, 0.1, 0.05
+    h = fir_plant(n_taps, seed=5)
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal(n)
+    d = filtered(h, x) + sigma_n * rng.standard_normal(n)
+    f = NlmsFilter(n_taps=n_taps, alpha=alpha, gamma=1.0)
+    err = weight_error_curve(f, h, x, d)
+    # steady state: E||W - W0||^2 ~ alpha sigma_n^2 / ((2 - alpha) sigma_x^2)
+    predicted_rms = np.sqrt(alpha * sigma_n ** 2 / (2 - alpha))
+    steady = np.sqrt(np.mean(err[5000:] ** 2))
+    assert 0.5 * predicted_rms < steady < 2.0 * predicted_rms
+    assert np.linalg.norm(f.w - h) < 3.0 * predicted_rms
+
+
+def test_normalisation_makes_convergence_independent_of_input_scale():
+    n_taps, n = 20, 6000
+    h = fir_plant(n_taps, seed=6)
+    x = 10.0 * np.random.default_rng(6).standard_normal(n)  # X^T X ~ 2000 >> gamma = 1
+    curves = []
+    for scale in (1.0, 10.0):
+        f = NlmsFilter(n_taps=n_taps, alpha=0.05, gamma=1.0)
+        _, e, _ = f.run(filtered(h, scale * x), scale * x)
+        curves.append(e / scale)
+    # learning curves (error normalised by the scale) are the same within the gamma effect:
+    # the rate alpha E / (gamma + E) differs by gamma / E = 0.05 %, i.e. a log-MSE difference of
+    # ~ 2 k (alpha / N) gamma / E = 0.01 after k = 4000 samples
+    smooth = [np.convolve(c ** 2, np.ones(200) / 200, mode="valid") for c in curves]
+    assert smooth[0][4000] < 1e-3 * smooth[0][0]  # it did converge a lot over the window
+    log_ratio = np.log(smooth[1] / smooth[0])
+    assert np.max(np.abs(log_ratio[: 4000])) < 0.03
+    # ... whereas a constant-mu LMS tuned for x behaves completely differently at 10 x
+    lms_curves = []
+    for scale in (1.0, 10.0):
+        f = LmsFilter(n_taps=n_taps, mu=0.05 / (n_taps * 100.0))  # = NLMS's mu at scale 1
+        with np.errstate(all="ignore"):
+            _, e, _ = f.run(filtered(h, scale * x), scale * x)
+        lms_curves.append(np.abs(e / scale))
+    assert not np.all(np.isfinite(lms_curves[1])) or \
+        np.mean(lms_curves[1][1000:2000]) < 0.1 * np.mean(lms_curves[0][1000:2000])
+
+
+def test_lms_and_nlms_share_predict():
+    assert NlmsFilter.predict is FirFilter.predict is LmsFilter.predict
+    w = np.random.default_rng(7).standard_normal(12)
+    X = np.random.default_rng(8).standard_normal(12)
+    a, b = NlmsFilter(12, w=w), LmsFilter(12, mu=0.01, w=w)
+    assert a.predict(X) == b.predict(X) == pytest.approx(float(X @ w), rel=1e-14)
+    # they differ only in the step: one update each from the same state
+    d = 1.5
+    e = d - float(X @ w)
+    a.adapt(d, X)
+    b.adapt(d, X)
+    np.testing.assert_allclose(a.w, w + NLMS_ALPHA / (NLMS_GAMMA + X @ X) * e * X, rtol=1e-13)
+    np.testing.assert_allclose(b.w, w + 0.01 * e * X, rtol=1e-13)
+
+
+@pytest.mark.parametrize("make", [lambda: NlmsFilter(16, alpha=0.2), lambda: LmsFilter(16, mu=0.01)])
+def test_run_equals_loop_of_predict_adapt(make):
+    h = fir_plant(16, seed=9)
+    rng = np.random.default_rng(9)
+    x = rng.standard_normal(1500)
+    d = filtered(h, x) + 0.01 * rng.standard_normal(x.size)
+    y_run, e_run, hist = make().run(d, x)
+    f = make()
+    tdl = TapDelayLine(16)
+    ys, es, ws = [], [], []
+    for k in range(x.size):
+        X = tdl.push(x[k])
+        ws.append(f.w.copy())
+        ys.append(f.predict(X))
+        es.append(f.adapt(d[k], X, tdl.energy))
+    np.testing.assert_array_equal(y_run, ys)
+    np.testing.assert_array_equal(e_run, es)
+    np.testing.assert_array_equal(hist, ws)
+    # padasip style: a regressor matrix instead of the signal (energy computed per row)
+    f2, f3 = make(), make()
+    X_all = regressor_matrix(x, 16)
+    y2, e2, _ = f2.run(d, X_all, keep_history=False)
+    for k in range(x.size):
+        assert f3.predict(X_all[k]) == y2[k]
+        assert f3.adapt(d[k], X_all[k]) == e2[k]
+    np.testing.assert_array_equal(f2.w, f3.w)
+    np.testing.assert_allclose(y2, y_run, rtol=1e-9, atol=1e-12)
+
+
+def test_weights_are_updated_in_place():
+    f = NlmsFilter(4, alpha=0.5)
+    w_view = f.w
+    f.w = [1.0, 2.0, 3.0, 4.0]
+    assert f.w is w_view
+    f.adapt(0.0, np.ones(4))
+    assert w_view[0] != 1.0
+    with pytest.raises(ValueError):
+        f.set_weights(np.zeros(3))
+
+
+def test_constant_mu_lms_beyond_stability_bound_diverges():
+    # Coloured input (AR(1), rho = 0.9) so lambda_max >> tr(R)/N and the bound is visible.
+    n_taps, n = 4, 4000
+    rng = np.random.default_rng(10)
+    x = signal.lfilter([1.0], [1.0, -0.9], rng.standard_normal(n)) * np.sqrt(1 - 0.81)
+    h = fir_plant(n_taps, seed=10)
+    d = filtered(h, x)
+    lam_max = float(np.linalg.eigvalsh(autocorrelation_matrix(x, n_taps))[-1])
+    bound = lms_mean_stability_bound(x, n_taps)
+    assert bound == pytest.approx(2.0 / lam_max)
+    # eq. 36 as printed (mu < 1/lambda_max, for eq. 25's factor-2 convention) - well inside: converges
+    stable = LmsFilter(n_taps, mu=0.1 / lam_max)
+    stable.run(d, x, keep_history=False)
+    assert np.linalg.norm(stable.w - h) < 1e-3
+    # beyond the bound for eq. 40's update (mu > 2/lambda_max): the weights blow up
+    unstable = LmsFilter(n_taps, mu=1.5 * bound)
+    with np.errstate(all="ignore"):
+        _, e, _ = unstable.run(d, x, keep_history=False)
+    assert not np.all(np.isfinite(unstable.w)) or np.linalg.norm(unstable.w) > 1e6
+    # NLMS with the paper's step is stable on the same data regardless
+    nl = NlmsFilter(n_taps, alpha=0.5)
+    nl.run(d, x, keep_history=False)
+    assert np.linalg.norm(nl.w - h) < 1e-3
+
+
+# ----------------------------------------------------------------------------- training signals
+@pytest.mark.parametrize("kind", ["noise", "prbs"])
+def test_training_signal_step_equals_generate_and_is_seeded(kind):
+    cfg = TrainingConfig(kind=kind)
+    a = TrainingSignal(cfg, seed=3)
+    stepped = np.array([a.step() for _ in range(5000)])
+    b = TrainingSignal(cfg, seed=3)
+    blocks = np.concatenate([b.generate(1), b.generate(2222), np.array([b.step() for _ in range(777)]),
+                             b.generate(2000)])
+    np.testing.assert_array_equal(stepped, blocks)
+    assert not np.array_equal(TrainingSignal(cfg, seed=4).generate(5000), stepped)
+    b.reset()
+    np.testing.assert_array_equal(b.generate(5000), stepped)
+    assert a.n_samples == 20000  # 0-2 s at 10 kHz
+
+
+def test_band_limited_noise_rms_and_band():
+    x = band_limited_noise(100000, rms_nm=500.0, band_hz=(0.0, 3000.0), seed=1)
+    assert abs(np.std(x) / 500.0 - 1.0) < 0.02
+    assert abs(x[:2000].std() / 500.0 - 1.0) < 0.1  # stationary from the first sample
+    f, p = signal.welch(x, fs=SAMPLE_RATE_HZ, nperseg=1024)
+    in_band = p[(f > 50) & (f < 2500)]
+    out_band = p[f > 4200]
+    assert in_band.min() > 0.3 * in_band.max()  # flat-ish over the plant band
+    assert out_band.max() < 1e-2 * in_band.min()
+    # persistently exciting over the band: R of a 100-tap line is positive definite
+    lam = np.linalg.eigvalsh(autocorrelation_matrix(x, 100))
+    assert lam[0] > 0.0
+
+
+def test_prbs_is_a_maximum_length_sequence():
+    bits = 7
+    period = 2 ** bits - 1
+    x = prbs(3 * period, rms_nm=500.0, bits=bits, seed=2)
+    assert set(np.unique(x)) == {-500.0, 500.0}
+    np.testing.assert_array_equal(x[:period], x[period:2 * period])
+    # two-valued periodic autocorrelation: a^2 at lag 0, -a^2/L elsewhere
+    one = x[:period]
+    r = np.array([np.dot(one, np.roll(one, m)) / period for m in range(period)])
+    assert r[0] == pytest.approx(500.0 ** 2)
+    np.testing.assert_allclose(r[1:], -500.0 ** 2 / period, rtol=1e-12)
+    # clock divider holds each bit
+    held = prbs(40, bits=bits, clock_divider=4, seed=2)
+    np.testing.assert_array_equal(held[0::4], held[1::4])
+    np.testing.assert_array_equal(held[0::4], x[:10])
+
+
+def test_nlms_identifies_a_plant_from_the_training_signal():
+    # The identification phase in miniature: drive a lightly damped 2nd-order plant with the
+    # default band-limited training noise (in um, as inside the AIC), NLMS models it.
+    b, a = signal.butter(2, 800.0, fs=SAMPLE_RATE_HZ)
+    h_true = signal.lfilter(b, a, np.r_[1.0, np.zeros(39)])
+    u_um = TrainingSignal(TrainingConfig(), seed=0).generate(20000) / 1000.0
+    d = signal.lfilter(b, a, u_um)
+    f = NlmsFilter(n_taps=40, alpha=0.2)
+    _, e, _ = f.run(d, u_um, keep_history=False)
+    assert np.sqrt(np.mean(e[-2000:] ** 2)) < 1e-3 * np.std(d)
+    np.testing.assert_allclose(f.w, h_true, atol=2e-3)
