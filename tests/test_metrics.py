@@ -1,0 +1,217 @@
+"""compute_metrics on synthetic signals with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nfodd_bringup.metrics import (MetricsError, compute_metrics, convergence_time_s,
+                                   default_aic_window, loop_width_pct, model_error_db)
+from nfodd_common import topics as T
+
+TS = 1e-4
+
+
+def t_axis(seconds):
+    return np.arange(int(round(seconds / TS))) * TS
+
+
+def play(x, r):
+    """Play (backlash) operator of half-width r, initial output 0."""
+    y = np.empty_like(x)
+    yp = 0.0
+    for i, xi in enumerate(x):
+        yp = min(max(yp, xi - r), xi + r)
+        y[i] = yp
+    return y
+
+
+# ---------------------------------------------------------------------------------------------
+# loop width
+
+@pytest.mark.parametrize("amp,r", [(1000.0, 50.0), (25000.0, 2000.0), (2500.0, 10.0)])
+def test_loop_width_of_play_operator(amp, r):
+    t = t_axis(0.5)
+    x = amp * np.sin(2 * np.pi * 10 * t)
+    y = play(x, r)
+    # after the first cycle: rising branch x - r, falling x + r -> width 2r, pp = 2A - 2r
+    expected = 2 * r / (2 * amp - 2 * r) * 100
+    assert loop_width_pct(x[1000:], y[1000:]) == pytest.approx(expected, rel=1e-6)
+
+
+def test_loop_width_zero_for_a_line_and_scale_invariant():
+    t = t_axis(0.3)
+    x = np.sin(2 * np.pi * 20 * t)
+    assert loop_width_pct(x, 3 * x + 7) == pytest.approx(0.0, abs=1e-9)
+    y = play(x, 0.1)
+    assert loop_width_pct(x, y) == pytest.approx(loop_width_pct(5 * x, 2 * y), rel=1e-9)
+
+
+def test_loop_width_of_phase_lag_ellipse():
+    # y = sin(wt - phi) vs x = sin(wt): vertical width at x=0 is 2 sin(phi), pp 2
+    t = t_axis(0.2)
+    phi = 0.3
+    x = np.sin(2 * np.pi * 10 * t)
+    y = np.sin(2 * np.pi * 10 * t - phi)
+    assert loop_width_pct(x, y) == pytest.approx(np.sin(phi) * 100, rel=1e-3)
+
+
+def test_loop_width_undefined_cases():
+    assert math.isnan(loop_width_pct(np.linspace(0, 1, 100), np.linspace(0, 1, 100)))  # no fall
+    assert math.isnan(loop_width_pct(np.ones(100), np.arange(100.0)))
+
+
+# ---------------------------------------------------------------------------------------------
+# tracking
+
+def test_tracking_metrics_known_values():
+    t = t_axis(3.0)
+    disk = 1000 * np.sin(2 * np.pi * 90 * t)           # 2 um pp deformation
+    err = 40 * np.sin(2 * np.pi * 900 * t)             # system error, peak 40
+    err[int(2.47 / TS)] = -50.0                         # the peak in the window
+    slider = disk + 30000 + 25 * np.cos(2 * np.pi * 450 * t)
+    sig = {T.AIC_SYSTEM_ERROR_NM: err, T.LDV_DISK_NM: disk, T.LDV_SLIDER_NM: slider,
+           T.AIC_MODEL_ERROR_NM: 0.01 * slider - 0.01 * slider.mean()}
+    m = compute_metrics({"name": "tracking", "control_start_s": 2.0}, sig)
+    assert m["tracking_error_peak_nm"] == pytest.approx(50.0)
+    assert m["disk_deformation_pp_nm"] == pytest.approx(2000.0, rel=1e-4)
+    assert m["tracking_error_pct"] == pytest.approx(2.5, rel=1e-4)
+    assert m["tracking_error_vs_disk_peak_nm"] == pytest.approx(25.0, abs=0.1)
+    assert m["tracking_error_rms_nm"] == pytest.approx(40 / math.sqrt(2), rel=1e-2)
+    assert m["_missing"] == []
+    # the override of the window moves the peak
+    m2 = compute_metrics({"name": "tracking", "tracking_window_s": [2.48, 2.5]}, sig)
+    assert m2["tracking_error_peak_nm"] == pytest.approx(40.0, rel=1e-3)
+    # a window shorter than one revolution is extended to one revolution for the disk pp
+    m3 = compute_metrics({"name": "tracking", "tracking_window_s": [2.45, 2.451]}, sig)
+    assert m3["disk_deformation_pp_nm"] == pytest.approx(2000.0, rel=1e-3)
+
+
+def test_missing_topics_are_reported_not_raised():
+    t = t_axis(3.0)
+    m = compute_metrics({"name": "tracking"}, {T.LDV_DISK_NM: np.sin(t)})
+    assert "tracking_error_peak_nm" not in m and "disk_deformation_pp_nm" in m
+    assert any(T.AIC_SYSTEM_ERROR_NM in s for s in m["_missing"])
+    assert any("model_error_db" in s for s in m["_missing"])
+    short = compute_metrics({"name": "tracking"}, {T.AIC_SYSTEM_ERROR_NM: np.zeros(100)})
+    assert any("outside" in s for s in short["_missing"])
+
+
+def test_unknown_scenario_raises():
+    with pytest.raises(MetricsError):
+        compute_metrics({"name": "nonsense"}, {})
+
+
+# ---------------------------------------------------------------------------------------------
+# hysteresis
+
+def test_hysteresis_metrics_from_play_operators():
+    t = t_axis(6.0)
+    amp = 25000.0
+    x = amp * np.sin(2 * np.pi * 5 * t)
+    n = t.size
+    # open loop phase [0.5, 1.5] s: slider = play(drive, 2000)
+    drive = x.copy()
+    slider = play(drive, 2000.0)
+    # AIC phase after 2 s: the command leads by 20 samples; slider = play(M x, 200)
+    cmd = x.copy()
+    mx = np.concatenate([np.full(20, 0.0), cmd[:-20]])
+    aic = play(mx, 200.0)
+    slider[int(2.0 / TS):] = aic[int(2.0 / TS):]
+    sig = {T.PZT_DRIVE: drive, T.LDV_SLIDER_NM: slider, T.AIC_COMMAND_NM: cmd}
+    sc = {"name": "hysteresis-50um", "control_start_s": 2.0, "open_loop_start_s": 0.5,
+          "open_loop_end_s": 1.5}
+    m = compute_metrics(sc, sig)
+    w_open = 2 * 2000 / (2 * amp - 2 * 2000) * 100
+    w_aic = 2 * 200 / (2 * amp - 2 * 200) * 100
+    assert m["hysteresis_width_open_pct"] == pytest.approx(w_open, rel=1e-6)
+    assert m["hysteresis_width_aic_pct"] == pytest.approx(w_aic, rel=1e-6)
+    assert m["hysteresis_reduction_pct"] == pytest.approx(100 * (1 - w_aic / w_open), rel=1e-6)
+    assert n  # silence linters
+
+
+def test_default_aic_window():
+    assert default_aic_window(2.0, 6.0, (0.5, 1.5)) == (5.0, 6.0)
+    assert default_aic_window(2.0, 6.0, (5.0, 6.0)) == (4.0, 5.0)
+    assert default_aic_window(2.0, 4.0, (3.0, 3.2)) == (3.2, 4.0)
+    assert default_aic_window(2.0, 2.2, None) is None
+
+
+def test_hysteresis_without_open_loop_window_is_missing():
+    t = t_axis(3.0)
+    s = np.sin(2 * np.pi * 5 * t)
+    m = compute_metrics({"name": "hysteresis-5um"},
+                        {T.PZT_DRIVE: s, T.LDV_SLIDER_NM: s, T.AIC_COMMAND_NM: s})
+    assert "hysteresis_width_open_pct" not in m
+    assert "hysteresis_width_aic_pct" in m
+    assert any("open_loop" in x for x in m["_missing"])
+
+
+# ---------------------------------------------------------------------------------------------
+# flying height
+
+def fh_signal(seconds=12.0, t_conv=9.0, before=(2250.0, 750.0), after=(1650.0, 250.0)):
+    t = t_axis(seconds)
+    b = before[0] + before[1] * np.sin(2 * np.pi * 90 * t)
+    a = after[0] + after[1] * np.sin(2 * np.pi * 90 * t)
+    return t, np.where(t < t_conv, b, a)
+
+
+def test_flying_height_metrics():
+    t, fh = fh_signal()
+    plant = fh.copy()
+    plant[100:105] = -3.0  # five samples of contact
+    m = compute_metrics({"name": "flying-height-1650", "control_start_s": 6.0},
+                        {T.LDV_FLYING_HEIGHT_NM: fh, T.PLANT_FLYING_HEIGHT_NM: plant})
+    assert m["setpoint_nm"] == 1650.0
+    assert m["fh_mean_before_nm"] == pytest.approx(2250.0, abs=1.0)
+    assert m["fh_pp_before_nm"] == pytest.approx(1500.0, rel=1e-3)
+    assert m["fh_midrange_before_nm"] == pytest.approx(2250.0, abs=1.0)
+    assert m["fh_mean_after_nm"] == pytest.approx(1650.0, abs=1.0)
+    assert m["fh_pp_after_nm"] == pytest.approx(500.0, rel=1e-3)
+    assert m["fh_variation_reduction_pct"] == pytest.approx(100 * (1 - 500 / 1500), rel=1e-3)
+    assert m["fh_mean_error_after_nm"] == pytest.approx(0.0, abs=1.0)
+    # the step is at 9.0 s = 6 s + 270 revolutions: converged after 3.0 s
+    assert m["convergence_time_s"] == pytest.approx(3.0, abs=1e-9)
+    assert m["contact_samples"] == 5.0
+    # setpoint from the name, windows overridden
+    m2 = compute_metrics({"name": "flying-height-800", "window_before_s": [1, 1.1],
+                          "window_after_s": [11, 11.1]}, {T.LDV_FLYING_HEIGHT_NM: fh})
+    assert m2["setpoint_nm"] == 800.0
+    assert m2["fh_mean_error_after_nm"] == pytest.approx(850.0, abs=1.0)
+    assert any("contact_samples" in x for x in m2["_missing"])
+
+
+def test_convergence_time_between_window_boundaries_and_never():
+    t, fh = fh_signal(t_conv=7.5)
+    # 1.5 s after 6.0 is 135 revolutions exactly
+    assert convergence_time_s(fh, 1650.0, 6.0) == pytest.approx(1.5, abs=1e-9)
+    t, fh = fh_signal(t_conv=7.505)  # inside revolution 135: the next window start counts
+    assert convergence_time_s(fh, 1650.0, 6.0) == pytest.approx(round(136 / 90 / TS) * TS,
+                                                                abs=1e-9)
+    # divergence at the end: the last windows exceed 1.5 x the last-0.5 s rms -> NaN or late
+    t = t_axis(10.0)
+    fh = 1650 + np.where(t > 9.9, 5000.0, 10.0) * np.sin(2 * np.pi * 90 * t)
+    assert math.isnan(convergence_time_s(fh, 1650.0, 6.0)) or \
+        convergence_time_s(fh, 1650.0, 6.0) > 3.8
+
+
+# ---------------------------------------------------------------------------------------------
+# modelling error
+
+def test_model_error_db():
+    t = t_axis(4.0)
+    slider = 5000 + 1000 * np.sin(2 * np.pi * 90 * t)
+    me = 10 * np.sin(2 * np.pi * 90 * t)  # 40 dB below the slider's variation
+    m = compute_metrics({"name": "tracking"}, {T.AIC_MODEL_ERROR_NM: me, T.LDV_SLIDER_NM: slider})
+    assert m["model_error_db"] == pytest.approx(-40.0, abs=0.01)
+    assert m["model_error_db_end"] == pytest.approx(-40.0, abs=0.01)
+    me2 = me.copy()
+    me2[int(3.5 / TS):] *= 10
+    m = compute_metrics({"name": "tracking", "identification_end_s": 1.5},
+                        {T.AIC_MODEL_ERROR_NM: me2, T.LDV_SLIDER_NM: slider})
+    assert m["model_error_db"] == pytest.approx(-40.0, abs=0.01)
+    assert m["model_error_db_end"] == pytest.approx(-20.0, abs=0.01)
+    assert math.isnan(model_error_db(np.zeros(0), np.zeros(0)))
