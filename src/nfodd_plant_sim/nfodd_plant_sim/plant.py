@@ -1,0 +1,261 @@
+"""The plant: compensated PZT head loop + hysteresis + disk + air-bearing slider.
+
+Sample contract (docs/architecture.md): ``PlantSim.step(drive_nm)`` returns the values at
+t_k, before drive_nm acts; drive_nm is then held (ZOH) over [t_k, t_k+1) while the state
+advances, so drive(k) first shows in sample k+1.
+
+``python -m nfodd_plant_sim.plant`` (or ``plant.report()``) prints the experiment numbers quoted in docs/plant.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Mapping, NamedTuple, Optional, Sequence
+
+import numpy as np
+
+from nfodd_common.constants import SAMPLE_PERIOD_S
+from nfodd_common.params import ConfigError, from_mapping, to_mapping
+
+from .air_bearing import AirBearingConfig, AirBearingSlider
+from .disk import Disk, DiskConfig
+from .head import HeadConfig, HeadLoop, head_dc_gain_um_per_v
+from .hysteresis import HysteresisConfig, PrandtlIshlinskii
+
+
+#: A flight must last this long to count as the take-off (one revolution at ~100 rad/s).
+TAKEOFF_MIN_FLIGHT_S = 0.01
+
+
+class PlantSample(NamedTuple):
+    disk_nm: float            #: disk surface under the spot at t_k (z up, 0 = undeformed stopped disk)
+    slider_nm: float          #: true slider position at t_k (same zero)
+    flying_height_nm: float   #: slider - disk; <= 0 is contact
+    spindle_index: float      #: 1.0 on the sample at/after theta crosses a multiple of 2 pi
+    contact: bool             #: h <= 0 at t_k or on any integration sub-step of [t_k-1, t_k)
+    head_nm: float            #: bender (G_p output) displacement at t_k
+    pzt_voltage_v: float      #: PZT voltage held over [t_k-1, t_k) (C_p output, before hysteresis)
+
+
+@dataclass
+class PlantConfig:
+    head: HeadConfig = field(default_factory=HeadConfig)
+    hysteresis: HysteresisConfig = field(default_factory=HysteresisConfig)
+    disk: DiskConfig = field(default_factory=DiskConfig)
+    air_bearing: AirBearingConfig = field(default_factory=AirBearingConfig)
+
+    @classmethod
+    def from_mapping(cls, values: Optional[Mapping[str, Any]] = None) -> "PlantConfig":
+        return plant_config_from_mapping(values)
+
+
+_SECTIONS = {"head": HeadConfig, "hysteresis": HysteresisConfig, "disk": DiskConfig,
+             "air_bearing": AirBearingConfig}
+
+#: flat field name -> section; field names are unique across sections so YAML can be flat
+FIELD_SECTION: dict[str, str] = {}
+for _sec, _typ in _SECTIONS.items():
+    for _f in dataclasses.fields(_typ):
+        if _f.name in FIELD_SECTION:
+            raise RuntimeError(f"duplicate plant parameter name {_f.name}")
+        FIELD_SECTION[_f.name] = _sec
+
+
+def plant_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> PlantConfig:
+    """PlantConfig from overrides. Keys may be flat field names (``spinup_time_s``), dotted
+    (``disk.spinup_time_s``) or a nested mapping per section (``{"disk": {...}}``). Every
+    value is validated against its field's type and range (nfodd_common.params)."""
+    per: dict[str, dict] = {s: {} for s in _SECTIONS}
+    for key, val in dict(values or {}).items():
+        if key in _SECTIONS and isinstance(val, Mapping):
+            for k2, v2 in val.items():
+                if FIELD_SECTION.get(k2) != key:
+                    raise ConfigError(f"plant: unknown parameter '{key}.{k2}'")
+                per[key][k2] = v2
+            continue
+        name = key.split(".", 1)[1] if "." in key else key
+        sec = FIELD_SECTION.get(name)
+        if sec is None or ("." in key and key.split(".", 1)[0] != sec):
+            raise ConfigError(f"plant: unknown parameter '{key}' (known: {', '.join(sorted(FIELD_SECTION))})")
+        per[sec][name] = val
+    return PlantConfig(**{s: from_mapping(t, per[s]) for s, t in _SECTIONS.items()})
+
+
+def plant_config_to_mapping(cfg: PlantConfig) -> dict:
+    """Flat dict of every plant parameter (the inverse of plant_config_from_mapping)."""
+    out = {}
+    for s in _SECTIONS:
+        out.update(to_mapping(getattr(cfg, s)))
+    return out
+
+
+class PlantSim:
+    """Per-sample plant. Deterministic for a given (config, seed)."""
+
+    def __init__(self, config: Optional[PlantConfig] = None, seed: int = 0, ts: float = SAMPLE_PERIOD_S):
+        self.config = cfg = config if config is not None else PlantConfig()
+        self.seed = seed
+        self.ts = ts
+        rng = np.random.default_rng(seed)
+        self.disk = Disk(cfg.disk, rng, ts)
+        # hysteresis calibrated on the voltage amplitude that gives the reference loop
+        # through G_p's DC gain (the PI secant gain is 1 there)
+        self.gain_um_per_v = head_dc_gain_um_per_v()
+        ref_amp_v = 0.5 * cfg.hysteresis.reference_pp_um / self.gain_um_per_v
+        self.hysteresis = PrandtlIshlinskii.calibrated(cfg.hysteresis, ref_amp_v)
+        self.head = HeadLoop(cfg.head, self.hysteresis, ts)
+        self.slider = AirBearingSlider(cfg.air_bearing, self.disk.omega_full, ts)
+        self._bearing = cfg.air_bearing.air_bearing_enabled
+        d, w, th, idx = self.disk.step()
+        self._cur = (d, w, th, idx, self.slider.speed_factor(w))
+        d1, w1, th1, idx1 = self.disk.step()
+        self._nxt = (d1, w1, th1, idx1, self.slider.speed_factor(w1))
+        self.slider.rest_on(d, 0.0)
+        self._touched = False
+        self.k = 0
+        self.omega_rad_s = w
+        self.theta_rad = th
+        # contact bookkeeping (reported, never clipped)
+        self.contact_samples = 0
+        self.contact_events = 0
+        self.first_contact_time_s: Optional[float] = None
+        self.takeoff_time_s: Optional[float] = None
+        self.first_touchdown_time_s: Optional[float] = None
+        self._was_contact = False
+        self._flight_start: Optional[int] = None
+        self._takeoff_min_samples = int(round(TAKEOFF_MIN_FLIGHT_S / ts))
+
+    def step(self, drive_nm: float) -> PlantSample:
+        d, w, th, idx, s = self._cur
+        slider = self.slider
+        z_nm = slider.z * 1e9
+        d_nm = d * 1e3
+        h_nm = z_nm - d_nm
+        y_um = self.head.displacement_um()
+        contact = self._bearing and (self._touched or h_nm <= 0.0)
+        k = self.k
+        if contact:
+            self.contact_samples += 1
+            t = k * self.ts
+            if not self._was_contact:
+                self.contact_events += 1
+                if self.takeoff_time_s is not None and self.first_touchdown_time_s is None:
+                    self.first_touchdown_time_s = t
+            if self.first_contact_time_s is None:
+                self.first_contact_time_s = t
+        else:
+            if self._was_contact:
+                self._flight_start = k
+            # take-off = start of the first flight that lasts TAKEOFF_MIN_FLIGHT_S (a lift-off
+            # recaptured by the meniscus within a few samples is a skid, not a take-off)
+            if self.takeoff_time_s is None and self._flight_start is not None and \
+                    k - self._flight_start + 1 >= self._takeoff_min_samples:
+                self.takeoff_time_s = self._flight_start * self.ts
+        self._was_contact = contact
+        out = PlantSample(d_nm, z_nm, h_nm, idx, contact, y_um * 1e3, self.head.voltage_v)
+        self.omega_rad_s, self.theta_rad = w, th
+        # drive(k) acts over [t_k, t_k+1)
+        _, y1_um = self.head.step(drive_nm * 1e-3)
+        d1, _, _, _, s1 = self._nxt
+        self._touched = slider.advance(y_um, y1_um, d, d1, s, s1)
+        self._cur = self._nxt
+        dn, wn, thn, idxn = self.disk.step()
+        self._nxt = (dn, wn, thn, idxn, slider.speed_factor(wn))
+        self.k = k + 1
+        return out
+
+    def run(self, drive_nm: Sequence[float]) -> dict:
+        """Step through a whole drive sequence; dict of arrays, one entry per sample."""
+        cols = {f: [] for f in PlantSample._fields}
+        omega, theta = [], []
+        k0 = self.k
+        for x in drive_nm:
+            smp = self.step(float(x))
+            omega.append(self.omega_rad_s)
+            theta.append(self.theta_rad)
+            for f, v in zip(PlantSample._fields, smp):
+                cols[f].append(v)
+        out = {f: np.asarray(v, dtype=bool if f == "contact" else float) for f, v in cols.items()}
+        out["omega_rad_s"] = np.asarray(omega, dtype=float)
+        out["theta_rad"] = np.asarray(theta, dtype=float)
+        out["t_s"] = (k0 + np.arange(len(out["disk_nm"]))) * self.ts
+        return out
+
+    def stats(self) -> dict:
+        return {
+            "contact_samples": self.contact_samples, "contact_events": self.contact_events,
+            "first_contact_time_s": self.first_contact_time_s, "takeoff_time_s": self.takeoff_time_s,
+            "first_touchdown_time_s": self.first_touchdown_time_s,
+        }
+
+
+# --- experiments quoted in docs/plant.md ----------------------------------------------------
+def hysteresis_experiment(pp_um: float, overrides: Optional[Mapping[str, Any]] = None,
+                          freq_hz: float = 1.0, cycles: int = 3, seed: int = 0) -> dict:
+    """Drive a quasi-static sine of ``pp_um`` peak-to-peak and measure the loop width of the
+    slider (and bender) displacement against the drive over the last two cycles."""
+    from .hysteresis import loop_width_pct
+    ov = {"air_bearing_enabled": False, "disk_deformation_pp_um": 0.0, "nonrepeatable_pp_frac": 0.0}
+    ov.update(overrides or {})
+    sim = PlantSim(plant_config_from_mapping(ov), seed=seed)
+    n_cyc = int(round(1.0 / (freq_hz * sim.ts)))
+    k = np.arange(cycles * n_cyc)
+    drive = 0.5 * pp_um * 1e3 * np.sin(2.0 * np.pi * freq_hz * k * sim.ts)
+    r = sim.run(drive)
+    # output of sample k+1 answers drive k (step contract): pair them
+    x, ys, yh = drive[n_cyc:-1], r["slider_nm"][n_cyc + 1:], r["head_nm"][n_cyc + 1:]
+    return {"slider_width_pct": loop_width_pct(x, ys), "head_width_pct": loop_width_pct(x, yh),
+            "slider_pp_nm": float(np.ptp(ys)), "gain": float(np.ptp(ys) / np.ptp(x)),
+            "max_abs_v": float(np.max(np.abs(r["pzt_voltage_v"])))}
+
+
+def report() -> None:
+    """Print the plant numbers quoted in docs/plant.md."""
+    import time
+    from .hysteresis import amplitude_for_output_pp, analytic_width_pct, output_pp
+    sim = PlantSim()
+    h = sim.hysteresis
+    a50 = 25.0 / sim.gain_um_per_v
+    a5 = amplitude_for_output_pp(h, 5.0 / sim.gain_um_per_v)
+    print("PI: w0=%.4f, thresholds V=%s" % (h.w0, np.round(h.r, 4)))
+    print("    weights=%s, max slope %.3f" % (np.round(h.w, 4), h.max_slope))
+    print("PI alone: 50 um loop (A=%.3f V) width %.2f %%; 5 um loop (A=%.3f V, %.3f of A50) width %.2f %%;"
+          " A50/10 gives %.2f um p-p with width %.2f %%" % (
+              a50, analytic_width_pct(h, a50), a5, a5 / a50, analytic_width_pct(h, a5),
+              output_pp(h, a50 / 10) * sim.gain_um_per_v, analytic_width_pct(h, a50 / 10)))
+    for label, ov in (("open loop (bench)", {"head_loop": "open"}),
+                      ("closed loop, corrected C_p (bench)", {"head_loop": "closed", "compensator": "corrected"}),
+                      ("closed loop, paper C_p (bench)", {"head_loop": "closed", "compensator": "paper"})):
+        for pp in (50.0, 5.0):
+            res = hysteresis_experiment(pp, ov)
+            print("%-36s %4.0f um: slider-vs-drive width %.3f %%, p-p %.0f nm, gain %.4f, max|v| %.2f V" % (
+                label, pp, res["slider_width_pct"], res["slider_pp_nm"], res["gain"], res["max_abs_v"]))
+    # spin-up and free flight
+    for seed in (0, 1, 2):
+        s = PlantSim(seed=seed)
+        t0 = time.perf_counter()
+        r = s.run(np.zeros(25000))
+        dt = (time.perf_counter() - t0) / 25000 * 1e6
+        m = (r["t_s"] >= 2.0) & (r["t_s"] < 2.5)
+        fh = r["flying_height_nm"][m]
+        print("seed %d: take-off %.4f s, contacts %s; fh 2.0-2.5 s min/mean/max %.0f/%.0f/%.0f nm (p-p %.0f), "
+              "disk p-p %.0f nm, slider p-p %.0f nm; %.1f us/sample" % (
+                  seed, s.takeoff_time_s, s.stats(), fh.min(), fh.mean(), fh.max(), np.ptp(fh),
+                  np.ptp(r["disk_nm"][m]), np.ptp(r["slider_nm"][m]), dt))
+    # flying-height authority of the bender at full speed
+    for loop in ("closed", "open"):
+        base = PlantSim(plant_config_from_mapping({"spinup_profile": "none", "head_loop": loop}), seed=0)
+        up = PlantSim(plant_config_from_mapping({"spinup_profile": "none", "head_loop": loop}), seed=0)
+        n = 10000
+        rb = base.run(np.zeros(n))
+        ru = up.run(np.full(n, 1000.0))
+        m = slice(5000, n)
+        print("authority (%s loop): +1000 nm drive -> mean head +%.0f nm, mean fh +%.0f nm, mean slider +%.0f nm" % (
+            loop, ru["head_nm"][m].mean() - rb["head_nm"][m].mean(),
+            ru["flying_height_nm"][m].mean() - rb["flying_height_nm"][m].mean(),
+            ru["slider_nm"][m].mean() - rb["slider_nm"][m].mean()))
+
+
+if __name__ == "__main__":
+    report()
