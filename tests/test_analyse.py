@@ -1,0 +1,244 @@
+"""nfodd analyse: metrics, JSON, figures and HTML from synthetic bags; clean errors for bad bags."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nfodd_bringup import analyse
+from nfodd_bringup.bag import BagWriter
+from nfodd_bringup.metrics import compute_metrics, default_scenario
+from nfodd_common import topics as T
+
+TS = 1e-4
+
+
+def _t(seconds):
+    return np.arange(int(round(seconds / TS))) * TS
+
+
+def _play(x, r):
+    y = np.empty_like(x)
+    yp = 0.0
+    for i, xi in enumerate(x):
+        yp = min(max(yp, xi - r), xi + r)
+        y[i] = yp
+    return y
+
+
+def _write_bag(path, cols, custom, weights=True):
+    n = max(len(v) for v in cols.values())
+    with BagWriter(path, custom_data=custom, chunk_size=256 * 1024) as w:
+        w.write_float64_block(0, cols)
+        if weights:
+            for k in range(0, n, 100):
+                taps = np.exp(-np.arange(100) / 10.0) * (1 - math.exp(-k / 20000))
+                w.write_filter_weights(T.MODEL_WEIGHTS, k, taps)
+                w.write_filter_weights(T.CONTROLLER_WEIGHTS, k, -0.5 * taps)
+
+
+def _frd():
+    f = np.logspace(0, 3.6, 50)
+    return json.dumps({"freq_hz": f.tolist(), "mag": (1 / np.sqrt(1 + (f / 800) ** 2)).tolist(),
+                       "phase_deg": (-np.degrees(np.arctan(f / 800))).tolist()})
+
+
+def _flying_height_signals(seconds=10.0):
+    t = _t(seconds)
+    rng = np.random.default_rng(0)
+    before = 2250 + 750 * np.sin(2 * np.pi * 90 * t)
+    after = 1650 + 250 * np.sin(2 * np.pi * 90 * t)
+    fh = np.where(t < 8.0, before, after) + rng.normal(0, 5, t.size)
+    fh[:2620] = np.linspace(0, 1, 2620) * fh[:2620] * (np.arange(2620) > 2000)  # take-off
+    disk = 20000 + 1000 * np.sin(2 * np.pi * 90 * t)
+    slider = disk + fh
+    return {
+        T.LDV_FLYING_HEIGHT_NM: fh,
+        T.PLANT_FLYING_HEIGHT_NM: fh - 1.0,
+        T.LDV_DISK_NM: disk,
+        T.LDV_SLIDER_NM: slider,
+        T.AIC_MODEL_ERROR_NM: 0.02 * (slider - slider.mean()),
+        T.PZT_DRIVE: np.sin(t),
+    }
+
+
+def _tracking_signals(seconds=3.0):
+    t = _t(seconds)
+    disk = 1000 * np.sin(2 * np.pi * 90 * t)
+    err = np.where(t < 2.0, 400.0, 30.0) * np.sin(2 * np.pi * 700 * t)
+    slider = 25000 + disk - err
+    cmd = disk
+    return {T.LDV_DISK_NM: disk, T.LDV_SLIDER_NM: slider, T.AIC_SYSTEM_ERROR_NM: err,
+            T.AIC_COMMAND_NM: cmd, T.AIC_MODEL_ERROR_NM: 0.01 * disk, T.PZT_DRIVE: -err}
+
+
+FH_SCENARIO = {"name": "flying-height-1650", "identification_end_s": 2.0, "control_start_s": 6.0,
+               "setpoint_nm": 1650.0}
+
+
+@pytest.fixture(scope="module")
+def fh_bag(tmp_path_factory):
+    p = tmp_path_factory.mktemp("an") / "fh"
+    cols = _flying_height_signals()
+    _write_bag(p, cols, {"scenario": "flying-height-1650",
+                         "scenario_params": json.dumps(FH_SCENARIO), "seed": "1",
+                         "real_time_factor": "3.25", "true_plant_frd": _frd()})
+    return p, cols
+
+
+@pytest.fixture(scope="module")
+def tracking_bag(tmp_path_factory):
+    p = tmp_path_factory.mktemp("an") / "trk"
+    cols = _tracking_signals()
+    _write_bag(p, cols, {"scenario": "tracking"})
+    return p, cols
+
+
+def _expect(scenario, cols):
+    return analyse._json_safe(compute_metrics(scenario, cols))
+
+
+def _pngs_ok(d: Path, names):
+    for n in names:
+        f = d / n
+        assert f.exists() and f.stat().st_size > 2000, n
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    html = (d / "index.html").read_text()
+    assert html.count("src='data:image/png;base64,") == len(list(d.glob("*.png")))
+    return html
+
+
+def test_flying_height_bag(fh_bag, tmp_path, capsys):
+    p, cols = fh_bag
+    jf, rd = tmp_path / "m.json", tmp_path / "rep"
+    assert analyse.main([str(p), "--json", str(jf), "--report", str(rd)]) == 0
+    out, err = capsys.readouterr()
+    got = json.loads(jf.read_text())
+    assert got["scenario"] == "flying-height-1650"
+    assert got["metrics"] == _expect(FH_SCENARIO, cols)
+    assert got["metrics"]["fh_pp_before_nm"] == pytest.approx(1500, abs=40)
+    assert got["metrics"]["convergence_time_s"] == pytest.approx(2.0, abs=0.02)
+    assert "2250" in out and "real-time factor" in out and "3.25" in out
+    assert "Traceback" not in err
+    html = _pngs_ok(rd, ["fig12_free_flying_height.png", "fig13_free_flying_zoom.png",
+                         "fig14_flying_height_1650.png", "fig_bode_model.png",
+                         "fig_model_error.png", "fig_controller_weights.png"])
+    assert "paper vs this run" in html and "fh_variation_reduction_pct" in html
+    assert "true plant response not in the bag" not in html
+
+
+def test_tracking_bag_and_window_options(tracking_bag, tmp_path, capsys):
+    p, cols = tracking_bag
+    jf, rd = tmp_path / "t.json", tmp_path / "rep"
+    assert analyse.main([str(p / "trk_0.mcap"), "--json", str(jf), "--report", str(rd)]) == 0
+    got = json.loads(jf.read_text())
+    sc = default_scenario("tracking")
+    assert got == {"scenario": "tracking", "metrics": _expect(sc, cols)}
+    assert got["metrics"]["tracking_error_peak_nm"] == pytest.approx(30, rel=1e-3)
+    assert got["metrics"]["tracking_error_pct"] == pytest.approx(1.5, rel=1e-3)
+    html = _pngs_ok(rd, ["fig09_tracking.png", "fig10_tracking_zoom.png", "fig_bode_model.png",
+                         "fig_model_error.png", "fig_controller_weights.png"])
+    assert "true plant response not in the bag" in html
+    # a window override reaches the metrics
+    assert analyse.main([str(p), "--json", str(jf), "--tracking-window", "1.0", "1.05",
+                         "--quiet"]) == 0
+    got = json.loads(jf.read_text())
+    assert got["metrics"]["tracking_error_peak_nm"] == pytest.approx(400, rel=1e-3)
+    capsys.readouterr()
+
+
+def test_hysteresis_bag(tmp_path, capsys):
+    t = _t(4.0)
+    x = 25000 * np.sin(2 * np.pi * 5 * t)
+    slider = _play(x, 2000.0)
+    mx = np.concatenate([np.zeros(20), x[:-20]])
+    slider[20000:] = _play(mx, 200.0)[20000:]
+    cols = {T.PZT_DRIVE: x, T.LDV_SLIDER_NM: slider, T.AIC_COMMAND_NM: x,
+            T.AIC_MODEL_ERROR_NM: np.zeros_like(x)}
+    sc = {"name": "hysteresis-50um", "control_start_s": 2.0, "open_loop_start_s": 0.5,
+          "open_loop_end_s": 1.5}
+    p = tmp_path / "hyst"
+    _write_bag(p, cols, {"scenario": "hysteresis-50um", "scenario_params": json.dumps(sc)},
+               weights=False)
+    jf, rd = tmp_path / "h.json", tmp_path / "rep"
+    assert analyse.main([str(p), "--json", str(jf), "--report", str(rd)]) == 0
+    got = json.loads(jf.read_text())["metrics"]
+    assert got == _expect(dict(default_scenario("hysteresis-50um"), **sc), cols)
+    assert got["hysteresis_reduction_pct"] == pytest.approx(
+        100 * (1 - (400 / 49600) / (4000 / 46000)), rel=1e-6)
+    html = _pngs_ok(rd, ["fig07_hysteresis_50um.png"])
+    assert "model_weights" in html  # noted as not plotted
+    out, err = capsys.readouterr()
+    assert "15 %" in out
+
+
+def test_scenario_from_option_and_missing_name(tmp_path, capsys):
+    p = tmp_path / "noname"
+    _write_bag(p, _tracking_signals(2.6), {}, weights=False)
+    assert analyse.main([str(p), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "--scenario" in err and len(err.strip().splitlines()) == 1
+    assert analyse.main([str(p), "--scenario", "tracking", "--quiet"]) == 0
+    assert analyse.main([str(p), "--scenario", "bogus", "--quiet"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+
+
+def test_help(capsys):
+    assert analyse.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--before" in out and "--report" in out and "--scenario" in out
+
+
+def _bad(args, capsys):
+    rc = analyse.main(args)
+    out, err = capsys.readouterr()
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) >= 1 and lines[-1].startswith("error: ")
+    assert all(ln.startswith(("error: ", "warning: ")) for ln in lines)
+    assert "Traceback" not in err
+    return lines[-1]
+
+
+def test_bad_bags_fail_cleanly(tmp_path, capsys, tracking_bag):
+    assert "no such bag" in _bad([str(tmp_path / "missing")], capsys)
+    (tmp_path / "empty").mkdir()
+    assert "not a bag" in _bad([str(tmp_path / "empty")], capsys)
+    f = tmp_path / "plain.txt"
+    f.write_text("not a bag at all\n")
+    assert "not an MCAP" in _bad([str(f), "--scenario", "tracking"], capsys)
+    zero = tmp_path / "zero.mcap"
+    zero.write_bytes(b"")
+    assert "empty" in _bad([str(zero)], capsys)
+    src = (tracking_bag[0] / "trk_0.mcap").read_bytes()
+    bad = bytearray(src)
+    bad[8:2048] = bytes(range(256)) * 8 * 0 + b"\x07" * 2040
+    c = tmp_path / "corrupt.mcap"
+    c.write_bytes(bytes(bad))
+    assert "corrupt" in _bad([str(c)], capsys)
+    other = tmp_path / "other"
+    with BagWriter(other, custom_data={"scenario": "tracking"}) as w:
+        for k in range(100):
+            w.write_float64("/some/other/topic", k, 1.0)
+    msg = _bad([str(other)], capsys)
+    assert T.AIC_SYSTEM_ERROR_NM in msg
+    never = tmp_path / "never"
+    BagWriter(never, custom_data={"scenario": "flying-height-800"}).close()
+    assert T.LDV_FLYING_HEIGHT_NM in _bad([str(never)], capsys)
+
+
+def test_truncated_bag_is_analysed_with_a_warning(tracking_bag, tmp_path, capsys):
+    src = (tracking_bag[0] / "trk_0.mcap").read_bytes()
+    d = tmp_path / "cut"
+    d.mkdir()
+    (d / "cut_0.mcap").write_bytes(src[:int(len(src) * 0.9)])
+    jf = tmp_path / "cut.json"
+    assert analyse.main([str(d), "--scenario", "tracking", "--json", str(jf)]) == 0
+    out, err = capsys.readouterr()
+    assert "warning:" in err and "truncated" in err and "Traceback" not in err
+    assert "TRUNCATED" in out
+    assert json.loads(jf.read_text())["metrics"]["tracking_error_peak_nm"] > 0
