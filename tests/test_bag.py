@@ -54,6 +54,7 @@ def _write(path, n=N, chunk_size=64 * 1024, compression="zstd"):
                 w.write_filter_weights(T.CONTROLLER_WEIGHTS, k, -_weights(k))
             if k % 1000 == 0:
                 w.write_uint64(T.FLOW_CREDIT, k * 100_000, k)
+                w.write_clock(k * 100_000)
     return vals
 
 
@@ -176,7 +177,7 @@ def test_mcap_reader_sees_ros2_profile_and_channel_metadata(bag):
         r = make_reader(f)
         assert r.get_header().profile == "ros2"
         s = r.get_summary()
-        assert s.statistics.message_count == N * len(FLOAT_TOPICS) + 2 * (N // 100) + N // 1000
+        assert s.statistics.message_count == N * len(FLOAT_TOPICS) + 2 * (N // 100) + 2 * (N // 1000)
         assert len(s.chunk_indexes) > 3
         for sch in s.schemas.values():
             assert sch.encoding == "ros2msg"
@@ -241,6 +242,29 @@ def test_read_bag_returns_what_was_written(bag):
         np.testing.assert_array_equal(w[3], _weights(300))
         np.testing.assert_array_equal(d.weights[T.CONTROLLER_WEIGHTS][1][5], -_weights(500))
         np.testing.assert_array_equal(d.uint64[T.FLOW_CREDIT], np.arange(0, N, 1000))
+        clock = d.other[T.CLOCK]  # 12-byte messages of a non-numeric type
+        assert [lt for lt, _ in clock] == list(range(0, N * 100_000, 1000 * 100_000))
+        assert all(b == msgdefs.encode_clock(lt) for lt, b in clock)
+
+
+def test_read_bag_reads_a_bag_written_by_rosbags(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    ts = _typestore()
+    Float64 = ts.types[msgdefs.FLOAT64]
+    p = tmp_path / "foreign"
+    vals = np.random.default_rng(5).normal(size=500)
+    with Writer(p, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        c1 = w.add_connection("/a", msgdefs.FLOAT64, typestore=ts)
+        c2 = w.add_connection("/w", msgdefs.FILTER_WEIGHTS, typestore=ts)
+        for k, v in enumerate(vals):
+            w.write(c1, k * 100_000 + 7, ts.serialize_cdr(Float64(data=float(v)), msgdefs.FLOAT64))
+            if k % 50 == 0:
+                w.write(c2, k * 100_000, msgdefs.encode_filter_weights(k, [k, 1.0]))
+    d = read_bag(p)
+    assert not d.truncated
+    np.testing.assert_array_equal(d.float64["/a"], vals)
+    np.testing.assert_array_equal(d.log_time_ns["/a"], np.arange(500) * 100_000 + 7)
+    np.testing.assert_array_equal(d.weights["/w"][0], np.arange(0, 500, 50))
 
 
 def test_read_bag_topic_filter_and_require(bag):

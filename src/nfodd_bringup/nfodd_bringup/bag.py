@@ -1007,6 +1007,15 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
             continue
         parts = state["fixed"].get(cid, [])
         var = state["var"].get(cid, [])
+        if parts and typ not in (msgdefs.FLOAT64, msgdefs.UINT64):
+            # other 12-byte messages (e.g. Clock, Time) took the fixed-record path: back to bytes
+            for lt_a, enc_a, val_a in parts:
+                raw = np.empty(lt_a.size, dtype=[("enc", "<u4"), ("val", "<f8")])
+                raw["enc"], raw["val"] = enc_a, val_a
+                b = raw.tobytes()
+                var = var + [(int(lt), b[12 * i:12 * i + 12]) for i, lt in enumerate(lt_a)]
+            var.sort(key=lambda x: x[0])
+            parts = []
         if typ in (msgdefs.FLOAT64, msgdefs.UINT64):
             lt_list, val_list = [], []
             for lt_a, enc_a, val_a in parts:
