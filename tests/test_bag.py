@@ -84,11 +84,14 @@ def test_filter_weights_hash_matches_rosbags():
 
 def test_installed_type_description_json_if_present():
     """Where a ROS install ships share/<pkg>/msg/<Type>.json, our hash must equal it."""
-    prefix = Path(sys.prefix) / "share"
+    prefixes = [Path(sys.prefix) / "share", Path("/opt/ros/jazzy/share"),
+                Path(__file__).resolve().parents[1] / "install" / "nfodd_interfaces" / "share"]
     found = 0
     for name in msgdefs.JAZZY_TYPE_HASHES:
         pkg, _, typ = name.split("/")
-        js = prefix / pkg / "msg" / f"{typ}.json"
+        cands = [p / pkg / "msg" / f"{typ}.json" for p in prefixes]
+        js = next((c for c in cands if c.exists()), cands[0])
+        prefix = js.parents[2]
         if js.exists():
             found += 1
             hashes = {h["type_name"]: h["hash_string"]

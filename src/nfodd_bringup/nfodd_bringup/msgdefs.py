@@ -120,9 +120,11 @@ MSG_TEXT: Dict[str, str] = {
     ),
 }
 
-#: RIHS01 hashes as shipped by ROS 2 Jazzy (share/<pkg>/msg/<Type>.json); used by the tests to
-#: check :func:`type_hash`. FilterWeights is ours: computed, cross-checked with rosbags.
+#: RIHS01 hashes as shipped by ROS 2 Jazzy (share/<pkg>/msg/<Type>.json) and, for FilterWeights,
+#: as rosidl_generator_type_description produced it in a colcon build of nfodd_interfaces; the
+#: tests check :func:`type_hash` against them (and against rosbags' hash_rihs01).
 JAZZY_TYPE_HASHES: Dict[str, str] = {
+    FILTER_WEIGHTS: "RIHS01_f631a92042a08a339c2072724a8826fe72b139dc588cce823576d64dbd8c24ce",
     FLOAT64: "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a",
     UINT64: "RIHS01_fbdc52018fc13755dce18024d1a671c856aa8b4aaf63adfb095b608f98e8c943",
     HEADER: "RIHS01_f49fb3ae2cf070f793645ff749683ac6b06203e41c891e17701b1cb597ce6a01",
