@@ -58,3 +58,9 @@ def sample_time_ns(k: int) -> int:
 def samples(duration_s: float) -> int:
     """Number of whole samples in a duration."""
     return int(round(duration_s / SAMPLE_PERIOD_S))
+
+#: Each node draws its random numbers from the run's seed plus its own offset, so the graph
+#: and the in-process runner give every component the same stream.
+SEED_OFFSET_PLANT = 0
+SEED_OFFSET_SENSORS = 1
+SEED_OFFSET_CONTROLLER = 2

@@ -1,0 +1,263 @@
+"""Adaptive inverse controller C_hat(z) trained by filtered-x NLMS (paper section 3.2, figure 4).
+
+Per sample k the controller
+
+1. forms the command x(k): the slider displacement wanted 20 samples later, i.e. the disk
+   surface one reference delay ahead plus the flying-height setpoint. The disk's runout repeats
+   once per revolution, so "20 samples ahead" is read from the previous revolution (the
+   *revolution preview*, aligned by the spindle index with a fractional, non-integer period of
+   ~111.11 samples). Following the live disk measurement through M(z) = z^-20 instead would lag
+   the disk by 2 ms = 65 degrees at 90 Hz and could not hold the flying height;
+2. computes u = C_hat x (eq. 38-39), the drive the D/A applies at sample k + L (L = the outer
+   loop's pipeline latency, ``DRIVE_LATENCY_SAMPLES``);
+3. filters x through the model copy P_hat (figure 4, lower part) and delays it by L, giving the
+   filtered regressor X'(k); the system error e_s(k) = M x(k) - d(k) = x(k-20) - d(k)
+   trains C_hat by NLMS with the same alpha and gamma as the modeler (section 4):
+   W_c += alpha / (gamma + X'^T X') e_s X'.
+
+Units: topics in nm, filters in um (``AIC_UNIT_NM``), so gamma = 1 is a small regulariser.
+
+Operating phases by the sample j = k + L the drive is for: identification (training signal),
+open-loop excitation (hysteresis experiments: the command drives the PZT directly, no AIC),
+control (C_hat drives), otherwise the drive is 0 (free flight).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from nfodd_common import constants as C
+from nfodd_common.params import param
+
+from .nlms import NlmsFilter, TapDelayLine
+from .training import TrainingConfig, TrainingSignal
+
+MODES = ("flying_height", "tracking", "hysteresis")
+
+
+@dataclass
+class ControllerConfig:
+    """Inverse controller parameters (section 3.2 and 4)."""
+
+    mode: str = param("flying_height", "command: flying_height (disk + setpoint), tracking (disk + gap held "
+                      "at control start) or hysteresis (sine, disk ignored)")
+    setpoint_nm: float = param(1650.0, "flying-height setpoint (nm)", C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM)
+    controller_taps: int = param(C.CONTROLLER_TAPS, "FIR length of C_hat", 1, 2000, read_only=True)
+    controller_alpha: float = param(C.NLMS_ALPHA, "NLMS alpha of the filtered-x update (section 4: as the model)",
+                                    0.0, 2.0)
+    controller_gamma: float = param(C.NLMS_GAMMA, "NLMS gamma of the filtered-x update (um^2)", 0.0, 1.0e6)
+    reference_delay_samples: int = param(C.REFERENCE_DELAY_SAMPLES, "reference model M(z) = z^-n (section 4: 20)",
+                                         0, 99, read_only=True)
+    drive_latency_samples: int = param(C.DRIVE_LATENCY_SAMPLES,
+                                       "samples between the measurement a drive is computed from and the "
+                                       "sample it is applied at", 1, 100, read_only=True)
+    identification_start_s: float = param(0.0, "training signal from (s)", 0.0, 3600.0)
+    identification_end_s: float = param(2.0, "training signal until (s); paper: 0-2 s", 0.0, 3600.0)
+    control_start_s: float = param(6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)",
+                                   0.0, 3600.0)
+    control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached")
+    preview: bool = param(True, "lead the command by the reference delay using the previous revolution")
+    preview_average_revs: int = param(16, "revolutions averaged for the spindle period estimate", 1, 1000)
+    training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
+    training_rms_nm: float = param(500.0, "training signal rms (nm)", 0.0, 20000.0)
+    training_band_hz: float = param(3000.0, "training noise upper band edge (Hz)", 10.0, 4500.0)
+    drive_limit_nm: float = param(30000.0, "PZT amplifier range: |drive| is limited to this (nm)", 1.0, 1.0e6)
+    hysteresis_amplitude_nm: float = param(25000.0, "hysteresis mode: sine amplitude (nm); 25000 = 50 um pp",
+                                           0.0, 1.0e6)
+    hysteresis_frequency_hz: float = param(1.0, "hysteresis mode: sine frequency (Hz)", 0.01, 1000.0)
+    open_loop_start_s: float = param(0.0, "hysteresis mode: command drives the PZT directly from (s)", 0.0, 3600.0)
+    open_loop_end_s: float = param(0.0, "hysteresis mode: ... until (s); equal to start = no open-loop phase",
+                                   0.0, 3600.0)
+
+
+class RevolutionPreview:
+    """Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
+
+    The spindle index marks revolutions on integer samples; the period (~111.11 samples, not an
+    integer) is estimated as the mean spacing of the last ``average_revs`` marks, and the
+    previous revolution is read with linear interpolation between samples.
+    """
+
+    def __init__(self, lead_samples: int, average_revs: int = 16, history: int = 4096):
+        self.lead = lead_samples
+        self.average_revs = average_revs
+        self._n = history
+        self._buf = np.zeros(history)
+        self._marks: list[int] = []
+        self.period_samples = float("nan")
+
+    def push(self, k: int, value: float, index_pulse: bool) -> None:
+        self._buf[k % self._n] = value
+        if index_pulse:
+            self._marks.append(k)
+            if len(self._marks) > self.average_revs + 1:
+                del self._marks[0]
+            if len(self._marks) >= 2:
+                self.period_samples = (self._marks[-1] - self._marks[0]) / (len(self._marks) - 1)
+
+    @property
+    def ready(self) -> bool:
+        return len(self._marks) >= 2
+
+    def ahead(self, k: int) -> float:
+        """Estimate of the signal at sample k + lead from the latest whole revolutions."""
+        p = self.period_samples
+        revs = max(1, math.ceil((self.lead + 1) / p))
+        t = k + self.lead - revs * p
+        i0 = math.floor(t)
+        f = t - i0
+        n = self._n
+        b = self._buf
+        return (1.0 - f) * b[i0 % n] + f * b[(i0 + 1) % n]
+
+
+class InverseController:
+    """C_hat(z) with its filtered-x training; ``step`` once per sample."""
+
+    def __init__(self, config: Optional[ControllerConfig] = None, seed: int = 0):
+        self.config = config or ControllerConfig()
+        if self.config.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.config.mode!r}")
+        self._seed = seed
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        c = self.config
+        self.reset_controller()
+        self.model_copy = np.zeros(C.MODEL_TAPS)
+        self._pending: list[tuple[int, np.ndarray]] = []
+        self._x_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS, c.reference_delay_samples + 1))
+        self._preview = RevolutionPreview(c.reference_delay_samples, c.preview_average_revs)
+        self._training = TrainingSignal(TrainingConfig(kind=c.training_kind, rms_nm=c.training_rms_nm,
+                                                       band_high_hz=c.training_band_hz,
+                                                       duration_s=max(c.identification_end_s, 1e-4)),
+                                        seed=self._seed)
+        self.setpoint_nm = c.setpoint_nm
+        self.control_enabled = c.control_enabled
+        self.identification_forced: Optional[bool] = None  # None: follow the schedule
+        self._tracking_gap_nm: Optional[float] = None
+        self._fh_avg = 0.0
+        self.k = -1
+        self.drive_limited_samples = 0
+
+    def reset_controller(self) -> None:
+        """Forget C_hat (weights to zero) and its filtered-x history."""
+        c = self.config
+        self.filter = NlmsFilter(c.controller_taps, c.controller_alpha, c.controller_gamma)
+        self._xf_tdl = TapDelayLine(c.controller_taps)
+        self._xf_fifo = [0.0] * c.drive_latency_samples
+        self.last_system_error_nm = 0.0
+
+    def initial_drives(self) -> list[float]:
+        """Drives of samples 0 .. L-1, before any measurement exists (the pipeline's fill)."""
+        return [0.0] * self.config.drive_latency_samples
+
+    def queue_model_weights(self, sample_index: int, weights_um: np.ndarray) -> None:
+        """A P_hat snapshot taken after ``sample_index``; it becomes the model copy before
+        sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES`` (a fixed, deterministic schedule)."""
+        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES, np.array(weights_um, dtype=float)))
+
+    def set_setpoint(self, height_nm: float) -> tuple[bool, str]:
+        """Validate and apply a flying-height setpoint; the old one stays if refused."""
+        try:
+            h = float(height_nm)
+        except (TypeError, ValueError):
+            return False, f"setpoint {height_nm!r} is not a number"
+        if not math.isfinite(h):
+            return False, f"setpoint {h} nm is not finite"
+        if not (C.SETPOINT_MIN_NM <= h <= C.SETPOINT_MAX_NM):
+            return False, (f"setpoint {h:g} nm is outside [{C.SETPOINT_MIN_NM:g}, {C.SETPOINT_MAX_NM:g}] nm")
+        self.setpoint_nm = h
+        return True, f"flying-height setpoint {h:g} nm"
+
+    # ------------------------------------------------------------------ phases
+    def _phase(self, j: int) -> str:
+        c = self.config
+        t = j * C.SAMPLE_PERIOD_S
+        ident = c.identification_start_s <= t < c.identification_end_s
+        if self.identification_forced is not None:
+            ident = self.identification_forced
+        if ident:
+            return "identify"
+        if c.mode == "hysteresis" and c.open_loop_start_s <= t < c.open_loop_end_s:
+            return "open_loop"
+        if self.control_enabled and t >= c.control_start_s:
+            return "control"
+        return "idle"
+
+    # ------------------------------------------------------------------ per sample
+    def step(self, k: int, disk_meas_nm: float, slider_meas_nm: float, spindle_index: float) -> tuple:
+        """Process the measurements of sample k.
+
+        Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for sample
+        k + L; command and system error are the values of sample k.
+        """
+        c = self.config
+        self.k = k
+        unit = C.AIC_UNIT_NM
+        fh = slider_meas_nm - disk_meas_nm
+        self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap, for tracking mode
+        while self._pending and self._pending[0][0] <= k:
+            self.model_copy = self._pending.pop(0)[1]
+
+        # 1. command x(k) (um)
+        if c.mode == "hysteresis":
+            x = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz
+                                                     * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
+        else:
+            self._preview.push(k, disk_meas_nm, spindle_index > 0.5)
+            if c.preview and self._preview.ready:
+                disk_ahead = self._preview.ahead(k)
+            else:
+                disk_ahead = disk_meas_nm
+            if c.mode == "tracking":
+                if self._tracking_gap_nm is None and k * C.SAMPLE_PERIOD_S >= c.control_start_s:
+                    self._tracking_gap_nm = self._fh_avg
+                gap = self._tracking_gap_nm if self._tracking_gap_nm is not None else self._fh_avg
+            else:
+                gap = self.setpoint_nm
+            x = (disk_ahead + gap) / unit
+        X = self._x_tdl.push(x)
+        x_ref = X[c.reference_delay_samples]  # M x(k) = x(k - 20)
+        e_s = x_ref - slider_meas_nm / unit
+
+        # 2. filtered-x regressor: P_hat copy applied to x, delayed by the drive latency
+        xf = float(np.dot(self.model_copy, X[:C.MODEL_TAPS]))
+        self._xf_fifo.append(xf)
+        Xf = self._xf_tdl.push(self._xf_fifo.pop(0))
+
+        j = k + c.drive_latency_samples
+        phase = self._phase(j)
+        Xc = X[:c.controller_taps]
+        if phase == "control":
+            # 3. train C_hat on the system error (fig. 4), then drive with it
+            self.filter._apply(e_s, Xf, self._xf_tdl.energy)
+            drive = self.filter.predict(Xc) * unit
+        elif phase == "identify":
+            drive = self._training_at(j)
+        elif phase == "open_loop":
+            drive = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz * j
+                                                         * C.SAMPLE_PERIOD_S)
+        else:
+            drive = 0.0
+        if phase != "identify":
+            self._training_at(j)  # keep the training generator aligned with the sample index
+        lim = c.drive_limit_nm
+        if drive > lim or drive < -lim:
+            drive = lim if drive > 0 else -lim
+            self.drive_limited_samples += 1
+        self.last_system_error_nm = e_s * unit
+        return drive, x * unit, e_s * unit, phase
+
+    def _training_at(self, j: int) -> float:
+        return self._training.step()
+
+    @property
+    def weights(self) -> np.ndarray:
+        """C_hat impulse response (um of drive per um of command)."""
+        return self.filter.w

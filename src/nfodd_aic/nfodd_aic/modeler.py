@@ -1,0 +1,105 @@
+"""Adaptive plant model P_hat(z): a 100-tap FIR identified by NLMS (paper section 3.1, eq. 40-41).
+
+The modeler sees the drive u(k) that the D/A applied at sample k and the measured slider
+displacement d(k) = y(k) + n(k) (eq. 4) and adapts P_hat to minimise e(k) = d(k) - y_hat(k)
+(eq. 10). It identifies from the training signal first and keeps adapting during control
+(section 3.2: "adaptation is still active").
+
+Both u and d pass through the same DC blocker before the NLMS. Filtering input and output of an
+LTI plant by the same filter leaves the plant unchanged, but it keeps the large constant parts
+of d (the ~1.6 um the slider flies above the disk) and of u (the drive that sets the mean flying
+height) out of the FIR, which has no bias tap and would otherwise bend its weights to fit an
+offset that is a disturbance, not plant dynamics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from nfodd_common.constants import AIC_UNIT_NM, MODEL_COPY_PERIOD_SAMPLES, MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA
+from nfodd_common.params import param
+
+from .nlms import NlmsFilter, TapDelayLine
+
+
+@dataclass
+class ModelerConfig:
+    """Adaptive modeler parameters (section 4: 100 weights, alpha 0.004, gamma 1)."""
+
+    model_taps: int = param(MODEL_TAPS, "FIR length of the plant model P_hat (section 4: 100)", 1, 2000,
+                            read_only=True)
+    model_alpha: float = param(NLMS_ALPHA, "NLMS step numerator alpha of eq. 41 for P_hat", 0.0, 2.0)
+    model_gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma of eq. 41 (um^2)", 0.0, 1.0e6)
+    dc_block_hz: float = param(1.0, "corner of the DC blocker applied to u and d before the NLMS (Hz); 0 = off",
+                               0.0, 100.0)
+    copy_period_samples: int = param(MODEL_COPY_PERIOD_SAMPLES,
+                                     "a weight snapshot for the controller's model copy every N samples",
+                                     1, 100000, read_only=True)
+
+
+class _DcBlocker:
+    """y(k) = x(k) - x(k-1) + r y(k-1), a first-order high-pass with its zero at DC."""
+
+    __slots__ = ("r", "x1", "y1")
+
+    def __init__(self, corner_hz: float, ts: float):
+        self.r = float(np.exp(-2.0 * np.pi * corner_hz * ts)) if corner_hz > 0 else None
+        self.x1 = 0.0
+        self.y1 = 0.0
+
+    def __call__(self, x: float) -> float:
+        if self.r is None:
+            return x
+        y = x - self.x1 + self.r * self.y1
+        self.x1 = x
+        self.y1 = y
+        return y
+
+
+class AdaptiveModeler:
+    """P_hat(z): ``step(drive_nm, slider_meas_nm) -> model_error_nm`` once per sample."""
+
+    def __init__(self, config: Optional[ModelerConfig] = None, ts: float = 1.0e-4):
+        self.config = config or ModelerConfig()
+        self._ts = ts
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the model (weights to zero) and the signal history."""
+        c = self.config
+        self.filter = NlmsFilter(c.model_taps, c.model_alpha, c.model_gamma)
+        self._tdl = TapDelayLine(c.model_taps)
+        self._hp_u = _DcBlocker(c.dc_block_hz, self._ts)
+        self._hp_d = _DcBlocker(c.dc_block_hz, self._ts)
+        self.adapting = True
+        self.k = -1  # index of the last sample processed
+        self._snapshot: Optional[tuple[int, np.ndarray]] = None
+        self.last_error_nm = 0.0
+
+    def step(self, drive_nm: float, slider_meas_nm: float) -> float:
+        """Process sample k: u(k) applied drive, d(k) measured slider; returns e(k) in nm."""
+        self.k += 1
+        u = self._hp_u(drive_nm / AIC_UNIT_NM)
+        d = self._hp_d(slider_meas_nm / AIC_UNIT_NM)
+        X = self._tdl.push(u)
+        if self.adapting:
+            _, e = self.filter.update(d, X, self._tdl.energy)
+        else:
+            e = d - self.filter.predict(X)
+        if (self.k + 1) % self.config.copy_period_samples == 0:
+            self._snapshot = (self.k, self.filter.w.copy())
+        self.last_error_nm = e * AIC_UNIT_NM
+        return self.last_error_nm
+
+    def pop_snapshot(self) -> Optional[tuple[int, np.ndarray]]:
+        """The (sample index, weights) snapshot taken at this sample, if one is due."""
+        s, self._snapshot = self._snapshot, None
+        return s
+
+    @property
+    def weights(self) -> np.ndarray:
+        """P_hat impulse response, um of slider per um of drive."""
+        return self.filter.w

@@ -1,0 +1,19 @@
+# Paper section 4.4, case 1, figure 14: desired average flying height 1650 nm.
+# Spin-up and take-off, identification 0-2 s, free flight, AIC switched on at 6 s.
+/**:
+  ros__parameters:
+    scenario: flying-height-1650
+    seed: 1
+    duration_s: 10.0
+/nfodd/plant_sim:
+  ros__parameters: {}
+/nfodd/ldv_sensors:
+  ros__parameters: {}
+/nfodd/adaptive_modeler:
+  ros__parameters: {}
+/nfodd/inverse_controller:
+  ros__parameters:
+    mode: flying_height
+    setpoint_nm: 1650.0
+    identification_end_s: 2.0
+    control_start_s: 6.0

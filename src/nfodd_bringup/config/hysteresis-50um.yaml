@@ -1,0 +1,32 @@
+# Paper section 4.1, figure 7: hysteresis loop of a 50 um stroke with and without AIC.
+# The head is on the bench (disk stopped, no air bearing) and driven with its loop open: the
+# compensated loop of eq. 3 would itself hide the bender's hysteresis (docs/plant.md).
+# Identification 0-2 s, open-loop 1 Hz sine 2-5 s, AIC tracking the same sine from 5 s.
+/**:
+  ros__parameters:
+    scenario: hysteresis-50um
+    seed: 1
+    duration_s: 14.0
+/nfodd/plant_sim:
+  ros__parameters:
+    head_loop: open
+    spinup_profile: none
+    disk_deformation_pp_um: 0.0
+    nonrepeatable_pp_frac: 0.0
+    air_bearing_enabled: false
+/nfodd/ldv_sensors:
+  ros__parameters:
+    adc_full_scale_nm: 40000.0
+    displacement_range_nm: 50000.0
+/nfodd/adaptive_modeler:
+  ros__parameters: {}
+/nfodd/inverse_controller:
+  ros__parameters:
+    mode: hysteresis
+    hysteresis_amplitude_nm: 25000.0
+    hysteresis_frequency_hz: 1.0
+    training_rms_nm: 5000.0
+    identification_end_s: 2.0
+    open_loop_start_s: 2.0
+    open_loop_end_s: 5.0
+    control_start_s: 5.0

@@ -1,0 +1,96 @@
+"""In-process runner: the four cores wired by function calls, in the dataflow order of
+docs/architecture.md. The node graph runs the same objects in separate processes and must give
+the same samples; this is the reference it is tested against.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from nfodd_aic.controller import ControllerConfig, InverseController
+from nfodd_aic.modeler import AdaptiveModeler, ModelerConfig
+from nfodd_common import constants as C
+from nfodd_common import topics as T
+from nfodd_common.params import from_mapping
+from nfodd_plant_sim.plant import PlantSim, plant_config_from_mapping
+from nfodd_sensors.ldv import DualLdv, dual_ldv_config_from_mapping
+
+from .scenarios import Scenario
+
+#: Per-sample topics in the order the runner fills its columns.
+COLUMNS = (T.PLANT_DISK_NM, T.PLANT_SLIDER_NM, T.PLANT_FLYING_HEIGHT_NM, T.SPINDLE_INDEX,
+           T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.LDV_FLYING_HEIGHT_NM, T.PZT_DRIVE,
+           T.AIC_COMMAND_NM, T.AIC_SYSTEM_ERROR_NM, T.AIC_MODEL_ERROR_NM)
+
+
+def build_stages(scn: Scenario):
+    """The four core objects of a scenario, seeded as the graph's nodes seed them."""
+    plant = PlantSim(plant_config_from_mapping(scn.node_params("plant_sim")),
+                     seed=scn.seed + C.SEED_OFFSET_PLANT)
+    ldv = DualLdv(dual_ldv_config_from_mapping(scn.node_params("ldv_sensors")),
+                  seed=scn.seed + C.SEED_OFFSET_SENSORS)
+    modeler = AdaptiveModeler(from_mapping(ModelerConfig, scn.node_params("adaptive_modeler")))
+    ctrl = InverseController(from_mapping(ControllerConfig, scn.node_params("inverse_controller")),
+                             seed=scn.seed + C.SEED_OFFSET_CONTROLLER)
+    return plant, ldv, modeler, ctrl
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    signals: dict  # topic -> np.ndarray (per sample)
+    weights: dict = field(default_factory=dict)  # topic -> (sample indices, 2-D weights)
+    wall_s: float = 0.0
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n_samples(self) -> int:
+        return len(next(iter(self.signals.values())))
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.n_samples * C.SAMPLE_PERIOD_S / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] = None) -> RunResult:
+    """Play a scenario without ROS; deterministic for the scenario's seed."""
+    plant, ldv, modeler, ctrl = build_stages(scn)
+    n = C.samples(scn.duration_s)
+    cols = np.empty((len(COLUMNS), n))
+    model_w: list = []
+    ctrl_w: list = []
+    drives = deque(ctrl.initial_drives())
+    every = max(1, n // 100)
+    plant_step, ldv_step, model_step, ctrl_step = plant.step, ldv.step, modeler.step, ctrl.step
+    t0 = time.perf_counter()
+    for k in range(n):
+        u = drives.popleft()
+        s = plant_step(u)
+        dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
+        e = model_step(u, sm)
+        snap = modeler.pop_snapshot()
+        if snap is not None:
+            ctrl.queue_model_weights(*snap)
+            model_w.append(snap)
+            ctrl_w.append((k, ctrl.weights.copy()))
+        drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index)
+        drives.append(drive)
+        cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
+                      dm, sm, fhm, u, cmd, es, e)
+        if progress is not None and k % every == 0:
+            progress(k, n)
+    wall = time.perf_counter() - t0
+    if progress is not None:
+        progress(n, n)
+    signals = {name: cols[i] for i, name in enumerate(COLUMNS)}
+    weights = {}
+    for topic, snaps in ((T.MODEL_WEIGHTS, model_w), (T.CONTROLLER_WEIGHTS, ctrl_w)):
+        if snaps:
+            weights[topic] = (np.array([s[0] for s in snaps]), np.array([s[1] for s in snaps]))
+    stats = {"plant": plant.stats(), "drive_limited_samples": ctrl.drive_limited_samples}
+    return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats)

@@ -1,0 +1,133 @@
+"""The paper's experiments as ROS 2 parameter files (``share/nfodd_bringup/config/<name>.yaml``).
+
+One YAML per experiment, in the ``ros__parameters`` format that ``ros2 run ... --ros-args
+--params-file`` and launch files take: a ``/**`` section with the run-level keys (scenario,
+seed, duration_s) and one section per node. The in-process runner reads the same files, so both
+backends run the same configuration.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+import yaml
+
+from nfodd_common.params import ConfigError
+
+SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650", "flying-height-800")
+NODES = ("plant_sim", "ldv_sensors", "adaptive_modeler", "inverse_controller")
+NODE_NAMESPACE = "/nfodd"
+RUN_KEYS = ("scenario", "seed", "duration_s")
+
+
+def config_dir() -> Path:
+    """The installed share/nfodd_bringup/config, or the source tree's config/ when run from src."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        d = Path(get_package_share_directory("nfodd_bringup")) / "config"
+        if d.is_dir():
+            return d
+    except Exception:  # not installed, or no ament index in this environment
+        pass
+    return Path(__file__).resolve().parent.parent / "config"
+
+
+def scenario_path(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml"):
+        if not p.is_file():
+            raise ConfigError(f"scenario file {p} does not exist")
+        return p
+    if name_or_path not in SCENARIOS:
+        raise ConfigError(f"unknown scenario '{name_or_path}' (choose from: {', '.join(SCENARIOS)}, "
+                          f"or give a .yaml file)")
+    return config_dir() / f"{name_or_path}.yaml"
+
+
+@dataclass
+class Scenario:
+    """A resolved experiment: run-level settings and each node's parameter overrides."""
+
+    name: str
+    seed: int
+    duration_s: float
+    params: dict = field(default_factory=dict)  # node name -> {param: value}
+    path: Optional[str] = None
+
+    def node_params(self, node: str) -> dict:
+        return dict(self.params.get(node, {}))
+
+    @property
+    def controller(self) -> dict:
+        return self.node_params("inverse_controller")
+
+    def metrics_spec(self) -> dict:
+        """The scenario dict ``metrics.compute_metrics`` takes (name, phase times, setpoint)."""
+        from nfodd_aic.controller import ControllerConfig
+        from nfodd_common.params import from_mapping
+        c = from_mapping(ControllerConfig, self.controller)
+        spec = {
+            "name": self.name,
+            "identification_end_s": c.identification_end_s,
+            "control_start_s": c.control_start_s,
+            "duration_s": self.duration_s,
+        }
+        if c.mode == "hysteresis":
+            spec["open_loop_start_s"] = c.open_loop_start_s
+            spec["open_loop_end_s"] = c.open_loop_end_s
+        if c.mode == "flying_height":
+            spec["setpoint_nm"] = c.setpoint_nm
+        return spec
+
+    def to_params_yaml(self) -> str:
+        """This scenario as a ROS 2 parameter file (what the graph's nodes are started with)."""
+        doc: dict[str, Any] = {"/**": {"ros__parameters": {
+            "scenario": self.name, "seed": self.seed, "duration_s": float(self.duration_s)}}}
+        for node in NODES:
+            doc[f"{NODE_NAMESPACE}/{node}"] = {"ros__parameters": self.node_params(node)}
+        return yaml.safe_dump(doc, sort_keys=False)
+
+    def to_json(self) -> str:
+        return json.dumps({"name": self.name, "seed": self.seed, "duration_s": self.duration_s,
+                           "params": self.params}, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Scenario":
+        d = json.loads(text)
+        return cls(name=d["name"], seed=int(d["seed"]), duration_s=float(d["duration_s"]),
+                   params=d.get("params", {}))
+
+
+def load_scenario(name_or_path: str, seed: Optional[int] = None, duration_s: Optional[float] = None) -> Scenario:
+    path = scenario_path(name_or_path)
+    try:
+        doc = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read scenario file {path}: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"scenario file {path} is not a ROS 2 parameter file")
+    run: dict = {}
+    params: dict = {}
+    for key, section in doc.items():
+        values = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else None
+        if values is None:
+            raise ConfigError(f"{path}: section '{key}' has no ros__parameters")
+        if key in ("/**", "**"):
+            run.update(values)
+            continue
+        node = key.rsplit("/", 1)[-1]
+        if node not in NODES and node != "recorder":
+            raise ConfigError(f"{path}: unknown node section '{key}' (nodes: {', '.join(NODES)})")
+        params[node] = dict(values)
+    name = str(run.get("scenario", path.stem))
+    seed = int(run.get("seed", 1) if seed is None else seed)
+    dur = float(run.get("duration_s", 10.0) if duration_s is None else duration_s)
+    if not (dur > 0):
+        raise ConfigError(f"duration must be positive, got {dur}")
+    if seed < 0:
+        raise ConfigError(f"seed must be >= 0, got {seed}")
+    return Scenario(name=name, seed=seed, duration_s=dur, params=params, path=os.fspath(path))
