@@ -366,3 +366,18 @@ def _print_analysis() -> None:
 if __name__ == "__main__":
     _print_analysis()
 
+
+
+def head_frequency_response(config: HeadConfig, freq_hz: np.ndarray,
+                            ts: float = SAMPLE_PERIOD_S) -> np.ndarray:
+    """Linear response from drive to head displacement (um/um) at ``freq_hz``: the closed loop
+    T = C_p G_p / (1 + C_p G_p), or the open-loop gain x G_p. Hysteresis and the air bearing
+    are left out: this is the part of P(z) the paper identifies by swept sine (section 2)."""
+    bg, ag = head_discrete(ts)
+    zinv = np.exp(-2j * np.pi * np.asarray(freq_hz, dtype=float) * ts)
+    g = np.polyval(bg[::-1], zinv) / np.polyval(ag[::-1], zinv)
+    if config.head_loop == "open":
+        return config.open_loop_gain_v_per_um * g
+    bc, ac = COMPENSATORS[config.compensator].tf()  # powers of z, equal degrees
+    c = np.polyval(bc[::-1], zinv) / np.polyval(ac[::-1], zinv)
+    return c * g / (1.0 + c * g)

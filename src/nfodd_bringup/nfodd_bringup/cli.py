@@ -1,0 +1,185 @@
+"""``nfodd``: run the paper's experiments (in-process or as a ROS 2 node graph) and analyse bags.
+
+    nfodd run <scenario> [--backend inprocess|graph] [--seed N] [--duration S]
+                         [--json FILE] [--out DIR] [--no-report] [--composed]
+    nfodd analyse <bag> [--json FILE] [--report DIR] ...
+    nfodd scenarios
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+from nfodd_common.params import ConfigError
+
+from .scenarios import SCENARIOS, load_scenario
+
+
+class CliError(Exception):
+    """A user error, printed as one line."""
+
+
+class Progress:
+    """A one-line progress bar on stderr when it is a terminal; a few plain lines otherwise."""
+
+    def __init__(self, label: str, stream=None):
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.label = label
+        self.t0 = time.perf_counter()
+        self._last_pct = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        pct = int(100 * done / total) if total else 100
+        if pct == self._last_pct:
+            return
+        self._last_pct = pct
+        wall = time.perf_counter() - self.t0
+        sim = done * 1e-4
+        rtf = sim / wall if wall > 0 else 0.0
+        if self.tty:
+            bar = "#" * (pct // 4)
+            self.stream.write(f"\r{self.label} [{bar:<25}] {pct:3d}%  sim {sim:6.2f} s  "
+                              f"x{rtf:4.2f} real time")
+            if done >= total:
+                self.stream.write("\n")
+            self.stream.flush()
+        elif pct % 25 == 0:
+            print(f"{self.label}: {pct}% (sim {sim:.2f} s, x{rtf:.2f} real time)", file=self.stream)
+
+
+def _default_out(scenario: str, backend: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{scenario}-{backend}-{stamp}"
+
+
+def _json_safe(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    return v
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from . import analyse as analysemod
+    from .bag import read_bag
+    from .metrics import compute_metrics
+
+    try:
+        scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+    except ConfigError as e:
+        raise CliError(str(e)) from None
+    out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
+    bag_dir = out / "bag"
+    if bag_dir.exists() and any(bag_dir.iterdir()):
+        raise CliError(f"{bag_dir} already holds a bag; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"nfodd: scenario {scn.name}, seed {scn.seed}, {scn.duration_s:g} s simulated, "
+          f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}", file=sys.stderr)
+
+    if args.backend == "inprocess":
+        from .inprocess import run_inprocess
+        from .recording import write_inprocess_bag
+        result = run_inprocess(scn, progress=Progress("in-process"))
+        write_inprocess_bag(result, bag_dir)
+        metrics = compute_metrics(scn.metrics_spec(), result.signals)
+        rtf, wall = result.real_time_factor, result.wall_s
+    else:
+        from .graph import GraphError, run_graph
+        try:
+            g = run_graph(scn, out, composed=args.composed, progress=Progress("graph"))
+        except GraphError as e:
+            raise CliError(str(e)) from None
+        data = read_bag(g.bag_dir)
+        for w in data.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        metrics = compute_metrics(scn.metrics_spec(), data.float64)
+        wall = g.wall_s
+        rtf = scn.duration_s / wall if wall > 0 else float("nan")
+
+    print(f"nfodd: {scn.duration_s:g} s simulated in {wall:.1f} s wall clock "
+          f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"scenario": scn.name, "metrics": _json_safe(metrics)},
+                                              indent=2) + "\n")
+    # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
+    argv = [str(bag_dir)]
+    if not args.no_report:
+        argv += ["--report", str(out / "report")]
+    rc = analysemod.main(argv)
+    if rc == 0 and not args.no_report:
+        print(f"nfodd: open {(out / 'report' / 'index.html').resolve()}", file=sys.stderr)
+    return rc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="nfodd",
+        description="Adaptive inverse control of a near-field optical disk drive pickup head "
+                    "(ROS 2 Jazzy): run the paper's experiments and analyse recorded bags.",
+        epilog="Scenarios: " + ", ".join(SCENARIOS) + ". Example: nfodd run flying-height-1650 "
+               "--backend graph --out runs/fh1650")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    r = sub.add_parser("run", help="run a paper experiment and report on it",
+                       description="Run a scenario end to end: simulate, record a bag (OUT/bag), print "
+                                   "the paper's numbers beside this run's and write an HTML report "
+                                   "(OUT/report/index.html).")
+    r.add_argument("scenario", help=f"one of {', '.join(SCENARIOS)}, or a parameter .yaml file")
+    r.add_argument("--backend", choices=("inprocess", "graph"), default="inprocess",
+                   help="inprocess: the cores in this process; graph: each ROS 2 node its own "
+                        "process over DDS (default: inprocess)")
+    r.add_argument("--seed", type=int, help="random seed (default: the scenario file's)")
+    r.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    r.add_argument("--json", metavar="FILE", help='write {"scenario": ..., "metrics": {...}} to FILE')
+    r.add_argument("--out", metavar="DIR", help="output directory (default: runs/<scenario>-<backend>-<time>)")
+    r.add_argument("--no-report", action="store_true", help="print the table only, no figures/HTML")
+    r.add_argument("--composed", action="store_true",
+                   help="graph backend: all nodes in one process (one executor)")
+    r.set_defaults(func=cmd_run)
+    a = sub.add_parser("analyse", help="analyse a recorded bag (see: nfodd analyse --help)", add_help=False)
+    a.add_argument("rest", nargs=argparse.REMAINDER)
+    a.set_defaults(func=None)
+    s = sub.add_parser("scenarios", help="list the scenarios and their parameter files")
+    s.set_defaults(func=cmd_scenarios)
+    return p
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from .scenarios import scenario_path
+    for name in SCENARIOS:
+        scn = load_scenario(name)
+        print(f"{name:20s} {scn.duration_s:5.1f} s  {scenario_path(name)}")
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("analyse", "analyze"):
+        from .analyse import main as analyse_main
+        return analyse_main(argv[1:], prog="nfodd analyse")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except CliError as e:
+        print(f"nfodd: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nfodd: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

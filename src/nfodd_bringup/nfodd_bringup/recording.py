@@ -1,0 +1,64 @@
+"""What every nfodd bag carries besides the topics, and writing the in-process run's bag.
+
+Both backends describe a run with :func:`run_custom_data` (the graph's recorder and the
+in-process runner alike), so ``nfodd analyse`` finds the scenario, the seed and the true plant's
+frequency response in any bag either wrote.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from nfodd_common import topics as T
+from nfodd_plant_sim.head import head_frequency_response
+from nfodd_plant_sim.plant import plant_config_from_mapping
+
+from . import bag as bagmod
+from .scenarios import Scenario
+
+KEY_SCENARIO_FULL = "nfodd_scenario"  # Scenario.to_json(): every node's parameters
+
+
+def true_plant_frd(scn: Scenario, n: int = 200) -> str:
+    """JSON frequency response of the head loop (linear part of P) for the Bode figure."""
+    cfg = plant_config_from_mapping(scn.node_params("plant_sim"))
+    f = np.logspace(0, np.log10(4999.0), n)
+    h = head_frequency_response(cfg.head, f)
+    return json.dumps({"freq_hz": f.round(4).tolist(), "mag": np.abs(h).tolist(),
+                       "phase_deg": np.degrees(np.unwrap(np.angle(h))).tolist(),
+                       "label": f"head loop ({cfg.head.head_loop}, {cfg.head.compensator} C_p), "
+                                "linear, without hysteresis and air bearing"})
+
+
+def run_custom_data(scn: Scenario, backend: str, wall_s: Optional[float] = None,
+                    real_time_factor: Optional[float] = None) -> dict:
+    d = {
+        bagmod.KEY_SCENARIO: scn.name,
+        bagmod.KEY_SCENARIO_PARAMS: json.dumps(scn.metrics_spec(), sort_keys=True),
+        bagmod.KEY_SEED: str(scn.seed),
+        bagmod.KEY_BACKEND: backend,
+        bagmod.KEY_TRUE_PLANT_FRD: true_plant_frd(scn),
+        KEY_SCENARIO_FULL: scn.to_json(),
+    }
+    if wall_s is not None:
+        d[bagmod.KEY_WALL_CLOCK_S] = f"{wall_s:.3f}"
+    if real_time_factor is not None:
+        d[bagmod.KEY_REAL_TIME_FACTOR] = f"{real_time_factor:.3f}"
+    return d
+
+
+def write_inprocess_bag(result, bag_dir: Path) -> Path:
+    """The in-process run as a bag with the same topics the graph's recorder writes."""
+    custom = run_custom_data(result.scenario, "inprocess", result.wall_s, result.real_time_factor)
+    with bagmod.BagWriter(bag_dir, custom_data=custom) as w:
+        w.write_float64_block(0, result.signals)
+        for topic in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
+            if topic in result.weights:
+                idx, ws = result.weights[topic]
+                for k, row in zip(idx.tolist(), ws):
+                    w.write_filter_weights(topic, int(k), row)
+    return Path(bag_dir)
