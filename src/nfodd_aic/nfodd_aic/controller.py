@@ -60,11 +60,14 @@ class ControllerConfig:
     control_start_s: float = param(6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)",
                                    0.0, 3600.0)
     control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached")
+    split_dc: bool = param(True, "train C_hat on the command's variation and give its constant part (setpoint "
+                           "plus mean disk position) a separate one-weight NLMS channel; False = the paper's "
+                           "single FIR on x")
     preview: bool = param(True, "lead the command by the reference delay using the previous revolution")
     preview_average_revs: int = param(16, "revolutions averaged for the spindle period estimate", 1, 1000)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
-    training_rms_nm: float = param(500.0, "training signal rms (nm)", 0.0, 20000.0)
-    training_band_hz: float = param(3000.0, "training noise upper band edge (Hz)", 10.0, 4500.0)
+    training_rms_nm: float = param(1000.0, "training signal rms (nm)", 0.0, 20000.0)
+    training_band_hz: float = param(500.0, "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so power above ~500 Hz is wasted against the disturbance", 10.0, 4500.0)
     drive_limit_nm: float = param(30000.0, "PZT amplifier range: |drive| is limited to this (nm)", 1.0, 1.0e6)
     hysteresis_amplitude_nm: float = param(25000.0, "hysteresis mode: sine amplitude (nm); 25000 = 50 um pp",
                                            0.0, 1.0e6)
@@ -142,6 +145,8 @@ class InverseController:
         self.identification_forced: Optional[bool] = None  # None: follow the schedule
         self._tracking_gap_nm: Optional[float] = None
         self._fh_avg = 0.0
+        self._disk_avg = 0.0
+        self._xac_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS))
         self.k = -1
         self.drive_limited_samples = 0
 
@@ -151,6 +156,8 @@ class InverseController:
         self.filter = NlmsFilter(c.controller_taps, c.controller_alpha, c.controller_gamma)
         self._xf_tdl = TapDelayLine(c.controller_taps)
         self._xf_fifo = [0.0] * c.drive_latency_samples
+        self.dc_weight = 0.0
+        self._xdc_fifo = [0.0] * c.drive_latency_samples
         self.last_system_error_nm = 0.0
 
     def initial_drives(self) -> list[float]:
@@ -205,39 +212,53 @@ class InverseController:
         while self._pending and self._pending[0][0] <= k:
             self.model_copy = self._pending.pop(0)[1]
 
-        # 1. command x(k) (um)
+        # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
         if c.mode == "hysteresis":
-            x = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz
-                                                     * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
+            x_ac = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz
+                                                        * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
+            x_dc = 0.0
         else:
             self._preview.push(k, disk_meas_nm, spindle_index > 0.5)
             if c.preview and self._preview.ready:
                 disk_ahead = self._preview.ahead(k)
             else:
                 disk_ahead = disk_meas_nm
+            self._disk_avg += (disk_meas_nm - self._disk_avg) * 1.0e-3  # ~0.1 s mean disk position
             if c.mode == "tracking":
                 if self._tracking_gap_nm is None and k * C.SAMPLE_PERIOD_S >= c.control_start_s:
                     self._tracking_gap_nm = self._fh_avg
                 gap = self._tracking_gap_nm if self._tracking_gap_nm is not None else self._fh_avg
             else:
                 gap = self.setpoint_nm
-            x = (disk_ahead + gap) / unit
+            x_ac = (disk_ahead - self._disk_avg) / unit
+            x_dc = (self._disk_avg + gap) / unit
+        x = x_ac + x_dc
         X = self._x_tdl.push(x)
         x_ref = X[c.reference_delay_samples]  # M x(k) = x(k - 20)
         e_s = x_ref - slider_meas_nm / unit
+        split = c.split_dc
+        # The FIR's regressor: the variation only (split_dc) or the whole command (paper).
+        Xa = self._xac_tdl.push(x_ac) if split else X
 
-        # 2. filtered-x regressor: P_hat copy applied to x, delayed by the drive latency
-        xf = float(np.dot(self.model_copy, X[:C.MODEL_TAPS]))
-        self._xf_fifo.append(xf)
+        # 2. filtered-x regressor: P_hat copy applied to the FIR's input, delayed by the latency
+        self._xf_fifo.append(float(np.dot(self.model_copy, Xa[:C.MODEL_TAPS])))
         Xf = self._xf_tdl.push(self._xf_fifo.pop(0))
+        if split:
+            # x_dc is nearly constant, so P_hat x_dc ~ P_hat(1) x_dc (the model's DC gain).
+            self._xdc_fifo.append(float(self.model_copy.sum()) * x_dc)
+            xf_dc = self._xdc_fifo.pop(0)
 
         j = k + c.drive_latency_samples
         phase = self._phase(j)
-        Xc = X[:c.controller_taps]
+        Xc = Xa[:c.controller_taps]
         if phase == "control":
             # 3. train C_hat on the system error (fig. 4), then drive with it
             self.filter._apply(e_s, Xf, self._xf_tdl.energy)
-            drive = self.filter.predict(Xc) * unit
+            drive = self.filter.predict(Xc)
+            if split:
+                self.dc_weight += c.controller_alpha * e_s * xf_dc / (c.controller_gamma + xf_dc * xf_dc)
+                drive += self.dc_weight * x_dc
+            drive *= unit
         elif phase == "identify":
             drive = self._training_at(j)
         elif phase == "open_loop":
