@@ -57,6 +57,7 @@ import numpy as np
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
+from nfodd_plant_sim.hysteresis import loop_width_pct as plant_loop_width_pct
 
 TS = C.SAMPLE_PERIOD_S
 REV_S = 1.0 / C.SPINDLE_HZ
@@ -148,40 +149,11 @@ def loop_width_pct(input_signal: Sequence[float], output_signal: Sequence[float]
     ypp = float(y.max() - y.min())
     if hi <= lo or ypp <= 0:
         return float("nan")
-    margin = (1.0 - central) / 2.0 * (hi - lo)
-    grid = np.linspace(lo + margin, hi - margin, grid_points)
-    d = np.sign(np.diff(x))
-    # zero steps belong to the run they are in (carry the last non-zero direction forward)
-    if np.all(d == 0):
+    # One definition of the loop width: the plant's calibration uses the same function.
+    try:
+        return plant_loop_width_pct(x, y, n_grid=grid_points, central=central)
+    except ValueError:  # no rising or no falling branch over the grid
         return float("nan")
-    nz = np.flatnonzero(d)
-    fill = np.maximum.accumulate(np.where(d != 0, np.arange(d.size), -1))
-    d = np.where(fill >= 0, d[np.maximum(fill, 0)], d[nz[0]])
-    # run boundaries: where the direction changes; a run spans samples [s, e] inclusive
-    change = np.flatnonzero(np.diff(d) != 0) + 1
-    starts = np.concatenate([[0], change])
-    ends = np.concatenate([change, [d.size]])  # run of steps [s, e) -> samples s..e
-    sums = {1: np.zeros(grid_points), -1: np.zeros(grid_points)}
-    counts = {1: np.zeros(grid_points), -1: np.zeros(grid_points)}
-    for s, e in zip(starts, ends):
-        direction = int(d[s])
-        xs, ys = x[s:e + 1], y[s:e + 1]
-        if xs.size < 2:
-            continue
-        if direction < 0:
-            xs, ys = xs[::-1], ys[::-1]
-        # make xs non-decreasing strictly enough for interp (zero steps are fine for np.interp)
-        cover = (grid >= xs[0]) & (grid <= xs[-1])
-        if not cover.any():
-            continue
-        sums[direction][cover] += np.interp(grid[cover], xs, ys)
-        counts[direction][cover] += 1
-    both = (counts[1] > 0) & (counts[-1] > 0)
-    if not both.any():
-        return float("nan")
-    rising = sums[1][both] / counts[1][both]
-    falling = sums[-1][both] / counts[-1][both]
-    return float(np.max(np.abs(rising - falling)) / ypp * 100.0)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -79,6 +79,10 @@ class Scenario:
         if c.mode == "hysteresis":
             spec["open_loop_start_s"] = c.open_loop_start_s
             spec["open_loop_end_s"] = c.open_loop_end_s
+            # Skip the first cycle of the open-loop sine: it starts on the virgin curve.
+            first = c.open_loop_start_s + 1.0 / c.hysteresis_frequency_hz
+            if c.open_loop_end_s - first >= 1.0 / c.hysteresis_frequency_hz:
+                spec["hysteresis_window_open_s"] = [first, c.open_loop_end_s]
         if c.mode == "flying_height":
             spec["setpoint_nm"] = c.setpoint_nm
         return spec

@@ -26,14 +26,15 @@ import numpy as np
 from nfodd_common.params import ConfigError, param
 
 
-def loop_width_pct(inp: Sequence[float], out: Sequence[float], n_grid: int = 401) -> float:
+def loop_width_pct(inp: Sequence[float], out: Sequence[float], n_grid: int = 401,
+                   central: float = 0.98) -> float:
     """Hysteresis imprecision in percent: max vertical loop width / output peak-to-peak.
 
     The input is cut into monotone runs; every ascending run and every descending run is
     interpolated onto a common grid of input levels (the inner 98 % of the input range, so
     the turning points, where both branches meet, do not need to be resolved), the ascending
     and descending runs are each averaged, and the width is the largest |descending -
-    ascending| over the grid. Pass whole periods in steady state (e.g. drop the first cycle);
+    ascending| over the grid (``central``: the fraction of the input range the grid spans). Pass whole periods in steady state (e.g. drop the first cycle);
     a phase lag of a dynamic system shows up as width too, so use a quasi-static input.
     """
     x = np.asarray(inp, dtype=float)
@@ -50,7 +51,8 @@ def loop_width_pct(inp: Sequence[float], out: Sequence[float], n_grid: int = 401
     span = hi - lo
     if span <= 0:
         raise ValueError("input does not move")
-    grid = np.linspace(lo + 0.01 * span, hi - 0.01 * span, n_grid)
+    margin = (1.0 - central) / 2.0 * span
+    grid = np.linspace(lo + margin, hi - margin, n_grid)
     acc = {1.0: [np.zeros(n_grid), np.zeros(n_grid)], -1.0: [np.zeros(n_grid), np.zeros(n_grid)]}
     start = 0
     for i in range(1, sign.size + 1):
