@@ -56,3 +56,28 @@ RESET_CONTROLLER = "/nfodd/aic/reset_controller"  # std_srvs/srv/Trigger
 
 FLOAT64_TYPE = "std_msgs/msg/Float64"
 FILTER_WEIGHTS_TYPE = "nfodd_interfaces/msg/FilterWeights"
+
+# --- who subscribes to what (the graph's nodes wait for these before publishing) ---------
+RECORDER = "recorder"
+#: topic -> nodes that must be subscribed before its publisher sends (recorder included).
+EXPECTED_SUBSCRIBERS = {
+    PLANT_DISK_NM: ("ldv_sensors", RECORDER),
+    PLANT_SLIDER_NM: ("ldv_sensors", RECORDER),
+    PLANT_FLYING_HEIGHT_NM: (RECORDER,),
+    SPINDLE_INDEX: ("inverse_controller", RECORDER),
+    LDV_DISK_NM: ("inverse_controller", RECORDER),
+    LDV_SLIDER_NM: ("adaptive_modeler", "inverse_controller", RECORDER),
+    LDV_FLYING_HEIGHT_NM: (RECORDER,),
+    PZT_DRIVE: ("plant_sim", "adaptive_modeler", RECORDER),
+    AIC_COMMAND_NM: (RECORDER,),
+    AIC_SYSTEM_ERROR_NM: (RECORDER,),
+    AIC_MODEL_ERROR_NM: (RECORDER,),
+    MODEL_WEIGHTS: ("inverse_controller", RECORDER),
+    CONTROLLER_WEIGHTS: (RECORDER,),
+}
+
+
+def expected_subscribers(topic: str, require_recorder: bool = True) -> tuple:
+    """The nodes a publisher of ``topic`` waits for (without the recorder if not required)."""
+    subs = EXPECTED_SUBSCRIBERS.get(topic, ())
+    return subs if require_recorder else tuple(s for s in subs if s != RECORDER)

@@ -1,0 +1,191 @@
+"""``recorder``: writes every per-sample topic of the graph into a rosbag2 MCAP bag.
+
+Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots
+and to the setpoint input; the log time of the n-th message on a per-sample topic is n x 100 us,
+other topics are logged at the sample time recorded so far. Publishes its progress (complete
+samples written, std_msgs/UInt64) on /nfodd/flow/recorder_progress every ~100 samples: the
+plant's flow control. Once every per-sample topic holds samples(duration_s) messages the bag is
+closed and the node exits 0; on Ctrl-C the bag is closed too.
+
+Parameters: bag_dir (required), scenario_path (the params file, for the bag's scenario
+description), compression (zstd | lz4 | none), credit_period_samples.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from pathlib import Path
+
+from nfodd_common import constants as C
+from nfodd_common import ros_node_utils as U
+from nfodd_common import topics as T
+from nfodd_common.params import ConfigError
+
+from . import bag as bagmod
+from .scenarios import Scenario, load_scenario
+
+_unpack = struct.Struct("<d").unpack_from
+
+RECORDER_PARAMS = (
+    {"name": "bag_dir", "default": "", "type": str, "description": "bag directory to create (must not hold files)",
+     "read_only": True},
+    {"name": "scenario_path", "default": "", "type": str,
+     "description": "the scenario's params file (recorded in the bag's custom_data)", "read_only": True},
+    {"name": "compression", "default": "zstd", "type": str, "description": "chunk compression: zstd, lz4 or none",
+     "read_only": True},
+    {"name": "credit_period_samples", "default": 100, "type": int, "lo": 1, "hi": 100000,
+     "description": "publish the recording progress every N samples", "read_only": True},
+)
+
+
+def custom_data_for(scn: Scenario, wall_s=None, rtf=None) -> dict:
+    try:
+        from .recording import run_custom_data
+        return run_custom_data(scn, "graph", wall_s, rtf)
+    except Exception:  # noqa: BLE001  (older trees without recording.py)
+        d = {bagmod.KEY_SCENARIO: scn.name, bagmod.KEY_SEED: str(scn.seed), bagmod.KEY_BACKEND: "graph",
+             "nfodd_scenario": scn.to_json()}
+        try:
+            d[bagmod.KEY_SCENARIO_PARAMS] = json.dumps(scn.metrics_spec(), sort_keys=True)
+        except Exception:  # noqa: BLE001
+            pass
+        if wall_s is not None:
+            d[bagmod.KEY_WALL_CLOCK_S] = f"{wall_s:.3f}"
+        if rtf is not None:
+            d[bagmod.KEY_REAL_TIME_FACTOR] = f"{rtf:.3f}"
+        return d
+
+
+class RecorderNode(U.Node):
+    def __init__(self, **kw):
+        super().__init__("recorder", namespace=T.NAMESPACE, **kw)
+        from nfodd_interfaces.msg import FilterWeights
+        from rclpy.task import Future
+        from std_msgs.msg import Float64, UInt64
+        run = U.declare_run_params(self)
+        p = U.read_params(self, U.declare_params(self, RECORDER_PARAMS))
+        if not p["bag_dir"]:
+            raise ConfigError("recorder: parameter 'bag_dir' is required (-p bag_dir:=DIR)")
+        if p["scenario_path"]:
+            self.scenario = load_scenario(p["scenario_path"], seed=int(run["seed"]),
+                                          duration_s=float(run["duration_s"]))
+        else:
+            self.scenario = Scenario(name=run["scenario"] or "unknown", seed=int(run["seed"]),
+                                     duration_s=float(run["duration_s"]))
+        self.n_total = C.samples(run["duration_s"])
+        self.topics = list(T.PER_SAMPLE_TOPICS)
+        try:
+            self.bag = bagmod.BagWriter(p["bag_dir"], custom_data=custom_data_for(self.scenario),
+                                        compression=p["compression"])
+        except bagmod.BagError as exc:
+            raise ConfigError(f"recorder: {exc}") from None
+        self.bag_dir = Path(p["bag_dir"])
+        for t in self.topics:  # channels in the table's order
+            self.bag.add_topic(t, T.FLOAT64_TYPE, "sensor_reliable")
+        self.done = Future()
+        self.exit_code = 0
+        self.counts = [0] * len(self.topics)
+        self.recorded = 0
+        self._total = 0
+        self._next_check = 0
+        self._credit_period = int(p["credit_period_samples"])
+        self._check_every = max(1, self._credit_period * len(self.topics) // 2)
+        self._t_first = None
+        self._t_end = None
+        self._credit_pub = self.create_publisher(UInt64, T.FLOW_CREDIT, U.CREDIT_QOS)
+        self._credit_msg = UInt64()
+        self._last_credit = -1
+        for i, t in enumerate(self.topics):
+            self.create_subscription(Float64, t, self._make_cb(i, t), U.SAMPLE_QOS, raw=True)
+        for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
+            self.create_subscription(FilterWeights, t, lambda m, t=t: self._on_weights(t, m), U.WEIGHTS_QOS)
+        self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint, U.SETPOINT_QOS)
+        self._tick = U.steady_timer(self, 0.1, self._on_tick)
+        self._progress_log = U.RateLimitedLog(self, 1.0)
+        self.waiting = U.WaitingLogger(self)
+        self.diag = U.Diagnostics(self, lambda: self.recorded, self.state,
+                                  lambda: {"bag": str(self.bag_dir), "messages": self._total})
+        self.get_logger().info(f"recording {self.n_total} samples into {self.bag_dir}")
+
+    def state(self) -> str:
+        if self._t_end is not None:
+            return "done"
+        return "recording" if self._total else "waiting for data"
+
+    def _make_cb(self, i: int, topic: str):
+        counts = self.counts
+        write = self.bag.write_float64
+        unpack = _unpack
+        n = self.n_total
+
+        def cb(data) -> None:
+            k = counts[i]
+            if k >= n:
+                return  # e.g. the drives of samples n .. n+L-1: not part of the run
+            counts[i] = k + 1
+            write(topic, k, unpack(data, 4)[0])
+            self._total += 1
+            if self._total >= self._next_check:
+                self._check()
+        return cb
+
+    def _on_weights(self, topic: str, msg) -> None:
+        if self._t_end is None:
+            self.bag.write_filter_weights(topic, int(msg.sample_index), msg.weights)
+
+    def _on_setpoint(self, msg) -> None:
+        if self._t_end is None:
+            self.bag.write_float64(T.FLYING_HEIGHT_SETPOINT, self.recorded, float(msg.data))
+
+    def _check(self) -> None:
+        if self._t_first is None:
+            self._t_first = time.monotonic()
+        self._next_check = self._total + self._check_every
+        rec = min(self.counts)
+        self.recorded = rec
+        if rec - self._last_credit >= self._credit_period or rec >= self.n_total:
+            self._last_credit = rec
+            self._credit_msg.data = rec
+            self._credit_pub.publish(self._credit_msg)
+        if rec >= self.n_total and self._t_end is None:
+            self._t_end = time.monotonic()
+            self.finish()
+            if not self.done.done():
+                self.done.set_result(True)
+
+    def _on_tick(self) -> None:
+        if self._t_end is not None:
+            return
+        if self._total:
+            self._check()
+        if self._t_end is None:
+            if self._total == 0:
+                self.waiting(f"samples on {len(self.topics)} per-sample topics")
+            self._progress_log(f"recorded {self.recorded}/{self.n_total} samples")
+
+    def finish(self) -> None:
+        """Close the bag (idempotent): at the end of the run and on Ctrl-C."""
+        if getattr(self, "_finished", False):
+            return
+        self._finished = True
+        end = self._t_end or time.monotonic()
+        wall = (end - self._t_first) if self._t_first is not None else 0.0
+        rtf = self.recorded * C.SAMPLE_PERIOD_S / wall if wall > 0 else None
+        try:
+            self.bag.update_custom_data(custom_data_for(self.scenario, wall, rtf))
+        except Exception as exc:  # noqa: BLE001
+            self.get_logger().warning(f"custom data: {exc}")
+        self.bag.close()
+        self.get_logger().info(f"recorded {self.recorded}/{self.n_total} samples; "
+                               f"bag closed: {self.bag_dir} (wall {wall:.2f} s, "
+                               f"real-time factor {rtf if rtf is not None else float('nan'):.3f})")
+
+
+def main(args=None) -> None:
+    U.main_for(RecorderNode, "recorder")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,364 @@
+"""Shared rclpy plumbing of the nfodd nodes (the only nfodd_common module that imports rclpy).
+
+* parameters: :func:`declare_params` declares a core's config fields (description, range,
+  read-only) from :func:`nfodd_common.params.describe`-style dicts; :func:`read_params` reads
+  them back; a :class:`~nfodd_common.params.ConfigError` becomes one log line and exit code 2.
+* QoS: :data:`SAMPLE_QOS` (per-sample data), :data:`SETPOINT_QOS`, :data:`WEIGHTS_QOS`.
+* :class:`SampleJoin`: per-topic FIFO join over the sample index.
+* :class:`SubscriberGate`: "do not publish before every expected subscriber matched", with a
+  ~1 Hz "waiting for ..." log line.
+* :class:`Diagnostics`: 1 Hz ``/diagnostics`` (node state, real-time factor, sample count, extras).
+* :func:`run_nodes`: the standard ``main()`` (EventsExecutor; Ctrl-C -> exit 0, no traceback).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import struct
+import sys
+import time
+from collections import deque
+from typing import Callable, Iterable, Optional, Sequence
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from . import constants as C
+from . import topics as T
+from .params import ConfigError
+
+# ------------------------------------------------------------------------------------ QoS
+#: Per-sample Float64 topics: reliable (REP 2003: best-effort sensor-data subscribers still
+#: match), deep enough to hold the flow-control window several times over.
+SAMPLE_QOS_DEPTH = 10000
+SAMPLE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                        depth=SAMPLE_QOS_DEPTH, durability=DurabilityPolicy.VOLATILE)
+#: Setpoint input topic (default QoS).
+SETPOINT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                          depth=10, durability=DurabilityPolicy.VOLATILE)
+#: Weight snapshots (publishers): reliable, the last 100 kept for late joiners.
+WEIGHTS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                         depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Flow credit (recorder -> plant): only the latest matters.
+CREDIT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                        depth=10, durability=DurabilityPolicy.VOLATILE)
+
+#: CDR of a std_msgs/Float64: little-endian encapsulation header + the double.
+_F64 = struct.Struct("<4sd")
+_CDR_LE = b"\x00\x01\x00\x00"
+
+
+def float64_cdr(value: float) -> bytes:
+    """Serialized std_msgs/msg/Float64 (what ``Publisher.publish(bytes)`` sends as is)."""
+    return _F64.pack(_CDR_LE, value)
+
+
+def float64_from_cdr(data: bytes) -> float:
+    return struct.unpack_from("<d", data, 4)[0]
+
+
+# ------------------------------------------------------------------------------ parameters
+_PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+def descriptor(d: dict) -> ParameterDescriptor:
+    """ParameterDescriptor of one ``describe()`` entry (description, range, read_only)."""
+    kind = d.get("type", type(d["default"]))
+    pd = ParameterDescriptor(name=d["name"], type=_PTYPE.get(kind, ParameterType.PARAMETER_NOT_SET),
+                             description=str(d.get("description", "")),
+                             read_only=bool(d.get("read_only", False)))
+    lo, hi = d.get("lo"), d.get("hi")
+    if kind is float and lo is not None and hi is not None:
+        pd.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    elif kind is int and lo is not None and hi is not None:
+        pd.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+    return pd
+
+
+def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
+    """Declare each ``describe()`` entry as a parameter; returns the names.
+
+    Overrides from ``--params-file`` are type- and range-checked by rclpy at declaration; a
+    violation is turned into a :class:`ConfigError` (one clear line).
+    """
+    names = []
+    for d in entries:
+        try:
+            node.declare_parameter(d["name"], d["default"], descriptor(d))
+        except Exception as exc:  # InvalidParameterTypeException, InvalidParameterValueException
+            raise ConfigError(f"{node.get_name()}: parameter '{d['name']}': {exc}") from None
+        names.append(d["name"])
+    return names
+
+
+def read_params(node: Node, names: Iterable[str]) -> dict:
+    return {n: node.get_parameter(n).value for n in names}
+
+
+RUN_PARAMS = (
+    {"name": "scenario", "default": "", "type": str, "description": "scenario name (from the params file)",
+     "read_only": True},
+    {"name": "seed", "default": 1, "type": int, "description": "run seed; each core adds its SEED_OFFSET_*",
+     "lo": 0, "hi": 2**31 - 1, "read_only": True},
+    {"name": "duration_s", "default": 10.0, "type": float, "description": "simulated duration (s)",
+     "lo": 1e-4, "hi": 1e6, "read_only": True},
+    {"name": "require_recorder", "default": True, "type": bool,
+     "description": "wait for the recorder's subscriptions before publishing", "read_only": True},
+)
+
+
+def declare_run_params(node: Node) -> dict:
+    """scenario, seed, duration_s, require_recorder; returns their values."""
+    return read_params(node, declare_params(node, RUN_PARAMS))
+
+
+# ------------------------------------------------------------------------------ dataflow join
+class SampleJoin:
+    """Per-topic FIFO join: the n-th message on each input is sample n.
+
+    ``push(i, value)`` appends input ``i``; ``pop()`` returns the next complete sample's values
+    (a list in input order) or None. ``ready()`` says whether one is complete.
+    """
+
+    def __init__(self, n_inputs: int):
+        self.queues = [deque() for _ in range(n_inputs)]
+        self.count = 0  # complete samples taken out so far
+
+    def push(self, i: int, value) -> None:
+        self.queues[i].append(value)
+
+    def ready(self) -> bool:
+        for q in self.queues:
+            if not q:
+                return False
+        return True
+
+    def pop(self) -> Optional[list]:
+        if not self.ready():
+            return None
+        self.count += 1
+        return [q.popleft() for q in self.queues]
+
+    def backlog(self) -> list[int]:
+        return [len(q) for q in self.queues]
+
+
+# ------------------------------------------------------------------------------ gating
+class RateLimitedLog:
+    """Log a line at most every ``period_s`` (wall clock)."""
+
+    def __init__(self, node: Node, period_s: float = 1.0):
+        self._node = node
+        self._period = period_s
+        self._last = 0.0
+
+    def __call__(self, text: str) -> None:
+        now = time.monotonic()
+        if now - self._last >= self._period:
+            self._last = now
+            self._node.get_logger().info(text)
+
+
+class SubscriberGate:
+    """Holds a node's per-sample output until every expected subscriber matched.
+
+    ``publishers``: {topic: Publisher}; the expected subscribers come from
+    :data:`nfodd_common.topics.EXPECTED_SUBSCRIBERS` (minus the recorder if not required).
+    Once open it stays open (a subscriber that leaves later does not stop the run).
+    """
+
+    def __init__(self, node: Node, publishers: dict, require_recorder: bool = True):
+        self.node = node
+        self.pubs = dict(publishers)
+        self.expected = {t: T.expected_subscribers(t, require_recorder) for t in self.pubs}
+        self.open = False
+        self.log = RateLimitedLog(node)
+
+    def check(self) -> bool:
+        if self.open:
+            return True
+        for t, pub in self.pubs.items():
+            if pub.get_subscription_count() < len(self.expected[t]):
+                return False
+        self.open = True
+        self.node.get_logger().info("all subscribers matched: publishing")
+        return True
+
+    def missing(self) -> dict:
+        out = {}
+        for t, want in self.expected.items():
+            if self.pubs[t].get_subscription_count() >= len(want):
+                continue
+            have = {i.node_name for i in self.node.get_subscriptions_info_by_topic(t)}
+            out[t] = [n for n in want if n not in have] or list(want)
+        return out
+
+    def log_waiting(self) -> None:
+        for t, names in self.missing().items():
+            self.log(f"waiting for subscribers on {t}: {', '.join(names)}")
+
+
+class WaitingLogger:
+    """``waiting for X`` at most once a second (X computed lazily)."""
+
+    def __init__(self, node: Node, period_s: float = 1.0):
+        self._log = RateLimitedLog(node, period_s)
+
+    def __call__(self, what: str) -> None:
+        self._log(f"waiting for {what}")
+
+
+def steady_timer(node: Node, period_s: float, callback: Callable[[], None]):
+    """A wall-clock timer (ticks even while the simulated /clock stands still)."""
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+# ------------------------------------------------------------------------------ diagnostics
+class Diagnostics:
+    """1 Hz diagnostic_msgs/DiagnosticArray on /diagnostics for one node.
+
+    ``values()`` returns the node-specific key values (str -> anything); ``state()`` the node
+    state text (e.g. "waiting", "running", "done"). The real-time factor is the simulated time
+    of ``samples()`` over the wall time since the first sample.
+    """
+
+    def __init__(self, node: Node, samples: Callable[[], int], state: Callable[[], str],
+                 values: Optional[Callable[[], dict]] = None, period_s: float = 1.0):
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        self._types = (DiagnosticArray, DiagnosticStatus, KeyValue)
+        self.node = node
+        self._samples = samples
+        self._state = state
+        self._values = values
+        self._pub = node.create_publisher(DiagnosticArray, T.DIAGNOSTICS, 10)
+        self._t0: Optional[float] = None
+        self._n0 = 0
+        self.rtf = float("nan")
+        self._timer = steady_timer(node, period_s, self.publish)
+
+    def publish(self) -> None:
+        DiagnosticArray, DiagnosticStatus, KeyValue = self._types
+        n = self._samples()
+        now = time.monotonic()
+        if self._t0 is None and n > 0:
+            self._t0, self._n0 = now, n
+        if self._t0 is not None and now > self._t0 and n > self._n0:
+            self.rtf = (n - self._n0) * C.SAMPLE_PERIOD_S / (now - self._t0)
+        state = self._state()
+        st = DiagnosticStatus(level=DiagnosticStatus.OK if state != "error" else DiagnosticStatus.ERROR,
+                              name=f"{self.node.get_namespace().rstrip('/')}/{self.node.get_name()}",
+                              hardware_id="nfodd", message=state)
+        kv = {"state": state, "samples": n, "real_time_factor": f"{self.rtf:.3f}"}
+        if self._values is not None:
+            kv.update(self._values())
+        st.values = [KeyValue(key=str(k), value=str(v)) for k, v in kv.items()]
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+
+
+# ------------------------------------------------------------------------------ main runner
+class NodeExit(Exception):
+    """Raised by node construction to exit with a code after a log line."""
+
+    def __init__(self, code: int, message: str = ""):
+        super().__init__(message)
+        self.code = code
+
+
+def _has_ros_args(argv: Sequence[str]) -> bool:
+    return "--ros-args" in argv
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = None,
+              done: Optional[Callable[[list], bool]] = None, name: str = "nfodd") -> int:
+    """The standard ``main()``: init, build the nodes, spin one EventsExecutor, shut down.
+
+    Each factory builds one node (after ``rclpy.init``). A node may set ``node.exit_code``
+    and complete ``node.done`` (an rclpy Future) to end the process; SIGINT/SIGTERM end it
+    with exit 0. A ConfigError while building a node is one log line and exit code 2.
+    Returns the exit code (``main`` callers pass it to ``sys.exit``).
+    """
+    from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
+
+    args = list(sys.argv if args is None else args)
+    try:
+        from rclpy.signals import SignalHandlerOptions
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001  bad --ros-args
+        print(f"[{name}] error: cannot initialise ROS: {exc}", file=sys.stderr)
+        return 2
+    stop = Future()
+    code = {"rc": 0}
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        if not stop.done():
+            stop.set_result(signum)
+
+    old_int = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    nodes: list = []
+    executor = None
+    try:
+        try:
+            for f in factories:
+                nodes.append(f())
+        except ConfigError as exc:
+            print(f"[{name}] configuration error: {exc}", file=sys.stderr)
+            return 2
+        except NodeExit as exc:
+            if str(exc):
+                print(f"[{name}] {exc}", file=sys.stderr)
+            return exc.code
+        executor = EventsExecutor()
+        for n in nodes:
+            executor.add_node(n)
+            fut = getattr(n, "done", None)
+            if fut is not None:
+                fut.add_done_callback(lambda f: (stop.done() or stop.set_result("done")))
+        # a SIGINT arriving inside the C++ spin only sets the flag; poll it with a short timeout
+        while not stop.done():
+            executor.spin_until_future_complete(stop, timeout_sec=0.2)
+        for n in nodes:
+            code["rc"] = max(code["rc"], int(getattr(n, "exit_code", 0) or 0))
+            fin = getattr(n, "finish", None)
+            if fin is not None:
+                fin()
+        return code["rc"]
+    except (KeyboardInterrupt, ExternalShutdownException):
+        for n in nodes:
+            fin = getattr(n, "finish", None)
+            if fin is not None:
+                try:
+                    fin()
+                except Exception:  # noqa: BLE001
+                    pass
+        return 0
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+        try:
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
+            for n in nodes:
+                n.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
+        if rclpy.ok():
+            try:
+                rclpy.shutdown()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def main_for(factory: Callable[[], Node], name: str) -> None:
+    """``main`` of a single-node executable."""
+    sys.exit(run_nodes([factory], name=name))
