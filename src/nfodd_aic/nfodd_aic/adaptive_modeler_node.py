@@ -88,7 +88,9 @@ class AdaptiveModelerNode(U.Node):
             self.gate.log_waiting()
             return
         self._run()
-        if self.k < self.n_total and not (self._drive and self._slider):
+        stalled = self.k == getattr(self, '_tick_k', -1)
+        self._tick_k = self.k
+        if stalled and self.k < self.n_total and not (self._drive and self._slider):
             missing = [t for t, q in ((T.PZT_DRIVE, self._drive), (T.LDV_SLIDER_NM, self._slider)) if not q]
             self.waiting(f"sample {self.k} on {', '.join(missing)}")
 

@@ -198,7 +198,9 @@ class InverseControllerNode(U.Node):
             self.gate.log_waiting()
             return
         self._run()
-        if self.k < self.n_total:
+        stalled = self.k == getattr(self, '_tick_k', -1)
+        self._tick_k = self.k
+        if stalled and self.k < self.n_total:
             missing = [t for t, q in ((T.LDV_DISK_NM, self._disk), (T.LDV_SLIDER_NM, self._slider),
                                       (T.SPINDLE_INDEX, self._index)) if not q]
             if self.snapshots < snapshots_needed(self.k):

@@ -97,7 +97,9 @@ class PlantSimNode(U.Node):
             self.gate.log_waiting()
             return
         self._run()
-        if self.k < self.n_total:
+        stalled = self.k == getattr(self, '_tick_k', -1)
+        self._tick_k = self.k
+        if stalled and self.k < self.n_total:
             if not self.drives:
                 self.waiting(f"drive of sample {self.k} on {T.PZT_DRIVE}")
             elif self.credit is not None and self.k >= self.credit + self.window:

@@ -1,0 +1,82 @@
+"""Start the nfodd node graph on a ROS 2 install:
+
+    ros2 launch nfodd_bringup nfodd.launch.py scenario:=flying-height-1650 [bag_dir:=DIR]
+        [composed:=false] [record:=true]
+
+The same processes and the same YAML (share/nfodd_bringup/config/<scenario>.yaml, or a .yaml
+path) as ``nfodd run --backend graph``: namespace /nfodd, use_sim_time true. When the recorder has
+finalised the bag it exits and the launch shuts the other nodes down.
+"""
+
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from ament_index_python.packages import get_package_share_directory
+
+NAMESPACE = "nfodd"
+# (node name, package, executable): the console scripts the packages install
+NODES = (
+    ("recorder", "nfodd_bringup", "recorder"),
+    ("inverse_controller", "nfodd_aic", "inverse_controller"),
+    ("adaptive_modeler", "nfodd_aic", "adaptive_modeler"),
+    ("ldv_sensors", "nfodd_sensors", "ldv_sensors"),
+    ("plant_sim", "nfodd_plant_sim", "plant_sim"),
+)
+
+
+def _config_file(scenario: str) -> str:
+    if scenario.endswith((".yaml", ".yml")):
+        return os.path.abspath(scenario)
+    return os.path.join(get_package_share_directory("nfodd_bringup"), "config", scenario + ".yaml")
+
+
+def _truthy(text: str) -> bool:
+    return text.strip().lower() in ("1", "true", "yes", "on")
+
+
+def _nodes(context, *args, **kwargs):
+    scenario = LaunchConfiguration("scenario").perform(context)
+    params_file = _config_file(scenario)
+    if not os.path.isfile(params_file):
+        raise RuntimeError(f"scenario file {params_file} does not exist")
+    bag_dir = LaunchConfiguration("bag_dir").perform(context)
+    if not bag_dir:
+        stem = os.path.splitext(os.path.basename(scenario))[0]
+        bag_dir = os.path.join(os.getcwd(), "runs", f"{stem}-launch", "bag")
+    record = _truthy(LaunchConfiguration("record").perform(context))
+    composed = _truthy(LaunchConfiguration("composed").perform(context))
+    common = [params_file, {"use_sim_time": True}]
+    if not record:
+        common.append({"require_recorder": False})
+    recorder_params = [{"bag_dir": bag_dir, "scenario_path": params_file}]
+    if composed:
+        return [Node(package="nfodd_bringup", executable="composed", name="composed", namespace=NAMESPACE,
+                     parameters=common + recorder_params, output="screen", on_exit=Shutdown())]
+    actions = []
+    for name, package, executable in NODES:
+        if name == "recorder" and not record:
+            continue
+        kw = {}
+        params = list(common)
+        if name == "recorder":
+            params += recorder_params
+            kw["on_exit"] = Shutdown(reason="recorder finished the bag")
+        actions.append(Node(package=package, executable=executable, name=name, namespace=NAMESPACE,
+                            parameters=params, output="screen", emulate_tty=True, **kw))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument("scenario", default_value="flying-height-1650",
+                              description="scenario name (share/nfodd_bringup/config/<name>.yaml) or a .yaml file"),
+        DeclareLaunchArgument("bag_dir", default_value="",
+                              description="bag directory the recorder creates (default runs/<scenario>-launch/bag)"),
+        DeclareLaunchArgument("record", default_value="true", description="start the recorder"),
+        DeclareLaunchArgument("composed", default_value="false",
+                              description="all nodes in one process (the composed executable)"),
+        OpaqueFunction(function=_nodes),
+    ])

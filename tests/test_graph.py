@@ -1,0 +1,313 @@
+"""The ROS 2 node graph: real processes over real DDS (isolated ROS_DOMAIN_ID).
+
+1. graph == in-process, sample for sample (separate processes and composed), bag complete;
+2. setpoint changed mid-run through the service; bad setpoints (topic, service, parameter) refused;
+3. a node started alone logs what it waits for and exits 0 on SIGINT without a traceback;
+4. a node killed mid-run: run_graph raises GraphError naming it, no orphans;
+5. the launch file compiles and references existing executables and config files.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import os
+import py_compile
+import signal
+import subprocess
+import sys
+import threading
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from nfodd_bringup import graph as G  # noqa: E402
+from nfodd_bringup.bag import read_bag  # noqa: E402
+from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
+from nfodd_bringup.scenarios import SCENARIOS, Scenario, load_scenario  # noqa: E402
+from nfodd_common import constants as C  # noqa: E402
+from nfodd_common import topics as T  # noqa: E402
+
+DOMAIN = 150 + (os.getpid() % 40)  # isolated from other runs on this machine
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def short_scenario(duration_s: float = 0.8, seed: int = 3) -> Scenario:
+    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
+    params = {k: dict(v) for k, v in scn.params.items()}
+    params.setdefault("inverse_controller", {}).update(identification_end_s=0.2, control_start_s=0.3)
+    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _domain():
+    old = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
+    yield
+    if old is None:
+        os.environ.pop("ROS_DOMAIN_ID", None)
+    else:
+        os.environ["ROS_DOMAIN_ID"] = old
+
+
+def _procs_mentioning(text: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd and int(d.name) != os.getpid():
+            out.append(int(d.name))
+    return out
+
+
+# ------------------------------------------------------------------------------ 1
+@pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
+def test_graph_equals_inprocess(tmp_path, composed):
+    scn = short_scenario()
+    ref = run_inprocess(scn)
+    seen = []
+    res = G.run_graph(scn, tmp_path, domain_id=DOMAIN, composed=composed, progress=lambda k, n: seen.append(k))
+    assert all(rc is not None for rc in res.returncodes.values())
+    assert seen and seen[-1] == C.samples(scn.duration_s)
+    data = read_bag(res.bag_dir)
+    n = C.samples(scn.duration_s)
+    for topic, ref_values in ref.signals.items():
+        got = data.float64[topic]
+        assert len(got) == n, topic
+        assert np.array_equal(got, ref_values), f"{topic}: first difference at sample " \
+            f"{int(np.argmax(got != ref_values))}"
+        assert np.array_equal(data.log_time_ns[topic], np.arange(n) * C.SAMPLE_PERIOD_NS)
+    for topic, (idx, w) in ref.weights.items():
+        gidx, gw = data.weights[topic]
+        assert np.array_equal(gidx, idx), topic
+        assert np.array_equal(gw, w), topic
+    assert data.custom_data["backend"] == "graph"
+    assert data.custom_data["scenario"] == scn.name
+    assert float(data.custom_data["real_time_factor"]) > 0
+    assert not data.truncated
+
+    # the bag opens with rosbags (the reference reader) and holds every sample
+    from rosbags.highlevel import AnyReader
+    with AnyReader([res.bag_dir]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        conn = [c for c in reader.connections if c.topic == T.LDV_SLIDER_NM]
+        vals = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages(connections=conn)]
+    for topic in T.PER_SAMPLE_TOPICS:
+        assert counts[topic] == n, topic
+    assert np.array_equal(np.array(vals), ref.signals[T.LDV_SLIDER_NM])
+
+
+# ------------------------------------------------------------------------------ 2
+def test_setpoint_changes_mid_run(tmp_path):
+    from nfodd_interfaces.srv import SetFlyingHeight
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64, UInt64
+
+    scn = short_scenario(duration_s=1.5)
+    box: dict = {}
+
+    def run():
+        try:
+            box["res"] = G.run_graph(scn, tmp_path, domain_id=DOMAIN)
+        except BaseException as exc:  # noqa: BLE001
+            box["err"] = exc
+
+    th = threading.Thread(target=run, daemon=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    node = rclpy.create_node("setpoint_client", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        credit = {"n": 0}
+        node.create_subscription(UInt64, T.FLOW_CREDIT, lambda m: credit.__setitem__("n", m.data), 10)
+        pub = node.create_publisher(Float64, T.FLYING_HEIGHT_SETPOINT, 10)
+        cli = node.create_client(SetFlyingHeight, T.SET_FLYING_HEIGHT)
+        pcli = node.create_client(SetParameters, "/nfodd/inverse_controller/set_parameters")
+        th.start()
+
+        def call(client, req, timeout=10.0):
+            fut = client.call_async(req)
+            ex.spin_until_future_complete(fut, timeout_sec=timeout)
+            assert fut.done(), "service call timed out"
+            return fut.result()
+
+        deadline = time.monotonic() + 60
+        while credit["n"] < 4000 and time.monotonic() < deadline and th.is_alive():
+            ex.spin_once(timeout_sec=0.05)
+        assert credit["n"] >= 4000, f"graph did not progress: {box.get('err')}"
+        assert cli.wait_for_service(timeout_sec=10)
+
+        r = call(cli, SetFlyingHeight.Request(height_nm=1200.0))
+        assert r.accepted and r.setpoint_nm == 1200.0, r.message
+        # bad values on the topic: refused, setpoint stays
+        for bad in (float("nan"), float("inf"), -5.0, 1e9):
+            pub.publish(Float64(data=bad))
+        for bad in (float("nan"), float("inf"), -5.0, 1e9):
+            r = call(cli, SetFlyingHeight.Request(height_nm=bad))
+            assert not r.accepted and r.message, bad
+            assert r.setpoint_nm == 1200.0, (bad, r.setpoint_nm)
+        # as a parameter: refused too
+        assert pcli.wait_for_service(timeout_sec=10)
+        for bad in (float("nan"), -5.0, 1e9):
+            pr = call(pcli, SetParameters.Request(parameters=[Parameter(
+                name="setpoint_nm", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=bad))]))
+            assert not pr.results[0].successful, bad
+        r = call(cli, SetFlyingHeight.Request(height_nm=float("nan")))
+        assert r.setpoint_nm == 1200.0
+        th.join(timeout=120)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert "err" not in box, box.get("err")
+    data = read_bag(box["res"].bag_dir)
+    fh = data.float64[T.PLANT_FLYING_HEIGHT_NM]
+    assert len(fh) == C.samples(scn.duration_s)
+    tail_mean = float(np.mean(fh[-3000:]))
+    assert abs(tail_mean - 1200.0) < 0.2 * 1200.0, tail_mean
+    log = (tmp_path / "logs" / "inverse_controller.log").read_text()
+    assert "refused" in log and "Traceback" not in log
+
+
+# ------------------------------------------------------------------------------ 3
+def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text(short_scenario().to_params_yaml())
+    exe = G.executable("nfodd_plant_sim", "plant_sim")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 40), PYTHONUNBUFFERED="1")
+    p = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    try:
+        time.sleep(3.0)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=15)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    text = out.decode(errors="replace")
+    assert p.returncode == 0, text
+    assert "Traceback" not in text, text
+    assert f"waiting for subscribers on {T.PLANT_DISK_NM}: ldv_sensors, recorder" in text, text
+
+
+def test_config_error_is_one_line(tmp_path):
+    exe = G.executable("nfodd_aic", "adaptive_modeler")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 40))
+    p = subprocess.run([str(exe), "--ros-args", "-p", "model_alpha:=5.0"], capture_output=True, text=True,
+                       env=env, timeout=30)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "Traceback" not in p.stderr + p.stdout
+    assert "model_alpha" in p.stderr
+
+
+# ------------------------------------------------------------------------------ 4
+def test_killed_node_raises_graph_error_without_orphans(tmp_path):
+    scn = short_scenario(duration_s=20.0)
+    box: dict = {}
+    progress = {"n": 0}
+
+    def run():
+        try:
+            G.run_graph(scn, tmp_path, domain_id=DOMAIN, progress=lambda k, n: progress.__setitem__("n", k))
+        except BaseException as exc:  # noqa: BLE001
+            box["err"] = exc
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    marker = str(tmp_path)
+    deadline = time.monotonic() + 60
+    while progress["n"] < 2000 and time.monotonic() < deadline and th.is_alive():
+        time.sleep(0.1)
+    victims = [pid for pid in _procs_mentioning(marker)
+               if "ldv_sensors" in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")]
+    assert victims, "ldv_sensors process not found"
+    os.kill(victims[0], signal.SIGKILL)
+    th.join(timeout=60)
+    assert not th.is_alive()
+    err = box.get("err")
+    assert isinstance(err, G.GraphError), err
+    assert "ldv_sensors" in str(err) and err.node == "ldv_sensors"
+    assert "\n" not in str(err)
+    time.sleep(0.5)
+    assert _procs_mentioning(marker) == []
+    # the recorder was stopped first and closed the bag: readable up to where it got
+    data = read_bag(tmp_path / "bag")
+    assert len(data.float64[T.PLANT_DISK_NM]) > 0
+
+
+# ------------------------------------------------------------------------------ 5
+LAUNCH = ROOT / "src" / "nfodd_bringup" / "launch" / "nfodd.launch.py"
+
+
+def test_launch_file_compiles_and_references_existing_things(tmp_path):
+    py_compile.compile(str(LAUNCH), doraise=True, cfile=str(tmp_path / "launch.pyc"))
+    tree = ast.parse(LAUNCH.read_text())
+    nodes = next(n for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "NODES")
+    triples = ast.literal_eval(nodes.value)
+    assert {t[0] for t in triples} == {name for name, _, _ in G.NODES}
+    for _, pkg, exe in triples:
+        assert G.executable(pkg, exe).is_file()
+    from ament_index_python.packages import get_package_share_directory
+    share = Path(get_package_share_directory("nfodd_bringup"))
+    assert (share / "launch" / "nfodd.launch.py").is_file()
+    for name in SCENARIOS:
+        assert (share / "config" / f"{name}.yaml").is_file()
+
+    # run generate_launch_description against stand-ins of launch / launch_ros
+    made = []
+
+    class _Rec:
+        def __init__(self, *a, **kw):
+            self.args, self.kw = a, kw
+            made.append(self)
+
+    class _LC:
+        values = {"scenario": "flying-height-1650", "bag_dir": "", "record": "true", "composed": "false"}
+
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return self.values[self.name]
+
+    fake = {
+        "launch": types.SimpleNamespace(LaunchDescription=lambda actions: actions),
+        "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Rec, OpaqueFunction=_Rec, Shutdown=_Rec),
+        "launch.substitutions": types.SimpleNamespace(LaunchConfiguration=_LC),
+        "launch_ros": types.SimpleNamespace(),
+        "launch_ros.actions": types.SimpleNamespace(Node=_Rec),
+    }
+    saved = {k: sys.modules.get(k) for k in fake}
+    sys.modules.update({k: types.ModuleType(k) for k in fake})
+    for k, v in fake.items():
+        sys.modules[k].__dict__.update(vars(v))
+    try:
+        ns: dict = {}
+        exec(compile(LAUNCH.read_text(), str(LAUNCH), "exec"), ns)
+        actions = ns["generate_launch_description"]()
+        opaque = [a for a in actions if a.kw.get("function")]
+        nodes = opaque[0].kw["function"](None)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+    assert [n.kw["name"] for n in nodes] == [t[0] for t in triples]
+    for n in nodes:
+        assert n.kw["namespace"] == "nfodd"
+        cfg = n.kw["parameters"][0]
+        assert Path(cfg).is_file() and Path(cfg).name == "flying-height-1650.yaml"
+        assert {"use_sim_time": True} in n.kw["parameters"]
