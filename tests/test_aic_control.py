@@ -1,0 +1,373 @@
+"""Closed-loop tests of the AIC cores: filtered-x inverse controller, adaptive modeler, revolution
+preview, setpoint validation and the phase schedule (nfodd_aic.controller / nfodd_aic.modeler).
+
+Every expectation is computed independently of the code under test: the plants are simulated here
+by their own difference equations (checked against scipy.signal.lfilter), frequency responses come
+from scipy.signal.freqz, reference signals are written out analytically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from nfodd_aic.controller import ControllerConfig, InverseController, RevolutionPreview
+from nfodd_aic.modeler import AdaptiveModeler, ModelerConfig
+from nfodd_aic.training import TrainingConfig, TrainingSignal
+from nfodd_common import constants as C
+
+TS = C.SAMPLE_PERIOD_S
+L = C.DRIVE_LATENCY_SAMPLES
+M_DELAY = C.REFERENCE_DELAY_SAMPLES
+
+# Plant A: 2-sample delay, a zero and a pole (b0 = 0: u(k) does not show in y(k), as PlantSim).
+PLANT_A = (np.array([0.0, 0.0, 0.5, 0.3]), np.array([1.0, -0.6]))
+
+
+def _resonant_plant(f0_hz=300.0, zeta=0.3, delay=3):
+    """2nd-order resonance at f0 with unit DC gain behind a pure delay of ``delay`` samples."""
+    wn = 2 * math.pi * f0_hz
+    r = math.exp(-zeta * wn * TS)
+    th = wn * TS * math.sqrt(1 - zeta ** 2)
+    a = np.array([1.0, -2 * r * math.cos(th), r * r])
+    b = np.zeros(delay + 1)
+    b[delay] = a.sum()
+    return b, a
+
+
+PLANT_B = _resonant_plant()
+
+
+class DiffEqPlant:
+    """y(k) = sum_i b_i u(k-i) - sum_{i>=1} a_i y(k-i), one sample per step (b_0 must be 0)."""
+
+    def __init__(self, b, a):
+        b = np.asarray(b, float) / a[0]
+        a = np.asarray(a, float) / a[0]
+        assert b[0] == 0.0, "the runner's plant contract: drive(k) first shows at k+1"
+        self.b = b.tolist()
+        self.a = a[1:].tolist()
+        self.u = deque([0.0] * len(self.b), maxlen=len(self.b))
+        self.y = deque([0.0] * max(1, len(self.a)), maxlen=max(1, len(self.a)))
+
+    def step(self, u):
+        self.u.appendleft(float(u))
+        y = sum(bi * ui for bi, ui in zip(self.b, self.u)) - sum(ai * yi for ai, yi in zip(self.a, self.y))
+        self.y.appendleft(y)
+        return y
+
+
+def impulse_response(b, a, n=C.MODEL_TAPS):
+    imp = np.zeros(n)
+    imp[0] = 1.0
+    return signal.lfilter(b, a, imp)
+
+
+@pytest.mark.parametrize("plant", [PLANT_A, PLANT_B], ids=["A", "B"])
+def test_diffeq_plant_matches_lfilter(plant):
+    b, a = plant
+    u = np.random.default_rng(3).standard_normal(500)
+    p = DiffEqPlant(b, a)
+    y = np.array([p.step(v) for v in u])
+    np.testing.assert_allclose(y, signal.lfilter(b, a, u), rtol=1e-12, atol=1e-12)
+    # the truncated impulse response used as the model copy captures the plant
+    assert np.abs(impulse_response(b, a, 400)[C.MODEL_TAPS:]).max() < 1e-2
+
+
+def run_sine_loop(b, a, f_hz, n, model_w, amp_nm=1000.0, **cfg):
+    """The controller in hysteresis mode (sine command, disk ignored) closed around a DiffEqPlant
+    exactly as inprocess.run_inprocess closes it (drive FIFO seeded with initial_drives())."""
+    ctrl = InverseController(ControllerConfig(mode="hysteresis", hysteresis_amplitude_nm=amp_nm,
+                                              hysteresis_frequency_hz=f_hz, identification_end_s=0.0,
+                                              control_start_s=0.0, **cfg))
+    # the snapshot "taken at sample -latency" is the model copy from sample 0 on
+    ctrl.queue_model_weights(-C.MODEL_COPY_LATENCY_SAMPLES, model_w)
+    plant = DiffEqPlant(b, a)
+    drives = deque(ctrl.initial_drives())
+    y = np.empty(n)
+    es = np.empty(n)
+    cmd = np.empty(n)
+    for k in range(n):
+        u = drives.popleft()
+        y[k] = plant.step(u)
+        drive, cmd[k], es[k], phase = ctrl.step(k, 0.0, y[k], 0.0)
+        assert phase == "control"
+        drives.append(drive)
+    return ctrl, y, es, cmd
+
+
+N_LOOP = 6000
+TAIL = 2000
+
+
+@pytest.mark.parametrize("plant,f_hz", [(PLANT_A, 250.0), (PLANT_B, 300.0)], ids=["A-250Hz", "B-300Hz"])
+def test_filtered_x_inverts_known_plant(plant, f_hz):
+    b, a = plant
+    ctrl, y, es, cmd = run_sine_loop(b, a, f_hz, N_LOOP, impulse_response(b, a))
+    k = np.arange(N_LOOP)
+    w = 2 * math.pi * f_hz * TS
+    # x(k) is the wanted slider position 20 samples later, so M x(k) = x(k - 20) = A sin(w k)
+    np.testing.assert_allclose(cmd, 1000.0 * np.sin(w * (k + M_DELAY)), atol=1e-9)
+    ref = 1000.0 * np.sin(w * k)
+    err = ref - y
+    # the reported system error is M x - d (zero history before sample 20)
+    np.testing.assert_allclose(es[M_DELAY:], err[M_DELAY:], atol=1e-6)
+    rms_ref = np.sqrt(np.mean(ref[-TAIL:] ** 2))
+    rms_err = np.sqrt(np.mean(err[-TAIL:] ** 2))
+    assert rms_err < 0.02 * rms_ref, (rms_err, rms_ref)
+    # it converged (error fell by a large factor from the first 500 samples)
+    assert rms_err < 0.01 * np.sqrt(np.mean(err[:500] ** 2))
+    assert ctrl.drive_limited_samples == 0
+
+    # Widrow: y = P z^-L C x, so the converged cascade P(e^jw) C(e^jw) e^{-jwL} = e^{-jw 20}
+    # at the command frequency (C's weights are newest-sample first: C(z) = sum w_n z^-n).
+    c_w = np.sum(ctrl.weights * np.exp(-1j * w * np.arange(ctrl.weights.size)))
+    _, p_w = signal.freqz(b, a, worN=[w])
+    cascade = p_w[0] * c_w * np.exp(-1j * w * L)
+    assert abs(cascade - np.exp(-1j * w * M_DELAY)) < 0.02, cascade
+    # ... which is not what an inverse without the latency would give (the test can tell)
+    assert abs(p_w[0] * c_w - np.exp(-1j * w * M_DELAY)) > 0.5
+
+
+@pytest.mark.parametrize("plant,f_hz", [(PLANT_A, 250.0), (PLANT_B, 300.0)], ids=["A-250Hz", "B-300Hz"])
+def test_filtered_x_with_sign_flipped_model_diverges(plant, f_hz):
+    """A model copy with a 180 degree phase error turns the gradient step uphill."""
+    b, a = plant
+    h = impulse_response(b, a)
+    _, y_good, _, _ = run_sine_loop(b, a, f_hz, N_LOOP, h)
+    ctrl, y_bad, _, _ = run_sine_loop(b, a, f_hz, N_LOOP, -h)
+    ref = 1000.0 * np.sin(2 * math.pi * f_hz * TS * np.arange(N_LOOP))
+    rms_ref = np.sqrt(np.mean(ref[-TAIL:] ** 2))
+    rms_good = np.sqrt(np.mean((ref - y_good)[-TAIL:] ** 2))
+    rms_bad = np.sqrt(np.mean((ref - y_bad)[-TAIL:] ** 2))
+    assert rms_bad > rms_ref  # worse than doing nothing
+    assert rms_bad > 1000 * rms_good
+    # the weights ran away until the drive hit the amplifier limit
+    assert ctrl.drive_limited_samples > 0
+
+
+def test_model_copy_takes_effect_after_copy_latency():
+    ctrl = InverseController(ControllerConfig(mode="hysteresis", identification_end_s=0.0,
+                                              control_start_s=0.0))
+    w = np.linspace(1.0, 0.0, C.MODEL_TAPS)
+    ctrl.queue_model_weights(0, w)
+    for k in range(C.MODEL_COPY_LATENCY_SAMPLES):
+        ctrl.step(k, 0.0, 0.0, 0.0)
+        assert not ctrl.model_copy.any(), k
+    ctrl.step(C.MODEL_COPY_LATENCY_SAMPLES, 0.0, 0.0, 0.0)
+    np.testing.assert_array_equal(ctrl.model_copy, w)
+    w[:] = 0.0  # the queued copy is the controller's own
+    assert ctrl.model_copy.any()
+
+
+# ------------------------------------------------------------------------------- modeler
+H_FIR = np.array([0.0, 0.5, 0.3, -0.2, 0.1, 0.05])  # a short FIR plant (one-sample delay)
+
+
+def _white_training(n, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(n) * 1000.0  # 1 um rms in nm
+    d = signal.lfilter(H_FIR, [1.0], u)
+    return u, d
+
+
+def test_modeler_identifies_fir_plant():
+    # With white input and X^T X >> gamma every NLMS weight-error mode decays as (1 - alpha/N)^k:
+    # the default alpha = 0.004 at N = 100 needs ~25 000 samples per time constant, so use
+    # alpha = 0.1 (time constant 1000 samples) to identify exactly in 20 000 samples.
+    # A constant 1.6 um offset on d (the slider flying above the disk) must not bias the model:
+    # the modeler's DC blocker filters u and d alike.
+    n = 20000
+    u, d = _white_training(n)
+    m = AdaptiveModeler(ModelerConfig(model_alpha=0.1))
+    e = np.array([m.step(u[k], d[k] + 1600.0) for k in range(n)])
+    true_w = np.concatenate([H_FIR, np.zeros(C.MODEL_TAPS - H_FIR.size)])
+    assert np.abs(m.weights - true_w).max() < 1e-4
+    rms = [np.sqrt(np.mean(e[i:i + 1000] ** 2)) for i in range(0, n, 1000)]
+    assert rms[-1] < 1e-3 * rms[0]
+    assert all(r1 < r0 for r0, r1 in zip(rms[:10], rms[1:11]))  # decreasing while converging
+
+
+def test_modeler_default_alpha_time_constant():
+    """Default alpha: the weight error after k samples is ~exp(-k alpha / N) of the initial one."""
+    n = 25000
+    u, d = _white_training(n, seed=1)
+    m = AdaptiveModeler()
+    for k in range(n):
+        m.step(u[k], d[k])
+    true_w = np.concatenate([H_FIR, np.zeros(C.MODEL_TAPS - H_FIR.size)])
+    ratio = np.linalg.norm(m.weights - true_w) / np.linalg.norm(true_w)
+    expected = math.exp(-n * C.NLMS_ALPHA / C.MODEL_TAPS)  # e^-1
+    assert 0.7 * expected < ratio < 1.3 * expected, (ratio, expected)
+
+
+@pytest.mark.parametrize("period", [C.MODEL_COPY_PERIOD_SAMPLES, 37])
+def test_modeler_snapshots(period):
+    n = 1000
+    u, d = _white_training(n, seed=2)
+    m = AdaptiveModeler(ModelerConfig(copy_period_samples=period))
+    snaps = []
+    for k in range(n):
+        m.step(u[k], d[k])
+        s = m.pop_snapshot()
+        if s is not None:
+            assert s[0] == k
+            np.testing.assert_array_equal(s[1], m.weights)
+            assert not np.shares_memory(s[1], m.weights)  # a copy, not a view
+            snaps.append(s)
+        assert m.pop_snapshot() is None  # popped once
+    assert [s[0] for s in snaps] == [k for k in range(n) if (k + 1) % period == 0]
+    # snapshots are frozen: the model kept adapting after each of them
+    assert not np.array_equal(snaps[0][1], snaps[-1][1])
+
+
+# ------------------------------------------------------------------------------- preview
+def test_revolution_preview_non_integer_period():
+    p_true = 111.111
+    lead = 20
+    pulses = {int(round(n * p_true)) for n in range(40)}
+    rp = RevolutionPreview(lead, average_revs=16)
+    worst_late = 0.0
+    worst = 0.0
+    for k in range(3000):
+        rp.push(k, math.sin(2 * math.pi * k / p_true), k in pulses)
+        if k >= 3 * 112:  # two marks and one full revolution of history
+            assert rp.ready
+            err = abs(rp.ahead(k) - math.sin(2 * math.pi * (k + lead) / p_true))
+            worst = max(worst, err)
+            if k >= 18 * 112:  # the period estimate averages 16 revolutions
+                worst_late = max(worst_late, err)
+    assert worst < 1e-2
+    assert worst_late < 5e-3
+    assert abs(rp.period_samples - p_true) < 0.07
+
+
+def test_revolution_preview_harmonic_signal():
+    """Several harmonics of the spindle: linear interpolation still well below 1 %."""
+    p_true = 111.111
+    sig = lambda k: (math.sin(2 * math.pi * k / p_true) + 0.3 * math.cos(6 * math.pi * k / p_true + 0.5))
+    pulses = {int(round(n * p_true)) for n in range(40)}
+    rp = RevolutionPreview(20)
+    errs = []
+    for k in range(2500):
+        rp.push(k, sig(k), k in pulses)
+        if k >= 18 * 112:
+            errs.append(rp.ahead(k) - sig(k + 20))
+    assert np.max(np.abs(errs)) < 1e-2
+
+
+# ------------------------------------------------------------------------------- setpoint
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), -5, 0, 1e9, "abc", None])
+def test_set_setpoint_refuses(bad):
+    ctrl = InverseController()
+    assert ctrl.set_setpoint(1234.0)[0]
+    ok, msg = ctrl.set_setpoint(bad)
+    assert ok is False
+    assert isinstance(msg, str) and msg
+    assert ctrl.setpoint_nm == 1234.0
+
+
+@pytest.mark.parametrize("good", [800, 1650.0, "800"])
+def test_set_setpoint_accepts(good):
+    ctrl = InverseController()
+    ok, msg = ctrl.set_setpoint(good)
+    assert ok is True and isinstance(msg, str)
+    assert ctrl.setpoint_nm == float(good)
+
+
+def test_setpoint_moves_command():
+    """Flying-height mode: the command is the disk (ahead) plus the setpoint."""
+    ctrl = InverseController(ControllerConfig(mode="flying_height", control_enabled=False, preview=False))
+    for k in range(100):
+        _, cmd, _, _ = ctrl.step(k, 0.0, 0.0, 0.0)
+    assert cmd == pytest.approx(1650.0)
+    ctrl.set_setpoint(800)
+    _, cmd, _, _ = ctrl.step(100, 0.0, 0.0, 0.0)
+    assert cmd == pytest.approx(800.0)
+
+
+# ------------------------------------------------------------------------------- phases
+def test_phase_schedule():
+    ident_end, ctrl_start, n = 0.2, 0.3, 4000
+    cfg = ControllerConfig(mode="hysteresis", hysteresis_amplitude_nm=1000.0, hysteresis_frequency_hz=50.0,
+                           identification_end_s=ident_end, control_start_s=ctrl_start)
+    seed = 7
+    ctrl = InverseController(cfg, seed=seed)
+    modeler = AdaptiveModeler()
+    plant = DiffEqPlant(*PLANT_A)
+    drives_fifo = deque(ctrl.initial_drives())
+    applied = np.empty(n)
+    computed = {}  # sample j -> drive computed for it
+    phases = {}
+    expected_ctrl = {}
+    xs = []
+    for k in range(n):
+        u = drives_fifo.popleft()
+        applied[k] = u
+        y = plant.step(u)
+        modeler.step(u, y)
+        snap = modeler.pop_snapshot()
+        if snap is not None:
+            ctrl.queue_model_weights(*snap)
+        drive, cmd, _, phase = ctrl.step(k, 0.0, y, 0.0)
+        xs.append(cmd / C.AIC_UNIT_NM)
+        j = k + L
+        computed[j], phases[j] = drive, phase
+        # controller output = C_hat x: weights after this sample's update, newest command first
+        hist = np.array(xs[::-1][:C.CONTROLLER_TAPS])
+        expected_ctrl[j] = float(np.dot(ctrl.weights[:hist.size], hist)) * C.AIC_UNIT_NM
+        drives_fifo.append(drive)
+    # the applied drive of sample j is the one computed for j (L samples earlier); 0 .. L-1 are 0
+    assert not applied[:L].any()
+    np.testing.assert_array_equal(applied[L:], [computed[j] for j in range(L, n)])
+
+    i_end, c_start = int(round(ident_end / TS)), int(round(ctrl_start / TS))
+    assert all(phases[j] == "identify" for j in range(L, i_end))
+    assert all(phases[j] == "idle" for j in range(i_end, c_start))
+    assert all(phases[j] == "control" for j in range(c_start, n))
+
+    train = applied[L:i_end]
+    assert np.all(train != 0.0)
+    rms = np.sqrt(np.mean(train ** 2))
+    assert 0.75 * cfg.training_rms_nm < rms < 1.25 * cfg.training_rms_nm
+    # ... and it is the configured training generator's sequence, sample j - L for drive j
+    ref = TrainingSignal(TrainingConfig(kind=cfg.training_kind, rms_nm=cfg.training_rms_nm,
+                                        band_high_hz=cfg.training_band_hz, duration_s=ident_end),
+                         seed=seed).generate(i_end - L)
+    np.testing.assert_array_equal(train, ref)
+
+    assert not applied[i_end:c_start].any()
+
+    ctl = applied[c_start:]
+    assert np.sqrt(np.mean(ctl ** 2)) > 10.0  # the controller drives
+    np.testing.assert_allclose(ctl, [expected_ctrl[j] for j in range(c_start, n)], rtol=1e-9, atol=1e-9)
+
+
+def test_control_disabled_and_forced_identification():
+    cfg = ControllerConfig(mode="hysteresis", identification_end_s=0.0, control_start_s=0.0,
+                           control_enabled=False)
+    ctrl = InverseController(cfg)
+    ctrl.queue_model_weights(-C.MODEL_COPY_LATENCY_SAMPLES, impulse_response(*PLANT_A))
+    out = [ctrl.step(k, 0.0, 0.0, 0.0) for k in range(200)]
+    assert all(o[3] == "idle" and o[0] == 0.0 for o in out)
+    ctrl.identification_forced = True
+    out = [ctrl.step(k, 0.0, 0.0, 0.0) for k in range(200, 400)]
+    assert all(o[3] == "identify" for o in out)
+    assert np.all(np.array([o[0] for o in out]) != 0.0)
+
+
+def test_drive_limit():
+    cfg = ControllerConfig(mode="hysteresis", identification_end_s=0.0, open_loop_start_s=0.0,
+                           open_loop_end_s=1.0, control_start_s=1.0, hysteresis_amplitude_nm=25000.0,
+                           hysteresis_frequency_hz=100.0, drive_limit_nm=10000.0)
+    ctrl = InverseController(cfg)
+    d = np.array([ctrl.step(k, 0.0, 0.0, 0.0)[0] for k in range(200)])
+    j = np.arange(200) + L
+    want = np.clip(25000.0 * np.sin(2 * math.pi * 100.0 * j * TS), -10000.0, 10000.0)
+    np.testing.assert_allclose(d, want, atol=1e-9)
+    assert ctrl.drive_limited_samples == int(np.count_nonzero(np.abs(25000.0 * np.sin(
+        2 * math.pi * 100.0 * j * TS)) > 10000.0))

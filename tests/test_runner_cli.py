@@ -1,0 +1,293 @@
+"""In-process runner, its bag, the ``nfodd`` CLI and the shipped scenario files."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from nfodd_bringup import cli
+from nfodd_bringup.bag import read_bag
+from nfodd_bringup.inprocess import COLUMNS, build_stages, run_inprocess
+from nfodd_bringup.recording import write_inprocess_bag
+from nfodd_bringup.scenarios import NODES, SCENARIOS, config_dir, load_scenario
+from nfodd_common import constants as C
+from nfodd_common import topics as T
+from nfodd_common.params import ConfigError
+
+TS = C.SAMPLE_PERIOD_S
+IDENT_END_S, CTRL_START_S = 0.2, 0.3
+
+
+def short_scenario(seed=None, duration_s=0.6):
+    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
+    scn.params["inverse_controller"].update(identification_end_s=IDENT_END_S, control_start_s=CTRL_START_S)
+    return scn
+
+
+@pytest.fixture(scope="module")
+def run_a():
+    return run_inprocess(short_scenario())
+
+
+# ------------------------------------------------------------------------------- runner
+def test_run_inprocess_deterministic(run_a):
+    b = run_inprocess(short_scenario())
+    n = C.samples(0.6)
+    assert set(run_a.signals) == set(COLUMNS) == set(b.signals)
+    for t in COLUMNS:
+        assert run_a.signals[t].shape == (n,)
+        assert np.array_equal(run_a.signals[t], b.signals[t]), t
+    for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
+        assert np.array_equal(run_a.weights[t][0], b.weights[t][0])
+        assert np.array_equal(run_a.weights[t][1], b.weights[t][1])
+    other = run_inprocess(short_scenario(seed=2))
+    assert other.scenario.seed == 2 and run_a.scenario.seed == 1
+    for t in (T.LDV_SLIDER_NM, T.PZT_DRIVE, T.AIC_MODEL_ERROR_NM):
+        assert not np.array_equal(run_a.signals[t], other.signals[t]), t
+
+
+def test_run_inprocess_phases_on_the_drive(run_a):
+    """The applied drive follows the schedule: L pipeline zeros, training, free flight, AIC."""
+    u = run_a.signals[T.PZT_DRIVE]
+    L = C.DRIVE_LATENCY_SAMPLES
+    i_end, c_start = C.samples(IDENT_END_S), C.samples(CTRL_START_S)
+    assert not u[:L].any()
+    assert np.all(u[L:i_end] != 0.0)
+    assert 700.0 < np.sqrt(np.mean(u[L:i_end] ** 2)) < 1300.0  # training_rms_nm = 1000
+    assert not u[i_end:c_start].any()
+    assert np.sqrt(np.mean(u[c_start:] ** 2)) > 10.0
+    # the LDV's flying height is beam 1 minus beam 2
+    s = run_a.signals
+    np.testing.assert_allclose(s[T.LDV_FLYING_HEIGHT_NM], s[T.LDV_SLIDER_NM] - s[T.LDV_DISK_NM],
+                               atol=1e-6)
+    # snapshots every copy period, tagged (k + 1) % period == 0
+    idx = run_a.weights[T.MODEL_WEIGHTS][0]
+    np.testing.assert_array_equal(idx, np.arange(C.MODEL_COPY_PERIOD_SAMPLES - 1, C.samples(0.6),
+                                                 C.MODEL_COPY_PERIOD_SAMPLES))
+
+
+# ------------------------------------------------------------------------------- bag
+def test_inprocess_bag_roundtrip(run_a, tmp_path):
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag_dir = write_inprocess_bag(run_a, tmp_path / "bag")
+    n = run_a.n_samples
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag_dir) as r:
+        conns = {c.topic: c for c in r.connections}
+        for t in COLUMNS:
+            assert conns[t].msgtype == T.FLOAT64_TYPE
+            assert conns[t].msgcount == n
+        for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
+            assert conns[t].msgtype == T.FILTER_WEIGHTS_TYPE
+            assert conns[t].msgcount == run_a.weights[t][0].size
+        assert r.duration == (n - 1) * C.SAMPLE_PERIOD_NS + 1
+        got = {t: [] for t in (T.PZT_DRIVE, T.AIC_SYSTEM_ERROR_NM)}
+        for con, stamp, raw in r.messages(connections=[conns[t] for t in got]):
+            assert stamp == len(got[con.topic]) * C.SAMPLE_PERIOD_NS
+            got[con.topic].append(ts.deserialize_cdr(raw, con.msgtype).data)
+    for t, v in got.items():
+        assert np.array_equal(np.array(v), run_a.signals[t]), t
+
+    data = read_bag(bag_dir)
+    assert not data.warnings and not data.truncated
+    for t in COLUMNS:
+        assert np.array_equal(data.float64[t], run_a.signals[t]), t
+        np.testing.assert_array_equal(data.log_time_ns[t], np.arange(n) * C.SAMPLE_PERIOD_NS)
+    for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
+        np.testing.assert_array_equal(data.weights[t][0], run_a.weights[t][0])
+        np.testing.assert_array_equal(data.weights[t][1], run_a.weights[t][1])
+    cd = data.custom_data
+    assert cd["scenario"] == "flying-height-1650"
+    assert cd["seed"] == "1"
+    assert cd["backend"] == "inprocess"
+    spec = json.loads(cd["scenario_params"])
+    assert spec["identification_end_s"] == IDENT_END_S and spec["control_start_s"] == CTRL_START_S
+    assert spec["setpoint_nm"] == 1650.0
+
+
+# ------------------------------------------------------------------------------- CLI run
+def _short_yaml(path: Path, duration_s=0.5, name="flying-height-1650", extra_ctrl=None, extra_nodes=None):
+    ctrl = {"mode": "flying_height", "setpoint_nm": 1650.0, "identification_end_s": IDENT_END_S,
+            "control_start_s": CTRL_START_S}
+    ctrl.update(extra_ctrl or {})
+    run = {"duration_s": duration_s, "seed": 1}
+    if name is not None:
+        run["scenario"] = name
+    doc = {"/**": {"ros__parameters": run}, "/nfodd/inverse_controller": {"ros__parameters": ctrl}}
+    for node, params in (extra_nodes or {}).items():
+        doc[node] = {"ros__parameters": params}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def test_cli_run_json_matches_analyse(tmp_path, capsys):
+    scn_file = _short_yaml(tmp_path / "short.yaml")
+    out = tmp_path / "out"
+    j1 = tmp_path / "run.json"
+    rc = cli.main(["run", str(scn_file), "--duration", "0.5", "--out", str(out), "--json", str(j1),
+                   "--no-report"])
+    assert rc == 0
+    doc = json.loads(j1.read_text())
+    assert doc["scenario"] == "flying-height-1650"
+    m = doc["metrics"]
+    # 0.5 s: the paper's before/after windows (5-5.1 s, 9-9.1 s) lie outside the run
+    for key in ("fh_mean_before_nm", "fh_pp_after_nm", "fh_variation_reduction_pct",
+                "fh_mean_error_after_nm"):
+        assert key not in m
+        assert any(s.startswith(key.split("_nm")[0]) or key in s for s in m["_missing"]), key
+    assert {"setpoint_nm", "convergence_time_s", "contact_samples", "model_error_db",
+            "model_error_db_end"} <= set(m)
+    assert m["setpoint_nm"] == 1650.0
+
+    bag = out / "bag"
+    data = read_bag(bag)
+    n = C.samples(0.5)
+    assert data.float64[T.LDV_FLYING_HEIGHT_NM].size == n
+    # independent recomputation of two metrics from the bag's signals
+    fh_true = data.float64[T.PLANT_FLYING_HEIGHT_NM]
+    assert m["contact_samples"] == float(np.count_nonzero(fh_true <= 0))
+    me, sl = data.float64[T.AIC_MODEL_ERROR_NM], data.float64[T.LDV_SLIDER_NM]
+    i0, i1 = C.samples(IDENT_END_S - 0.2), C.samples(IDENT_END_S)
+    s = sl[i0:i1] - sl[i0:i1].mean()
+    want = 10 * math.log10(np.mean(me[i0:i1] ** 2) / np.mean(s ** 2))
+    assert m["model_error_db"] == pytest.approx(want, rel=1e-9)
+    conv = m["convergence_time_s"]
+    assert conv is None or 0.0 <= conv <= 0.5 - CTRL_START_S
+
+    j2 = tmp_path / "analyse.json"
+    capsys.readouterr()
+    assert cli.main(["analyse", str(bag), "--json", str(j2), "--quiet"]) == 0
+    doc2 = json.loads(j2.read_text())
+    assert doc2 == doc
+
+
+def test_cli_run_shipped_scenario_short(tmp_path):
+    """A shipped scenario name with --duration: the phase times of the YAML (2 s, 6 s) are beyond
+    0.3 s, so only the metrics that apply are reported, and the JSON says which were not."""
+    out = tmp_path / "o"
+    j = tmp_path / "m.json"
+    rc = cli.main(["run", "flying-height-1650", "--duration", "0.3", "--out", str(out), "--json", str(j),
+                   "--no-report"])
+    assert rc == 0
+    m = json.loads(j.read_text())["metrics"]
+    assert m["setpoint_nm"] == 1650.0
+    assert "model_error_db" not in m  # identification window 1.8-2.0 s is not in the run
+    assert m["convergence_time_s"] is None  # control starts at 6 s: NaN -> null
+    assert "model_error_db_end" not in m  # run shorter than 0.5 s
+    assert (out / "bag" / "metadata.yaml").is_file()
+
+
+# ------------------------------------------------------------------------------- CLI errors
+def _assert_one_line_error(capsys, rc):
+    cap = capsys.readouterr()
+    assert rc != 0
+    assert "Traceback" not in cap.err and "Traceback" not in cap.out
+    errors = [ln for ln in cap.err.splitlines() if "error" in ln.lower()]
+    assert len(errors) == 1, cap.err
+    return errors[0]
+
+
+def test_cli_unknown_scenario(tmp_path, capsys):
+    line = _assert_one_line_error(capsys, cli.main(["run", "no-such-scenario", "--out", str(tmp_path / "o")]))
+    assert "no-such-scenario" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_unknown_node_section(tmp_path, capsys):
+    f = _short_yaml(tmp_path / "bad.yaml", extra_nodes={"/nfodd/flux_capacitor": {"x": 1}})
+    line = _assert_one_line_error(capsys, cli.main(["run", str(f), "--out", str(tmp_path / "o")]))
+    assert "flux_capacitor" in line
+
+
+def test_cli_negative_duration(tmp_path, capsys):
+    line = _assert_one_line_error(capsys, cli.main(["run", "flying-height-1650", "--duration", "-1",
+                                                    "--out", str(tmp_path / "o")]))
+    assert "duration" in line
+
+
+def test_cli_out_already_holds_bag(tmp_path, capsys, run_a):
+    out = tmp_path / "o"
+    write_inprocess_bag(run_a, out / "bag")
+    before = sorted(p.name for p in (out / "bag").iterdir())
+    line = _assert_one_line_error(capsys, cli.main(["run", "flying-height-1650", "--duration", "0.05",
+                                                    "--out", str(out)]))
+    assert "already holds a bag" in line
+    assert sorted(p.name for p in (out / "bag").iterdir()) == before
+
+
+def test_cli_analyse_missing_path(tmp_path, capsys):
+    line = _assert_one_line_error(capsys, cli.main(["analyse", str(tmp_path / "nope")]))
+    assert "nope" in line
+
+
+@pytest.mark.parametrize("bad", [{"setpoint_nm": -5.0}, {"no_such_parameter": 1}])
+def test_cli_bad_parameter_value(tmp_path, capsys, bad):
+    """An out-of-range or unknown node parameter in a scenario file is a user error too."""
+    f = _short_yaml(tmp_path / "bad.yaml", duration_s=0.05, extra_ctrl=bad)
+    line = _assert_one_line_error(capsys, cli.main(["run", str(f), "--out", str(tmp_path / "o"),
+                                                    "--no-report"]))
+    assert next(iter(bad)) in line
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a scenario YAML whose name (file stem, no 'scenario' "
+                   "key) is not a known scenario kind runs to the end, then compute_metrics raises "
+                   "MetricsError with a traceback")
+def test_cli_yaml_with_unknown_scenario_name(tmp_path, capsys):
+    f = _short_yaml(tmp_path / "myrun.yaml", duration_s=0.05, name=None)
+    try:
+        rc = cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report"])
+    except Exception as e:  # noqa: BLE001 - the traceback the user would see
+        pytest.fail(f"uncaught {type(e).__name__}: {e}")
+    _assert_one_line_error(capsys, rc)
+
+
+# ------------------------------------------------------------------------------- scenario files
+SHIPPED = sorted(config_dir().glob("*.yaml"))
+
+
+def test_every_scenario_has_a_file():
+    assert sorted(p.stem for p in SHIPPED) == sorted(SCENARIOS)
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_scenario_builds(path):
+    by_name = load_scenario(path.stem)
+    by_path = load_scenario(str(path))
+    assert by_name.name == by_path.name == path.stem
+    assert by_name.params == by_path.params
+    assert set(by_name.params) <= set(NODES)
+    assert by_name.duration_s > 0 and by_name.seed >= 0
+    plant, ldv, modeler, ctrl = build_stages(by_name)  # every override accepted by the cores
+    ctrl_params = by_name.controller
+    for k, v in ctrl_params.items():
+        assert getattr(ctrl.config, k) == v, k
+    spec = by_name.metrics_spec()
+    assert spec["name"] == path.stem
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenario_params_yaml_roundtrip(name, tmp_path):
+    scn = load_scenario(name)
+    f = tmp_path / f"{name}.yaml"
+    f.write_text(scn.to_params_yaml())
+    back = load_scenario(str(f))
+    assert (back.name, back.seed, back.duration_s) == (scn.name, scn.seed, scn.duration_s)
+    assert {k: v for k, v in back.params.items() if v} == {k: v for k, v in scn.params.items() if v}
+
+
+def test_build_stages_rejects_bad_overrides():
+    """So that 'builds without error' above means the overrides were checked."""
+    for node, params in (("plant_sim", {"no_such": 1}), ("ldv_sensors", {"no_such": 1}),
+                         ("adaptive_modeler", {"model_alpha": 5.0}),
+                         ("inverse_controller", {"mode": "flying_height", "setpoint_nm": 1e9})):
+        scn = load_scenario("tracking")
+        scn.params.setdefault(node, {}).update(params)
+        with pytest.raises(ConfigError):
+            build_stages(scn)
