@@ -236,9 +236,6 @@ def test_cli_bad_parameter_value(tmp_path, capsys, bad):
     assert next(iter(bad)) in line
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a scenario YAML whose name (file stem, no 'scenario' "
-                   "key) is not a known scenario kind runs to the end, then compute_metrics raises "
-                   "MetricsError with a traceback")
 def test_cli_yaml_with_unknown_scenario_name(tmp_path, capsys):
     f = _short_yaml(tmp_path / "myrun.yaml", duration_s=0.05, name=None)
     try:

@@ -72,16 +72,19 @@ def _json_safe(v):
 def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
     from .bag import read_bag
-    from .metrics import compute_metrics
+    from .inprocess import build_stages
+    from .metrics import MetricsError, compute_metrics, scenario_kind
 
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
-    except ConfigError as e:
-        raise CliError(str(e)) from None
+        scenario_kind(scn.name)
+        build_stages(scn)  # every node parameter checked before anything runs
+    except (ConfigError, MetricsError) as e:
+        raise CliError(f"{args.scenario}: {e}") from None
     out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
     bag_dir = out / "bag"
-    if bag_dir.exists() and any(bag_dir.iterdir()):
-        raise CliError(f"{bag_dir} already holds a bag; choose another --out")
+    if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
+        raise CliError(f"{bag_dir} already exists; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     print(f"nfodd: scenario {scn.name}, seed {scn.seed}, {scn.duration_s:g} s simulated, "
           f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}", file=sys.stderr)
@@ -173,7 +176,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     try:
         return args.func(args)
-    except CliError as e:
+    except (CliError, ConfigError) as e:  # ConfigError: bad node parameters found when building the cores
         print(f"nfodd: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
