@@ -83,8 +83,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise CliError(f"{args.scenario}: {e}") from None
     out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
     bag_dir = out / "bag"
-    if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
-        raise CliError(f"{bag_dir} already exists; choose another --out")
+    if bag_dir.exists() and not bag_dir.is_dir():
+        raise CliError(f"{bag_dir} is a file; choose another --out")
+    if bag_dir.is_dir() and any(bag_dir.iterdir()):
+        raise CliError(f"{bag_dir} already holds a bag; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     print(f"nfodd: scenario {scn.name}, seed {scn.seed}, {scn.duration_s:g} s simulated, "
           f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}", file=sys.stderr)
