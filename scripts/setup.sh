@@ -54,7 +54,7 @@ if [[ $force == 1 || ! -f "$venv/.nfodd-stamp" || "$(cat "$venv/.nfodd-stamp")" 
     # directories; point them at this venv's so find_package() of message packages works.
     py_inc=$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
     np_inc=$("$venv/bin/python" -c 'import numpy; print(numpy.get_include())')
-    grep -rlF --include='*.cmake' /opt/python/cp311-cp311 "$venv/share" 2>/dev/null | while read -r f; do
+    { grep -rlF --include='*.cmake' /opt/python/cp311-cp311 "$venv/share" 2>/dev/null || true; } | while read -r f; do
       sed -i -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$np_inc#g" \
              -e "s#/opt/python/cp311-cp311/include/python3.11#$py_inc#g" "$f"
     done

@@ -371,3 +371,37 @@ def test_drive_limit():
     np.testing.assert_allclose(d, want, atol=1e-9)
     assert ctrl.drive_limited_samples == int(np.count_nonzero(np.abs(25000.0 * np.sin(
         2 * math.pi * 100.0 * j * TS)) > 10000.0))
+
+
+# ---------------------------------------------------------------- spindle-synchronous assist
+def run_tracking_loop(b, a, n, harmonic_orders, amps_nm=(1000.0, 400.0, 150.0, 50.0)):
+    """Tracking a multi-harmonic 'disk' (non-integer 111.11-sample revolution, index pulses on
+    the nearest sample) with the true plant's impulse response as the model copy."""
+    per = C.SAMPLES_PER_REV
+    k = np.arange(n + 200)
+    disk = sum(A * np.sin(2 * np.pi * (h + 1) * k / per + h) for h, A in enumerate(amps_nm))
+    marks = set(int(round(m * per)) for m in range(int(n / per) + 3))
+    ctrl = InverseController(ControllerConfig(mode="tracking", identification_end_s=0.0, control_start_s=0.05,
+                                              harmonic_orders=harmonic_orders))
+    ctrl.queue_model_weights(-C.MODEL_COPY_LATENCY_SAMPLES, impulse_response(b, a))
+    plant = DiffEqPlant(b, a)
+    drives = deque(ctrl.initial_drives())
+    es = np.empty(n)
+    for i in range(n):
+        y = plant.step(drives.popleft())
+        drive, _, es[i], _ = ctrl.step(i, float(disk[i]), y, 1.0 if i in marks else 0.0)
+        drives.append(drive)
+    return es, float(np.ptp(disk[:n]))
+
+
+def test_harmonic_assist_cancels_weak_harmonics():
+    """One NLMS FIR over a command dominated by its once-around converges on the weaker harmonics
+    only slowly; per-order normalised channels take them out within a fraction of a second."""
+    n = 12000
+    es_fir, pp = run_tracking_loop(*PLANT_B, n, harmonic_orders=0)
+    es_h, _ = run_tracking_loop(*PLANT_B, n, harmonic_orders=4)
+    tail = slice(n - 2000, n)
+    rms_fir, rms_h = es_fir[tail].std(), es_h[tail].std()
+    assert rms_h < rms_fir / 5, (rms_fir, rms_h)
+    assert np.abs(es_h[tail]).max() < 0.05 * pp  # the paper's band: 5 % of the deformation
+

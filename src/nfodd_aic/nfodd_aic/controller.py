@@ -63,6 +63,10 @@ class ControllerConfig:
     split_dc: bool = param(True, "train C_hat on the command's variation and give its constant part (setpoint "
                            "plus mean disk position) a separate one-weight NLMS channel; False = the paper's "
                            "single FIR on x")
+    harmonic_orders: int = param(0, "spindle-synchronous assist beside the FIR: cancel the residual at "
+                                 "harmonics 1..n of the spindle by a 2-weight filtered-x NLMS each, normalised "
+                                 "by the model's gain there (0 = off, the paper's FIR alone)", 0, 40)
+    harmonic_alpha: float = param(0.004, "NLMS alpha of each harmonic channel", 0.0, 1.0)
     preview: bool = param(True, "lead the command by the reference delay using the previous revolution")
     preview_average_revs: int = param(16, "revolutions averaged for the spindle period estimate", 1, 1000)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
@@ -105,6 +109,11 @@ class RevolutionPreview:
     @property
     def ready(self) -> bool:
         return len(self._marks) >= 2
+
+    @property
+    def last_mark(self) -> int:
+        """Sample of the latest spindle index pulse."""
+        return self._marks[-1]
 
     def ahead(self, k: int) -> float:
         """Estimate of the signal at sample k + lead from the latest whole revolutions."""
@@ -158,6 +167,10 @@ class InverseController:
         self._xf_fifo = [0.0] * c.drive_latency_samples
         self.dc_weight = 0.0
         self._xdc_fifo = [0.0] * c.drive_latency_samples
+        n = c.harmonic_orders
+        self.harmonic_weights = np.zeros((n, 2))  # (cos, sin) weights per order, um
+        self._harm_gain = np.zeros(n, dtype=complex)  # P_hat at the harmonics, for the filtered reference
+        self._harm_stale = True
         self.last_system_error_nm = 0.0
 
     def initial_drives(self) -> list[float]:
@@ -211,6 +224,7 @@ class InverseController:
         self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap, for tracking mode
         while self._pending and self._pending[0][0] <= k:
             self.model_copy = self._pending.pop(0)[1]
+            self._harm_stale = True
 
         # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
         if c.mode == "hysteresis":
@@ -258,6 +272,8 @@ class InverseController:
             if split:
                 self.dc_weight += c.controller_alpha * e_s * xf_dc / (c.controller_gamma + xf_dc * xf_dc)
                 drive += self.dc_weight * x_dc
+            if c.harmonic_orders and self._preview.ready:
+                drive += self._harmonic_step(k, e_s)
             drive *= unit
         elif phase == "identify":
             drive = self._training_at(j)
@@ -274,6 +290,36 @@ class InverseController:
             self.drive_limited_samples += 1
         self.last_system_error_nm = e_s * unit
         return drive, x * unit, e_s * unit, phase
+
+    def _harmonic_step(self, k: int, e_s: float) -> float:
+        """Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
+
+        Each order h drives a_h cos(h theta) + b_h sin(h theta) at the spindle angle theta of the
+        sample the drive is applied at; its filtered reference is the same pair shifted by the
+        model copy's response G_h at that frequency (the plant seen by the drive), and the NLMS
+        step is normalised by |G_h|^2, so every order converges at about the same rate - unlike
+        one FIR over the whole command, whose normalisation the once-around dominates.
+        """
+        c = self.config
+        pv = self._preview
+        if self._harm_stale:  # a new model copy: its response at the harmonics
+            w = self.model_copy
+            omega = 2.0 * math.pi * np.arange(1, c.harmonic_orders + 1) / pv.period_samples
+            self._harm_gain = np.exp(-1j * np.outer(omega, np.arange(w.size))) @ w
+            self._harm_stale = False
+        theta_k = 2.0 * math.pi * (k - pv.last_mark) / pv.period_samples
+        orders = np.arange(1, c.harmonic_orders + 1)
+        g = self._harm_gain
+        ph = orders * theta_k
+        # filtered references: response at sample k to unit cos / sin channels
+        ra = np.abs(g) * np.cos(ph + np.angle(g))
+        rb = np.abs(g) * np.sin(ph + np.angle(g))
+        mu = c.harmonic_alpha / (1e-6 + np.abs(g) ** 2)
+        W = self.harmonic_weights
+        W[:, 0] += mu * e_s * ra
+        W[:, 1] += mu * e_s * rb
+        phj = orders * (theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples)
+        return float(W[:, 0] @ np.cos(phj) + W[:, 1] @ np.sin(phj))
 
     def _training_at(self, j: int) -> float:
         return self._training.step()

@@ -13,6 +13,9 @@
   ros__parameters: {}
 /nfodd/inverse_controller:
   ros__parameters:
+    # Beyond the paper: spindle-synchronous channels for runout harmonics 1-6 beside the FIR
+    # (README, design notes); 0 runs the paper's FIR alone.
+    harmonic_orders: 6
     mode: flying_height
     setpoint_nm: 1650.0
     identification_end_s: 2.0
