@@ -20,8 +20,18 @@ def factories():
     return [RecorderNode, InverseControllerNode, AdaptiveModelerNode, LdvSensorsNode, PlantSimNode]
 
 
+#: Topics whose publisher and subscribers all live in this process: delivered by function call.
+def intra_process_topics():
+    from nfodd_common import topics as T
+    return list(T.PER_SAMPLE_TOPICS) + [T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS, T.FLOW_CREDIT]
+
+
 def main(args=None) -> None:
-    from nfodd_common.ros_node_utils import run_nodes
+    from nfodd_common.ros_node_utils import enable_intra_process, run_nodes
+    if "--no-intra-process" in sys.argv:
+        sys.argv.remove("--no-intra-process")
+    else:
+        enable_intra_process(intra_process_topics())
     sys.exit(run_nodes(factories(), name="composed"))
 
 

@@ -26,7 +26,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
+from rclpy.node import Node as _RclpyNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from . import constants as C
@@ -48,6 +48,100 @@ WEIGHTS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=History
 #: Flow credit (recorder -> plant): only the latest matters.
 CREDIT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                         depth=10, durability=DurabilityPolicy.VOLATILE)
+
+# ------------------------------------------------------------------- intra-process delivery
+class IntraProcessBus:
+    """rclcpp-style intra-process communication for rclpy (which has none): in the composed
+    process, a message published on a graph topic reaches the subscribers in the same process
+    by a function call instead of a DDS round trip, and goes out over DDS only while a
+    subscriber outside the process is matched (so `ros2 topic echo` and external recorders
+    still see every topic). Deliveries are queued and drained in FIFO order from the outermost
+    publish, so a callback that publishes never re-enters a node mid-callback.
+    """
+
+    #: how often (publishes) a publisher re-reads its DDS subscription count
+    RECOUNT_EVERY = 500
+
+    def __init__(self, topics: Iterable[str]):
+        self.topics = set(topics)
+        self.subs: dict = {t: [] for t in self.topics}
+        self._queue: deque = deque()
+        self._draining = False
+
+    def subscribe(self, topic: str, msg_type, callback, raw: bool) -> None:
+        self.subs[topic].append((callback, raw, msg_type))
+
+    def deliver(self, topic: str, data) -> None:
+        from rclpy.serialization import deserialize_message, serialize_message
+        q = self._queue
+        for callback, raw, msg_type in self.subs[topic]:
+            if raw != isinstance(data, (bytes, bytearray, memoryview)):
+                payload = serialize_message(data) if raw else deserialize_message(bytes(data), msg_type)
+            else:
+                payload = data
+            q.append((callback, payload))
+        if self._draining:
+            return
+        self._draining = True
+        try:
+            while q:
+                callback, payload = q.popleft()
+                callback(payload)
+        finally:
+            self._draining = False
+
+
+class _IntraProcessPublisher:
+    """A publisher that also delivers to same-process subscribers through the bus."""
+
+    def __init__(self, pub, bus: IntraProcessBus, topic: str):
+        self._pub = pub
+        self._bus = bus
+        self._topic = topic
+        self._n = 0
+        self._external = pub.get_subscription_count()
+
+    def publish(self, msg) -> None:
+        self._n += 1
+        if self._n % IntraProcessBus.RECOUNT_EVERY == 0:
+            self._external = self._pub.get_subscription_count()
+        if self._external:
+            self._pub.publish(msg)
+        self._bus.deliver(self._topic, msg)
+
+    def get_subscription_count(self) -> int:
+        self._external = self._pub.get_subscription_count()
+        return self._external + len(self._bus.subs[self._topic])
+
+    def __getattr__(self, name):
+        return getattr(self._pub, name)
+
+
+_BUS: Optional[IntraProcessBus] = None
+
+
+def enable_intra_process(topics: Iterable[str]) -> IntraProcessBus:
+    """Route these topics through an in-process bus for every node built afterwards."""
+    global _BUS
+    _BUS = IntraProcessBus(topics)
+    return _BUS
+
+
+class Node(_RclpyNode):
+    """rclpy Node whose graph topics use the intra-process bus when one is enabled."""
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        if _BUS is not None and topic in _BUS.topics:
+            return _IntraProcessPublisher(pub, _BUS, topic)
+        return pub
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        if _BUS is not None and topic in _BUS.topics:
+            _BUS.subscribe(topic, msg_type, callback, bool(kwargs.get("raw", False)))
+            return None
+        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+
 
 #: CDR of a std_msgs/Float64: little-endian encapsulation header + the double.
 _F64 = struct.Struct("<4sd")
