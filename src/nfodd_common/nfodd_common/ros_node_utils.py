@@ -55,8 +55,10 @@ class IntraProcessBus:
     process, a message published on a graph topic reaches the subscribers in the same process
     by a function call instead of a DDS round trip, and goes out over DDS only while a
     subscriber outside the process is matched (so `ros2 topic echo` and external recorders
-    still see every topic). Deliveries are queued and drained in FIFO order from the outermost
-    publish, so a callback that publishes never re-enters a node mid-callback.
+    still see every topic). Deliveries are queued and drained in FIFO order once the executor
+    callback that published returns (every callback of these nodes is wrapped to count its
+    depth), never inside the publishing node's code, so no node is re-entered while it is still
+    in a loop of publishes. (rclpy's EventsExecutor has no guard conditions to post them with.)
     """
 
     #: how often (publishes) a publisher re-reads its DDS subscription count
@@ -66,10 +68,22 @@ class IntraProcessBus:
         self.topics = set(topics)
         self.subs: dict = {t: [] for t in self.topics}
         self._queue: deque = deque()
-        self._draining = False
+        self._depth = 0
 
     def subscribe(self, topic: str, msg_type, callback, raw: bool) -> None:
         self.subs[topic].append((callback, raw, msg_type))
+
+    def guard(self, callback):
+        """``callback`` wrapped so that deliveries it causes wait until it has returned."""
+        def guarded(*args, **kwargs):
+            self._depth += 1
+            try:
+                return callback(*args, **kwargs)
+            finally:
+                self._depth -= 1
+                if self._depth == 0 and self._queue:
+                    self._drain()
+        return guarded
 
     def deliver(self, topic: str, data) -> None:
         from rclpy.serialization import deserialize_message, serialize_message
@@ -80,15 +94,18 @@ class IntraProcessBus:
             else:
                 payload = data
             q.append((callback, payload))
-        if self._draining:
-            return
-        self._draining = True
+        if self._depth == 0:
+            self._drain()
+
+    def _drain(self) -> None:
+        q = self._queue
+        self._depth += 1
         try:
             while q:
                 callback, payload = q.popleft()
                 callback(payload)
         finally:
-            self._draining = False
+            self._depth -= 1
 
 
 class _IntraProcessPublisher:
@@ -140,7 +157,19 @@ class Node(_RclpyNode):
         if _BUS is not None and topic in _BUS.topics:
             _BUS.subscribe(topic, msg_type, callback, bool(kwargs.get("raw", False)))
             return None
+        if _BUS is not None:
+            callback = _BUS.guard(callback)
         return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        if _BUS is not None:
+            callback = _BUS.guard(callback)
+        return super().create_timer(timer_period_sec, callback, *args, **kwargs)
+
+    def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
+        if _BUS is not None:
+            callback = _BUS.guard(callback)
+        return super().create_service(srv_type, srv_name, callback, *args, **kwargs)
 
 
 #: CDR of a std_msgs/Float64: little-endian encapsulation header + the double.
