@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import ast
-import math
 import os
 import py_compile
 import signal

@@ -15,7 +15,6 @@ previous setpoint stays.
 
 from __future__ import annotations
 
-import math
 import struct
 
 from nfodd_common import constants as C

@@ -24,8 +24,6 @@ decompresses each chunk and picks the fixed-size Float64/UInt64 records out with
 
 from __future__ import annotations
 
-import datetime as _dt
-import json
 import mmap
 import os
 import struct

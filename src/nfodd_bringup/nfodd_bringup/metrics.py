@@ -169,8 +169,6 @@ def compute_metrics(scenario: Mapping, signals: Mapping[str, np.ndarray]) -> Dic
     sig = {k: np.asarray(v, dtype=float).ravel() for k, v in signals.items() if v is not None}
     out: Dict[str, object] = {}
     missing: List[str] = []
-    n_run = max((len(v) for v in sig.values()), default=0)
-    t_end = n_run * TS
 
     def need(keys: Sequence[str], topics: Sequence[str]) -> bool:
         absent = [t for t in topics if t not in sig or len(sig[t]) == 0]

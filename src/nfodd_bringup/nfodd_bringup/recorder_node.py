@@ -13,7 +13,6 @@ description), compression (zstd | lz4 | none), credit_period_samples.
 
 from __future__ import annotations
 
-import json
 import struct
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ from nfodd_common import topics as T
 from nfodd_common.params import ConfigError
 
 from . import bag as bagmod
+from .recording import run_custom_data
 from .scenarios import Scenario, load_scenario
 
 _unpack = struct.Struct("<d").unpack_from
@@ -41,21 +41,7 @@ RECORDER_PARAMS = (
 
 
 def custom_data_for(scn: Scenario, wall_s=None, rtf=None) -> dict:
-    try:
-        from .recording import run_custom_data
-        return run_custom_data(scn, "graph", wall_s, rtf)
-    except Exception:  # noqa: BLE001  (older trees without recording.py)
-        d = {bagmod.KEY_SCENARIO: scn.name, bagmod.KEY_SEED: str(scn.seed), bagmod.KEY_BACKEND: "graph",
-             "nfodd_scenario": scn.to_json()}
-        try:
-            d[bagmod.KEY_SCENARIO_PARAMS] = json.dumps(scn.metrics_spec(), sort_keys=True)
-        except Exception:  # noqa: BLE001
-            pass
-        if wall_s is not None:
-            d[bagmod.KEY_WALL_CLOCK_S] = f"{wall_s:.3f}"
-        if rtf is not None:
-            d[bagmod.KEY_REAL_TIME_FACTOR] = f"{rtf:.3f}"
-        return d
+    return run_custom_data(scn, "graph", wall_s, rtf)
 
 
 class RecorderNode(U.Node):

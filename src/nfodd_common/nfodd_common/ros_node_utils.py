@@ -13,8 +13,6 @@
 
 from __future__ import annotations
 
-import math
-import os
 import signal
 import struct
 import sys
