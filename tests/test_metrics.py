@@ -215,3 +215,14 @@ def test_model_error_db():
     assert m["model_error_db"] == pytest.approx(-40.0, abs=0.01)
     assert m["model_error_db_end"] == pytest.approx(-20.0, abs=0.01)
     assert math.isnan(model_error_db(np.zeros(0), np.zeros(0)))
+
+
+def test_convergence_band_is_at_least_a_tenth_of_the_error_before_control():
+    """A run that settles at 6.5 s and keeps improving afterwards converged at 6.5 s, not when
+    it reached its final, much smaller error (8 s)."""
+    t = np.arange(int(10.0 / TS)) * TS
+    amp = np.where(t < 6.5, 500.0, np.where(t < 8.0, 20.0, 2.0))  # rms 354 -> 14 -> 1.4
+    fh = 1650.0 + amp * np.sin(2 * np.pi * 90.0 * t)
+    got = convergence_time_s(fh, 1650.0, 6.0)
+    # revolution windows of 1/90 s from 6 s: window 45 starts at 6.5 s, the first clean one
+    assert got == pytest.approx(round(45 / 90 / TS) * TS, abs=2 * TS)

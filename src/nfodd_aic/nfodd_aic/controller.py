@@ -67,6 +67,9 @@ class ControllerConfig:
                                  "harmonics 1..n of the spindle by a 2-weight filtered-x NLMS each, normalised "
                                  "by the model's gain there (0 = off, the paper's FIR alone)", 0, 40)
     harmonic_alpha: float = param(0.004, "NLMS alpha of each harmonic channel", 0.0, 1.0)
+    harmonic_gain_floor: float = param(0.1, "a harmonic channel's step is normalised by max(|G_h|, floor x max_h "
+                                       "|G_h|)^2: orders where the model is weak (and least trustworthy) adapt "
+                                       "slower instead of with a huge step", 0.0, 1.0)
     preview: bool = param(True, "lead the command by the reference delay using the previous revolution")
     preview_average_revs: int = param(16, "revolutions averaged for the spindle period estimate", 1, 1000)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
@@ -314,7 +317,8 @@ class InverseController:
         # filtered references: response at sample k to unit cos / sin channels
         ra = np.abs(g) * np.cos(ph + np.angle(g))
         rb = np.abs(g) * np.sin(ph + np.angle(g))
-        mu = c.harmonic_alpha / (1e-6 + np.abs(g) ** 2)
+        mag = np.abs(g)
+        mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
         W = self.harmonic_weights
         W[:, 0] += mu * e_s * ra
         W[:, 1] += mu * e_s * rb

@@ -35,7 +35,7 @@ error = ``/nfodd/aic/model_error_nm``, true flying height = ``/nfodd/plant/flyin
 | ``fh_mean_after_nm``, ``fh_pp_after_nm``, ``fh_midrange_after_nm`` | flying-height-* | the same over the after window (default [9.0, 9.1] s, fig. 14c/15c) |
 | ``fh_variation_reduction_pct`` | flying-height-* | 100 x (1 - fh_pp_after_nm / fh_pp_before_nm) |
 | ``fh_mean_error_after_nm`` | flying-height-* | fh_mean_after_nm - setpoint_nm |
-| ``convergence_time_s`` | flying-height-* | t_c - control_start_s, t_c the start of the first one-revolution window (contiguous windows of 1/90 s from control_start_s) from which every later full window has rms(fh - setpoint) < 1.5 x rms(fh - setpoint) over the last 0.5 s of the run; NaN if none |
+| ``convergence_time_s`` | flying-height-* | t_c - control_start_s, t_c the start of the first one-revolution window (contiguous windows of 1/90 s from control_start_s) from which every later full window has rms(fh - setpoint) below the band: the larger of 1.5 x rms(fh - setpoint) over the last 0.5 s of the run and 0.1 x rms(fh - setpoint) over the 0.5 s before control; NaN if none |
 | ``contact_samples`` | flying-height-* | number of samples with true flying height <= 0 (plant topic; count as a float) |
 | ``model_error_db`` | all | 10 log10(mean(model_error^2) / mean(s^2)) over [identification_end_s - 0.2, identification_end_s], s = LDV slider minus its mean over that window |
 | ``model_error_db_end`` | all | the same over the last 0.5 s of the run |
@@ -70,6 +70,7 @@ DEFAULT_BEFORE_WINDOW_S = (5.0, 5.1)
 DEFAULT_AFTER_WINDOW_S = (9.0, 9.1)
 TRACKING_SETTLE_S = 0.5
 CONVERGENCE_FACTOR = 1.5
+CONVERGENCE_BEFORE_FRACTION = 0.1
 CONVERGENCE_REFERENCE_S = 0.5
 MODEL_ERROR_IDENT_SPAN_S = 0.2
 MODEL_ERROR_END_SPAN_S = 0.5
@@ -357,6 +358,11 @@ def convergence_time_s(fh: np.ndarray, setpoint_nm: float, control_start_s: floa
     if ref.size == 0 or control_start_s >= n * TS:
         return float("nan")
     thr = CONVERGENCE_FACTOR * _rms(ref)
+    # A run that keeps improving long after it settled would otherwise "converge" late: the band
+    # is at least a tenth of the error before control (the variation AIC is there to remove).
+    before = _window(err, control_start_s - CONVERGENCE_REFERENCE_S, control_start_s)
+    if before.size:
+        thr = max(thr, CONVERGENCE_BEFORE_FRACTION * _rms(before))
     per = REV_S / TS
     base = control_start_s / TS
     starts = []
