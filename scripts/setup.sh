@@ -62,7 +62,11 @@ if [[ $force == 1 || ! -f "$venv/.nfodd-stamp" || "$(cat "$venv/.nfodd-stamp")" 
   echo "$req_stamp" > "$venv/.nfodd-stamp"
   rm -f "$root/install/.nfodd-src-stamp"
 else
-  say "python environment up to date ($venv)"
+  if [[ $mode == system ]]; then
+    say "using the system ROS 2 at $ros_setup; python environment up to date ($venv)"
+  else
+    say "using ROS 2 Jazzy from PyPI wheels in $venv (no /opt/ros/jazzy); up to date"
+  fi
 fi
 
 # --- 2. colcon build ---------------------------------------------------------------------
