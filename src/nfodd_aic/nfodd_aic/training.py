@@ -48,11 +48,11 @@ from typing import Optional, Union
 import numpy as np
 from scipy import signal
 
+from nfodd_common.random_stream import BlockStream
 from nfodd_common.constants import SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, param
 
 _NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ
-_BLOCK = 4096
 _WARMUP_SAMPLES = 4096  # settles the shaping filter before sample 0 (>= 0.4 s of its dynamics)
 
 KINDS = ("noise", "prbs")
@@ -106,12 +106,10 @@ class TrainingSignal:
         self.samples = 0
         if c.kind == "noise":
             gen = np.random.Generator(np.random.PCG64(self._seed_seq))
-            self._draw = gen.standard_normal
-            self._buf: list = []
-            self._i = 0
+            self._noise = BlockStream(gen.standard_normal)
             if self._sos is not None:
                 self._sec = [[float(v) for v in s] for s in self._sos]
-                _, zf = signal.sosfilt(self._sos, self._take(_WARMUP_SAMPLES),
+                _, zf = signal.sosfilt(self._sos, self._noise.take(_WARMUP_SAMPLES),
                                        zi=np.zeros((self._sos.shape[0], 2)))
                 self._z = [[float(a), float(b)] for a, b in zf]
         else:
@@ -130,21 +128,6 @@ class TrainingSignal:
         return int(round(self.config.duration_s * SAMPLE_RATE_HZ))
 
     # --------------------------------------------------------------- noise stream
-    def _next_normal(self) -> float:
-        i = self._i
-        if i >= len(self._buf):
-            self._buf = self._draw(_BLOCK).tolist()
-            i = 0
-        self._i = i + 1
-        return self._buf[i]
-
-    def _take(self, n: int) -> np.ndarray:
-        rest = self._buf[self._i:self._i + n]
-        self._i += len(rest)
-        if len(rest) == n:
-            return np.array(rest, dtype=float)
-        return np.concatenate((np.array(rest, dtype=float), self._draw(n - len(rest))))
-
     # --------------------------------------------------------------- output
     def step(self) -> float:
         """The next sample (nm)."""
@@ -153,7 +136,7 @@ class TrainingSignal:
         if self.config.kind == "prbs":
             p = self._period_list
             return p[k % len(p)]
-        x = self._next_normal()
+        x = self._noise.next()
         if self._sos is not None:
             # Direct form II transposed, the same arithmetic as scipy.signal.sosfilt.
             for s, z in zip(self._sec, self._z):
@@ -170,7 +153,7 @@ class TrainingSignal:
         self.samples = k + n
         if self.config.kind == "prbs":
             return self._period[np.arange(k, k + n) % self._period.size]
-        x = self._take(n)
+        x = self._noise.take(n)
         if self._sos is not None:
             x, zf = signal.sosfilt(self._sos, x, zi=np.array(self._z))
             self._z = [[float(a), float(b)] for a, b in zf]

@@ -112,11 +112,11 @@ from typing import Any, Mapping, Optional, Union
 import numpy as np
 from scipy import signal
 
+from nfodd_common.random_stream import BlockStream
 from nfodd_common.constants import SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, check_value, describe, param
 
 _NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ  # keep digital stand-ins clearly below Nyquist
-_BLOCK = 4096  # random numbers drawn per refill
 
 SeedLike = Union[int, np.random.SeedSequence, None]
 
@@ -242,32 +242,6 @@ def describe_dual_ldv_config() -> list[dict]:
     return out
 
 
-class _Stream:
-    """One random stream, drawn in blocks; scalar ``next()`` and array ``take(n)`` interleave freely."""
-
-    __slots__ = ("_draw", "_buf", "_i")
-
-    def __init__(self, draw):
-        self._draw = draw  # draw(n) -> ndarray of the next n values of the stream
-        self._buf: list = []
-        self._i = 0
-
-    def next(self) -> float:
-        i = self._i
-        if i >= len(self._buf):
-            self._buf = self._draw(_BLOCK).tolist()
-            i = 0
-        self._i = i + 1
-        return self._buf[i]
-
-    def take(self, n: int) -> np.ndarray:
-        rest = self._buf[self._i:self._i + n]
-        self._i += len(rest)
-        if len(rest) == n:
-            return np.array(rest, dtype=float)
-        return np.concatenate((np.array(rest, dtype=float), self._draw(n - len(rest))))
-
-
 def _sos_or_none(cutoff_hz: float, order: int) -> Optional[np.ndarray]:
     if cutoff_hz <= 0.0:
         return None
@@ -328,10 +302,10 @@ class Ldv:
     def reset(self) -> None:
         """Back to power-on: streams restart from the seed, decoder not yet zeroed."""
         gens = [np.random.Generator(np.random.PCG64(s)) for s in self._stream_seqs]
-        self._vn = _Stream(gens[0].standard_normal)
-        self._dn = _Stream(gens[1].standard_normal)
-        self._du = _Stream(gens[2].random)  # dropout onset test, one per sample
-        self._dl = _Stream(gens[3].random)  # dropout length, one per onset
+        self._vn = BlockStream(gens[0].standard_normal)
+        self._dn = BlockStream(gens[1].standard_normal)
+        self._du = BlockStream(gens[2].random)  # dropout onset test, one per sample
+        self._dl = BlockStream(gens[3].random)  # dropout length, one per onset
         self._started = False
         self._prev_true = 0.0
         self._x_int = 0.0
