@@ -53,7 +53,9 @@ def _nodes(context, *args, **kwargs):
         common.append({"require_recorder": False})
     recorder_params = [{"bag_dir": bag_dir, "scenario_path": params_file}]
     if composed:
-        return [Node(package="nfodd_bringup", executable="composed", name="composed", namespace=NAMESPACE,
+        # no name=: a __node remap would rename all five nodes of the process and their
+        # parameter-file sections would no longer match
+        return [Node(package="nfodd_bringup", executable="composed", namespace=NAMESPACE,
                      parameters=common + recorder_params, output="screen", on_exit=Shutdown())]
     actions = []
     for name, package, executable in NODES:
