@@ -267,6 +267,7 @@ class InverseController:
 
         j = k + c.drive_latency_samples
         phase = self._phase(j)
+        training = self._training.step()  # one draw per sample, whatever the phase: same sequence in every run
         Xc = Xa[:c.controller_taps]
         if phase == "control":
             # 3. train C_hat on the system error (fig. 4), then drive with it
@@ -279,14 +280,12 @@ class InverseController:
                 drive += self._harmonic_step(k, e_s)
             drive *= unit
         elif phase == "identify":
-            drive = self._training_at(j)
+            drive = training
         elif phase == "open_loop":
             drive = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz * j
                                                          * C.SAMPLE_PERIOD_S)
         else:
             drive = 0.0
-        if phase != "identify":
-            self._training_at(j)  # keep the training generator aligned with the sample index
         lim = c.drive_limit_nm
         if drive > lim or drive < -lim:
             drive = lim if drive > 0 else -lim
@@ -324,9 +323,6 @@ class InverseController:
         W[:, 1] += mu * e_s * rb
         phj = orders * (theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples)
         return float(W[:, 0] @ np.cos(phj) + W[:, 1] @ np.sin(phj))
-
-    def _training_at(self, j: int) -> float:
-        return self._training.step()
 
     @property
     def weights(self) -> np.ndarray:
