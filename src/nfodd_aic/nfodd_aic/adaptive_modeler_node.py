@@ -53,7 +53,7 @@ class AdaptiveModelerNode(U.Node):
         self.create_subscription(Float64, T.PZT_DRIVE, self._on_drive, U.SAMPLE_QOS, raw=True)
         self.create_subscription(Float64, T.LDV_SLIDER_NM, self._on_slider, U.SAMPLE_QOS, raw=True)
         self.create_service(Trigger, T.RESET_MODEL, self._on_reset)
-        self.waiting = U.WaitingLogger(self)
+        self.stall = U.StallWatch(self, {T.PZT_DRIVE: self._drive, T.LDV_SLIDER_NM: self._slider})
         self._tick = U.steady_timer(self, 0.25, self._on_tick)
         self.diag = U.Diagnostics(self, lambda: self.k, self.state,
                                   lambda: {"snapshots": self.snapshots,
@@ -88,11 +88,7 @@ class AdaptiveModelerNode(U.Node):
             self.gate.log_waiting()
             return
         self._run()
-        stalled = self.k == getattr(self, '_tick_k', -1)
-        self._tick_k = self.k
-        if stalled and self.k < self.n_total and not (self._drive and self._slider):
-            missing = [t for t, q in ((T.PZT_DRIVE, self._drive), (T.LDV_SLIDER_NM, self._slider)) if not q]
-            self.waiting(f"sample {self.k} on {', '.join(missing)}")
+        self.stall(self.k, self.n_total)
 
     def _run(self) -> None:
         if not self.gate.open and not self.gate.check():

@@ -75,7 +75,8 @@ class InverseControllerNode(U.Node):
         self.create_service(SetBool, T.ENABLE_CONTROL, self._on_enable)
         self.create_service(Trigger, T.RESET_CONTROLLER, self._on_reset)
         self.add_on_set_parameters_callback(self._on_params)
-        self.waiting = U.WaitingLogger(self)
+        self.stall = U.StallWatch(self, {T.LDV_DISK_NM: self._disk, T.LDV_SLIDER_NM: self._slider,
+                                         T.SPINDLE_INDEX: self._index})
         self._tick = U.steady_timer(self, 0.25, self._on_tick)
         self.diag = U.Diagnostics(self, lambda: self.k, self.state, self._diag_values)
 
@@ -197,15 +198,9 @@ class InverseControllerNode(U.Node):
             self.gate.log_waiting()
             return
         self._run()
-        stalled = self.k == getattr(self, '_tick_k', -1)
-        self._tick_k = self.k
-        if stalled and self.k < self.n_total:
-            missing = [t for t, q in ((T.LDV_DISK_NM, self._disk), (T.LDV_SLIDER_NM, self._slider),
-                                      (T.SPINDLE_INDEX, self._index)) if not q]
-            if self.snapshots < snapshots_needed(self.k):
-                missing.append(f"{T.MODEL_WEIGHTS} (snapshot {self.snapshots})")
-            if missing:
-                self.waiting(f"sample {self.k} on {', '.join(missing)}")
+        extra = ([f"{T.MODEL_WEIGHTS} (snapshot {self.snapshots})"]
+                 if self.snapshots < snapshots_needed(self.k) else [])
+        self.stall(self.k, self.n_total, extra)
 
     def _run(self) -> None:
         if not self.started:

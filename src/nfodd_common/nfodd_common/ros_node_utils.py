@@ -4,7 +4,7 @@
   read-only) from :func:`nfodd_common.params.describe`-style dicts; :func:`read_params` reads
   them back; a :class:`~nfodd_common.params.ConfigError` becomes one log line and exit code 2.
 * QoS: :data:`SAMPLE_QOS` (per-sample data), :data:`SETPOINT_QOS`, :data:`WEIGHTS_QOS`.
-* :class:`SampleJoin`: per-topic FIFO join over the sample index.
+* :class:`StallWatch`: "waiting for sample k on ..." when a node's inputs run dry.
 * :class:`SubscriberGate`: "do not publish before every expected subscriber matched", with a
   ~1 Hz "waiting for ..." log line.
 * :class:`Diagnostics`: 1 Hz ``/diagnostics`` (node state, real-time factor, sample count, extras).
@@ -240,38 +240,6 @@ def declare_run_params(node: Node) -> dict:
     return read_params(node, declare_params(node, RUN_PARAMS))
 
 
-# ------------------------------------------------------------------------------ dataflow join
-class SampleJoin:
-    """Per-topic FIFO join: the n-th message on each input is sample n.
-
-    ``push(i, value)`` appends input ``i``; ``pop()`` returns the next complete sample's values
-    (a list in input order) or None. ``ready()`` says whether one is complete.
-    """
-
-    def __init__(self, n_inputs: int):
-        self.queues = [deque() for _ in range(n_inputs)]
-        self.count = 0  # complete samples taken out so far
-
-    def push(self, i: int, value) -> None:
-        self.queues[i].append(value)
-
-    def ready(self) -> bool:
-        for q in self.queues:
-            if not q:
-                return False
-        return True
-
-    def pop(self) -> Optional[list]:
-        if not self.ready():
-            return None
-        self.count += 1
-        return [q.popleft() for q in self.queues]
-
-    def backlog(self) -> list[int]:
-        return [len(q) for q in self.queues]
-
-
-# ------------------------------------------------------------------------------ gating
 class RateLimitedLog:
     """Log a line at most every ``period_s`` (wall clock)."""
 
@@ -334,6 +302,24 @@ class WaitingLogger:
 
     def __call__(self, what: str) -> None:
         self._log(f"waiting for {what}")
+
+
+class StallWatch:
+    """Called from a node's periodic tick: when its sample count has not moved since the last
+    tick, logs (at most once a second) which inputs the next sample is still waiting for."""
+
+    def __init__(self, node: Node, inputs: dict):
+        self.inputs = inputs  # topic -> the node's FIFO of that input
+        self.waiting = WaitingLogger(node)
+        self._last_k = -1
+
+    def __call__(self, k: int, n_total: int, extra: Sequence[str] = ()) -> None:
+        stalled = k == self._last_k
+        self._last_k = k
+        if stalled and k < n_total:
+            missing = [t for t, q in self.inputs.items() if not q] + list(extra)
+            if missing:
+                self.waiting(f"sample {k} on {', '.join(missing)}")
 
 
 def steady_timer(node: Node, period_s: float, callback: Callable[[], None]):

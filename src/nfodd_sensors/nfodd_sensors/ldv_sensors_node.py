@@ -68,7 +68,7 @@ class LdvSensorsNode(U.Node):
         self.gate = U.SubscriberGate(self, self._pubs, bool(run["require_recorder"]))
         self.create_subscription(Float64, T.PLANT_DISK_NM, self._on_disk, U.SAMPLE_QOS, raw=True)
         self.create_subscription(Float64, T.PLANT_SLIDER_NM, self._on_slider, U.SAMPLE_QOS, raw=True)
-        self.waiting = U.WaitingLogger(self)
+        self.stall = U.StallWatch(self, {T.PLANT_DISK_NM: self._disk, T.PLANT_SLIDER_NM: self._slider})
         self._tick = U.steady_timer(self, 0.25, self._on_tick)
         self.diag = U.Diagnostics(self, lambda: self.k, self.state,
                                   lambda: {"backlog": f"{len(self._disk)}/{len(self._slider)}",
@@ -94,11 +94,7 @@ class LdvSensorsNode(U.Node):
             self.gate.log_waiting()
             return
         self._run()
-        stalled = self.k == getattr(self, '_tick_k', -1)
-        self._tick_k = self.k
-        if stalled and self.k < self.n_total and not (self._disk and self._slider):
-            missing = [t for t, q in ((T.PLANT_DISK_NM, self._disk), (T.PLANT_SLIDER_NM, self._slider)) if not q]
-            self.waiting(f"sample {self.k} on {', '.join(missing)}")
+        self.stall(self.k, self.n_total)
 
     def _run(self) -> None:
         if not self.gate.open and not self.gate.check():
