@@ -85,6 +85,9 @@ class RecorderNode(U.Node):
         self._last_credit = -1
         for i, t in enumerate(self.topics):
             self.create_subscription(Float64, t, self._make_cb(i, t), U.SAMPLE_QOS, raw=True)
+        # one snapshot per weights topic at every sample s < n with (s + 1) % period == 0
+        self._weights_expected = self.n_total // C.MODEL_COPY_PERIOD_SAMPLES
+        self._weights_count = {T.MODEL_WEIGHTS: 0, T.CONTROLLER_WEIGHTS: 0}
         for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
             self.create_subscription(FilterWeights, t, lambda m, t=t: self._on_weights(t, m), U.WEIGHTS_QOS)
         self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint, U.SETPOINT_QOS)
@@ -120,6 +123,9 @@ class RecorderNode(U.Node):
     def _on_weights(self, topic: str, msg) -> None:
         if self._t_end is None:
             self.bag.write_filter_weights(topic, int(msg.sample_index), msg.weights)
+            self._weights_count[topic] += 1
+            if self.recorded >= self.n_total:
+                self._check()  # the per-sample topics are complete: this may be the last message
 
     def _on_setpoint(self, msg) -> None:
         if self._t_end is None:
@@ -135,7 +141,9 @@ class RecorderNode(U.Node):
             self._last_credit = rec
             self._credit_msg.data = rec
             self._credit_pub.publish(self._credit_msg)
-        if rec >= self.n_total and self._t_end is None:
+        # Weight snapshots travel on their own topics and may arrive after the last sample.
+        weights_done = all(c >= self._weights_expected for c in self._weights_count.values())
+        if rec >= self.n_total and weights_done and self._t_end is None:
             self._t_end = time.monotonic()
             self.finish()
             if not self.done.done():
