@@ -172,8 +172,8 @@ class InverseController:
         self._xdc_fifo = [0.0] * c.drive_latency_samples
         n = c.harmonic_orders
         self.harmonic_weights = np.zeros((n, 2))  # (cos, sin) weights per order, um
-        self._harm_gain = np.zeros(n, dtype=complex)  # P_hat at the harmonics, for the filtered reference
-        self._harm_stale = True
+        self._harm_orders = np.arange(1, n + 1, dtype=float)
+        self._harm_stale = True  # recompute P_hat's gain at the harmonics before the next use
         self.last_system_error_nm = 0.0
 
     def initial_drives(self) -> list[float]:
@@ -304,23 +304,21 @@ class InverseController:
         """
         c = self.config
         pv = self._preview
-        if self._harm_stale:  # a new model copy: its response at the harmonics
+        orders = self._harm_orders
+        if self._harm_stale:  # a new model copy: its response at the harmonics, and the steps
             w = self.model_copy
-            omega = 2.0 * math.pi * np.arange(1, c.harmonic_orders + 1) / pv.period_samples
-            self._harm_gain = np.exp(-1j * np.outer(omega, np.arange(w.size))) @ w
+            g = np.exp(-1j * np.outer(2.0 * math.pi * orders / pv.period_samples, np.arange(w.size))) @ w
+            mag = np.abs(g)
+            self._harm_mag, self._harm_phase = mag, np.angle(g)
+            self._harm_mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
             self._harm_stale = False
         theta_k = 2.0 * math.pi * (k - pv.last_mark) / pv.period_samples
-        orders = np.arange(1, c.harmonic_orders + 1)
-        g = self._harm_gain
-        ph = orders * theta_k
         # filtered references: response at sample k to unit cos / sin channels
-        ra = np.abs(g) * np.cos(ph + np.angle(g))
-        rb = np.abs(g) * np.sin(ph + np.angle(g))
-        mag = np.abs(g)
-        mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
+        ph = orders * theta_k + self._harm_phase
+        step = (self._harm_mu * e_s) * self._harm_mag
         W = self.harmonic_weights
-        W[:, 0] += mu * e_s * ra
-        W[:, 1] += mu * e_s * rb
+        W[:, 0] += step * np.cos(ph)
+        W[:, 1] += step * np.sin(ph)
         phj = orders * (theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples)
         return float(W[:, 0] @ np.cos(phj) + W[:, 1] @ np.sin(phj))
 
