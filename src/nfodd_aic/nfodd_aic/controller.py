@@ -171,7 +171,7 @@ class InverseController:
         self.dc_weight = 0.0
         self._xdc_fifo = [0.0] * c.drive_latency_samples
         n = c.harmonic_orders
-        self.harmonic_weights = np.zeros((n, 2))  # (cos, sin) weights per order, um
+        self.harmonic_weights = [[0.0, 0.0] for _ in range(n)]  # (cos, sin) weights per order, um
         self._harm_orders = np.arange(1, n + 1, dtype=float)
         self._harm_stale = True  # recompute P_hat's gain at the harmonics before the next use
         self.last_system_error_nm = 0.0
@@ -309,18 +309,23 @@ class InverseController:
             w = self.model_copy
             g = np.exp(-1j * np.outer(2.0 * math.pi * orders / pv.period_samples, np.arange(w.size))) @ w
             mag = np.abs(g)
-            self._harm_mag, self._harm_phase = mag, np.angle(g)
-            self._harm_mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
+            mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
+            self._harm_mag_l, self._harm_phase_l, self._harm_mu_l = mag.tolist(), np.angle(g).tolist(), mu.tolist()
             self._harm_stale = False
         theta_k = 2.0 * math.pi * (k - pv.last_mark) / pv.period_samples
-        # filtered references: response at sample k to unit cos / sin channels
-        ph = orders * theta_k + self._harm_phase
-        step = (self._harm_mu * e_s) * self._harm_mag
-        W = self.harmonic_weights
-        W[:, 0] += step * np.cos(ph)
-        W[:, 1] += step * np.sin(ph)
-        phj = orders * (theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples)
-        return float(W[:, 0] @ np.cos(phj) + W[:, 1] @ np.sin(phj))
+        theta_j = theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples
+        # A handful of orders: plain floats beat numpy's per-call overhead on the per-sample path.
+        cos, sin = math.cos, math.sin
+        drive = 0.0
+        for h, (w, mag, phase, mu) in enumerate(zip(self.harmonic_weights, self._harm_mag_l,
+                                                     self._harm_phase_l, self._harm_mu_l), start=1):
+            # filtered references: the response at sample k to unit cos / sin channels
+            step = mu * e_s * mag
+            ph = h * theta_k + phase
+            w[0] += step * cos(ph)
+            w[1] += step * sin(ph)
+            drive += w[0] * cos(h * theta_j) + w[1] * sin(h * theta_j)
+        return drive
 
     @property
     def weights(self) -> np.ndarray:
