@@ -12,6 +12,7 @@ from __future__ import annotations
 import ast
 import os
 import py_compile
+import re
 import signal
 import subprocess
 import sys
@@ -243,6 +244,34 @@ def test_killed_node_raises_graph_error_without_orphans(tmp_path):
     assert _procs_mentioning(marker) == []
     # the recorder was stopped first and closed the bag: readable up to where it got
     data = read_bag(tmp_path / "bag")
+    assert len(data.float64[T.PLANT_DISK_NM]) > 0
+
+
+def test_ctrl_c_on_the_cli_closes_the_bag_and_stops_every_node(tmp_path):
+    """What a user does: Ctrl-C (SIGINT to the process group) during `nfodd run --backend graph`."""
+    out = tmp_path / "run"
+    cli = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
+    p = subprocess.Popen([sys.executable, str(cli), "run", "flying-height-1650", "--backend", "graph",
+                          "--duration", "30", "--out", str(out), "--no-report"],
+                         env={**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)}, stdin=subprocess.DEVNULL,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    rec_log = out / "logs" / "recorder.log"
+    deadline = time.monotonic() + 60
+    def recorded() -> int:
+        counts = re.findall(r"recorded (\d+)/", rec_log.read_text()) if rec_log.exists() else []
+        return int(counts[-1]) if counts else 0
+
+    while time.monotonic() < deadline and recorded() < 1000:
+        time.sleep(0.2)
+    os.killpg(p.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole foreground group
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == "nfodd: interrupted"
+    time.sleep(0.5)
+    assert _procs_mentioning(str(out)) == []
+    data = read_bag(out / "bag")  # finalised by the recorder, not cut off
+    assert not data.truncated
     assert len(data.float64[T.PLANT_DISK_NM]) > 0
 
 
