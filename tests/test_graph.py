@@ -107,19 +107,22 @@ def test_graph_equals_inprocess(tmp_path, composed):
 
 
 # ------------------------------------------------------------------------------ 2
-def test_setpoint_changes_mid_run(tmp_path):
+@pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
+def test_setpoint_changes_mid_run(tmp_path, composed):
     from nfodd_interfaces.srv import SetFlyingHeight
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64, UInt64
 
-    scn = short_scenario(duration_s=1.5)
+    # composed runs faster than real time: a longer run leaves the client time for its calls,
+    # which must be served while the samples flow (not once the run is over)
+    scn = short_scenario(duration_s=5.0 if composed else 1.5)
     box: dict = {}
 
     def run():
         try:
-            box["res"] = G.run_graph(scn, tmp_path, domain_id=DOMAIN)
+            box["res"] = G.run_graph(scn, tmp_path, domain_id=DOMAIN, composed=composed)
         except BaseException as exc:  # noqa: BLE001
             box["err"] = exc
 
@@ -151,6 +154,7 @@ def test_setpoint_changes_mid_run(tmp_path):
 
         r = call(cli, SetFlyingHeight.Request(height_nm=1200.0))
         assert r.accepted and r.setpoint_nm == 1200.0, r.message
+        changed_at = credit["n"]
         # bad values on the topic: refused, setpoint stays
         for bad in (float("nan"), float("inf"), -5.0, 1e9):
             pub.publish(Float64(data=bad))
@@ -166,6 +170,8 @@ def test_setpoint_changes_mid_run(tmp_path):
             assert not pr.results[0].successful, bad
         r = call(cli, SetFlyingHeight.Request(height_nm=float("nan")))
         assert r.setpoint_nm == 1200.0
+        assert th.is_alive() and credit["n"] < C.samples(scn.duration_s), \
+            "the service calls were only answered once the run was over"
         th.join(timeout=120)
     finally:
         ex.shutdown()
@@ -175,9 +181,10 @@ def test_setpoint_changes_mid_run(tmp_path):
     data = read_bag(box["res"].bag_dir)
     fh = data.float64[T.PLANT_FLYING_HEIGHT_NM]
     assert len(fh) == C.samples(scn.duration_s)
+    assert changed_at <= len(fh) - 8000, f"setpoint changed too late to settle (sample {changed_at})"
     tail_mean = float(np.mean(fh[-3000:]))
     assert abs(tail_mean - 1200.0) < 0.2 * 1200.0, tail_mean
-    log = (tmp_path / "logs" / "inverse_controller.log").read_text()
+    log = (tmp_path / "logs" / ("composed.log" if composed else "inverse_controller.log")).read_text()
     assert "refused" in log and "Traceback" not in log
 
 

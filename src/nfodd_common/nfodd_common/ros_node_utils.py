@@ -57,16 +57,24 @@ class IntraProcessBus:
     callback that published returns (every callback of these nodes is wrapped to count its
     depth), never inside the publishing node's code, so no node is re-entered while it is still
     in a loop of publishes. (rclpy's EventsExecutor has no guard conditions to post them with.)
+    A drain gives the executor back every :attr:`TURN_S` and resumes as an executor task, so
+    timers, services and the setpoint topic are served while the samples flow.
     """
 
-    #: how often (publishes) a publisher re-reads its DDS subscription count
-    RECOUNT_EVERY = 500
+    #: how often (s) a publisher re-reads its DDS subscription count (a late external
+    #: subscriber, e.g. ``ros2 topic echo``, is served from then on)
+    RECOUNT_PERIOD_S = 0.25
+    #: longest stretch of deliveries (s) before the executor gets a turn
+    TURN_S = 0.0005
 
     def __init__(self, topics: Iterable[str]):
         self.topics = set(topics)
         self.subs: dict = {t: [] for t in self.topics}
         self._queue: deque = deque()
         self._depth = 0
+        #: set by :func:`run_nodes`: the executor the bus yields to between turns
+        self.executor = None
+        self._resume_pending = False
 
     def subscribe(self, topic: str, msg_type, callback, raw: bool) -> None:
         self.subs[topic].append((callback, raw, msg_type))
@@ -99,11 +107,32 @@ class IntraProcessBus:
         q = self._queue
         self._depth += 1
         try:
+            if self.executor is None:
+                while q:
+                    callback, payload = q.popleft()
+                    callback(payload)
+                return
+            # Hand the executor back after TURN_S, so timers, services, parameters and the
+            # setpoint topic are served during a run (the data flow would otherwise never
+            # return to it); the rest of the queue resumes as an executor task, FIFO kept.
+            deadline = time.monotonic() + self.TURN_S
+            n = 0
             while q:
                 callback, payload = q.popleft()
                 callback(payload)
+                n += 1
+                if n % 64 == 0 and time.monotonic() > deadline:
+                    if q and not self._resume_pending:
+                        self._resume_pending = True
+                        self.executor.create_task(self._resume)
+                    return
         finally:
             self._depth -= 1
+
+    def _resume(self) -> None:
+        self._resume_pending = False
+        if self._depth == 0 and self._queue:
+            self._drain()
 
 
 class _IntraProcessPublisher:
@@ -113,12 +142,13 @@ class _IntraProcessPublisher:
         self._pub = pub
         self._bus = bus
         self._topic = topic
-        self._n = 0
         self._external = pub.get_subscription_count()
+        self._next_recount = time.monotonic() + IntraProcessBus.RECOUNT_PERIOD_S
 
     def publish(self, msg) -> None:
-        self._n += 1
-        if self._n % IntraProcessBus.RECOUNT_EVERY == 0:
+        now = time.monotonic()
+        if now >= self._next_recount:
+            self._next_recount = now + IntraProcessBus.RECOUNT_PERIOD_S
             self._external = self._pub.get_subscription_count()
         if self._external:
             self._pub.publish(msg)
@@ -333,7 +363,8 @@ class Diagnostics:
 
     ``values()`` returns the node-specific key values (str -> anything); ``state()`` the node
     state text (e.g. "waiting", "running", "done"). The real-time factor is the simulated time
-    of ``samples()`` over the wall time since the first sample.
+    of ``samples()`` over the wall time since the first sample; ``cpu_us_per_sample`` is the
+    process's CPU time (all threads, user + system: DDS included) per sample since then.
     """
 
     def __init__(self, node: Node, samples: Callable[[], int], state: Callable[[], str],
@@ -346,23 +377,36 @@ class Diagnostics:
         self._values = values
         self._pub = node.create_publisher(DiagnosticArray, T.DIAGNOSTICS, 10)
         self._t0: Optional[float] = None
+        self._cpu0 = 0.0
         self._n0 = 0
         self.rtf = float("nan")
+        self.cpu_us_per_sample = float("nan")
         self._timer = steady_timer(node, period_s, self.publish)
+        self._start_watch = steady_timer(node, 0.05, self._mark_start)  # until the first sample
+
+    def _mark_start(self) -> None:
+        n = self._samples()
+        if self._t0 is None and n > 0:
+            self._t0, self._n0, self._cpu0 = time.monotonic(), n, time.process_time()
+        if self._t0 is not None:
+            self._start_watch.cancel()
 
     def publish(self) -> None:
         DiagnosticArray, DiagnosticStatus, KeyValue = self._types
         n = self._samples()
         now = time.monotonic()
+        cpu = time.process_time()
         if self._t0 is None and n > 0:
-            self._t0, self._n0 = now, n
+            self._t0, self._n0, self._cpu0 = now, n, cpu
         if self._t0 is not None and now > self._t0 and n > self._n0:
             self.rtf = (n - self._n0) * C.SAMPLE_PERIOD_S / (now - self._t0)
+            self.cpu_us_per_sample = (cpu - self._cpu0) * 1e6 / (n - self._n0)
         state = self._state()
         st = DiagnosticStatus(level=DiagnosticStatus.OK if state != "error" else DiagnosticStatus.ERROR,
                               name=f"{self.node.get_namespace().rstrip('/')}/{self.node.get_name()}",
                               hardware_id="nfodd", message=state)
-        kv = {"state": state, "samples": n, "real_time_factor": f"{self.rtf:.3f}"}
+        kv = {"state": state, "samples": n, "real_time_factor": f"{self.rtf:.3f}",
+              "cpu_us_per_sample": f"{self.cpu_us_per_sample:.0f}"}
         if self._values is not None:
             kv.update(self._values())
         st.values = [KeyValue(key=str(k), value=str(v)) for k, v in kv.items()]
@@ -382,6 +426,19 @@ class NodeExit(Exception):
 
 def _has_ros_args(argv: Sequence[str]) -> bool:
     return "--ros-args" in argv
+
+
+def _log_cost(nodes: Sequence[Node], name: str) -> None:
+    """One line at the end of a run: the process's CPU per sample (the benchmark reads it)."""
+    diags = [getattr(n, "diag", None) for n in nodes]
+    diags = [d for d in diags if d is not None]
+    if not diags:
+        return
+    for d in diags:
+        d.publish()  # brings rtf and cpu_us_per_sample up to date
+    d = diags[0]
+    print(f"[{name}] cost: {d.cpu_us_per_sample:.0f} us CPU per sample (process, all threads), "
+          f"real-time factor {d.rtf:.3f}", file=sys.stderr)
 
 
 def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = None,
@@ -426,6 +483,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = No
                 print(f"[{name}] {exc}", file=sys.stderr)
             return exc.code
         executor = EventsExecutor()
+        if _BUS is not None:
+            _BUS.executor = executor
         for n in nodes:
             executor.add_node(n)
             fut = getattr(n, "done", None)
@@ -434,6 +493,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = No
         # a SIGINT arriving inside the C++ spin only sets the flag; poll it with a short timeout
         while not stop.done():
             executor.spin_until_future_complete(stop, timeout_sec=0.2)
+        _log_cost(nodes, name)
         for n in nodes:
             code["rc"] = max(code["rc"], int(getattr(n, "exit_code", 0) or 0))
             fin = getattr(n, "finish", None)
