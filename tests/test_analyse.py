@@ -14,20 +14,7 @@ from nfodd_bringup.bag import BagWriter
 from nfodd_bringup.metrics import compute_metrics, default_scenario
 from nfodd_common import topics as T
 
-TS = 1e-4
-
-
-def _t(seconds):
-    return np.arange(int(round(seconds / TS))) * TS
-
-
-def _play(x, r):
-    y = np.empty_like(x)
-    yp = 0.0
-    for i, xi in enumerate(x):
-        yp = min(max(yp, xi - r), xi + r)
-        y[i] = yp
-    return y
+from waveforms import play, t_axis  # tests/waveforms.py
 
 
 def _write_bag(path, cols, custom, weights=True):
@@ -48,7 +35,7 @@ def _frd():
 
 
 def _flying_height_signals(seconds=10.0):
-    t = _t(seconds)
+    t = t_axis(seconds)
     rng = np.random.default_rng(0)
     before = 2250 + 750 * np.sin(2 * np.pi * 90 * t)
     after = 1650 + 250 * np.sin(2 * np.pi * 90 * t)
@@ -67,7 +54,7 @@ def _flying_height_signals(seconds=10.0):
 
 
 def _tracking_signals(seconds=3.0):
-    t = _t(seconds)
+    t = t_axis(seconds)
     disk = 1000 * np.sin(2 * np.pi * 90 * t)
     err = np.where(t < 2.0, 400.0, 30.0) * np.sin(2 * np.pi * 700 * t)
     slider = 25000 + disk - err
@@ -152,11 +139,11 @@ def test_tracking_bag_and_window_options(tracking_bag, tmp_path, capsys):
 
 
 def test_hysteresis_bag(tmp_path, capsys):
-    t = _t(4.0)
+    t = t_axis(4.0)
     x = 25000 * np.sin(2 * np.pi * 5 * t)
-    slider = _play(x, 2000.0)
+    slider = play(x, 2000.0)
     mx = np.concatenate([np.zeros(20), x[:-20]])
-    slider[20000:] = _play(mx, 200.0)[20000:]
+    slider[20000:] = play(mx, 200.0)[20000:]
     cols = {T.PZT_DRIVE: x, T.LDV_SLIDER_NM: slider, T.AIC_COMMAND_NM: x,
             T.AIC_MODEL_ERROR_NM: np.zeros_like(x)}
     sc = {"name": "hysteresis-50um", "control_start_s": 2.0, "open_loop_start_s": 0.5,

@@ -91,6 +91,12 @@ def test_graph_equals_inprocess(tmp_path, composed):
         assert np.array_equal(gidx, idx), topic
         assert np.array_equal(gw, w), topic
     assert data.custom_data["backend"] == "graph"
+    # every process ends with its CPU cost per sample (what benchmarks/bench_graph.py reads)
+    logs = sorted((tmp_path / "logs").glob("*.log"))
+    assert len(logs) == (1 if composed else len(G.NODES))
+    for log in logs:
+        m = re.search(r"^\[\w+\] cost: ([0-9.]+) us CPU per sample", log.read_text(), re.M)
+        assert m and 0 < float(m.group(1)) < 1e6, log.name
     assert data.custom_data["scenario"] == scn.name
     assert float(data.custom_data["real_time_factor"]) > 0
     assert not data.truncated

@@ -11,21 +11,7 @@ from nfodd_bringup.metrics import (MetricsError, compute_metrics, convergence_ti
                                    default_aic_window, loop_width_pct, model_error_db)
 from nfodd_common import topics as T
 
-TS = 1e-4
-
-
-def t_axis(seconds):
-    return np.arange(int(round(seconds / TS))) * TS
-
-
-def play(x, r):
-    """Play (backlash) operator of half-width r, initial output 0."""
-    y = np.empty_like(x)
-    yp = 0.0
-    for i, xi in enumerate(x):
-        yp = min(max(yp, xi - r), xi + r)
-        y[i] = yp
-    return y
+from waveforms import TS, play, t_axis  # tests/waveforms.py
 
 
 # ---------------------------------------------------------------------------------------------

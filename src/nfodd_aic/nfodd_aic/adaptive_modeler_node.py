@@ -9,7 +9,6 @@ Service /nfodd/aic/reset_model (std_srvs/Trigger) forgets the model.
 
 from __future__ import annotations
 
-import struct
 
 from nfodd_common import constants as C
 from nfodd_common import ros_node_utils as U
@@ -18,7 +17,6 @@ from nfodd_common.params import describe, from_mapping
 
 from .modeler import AdaptiveModeler, ModelerConfig
 
-_unpack = struct.Struct("<d").unpack_from
 
 
 def weights_msg(sample_index: int, weights):
@@ -74,18 +72,17 @@ class AdaptiveModelerNode(U.Node):
         return response
 
     def _on_drive(self, data) -> None:
-        self._drive.append(_unpack(data, 4)[0])
+        self._drive.append(U.float64_from_cdr(data))
         if self._slider:
             self._run()
 
     def _on_slider(self, data) -> None:
-        self._slider.append(_unpack(data, 4)[0])
+        self._slider.append(U.float64_from_cdr(data))
         if self._drive:
             self._run()
 
     def _on_tick(self) -> None:
-        if not self.gate.check():
-            self.gate.log_waiting()
+        if not self.gate.ready():
             return
         self._run()
         self.stall(self.k, self.n_total)

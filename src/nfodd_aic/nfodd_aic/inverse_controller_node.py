@@ -15,7 +15,6 @@ previous setpoint stays.
 
 from __future__ import annotations
 
-import struct
 
 from nfodd_common import constants as C
 from nfodd_common import ros_node_utils as U
@@ -25,7 +24,6 @@ from nfodd_common.params import describe, from_mapping
 from .adaptive_modeler_node import weights_msg
 from .controller import ControllerConfig, InverseController
 
-_unpack = struct.Struct("<d").unpack_from
 PERIOD = C.MODEL_COPY_PERIOD_SAMPLES
 LATENCY = C.MODEL_COPY_LATENCY_SAMPLES
 
@@ -182,20 +180,19 @@ class InverseControllerNode(U.Node):
         self._run()
 
     def _on_disk(self, data) -> None:
-        self._disk.append(_unpack(data, 4)[0])
+        self._disk.append(U.float64_from_cdr(data))
         self._run()
 
     def _on_slider(self, data) -> None:
-        self._slider.append(_unpack(data, 4)[0])
+        self._slider.append(U.float64_from_cdr(data))
         self._run()
 
     def _on_index(self, data) -> None:
-        self._index.append(_unpack(data, 4)[0])
+        self._index.append(U.float64_from_cdr(data))
         self._run()
 
     def _on_tick(self) -> None:
-        if not self.gate.check():
-            self.gate.log_waiting()
+        if not self.gate.ready():
             return
         self._run()
         extra = ([f"{T.MODEL_WEIGHTS} (snapshot {self.snapshots})"]

@@ -13,7 +13,6 @@ description), compression (zstd | lz4 | none), credit_period_samples.
 
 from __future__ import annotations
 
-import struct
 import time
 from pathlib import Path
 
@@ -25,8 +24,6 @@ from nfodd_common.params import ConfigError
 from . import bag as bagmod
 from .recording import run_custom_data
 from .scenarios import Scenario, load_scenario
-
-_unpack = struct.Struct("<d").unpack_from
 
 RECORDER_PARAMS = (
     {"name": "bag_dir", "default": "", "type": str, "description": "bag directory to create (must not hold files)",
@@ -106,7 +103,7 @@ class RecorderNode(U.Node):
     def _make_cb(self, i: int, topic: str):
         counts = self.counts
         write = self.bag.write_float64
-        unpack = _unpack
+        value = U.float64_from_cdr
         n = self.n_total
 
         def cb(data) -> None:
@@ -114,7 +111,7 @@ class RecorderNode(U.Node):
             if k >= n:
                 return  # e.g. the drives of samples n .. n+L-1: not part of the run
             counts[i] = k + 1
-            write(topic, k, unpack(data, 4)[0])
+            write(topic, k, value(data))
             self._total += 1
             if self._total >= self._next_check:
                 self._check()

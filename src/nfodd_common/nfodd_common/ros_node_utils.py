@@ -26,6 +26,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node as _RclpyNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 
 from . import constants as C
 from . import topics as T
@@ -70,11 +71,13 @@ class IntraProcessBus:
     def __init__(self, topics: Iterable[str]):
         self.topics = set(topics)
         self.subs: dict = {t: [] for t in self.topics}
+        self.publishers: list = []  # the _IntraProcessPublishers, re-counted by _drain
         self._queue: deque = deque()
         self._depth = 0
         #: set by :func:`run_nodes`: the executor the bus yields to between turns
         self.executor = None
         self._resume_pending = False
+        self._next_recount = 0.0
 
     def subscribe(self, topic: str, msg_type, callback, raw: bool) -> None:
         self.subs[topic].append((callback, raw, msg_type))
@@ -92,7 +95,6 @@ class IntraProcessBus:
         return guarded
 
     def deliver(self, topic: str, data) -> None:
-        from rclpy.serialization import deserialize_message, serialize_message
         q = self._queue
         for callback, raw, msg_type in self.subs[topic]:
             if raw != isinstance(data, (bytes, bytearray, memoryview)):
@@ -105,17 +107,17 @@ class IntraProcessBus:
 
     def _drain(self) -> None:
         q = self._queue
+        now = time.monotonic()
+        if now >= self._next_recount:
+            self._next_recount = now + self.RECOUNT_PERIOD_S
+            for pub in self.publishers:
+                pub.recount()
         self._depth += 1
         try:
-            if self.executor is None:
-                while q:
-                    callback, payload = q.popleft()
-                    callback(payload)
-                return
             # Hand the executor back after TURN_S, so timers, services, parameters and the
             # setpoint topic are served during a run (the data flow would otherwise never
             # return to it); the rest of the queue resumes as an executor task, FIFO kept.
-            deadline = time.monotonic() + self.TURN_S
+            deadline = now + self.TURN_S if self.executor is not None else float("inf")
             n = 0
             while q:
                 callback, payload = q.popleft()
@@ -143,19 +145,19 @@ class _IntraProcessPublisher:
         self._bus = bus
         self._topic = topic
         self._external = pub.get_subscription_count()
-        self._next_recount = time.monotonic() + IntraProcessBus.RECOUNT_PERIOD_S
+        bus.publishers.append(self)
+
+    def recount(self) -> None:
+        """Re-read the DDS subscription count (the bus calls it every RECOUNT_PERIOD_S)."""
+        self._external = self._pub.get_subscription_count()
 
     def publish(self, msg) -> None:
-        now = time.monotonic()
-        if now >= self._next_recount:
-            self._next_recount = now + IntraProcessBus.RECOUNT_PERIOD_S
-            self._external = self._pub.get_subscription_count()
         if self._external:
             self._pub.publish(msg)
         self._bus.deliver(self._topic, msg)
 
     def get_subscription_count(self) -> int:
-        self._external = self._pub.get_subscription_count()
+        self.recount()
         return self._external + len(self._bus.subs[self._topic])
 
     def __getattr__(self, name):
@@ -210,8 +212,9 @@ def float64_cdr(value: float) -> bytes:
     return _F64.pack(_CDR_LE, value)
 
 
-def float64_from_cdr(data: bytes) -> float:
-    return struct.unpack_from("<d", data, 4)[0]
+def float64_from_cdr(data: bytes, _at=struct.Struct("<d").unpack_from) -> float:
+    """The value of a serialized std_msgs/msg/Float64 (what a ``raw=True`` subscription gets)."""
+    return _at(data, 4)[0]
 
 
 # ------------------------------------------------------------------------------ parameters
@@ -319,6 +322,13 @@ class SubscriberGate:
             out[t] = [n for n in want if n not in have] or list(want)
         return out
 
+    def ready(self) -> bool:
+        """:meth:`check`, and while closed log (at most once a second) who is still missing."""
+        if self.check():
+            return True
+        self.log_waiting()
+        return False
+
     def log_waiting(self) -> None:
         for t, names in self.missing().items():
             self.log(f"waiting for subscribers on {t}: {', '.join(names)}")
@@ -391,16 +401,19 @@ class Diagnostics:
         if self._t0 is not None:
             self._start_watch.cancel()
 
-    def publish(self) -> None:
-        DiagnosticArray, DiagnosticStatus, KeyValue = self._types
+    def update(self) -> int:
+        """Brings ``rtf`` and ``cpu_us_per_sample`` up to date; returns the sample count."""
+        self._mark_start()
         n = self._samples()
         now = time.monotonic()
-        cpu = time.process_time()
-        if self._t0 is None and n > 0:
-            self._t0, self._n0, self._cpu0 = now, n, cpu
         if self._t0 is not None and now > self._t0 and n > self._n0:
             self.rtf = (n - self._n0) * C.SAMPLE_PERIOD_S / (now - self._t0)
-            self.cpu_us_per_sample = (cpu - self._cpu0) * 1e6 / (n - self._n0)
+            self.cpu_us_per_sample = (time.process_time() - self._cpu0) * 1e6 / (n - self._n0)
+        return n
+
+    def publish(self) -> None:
+        DiagnosticArray, DiagnosticStatus, KeyValue = self._types
+        n = self.update()
         state = self._state()
         st = DiagnosticStatus(level=DiagnosticStatus.OK if state != "error" else DiagnosticStatus.ERROR,
                               name=f"{self.node.get_namespace().rstrip('/')}/{self.node.get_name()}",
@@ -430,13 +443,10 @@ def _has_ros_args(argv: Sequence[str]) -> bool:
 
 def _log_cost(nodes: Sequence[Node], name: str) -> None:
     """One line at the end of a run: the process's CPU per sample (the benchmark reads it)."""
-    diags = [getattr(n, "diag", None) for n in nodes]
-    diags = [d for d in diags if d is not None]
-    if not diags:
+    d = next((n.diag for n in nodes if getattr(n, "diag", None) is not None), None)
+    if d is None:
         return
-    for d in diags:
-        d.publish()  # brings rtf and cpu_us_per_sample up to date
-    d = diags[0]
+    d.update()
     print(f"[{name}] cost: {d.cpu_us_per_sample:.0f} us CPU per sample (process, all threads), "
           f"real-time factor {d.rtf:.3f}", file=sys.stderr)
 

@@ -9,7 +9,6 @@ disk / slider / flying height / spindle index (std_msgs/Float64, one message per
 
 from __future__ import annotations
 
-import struct
 
 from nfodd_common import constants as C
 from nfodd_common import ros_node_utils as U
@@ -33,10 +32,6 @@ def plant_param_entries() -> list[dict]:
     for typ in _SECTIONS.values():
         out.extend(describe(typ))
     return out
-
-
-def _unpack_f64(data, _u=struct.Struct("<d").unpack_from):
-    return _u(data, 4)[0]
 
 
 class PlantSimNode(U.Node):
@@ -68,7 +63,7 @@ class PlantSimNode(U.Node):
         self.gate = U.SubscriberGate(self, self._pubs, self.require_recorder)
         self.create_subscription(Float64, T.PZT_DRIVE, self._on_drive, U.SAMPLE_QOS, raw=True)
         self.create_subscription(UInt64, T.FLOW_CREDIT, self._on_credit, U.CREDIT_QOS)
-        self.waiting = U.WaitingLogger(self)
+        self.stall = U.StallWatch(self, {T.PZT_DRIVE: self.drives})
         self._tick = U.steady_timer(self, 0.25, self._on_tick)
         self.diag = U.Diagnostics(self, lambda: self.k, self.state,
                                   lambda: {"credit": self.credit, "drive_backlog": len(self.drives),
@@ -89,21 +84,15 @@ class PlantSimNode(U.Node):
             self._run()
 
     def _on_drive(self, data) -> None:
-        self.drives.append(_unpack_f64(data))
+        self.drives.append(U.float64_from_cdr(data))
         self._run()
 
     def _on_tick(self) -> None:
-        if not self.gate.check():
-            self.gate.log_waiting()
+        if not self.gate.ready():
             return
         self._run()
-        stalled = self.k == getattr(self, '_tick_k', -1)
-        self._tick_k = self.k
-        if stalled and self.k < self.n_total:
-            if not self.drives:
-                self.waiting(f"drive of sample {self.k} on {T.PZT_DRIVE}")
-            elif self.credit is not None and self.k >= self.credit + self.window:
-                self.waiting(f"recorder progress on {T.FLOW_CREDIT} (sample {self.k}, recorded {self.credit})")
+        held = self.drives and self.credit is not None and self.k >= self.credit + self.window
+        self.stall(self.k, self.n_total, [f"{T.FLOW_CREDIT} (recorded {self.credit})"] if held else [])
 
     def _run(self) -> None:
         if not self.gate.open and not self.gate.check():

@@ -11,7 +11,6 @@ by default) that sets both beams; a per-beam value given in the params file wins
 from __future__ import annotations
 
 import dataclasses
-import struct
 
 from rcl_interfaces.msg import ParameterDescriptor
 
@@ -22,7 +21,6 @@ from nfodd_common.params import ConfigError
 
 from .ldv import DualLdv, LdvConfig, describe_dual_ldv_config, dual_ldv_config_from_mapping
 
-_unpack = struct.Struct("<d").unpack_from
 
 
 def ldv_mapping_from_node(node) -> dict:
@@ -80,18 +78,17 @@ class LdvSensorsNode(U.Node):
         return "done" if self.k >= self.n_total else "running"
 
     def _on_disk(self, data) -> None:
-        self._disk.append(_unpack(data, 4)[0])
+        self._disk.append(U.float64_from_cdr(data))
         if self._slider:
             self._run()
 
     def _on_slider(self, data) -> None:
-        self._slider.append(_unpack(data, 4)[0])
+        self._slider.append(U.float64_from_cdr(data))
         if self._disk:
             self._run()
 
     def _on_tick(self) -> None:
-        if not self.gate.check():
-            self.gate.log_waiting()
+        if not self.gate.ready():
             return
         self._run()
         self.stall(self.k, self.n_total)
