@@ -25,7 +25,7 @@ req_stamp="$mode-$(hash_files "$root/requirements/"*.txt "$root/scripts/setup.sh
 # --- 1. Python environment ---------------------------------------------------------------
 if [[ $force == 1 || ! -f "$venv/.nfodd-stamp" || "$(cat "$venv/.nfodd-stamp")" != "$req_stamp" ]]; then
   if [[ $mode == system ]]; then
-    say "found ROS 2 at $ros_setup: using the system ROS, venv for mcap/rosbags only"
+    say "found ROS 2 at $ros_setup: using the system ROS, venv adds mcap, rosbags, numba, dask, hypothesis"
     # shellcheck disable=SC1090
     set +u; source "$ros_setup"; set -u
     [[ "${ROS_DISTRO:-}" == jazzy ]] || say "warning: ROS_DISTRO is '${ROS_DISTRO:-}', expected jazzy"
@@ -33,7 +33,7 @@ if [[ $force == 1 || ! -f "$venv/.nfodd-stamp" || "$(cat "$venv/.nfodd-stamp")" 
     # Keep the system numpy (rclpy's generated messages are compiled against it).
     sys_numpy=$("$venv/bin/python" -c 'import numpy; print(numpy.__version__)')
     "$venv/bin/pip" install -q --disable-pip-version-check "numpy==$sys_numpy" \
-      mcap==1.6.0 rosbags==0.11.9 zstandard lz4 \
+      mcap==1.6.0 rosbags==0.11.9 zstandard lz4 numba "dask[distributed]" pandas pyarrow hypothesis pytest \
       || die "pip install of mcap/rosbags failed"
   else
     py=${NFODD_PYTHON:-}
