@@ -199,7 +199,8 @@ class InverseController:
         return True, f"flying-height setpoint {h:g} nm"
 
     # ------------------------------------------------------------------ phases
-    def _phase(self, j: int) -> str:
+    def phase(self, j: int) -> str:
+        """Phase of the drive for sample ``j``: identifying, free or controlling."""
         c = self.config
         t = j * C.SAMPLE_PERIOD_S
         ident = c.identification_start_s <= t < c.identification_end_s
@@ -266,12 +267,12 @@ class InverseController:
             xf_dc = self._xdc_fifo.pop(0)
 
         j = k + c.drive_latency_samples
-        phase = self._phase(j)
+        phase = self.phase(j)
         training = self._training.step()  # one draw per sample, whatever the phase: same sequence in every run
         Xc = Xa[:c.controller_taps]
         if phase == "control":
             # 3. train C_hat on the system error (fig. 4), then drive with it
-            self.filter._apply(e_s, Xf, self._xf_tdl.energy)
+            self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
             drive = self.filter.predict(Xc)
             if split:
                 self.dc_weight += c.controller_alpha * e_s * xf_dc / (c.controller_gamma + xf_dc * xf_dc)

@@ -86,7 +86,7 @@ class InverseControllerNode(U.Node):
 
     def _diag_values(self) -> dict:
         c = self.ctrl
-        return {"phase": c._phase(self.k + c.config.drive_latency_samples) if self.k else "start",
+        return {"phase": c.phase(self.k + c.config.drive_latency_samples) if self.k else "start",
                 "setpoint_nm": c.setpoint_nm, "control_enabled": c.control_enabled,
                 "identification_forced": c.identification_forced, "snapshots": self.snapshots,
                 "system_error_nm": f"{c.last_system_error_nm:.3f}",

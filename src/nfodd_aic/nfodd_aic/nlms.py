@@ -193,17 +193,18 @@ class FirFilter:
         ``energy`` = X^T X if already known (e.g. :attr:`TapDelayLine.energy`), else computed.
         """
         e = d - self._dot(X, self._w)
-        self._apply(e, X, energy)
+        self.apply_error(e, X, energy)
         return e
 
     def update(self, d: float, X: np.ndarray, energy: Optional[float] = None) -> tuple[float, float]:
         """predict + adapt with one inner product: returns (y, e), e computed before the update."""
         y = self._dot(X, self._w)
         e = d - y
-        self._apply(e, X, energy)
+        self.apply_error(e, X, energy)
         return y, e
 
-    def _apply(self, e: float, X: np.ndarray, energy: Optional[float]) -> None:
+    def apply_error(self, e: float, X: np.ndarray, energy: Optional[float] = None) -> None:
+        """Update the weights with an error ``e`` computed elsewhere (filtered-x LMS, eq. 40)."""
         if energy is None:
             energy = self._dot(X, X)
         # W += (mu e) X in place (eq. 40).
@@ -265,7 +266,8 @@ class NlmsFilter(FirFilter):
     def step_size(self, energy: float) -> float:
         return self.alpha / (self.gamma + energy)  # eq. 41
 
-    def _apply(self, e: float, X: np.ndarray, energy: Optional[float]) -> None:
+    def apply_error(self, e: float, X: np.ndarray, energy: Optional[float] = None) -> None:
+        """Update the weights with an error ``e`` computed elsewhere (filtered-x LMS, eq. 40)."""
         # eq. 40 with eq. 41 inlined (saves a method call per sample).
         if energy is None:
             energy = self._dot(X, X)
@@ -286,7 +288,8 @@ class LmsFilter(FirFilter):
     def step_size(self, energy: float) -> float:
         return self.mu
 
-    def _apply(self, e: float, X: np.ndarray, energy: Optional[float]) -> None:
+    def apply_error(self, e: float, X: np.ndarray, energy: Optional[float] = None) -> None:
+        """Update the weights with an error ``e`` computed elsewhere (filtered-x LMS, eq. 40)."""
         # Constant mu: no need for X^T X.
         self._axpy(X, self._w, a=self.mu * e)
 
