@@ -1,7 +1,8 @@
-"""Tests of the rosbag2/MCAP bag format: msgdefs (hashes, CDR), BagWriter and read_bag."""
+"""Tests of the rosbag2/MCAP bag format: message types, BagWriter and read_bag."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -15,20 +16,79 @@ import numpy as np
 import pytest
 import yaml
 
-from nfodd_bringup import msgdefs
+from nfodd_bringup import bag as bagmod
 from nfodd_bringup.bag import BagError, BagWriter, read_bag
+from nfodd_bringup.bag import msgtypes
 from nfodd_common import topics as T
+from nfodd_common.cdr import decode_float64, encode_float64
 
+FLOAT64 = "std_msgs/msg/Float64"
+UINT64 = "std_msgs/msg/UInt64"
+CLOCK = "rosgraph_msgs/msg/Clock"
+FILTER_WEIGHTS = "nfodd_interfaces/msg/FilterWeights"
+REPO = Path(__file__).resolve().parents[1]
 FLOAT_TOPICS = list(T.PER_SAMPLE_TOPICS)
 N = 6000
 CUSTOM = {"scenario": "tracking", "scenario_params": json.dumps({"name": "tracking"}),
           "seed": "7", "backend": "inprocess"}
 
+#: RIHS01 hashes as ROS 2 Jazzy ships them (share/<pkg>/msg/<Type>.json) and, for FilterWeights,
+#: as rosidl_generator_type_description produced it in a colcon build of nfodd_interfaces.
+JAZZY_TYPE_HASHES = {
+    FILTER_WEIGHTS: "RIHS01_f631a92042a08a339c2072724a8826fe72b139dc588cce823576d64dbd8c24ce",
+    FLOAT64: "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a",
+    UINT64: "RIHS01_fbdc52018fc13755dce18024d1a671c856aa8b4aaf63adfb095b608f98e8c943",
+    "std_msgs/msg/Header":
+        "RIHS01_f49fb3ae2cf070f793645ff749683ac6b06203e41c891e17701b1cb597ce6a01",
+    "builtin_interfaces/msg/Time":
+        "RIHS01_b106235e25a4c5ed35098aa0a61a3ee9c9b18d197f398b0e4206cea9acf9c197",
+    CLOCK: "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
+    "diagnostic_msgs/msg/DiagnosticArray":
+        "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e",
+    "diagnostic_msgs/msg/DiagnosticStatus":
+        "RIHS01_b0e3e692ea2d54a8af2f4ef1930e81556a2db55216b771f8a7d2724ed47bf0e4",
+    "diagnostic_msgs/msg/KeyValue":
+        "RIHS01_d68081eaa540288c5440753baecef0c4e16e81a5f78ad68902ded5100413bb42",
+}
+
+#: SHA-256 of the ros2msg schema text of each type, as the hand-kept definitions that
+#: nfodd used before (verbatim Jazzy .msg copies, assembled like rosbag2) produced it.
+SCHEMA_TEXT_SHA256 = {
+    FLOAT64: "b319b310779a5bc2e1f16a47a204236d5c231f2e9a9bf1555d6d098ae5aba625",
+    UINT64: "3c2e946558706bf4afa6fca53dac6e19865c19629bf43b28a5e7bb5a9109eb58",
+    "std_msgs/msg/Header": "afbdb214b935c1f48b81bb42855dc657be7f2e27ad83d5bbe8ad8aa8524ca46b",
+    "builtin_interfaces/msg/Time":
+        "dc5a01ddde3aecffee21eb24974fe77cc969f873218a2b1811aa0ac8a456b8bd",
+    CLOCK: "c4a44c397f25493d150b5d44f598fbc9de74b48b3cbdebae698aff7b4037f6a7",
+    "diagnostic_msgs/msg/DiagnosticArray":
+        "01dbb8d55211eaed5bbaaad4e6972126610ff5d4a4b8917c2c26b5f1cbdd4c82",
+    "diagnostic_msgs/msg/DiagnosticStatus":
+        "77ad06afcba82c9307bd36f234e52f9caa04690b9b2850b8532e967762f098b8",
+    "diagnostic_msgs/msg/KeyValue":
+        "89f6d92c75fbf2d5381e8c3e3b5bf92bbf6dbdb9683a5a5a4433a79f59fe0d74",
+    FILTER_WEIGHTS: "bf85fc589d259b062d3f5bc320ce4fcda3e8ddd0a6260e98bca5d769dea80d30",
+}
+
+#: FilterWeights CDR as the hand-written encoder nfodd used before produced it:
+#: (sample_index, weights, frame_id) -> bytes (stamp = sample_index x 100 us).
+FILTER_WEIGHTS_CDR = [
+    (12345, [], "", "0001000001000000a02ffa0d0100000000000000393000000000000000000000"),
+    (12345, [0.5, -1.25, 3.0], "a",
+     "0001000001000000a02ffa0d020000006100000039300000000000000300000000000000"
+     "000000000000e03f000000000000f4bf0000000000000840"),
+    (7, [1.0], "abcd", "000100000000000060ae0a000500000061626364000000000000000007000000"
+     "000000000100000000000000000000000000f03f"),
+    (2**33 + 1, [2.0, -0.0], "frame",
+     "00010000711b0d00a05c601b060000006672616d650000000000000001000000020000000200000000000000"
+     "00000000000000400000000000000080"),
+]
+
 
 def _typestore():
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     ts = get_typestore(Stores.ROS2_JAZZY)
-    ts.register(get_types_from_msg(msgdefs.MSG_TEXT[msgdefs.FILTER_WEIGHTS], msgdefs.FILTER_WEIGHTS))
+    text = (REPO / "src" / "nfodd_interfaces" / "msg" / "FilterWeights.msg").read_text()
+    ts.register(get_types_from_msg(text, FILTER_WEIGHTS))
     return ts
 
 
@@ -45,7 +105,7 @@ def _write(path, n=N, chunk_size=64 * 1024, compression="zstd"):
     vals = _values(n)
     cols = [vals[t].tolist() for t in FLOAT_TOPICS]
     with BagWriter(path, custom_data=CUSTOM, chunk_size=chunk_size, compression=compression) as w:
-        w.add_topic(T.FLOW_CREDIT, msgdefs.UINT64, "default")
+        w.add_topic(T.FLOW_CREDIT, UINT64, "default")
         for k in range(n):
             for t, c in zip(FLOAT_TOPICS, cols):
                 w.write_float64(t, k, c[k])
@@ -66,80 +126,101 @@ def bag(tmp_path_factory):
 
 
 # ---------------------------------------------------------------------------------------------
-# msgdefs
+# message types
 
 def test_type_hashes_match_jazzy():
-    for name, expected in msgdefs.JAZZY_TYPE_HASHES.items():
-        assert msgdefs.type_hash(name) == expected, name
-    assert msgdefs.type_hash(msgdefs.FLOAT64) == \
-        "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a"
+    for name, expected in JAZZY_TYPE_HASHES.items():
+        assert msgtypes.type_hash(name) == expected, name
+    assert msgtypes.type_hash("std_msgs/Float64") == JAZZY_TYPE_HASHES[FLOAT64]
 
 
-def test_filter_weights_hash_matches_rosbags():
-    ts = _typestore()
-    assert msgdefs.type_hash(msgdefs.FILTER_WEIGHTS) == ts.hash_rihs01(msgdefs.FILTER_WEIGHTS)
-    for name in msgdefs.JAZZY_TYPE_HASHES:
-        assert ts.hash_rihs01(name) == msgdefs.type_hash(name)
+def test_type_hashes_match_installed_type_description_json():
+    """Check against the share/<pkg>/msg/<Type>.json rosidl installs next to each .msg."""
+    for name in JAZZY_TYPE_HASHES:
+        js = msgtypes.msg_file(name).with_suffix(".json")
+        hashes = {h["type_name"]: h["hash_string"]
+                  for h in json.loads(js.read_text())["type_hashes"]}
+        assert hashes[name] == msgtypes.type_hash(name) == JAZZY_TYPE_HASHES[name]
 
 
-def test_installed_type_description_json_if_present():
-    """Where a ROS install ships share/<pkg>/msg/<Type>.json, our hash must equal it."""
-    prefixes = [Path(sys.prefix) / "share", Path("/opt/ros/jazzy/share"),
-                Path(__file__).resolve().parents[1] / "install" / "nfodd_interfaces" / "share"]
-    found = 0
-    for name in msgdefs.JAZZY_TYPE_HASHES:
-        pkg, _, typ = name.split("/")
-        cands = [p / pkg / "msg" / f"{typ}.json" for p in prefixes]
-        js = next((c for c in cands if c.exists()), cands[0])
-        prefix = js.parents[2]
-        if js.exists():
-            found += 1
-            hashes = {h["type_name"]: h["hash_string"]
-                      for h in json.loads(js.read_text())["type_hashes"]}
-            assert hashes[name] == msgdefs.type_hash(name)
-            msg = prefix / pkg / "msg" / f"{typ}.msg"
-            if msg.exists():
-                assert msg.read_text() == msgdefs.MSG_TEXT[name]
-    if not found:
-        pytest.skip("no installed type description JSON files")
+def test_schema_text_unchanged():
+    for name, digest in SCHEMA_TEXT_SHA256.items():
+        assert hashlib.sha256(msgtypes.full_definition(name).encode()).hexdigest() == digest, name
 
 
 def test_full_definition_layout():
-    text = msgdefs.full_definition(msgdefs.FILTER_WEIGHTS)
+    text = msgtypes.full_definition(FILTER_WEIGHTS)
     sep = "\n" + "=" * 80 + "\n"
     parts = text.split(sep)
-    assert parts[0] == msgdefs.MSG_TEXT[msgdefs.FILTER_WEIGHTS]
-    assert parts[1] == "MSG: std_msgs/Header\n" + msgdefs.MSG_TEXT[msgdefs.HEADER]
-    assert parts[2] == "MSG: builtin_interfaces/Time\n" + msgdefs.MSG_TEXT[msgdefs.TIME]
-    assert msgdefs.full_definition(msgdefs.FLOAT64) == msgdefs.MSG_TEXT[msgdefs.FLOAT64]
-    diag = msgdefs.full_definition(msgdefs.DIAGNOSTIC_ARRAY)
+    src = REPO / "src" / "nfodd_interfaces" / "msg" / "FilterWeights.msg"
+    assert parts[0] == src.read_text()
+    assert parts[1].startswith("MSG: std_msgs/Header\n# Standard metadata for higher-level")
+    assert parts[1].endswith("\nstring frame_id\n")
+    assert parts[2].startswith("MSG: builtin_interfaces/Time\n# This message communicates ROS")
+    assert parts[2].endswith("\nuint32 nanosec\n")
+    assert msgtypes.full_definition(FLOAT64).endswith("\n\nfloat64 data\n")
+    diag = msgtypes.full_definition("diagnostic_msgs/msg/DiagnosticArray")
     assert [p.split("\n", 1)[0] for p in diag.split(sep)[1:]] == [
         "MSG: diagnostic_msgs/DiagnosticStatus", "MSG: diagnostic_msgs/KeyValue",
         "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
 
 
+def test_unknown_type_is_a_one_line_bag_error(tmp_path):
+    for name in ("no_such_pkg/msg/Thing", "not a type"):
+        assert not msgtypes.is_known(name)
+        with pytest.raises(BagError) as e:
+            msgtypes.full_definition(name)
+        assert "\n" not in str(e.value)
+    with BagWriter(tmp_path / "b") as w:
+        with pytest.raises(BagError, match="pass msgdef="):
+            w.add_topic("/x", "no_such_pkg/msg/Thing")
+        w.add_topic("/x", "no_such_pkg/msg/Thing", msgdef="int32 a\n")
+        w.write_cdr("/x", 5, b"\x00\x01\x00\x00\x07\x00\x00\x00")
+    d = read_bag(tmp_path / "b")
+    assert d.topics == {"/x": "no_such_pkg/msg/Thing"}
+    assert d.other["/x"] == [(5, b"\x00\x01\x00\x00\x07\x00\x00\x00")]
+
+
+def test_filter_weights_cdr_unchanged():
+    for k, w, fid, hexbytes in FILTER_WEIGHTS_CDR:
+        b = msgtypes.encode_filter_weights(k, np.array(w), frame_id=fid)
+        assert b.hex() == hexbytes
+        stamp, k2, f2, w2 = msgtypes.decode_filter_weights(bytes.fromhex(hexbytes))
+        assert (stamp, k2, f2) == (k * 100_000, k, fid)
+        np.testing.assert_array_equal(w2, w)
+
+
 def test_cdr_codecs_against_rosbags():
     ts = _typestore()
     for v in (0.0, -1.5, 1e300, float("inf")):
-        b = msgdefs.encode_float64(v)
+        b = encode_float64(v)
         assert len(b) == 12 and b[:4] == b"\x00\x01\x00\x00"
-        assert ts.deserialize_cdr(b, msgdefs.FLOAT64).data == v
-        assert msgdefs.decode_float64(b) == v
-        Float64 = ts.types[msgdefs.FLOAT64]
-        assert ts.serialize_cdr(Float64(data=v), msgdefs.FLOAT64) == b
+        assert ts.deserialize_cdr(b, FLOAT64).data == v
+        assert decode_float64(b) == v
+        Float64 = ts.types[FLOAT64]
+        assert ts.serialize_cdr(Float64(data=v), FLOAT64) == b
     for n in (0, 1, 3, 100):
         for fid in ("", "a", "abcd"):
             w = np.linspace(-1, 1, n)
-            b = msgdefs.encode_filter_weights(12345, w, frame_id=fid)
-            m = ts.deserialize_cdr(b, msgdefs.FILTER_WEIGHTS)
+            b = msgtypes.encode_filter_weights(12345, w, frame_id=fid)
+            m = ts.deserialize_cdr(b, FILTER_WEIGHTS)
             assert m.sample_index == 12345 and m.header.frame_id == fid
             assert m.header.stamp.sec == 1 and m.header.stamp.nanosec == 234_500_000
             np.testing.assert_array_equal(m.weights, w)
-            assert ts.serialize_cdr(m, msgdefs.FILTER_WEIGHTS) == b
-            stamp, k, f, w2 = msgdefs.decode_filter_weights(b)
+            big = bytes(ts.serialize_cdr(m, FILTER_WEIGHTS, little_endian=False))
+            stamp, k, f, w2 = msgtypes.decode_filter_weights(big)
             assert (stamp, k, f) == (1_234_500_000, 12345, fid)
             np.testing.assert_array_equal(w2, w)
-    assert msgdefs.decode_uint64(msgdefs.encode_uint64(2**63 + 5)) == 2**63 + 5
+    clock = ts.deserialize_cdr(msgtypes.encode_clock(1_234_567_890_123), CLOCK).clock
+    assert (clock.sec, clock.nanosec) == (1234, 567_890_123)
+
+
+def test_public_names_of_the_bag_package():
+    for name in ("BagWriter", "BagData", "BagError", "read_bag", "bag_summary", "qos_yaml",
+                 "KEY_SCENARIO", "KEY_SCENARIO_PARAMS", "KEY_SEED", "KEY_BACKEND",
+                 "KEY_WALL_CLOCK_S", "KEY_REAL_TIME_FACTOR", "KEY_TRUE_PLANT_FRD"):
+        assert hasattr(bagmod, name), name
+    assert bagmod.SAMPLE_PERIOD_NS == 100_000
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,9 +233,9 @@ def test_rosbags_reader_opens_bag(bag):
     with Reader(path) as r:
         conns = {c.topic: c for c in r.connections}
         for t in FLOAT_TOPICS:
-            assert conns[t].msgtype == msgdefs.FLOAT64
+            assert conns[t].msgtype == FLOAT64
             assert conns[t].msgcount == N
-        assert conns[T.MODEL_WEIGHTS].msgtype == msgdefs.FILTER_WEIGHTS
+        assert conns[T.MODEL_WEIGHTS].msgtype == FILTER_WEIGHTS
         assert conns[T.MODEL_WEIGHTS].msgcount == N // 100
         assert conns[T.FLOW_CREDIT].msgcount == N // 1000
         got = {t: [] for t in FLOAT_TOPICS}
@@ -180,23 +261,25 @@ def test_mcap_reader_sees_ros2_profile_and_channel_metadata(bag):
         r = make_reader(f)
         assert r.get_header().profile == "ros2"
         s = r.get_summary()
-        assert s.statistics.message_count == N * len(FLOAT_TOPICS) + 2 * (N // 100) + 2 * (N // 1000)
+        assert s.statistics.message_count == \
+            N * len(FLOAT_TOPICS) + 2 * (N // 100) + 2 * (N // 1000)
         assert len(s.chunk_indexes) > 3
         for sch in s.schemas.values():
             assert sch.encoding == "ros2msg"
-            assert sch.data.decode() == msgdefs.full_definition(sch.name)
+            assert hashlib.sha256(sch.data).hexdigest() == SCHEMA_TEXT_SHA256[sch.name]
         for ch in s.channels.values():
             assert ch.message_encoding == "cdr"
             assert set(ch.metadata) >= {"offered_qos_profiles", "topic_type_hash"}
             qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
             assert isinstance(qos, list) and qos[0]["reliability"] in (1, 2)
-            assert ch.metadata["topic_type_hash"] == msgdefs.type_hash(s.schemas[ch.schema_id].name)
+            schema_name = s.schemas[ch.schema_id].name
+            assert ch.metadata["topic_type_hash"] == JAZZY_TYPE_HASHES[schema_name]
         per = {}
         for sch, ch, msg in r.iter_messages(log_time_order=True):
             i = per.get(ch.topic, 0)
             if ch.topic in vals:
                 assert msg.log_time == msg.publish_time == i * 100_000
-                assert msgdefs.decode_float64(msg.data) == vals[ch.topic][i]
+                assert decode_float64(msg.data) == vals[ch.topic][i]
             per[ch.topic] = i + 1
         assert all(per[t] == N for t in FLOAT_TOPICS)
         meta = {m.name: m.metadata for m in r.iter_metadata()}
@@ -238,7 +321,7 @@ def test_read_bag_returns_what_was_written(bag):
         for t in FLOAT_TOPICS:
             np.testing.assert_array_equal(d.float64[t], vals[t])
             np.testing.assert_array_equal(d.log_time_ns[t], np.arange(N) * 100_000)
-            assert d.topics[t] == msgdefs.FLOAT64
+            assert d.topics[t] == FLOAT64
         k, w = d.weights[T.MODEL_WEIGHTS]
         np.testing.assert_array_equal(k, np.arange(0, N, 100))
         assert w.shape == (N // 100, 100)
@@ -247,27 +330,57 @@ def test_read_bag_returns_what_was_written(bag):
         np.testing.assert_array_equal(d.uint64[T.FLOW_CREDIT], np.arange(0, N, 1000))
         clock = d.other[T.CLOCK]  # 12-byte messages of a non-numeric type
         assert [lt for lt, _ in clock] == list(range(0, N * 100_000, 1000 * 100_000))
-        assert all(b == msgdefs.encode_clock(lt) for lt, b in clock)
+        ts = _typestore()
+        for lt, b in clock:
+            c = ts.deserialize_cdr(b, CLOCK).clock
+            assert c.sec * 1_000_000_000 + c.nanosec == lt
 
 
 def test_read_bag_reads_a_bag_written_by_rosbags(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     ts = _typestore()
-    Float64 = ts.types[msgdefs.FLOAT64]
+    Float64 = ts.types[FLOAT64]
     p = tmp_path / "foreign"
     vals = np.random.default_rng(5).normal(size=500)
     with Writer(p, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        c1 = w.add_connection("/a", msgdefs.FLOAT64, typestore=ts)
-        c2 = w.add_connection("/w", msgdefs.FILTER_WEIGHTS, typestore=ts)
+        c1 = w.add_connection("/a", FLOAT64, typestore=ts)
+        c2 = w.add_connection("/w", FILTER_WEIGHTS, typestore=ts)
         for k, v in enumerate(vals):
-            w.write(c1, k * 100_000 + 7, ts.serialize_cdr(Float64(data=float(v)), msgdefs.FLOAT64))
+            w.write(c1, k * 100_000 + 7, ts.serialize_cdr(Float64(data=float(v)), FLOAT64))
             if k % 50 == 0:
-                w.write(c2, k * 100_000, msgdefs.encode_filter_weights(k, [k, 1.0]))
+                w.write(c2, k * 100_000, msgtypes.encode_filter_weights(k, [k, 1.0]))
     d = read_bag(p)
     assert not d.truncated
     np.testing.assert_array_equal(d.float64["/a"], vals)
     np.testing.assert_array_equal(d.log_time_ns["/a"], np.arange(500) * 100_000 + 7)
     np.testing.assert_array_equal(d.weights["/w"][0], np.arange(0, 500, 50))
+
+
+def test_read_bag_reads_big_endian_cdr(tmp_path):
+    """CDR_BE payloads (encapsulation 00 00) of all three decoded types, from rosbags."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    ts = _typestore()
+    p = tmp_path / "big"
+    vals = np.random.default_rng(6).normal(size=300)
+    with Writer(p, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        c1 = w.add_connection("/a", FLOAT64, typestore=ts)
+        c2 = w.add_connection("/u", UINT64, typestore=ts)
+        c3 = w.add_connection("/w", FILTER_WEIGHTS, typestore=ts)
+        for k, v in enumerate(vals):
+            t = k * 100_000
+            w.write(c1, t, ts.serialize_cdr(ts.types[FLOAT64](data=float(v)), FLOAT64,
+                                            little_endian=False))
+            w.write(c2, t, ts.serialize_cdr(ts.types[UINT64](data=2**40 + k), UINT64,
+                                            little_endian=False))
+            if k % 100 == 0:
+                m = ts.deserialize_cdr(msgtypes.encode_filter_weights(k, [k, -1.0]),
+                                       FILTER_WEIGHTS)
+                w.write(c3, t, ts.serialize_cdr(m, FILTER_WEIGHTS, little_endian=False))
+    d = read_bag(p)
+    np.testing.assert_array_equal(d.float64["/a"], vals)
+    np.testing.assert_array_equal(d.uint64["/u"], 2**40 + np.arange(300))
+    np.testing.assert_array_equal(d.weights["/w"][0], [0, 100, 200])
+    np.testing.assert_array_equal(d.weights["/w"][1][2], [200.0, -1.0])
 
 
 def test_read_bag_topic_filter_and_require(bag):
@@ -344,6 +457,25 @@ def test_truncated_in_a_later_chunk(tmp_path):
     d = read_bag(p)
     assert d.truncated and set(d.topics) >= set(FLOAT_TOPICS)
     assert all(v.size == 0 for v in d.float64.values())
+
+
+def _record_offsets(data: bytes):
+    """(opcode, offset) of each top-level record of an MCAP file."""
+    pos, out = 8, []
+    while pos + 9 <= len(data):
+        op, ln = data[pos], int.from_bytes(data[pos + 1:pos + 9], "little")
+        out.append((op, pos))
+        pos += 9 + ln
+    return out
+
+
+def test_corrupt_schema_record_is_a_one_line_error(tmp_path, bag):
+    src = bytearray((bag[0] / "run1_0.mcap").read_bytes())
+    schema_at = next(pos for op, pos in _record_offsets(bytes(src)) if op == 0x03)
+    src[schema_at + 11:schema_at + 15] = b"\xf0\xff\xff\x7f"  # the name's length prefix
+    c = tmp_path / "badschema.mcap"
+    c.write_bytes(bytes(src))
+    assert "corrupt" in _one_line_error(c)
 
 
 KILLED_WRITER = textwrap.dedent("""

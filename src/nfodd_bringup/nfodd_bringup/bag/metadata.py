@@ -1,0 +1,202 @@
+"""What a bag says about itself: rosbag2 ``metadata.yaml``, QoS profiles and custom data.
+
+``metadata.yaml`` is rosbag2 metadata version 8, as ``ros2 bag`` of Jazzy writes and reads it;
+the writer keeps it current while recording (atomically replaced) so a killed recorder leaves
+one. custom_data (str -> str) goes to its ``custom_data`` and to an MCAP Metadata record named
+``nfodd``; the keys the nfodd tools use are the ``KEY_*`` names below.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, Iterable, List, Mapping, Optional, Tuple, Union
+
+import yaml
+
+from .records import BagError
+
+METADATA_VERSION = 8  # rosbag2 Jazzy (version 9, with QoS as YAML lists, is Kilted's)
+ROS_DISTRO = "jazzy"
+METADATA_FILE = "metadata.yaml"
+
+# custom_data keys the nfodd tools use (all values are strings).
+KEY_SCENARIO = "scenario"                # scenario name, e.g. "tracking"
+KEY_SCENARIO_PARAMS = "scenario_params"  # JSON object: the scenario dict given to compute_metrics
+KEY_SEED = "seed"
+KEY_BACKEND = "backend"                  # "inprocess" | "graph"
+KEY_WALL_CLOCK_S = "wall_clock_s"
+KEY_REAL_TIME_FACTOR = "real_time_factor"
+# JSON {"freq_hz": [...], "mag": [...], "phase_deg": [...]}
+KEY_TRUE_PLANT_FRD = "true_plant_frd"
+
+# --------------------------------------------------------------------------------------------
+# QoS profiles (rosbag2 metadata version 8 encoding: policies as integers)
+
+_INF = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
+# history: 1 keep_last, 2 keep_all; reliability: 1 reliable, 2 best_effort;
+# durability: 1 transient_local, 2 volatile; liveliness: 1 automatic
+QOS_PRESETS: Dict[str, dict] = {
+    "default": {"history": 1, "depth": 10, "reliability": 1, "durability": 2},
+    "sensor_reliable": {"history": 1, "depth": 1000, "reliability": 1, "durability": 2},
+    "sensor_data": {"history": 1, "depth": 5, "reliability": 2, "durability": 2},
+    "latched": {"history": 1, "depth": 1, "reliability": 1, "durability": 1},
+    "clock": {"history": 1, "depth": 1, "reliability": 2, "durability": 2},
+}
+
+
+def qos_yaml(qos: Union[str, Mapping, None]) -> str:
+    """Return the ``offered_qos_profiles`` text rosbag2 (metadata v8) writes for a publisher."""
+    if qos is None or qos == "":
+        qos = "default"
+    if isinstance(qos, str):
+        if qos not in QOS_PRESETS:
+            raise BagError(f"unknown QoS preset '{qos}' (known: {', '.join(QOS_PRESETS)})")
+        p = dict(QOS_PRESETS[qos])
+    else:
+        p = dict(QOS_PRESETS["default"], **dict(qos))
+    lines = [
+        f"- history: {int(p['history'])}",
+        f"  depth: {int(p['depth'])}",
+        f"  reliability: {int(p['reliability'])}",
+        f"  durability: {int(p['durability'])}",
+    ]
+    for key in ("deadline", "lifespan"):
+        lines += [f"  {key}:", f"    sec: {_INF['sec']}", f"    nsec: {_INF['nsec']}"]
+    lines.append(f"  liveliness: {int(p.get('liveliness', 1))}")
+    lines += ["  liveliness_lease_duration:", f"    sec: {_INF['sec']}",
+              f"    nsec: {_INF['nsec']}"]
+    lines.append("  avoid_ros_namespace_conventions: false")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+
+@dataclass
+class TopicEntry:
+    """One entry of ``topics_with_message_count``."""
+
+    name: str
+    msg_type: str
+    qos: str        # offered_qos_profiles text (:func:`qos_yaml`)
+    type_hash: str  # RIHS01_..., or "" for a custom type given without one
+    count: int = 0
+
+
+def bagfile_information(file_name: str, topics: Iterable[TopicEntry], message_count: int,
+                        start_ns: Optional[int], end_ns: Optional[int],
+                        custom_data: Mapping[str, str]) -> dict:
+    """Return the ``rosbag2_bagfile_information`` mapping of a one-file MCAP bag."""
+    start = start_ns or 0
+    duration = max(0, (end_ns or 0) - start)
+    return {
+        "version": METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": message_count,
+        "topics_with_message_count": [{
+            "topic_metadata": {
+                "name": t.name,
+                "type": t.msg_type,
+                "serialization_format": "cdr",
+                "offered_qos_profiles": t.qos,
+                "type_description_hash": t.type_hash,
+            },
+            "message_count": t.count,
+        } for t in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [file_name],
+        "files": [{
+            "path": file_name,
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "duration": {"nanoseconds": duration},
+            "message_count": message_count,
+        }],
+        "custom_data": dict(custom_data),
+        "ros_distro": ROS_DISTRO,
+    }
+
+
+def serialized_metadata(info: dict) -> str:
+    """Return the ``serialized_metadata`` value of the MCAP Metadata record ``rosbag2``."""
+    return yaml.safe_dump(info, sort_keys=False)
+
+
+def write_metadata_yaml(path: Path, info: dict, durable: bool) -> None:
+    """Replace ``path`` atomically with the metadata.yaml of ``info``; fsync if ``durable``."""
+    text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False,
+                          default_flow_style=False, width=1 << 20)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+
+def _load(path: Path) -> dict:
+    meta = yaml.safe_load(path.read_text(encoding="utf-8"))
+    if not isinstance(meta, dict) or not isinstance(meta.get("rosbag2_bagfile_information"), dict):
+        raise ValueError("no rosbag2_bagfile_information mapping")
+    return meta
+
+
+def resolve_bag(path: Union[str, os.PathLike]) -> Tuple[List[Path], Optional[dict], List[str]]:
+    """Return ``(mcap files, metadata.yaml contents or None, warnings)`` of a bag."""
+    p = Path(path)
+    warnings: List[str] = []
+    if not p.exists():
+        raise BagError(f"{p}: no such bag (file or directory not found)")
+    meta = None
+    if p.is_dir():
+        mpath = p / METADATA_FILE
+        files: List[Path] = []
+        if mpath.exists():
+            try:
+                meta = _load(mpath)
+            except Exception as e:  # noqa: BLE001
+                warnings.append(f"{mpath}: unreadable metadata.yaml ({type(e).__name__}); "
+                                f"looking for .mcap files instead")
+                meta = None
+            else:
+                info = meta["rosbag2_bagfile_information"]
+                sid = str(info.get("storage_identifier", ""))
+                if sid and sid != "mcap":
+                    raise BagError(f"{p}: a '{sid}' bag; only MCAP bags are supported "
+                                   f"(convert it with 'ros2 bag convert')")
+                for rel in info.get("relative_file_paths") or []:
+                    fp = p / rel
+                    if fp.exists():
+                        files.append(fp)
+                    else:
+                        warnings.append(f"{p}: file {rel} listed in metadata.yaml is missing")
+        if not files:
+            files = sorted(x for x in p.glob("*.mcap") if x.is_file())
+        if not files:
+            raise BagError(f"{p}: not a bag (no metadata.yaml with MCAP files and no .mcap file)")
+        return files, meta, warnings
+    mpath = p.parent / METADATA_FILE
+    if mpath.exists():
+        try:
+            m = _load(mpath)
+            if p.name in (m["rosbag2_bagfile_information"].get("relative_file_paths") or []):
+                meta = m
+        except Exception:  # noqa: BLE001 - a file read on its own needs no metadata.yaml
+            pass
+    return [p], meta, warnings
+
+
+def custom_data_of(meta: Optional[dict]) -> Dict[str, str]:
+    """Return the custom_data of a loaded metadata.yaml (empty if none)."""
+    if meta is None:
+        return {}
+    cd = (meta.get("rosbag2_bagfile_information") or {}).get("custom_data") or {}
+    return {str(k): str(v) for k, v in cd.items()}

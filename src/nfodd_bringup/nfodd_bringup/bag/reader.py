@@ -1,0 +1,413 @@
+"""read_bag: a bag directory (or one ``.mcap`` file) into numpy arrays; bag_summary.
+
+The reader scans the file's records linearly and does not need the summary, which is what makes
+a file cut off by a killed recorder readable up to its last complete chunk. The outer loop reads
+only opcode and length itself (to say where a file is cut or corrupt, which the ``mcap``
+library's ``StreamReader`` cannot); record bodies are parsed with ``mcap.records`` and chunks
+decompressed and CRC-checked with ``mcap.stream_reader.get_chunk_data_stream``. Inside a chunk,
+runs of fixed-size 43-byte Float64/UInt64 message records are picked out with numpy views
+(:data:`.records.FIXED_REC`), the hot path; every other message goes through ``mcap``'s
+``Message`` record.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, Iterable, List, Optional, Tuple, Union
+
+import numpy as np
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import get_chunk_data_stream
+from nfodd_common.cdr import decode_float64, decode_uint64
+
+from . import metadata as md
+from . import msgtypes
+from .records import (ENC_LE, FIXED_LEN, FIXED_REC, MCAP_MAGIC, NFODD_METADATA_NAME,
+                      SAMPLE_PERIOD_NS, BagError, Opcode, lz4, read_message, read_record,
+                      zstd)
+
+_REC_HEAD = struct.Struct("<BQ")  # every record: opcode, body length
+_LEN_AT = struct.Struct("<Q").unpack_from
+_FIXED_TYPES = (msgtypes.FLOAT64, msgtypes.UINT64)
+
+
+@dataclass
+class BagData:
+    """What :func:`read_bag` found. Arrays are in log-time (= sample) order."""
+
+    path: str = ""
+    float64: Dict[str, np.ndarray] = field(default_factory=dict)
+    log_time_ns: Dict[str, np.ndarray] = field(default_factory=dict)
+    weights: Dict[str, Tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    uint64: Dict[str, np.ndarray] = field(default_factory=dict)
+    other: Dict[str, List[Tuple[int, bytes]]] = field(default_factory=dict)
+    custom_data: Dict[str, str] = field(default_factory=dict)
+    truncated: bool = False
+    warnings: List[str] = field(default_factory=list)
+    topics: Dict[str, str] = field(default_factory=dict)
+    message_counts: Dict[str, int] = field(default_factory=dict)
+    missing_topics: List[str] = field(default_factory=list)
+    metadata: Optional[dict] = None
+    files: List[str] = field(default_factory=list)
+    file_size: int = 0
+    chunks: int = 0
+    start_time_ns: Optional[int] = None
+    end_time_ns: Optional[int] = None
+    profile: str = ""
+    library: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        """Log time from the first to the last message, in seconds (0 without messages)."""
+        if self.start_time_ns is None or self.end_time_ns is None:
+            return 0.0
+        return (self.end_time_ns - self.start_time_ns) * 1e-9
+
+
+class _FileReader:
+    """Linear scan of one MCAP file."""
+
+    def __init__(self, path: Path, want, progress, out: BagData, state: dict):
+        self.path = path
+        self.want = want
+        self.progress = progress
+        self.out = out
+        self.s = state  # shared across files: schemas, channels, accumulators
+
+    def run(self) -> None:
+        path = self.path
+        size = path.stat().st_size
+        self.out.file_size += size
+        if size == 0:
+            raise BagError(f"{path}: empty file (0 bytes): nothing was recorded")
+        with open(path, "rb") as f:
+            if size < len(MCAP_MAGIC) or f.read(8) != MCAP_MAGIC:
+                raise BagError(f"{path}: not an MCAP file")
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            self._scan(memoryview(mm), size)
+        finally:
+            try:
+                mm.close()
+            except BufferError:  # a numpy view still refers to it; freed with it
+                pass
+
+    def _no_chunk_yet(self, chunks: int) -> bool:
+        return chunks == 0 and not self.s["any_chunk"]
+
+    def _scan(self, mv: memoryview, size: int) -> None:
+        path = self.path
+        pos = 8
+        first = True
+        ended = False
+        chunks = 0
+        problem = None
+        last_report = 0
+        while pos < size:
+            if pos + 9 > size:
+                problem = f"file ends inside a record header at byte {pos}"
+                break
+            op, ln = _REC_HEAD.unpack_from(mv, pos)
+            end = pos + 9 + ln
+            if first and (op != Opcode.HEADER or end > size):
+                raise BagError(f"{path}: corrupt MCAP file (no valid header record)")
+            if end > size:
+                problem = (f"record at byte {pos} (opcode 0x{op:02x}, {ln} bytes) "
+                           f"runs past the end of the file")
+                break
+            if op == 0 or 0x0F < op < 0x80:
+                problem = f"invalid record opcode 0x{op:02x} at byte {pos}"
+                if self._no_chunk_yet(chunks):
+                    raise BagError(f"{path}: corrupt MCAP file ({problem})")
+                break
+            if op in (Opcode.DATA_END, Opcode.FOOTER) and not first:
+                ended = True
+                break
+            try:
+                if first:
+                    header = read_record(Header, mv[pos + 9:end])
+                    self.out.profile, self.out.library = header.profile, header.library
+                    first = False
+                elif op == Opcode.CHUNK:
+                    self._chunk(mv[pos + 9:end])
+                    chunks += 1
+                    self.s["any_chunk"] = True
+                else:
+                    self._record(op, mv, pos, end)
+            except BagError:
+                raise
+            except Exception as e:  # noqa: BLE001 - whatever a corrupt record makes mcap raise
+                what = "header" if first else "chunk" if op == Opcode.CHUNK else "record"
+                if first:
+                    raise BagError(f"{path}: corrupt MCAP header ({e})") from None
+                if self._no_chunk_yet(chunks):
+                    where = "the first chunk" if op == Opcode.CHUNK else "a record"
+                    raise BagError(f"{path}: corrupt MCAP data in {where} at byte {pos} "
+                                   f"({type(e).__name__}: {e})") from None
+                problem = f"corrupt {what} at byte {pos} ({type(e).__name__}: {e})"
+                break
+            pos = end
+            if self.progress is not None and pos - last_report > (1 << 22):
+                last_report = pos
+                self._report(pos)
+        self.out.chunks += chunks
+        if not ended:
+            self.out.truncated = True
+            t_end = self.s["t_max"]
+            upto = f"data up to t = {t_end * 1e-9:.4f} s" if t_end is not None else "no messages"
+            why = problem or "the file ends without a data-end record and summary"
+            self.out.warnings.append(
+                f"{path.name}: truncated MCAP file ({why}; the recorder was probably killed): "
+                f"read {chunks} complete chunk(s), {upto}")
+        self._report(size)
+
+    def _report(self, pos: int) -> None:
+        if self.progress is not None:
+            done = self.s["bytes_done"] + pos
+            try:
+                self.progress(min(1.0, done / max(1, self.s["bytes_total"])))
+            except Exception:  # noqa: BLE001 - a broken progress callback must not stop a read
+                self.progress = None
+
+    # ---- records ----
+
+    def _record(self, op: int, buf, pos: int, end: int) -> None:
+        """Take in a record other than a chunk, from the data section or inside a chunk."""
+        if op == Opcode.MESSAGE:
+            self._message(read_message(buf[pos + 9:end]))
+        elif op == Opcode.SCHEMA:
+            sch = read_record(Schema, buf[pos + 9:end])
+            self.s["schemas"][sch.id] = (sch.name, sch.encoding)
+        elif op == Opcode.CHANNEL:
+            ch = read_record(Channel, buf[pos + 9:end])
+            name = self.s["schemas"].get(ch.schema_id, ("", ""))[0]
+            self.s["channels"][ch.id] = (ch.topic, name, ch.message_encoding)
+            self.out.topics.setdefault(ch.topic, name)
+        elif op == Opcode.METADATA:
+            meta = read_record(Metadata, buf[pos + 9:end])
+            if meta.name == NFODD_METADATA_NAME:
+                self.s["nfodd_meta"] = meta.metadata
+
+    def _message(self, msg: Message) -> None:
+        lt = msg.log_time
+        self._note_time(lt, lt)
+        ch = self.s["channels"].get(msg.channel_id)
+        if ch is None:
+            return
+        self.s["counts"][ch[0]] = self.s["counts"].get(ch[0], 0) + 1
+        if self.want is None or ch[0] in self.want:
+            self.s["var"].setdefault(msg.channel_id, []).append((lt, bytes(msg.data)))
+
+    def _note_time(self, lo: int, hi: int) -> None:
+        s = self.s
+        s["t_min"] = lo if s["t_min"] is None else min(s["t_min"], lo)
+        s["t_max"] = hi if s["t_max"] is None else max(s["t_max"], hi)
+
+    def _chunk(self, body: memoryview) -> None:
+        chunk = read_record(Chunk, body)
+        if chunk.compression not in ("", "zstd", "lz4"):
+            raise BagError(f"{self.path}: unsupported chunk compression '{chunk.compression}'")
+        if chunk.compression == "zstd" and zstd is None:
+            raise BagError("this bag uses zstd compression: install the 'zstandard' package")
+        if chunk.compression == "lz4" and lz4 is None:
+            raise BagError("this bag uses lz4 compression: install the 'lz4' package")
+        stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+        if n != chunk.uncompressed_size:
+            raise ValueError(f"chunk decompressed to {n} bytes, "
+                             f"expected {chunk.uncompressed_size}")
+        self._parse_records(stream.read(n) if n else b"")
+
+    def _parse_records(self, data: bytes) -> None:
+        n = len(data)
+        size = FIXED_REC.itemsize
+        fixed_parts = []
+        pos = 0
+        chans = self.s["channels"]
+        want = self.want
+        mv = memoryview(data)
+        while pos < n:
+            # hot path: a run of consecutive 43-byte message records, one numpy view
+            if n - pos >= size and data[pos] == Opcode.MESSAGE and _LEN_AT(data, pos + 1)[0] == \
+                    FIXED_LEN:
+                avail = (n - pos) // size
+                w = min(avail, 512)
+                taken = 0
+                while True:
+                    view = np.frombuffer(data, dtype=FIXED_REC, count=w - taken,
+                                         offset=pos + taken * size)
+                    ok = (view["op"] == Opcode.MESSAGE) & (view["len"] == FIXED_LEN)
+                    if ok.all():
+                        taken = w
+                        if w == avail:
+                            break
+                        w = min(avail, w * 4)
+                        continue
+                    taken += int(np.argmin(ok))
+                    break
+                fixed_parts.append(np.frombuffer(data, dtype=FIXED_REC, count=taken, offset=pos))
+                pos += taken * size
+                continue
+            if pos + 9 > n:
+                raise ValueError("chunk ends inside a record header")
+            op, ln = _REC_HEAD.unpack_from(data, pos)
+            end = pos + 9 + ln
+            if end > n:
+                raise ValueError("record runs past the end of its chunk")
+            if op in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
+                self._record(op, mv, pos, end)
+            pos = end
+        if not fixed_parts:
+            return
+        fx = fixed_parts[0] if len(fixed_parts) == 1 else np.concatenate(fixed_parts)
+        ch = fx["ch"]
+        lts = fx["lt"]
+        self._note_time(int(lts.min()), int(lts.max()))
+        for cid in np.unique(ch):
+            cid = int(cid)
+            info = chans.get(cid)
+            if info is None:
+                continue
+            sel = ch == cid
+            topic = info[0]
+            self.s["counts"][topic] = self.s["counts"].get(topic, 0) + int(np.count_nonzero(sel))
+            if want is not None and topic not in want:
+                continue
+            self.s["fixed"].setdefault(cid, []).append((lts[sel], fx["enc"][sel], fx["val"][sel]))
+
+
+def _fixed_topic(typ: str, parts: list, var: list, topic: str, out: BagData) -> None:
+    """Float64 / UInt64 values of one channel: numpy runs plus any odd-sized messages."""
+    lt_list, val_list = [], []
+    for lt_a, enc_a, val_a in parts:
+        lt_list.append(lt_a)
+        v = val_a.view("<u8") if typ == msgtypes.UINT64 else val_a
+        be = enc_a != ENC_LE
+        if be.any():
+            v = v.copy()
+            v[be] = v[be].byteswap()
+        val_list.append(v)
+    dtype = np.float64 if typ == msgtypes.FLOAT64 else np.uint64
+    if var:
+        dec = decode_float64 if typ == msgtypes.FLOAT64 else decode_uint64
+        bad = 0
+        vl, vv = [], []
+        for lt, payload in var:
+            try:
+                vv.append(dec(payload))
+                vl.append(lt)
+            except Exception:  # noqa: BLE001
+                bad += 1
+        if bad:
+            out.warnings.append(f"{topic}: {bad} undecodable message(s) skipped")
+        lt_list.append(np.array(vl, dtype=np.uint64))
+        val_list.append(np.array(vv, dtype=dtype))
+    lt_all = np.concatenate(lt_list) if lt_list else np.zeros(0, np.uint64)
+    v_all = np.concatenate(val_list) if val_list else np.zeros(0, dtype)
+    if lt_all.size > 1 and np.any(np.diff(lt_all.view(np.int64)) < 0):
+        o = np.argsort(lt_all, kind="stable")
+        lt_all, v_all = lt_all[o], v_all[o]
+    if typ == msgtypes.FLOAT64:
+        out.float64[topic] = v_all.astype(np.float64, copy=False)
+    else:
+        out.uint64[topic] = v_all
+    out.log_time_ns[topic] = lt_all.astype(np.int64)
+
+
+def _weights_topic(var: list, topic: str, out: BagData) -> None:
+    var = sorted(var, key=lambda x: x[0])
+    ks, ws, bad = [], [], 0
+    for _, payload in var:
+        try:
+            _, k, _, w = msgtypes.decode_filter_weights(payload)
+        except Exception:  # noqa: BLE001
+            bad += 1
+            continue
+        ks.append(k)
+        ws.append(w)
+    if bad:
+        out.warnings.append(f"{topic}: {bad} undecodable FilterWeights message(s) skipped")
+    width = max((w.size for w in ws), default=0)
+    arr = np.full((len(ws), width), np.nan)
+    for i, w in enumerate(ws):
+        arr[i, :w.size] = w
+    if ws and any(w.size != width for w in ws):
+        out.warnings.append(f"{topic}: weight vectors of different lengths (NaN-padded)")
+    out.weights[topic] = (np.array(ks, dtype=np.int64), arr)
+    out.log_time_ns[topic] = np.array([lt for lt, _ in var][:len(ks)], dtype=np.int64) \
+        if not bad else np.array([k * SAMPLE_PERIOD_NS for k in ks], dtype=np.int64)
+
+
+def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = None,
+             progress: Optional[Callable[[float], None]] = None,
+             require_topics: Optional[Iterable[str]] = None) -> BagData:
+    """Read a bag directory (or one ``.mcap`` file) into numpy arrays.
+
+    ``topics``: decode only these (None: all). ``progress(fraction)`` is called as file bytes
+    are consumed. ``require_topics``: raise :class:`BagError` if any of them is absent.
+    Raises :class:`BagError` for a missing, empty, non-MCAP or unreadable bag. A truncated file
+    is read up to its last complete chunk, with ``truncated`` set and a warning.
+    """
+    files, meta, warnings = md.resolve_bag(bag)
+    out = BagData(path=str(bag), warnings=list(warnings), metadata=meta,
+                  files=[str(f) for f in files])
+    want = set(topics) if topics is not None else None
+    state = {"schemas": {}, "channels": {}, "fixed": {}, "var": {}, "counts": {},
+             "t_min": None, "t_max": None, "nfodd_meta": None, "any_chunk": False,
+             "bytes_done": 0, "bytes_total": sum(f.stat().st_size for f in files)}
+    for fpath in files:
+        _FileReader(fpath, want, progress, out, state).run()
+        state["bytes_done"] += fpath.stat().st_size
+
+    out.custom_data.update(md.custom_data_of(meta))
+    if state["nfodd_meta"]:
+        out.custom_data.update(state["nfodd_meta"])
+    out.start_time_ns, out.end_time_ns = state["t_min"], state["t_max"]
+    out.message_counts = dict(state["counts"])
+    for t in out.topics:
+        out.message_counts.setdefault(t, 0)
+
+    for cid, (topic, typ, _) in state["channels"].items():
+        if want is not None and topic not in want:
+            continue
+        parts = state["fixed"].get(cid, [])
+        var = state["var"].get(cid, [])
+        if parts and typ not in _FIXED_TYPES:
+            # other 12-byte messages (e.g. Clock, Time) took the fixed-record path: back to bytes
+            for lt_a, enc_a, val_a in parts:
+                raw = np.empty(lt_a.size, dtype=[("enc", "<u4"), ("val", "<f8")])
+                raw["enc"], raw["val"] = enc_a, val_a
+                b = raw.tobytes()
+                var = var + [(int(lt), b[12 * i:12 * i + 12]) for i, lt in enumerate(lt_a)]
+            var.sort(key=lambda x: x[0])
+            parts = []
+        if typ in _FIXED_TYPES:
+            _fixed_topic(typ, parts, var, topic, out)
+        elif typ == msgtypes.FILTER_WEIGHTS:
+            _weights_topic(var, topic, out)
+        else:
+            out.other[topic] = list(var)
+            out.log_time_ns[topic] = np.array([lt for lt, _ in var], dtype=np.int64)
+
+    if want is not None:
+        out.missing_topics = sorted(t for t in want if t not in out.topics)
+    if require_topics is not None:
+        missing = sorted(t for t in require_topics if t not in out.topics)
+        if missing:
+            raise BagError(f"{bag}: missing topic(s) {', '.join(missing)} "
+                           f"(not a bag of this scenario, or recorded by another program?)")
+    if not out.topics and not out.truncated:
+        out.warnings.append(f"{bag}: the bag contains no topics")
+    return out
+
+
+def bag_summary(data: BagData) -> str:
+    """Human-readable multi-line summary of a read bag (topics, counts, duration)."""
+    lines = [f"bag: {data.path}", f"files: {', '.join(data.files)} ({data.file_size} bytes, "
+             f"{data.chunks} chunks)", f"duration: {data.duration_s:.4f} s"]
+    for t, typ in sorted(data.topics.items()):
+        lines.append(f"  {t}  [{typ}]  {data.message_counts.get(t, 0)} msgs")
+    return "\n".join(lines)

@@ -1,0 +1,106 @@
+"""The MCAP record layer the bag writer and reader share.
+
+Every record that is not one per message is an ``mcap.records`` object, framed by the ``mcap``
+library: :func:`record_bytes` writes one with its ``RecordBuilder`` and :func:`read_record`
+reads one back from a record body with its ``ReadDataStream``. Chunk decompression and CRC
+checking are ``mcap.stream_reader.get_chunk_data_stream``'s.
+
+Two things stay numpy, because they are per message and the library's way costs a Python object
+(or tuple) per message: the 43-byte Message record of a 12-byte CDR payload (std_msgs/Float64,
+std_msgs/UInt64), :data:`FIXED_REC`, and the 16-byte Message Index entries, :data:`IDX_REC`.
+Measured with ``python benchmarks/bench_bag.py`` (see its docstring for the numbers and the
+library paths it compares): ``mcap.writer.Writer.add_message`` costs ~6 us a message against
+well under 1 us here, and ``mcap`` / ``rosbags`` readers decode a 60 s run many times slower
+than the numpy scan of :mod:`.reader`.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+from typing import Type, TypeVar
+
+import numpy as np
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import McapRecord, Message
+from mcap.writer import MCAP0_MAGIC
+from nfodd_common.cdr import CDR_LE_HEADER
+from nfodd_common.constants import SAMPLE_PERIOD_NS
+
+try:  # the mcap library itself needs zstandard for zstd chunks; lz4 is optional
+    import zstandard as zstd
+except ImportError:  # pragma: no cover
+    zstd = None
+try:
+    import lz4.frame as lz4
+except ImportError:  # pragma: no cover
+    lz4 = None
+
+__all__ = ["BagError", "SAMPLE_PERIOD_NS", "MCAP_MAGIC", "LIBRARY", "NFODD_METADATA_NAME",
+           "FIXED_REC", "FIXED_LEN", "ENC_LE", "IDX_REC", "MESSAGE_HEAD_SIZE", "Opcode",
+           "record_bytes", "read_record", "read_message", "message_record",
+           "message_index_record", "zstd", "lz4"]
+
+MCAP_MAGIC = MCAP0_MAGIC
+LIBRARY = "nfodd_bringup.bag"  # the MCAP header's library field
+NFODD_METADATA_NAME = "nfodd"  # name of the MCAP Metadata record holding custom_data
+
+
+class BagError(Exception):
+    """A bag cannot be written or read; ``str(err)`` is a one-line message for the user."""
+
+
+# A Message record of a 12-byte CDR payload (Float64 / UInt64): opcode, length, channel id,
+# sequence, log time, publish time, encapsulation header, 8-byte value.
+FIXED_REC = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"),
+                      ("lt", "<u8"), ("pt", "<u8"), ("enc", "<u4"), ("val", "<f8")])
+assert FIXED_REC.itemsize == 43
+FIXED_LEN = FIXED_REC.itemsize - 9  # the record's length field (everything after opcode+length)
+#: The encapsulation header of a little-endian payload, as FIXED_REC's ``enc`` field reads it.
+ENC_LE = struct.unpack("<I", CDR_LE_HEADER)[0]
+#: One Message Index entry: log time, offset of the message record in the chunk's records.
+IDX_REC = np.dtype([("lt", "<u8"), ("off", "<u8")])
+#: Bytes of a Message record before its payload (opcode, length, channel, seq, two times).
+MESSAGE_HEAD_SIZE = 31
+
+
+def record_bytes(rec: McapRecord) -> bytes:
+    """Return one record (opcode, length, body) as the ``mcap`` library frames it."""
+    b = RecordBuilder()
+    rec.write(b)
+    return b.end()
+
+
+R = TypeVar("R")
+
+
+def read_record(cls: Type[R], body) -> R:
+    """Parse one record body (the bytes after opcode and length) with ``cls.read``."""
+    return cls.read(ReadDataStream(io.BytesIO(body)))
+
+
+def read_message(body) -> Message:
+    """Parse one Message record body (``Message.read`` needs the body length)."""
+    return Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+
+
+def message_record(channel_id: int, sequence: int, log_time: int, data: bytes) -> bytes:
+    """Frame a Message record whose publish time equals its log time."""
+    return record_bytes(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                                publish_time=log_time, data=data))
+
+
+def message_index_record(channel_id: int, log_times: np.ndarray, offsets: np.ndarray) -> bytes:
+    """Frame a Message Index record: ``mcap`` framing around a numpy (time, offset) body."""
+    idx = np.empty(log_times.size, dtype=IDX_REC)
+    idx["lt"] = log_times
+    idx["off"] = offsets
+    body = idx.tobytes()
+    b = RecordBuilder()
+    b.start_record(Opcode.MESSAGE_INDEX)
+    b.write2(channel_id)
+    b.write4(len(body))
+    b.write(body)
+    b.finish_record()
+    return b.end()

@@ -1,0 +1,474 @@
+"""BagWriter: a rosbag2 bag directory with one MCAP file, fast for 10 kHz Float64 topics.
+
+The file is framed with the record classes of the ``mcap`` library (header, schemas, channels,
+metadata, chunk, data end, summary, footer; :mod:`.records`), but the writer builds the chunk
+contents itself with numpy: a std_msgs/Float64 message record is a fixed 43 bytes, so a chunk of
+them is one array operation instead of a Python object per message
+(``mcap.writer.Writer.add_message`` costs ~6 us a message, which would be ~40 s for a 60 s
+run; ``python benchmarks/bench_bag.py`` measures both). Messages inside a chunk are sorted by
+log time (ties: channel registration order, then write order), each chunk is followed by its
+message index records, and schemas and channels are written in the data section before their
+first chunk, so a file cut off by a killed recorder stays readable up to its last complete chunk.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
+                          MetadataIndex, Schema, Statistics, SummaryOffset)
+from nfodd_common.cdr import encode_uint64
+
+from . import metadata as md
+from . import msgtypes
+from .records import (ENC_LE, FIXED_LEN, FIXED_REC, LIBRARY, MCAP_MAGIC, MESSAGE_HEAD_SIZE,
+                      NFODD_METADATA_NAME, SAMPLE_PERIOD_NS, BagError, Opcode, lz4,
+                      message_index_record, message_record, record_bytes, zstd)
+
+
+@dataclass
+class _Topic(md.TopicEntry):
+    channel_id: int = 0
+    first_ns: Optional[int] = None
+    last_ns: Optional[int] = None
+    seq: int = 0
+
+
+class BagWriter:
+    """Write a rosbag2 bag directory with one MCAP file.
+
+    ``BagWriter(bag_dir, custom_data=..., compression="zstd"|"lz4"|"none", chunk_size=bytes)``.
+    Topics of installed types (see :func:`.msgtypes.is_known`) are registered on their first
+    write; use :meth:`add_topic` for a QoS other than the default or a custom type. ``close()``
+    (idempotent; also on leaving a ``with`` block) writes the summary, the footer and the final
+    metadata.yaml.
+    """
+
+    def __init__(self, bag_dir: Union[str, os.PathLike], *, custom_data: Optional[Mapping] = None,
+                 compression: str = "zstd", chunk_size: int = 1 << 20, compression_level: int = 3,
+                 message_index: bool = True, float64_qos: Union[str, Mapping] = "sensor_reliable",
+                 metadata_interval_s: float = 2.0, fsync: bool = True):
+        self.bag_dir = Path(bag_dir)
+        if self.bag_dir.exists() and (not self.bag_dir.is_dir() or any(self.bag_dir.iterdir())):
+            raise BagError(f"{self.bag_dir}: exists and is not an empty directory")
+        if compression not in ("zstd", "lz4", "none", "", None):
+            raise BagError(f"unknown compression '{compression}' (zstd, lz4 or none)")
+        self.compression = "" if compression in ("none", "", None) else compression
+        if self.compression == "zstd":
+            if zstd is None:
+                raise BagError("zstd compression needs the 'zstandard' package")
+            self._cctx = zstd.ZstdCompressor(level=compression_level, write_content_size=True)
+        elif self.compression == "lz4" and lz4 is None:
+            raise BagError("lz4 compression needs the 'lz4' package")
+        self.bag_dir.mkdir(parents=True, exist_ok=True)
+        self.file_name = f"{self.bag_dir.name}_0.mcap"
+        self.mcap_path = self.bag_dir / self.file_name
+        self.metadata_path = self.bag_dir / md.METADATA_FILE
+        self._custom = {str(k): str(v) for k, v in (custom_data or {}).items()}
+        self._chunk_msgs = max(1, int(chunk_size) // FIXED_REC.itemsize)
+        self._chunk_bytes = int(chunk_size)
+        self._message_index = message_index
+        self._float64_qos = float64_qos
+        self._metadata_interval_s = metadata_interval_s
+        self._fsync = fsync
+        self._topics: Dict[str, _Topic] = {}
+        self._schemas: Dict[str, Schema] = {}
+        self._channels: Dict[int, Channel] = {}
+        self._fbuf: Dict[str, list] = {}       # float topic -> flat [k0, v0, k1, v1, ...]
+        self._fblocks: Dict[str, list] = {}    # float topic -> [(k array, v array)]
+        self._extras: list = []                # (log_time, channel id, payload, seq)
+        self._extra_bytes = 0
+        self._pending = 0
+        self._chunk_indexes: List[ChunkIndex] = []
+        self._metadata_indexes: List[MetadataIndex] = []
+        self._msg_count = 0
+        self._t_min: Optional[int] = None
+        self._t_max: Optional[int] = None
+        self._closed = False
+        self._last_meta_write = 0.0
+        self._f = open(self.mcap_path, "wb")
+        self._f.write(MCAP_MAGIC)
+        self._write_record(Header(profile="ros2", library=LIBRARY))
+        self._write_metadata_record(NFODD_METADATA_NAME, self._custom)
+        self._f.flush()
+        self._write_metadata_yaml()
+
+    # ---- public API ---------------------------------------------------------------------
+
+    @property
+    def custom_data(self) -> Dict[str, str]:
+        """Return a copy of the custom_data that close() writes."""
+        return dict(self._custom)
+
+    def update_custom_data(self, values: Mapping) -> None:
+        """Add or change custom_data entries (written to the bag at close)."""
+        self._custom.update({str(k): str(v) for k, v in values.items()})
+
+    def add_topic(self, name: str, msg_type: str, qos: Union[str, Mapping, None] = "default", *,
+                  msgdef: Optional[str] = None, type_hash: Optional[str] = None) -> int:
+        """Register a topic; returns its channel id. Re-adding the same name+type is a no-op.
+
+        For a type whose ``.msg`` file is not installed pass ``msgdef`` (the full ``ros2msg``
+        text); its ``topic_type_hash`` is then ``type_hash`` or, if not given, empty.
+        """
+        self._check_open()
+        t = self._topics.get(name)
+        if t is not None:
+            if t.msg_type != msg_type:
+                raise BagError(f"topic {name} already registered with type {t.msg_type}")
+            return t.channel_id
+        qos_text = md.qos_yaml(qos)
+        known = msgtypes.is_known(msg_type)
+        if msg_type not in self._schemas:
+            if msgdef is None:
+                if not known:
+                    raise BagError(f"unknown message type {msg_type}: pass msgdef= to add_topic")
+                msgdef = msgtypes.full_definition(msg_type)
+            schema = Schema(id=len(self._schemas) + 1, name=msg_type, encoding="ros2msg",
+                            data=msgdef.encode("utf-8"))
+            self._schemas[msg_type] = schema
+            self._write_record(schema)
+        if type_hash is None:
+            type_hash = msgtypes.type_hash(msg_type) if known else ""
+        cid = len(self._channels) + 1
+        ch = Channel(id=cid, topic=name, message_encoding="cdr",
+                     schema_id=self._schemas[msg_type].id,
+                     metadata={"offered_qos_profiles": qos_text, "topic_type_hash": type_hash})
+        self._channels[cid] = ch
+        self._write_record(ch)
+        self._topics[name] = _Topic(name, msg_type, qos_text, type_hash, channel_id=cid)
+        if msg_type == msgtypes.FLOAT64:
+            self._fbuf[name] = []
+            self._fblocks[name] = []
+        self._f.flush()
+        self._write_metadata_yaml()
+        return cid
+
+    def write_float64(self, topic: str, sample_index: int, value: float) -> None:
+        """Hot path: one std_msgs/Float64 message of sample ``sample_index`` (t = k x 100 us)."""
+        buf = self._fbuf.get(topic)
+        if buf is None:
+            buf = self._float_topic(topic)
+        buf.append(sample_index)
+        buf.append(value)
+        self._pending += 1
+        if self._pending >= self._chunk_msgs:
+            self._flush_chunk()
+
+    def write_float64_block(self, start_sample: int,
+                            columns: Mapping[str, Sequence[float]]) -> None:
+        """Vectorised: ``columns[topic][i]`` is sample ``start_sample + i`` of each topic.
+
+        Written in chunk-sized slices, interleaved by sample across the topics.
+        """
+        cols = {t: np.asarray(v, dtype=np.float64).ravel() for t, v in columns.items()}
+        if not cols:
+            return
+        for t in cols:
+            if t not in self._fbuf:
+                self._float_topic(t)
+        n = max(len(v) for v in cols.values())
+        step = max(1, self._chunk_msgs // max(1, len(cols)))
+        for i in range(0, n, step):
+            for t, v in cols.items():
+                part = v[i:i + step]
+                if part.size:
+                    k = np.arange(start_sample + i, start_sample + i + part.size, dtype=np.int64)
+                    self._fblocks[t].append((k, part))
+                    self._pending += part.size
+            if self._pending >= self._chunk_msgs:
+                self._flush_chunk()
+
+    def write_cdr(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """One message of an already registered topic, serialized CDR bytes as given."""
+        t = self._topics.get(topic)
+        if t is None:
+            self._check_open()
+            raise BagError(f"topic {topic} is not registered: call add_topic first")
+        self._add_extra(t, int(log_time_ns), bytes(data))
+
+    def write_filter_weights(self, topic: str, sample_index: int,
+                             weights: Sequence[float]) -> None:
+        """One nfodd_interfaces/FilterWeights snapshot, stamped with sample_index's time."""
+        t = self._topic_of_type(topic, msgtypes.FILTER_WEIGHTS, "default")
+        ts = int(sample_index) * SAMPLE_PERIOD_NS
+        self._add_extra(t, ts, msgtypes.encode_filter_weights(sample_index, weights, ts))
+
+    def write_uint64(self, topic: str, log_time_ns: int, value: int) -> None:
+        """One std_msgs/UInt64 message (e.g. the recorder's flow credit)."""
+        t = self._topic_of_type(topic, msgtypes.UINT64, "default")
+        self._add_extra(t, int(log_time_ns), encode_uint64(value))
+
+    def write_clock(self, log_time_ns: int, topic: str = "/clock") -> None:
+        """One rosgraph_msgs/Clock message carrying ``log_time_ns``."""
+        t = self._topic_of_type(topic, msgtypes.CLOCK, "clock")
+        self._add_extra(t, int(log_time_ns), msgtypes.encode_clock(log_time_ns))
+
+    def flush(self) -> None:
+        """Write the buffered messages as a chunk and flush the file (not a summary)."""
+        self._check_open()
+        self._flush_chunk()
+        self._f.flush()
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary, footer) and write metadata.yaml. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._flush_chunk()
+            self._write_metadata_record(NFODD_METADATA_NAME, self._custom)
+            self._write_metadata_record(
+                "rosbag2", {"serialized_metadata": md.serialized_metadata(self._information())})
+            self._write_record(DataEnd(data_section_crc=0))
+            self._write_summary()
+            self._f.flush()
+            if self._fsync:
+                os.fsync(self._f.fileno())
+        finally:
+            self._fbuf = {}  # later write_float64 calls take the slow path and raise
+            try:
+                self._f.close()
+            finally:
+                self._write_metadata_yaml(force=True)
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):  # a writer dropped without close() still leaves a complete file
+        try:
+            if not self._closed and hasattr(self, "_f"):
+                self.close()
+        except Exception:  # noqa: BLE001 - nothing can be reported from a finaliser
+            pass
+
+    @property
+    def message_count(self) -> int:
+        """Count the messages written so far, buffered ones included."""
+        return self._msg_count + self._pending
+
+    # ---- internals ----------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"{self.bag_dir}: bag writer is closed")
+
+    def _topic_of_type(self, topic: str, msg_type: str, qos: str) -> _Topic:
+        t = self._topics.get(topic)
+        if t is None:
+            self.add_topic(topic, msg_type, qos)
+            t = self._topics[topic]
+        return t
+
+    def _float_topic(self, topic: str) -> list:
+        self._check_open()
+        if topic in self._topics:
+            raise BagError(f"topic {topic} has type {self._topics[topic].msg_type}, not Float64")
+        self.add_topic(topic, msgtypes.FLOAT64, self._float64_qos)
+        return self._fbuf[topic]
+
+    def _add_extra(self, t: _Topic, log_time: int, payload: bytes) -> None:
+        self._check_open()
+        if log_time < 0:
+            raise BagError(f"negative log time {log_time} on {t.name}")
+        self._extras.append((log_time, t.channel_id, payload, t.seq & 0xFFFFFFFF))
+        t.seq += 1
+        self._extra_bytes += MESSAGE_HEAD_SIZE + len(payload)
+        self._pending += 1
+        if self._pending >= self._chunk_msgs or self._extra_bytes >= self._chunk_bytes:
+            self._flush_chunk()
+
+    def _write_record(self, rec) -> int:
+        data = record_bytes(rec)
+        off = self._f.tell()
+        self._f.write(data)
+        return off
+
+    def _write_metadata_record(self, name: str, data: Mapping[str, str]) -> None:
+        rec = record_bytes(Metadata(name=name, metadata=dict(data)))
+        off = self._f.tell()
+        self._f.write(rec)
+        self._metadata_indexes.append(MetadataIndex(offset=off, length=len(rec), name=name))
+
+    def _fixed_records(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Turn the buffered Float64 messages into FIXED_REC records in log-time order."""
+        ks, vs, cs = [], [], []
+        for name, buf in self._fbuf.items():
+            cid = self._topics[name].channel_id
+            blocks = self._fblocks[name]
+            if buf:
+                a = np.array(buf, dtype=np.float64).reshape(-1, 2)
+                blocks.append((a[:, 0].astype(np.int64), a[:, 1]))
+                buf.clear()
+            for k, v in blocks:
+                ks.append(k)
+                vs.append(v)
+                cs.append(np.full(k.size, cid, dtype=np.uint16))
+            blocks.clear()
+        if not ks:
+            return np.empty(0, dtype=FIXED_REC), np.zeros(0, np.uint64), np.zeros(0, np.uint16)
+        k = np.concatenate(ks)
+        if k.size and k.min() < 0:
+            raise BagError("negative sample index")
+        lt = k.astype(np.uint64) * np.uint64(SAMPLE_PERIOD_NS)
+        v = np.concatenate(vs)
+        c = np.concatenate(cs)
+        if c.size > 1 and (np.any(np.diff(lt.view(np.int64)) < 0) or len(cs) > 1):
+            order = np.argsort(lt, kind="stable")
+            lt, v, c, k = lt[order], v[order], c[order], k[order]
+        rec = np.empty(lt.size, dtype=FIXED_REC)
+        rec["op"] = Opcode.MESSAGE
+        rec["len"] = FIXED_LEN
+        rec["ch"] = c
+        rec["seq"] = (k & 0xFFFFFFFF).astype(np.uint32)
+        rec["lt"] = lt
+        rec["pt"] = lt
+        rec["enc"] = ENC_LE
+        rec["val"] = v
+        return rec, lt, c
+
+    def _flush_chunk(self) -> None:
+        if self._pending == 0:
+            return
+        rec, lt, c = self._fixed_records()
+        n = lt.size
+        extras = sorted(self._extras, key=lambda e: e[0]) if self._extras else []
+        self._extras = []
+        self._extra_bytes = 0
+        size = FIXED_REC.itemsize
+        recbytes = rec.tobytes()
+        pieces: List[bytes] = []
+        # offsets of the fixed records, shifted by the extra records inserted before them
+        shift = np.zeros(n, dtype=np.uint64)
+        ex_lt, ex_off, ex_ch = [], [], []
+        prev = 0
+        inserted = 0
+        if extras:
+            pos = np.searchsorted(lt, np.array([e[0] for e in extras], dtype=np.uint64),
+                                  side="right")
+            for (elt, ecid, payload, seq), p in zip(extras, pos):
+                p = int(p)
+                if p > prev:
+                    pieces.append(recbytes[prev * size:p * size])
+                    shift[prev:p] = inserted
+                    prev = p
+                erec = message_record(ecid, seq, elt, payload)
+                ex_off.append(p * size + inserted)
+                ex_lt.append(elt)
+                ex_ch.append(ecid)
+                pieces.append(erec)
+                inserted += len(erec)
+        if prev < n:
+            pieces.append(recbytes[prev * size:])
+            shift[prev:] = inserted
+        data = b"".join(pieces) if len(pieces) != 1 else pieces[0]
+        offsets = np.arange(n, dtype=np.uint64) * np.uint64(size) + shift
+
+        # per-topic bookkeeping
+        all_lt = np.concatenate([lt, np.array(ex_lt, dtype=np.uint64)])
+        all_ch = np.concatenate([c, np.array(ex_ch, dtype=np.uint16)])
+        all_off = np.concatenate([offsets, np.array(ex_off, dtype=np.uint64)])
+        t_start, t_end = int(all_lt.min()), int(all_lt.max())
+        by_cid = {t.channel_id: t for t in self._topics.values()}
+        index_records: List[Tuple[int, bytes]] = []
+        for cid in np.unique(all_ch):
+            sel = all_ch == cid
+            t = by_cid[int(cid)]
+            clt = all_lt[sel]
+            t.count += int(clt.size)
+            lo, hi = int(clt.min()), int(clt.max())
+            t.first_ns = lo if t.first_ns is None else min(t.first_ns, lo)
+            t.last_ns = hi if t.last_ns is None else max(t.last_ns, hi)
+            if self._message_index:
+                coff = all_off[sel]
+                o = np.argsort(coff, kind="stable")
+                index_records.append((int(cid), message_index_record(int(cid), clt[o], coff[o])))
+        self._msg_count += int(all_lt.size)
+        self._pending = 0
+        self._t_min = t_start if self._t_min is None else min(self._t_min, t_start)
+        self._t_max = t_end if self._t_max is None else max(self._t_max, t_end)
+        self._write_chunk(data, t_start, t_end, index_records)
+
+    def _write_chunk(self, data: bytes, t_start: int, t_end: int,
+                     index_records: List[Tuple[int, bytes]]) -> None:
+        if self.compression == "zstd":
+            comp = self._cctx.compress(data)
+        elif self.compression == "lz4":
+            comp = lz4.compress(data)
+        else:
+            comp = data
+        chunk = record_bytes(Chunk(
+            compression=self.compression, data=comp, message_start_time=t_start,
+            message_end_time=t_end, uncompressed_crc=zlib.crc32(data),
+            uncompressed_size=len(data)))
+        chunk_off = self._f.tell()
+        self._f.write(chunk)
+        mi_start = self._f.tell()
+        mi_offsets = {}
+        pos = mi_start
+        for cid, recb in index_records:
+            mi_offsets[cid] = pos
+            self._f.write(recb)
+            pos += len(recb)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t_start, message_end_time=t_end, chunk_start_offset=chunk_off,
+            chunk_length=len(chunk), message_index_offsets=mi_offsets,
+            message_index_length=pos - mi_start, compression=self.compression,
+            compressed_size=len(comp), uncompressed_size=len(data)))
+        now = time.monotonic()
+        if now - self._last_meta_write >= self._metadata_interval_s:
+            self._f.flush()
+            self._write_metadata_yaml()
+
+    def _write_summary(self) -> None:
+        summary_start = self._f.tell()
+        groups: List[bytes] = []
+        offsets: List[SummaryOffset] = []
+        length = 0
+
+        def group(opcode, records):
+            nonlocal length
+            body = b"".join(record_bytes(r) for r in records)
+            if body:
+                offsets.append(SummaryOffset(group_opcode=opcode,
+                                             group_start=summary_start + length,
+                                             group_length=len(body)))
+                groups.append(body)
+                length += len(body)
+
+        group(Opcode.SCHEMA, self._schemas.values())
+        group(Opcode.CHANNEL, self._channels.values())
+        group(Opcode.STATISTICS, [Statistics(
+            message_count=self._msg_count, schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0,
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._t_min or 0, message_end_time=self._t_max or 0,
+            channel_message_counts={t.channel_id: t.count for t in self._topics.values()})])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + length
+        summary = b"".join(groups) + b"".join(record_bytes(o) for o in offsets)
+        # The summary CRC covers the summary and the footer up to the CRC field (MCAP spec).
+        footer = Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+                        summary_crc=0)
+        footer.summary_crc = zlib.crc32(record_bytes(footer)[:-4], zlib.crc32(summary))
+        self._f.write(summary)
+        self._write_record(footer)
+        self._f.write(MCAP_MAGIC)
+
+    def _information(self) -> dict:
+        return md.bagfile_information(self.file_name, self._topics.values(), self._msg_count,
+                                      self._t_min, self._t_max, self._custom)
+
+    def _write_metadata_yaml(self, force: bool = False) -> None:
+        self._last_meta_write = time.monotonic()
+        md.write_metadata_yaml(self.metadata_path, self._information(), self._fsync or force)
