@@ -13,11 +13,14 @@ Nothing here is typed in by hand:
   every type we write registered from its installed ``.msg`` file (registering an installed
   definition that differs from rosbags' built-in one raises). The tests check the hashes
   against the ``.json`` type descriptions rosidl installs.
-* FilterWeights and Clock CDR are rosbags' ``serialize_cdr`` / ``deserialize_cdr``. Measured on
-  a 100-weight FilterWeights: rosbags ~14 us to encode and ~11 us to decode, the hand-written
-  codec it replaces ~6 us and ~9 us; at 200 snapshots per simulated second that is <2 ms a
-  second of run, so the library path is taken. Float64 and UInt64, one per topic per sample,
-  use :mod:`nfodd_common.cdr`.
+* FilterWeights and Clock CDR are rosbags' ``serialize_cdr`` / ``deserialize_cdr``. It is
+  slower than the hand-written codec it replaces (timeit on a 100-weight FilterWeights, on the
+  shared 2-core machine: 14-24 us to encode and 11-17 us to decode, against 6-8 us and 7-9 us)
+  but not hot: 200 snapshots per simulated second, 12 000 in a 60 s run, ~0.2 s more to write
+  and to read it, against 5-6 s CPU to write and ~2 s to read its 6.6 million Float64
+  messages. Float64 and UInt64, one per topic per sample, use :mod:`nfodd_common.cdr`.
+* Loading the rosbags Jazzy typestore costs ~0.4 s, once per process, on the first
+  :func:`type_hash` or FilterWeights/Clock message.
 """
 
 from __future__ import annotations

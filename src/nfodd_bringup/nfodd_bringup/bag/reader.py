@@ -6,8 +6,8 @@ only opcode and length itself (to say where a file is cut or corrupt, which the 
 library's ``StreamReader`` cannot); record bodies are parsed with ``mcap.records`` and chunks
 decompressed and CRC-checked with ``mcap.stream_reader.get_chunk_data_stream``. Inside a chunk,
 runs of fixed-size 43-byte Float64/UInt64 message records are picked out with numpy views
-(:data:`.records.FIXED_REC`), the hot path; every other message goes through ``mcap``'s
-``Message`` record.
+(:data:`.records.FIXED_REC`), the hot path; any other message record is read with one
+``struct`` call (:func:`.records.read_message`, measured there).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional, Tuple, Union
 
 import numpy as np
-from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, Header, Metadata, Schema
 from mcap.stream_reader import get_chunk_data_stream
 from nfodd_common.cdr import decode_float64, decode_uint64
 
@@ -178,7 +178,7 @@ class _FileReader:
     def _record(self, op: int, buf, pos: int, end: int) -> None:
         """Take in a record other than a chunk, from the data section or inside a chunk."""
         if op == Opcode.MESSAGE:
-            self._message(read_message(buf[pos + 9:end]))
+            self._message(*read_message(buf, pos, end))
         elif op == Opcode.SCHEMA:
             sch = read_record(Schema, buf[pos + 9:end])
             self.s["schemas"][sch.id] = (sch.name, sch.encoding)
@@ -192,15 +192,14 @@ class _FileReader:
             if meta.name == NFODD_METADATA_NAME:
                 self.s["nfodd_meta"] = meta.metadata
 
-    def _message(self, msg: Message) -> None:
-        lt = msg.log_time
+    def _message(self, cid: int, lt: int, payload: bytes) -> None:
         self._note_time(lt, lt)
-        ch = self.s["channels"].get(msg.channel_id)
+        ch = self.s["channels"].get(cid)
         if ch is None:
             return
         self.s["counts"][ch[0]] = self.s["counts"].get(ch[0], 0) + 1
         if self.want is None or ch[0] in self.want:
-            self.s["var"].setdefault(msg.channel_id, []).append((lt, bytes(msg.data)))
+            self.s["var"].setdefault(cid, []).append((lt, payload))
 
     def _note_time(self, lo: int, hi: int) -> None:
         s = self.s

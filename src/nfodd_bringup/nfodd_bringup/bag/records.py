@@ -5,25 +5,31 @@ library: :func:`record_bytes` writes one with its ``RecordBuilder`` and :func:`r
 reads one back from a record body with its ``ReadDataStream``. Chunk decompression and CRC
 checking are ``mcap.stream_reader.get_chunk_data_stream``'s.
 
-Two things stay numpy, because they are per message and the library's way costs a Python object
-(or tuple) per message: the 43-byte Message record of a 12-byte CDR payload (std_msgs/Float64,
-std_msgs/UInt64), :data:`FIXED_REC`, and the 16-byte Message Index entries, :data:`IDX_REC`.
-Measured with ``python benchmarks/bench_bag.py`` (see its docstring for the numbers and the
-library paths it compares): ``mcap.writer.Writer.add_message`` costs ~6 us a message against
-well under 1 us here, and ``mcap`` / ``rosbags`` readers decode a 60 s run many times slower
-than the numpy scan of :mod:`.reader`.
+The per-message layouts stay here, because the library's way costs a Python object per message:
+
+* the 43-byte Message record of a 12-byte CDR payload (std_msgs/Float64, std_msgs/UInt64),
+  :data:`FIXED_REC`, written and read as numpy arrays, and the 16-byte Message Index entries,
+  :data:`IDX_REC`. ``python benchmarks/bench_bag.py`` compares: ``BagWriter.write_float64``
+  0.8-0.9 us a message (CPU, loop included) against 4.6-5.6 us for ``mcap``'s
+  ``Writer.add_message`` and 3.6-5.5 us for ``rosbags``' ``Writer.write``; ``read_bag``
+  0.17-0.26 us a message against 3.5-3.9 us for ``rosbags``' ``Reader.messages`` and 16-18 us
+  for ``mcap``'s ``iter_messages`` (both with ``deserialize_cdr``).
+* the header of any other Message record (:func:`message_record`, :func:`read_message`): one
+  ``struct`` call, 0.6 us to frame and 1.7 us to parse, against 8 us and 11 us through
+  ``mcap.records.Message`` with its ``RecordBuilder`` / ``ReadDataStream`` (measured with
+  timeit on a FilterWeights message; a 60 s run has 12 000 of them).
 """
 
 from __future__ import annotations
 
 import io
 import struct
-from typing import Type, TypeVar
+from typing import Tuple, Type, TypeVar
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import McapRecord, Message
+from mcap.records import McapRecord
 from mcap.writer import MCAP0_MAGIC
 from nfodd_common.cdr import CDR_LE_HEADER
 from nfodd_common.constants import SAMPLE_PERIOD_NS
@@ -38,7 +44,8 @@ except ImportError:  # pragma: no cover
     lz4 = None
 
 __all__ = ["BagError", "SAMPLE_PERIOD_NS", "MCAP_MAGIC", "LIBRARY", "NFODD_METADATA_NAME",
-           "FIXED_REC", "FIXED_LEN", "ENC_LE", "IDX_REC", "MESSAGE_HEAD_SIZE", "Opcode",
+           "FIXED_REC", "FIXED_LEN", "ENC_LE", "IDX_REC", "MESSAGE_HEAD", "MESSAGE_HEAD_SIZE",
+           "Opcode",
            "record_bytes", "read_record", "read_message", "message_record",
            "message_index_record", "zstd", "lz4"]
 
@@ -61,8 +68,9 @@ FIXED_LEN = FIXED_REC.itemsize - 9  # the record's length field (everything afte
 ENC_LE = struct.unpack("<I", CDR_LE_HEADER)[0]
 #: One Message Index entry: log time, offset of the message record in the chunk's records.
 IDX_REC = np.dtype([("lt", "<u8"), ("off", "<u8")])
-#: Bytes of a Message record before its payload (opcode, length, channel, seq, two times).
-MESSAGE_HEAD_SIZE = 31
+#: A Message record up to its payload: opcode, length, channel id, sequence, log and publish time.
+MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+MESSAGE_HEAD_SIZE = MESSAGE_HEAD.size
 
 
 def record_bytes(rec: McapRecord) -> bytes:
@@ -80,15 +88,18 @@ def read_record(cls: Type[R], body) -> R:
     return cls.read(ReadDataStream(io.BytesIO(body)))
 
 
-def read_message(body) -> Message:
-    """Parse one Message record body (``Message.read`` needs the body length)."""
-    return Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+def read_message(buf, pos: int, end: int) -> Tuple[int, int, bytes]:
+    """Return ``(channel id, log time, payload)`` of the Message record at ``buf[pos:end]``."""
+    if end - pos < MESSAGE_HEAD_SIZE:
+        raise ValueError(f"message record of {end - pos - 9} bytes is too short")
+    _, _, channel_id, _, log_time, _ = MESSAGE_HEAD.unpack_from(buf, pos)
+    return channel_id, log_time, bytes(buf[pos + MESSAGE_HEAD_SIZE:end])
 
 
 def message_record(channel_id: int, sequence: int, log_time: int, data: bytes) -> bytes:
     """Frame a Message record whose publish time equals its log time."""
-    return record_bytes(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
-                                publish_time=log_time, data=data))
+    return MESSAGE_HEAD.pack(Opcode.MESSAGE, MESSAGE_HEAD_SIZE - 9 + len(data), channel_id,
+                             sequence, log_time, log_time) + data
 
 
 def message_index_record(channel_id: int, log_times: np.ndarray, offsets: np.ndarray) -> bytes:
