@@ -8,10 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from nfodd_bringup import analyse
 from nfodd_bringup.bag import BagWriter
-from nfodd_bringup.metrics import compute_metrics, default_scenario
+from nfodd_bringup.metrics import compute_metrics, json_safe
+from nfodd_bringup.scenarios import config_dir, load_scenario
 from nfodd_common import topics as T
 
 from waveforms import play, t_axis  # tests/waveforms.py
@@ -63,8 +65,10 @@ def _tracking_signals(seconds=3.0):
             T.AIC_COMMAND_NM: cmd, T.AIC_MODEL_ERROR_NM: 0.01 * disk, T.PZT_DRIVE: -err}
 
 
+# What an older bag records: the scenario's name and its phase times (no kind, no full scenario).
 FH_SCENARIO = {"name": "flying-height-1650", "identification_end_s": 2.0, "control_start_s": 6.0,
                "setpoint_nm": 1650.0}
+FH_SPEC = dict(FH_SCENARIO, kind="flying_height")
 
 
 @pytest.fixture(scope="module")
@@ -85,8 +89,8 @@ def tracking_bag(tmp_path_factory):
     return p, cols
 
 
-def _expect(scenario, cols):
-    return analyse._json_safe(compute_metrics(scenario, cols))
+def _expect(spec, cols):
+    return json_safe(compute_metrics(spec, cols))
 
 
 def _pngs_ok(d: Path, names):
@@ -106,7 +110,7 @@ def test_flying_height_bag(fh_bag, tmp_path, capsys):
     out, err = capsys.readouterr()
     got = json.loads(jf.read_text())
     assert got["scenario"] == "flying-height-1650"
-    assert got["metrics"] == _expect(FH_SCENARIO, cols)
+    assert got["metrics"] == _expect(FH_SPEC, cols)
     assert got["metrics"]["fh_pp_before_nm"] == pytest.approx(1500, abs=40)
     assert got["metrics"]["convergence_time_s"] == pytest.approx(2.0, abs=0.02)
     assert "2250" in out and "real-time factor" in out and "3.25" in out
@@ -123,7 +127,8 @@ def test_tracking_bag_and_window_options(tracking_bag, tmp_path, capsys):
     jf, rd = tmp_path / "t.json", tmp_path / "rep"
     assert analyse.main([str(p / "trk_0.mcap"), "--json", str(jf), "--report", str(rd)]) == 0
     got = json.loads(jf.read_text())
-    sc = default_scenario("tracking")
+    sc = {"name": "tracking", "kind": "tracking", "identification_end_s": 2.0,
+          "control_start_s": 2.0}
     assert got == {"scenario": "tracking", "metrics": _expect(sc, cols)}
     assert got["metrics"]["tracking_error_peak_nm"] == pytest.approx(30, rel=1e-3)
     assert got["metrics"]["tracking_error_pct"] == pytest.approx(1.5, rel=1e-3)
@@ -154,7 +159,7 @@ def test_hysteresis_bag(tmp_path, capsys):
     jf, rd = tmp_path / "h.json", tmp_path / "rep"
     assert analyse.main([str(p), "--json", str(jf), "--report", str(rd)]) == 0
     got = json.loads(jf.read_text())["metrics"]
-    assert got == _expect(dict(default_scenario("hysteresis-50um"), **sc), cols)
+    assert got == _expect(dict(sc, kind="hysteresis", identification_end_s=2.0), cols)
     assert got["hysteresis_reduction_pct"] == pytest.approx(
         100 * (1 - (400 / 49600) / (4000 / 46000)), rel=1e-6)
     html = _pngs_ok(rd, ["fig07_hysteresis_50um.png"])
@@ -172,6 +177,84 @@ def test_scenario_from_option_and_missing_name(tmp_path, capsys):
     assert analyse.main([str(p), "--scenario", "tracking", "--quiet"]) == 0
     assert analyse.main([str(p), "--scenario", "bogus", "--quiet"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
+
+
+def _user_yaml(path: Path, name, ctrl, duration_s=10.0) -> Path:
+    doc = {"/**": {"ros__parameters": {"scenario": name, "seed": 1, "duration_s": duration_s}},
+           "/nfodd/inverse_controller": {"ros__parameters": ctrl}}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+FH_1200 = {"mode": "flying_height", "setpoint_nm": 1200.0, "identification_end_s": 2.0,
+           "control_start_s": 6.0}
+
+
+def test_user_scenario_in_the_bag_is_analysed_from_its_parameters(tmp_path, capsys):
+    """A bag of a user-written scenario (not a shipped name): kind, setpoint, windows and figure
+    come from the parameters the bag records (custom_data nfodd_scenario)."""
+    scn = load_scenario(str(_user_yaml(tmp_path / "mine.yaml", "my-flight", FH_1200)))
+    cols = _flying_height_signals()
+    p = tmp_path / "user"
+    _write_bag(p, cols, {"scenario": scn.name, "nfodd_scenario": scn.to_json()})
+    jf, rd = tmp_path / "u.json", tmp_path / "rep"
+    assert analyse.main([str(p), "--json", str(jf), "--report", str(rd)]) == 0
+    out, err = capsys.readouterr()
+    got = json.loads(jf.read_text())
+    assert got["scenario"] == "my-flight"
+    m = got["metrics"]
+    assert m["setpoint_nm"] == 1200.0
+    assert m["fh_pp_before_nm"] == pytest.approx(1500, abs=40)  # 5-5.1 s, from control at 6 s
+    assert m["fh_mean_error_after_nm"] == pytest.approx(450, abs=5)  # flies at 1650
+    assert m["convergence_time_s"] is None
+    assert "not converged" in out and "Traceback" not in err
+    assert "(3000+1500)/2" not in out  # not the paper's 1650 nm experiment: no paper column
+    html = _pngs_ok(rd, ["fig12_free_flying_height.png", "fig13_free_flying_zoom.png",
+                         "fig_flying_height_1200.png"])
+    assert "not converged" in html
+    assert not list(rd.glob("fig14*")) and not list(rd.glob("fig15*"))
+
+
+def test_renamed_shipped_scenario_gives_the_same_analysis(fh_bag, tmp_path, capsys):
+    p, cols = fh_bag
+    ref = tmp_path / "ref.json"
+    assert analyse.main([str(p), "--json", str(ref), "--quiet"]) == 0
+    copy = tmp_path / "my-copy.yaml"
+    doc = yaml.safe_load((config_dir() / "flying-height-1650.yaml").read_text())
+    doc["/**"]["ros__parameters"]["scenario"] = "my-copy"
+    copy.write_text(yaml.safe_dump(doc))
+    scn = load_scenario(str(copy))
+    q = tmp_path / "renamed"
+    _write_bag(q, cols, {"scenario": scn.name, "nfodd_scenario": scn.to_json()}, weights=False)
+    jf, rd = tmp_path / "c.json", tmp_path / "rep"
+    assert analyse.main([str(q), "--json", str(jf), "--report", str(rd)]) == 0
+    out = capsys.readouterr().out
+    got = json.loads(jf.read_text())
+    assert got["scenario"] == "my-copy"
+    assert got["metrics"] == json.loads(ref.read_text())["metrics"]
+    assert "2250 ((3000+1500)/2)" in out  # the paper's column: same parameters, same experiment
+    assert (rd / "fig14_flying_height_1650.png").is_file()
+    # the same bag analysed with the YAML given on the command line
+    assert analyse.main([str(q), "--scenario", str(copy), "--json", str(jf), "--quiet"]) == 0
+    assert json.loads(jf.read_text()) == got
+
+
+def test_bag_with_unknown_name_and_no_parameters(tmp_path, capsys):
+    p = tmp_path / "anon"
+    cols = _tracking_signals(2.6)
+    _write_bag(p, cols, {"scenario": "my-run"}, weights=False)
+    rc = analyse.main([str(p), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert "my-run" in err and "--scenario" in err and "Traceback" not in err
+    # a spec with its kind (what this version records as scenario_params) is enough
+    spec = {"name": "my-run", "kind": "tracking", "control_start_s": 2.0}
+    q = tmp_path / "anon2"
+    _write_bag(q, cols, {"scenario": "my-run", "scenario_params": json.dumps(spec)},
+               weights=False)
+    jf = tmp_path / "a.json"
+    assert analyse.main([str(q), "--json", str(jf), "--quiet"]) == 0
+    assert json.loads(jf.read_text()) == {"scenario": "my-run", "metrics": _expect(spec, cols)}
 
 
 def test_help(capsys):

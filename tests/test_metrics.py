@@ -13,6 +13,14 @@ from nfodd_common import topics as T
 
 from waveforms import TS, play, t_axis  # tests/waveforms.py
 
+TRACKING = {"name": "tracking", "kind": "tracking"}
+HYSTERESIS = {"name": "hysteresis", "kind": "hysteresis"}
+
+
+def flying_height(setpoint_nm, **kw):
+    return dict({"name": "fh", "kind": "flying_height", "setpoint_nm": setpoint_nm,
+                 "control_start_s": 6.0}, **kw)
+
 
 # ---------------------------------------------------------------------------------------------
 # loop width
@@ -60,7 +68,7 @@ def test_tracking_metrics_known_values():
     slider = disk + 30000 + 25 * np.cos(2 * np.pi * 450 * t)
     sig = {T.AIC_SYSTEM_ERROR_NM: err, T.LDV_DISK_NM: disk, T.LDV_SLIDER_NM: slider,
            T.AIC_MODEL_ERROR_NM: 0.01 * slider - 0.01 * slider.mean()}
-    m = compute_metrics({"name": "tracking", "control_start_s": 2.0}, sig)
+    m = compute_metrics(dict(TRACKING, control_start_s=2.0), sig)
     assert m["tracking_error_peak_nm"] == pytest.approx(50.0)
     assert m["disk_deformation_pp_nm"] == pytest.approx(2000.0, rel=1e-4)
     assert m["tracking_error_pct"] == pytest.approx(2.5, rel=1e-4)
@@ -68,26 +76,33 @@ def test_tracking_metrics_known_values():
     assert m["tracking_error_rms_nm"] == pytest.approx(40 / math.sqrt(2), rel=1e-2)
     assert m["_missing"] == []
     # the override of the window moves the peak
-    m2 = compute_metrics({"name": "tracking", "tracking_window_s": [2.48, 2.5]}, sig)
+    m2 = compute_metrics(dict(TRACKING, tracking_window_s=[2.48, 2.5]), sig)
     assert m2["tracking_error_peak_nm"] == pytest.approx(40.0, rel=1e-3)
     # a window shorter than one revolution is extended to one revolution for the disk pp
-    m3 = compute_metrics({"name": "tracking", "tracking_window_s": [2.45, 2.451]}, sig)
+    m3 = compute_metrics(dict(TRACKING, tracking_window_s=[2.45, 2.451]), sig)
     assert m3["disk_deformation_pp_nm"] == pytest.approx(2000.0, rel=1e-3)
+    # the default window follows the control start: 0.45-0.5 s after it (fig. 10: 2.45-2.5 s)
+    m4 = compute_metrics(dict(TRACKING, control_start_s=1.96), sig)
+    assert m4["tracking_error_peak_nm"] == pytest.approx(40.0, rel=1e-3)  # 2.41-2.46 s
 
 
 def test_missing_topics_are_reported_not_raised():
     t = t_axis(3.0)
-    m = compute_metrics({"name": "tracking"}, {T.LDV_DISK_NM: np.sin(t)})
+    m = compute_metrics(TRACKING, {T.LDV_DISK_NM: np.sin(t)})
     assert "tracking_error_peak_nm" not in m and "disk_deformation_pp_nm" in m
     assert any(T.AIC_SYSTEM_ERROR_NM in s for s in m["_missing"])
     assert any("model_error_db" in s for s in m["_missing"])
-    short = compute_metrics({"name": "tracking"}, {T.AIC_SYSTEM_ERROR_NM: np.zeros(100)})
+    short = compute_metrics(TRACKING, {T.AIC_SYSTEM_ERROR_NM: np.zeros(100)})
     assert any("outside" in s for s in short["_missing"])
 
 
-def test_unknown_scenario_raises():
+@pytest.mark.parametrize("spec", [{"name": "tracking"}, {"name": "x", "kind": "nonsense"},
+                                  {"name": "flying-height-800", "kind": "flying_height"},
+                                  dict(TRACKING, tracking_window_s=[2.5, 2.4])])
+def test_unusable_spec_raises(spec):
+    """No kind (a name says nothing), an unknown kind, no setpoint, a reversed window."""
     with pytest.raises(MetricsError):
-        compute_metrics({"name": "nonsense"}, {})
+        compute_metrics(spec, {})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -107,8 +122,7 @@ def test_hysteresis_metrics_from_play_operators():
     aic = play(mx, 200.0)
     slider[int(2.0 / TS):] = aic[int(2.0 / TS):]
     sig = {T.PZT_DRIVE: drive, T.LDV_SLIDER_NM: slider, T.AIC_COMMAND_NM: cmd}
-    sc = {"name": "hysteresis-50um", "control_start_s": 2.0, "open_loop_start_s": 0.5,
-          "open_loop_end_s": 1.5}
+    sc = dict(HYSTERESIS, control_start_s=2.0, open_loop_start_s=0.5, open_loop_end_s=1.5)
     m = compute_metrics(sc, sig)
     w_open = 2 * 2000 / (2 * amp - 2 * 2000) * 100
     w_aic = 2 * 200 / (2 * amp - 2 * 200) * 100
@@ -116,6 +130,9 @@ def test_hysteresis_metrics_from_play_operators():
     assert m["hysteresis_width_aic_pct"] == pytest.approx(w_aic, rel=1e-6)
     assert m["hysteresis_reduction_pct"] == pytest.approx(100 * (1 - w_aic / w_open), rel=1e-6)
     assert n  # silence linters
+    # with the sine's frequency the first cycle is skipped: the same width on a later window
+    m2 = compute_metrics(dict(sc, open_loop_end_s=2.0, hysteresis_frequency_hz=5.0), sig)
+    assert m2["hysteresis_width_open_pct"] == pytest.approx(w_open, rel=1e-6)
 
 
 def test_default_aic_window():
@@ -128,8 +145,7 @@ def test_default_aic_window():
 def test_hysteresis_without_open_loop_window_is_missing():
     t = t_axis(3.0)
     s = np.sin(2 * np.pi * 5 * t)
-    m = compute_metrics({"name": "hysteresis-5um"},
-                        {T.PZT_DRIVE: s, T.LDV_SLIDER_NM: s, T.AIC_COMMAND_NM: s})
+    m = compute_metrics(HYSTERESIS, {T.PZT_DRIVE: s, T.LDV_SLIDER_NM: s, T.AIC_COMMAND_NM: s})
     assert "hysteresis_width_open_pct" not in m
     assert "hysteresis_width_aic_pct" in m
     assert any("open_loop" in x for x in m["_missing"])
@@ -149,7 +165,7 @@ def test_flying_height_metrics():
     t, fh = fh_signal()
     plant = fh.copy()
     plant[100:105] = -3.0  # five samples of contact
-    m = compute_metrics({"name": "flying-height-1650", "control_start_s": 6.0},
+    m = compute_metrics(flying_height(1650.0),
                         {T.LDV_FLYING_HEIGHT_NM: fh, T.PLANT_FLYING_HEIGHT_NM: plant})
     assert m["setpoint_nm"] == 1650.0
     assert m["fh_mean_before_nm"] == pytest.approx(2250.0, abs=1.0)
@@ -162,26 +178,73 @@ def test_flying_height_metrics():
     # the step is at 9.0 s = 6 s + 270 revolutions: converged after 3.0 s
     assert m["convergence_time_s"] == pytest.approx(3.0, abs=1e-9)
     assert m["contact_samples"] == 5.0
-    # setpoint from the name, windows overridden
-    m2 = compute_metrics({"name": "flying-height-800", "window_before_s": [1, 1.1],
-                          "window_after_s": [11, 11.1]}, {T.LDV_FLYING_HEIGHT_NM: fh})
+    # another setpoint, windows overridden: settled 850 nm above it, so not converged
+    m2 = compute_metrics(flying_height(800.0, window_before_s=[1, 1.1], window_after_s=[11, 11.1]),
+                         {T.LDV_FLYING_HEIGHT_NM: fh})
     assert m2["setpoint_nm"] == 800.0
     assert m2["fh_mean_error_after_nm"] == pytest.approx(850.0, abs=1.0)
+    assert math.isnan(m2["convergence_time_s"])
     assert any("contact_samples" in x for x in m2["_missing"])
+    # the default windows follow the control start (paper: 5-5.1 s and 9-9.1 s for 6 s)
+    m3 = compute_metrics(flying_height(1650.0, control_start_s=4.5), {T.LDV_FLYING_HEIGHT_NM: fh})
+    assert m3["fh_mean_before_nm"] == pytest.approx(2250.0, abs=1.0)  # 3.5-3.6 s
+    assert m3["fh_mean_after_nm"] == pytest.approx(2250.0, abs=1.0)   # 7.5-7.6 s: not yet
 
 
-def test_convergence_time_between_window_boundaries_and_never():
+def test_convergence_not_evaluable_is_missing_not_null():
+    _, fh = fh_signal(seconds=6.005)  # control at 6 s: no full revolution after it
+    m = compute_metrics(flying_height(1650.0), {T.LDV_FLYING_HEIGHT_NM: fh})
+    assert "convergence_time_s" not in m
+    assert any(s.startswith("convergence_time_s:") for s in m["_missing"])
+
+
+def test_convergence_time_between_window_boundaries():
     t, fh = fh_signal(t_conv=7.5)
     # 1.5 s after 6.0 is 135 revolutions exactly
     assert convergence_time_s(fh, 1650.0, 6.0) == pytest.approx(1.5, abs=1e-9)
     t, fh = fh_signal(t_conv=7.505)  # inside revolution 135: the next window start counts
     assert convergence_time_s(fh, 1650.0, 6.0) == pytest.approx(round(136 / 90 / TS) * TS,
                                                                 abs=1e-9)
-    # divergence at the end: the last windows exceed 1.5 x the last-0.5 s rms -> NaN or late
+
+
+def settling(t, t_settle, level_nm, pp_nm, free_nm=(1600.0, 1150.0), t_ctrl=6.0):
+    """Free flight (mean, pp) until t_ctrl, then a linear move to (level, pp) by t_settle."""
+    frac = np.clip((t - t_ctrl) / (t_settle - t_ctrl), 0.0, 1.0)
+    mean = free_nm[0] + frac * (level_nm - free_nm[0])
+    pp = free_nm[1] + frac * (pp_nm - free_nm[1])
+    return mean + pp / 2 * np.sin(2 * np.pi * 90 * t)
+
+
+@pytest.mark.parametrize("level_nm,pp_nm,converged", [
+    (800.0, 100.0, True),      # at the setpoint, variation -91 %
+    (1418.0, 112.0, False),    # the flying-height-800 run of seed 13: settled 618 nm high
+    (830.0, 100.0, True),      # 3.75 % high: inside the 5 % band
+    (850.0, 100.0, False),     # 6.25 % high
+    (800.0, 700.0, False),     # at the setpoint, but the variation only -39 %
+])
+def test_convergence_needs_setpoint_and_reduced_variation(level_nm, pp_nm, converged):
+    """Before, the band came from the run's own end: a run settled anywhere had converged."""
     t = t_axis(10.0)
-    fh = 1650 + np.where(t > 9.9, 5000.0, 10.0) * np.sin(2 * np.pi * 90 * t)
-    assert math.isnan(convergence_time_s(fh, 1650.0, 6.0)) or \
-        convergence_time_s(fh, 1650.0, 6.0) > 3.8
+    got = convergence_time_s(settling(t, 7.0, level_nm, pp_nm), 800.0, 6.0)
+    if converged:
+        # in band from the revolution where the ramp comes within the bands: before 7 s
+        assert 0.0 < got <= 1.0 + 1 / 90
+    else:
+        assert math.isnan(got)
+
+
+def test_convergence_needs_the_band_held_to_the_end():
+    t = t_axis(10.0)
+    fh = settling(t, 7.0, 800.0, 100.0)
+    late = fh.copy()
+    late[t >= 9.9] += 300.0  # leaves the band in the last 0.1 s: did not stay converged
+    assert math.isnan(convergence_time_s(late, 800.0, 6.0))
+    free, settled = settling(t, 7.0, 1600.0, 1150.0), settling(t, 7.0, 800.0, 100.0)
+    only_end = np.where(t < 9.9, free, settled)  # in band for the last 0.1 s only
+    assert math.isnan(convergence_time_s(only_end, 800.0, 6.0))
+    step = np.where(t < 9.7, free, settled)  # 0.3 s: 333 revolutions after 6 s
+    assert convergence_time_s(step, 800.0, 6.0) == pytest.approx(round(333 / 90 / TS) * TS,
+                                                                 abs=1e-9)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -191,12 +254,12 @@ def test_model_error_db():
     t = t_axis(4.0)
     slider = 5000 + 1000 * np.sin(2 * np.pi * 90 * t)
     me = 10 * np.sin(2 * np.pi * 90 * t)  # 40 dB below the slider's variation
-    m = compute_metrics({"name": "tracking"}, {T.AIC_MODEL_ERROR_NM: me, T.LDV_SLIDER_NM: slider})
+    m = compute_metrics(TRACKING, {T.AIC_MODEL_ERROR_NM: me, T.LDV_SLIDER_NM: slider})
     assert m["model_error_db"] == pytest.approx(-40.0, abs=0.01)
     assert m["model_error_db_end"] == pytest.approx(-40.0, abs=0.01)
     me2 = me.copy()
     me2[int(3.5 / TS):] *= 10
-    m = compute_metrics({"name": "tracking", "identification_end_s": 1.5},
+    m = compute_metrics(dict(TRACKING, identification_end_s=1.5),
                         {T.AIC_MODEL_ERROR_NM: me2, T.LDV_SLIDER_NM: slider})
     assert m["model_error_db"] == pytest.approx(-40.0, abs=0.01)
     assert m["model_error_db_end"] == pytest.approx(-20.0, abs=0.01)

@@ -16,7 +16,7 @@ from nfodd_common import topics as T
 def _run(name):
     scn = load_scenario(name)
     r = run_inprocess(scn)
-    return r, compute_metrics(scn.metrics_spec(), r.signals)
+    return r, compute_metrics(scn.analysis_spec(), r.signals)
 
 
 @pytest.mark.parametrize("name,paper_reduction_pct", [("flying-height-1650", 67.0), ("flying-height-800", 65.0)])
@@ -24,6 +24,7 @@ def test_flying_height_variation_reduced_at_least_as_paper(name, paper_reduction
     r, m = _run(name)
     assert m["fh_variation_reduction_pct"] >= paper_reduction_pct
     assert abs(m["fh_mean_after_nm"] - m["setpoint_nm"]) < 50.0
+    assert m["convergence_time_s"] <= 3.0  # paper fig. 14: on at 6 s, converged by 9 s (NaN fails)
     # after take-off the slider never touches the disk, also not when AIC switches on
     true_fh = r.signals[T.PLANT_FLYING_HEIGHT_NM]
     assert np.all(true_fh[int(0.5 / 1e-4):] > 0.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -13,6 +14,7 @@ import yaml
 from nfodd_bringup import cli
 from nfodd_bringup.bag import read_bag
 from nfodd_bringup.inprocess import COLUMNS, build_stages, run_inprocess
+from nfodd_bringup.progress import Progress
 from nfodd_bringup.recording import write_inprocess_bag
 from nfodd_bringup.scenarios import NODES, SCENARIOS, config_dir, load_scenario
 from nfodd_common import constants as C
@@ -179,7 +181,8 @@ def test_cli_run_shipped_scenario_short(tmp_path):
     m = json.loads(j.read_text())["metrics"]
     assert m["setpoint_nm"] == 1650.0
     assert "model_error_db" not in m  # identification window 1.8-2.0 s is not in the run
-    assert m["convergence_time_s"] is None  # control starts at 6 s: NaN -> null
+    assert "convergence_time_s" not in m  # control starts at 6 s: cannot be evaluated
+    assert any(s.startswith("convergence_time_s:") for s in m["_missing"])
     assert "model_error_db_end" not in m  # run shorter than 0.5 s
     assert (out / "bag" / "metadata.yaml").is_file()
 
@@ -227,7 +230,8 @@ def test_cli_analyse_missing_path(tmp_path, capsys):
     assert "nope" in line
 
 
-@pytest.mark.parametrize("bad", [{"setpoint_nm": -5.0}, {"no_such_parameter": 1}])
+@pytest.mark.parametrize("bad", [{"setpoint_nm": -5.0}, {"no_such_parameter": 1},
+                                 {"mode": "levitate"}])
 def test_cli_bad_parameter_value(tmp_path, capsys, bad):
     """An out-of-range or unknown node parameter in a scenario file is a user error too."""
     f = _short_yaml(tmp_path / "bad.yaml", duration_s=0.05, extra_ctrl=bad)
@@ -236,13 +240,60 @@ def test_cli_bad_parameter_value(tmp_path, capsys, bad):
     assert next(iter(bad)) in line
 
 
-def test_cli_yaml_with_unknown_scenario_name(tmp_path, capsys):
-    f = _short_yaml(tmp_path / "myrun.yaml", duration_s=0.05, name=None)
-    try:
-        rc = cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report"])
-    except Exception as e:  # noqa: BLE001 - the traceback the user would see
-        pytest.fail(f"uncaught {type(e).__name__}: {e}")
-    _assert_one_line_error(capsys, rc)
+def test_cli_yaml_with_a_name_of_its_own(tmp_path, capsys):
+    """A user-written scenario (no shipped name, none in the file): analysed from its parameters,
+    as a flying-height run with its own setpoint."""
+    f = _short_yaml(tmp_path / "myrun.yaml", duration_s=0.5, name=None,
+                    extra_ctrl={"setpoint_nm": 1200.0})
+    j = tmp_path / "m.json"
+    rc = cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report", "--json", str(j)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "Traceback" not in cap.err
+    doc = json.loads(j.read_text())
+    assert doc["scenario"] == "myrun"
+    assert doc["metrics"]["setpoint_nm"] == 1200.0
+    assert {"contact_samples", "model_error_db"} <= set(doc["metrics"])
+    assert "flying-height setpoint (nm)" in cap.out and "1200" in cap.out
+
+
+# ------------------------------------------------------------------------------- convergence
+def _reachable(path: Path, **ctrl) -> Path:
+    """flying-height-800 shortened: identification 0-0.5 s, AIC from 1 s, 2.5 s."""
+    return _short_yaml(path, duration_s=2.5, name=path.stem,
+                       extra_ctrl=dict({"setpoint_nm": 800.0, "identification_end_s": 0.5,
+                                        "control_start_s": 1.0}, **ctrl))
+
+
+def test_unreachable_setpoint_is_not_converged(tmp_path, capsys):
+    """A 1 nm drive limit keeps the head where it flies freely (~1600 nm): never at 800 nm.
+    (The former definition, banded on the run's own end, reported it converged at 0.0 s.)"""
+    f = _reachable(tmp_path / "limited.yaml", drive_limit_nm=1.0)
+    j = tmp_path / "m.json"
+    assert cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report",
+                     "--json", str(j)]) == 0
+    m = json.loads(j.read_text())["metrics"]
+    assert "convergence_time_s" in m and m["convergence_time_s"] is None
+    out = capsys.readouterr().out
+    row = next(ln for ln in out.splitlines() if ln.startswith("convergence time"))
+    assert row.split("|")[-1].strip() == "not converged"
+    data = read_bag(tmp_path / "o" / "bag")
+    fh = data.float64[T.LDV_FLYING_HEIGHT_NM]
+    assert abs(np.mean(fh[-C.samples(0.5):]) - 800.0) > 500.0  # it really stayed away
+
+
+def test_reachable_setpoint_converges(tmp_path, capsys):
+    f = _reachable(tmp_path / "free.yaml")
+    j = tmp_path / "m.json"
+    assert cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report",
+                     "--json", str(j)]) == 0
+    conv = json.loads(j.read_text())["metrics"]["convergence_time_s"]
+    assert conv is not None and 0.0 < conv < 1.5 - 0.2  # switch-on at 1 s, 0.2 s held
+    fh = read_bag(tmp_path / "o" / "bag").float64[T.LDV_FLYING_HEIGHT_NM]
+    settled = fh[C.samples(1.0 + conv):]
+    assert abs(np.mean(settled) - 800.0) < 0.05 * 800.0  # independently: it is at 800 nm
+    out = capsys.readouterr().out
+    assert f"{conv:.2f}" in next(ln for ln in out.splitlines() if ln.startswith("convergence"))
 
 
 # ------------------------------------------------------------------------------- scenario files
@@ -267,6 +318,38 @@ def test_shipped_scenario_builds(path):
         assert getattr(ctrl.config, k) == v, k
     spec = by_name.metrics_spec()
     assert spec["name"] == path.stem
+    assert spec["kind"] == ctrl.config.mode
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_scenario_renamed_is_analysed_alike(path, tmp_path):
+    """Copied under another file name and scenario name: the same analysis (kind, windows,
+    paper experiment, figure), only the name differs."""
+    doc = yaml.safe_load(path.read_text())
+    doc["/**"]["ros__parameters"]["scenario"] = "renamed"
+    copy = tmp_path / "copy-of-it.yaml"
+    copy.write_text(yaml.safe_dump(doc))
+    a, b = load_scenario(path.stem).analysis_spec(), load_scenario(str(copy)).analysis_spec()
+    assert b.name == "renamed"
+    assert b.replace(name=a.name) == a
+    assert a.paper_experiment == path.stem  # each shipped file reproduces its paper experiment
+
+
+def test_shipped_scenario_copy_gives_the_same_metrics(tmp_path):
+    """End to end: tracking and its copy under a new file name, without a scenario key."""
+    doc = yaml.safe_load((config_dir() / "tracking.yaml").read_text())
+    del doc["/**"]["ros__parameters"]["scenario"]
+    copy = tmp_path / "my-tracking.yaml"
+    copy.write_text(yaml.safe_dump(doc))
+    got = {}
+    for label, scenario in (("shipped", "tracking"), ("copy", str(copy))):
+        j = tmp_path / f"{label}.json"
+        assert cli.main(["run", scenario, "--out", str(tmp_path / label), "--no-report",
+                         "--json", str(j)]) == 0
+        got[label] = json.loads(j.read_text())
+    assert got["copy"]["scenario"] == "my-tracking"
+    assert got["copy"]["metrics"] == got["shipped"]["metrics"]
+    assert got["shipped"]["metrics"]["tracking_error_peak_nm"] > 0
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -288,3 +371,35 @@ def test_build_stages_rejects_bad_overrides():
         scn.params.setdefault(node, {}).update(params)
         with pytest.raises(ConfigError):
             build_stages(scn)
+
+
+# ------------------------------------------------------------------------------- progress line
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_line_on_a_terminal_and_in_a_log():
+    """One Progress for both CLIs: a bar redrawn in place on a terminal, 25 % lines in a log,
+    nothing in a log when plain=False (nfodd analyse)."""
+    log = io.StringIO()
+    p = Progress("in-process", log)
+    for k in range(0, 1001, 10):
+        p(k, 1000)
+    p.close()
+    assert [ln.split(" (")[0] for ln in log.getvalue().splitlines()] == [
+        f"in-process: {pct}%" for pct in (0, 25, 50, 75, 100)]
+    quiet = io.StringIO()
+    q = Progress("figures", quiet, plain=False)
+    q.step(1, 4, "tracking")
+    q.close()
+    assert quiet.getvalue() == ""
+    tty = _Tty()
+    b = Progress("figures", tty, keep=False)
+    b.step(1, 4, "tracking")
+    b.step(1, 4, "tracking")  # unchanged: not redrawn
+    b.step(2, 4, "zoom")
+    b.close()
+    text = tty.getvalue()
+    assert text.count("\r") == 3 and "\n" not in text  # two draws, then the line erased
+    assert " 25%" in text and "1/4 tracking" in text and "2/4 zoom" in text

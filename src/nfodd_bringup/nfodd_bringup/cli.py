@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -18,6 +17,8 @@ from typing import Optional, Sequence
 
 from nfodd_common.params import ConfigError
 
+from .analysis_spec import MetricsError, analysis_spec
+from .progress import Progress
 from .scenarios import SCENARIOS, load_scenario
 
 
@@ -25,59 +26,20 @@ class CliError(Exception):
     """A user error, printed as one line."""
 
 
-class Progress:
-    """A one-line progress bar on stderr when it is a terminal; a few plain lines otherwise."""
-
-    def __init__(self, label: str, stream=None):
-        self.stream = stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.label = label
-        self.t0 = time.perf_counter()
-        self._last_pct = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        pct = int(100 * done / total) if total else 100
-        if pct == self._last_pct:
-            return
-        self._last_pct = pct
-        wall = time.perf_counter() - self.t0
-        sim = done * 1e-4
-        rtf = sim / wall if wall > 0 else 0.0
-        if self.tty:
-            bar = "#" * (pct // 4)
-            self.stream.write(f"\r{self.label} [{bar:<25}] {pct:3d}%  sim {sim:6.2f} s  "
-                              f"x{rtf:4.2f} real time")
-            if done >= total:
-                self.stream.write("\n")
-            self.stream.flush()
-        elif pct % 25 == 0:
-            print(f"{self.label}: {pct}% (sim {sim:.2f} s, x{rtf:.2f} real time)", file=self.stream)
-
-
 def _default_out(scenario: str, backend: str) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{scenario}-{backend}-{stamp}"
-
-
-def _json_safe(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    return v
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
     from .bag import read_bag
     from .inprocess import build_stages
-    from .metrics import MetricsError, compute_metrics, scenario_kind
+    from .metrics import compute_metrics, json_safe
 
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
-        scenario_kind(scn.name)
+        spec = analysis_spec(scn)  # the controller's mode is one the analysis knows
         build_stages(scn)  # every node parameter checked before anything runs
     except (ConfigError, MetricsError) as e:
         raise CliError(f"{args.scenario}: {e}") from None
@@ -94,28 +56,35 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.backend == "inprocess":
         from .inprocess import run_inprocess
         from .recording import write_inprocess_bag
-        result = run_inprocess(scn, progress=Progress("in-process"))
+        bar = Progress("in-process")
+        try:
+            result = run_inprocess(scn, progress=bar)
+        finally:
+            bar.close()
         write_inprocess_bag(result, bag_dir)
-        metrics = compute_metrics(scn.metrics_spec(), result.signals)
+        metrics = compute_metrics(spec, result.signals)
         rtf, wall = result.real_time_factor, result.wall_s
     else:
         from .graph import GraphError, run_graph
+        bar = Progress("graph")
         try:
-            g = run_graph(scn, out, composed=args.composed, progress=Progress("graph"))
+            g = run_graph(scn, out, composed=args.composed, progress=bar)
         except GraphError as e:
             raise CliError(str(e)) from None
+        finally:
+            bar.close()
         data = read_bag(g.bag_dir)
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
-        metrics = compute_metrics(scn.metrics_spec(), data.float64)
+        metrics = compute_metrics(spec, data.float64)
         wall = g.wall_s
         rtf = scn.duration_s / wall if wall > 0 else float("nan")
 
     print(f"nfodd: {scn.duration_s:g} s simulated in {wall:.1f} s wall clock "
           f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
     if args.json:
-        Path(args.json).write_text(json.dumps({"scenario": scn.name, "metrics": _json_safe(metrics)},
-                                              indent=2) + "\n")
+        doc = {"scenario": scn.name, "metrics": json_safe(metrics)}
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
     argv = [str(bag_dir)]
     if not args.no_report:

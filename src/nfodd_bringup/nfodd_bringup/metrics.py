@@ -1,42 +1,38 @@
-"""The paper's figures of merit, computed from per-sample signals (one implementation, shared by
-the in-process runner and ``nfodd analyse``).
+"""The paper's figures of merit, computed from per-sample signals.
 
-``compute_metrics(scenario, signals)``: ``signals`` maps the topic names of
-``nfodd_common.topics`` to per-sample arrays (element k is sample k, t = k x 100 us);
-``scenario`` is a dict with ``name`` and the timing/window keys below. A window [a, b] s means
-the samples k with a <= k x 1e-4 < b. Metrics whose topics are absent (or whose window lies
-outside the run) are left out and named, with the reason, in the returned ``"_missing"`` list.
-All values are floats (nm, %, dB or s; NaN where undefined).
+One implementation, shared by the in-process runner and ``nfodd analyse``.
 
-Scenario keys: ``name`` (tracking, hysteresis-50um, hysteresis-5um, flying-height-1650,
-flying-height-800), ``identification_end_s`` (2.0), ``control_start_s`` (2.0; 6.0 for
-flying-height), ``open_loop_start_s``/``open_loop_end_s`` (hysteresis open-loop sine phase),
-``setpoint_nm`` (flying height; default from the name), and the optional window overrides
-``window_before_s``, ``window_after_s``, ``tracking_window_s``, ``hysteresis_window_open_s``,
-``hysteresis_window_aic_s`` (each ``[a, b]`` in s).
+``compute_metrics(spec, signals)``: ``signals`` maps the topic names of ``nfodd_common.topics``
+to per-sample arrays (element k is sample k, t = k x 100 us); ``spec`` is the run's
+:class:`~nfodd_bringup.analysis_spec.AnalysisSpec` (kind, phase times, setpoint and windows,
+all derived from the scenario's parameters; see that module for the default windows) or its
+``to_dict()`` form. A window [a, b] s means the samples k with a <= k x 1e-4 < b. Metrics whose
+topics are absent (or whose window lies outside the run) are left out and named, with the
+reason, in the returned ``"_missing"`` list. All values are floats (nm, %, dB or s; NaN where
+undefined; ``convergence_time_s`` is NaN for a run that did not converge).
 
 Topics: system error = ``/nfodd/aic/system_error_nm`` (M x - d), LDV slider/disk/flying height =
 ``/nfodd/ldv/*``, PZT drive = ``/nfodd/pzt/drive``, command x = ``/nfodd/aic/command_nm``, model
 error = ``/nfodd/aic/model_error_nm``, true flying height = ``/nfodd/plant/flying_height_nm``.
 
-| key | scenarios | definition |
+| key | kind | definition |
 |---|---|---|
-| ``tracking_error_peak_nm`` | tracking | max abs(system error) over the tracking window (default [2.45, 2.5] s, fig. 10) |
+| ``tracking_error_peak_nm`` | tracking | max abs(system error) over the tracking window (fig. 10) |
 | ``tracking_error_rms_nm`` | tracking | rms of the system error over [control_start_s + 0.5 s, end of run] ("after convergence") |
 | ``tracking_error_vs_disk_peak_nm`` | tracking | max abs(e - mean(e)) over the tracking window, e = LDV slider - LDV disk (the head against the disk, constant gap removed) |
 | ``disk_deformation_pp_nm`` | tracking | max - min of the LDV disk displacement over the tracking window, extended to at least one revolution (1/90 s) from its start |
 | ``tracking_error_pct`` | tracking | 100 x tracking_error_peak_nm / disk_deformation_pp_nm |
-| ``hysteresis_width_open_pct`` | hysteresis-* | loop width (below) of LDV slider (output) vs PZT drive (input) over the open-loop window (default [open_loop_start_s, open_loop_end_s]) |
-| ``hysteresis_width_aic_pct`` | hysteresis-* | loop width of LDV slider vs M x = command delayed by 20 samples (the reference model output) over the AIC window (default: the last 1 s of [control_start_s + 0.5 s, end] that does not overlap the open-loop window; if the open-loop window lies inside, the longer part before/after it) |
-| ``hysteresis_reduction_pct`` | hysteresis-* | 100 x (1 - width_aic / width_open) |
-| ``setpoint_nm`` | flying-height-* | the scenario's flying-height setpoint |
-| ``fh_mean_before_nm``, ``fh_pp_before_nm`` | flying-height-* | mean and max - min of the LDV flying height over the before window (default [5.0, 5.1] s, fig. 14b/15b) |
-| ``fh_midrange_before_nm`` | flying-height-* | (max + min) / 2 over the before window (the paper's "average" is this) |
-| ``fh_mean_after_nm``, ``fh_pp_after_nm``, ``fh_midrange_after_nm`` | flying-height-* | the same over the after window (default [9.0, 9.1] s, fig. 14c/15c) |
-| ``fh_variation_reduction_pct`` | flying-height-* | 100 x (1 - fh_pp_after_nm / fh_pp_before_nm) |
-| ``fh_mean_error_after_nm`` | flying-height-* | fh_mean_after_nm - setpoint_nm |
-| ``convergence_time_s`` | flying-height-* | t_c - control_start_s, t_c the start of the first one-revolution window (contiguous windows of 1/90 s from control_start_s) from which every later full window has rms(fh - setpoint) below the band: the larger of 1.5 x rms(fh - setpoint) over the last 0.5 s of the run and 0.1 x rms(fh - setpoint) over the 0.5 s before control; NaN if none |
-| ``contact_samples`` | flying-height-* | number of samples with true flying height <= 0 (plant topic; count as a float) |
+| ``hysteresis_width_open_pct`` | hysteresis | loop width (below) of LDV slider (output) vs PZT drive (input) over the open-loop window |
+| ``hysteresis_width_aic_pct`` | hysteresis | loop width of LDV slider vs M x = command delayed by 20 samples (the reference model output) over the AIC window |
+| ``hysteresis_reduction_pct`` | hysteresis | 100 x (1 - width_aic / width_open) |
+| ``setpoint_nm`` | flying_height | the scenario's flying-height setpoint |
+| ``fh_mean_before_nm``, ``fh_pp_before_nm`` | flying_height | mean and max - min of the LDV flying height over the before window (fig. 14b/15b) |
+| ``fh_midrange_before_nm`` | flying_height | (max + min) / 2 over the before window (the paper's "average" is this) |
+| ``fh_mean_after_nm``, ``fh_pp_after_nm``, ``fh_midrange_after_nm`` | flying_height | the same over the after window (fig. 14c/15c) |
+| ``fh_variation_reduction_pct`` | flying_height | 100 x (1 - fh_pp_after_nm / fh_pp_before_nm) |
+| ``fh_mean_error_after_nm`` | flying_height | fh_mean_after_nm - setpoint_nm |
+| ``convergence_time_s`` | flying_height | see :func:`convergence_time_s`; NaN (JSON null, "not converged") if the run never settles in the bands |
+| ``contact_samples`` | flying_height | number of samples with true flying height <= 0 (plant topic; count as a float) |
 | ``model_error_db`` | all | 10 log10(mean(model_error^2) / mean(s^2)) over [identification_end_s - 0.2, identification_end_s], s = LDV slider minus its mean over that window |
 | ``model_error_db_end`` | all | the same over the last 0.5 s of the run |
 
@@ -51,7 +47,7 @@ peak-to-peak (max - min) over the window, times 100.
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -59,51 +55,25 @@ from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_plant_sim.hysteresis import loop_width_pct as plant_loop_width_pct
 
+from .analysis_spec import AnalysisSpec, MetricsError, default_aic_window
+
+__all__ = ["MetricsError", "compute_metrics", "convergence_time_s", "default_aic_window",
+           "loop_width_pct", "model_error_db", "as_spec", "json_safe"]
+
 TS = C.SAMPLE_PERIOD_S
 REV_S = 1.0 / C.SPINDLE_HZ
 
-SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
-             "flying-height-800")
-
-DEFAULT_TRACKING_WINDOW_S = (2.45, 2.5)
-DEFAULT_BEFORE_WINDOW_S = (5.0, 5.1)
-DEFAULT_AFTER_WINDOW_S = (9.0, 9.1)
 TRACKING_SETTLE_S = 0.5
-CONVERGENCE_FACTOR = 1.5
+CONVERGENCE_MEAN_BAND_FRACTION = 0.05
+CONVERGENCE_VARIATION_FRACTION = 0.5
+CONVERGENCE_FREE_SPAN_S = 0.5
+CONVERGENCE_HOLD_S = 0.2
+CONVERGENCE_SETTLE_FACTOR = 1.5
 CONVERGENCE_BEFORE_FRACTION = 0.1
 CONVERGENCE_REFERENCE_S = 0.5
 MODEL_ERROR_IDENT_SPAN_S = 0.2
 MODEL_ERROR_END_SPAN_S = 0.5
-AIC_WINDOW_SPAN_S = 1.0
 LOOP_GRID_POINTS = 201
-
-
-class MetricsError(ValueError):
-    """The scenario given to compute_metrics is unusable (unknown name, bad window)."""
-
-
-def scenario_kind(name: str) -> str:
-    """'tracking', 'hysteresis' or 'flying-height' for a scenario name."""
-    if name == "tracking" or name.startswith("tracking"):
-        return "tracking"
-    if name.startswith("hysteresis"):
-        return "hysteresis"
-    if name.startswith("flying-height"):
-        return "flying-height"
-    raise MetricsError(f"unknown scenario '{name}' (known: {', '.join(SCENARIOS)})")
-
-
-def default_scenario(name: str) -> dict:
-    """The paper's timing for a scenario name (used when a bag carries no parameters)."""
-    kind = scenario_kind(name)
-    sc = {"name": name, "identification_end_s": 2.0,
-          "control_start_s": 6.0 if kind == "flying-height" else 2.0}
-    if kind == "flying-height":
-        try:
-            sc["setpoint_nm"] = float(name.rsplit("-", 1)[1])
-        except (IndexError, ValueError):
-            pass
-    return sc
 
 
 # ---------------------------------------------------------------------------------------------
@@ -118,18 +88,13 @@ def _window(sig: np.ndarray, a: float, b: float) -> np.ndarray:
     return sig[i0:i1] if i1 > i0 else sig[0:0]
 
 
-def _pair(v, what: str) -> Tuple[float, float]:
-    try:
-        a, b = (float(x) for x in v)
-    except Exception:
-        raise MetricsError(f"{what} must be [a, b] in seconds, got {v!r}") from None
-    if not (math.isfinite(a) and math.isfinite(b)) or b <= a:
-        raise MetricsError(f"{what} must have a < b, got [{a}, {b}]")
-    return a, b
-
-
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")
+
+
+def as_spec(spec: Union[AnalysisSpec, Mapping]) -> AnalysisSpec:
+    """Return an AnalysisSpec as is, a mapping through AnalysisSpec.from_dict (MetricsError)."""
+    return spec if isinstance(spec, AnalysisSpec) else AnalysisSpec.from_dict(spec)
 
 
 def loop_width_pct(input_signal: Sequence[float], output_signal: Sequence[float],
@@ -157,185 +122,6 @@ def loop_width_pct(input_signal: Sequence[float], output_signal: Sequence[float]
         return float("nan")
 
 
-# ---------------------------------------------------------------------------------------------
-
-def compute_metrics(scenario: Mapping, signals: Mapping[str, np.ndarray]) -> Dict[str, object]:
-    """The figures of merit of one run (see the module docstring for every key)."""
-    if "name" not in scenario:
-        raise MetricsError("scenario has no 'name'")
-    name = str(scenario["name"])
-    kind = scenario_kind(name)
-    sc = dict(default_scenario(name))
-    sc.update({k: v for k, v in scenario.items() if v is not None})
-    sig = {k: np.asarray(v, dtype=float).ravel() for k, v in signals.items() if v is not None}
-    out: Dict[str, object] = {}
-    missing: List[str] = []
-
-    def need(keys: Sequence[str], topics: Sequence[str]) -> bool:
-        absent = [t for t in topics if t not in sig or len(sig[t]) == 0]
-        if absent:
-            missing.append(f"{', '.join(keys)}: missing topic(s) {', '.join(absent)}")
-            return False
-        return True
-
-    def win_ok(keys: Sequence[str], w: Tuple[float, float], topics: Sequence[str], label: str) -> bool:
-        n = min(len(sig[t]) for t in topics)
-        if _idx(w[0]) < 0 or _idx(w[1]) > n:
-            missing.append(f"{', '.join(keys)}: {label} [{w[0]:g}, {w[1]:g}] s is outside the "
-                           f"recorded {n * TS:g} s")
-            return False
-        return True
-
-    ctrl = float(sc.get("control_start_s", 2.0))
-    ident_end = float(sc.get("identification_end_s", 2.0))
-
-    # ---------------- tracking
-    if kind == "tracking":
-        tw = _pair(sc.get("tracking_window_s", DEFAULT_TRACKING_WINDOW_S), "tracking_window_s")
-        se = T.AIC_SYSTEM_ERROR_NM
-        keys = ["tracking_error_peak_nm", "tracking_error_rms_nm"]
-        if need(keys, [se]):
-            if win_ok(keys[:1], tw, [se], "tracking window"):
-                out["tracking_error_peak_nm"] = float(np.max(np.abs(_window(sig[se], *tw))))
-            rms_w = _window(sig[se], ctrl + TRACKING_SETTLE_S, len(sig[se]) * TS)
-            if rms_w.size:
-                out["tracking_error_rms_nm"] = _rms(rms_w)
-            else:
-                missing.append(f"tracking_error_rms_nm: run ends before control_start_s + "
-                               f"{TRACKING_SETTLE_S:g} s")
-        keys = ["tracking_error_vs_disk_peak_nm"]
-        if need(keys, [T.LDV_SLIDER_NM, T.LDV_DISK_NM]) and \
-                win_ok(keys, tw, [T.LDV_SLIDER_NM, T.LDV_DISK_NM], "tracking window"):
-            e = _window(sig[T.LDV_SLIDER_NM], *tw)
-            dsk = _window(sig[T.LDV_DISK_NM], *tw)
-            m = min(e.size, dsk.size)
-            e = e[:m] - dsk[:m]
-            out["tracking_error_vs_disk_peak_nm"] = float(np.max(np.abs(e - e.mean())))
-        keys = ["disk_deformation_pp_nm", "tracking_error_pct"]
-        if need(keys, [T.LDV_DISK_NM]):
-            dw = (tw[0], max(tw[1], tw[0] + REV_S))
-            if win_ok(keys, dw, [T.LDV_DISK_NM], "disk window"):
-                x = _window(sig[T.LDV_DISK_NM], *dw)
-                pp = float(np.max(x) - np.min(x))
-                out["disk_deformation_pp_nm"] = pp
-                if "tracking_error_peak_nm" in out:
-                    out["tracking_error_pct"] = (out["tracking_error_peak_nm"] / pp * 100.0
-                                                 if pp > 0 else float("nan"))
-                else:
-                    missing.append("tracking_error_pct: needs tracking_error_peak_nm")
-
-    # ---------------- hysteresis
-    if kind == "hysteresis":
-        ow = sc.get("hysteresis_window_open_s")
-        if ow is None and sc.get("open_loop_start_s") is not None \
-                and sc.get("open_loop_end_s") is not None:
-            ow = (sc["open_loop_start_s"], sc["open_loop_end_s"])
-        ow = _pair(ow, "hysteresis_window_open_s") if ow is not None else None
-        keys = ["hysteresis_width_open_pct"]
-        if ow is None:
-            missing.append("hysteresis_width_open_pct: scenario has no open_loop_start_s/"
-                           "open_loop_end_s (or hysteresis_window_open_s)")
-        elif need(keys, [T.LDV_SLIDER_NM, T.PZT_DRIVE]) and \
-                win_ok(keys, ow, [T.LDV_SLIDER_NM, T.PZT_DRIVE], "open-loop window"):
-            out["hysteresis_width_open_pct"] = loop_width_pct(_window(sig[T.PZT_DRIVE], *ow),
-                                                              _window(sig[T.LDV_SLIDER_NM], *ow))
-        keys = ["hysteresis_width_aic_pct"]
-        if need(keys, [T.LDV_SLIDER_NM, T.AIC_COMMAND_NM]):
-            n = min(len(sig[T.LDV_SLIDER_NM]), len(sig[T.AIC_COMMAND_NM]))
-            aw = sc.get("hysteresis_window_aic_s")
-            if aw is not None:
-                aw = _pair(aw, "hysteresis_window_aic_s")
-            else:
-                aw = default_aic_window(ctrl, n * TS, ow)
-            if aw is None:
-                missing.append("hysteresis_width_aic_pct: no AIC window (run too short after "
-                               "control start)")
-            elif win_ok(keys, aw, [T.LDV_SLIDER_NM, T.AIC_COMMAND_NM], "AIC window"):
-                d = C.REFERENCE_DELAY_SAMPLES
-                mx = np.full(n, np.nan)
-                mx[d:] = sig[T.AIC_COMMAND_NM][:n - d]
-                out["hysteresis_width_aic_pct"] = loop_width_pct(
-                    _window(mx, *aw), _window(sig[T.LDV_SLIDER_NM][:n], *aw))
-        if "hysteresis_width_open_pct" in out and "hysteresis_width_aic_pct" in out:
-            wo = out["hysteresis_width_open_pct"]
-            out["hysteresis_reduction_pct"] = (100.0 * (1.0 - out["hysteresis_width_aic_pct"] / wo)
-                                               if wo and math.isfinite(wo) else float("nan"))
-        else:
-            missing.append("hysteresis_reduction_pct: needs both loop widths")
-
-    # ---------------- flying height
-    if kind == "flying-height":
-        sp = sc.get("setpoint_nm")
-        sp = float(sp) if sp is not None else float("nan")
-        out["setpoint_nm"] = sp
-        fh = T.LDV_FLYING_HEIGHT_NM
-        bw = _pair(sc.get("window_before_s", DEFAULT_BEFORE_WINDOW_S), "window_before_s")
-        aw = _pair(sc.get("window_after_s", DEFAULT_AFTER_WINDOW_S), "window_after_s")
-        for label, w, suffix in (("before window", bw, "before"), ("after window", aw, "after")):
-            keys = [f"fh_mean_{suffix}_nm", f"fh_pp_{suffix}_nm", f"fh_midrange_{suffix}_nm"]
-            if need(keys, [fh]) and win_ok(keys, w, [fh], label):
-                x = _window(sig[fh], *w)
-                out[f"fh_mean_{suffix}_nm"] = float(np.mean(x))
-                out[f"fh_pp_{suffix}_nm"] = float(np.max(x) - np.min(x))
-                out[f"fh_midrange_{suffix}_nm"] = float((np.max(x) + np.min(x)) / 2.0)
-        if "fh_pp_before_nm" in out and "fh_pp_after_nm" in out:
-            ppb = out["fh_pp_before_nm"]
-            out["fh_variation_reduction_pct"] = (100.0 * (1.0 - out["fh_pp_after_nm"] / ppb)
-                                                 if ppb > 0 else float("nan"))
-        else:
-            missing.append("fh_variation_reduction_pct: needs both windows")
-        if "fh_mean_after_nm" in out:
-            out["fh_mean_error_after_nm"] = out["fh_mean_after_nm"] - sp
-        else:
-            missing.append("fh_mean_error_after_nm: needs fh_mean_after_nm")
-        if need(["convergence_time_s"], [fh]):
-            if math.isnan(sp):
-                missing.append("convergence_time_s: scenario has no setpoint_nm")
-            else:
-                out["convergence_time_s"] = convergence_time_s(sig[fh], sp, ctrl)
-        if need(["contact_samples"], [T.PLANT_FLYING_HEIGHT_NM]):
-            out["contact_samples"] = float(np.count_nonzero(sig[T.PLANT_FLYING_HEIGHT_NM] <= 0))
-
-    # ---------------- all scenarios: modelling error
-    keys = ["model_error_db", "model_error_db_end"]
-    if need(keys, [T.AIC_MODEL_ERROR_NM, T.LDV_SLIDER_NM]):
-        me, sl = sig[T.AIC_MODEL_ERROR_NM], sig[T.LDV_SLIDER_NM]
-        n = min(len(me), len(sl))
-        w = (ident_end - MODEL_ERROR_IDENT_SPAN_S, ident_end)
-        if win_ok(keys[:1], w, [T.AIC_MODEL_ERROR_NM, T.LDV_SLIDER_NM], "identification window"):
-            out["model_error_db"] = model_error_db(_window(me[:n], *w), _window(sl[:n], *w))
-        w_end = (n * TS - MODEL_ERROR_END_SPAN_S, n * TS)
-        if w_end[0] >= 0:
-            out["model_error_db_end"] = model_error_db(_window(me[:n], *w_end),
-                                                       _window(sl[:n], *w_end))
-        else:
-            missing.append("model_error_db_end: run shorter than 0.5 s")
-
-    out["_missing"] = missing
-    return out
-
-
-def default_aic_window(control_start_s: float, t_end: float,
-                       open_window: Optional[Tuple[float, float]]) -> Optional[Tuple[float, float]]:
-    """Default AIC window of the hysteresis metric (see the module docstring)."""
-    a, b = control_start_s + TRACKING_SETTLE_S, t_end
-    if b <= a:
-        return None
-    if open_window is not None:
-        oa, ob = open_window
-        if oa < b and ob > a:  # overlap
-            before = (a, min(b, oa))
-            after = (max(a, ob), b)
-            la, lb = before[1] - before[0], after[1] - after[0]
-            if max(la, lb) <= 0:
-                return None
-            if lb >= la:
-                a, b = after
-            else:
-                a, b = before
-    return (max(a, b - AIC_WINDOW_SPAN_S), b)
-
-
 def model_error_db(model_error: np.ndarray, slider: np.ndarray) -> float:
     """10 log10(mean(e^2) / mean((s - mean s)^2)); NaN for empty or flat windows."""
     m = min(model_error.size, slider.size)
@@ -349,37 +135,251 @@ def model_error_db(model_error: np.ndarray, slider: np.ndarray) -> float:
     return 10.0 * math.log10(num / den)
 
 
-def convergence_time_s(fh: np.ndarray, setpoint_nm: float, control_start_s: float) -> float:
-    """Convergence time of the flying height (definition in the module docstring)."""
-    fh = np.asarray(fh, dtype=float)
-    n = fh.size
-    err = fh - setpoint_nm
-    ref = _window(err, n * TS - CONVERGENCE_REFERENCE_S, n * TS)
-    if ref.size == 0 or control_start_s >= n * TS:
-        return float("nan")
-    thr = CONVERGENCE_FACTOR * _rms(ref)
-    # A run that keeps improving long after it settled would otherwise "converge" late: the band
-    # is at least a tenth of the error before control (the variation AIC is there to remove).
-    before = _window(err, control_start_s - CONVERGENCE_REFERENCE_S, control_start_s)
-    if before.size:
-        thr = max(thr, CONVERGENCE_BEFORE_FRACTION * _rms(before))
-    per = REV_S / TS
-    base = control_start_s / TS
-    starts = []
+def _revolutions(start_s: float, n: int) -> List[Tuple[int, int]]:
+    """Contiguous one-revolution windows (sample ranges) from start_s that end inside n."""
+    per, base = REV_S / TS, start_s / TS
+    out = []
     j = 0
     while True:
-        s = int(round(base + j * per))
-        e = int(round(base + (j + 1) * per))
+        s, e = int(round(base + j * per)), int(round(base + (j + 1) * per))
         if e > n:
-            break
-        starts.append((s, e))
+            return out
+        out.append((s, e))
         j += 1
-    if not starts:
+
+
+def convergence_unavailable(n_samples: int, control_start_s: float) -> Optional[str]:
+    """Return why convergence_time_s cannot be evaluated on a run of n_samples, or None."""
+    if not _revolutions(control_start_s, n_samples):
+        return "the run ends before one revolution after control_start_s"
+    if _idx(control_start_s) - max(0, _idx(control_start_s - CONVERGENCE_FREE_SPAN_S)) \
+            < REV_S / TS:
+        return "less than one revolution of free flight before control_start_s"
+    return None
+
+
+def convergence_time_s(fh: np.ndarray, setpoint_nm: float, control_start_s: float) -> float:
+    """Time from switch-on until the flying height has settled at its setpoint; NaN if never.
+
+    The run after ``control_start_s`` is cut into contiguous one-revolution windows (1/90 s).
+    A window is *in band* when all three hold:
+
+    1. at the setpoint: its mean flying height is within 5 % of the setpoint;
+    2. variation reduced: its max - min is at most half the free flight's, the max - min over
+       the 0.5 s before ``control_start_s``;
+    3. settled: its rms(fh - setpoint) is below the larger of 1.5 x rms(fh - setpoint) over the
+       last 0.5 s of the run and 0.1 x rms(fh - setpoint) over the 0.5 s before control (a run
+       that keeps improving long after it reached the bands converged when it reached them).
+
+    The run converged at the start t_c of the first window from which every later window is in
+    band, provided that stretch lasts at least 0.2 s until the end of the run; the result is
+    t_c - control_start_s. A run whose last windows are out of band (or in band for less than
+    0.2 s) did not converge: NaN. NaN as well when it cannot be evaluated (see
+    :func:`convergence_unavailable`).
+    """
+    fh = np.asarray(fh, dtype=float)
+    n = fh.size
+    if convergence_unavailable(n, control_start_s) is not None:
         return float("nan")
-    sq = np.concatenate([[0.0], np.cumsum(np.square(err))])
-    rms = np.array([math.sqrt((sq[e] - sq[s]) / (e - s)) for s, e in starts])
-    bad = np.flatnonzero(~(rms < thr))
+    err = fh - setpoint_nm
+    free = _window(fh, control_start_s - CONVERGENCE_FREE_SPAN_S, control_start_s)
+    variation_band = CONVERGENCE_VARIATION_FRACTION * float(np.max(free) - np.min(free))
+    mean_band = CONVERGENCE_MEAN_BAND_FRACTION * abs(setpoint_nm)
+    settle_band = max(
+        CONVERGENCE_SETTLE_FACTOR * _rms(_window(err, n * TS - CONVERGENCE_REFERENCE_S, n * TS)),
+        CONVERGENCE_BEFORE_FRACTION * _rms(_window(err, control_start_s - CONVERGENCE_FREE_SPAN_S,
+                                                   control_start_s)))
+    revs = _revolutions(control_start_s, n)
+    in_band = np.array([abs(float(np.mean(err[s:e]))) <= mean_band
+                        and float(np.max(fh[s:e]) - np.min(fh[s:e])) <= variation_band
+                        and _rms(err[s:e]) < settle_band
+                        for s, e in revs])
+    bad = np.flatnonzero(~in_band)
     first = 0 if bad.size == 0 else int(bad[-1]) + 1
-    if first >= len(starts):
+    if first >= len(revs) or (revs[-1][1] - revs[first][0]) * TS < CONVERGENCE_HOLD_S - TS / 2:
         return float("nan")
-    return starts[first][0] * TS - control_start_s
+    return revs[first][0] * TS - control_start_s
+
+
+# ---------------------------------------------------------------------------------------------
+# compute_metrics: one function per kind, plus the modelling error common to all
+
+class _Results:
+    """The metrics of one run as they are computed, and what could not be, with why."""
+
+    def __init__(self, signals: Mapping[str, np.ndarray]):
+        self.sig = {k: np.asarray(v, dtype=float).ravel() for k, v in signals.items()
+                    if v is not None}
+        self.out: Dict[str, object] = {}
+        self.missing: List[str] = []
+
+    def need(self, keys: Sequence[str], topics: Sequence[str]) -> bool:
+        absent = [t for t in topics if t not in self.sig or len(self.sig[t]) == 0]
+        if absent:
+            self.missing.append(f"{', '.join(keys)}: missing topic(s) {', '.join(absent)}")
+            return False
+        return True
+
+    def inside(self, keys: Sequence[str], w: Tuple[float, float], topics: Sequence[str],
+               label: str) -> bool:
+        n = min(len(self.sig[t]) for t in topics)
+        if _idx(w[0]) < 0 or _idx(w[1]) > n:
+            self.missing.append(f"{', '.join(keys)}: {label} [{w[0]:g}, {w[1]:g}] s is outside "
+                                f"the recorded {n * TS:g} s")
+            return False
+        return True
+
+
+def _tracking(spec: AnalysisSpec, r: _Results) -> None:
+    sig, out = r.sig, r.out
+    tw = spec.tracking_window()
+    se = T.AIC_SYSTEM_ERROR_NM
+    keys = ["tracking_error_peak_nm", "tracking_error_rms_nm"]
+    if r.need(keys, [se]):
+        if r.inside(keys[:1], tw, [se], "tracking window"):
+            out["tracking_error_peak_nm"] = float(np.max(np.abs(_window(sig[se], *tw))))
+        rms_w = _window(sig[se], spec.control_start_s + TRACKING_SETTLE_S, len(sig[se]) * TS)
+        if rms_w.size:
+            out["tracking_error_rms_nm"] = _rms(rms_w)
+        else:
+            r.missing.append(f"tracking_error_rms_nm: run ends before control_start_s + "
+                             f"{TRACKING_SETTLE_S:g} s")
+    keys = ["tracking_error_vs_disk_peak_nm"]
+    both = [T.LDV_SLIDER_NM, T.LDV_DISK_NM]
+    if r.need(keys, both) and r.inside(keys, tw, both, "tracking window"):
+        e = _window(sig[T.LDV_SLIDER_NM], *tw)
+        dsk = _window(sig[T.LDV_DISK_NM], *tw)
+        m = min(e.size, dsk.size)
+        e = e[:m] - dsk[:m]
+        out["tracking_error_vs_disk_peak_nm"] = float(np.max(np.abs(e - e.mean())))
+    keys = ["disk_deformation_pp_nm", "tracking_error_pct"]
+    if r.need(keys, [T.LDV_DISK_NM]):
+        dw = (tw[0], max(tw[1], tw[0] + REV_S))
+        if r.inside(keys, dw, [T.LDV_DISK_NM], "disk window"):
+            x = _window(sig[T.LDV_DISK_NM], *dw)
+            pp = float(np.max(x) - np.min(x))
+            out["disk_deformation_pp_nm"] = pp
+            if "tracking_error_peak_nm" in out:
+                out["tracking_error_pct"] = (out["tracking_error_peak_nm"] / pp * 100.0
+                                             if pp > 0 else float("nan"))
+            else:
+                r.missing.append("tracking_error_pct: needs tracking_error_peak_nm")
+
+
+def _hysteresis(spec: AnalysisSpec, r: _Results) -> None:
+    sig, out = r.sig, r.out
+    ow = spec.open_window()
+    keys = ["hysteresis_width_open_pct"]
+    pair = [T.LDV_SLIDER_NM, T.PZT_DRIVE]
+    if ow is None:
+        r.missing.append("hysteresis_width_open_pct: scenario has no open-loop phase "
+                         "(open_loop_start_s < open_loop_end_s, or hysteresis_window_open_s)")
+    elif r.need(keys, pair) and r.inside(keys, ow, pair, "open-loop window"):
+        out["hysteresis_width_open_pct"] = loop_width_pct(_window(sig[T.PZT_DRIVE], *ow),
+                                                          _window(sig[T.LDV_SLIDER_NM], *ow))
+    keys = ["hysteresis_width_aic_pct"]
+    pair = [T.LDV_SLIDER_NM, T.AIC_COMMAND_NM]
+    if r.need(keys, pair):
+        n = min(len(sig[T.LDV_SLIDER_NM]), len(sig[T.AIC_COMMAND_NM]))
+        aw = spec.aic_window(n * TS)
+        if aw is None:
+            r.missing.append("hysteresis_width_aic_pct: no AIC window (run too short after "
+                             "control start)")
+        elif r.inside(keys, aw, pair, "AIC window"):
+            out["hysteresis_width_aic_pct"] = loop_width_pct(
+                _window(reference_output(sig[T.AIC_COMMAND_NM][:n]), *aw),
+                _window(sig[T.LDV_SLIDER_NM][:n], *aw))
+    if "hysteresis_width_open_pct" in out and "hysteresis_width_aic_pct" in out:
+        wo = out["hysteresis_width_open_pct"]
+        out["hysteresis_reduction_pct"] = (100.0 * (1.0 - out["hysteresis_width_aic_pct"] / wo)
+                                           if wo and math.isfinite(wo) else float("nan"))
+    else:
+        r.missing.append("hysteresis_reduction_pct: needs both loop widths")
+
+
+def reference_output(command: np.ndarray) -> np.ndarray:
+    """Return M x: the command delayed by the reference model's 20 samples (NaN before)."""
+    d = C.REFERENCE_DELAY_SAMPLES
+    mx = np.full(command.size, np.nan)
+    mx[d:] = command[:command.size - d]
+    return mx
+
+
+def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
+    sig, out = r.sig, r.out
+    sp = float(spec.setpoint_nm)
+    out["setpoint_nm"] = sp
+    fh = T.LDV_FLYING_HEIGHT_NM
+    for label, w, suffix in (("before window", spec.before_window(), "before"),
+                             ("after window", spec.after_window(), "after")):
+        keys = [f"fh_mean_{suffix}_nm", f"fh_pp_{suffix}_nm", f"fh_midrange_{suffix}_nm"]
+        if r.need(keys, [fh]) and r.inside(keys, w, [fh], label):
+            x = _window(sig[fh], *w)
+            out[f"fh_mean_{suffix}_nm"] = float(np.mean(x))
+            out[f"fh_pp_{suffix}_nm"] = float(np.max(x) - np.min(x))
+            out[f"fh_midrange_{suffix}_nm"] = float((np.max(x) + np.min(x)) / 2.0)
+    if "fh_pp_before_nm" in out and "fh_pp_after_nm" in out:
+        ppb = out["fh_pp_before_nm"]
+        out["fh_variation_reduction_pct"] = (100.0 * (1.0 - out["fh_pp_after_nm"] / ppb)
+                                             if ppb > 0 else float("nan"))
+    else:
+        r.missing.append("fh_variation_reduction_pct: needs both windows")
+    if "fh_mean_after_nm" in out:
+        out["fh_mean_error_after_nm"] = out["fh_mean_after_nm"] - sp
+    else:
+        r.missing.append("fh_mean_error_after_nm: needs fh_mean_after_nm")
+    if r.need(["convergence_time_s"], [fh]):
+        why = convergence_unavailable(len(sig[fh]), spec.control_start_s)
+        if why:
+            r.missing.append(f"convergence_time_s: {why}")
+        else:
+            out["convergence_time_s"] = convergence_time_s(sig[fh], sp, spec.control_start_s)
+    if r.need(["contact_samples"], [T.PLANT_FLYING_HEIGHT_NM]):
+        out["contact_samples"] = float(np.count_nonzero(sig[T.PLANT_FLYING_HEIGHT_NM] <= 0))
+
+
+def _model_error(spec: AnalysisSpec, r: _Results) -> None:
+    keys = ["model_error_db", "model_error_db_end"]
+    pair = [T.AIC_MODEL_ERROR_NM, T.LDV_SLIDER_NM]
+    if not r.need(keys, pair):
+        return
+    me, sl = r.sig[T.AIC_MODEL_ERROR_NM], r.sig[T.LDV_SLIDER_NM]
+    n = min(len(me), len(sl))
+    ident_end = spec.identification_end_s
+    w = (ident_end - MODEL_ERROR_IDENT_SPAN_S, ident_end)
+    if r.inside(keys[:1], w, pair, "identification window"):
+        r.out["model_error_db"] = model_error_db(_window(me[:n], *w), _window(sl[:n], *w))
+    w_end = (n * TS - MODEL_ERROR_END_SPAN_S, n * TS)
+    if w_end[0] >= 0:
+        r.out["model_error_db_end"] = model_error_db(_window(me[:n], *w_end),
+                                                     _window(sl[:n], *w_end))
+    else:
+        r.missing.append("model_error_db_end: run shorter than 0.5 s")
+
+
+_BY_KIND: Dict[str, Callable[[AnalysisSpec, _Results], None]] = {
+    "tracking": _tracking, "hysteresis": _hysteresis, "flying_height": _flying_height}
+
+
+def json_safe(obj):
+    """Convert metrics to JSON values: NaN and infinities to None (null), numpy scalars."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "item"):
+        return json_safe(obj.item())
+    return obj
+
+
+def compute_metrics(spec: Union[AnalysisSpec, Mapping],
+                    signals: Mapping[str, np.ndarray]) -> Dict[str, object]:
+    """Compute the figures of merit of one run (see the module docstring for every key)."""
+    spec = as_spec(spec)
+    r = _Results(signals)
+    _BY_KIND[spec.kind](spec, r)
+    _model_error(spec, r)
+    r.out["_missing"] = r.missing
+    return r.out

@@ -65,27 +65,14 @@ class Scenario:
     def controller(self) -> dict:
         return self.node_params("inverse_controller")
 
+    def analysis_spec(self):
+        """What the analysis needs (kind, phase times, setpoint, windows): analysis_spec.py."""
+        from .analysis_spec import analysis_spec
+        return analysis_spec(self)
+
     def metrics_spec(self) -> dict:
-        """The scenario dict ``metrics.compute_metrics`` takes (name, phase times, setpoint)."""
-        from nfodd_aic.controller import ControllerConfig
-        from nfodd_common.params import from_mapping
-        c = from_mapping(ControllerConfig, self.controller)
-        spec = {
-            "name": self.name,
-            "identification_end_s": c.identification_end_s,
-            "control_start_s": c.control_start_s,
-            "duration_s": self.duration_s,
-        }
-        if c.mode == "hysteresis":
-            spec["open_loop_start_s"] = c.open_loop_start_s
-            spec["open_loop_end_s"] = c.open_loop_end_s
-            # Skip the first cycle of the open-loop sine: it starts on the virgin curve.
-            first = c.open_loop_start_s + 1.0 / c.hysteresis_frequency_hz
-            if c.open_loop_end_s - first >= 1.0 / c.hysteresis_frequency_hz:
-                spec["hysteresis_window_open_s"] = [first, c.open_loop_end_s]
-        if c.mode == "flying_height":
-            spec["setpoint_nm"] = c.setpoint_nm
-        return spec
+        """``analysis_spec().to_dict()``: what a bag records as custom_data scenario_params."""
+        return self.analysis_spec().to_dict()
 
     def to_params_yaml(self) -> str:
         """This scenario as a ROS 2 parameter file (what the graph's nodes are started with)."""
