@@ -199,7 +199,9 @@ def test_bender_has_flying_height_authority():
 
 
 def test_forced_contact_is_reported_not_clipped():
-    sim = PlantSim(plant_config_from_mapping({"spinup_profile": "none"}), seed=0)
+    # the plant physics alone: the safety supervisor would retract before this touch-down
+    sim = PlantSim(plant_config_from_mapping({"spinup_profile": "none",
+                                              "supervisor_enabled": False}), seed=0)
     sim.run(np.zeros(2000))
     assert sim.contact_samples == 0 or sim.takeoff_time_s is not None
     before = sim.contact_samples

@@ -25,7 +25,8 @@ from .scenarios import Scenario
 #: Per-sample topics in the order the runner fills its columns.
 COLUMNS = (T.PLANT_DISK_NM, T.PLANT_SLIDER_NM, T.PLANT_FLYING_HEIGHT_NM, T.SPINDLE_INDEX,
            T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.LDV_FLYING_HEIGHT_NM, T.PZT_DRIVE,
-           T.AIC_COMMAND_NM, T.AIC_SYSTEM_ERROR_NM, T.AIC_MODEL_ERROR_NM)
+           T.AIC_COMMAND_NM, T.AIC_SYSTEM_ERROR_NM, T.AIC_MODEL_ERROR_NM,
+           T.PLANT_SUPERVISOR_STATE)
 
 
 def build_stages(scn: Scenario):
@@ -81,7 +82,7 @@ def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] 
         drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index)
         drives.append(drive)
         cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
-                      dm, sm, fhm, u, cmd, es, e)
+                      dm, sm, fhm, u, cmd, es, e, s.supervisor_state)
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - t0
@@ -92,5 +93,6 @@ def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] 
     for topic, snaps in ((T.MODEL_WEIGHTS, model_w), (T.CONTROLLER_WEIGHTS, ctrl_w)):
         if snaps:
             weights[topic] = (np.array([s[0] for s in snaps]), np.array([s[1] for s in snaps]))
-    stats = {"plant": plant.stats(), "drive_limited_samples": ctrl.drive_limited_samples}
+    stats = {"plant": plant.stats(), "drive_limited_samples": ctrl.drive_limited_samples,
+             "supervisor": plant.supervisor.stats()}
     return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats)

@@ -22,6 +22,11 @@ PZT_DRIVE = "/nfodd/pzt/drive"
 AIC_COMMAND_NM = "/nfodd/aic/command_nm"
 AIC_SYSTEM_ERROR_NM = "/nfodd/aic/system_error_nm"
 AIC_MODEL_ERROR_NM = "/nfodd/aic/model_error_nm"
+#: Plant-side safety supervisor state per sample, as a Float64 code (table:
+#: nfodd_plant_sim.supervisor.STATE_CODES: 0 ok, 1 degraded, 2 retracting, 3 parked, 4 contact).
+#: Filled by the in-process runner; not yet in PER_SAMPLE_TOPICS (the plant node does not
+#: publish it yet).
+PLANT_SUPERVISOR_STATE = "/nfodd/plant/supervisor_state"
 
 #: Ordered table of the per-sample topics: name -> (unit, publishing node, description).
 PER_SAMPLE_TOPICS = {

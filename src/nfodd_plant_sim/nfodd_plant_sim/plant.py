@@ -22,6 +22,7 @@ from .air_bearing import AirBearingConfig, AirBearingSlider
 from .disk import Disk, DiskConfig
 from .head import HeadConfig, HeadLoop, head_dc_gain_um_per_v
 from .hysteresis import HysteresisConfig, PrandtlIshlinskii
+from .supervisor import FaultConfig, Supervisor, SupervisorConfig
 
 
 #: A flight must last this long to count as the take-off (one revolution at ~100 rad/s).
@@ -36,6 +37,7 @@ class PlantSample(NamedTuple):
     contact: bool             #: h <= 0 at t_k or on any integration sub-step of [t_k-1, t_k)
     head_nm: float            #: bender (G_p output) displacement at t_k
     pzt_voltage_v: float      #: PZT voltage held over [t_k-1, t_k) (C_p output, before hysteresis)
+    supervisor_state: float = 0.0  #: supervisor state code after sample k (supervisor.STATE_CODES)
 
 
 @dataclass
@@ -44,6 +46,8 @@ class PlantConfig:
     hysteresis: HysteresisConfig = field(default_factory=HysteresisConfig)
     disk: DiskConfig = field(default_factory=DiskConfig)
     air_bearing: AirBearingConfig = field(default_factory=AirBearingConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
 
     @classmethod
     def from_mapping(cls, values: Optional[Mapping[str, Any]] = None) -> "PlantConfig":
@@ -51,7 +55,8 @@ class PlantConfig:
 
 
 _SECTIONS = {"head": HeadConfig, "hysteresis": HysteresisConfig, "disk": DiskConfig,
-             "air_bearing": AirBearingConfig}
+             "air_bearing": AirBearingConfig, "supervisor": SupervisorConfig,
+             "faults": FaultConfig}
 
 #: flat field name -> section; field names are unique across sections so YAML can be flat
 FIELD_SECTION: dict[str, str] = {}
@@ -125,8 +130,13 @@ class PlantSim:
         self._was_contact = False
         self._flight_start: Optional[int] = None
         self._takeoff_min_samples = int(round(TAKEOFF_MIN_FLIGHT_S / ts))
+        self.contact_samples_after_takeoff = 0
+        # drive electronics between the drive input and the head loop (supervisor.py)
+        self.supervisor = Supervisor(cfg.supervisor, ts, gap_guard=self._bearing)
+        loss = cfg.faults.drive_loss_sample(ts)
+        self._drive_loss_k = loss if loss is not None else -1
 
-    def step(self, drive_nm: float) -> PlantSample:
+    def step(self, drive_nm: Optional[float]) -> PlantSample:
         d, w, th, idx, s = self._cur
         slider = self.slider
         z_nm = slider.z * 1e9
@@ -144,6 +154,8 @@ class PlantSim:
                     self.first_touchdown_time_s = t
             if self.first_contact_time_s is None:
                 self.first_contact_time_s = t
+            if self.takeoff_time_s is not None:
+                self.contact_samples_after_takeoff += 1
         else:
             if self._was_contact:
                 self._flight_start = k
@@ -153,7 +165,12 @@ class PlantSim:
                     k - self._flight_start + 1 >= self._takeoff_min_samples:
                 self.takeoff_time_s = self._flight_start * self.ts
         self._was_contact = contact
-        out = PlantSample(d_nm, z_nm, h_nm, idx, contact, y_um * 1e3, self.head.voltage_v)
+        if 0 <= self._drive_loss_k <= k:
+            drive_nm = None  # injected fault: no valid drive from here on
+        sup = self.supervisor
+        drive_nm = sup.step(k, drive_nm, h_nm if self._bearing else None, contact)
+        out = PlantSample(d_nm, z_nm, h_nm, idx, contact, y_um * 1e3, self.head.voltage_v,
+                          sup.code)
         self.omega_rad_s, self.theta_rad = w, th
         # drive(k) acts over [t_k, t_k+1)
         _, y1_um = self.head.step(drive_nm * 1e-3)
@@ -187,6 +204,8 @@ class PlantSim:
             "contact_samples": self.contact_samples, "contact_events": self.contact_events,
             "first_contact_time_s": self.first_contact_time_s, "takeoff_time_s": self.takeoff_time_s,
             "first_touchdown_time_s": self.first_touchdown_time_s,
+            "contact_samples_after_takeoff": self.contact_samples_after_takeoff,
+            "supervisor_state": self.supervisor.state,  # details: self.supervisor.stats()
         }
 
 

@@ -1,0 +1,333 @@
+"""Safety supervisor of the drive electronics: keeps the slider off the disk.
+
+It sits between the drive input (``/nfodd/pzt/drive``, the commanded bender displacement) and
+the compensated PZT head loop, inside the plant side, and needs no other node. Per sample it
+
+1. limits the drive command to the bender's range and its slew rate (counted);
+2. watches the drive input: a missing or non-finite drive (in-process: the fault
+   ``fault_drive_loss_at_s``; in the graph: the node's wall-clock timeout, calling
+   :meth:`Supervisor.drive_missing` or ``step(k, None, ...)``) holds the last applied drive for
+   ``drive_hold_s``, then retracts;
+3. guards the gap: once the slider flies (armed), a gap at or below ``min_flying_height_nm``
+   retracts at once, a gap below ``min_flying_height_nm + guard_margin_nm`` for
+   ``guard_debounce_samples`` samples retracts, shorter dips make the state *degraded* and
+   ``guard_dips_to_retract`` of them retract (the adaptive loop pushing the head down);
+4. treats a drive at or beyond the range end, or slew-limited, for ``limit_retract_samples``
+   consecutive samples as a run-away loop: retract;
+5. retracts on a deterministic ramp: from the last applied drive to ``park_drive_nm`` at
+   ``retract_rate_nm_per_s``; the drive input is ignored from then on (latched until
+   :meth:`Supervisor.reset`).
+
+The gap it watches is the plant's true flying height. On hardware this is the drive's own gap
+signal (e.g. the near-field optical gap error signal), not the LDV of the experiment; it is
+noise-free here, and the debounce is what keeps a noisy hardware gap signal from retracting on
+a single sample.
+
+States and their per-sample codes (:data:`STATE_CODES`): ``ok`` 0, ``degraded`` 1,
+``retracting`` 2, ``parked`` 3, ``contact`` 4 (a touch-down while armed; latched, the ramp goes
+on). Every transition is recorded with its sample and reason. No randomness: the same inputs give
+the same samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
+
+from nfodd_common.constants import SAMPLE_PERIOD_S
+from nfodd_common.params import ConfigError, param
+
+OK, DEGRADED, RETRACTING, PARKED, CONTACT = "ok", "degraded", "retracting", "parked", "contact"
+#: State name -> the numeric code published per sample (Float64).
+STATE_CODES = {OK: 0.0, DEGRADED: 1.0, RETRACTING: 2.0, PARKED: 3.0, CONTACT: 4.0}
+#: Code -> state name.
+STATE_NAMES = {int(v): k for k, v in STATE_CODES.items()}
+
+
+@dataclass
+class SupervisorConfig:
+    """Drive-electronics supervisor (docs/plant.md section 9 justifies the defaults)."""
+
+    supervisor_enabled: bool = param(
+        True, "safety supervisor between the drive input and the head loop (false: the drive "
+        "passes unchanged and nothing is guarded)")
+    drive_range_nm: float = param(
+        30000.0, "bender range: |drive| is limited to this (nm); 30 um = 6.7 V through G_p's "
+        "4.453 um/V, 20 % above the 50 um p-p hysteresis experiment", 1.0, 1.0e6)
+    drive_slew_limit_nm_per_s: float = param(
+        5.0e7, "largest drive change per second (nm/s); 5e7 = 5000 nm per sample: a full "
+        "60 um stroke takes 1.2 ms, about the compensated loop's time constant", 1.0, 1.0e12)
+    drive_hold_s: float = param(
+        0.002, "watchdog: a missing drive holds the last applied drive this long, then the "
+        "head retracts (s)", 0.0, 10.0)
+    min_flying_height_nm: float = param(
+        100.0, "armed gap at or below this retracts at once (nm); 100 = the film's "
+        "glide height h_0", 0.0, 10000.0)
+    guard_margin_nm: float = param(
+        100.0, "guard band above min_flying_height_nm: a gap inside it is a near-contact "
+        "(nm)", 0.0, 10000.0)
+    guard_debounce_samples: int = param(
+        3, "a near-contact lasting this many samples retracts; shorter ones are dips", 1, 10000)
+    guard_time_to_contact_s: float = param(
+        0.001, "an armed gap falling so fast that gap / fall rate stays below this for "
+        "guard_debounce_samples samples retracts (s); the shipped runs never go below 2.2 ms",
+        0.0, 1.0)
+    guard_dips_to_retract: int = param(
+        3, "near-contact dips (shorter than the debounce) while degraded that retract", 1, 10000)
+    limit_retract_samples: int = param(
+        10, "consecutive samples with the drive at its range end or slew-limited that retract "
+        "(a run-away loop)", 1, 1000000)
+    arm_s: float = param(
+        0.02, "the gap guard arms once the gap stayed above the guard band this long "
+        "(after take-off) (s)", 0.0, 10.0)
+    recover_s: float = param(
+        0.05, "degraded returns to ok after this long without a limit, dip or missing "
+        "drive (s)", 0.0, 3600.0)
+    park_drive_nm: float = param(
+        10000.0, "retract target: drive of the park height (nm); +10 um lifts the mean gap by "
+        "about 6.5 um", -1.0e6, 1.0e6)
+    retract_rate_nm_per_s: float = param(
+        5.0e7, "retract ramp rate towards park_drive_nm (nm/s), capped by the slew limit; "
+        "5e7 = 5000 nm per sample (docs/plant.md section 9)", 1.0, 1.0e12)
+
+    def __post_init__(self):
+        if abs(self.park_drive_nm) > self.drive_range_nm:
+            raise ConfigError(f"park_drive_nm {self.park_drive_nm} is outside the drive range "
+                              f"+-{self.drive_range_nm}")
+
+
+@dataclass
+class FaultConfig:
+    """Faults injected into the plant side (tests and fault scenarios)."""
+
+    fault_drive_loss_at_s: float = param(
+        -1.0, "from this time on no valid drive reaches the drive electronics (s); "
+        "negative = no fault", -1.0, 3600.0)
+
+    def drive_loss_sample(self, ts: float = SAMPLE_PERIOD_S) -> Optional[int]:
+        """First sample without a valid drive, or None."""
+        if self.fault_drive_loss_at_s < 0.0:
+            return None
+        return int(round(self.fault_drive_loss_at_s / ts))
+
+
+class Transition(NamedTuple):
+    sample: int
+    t_s: float
+    from_state: str
+    to_state: str
+    reason: str
+
+
+class Supervisor:
+    """Per-sample supervisor; :meth:`step` returns the drive the head loop gets."""
+
+    def __init__(self, config: Optional[SupervisorConfig] = None, ts: float = SAMPLE_PERIOD_S,
+                 gap_guard: bool = True):
+        self.config = c = config if config is not None else SupervisorConfig()
+        self.ts = ts
+        self.enabled = c.supervisor_enabled
+        self.gap_guard = gap_guard and c.supervisor_enabled
+        self._hi = c.drive_range_nm
+        self._lo = -c.drive_range_nm
+        self._slew = c.drive_slew_limit_nm_per_s * ts
+        self._ramp = min(c.retract_rate_nm_per_s * ts, self._slew)
+        self._hold = int(round(c.drive_hold_s / ts))
+        self._floor = c.min_flying_height_nm
+        self._guard = c.min_flying_height_nm + c.guard_margin_nm
+        self._arm_n = max(1, int(round(c.arm_s / ts)))
+        self._ttc_n = c.guard_time_to_contact_s / ts  # in samples
+        self._recover_n = int(round(c.recover_s / ts))
+        self.reset()
+
+    def reset(self, applied_nm: float = 0.0) -> None:
+        """Back to ok, unarmed, counters cleared; ``applied_nm`` is the drive now held."""
+        self.state = OK
+        self.code = STATE_CODES[OK]
+        self.applied_nm = applied_nm
+        self.transitions: list[Transition] = []
+        self.armed_sample: Optional[int] = None
+        self.retract_sample: Optional[int] = None
+        self.safe_sample: Optional[int] = None
+        self.range_limited_samples = 0
+        self.slew_limited_samples = 0
+        self.drive_missing_samples = 0
+        self.guard_dips = 0
+        self.contact_samples_armed = 0
+        self.min_gap_armed_nm: Optional[float] = None
+        self._above = 0       # consecutive samples with the gap above the guard band (arming)
+        self._below = 0       # consecutive armed samples inside the guard band
+        self._fast = 0        # consecutive armed samples with time-to-contact below the limit
+        self._h_prev: Optional[float] = None
+        self._dips = 0        # dips in the current degraded episode
+        self._limited = 0     # consecutive limited samples
+        self._missing = 0     # consecutive missing drives
+        self._quiet = 0       # samples since the last degrading event
+        self._event = False   # a degrading event on this sample
+        self._latched = False
+
+    # ------------------------------------------------------------------ transitions
+    def _to(self, k: int, state: str, reason: str) -> None:
+        if state == self.state:
+            return
+        self.transitions.append(Transition(k, k * self.ts, self.state, state, reason))
+        self.state = state
+        self.code = STATE_CODES[state]
+
+    def _degrade(self, k: int, reason: str) -> None:
+        self._event = True
+        if self.state == OK:
+            self._dips = 0
+            self._to(k, DEGRADED, reason)
+
+    def _retract(self, k: int, reason: str) -> None:
+        if not self._latched:
+            self._latched = True
+            self.retract_sample = k
+            self._to(k, RETRACTING, reason)
+
+    # ------------------------------------------------------------------ per sample
+    def drive_missing(self, k: int, gap_nm: Optional[float] = None,
+                      contact: bool = False) -> float:
+        """Sample k without a valid drive (e.g. the node's wall-clock timeout)."""
+        return self.step(k, None, gap_nm, contact)
+
+    def step(self, k: int, drive_nm: Optional[float], gap_nm: Optional[float] = None,
+             contact: bool = False) -> float:
+        """Supervise sample k; return the drive applied over [t_k, t_k+1).
+
+        ``drive_nm`` is the drive input (None or non-finite = missing), ``gap_nm`` the gap at
+        t_k (None: no gap signal, e.g. the head on the bench), ``contact`` whether the plant
+        touched on [t_k-1, t_k].
+        """
+        if not self.enabled:
+            if drive_nm is None or not math.isfinite(drive_nm):
+                return self.applied_nm  # no supervisor: the D/A keeps its last value
+            self.applied_nm = drive_nm
+            return drive_nm
+        self._event = False
+        if self.gap_guard and gap_nm is not None:
+            self._watch_gap(k, gap_nm, contact)
+        last = self.applied_nm
+        if self._latched:
+            if drive_nm is None or not math.isfinite(drive_nm):
+                self.drive_missing_samples += 1
+            return self._ramp_step(k, last)
+        if drive_nm is None or not math.isfinite(drive_nm):
+            self.drive_missing_samples += 1
+            self._missing += 1
+            if self._missing > self._hold:
+                self._retract(k, f"no valid drive for {self._missing} samples "
+                                 f"(hold {self._hold})")
+                return self._ramp_step(k, last)
+            self._degrade(k, "drive missing: holding the last drive")
+            return last
+        self._missing = 0
+        u = drive_nm
+        limited = False
+        if u >= self._hi or u <= self._lo:
+            self.range_limited_samples += 1
+            limited = True
+            u = self._hi if u > self._hi else (self._lo if u < self._lo else u)
+        du = u - last
+        if du > self._slew or du < -self._slew:
+            self.slew_limited_samples += 1
+            limited = True
+            u = last + (self._slew if du > 0 else -self._slew)
+        if limited:
+            self._limited += 1
+            if self._limited >= self.config.limit_retract_samples:
+                self._retract(k, f"drive limited (range or slew) for {self._limited} samples")
+                return self._ramp_step(k, last)
+            self._degrade(k, f"drive limited: {drive_nm:.0f} nm")
+        else:
+            self._limited = 0
+        if self.state == DEGRADED:
+            self._quiet = 0 if self._event else self._quiet + 1
+            if self._quiet >= self._recover_n:
+                self._to(k, OK, f"no limit, dip or missing drive for {self._quiet} samples")
+        self.applied_nm = u
+        return u
+
+    def _watch_gap(self, k: int, h: float, contact: bool) -> None:
+        h_prev, self._h_prev = self._h_prev, h
+        if self.armed_sample is None:
+            self._above = self._above + 1 if (h > self._guard and not contact) else 0
+            if self._above >= self._arm_n:
+                self.armed_sample = k
+            return
+        if self.min_gap_armed_nm is None or h < self.min_gap_armed_nm:
+            self.min_gap_armed_nm = h
+        if contact:
+            self.contact_samples_armed += 1
+            if self.state != CONTACT:
+                self._retract(k, "touch-down")
+                self._to(k, CONTACT, f"touch-down while armed (gap {h:.0f} nm)")
+            return
+        if self._latched:
+            return
+        if h <= self._floor:
+            self._retract(k, f"gap {h:.0f} nm at or below the minimum flying height "
+                             f"{self._floor:.0f} nm")
+            return
+        fall = h_prev - h  # nm per sample (the noise-free gap: no filtering needed)
+        if fall > 0.0 and h < self._ttc_n * fall:
+            self._fast += 1
+            if self._fast >= self.config.guard_debounce_samples:
+                self._retract(k, f"gap {h:.0f} nm falling {fall:.0f} nm per sample: time to "
+                                 f"contact {h / fall:.1f} samples")
+                return
+        else:
+            self._fast = 0
+        if h < self._guard:
+            self._below += 1
+            if self._below >= self.config.guard_debounce_samples:
+                self._retract(k, f"gap {h:.0f} nm below the guard {self._guard:.0f} nm for "
+                                 f"{self._below} samples")
+            elif self._below == 1:
+                self.guard_dips += 1
+                self._degrade(k, f"near-contact dip: gap {h:.0f} nm")
+                self._dips += 1
+                if self._dips >= self.config.guard_dips_to_retract:
+                    self._retract(k, f"{self._dips} near-contact dips: the loop pushes the head "
+                                     "down")
+            else:
+                self._event = True
+        else:
+            self._below = 0
+
+    def _ramp_step(self, k: int, last: float) -> float:
+        target = self.config.park_drive_nm
+        d = target - last
+        r = self._ramp
+        u = target if -r <= d <= r else last + (r if d > 0 else -r)
+        self.applied_nm = u
+        if u == target and self.safe_sample is None:
+            self.safe_sample = k
+            if self.state == RETRACTING:
+                self._to(k, PARKED, f"park drive {target:.0f} nm reached")
+        return u
+
+    # ------------------------------------------------------------------ report
+    def stats(self) -> dict:
+        """Counters, the samples of arming / retract / safe state and every transition."""
+        ts = self.ts
+
+        def t(k):
+            return None if k is None else k * ts
+
+        return {
+            "state": self.state,
+            "transitions": [{"sample": tr.sample, "t_s": tr.t_s, "from": tr.from_state,
+                             "to": tr.to_state, "reason": tr.reason} for tr in self.transitions],
+            "armed_time_s": t(self.armed_sample),
+            "retract_time_s": t(self.retract_sample),
+            "safe_state_time_s": t(self.safe_sample),
+            "range_limited_samples": self.range_limited_samples,
+            "slew_limited_samples": self.slew_limited_samples,
+            "drive_missing_samples": self.drive_missing_samples,
+            "guard_dips": self.guard_dips,
+            "contact_samples_armed": self.contact_samples_armed,
+            "min_gap_armed_nm": self.min_gap_armed_nm,
+        }
