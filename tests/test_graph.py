@@ -80,7 +80,10 @@ def test_graph_equals_inprocess(tmp_path, composed):
     assert seen and seen[-1] == C.samples(scn.duration_s)
     data = read_bag(res.bag_dir)
     n = C.samples(scn.duration_s)
-    for topic, ref_values in ref.signals.items():
+    # every topic the graph publishes (the in-process run also has the plant-side supervisor
+    # state, which the plant node does not publish yet)
+    for topic in T.PER_SAMPLE_TOPICS:
+        ref_values = ref.signals[topic]
         got = data.float64[topic]
         assert len(got) == n, topic
         assert np.array_equal(got, ref_values), f"{topic}: first difference at sample " \
