@@ -1,0 +1,217 @@
+"""Figures and the HTML page of ``nfodd sweep`` (the run report's style, figures embedded).
+
+- ``dist_<metric>.png``: distribution of one metric over the sweep's runs, the paper bar shaded.
+- ``vs_<node.param>.png``: each metric against one swept parameter: every run, and the median.
+- ``index.html``: summary, paper-bar shares, percentiles, per-combination table, failures,
+  figures and the runs.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, List, Mapping, Sequence, Tuple
+
+from . import report as R
+from .sweep import (STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV, TABLE_PARQUET, Bar,
+                    bars_for, table_columns)
+
+#: Runs listed in the HTML table (the full table is in runs.csv / runs.parquet).
+HTML_MAX_ROWS = 300
+
+
+def _label(key: str) -> str:
+    return R.LABELS.get(key, key)
+
+
+def _finite(rows: Sequence[Mapping], key: str) -> List[float]:
+    out = []
+    for r in rows:
+        v = r.get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+            out.append(float(v))
+    return out
+
+
+def _shade_bar(ax, bar: Bar, vertical: bool) -> None:
+    lo = bar.lo if bar.lo is not None else -math.inf
+    hi = bar.hi if bar.hi is not None else math.inf
+    span = ax.axvspan if vertical else ax.axhspan
+    lims = ax.get_xlim() if vertical else ax.get_ylim()
+    a, b = max(lo, min(lims)), min(hi, max(lims))
+    if a < b:
+        span(a, b, color="tab:green", alpha=0.12, label=f"paper bar: {bar.text()}")
+    line = ax.axvline if vertical else ax.axhline
+    for v in (bar.lo, bar.hi):
+        if v is not None:
+            line(v, color="tab:green", lw=1.0, ls="--")
+
+
+def _safe_name(key: str) -> str:
+    return "".join(c if c.isalnum() or c in "._-" else "_" for c in key)
+
+
+def make_figures(out: Path, rows: Sequence[Mapping], metric_keys: Sequence[str],
+                 param_keys: Sequence[str], scenario: str) -> List[Tuple[str, str]]:
+    """Write the PNGs; returns (file name, caption) pairs."""
+    plt = R._plt()
+    bars = {b.metric: b for b in bars_for(scenario)}
+    figs = []
+    for key in metric_keys:
+        vals = _finite(rows, key)
+        if not vals:
+            continue
+        fig, ax = plt.subplots(figsize=(6.4, 3.4))
+        bins = min(40, max(5, int(math.sqrt(len(vals))) * 2))
+        if max(vals) == min(vals):
+            bins = 1
+        ax.hist(vals, bins=bins, color="tab:blue", alpha=0.8)
+        if key in bars:
+            _shade_bar(ax, bars[key], vertical=True)
+            ax.legend(fontsize=7, loc="best")
+        ax.set_xlabel(_label(key))
+        ax.set_ylabel("runs")
+        ax.set_title(f"{key}: {len(vals)} of {len(rows)} runs finite", fontsize=9)
+        fig.tight_layout()
+        name = f"dist_{_safe_name(key)}.png"
+        fig.savefig(out / name, dpi=90)
+        plt.close(fig)
+        figs.append((name, f"distribution of {_label(key)} over the runs"
+                     + (f"; shaded: the paper bar ({bars[key].paper})" if key in bars else "")))
+    for pk in param_keys:
+        xs_all = [r.get(pk) for r in rows]
+        numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs_all)
+        levels = sorted(set(xs_all), key=lambda v: (float(v) if numeric else str(v)))
+        keys = [k for k in metric_keys if _finite(rows, k)]
+        if not keys:
+            continue
+        ncol = 3 if len(keys) > 4 else max(1, len(keys))
+        nrow = math.ceil(len(keys) / ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 2.8 * nrow), squeeze=False)
+        for ax, key in zip(axes.ravel(), keys):
+            pos = {lv: (float(lv) if numeric else i) for i, lv in enumerate(levels)}
+            pts = [(pos[r.get(pk)], float(r[key])) for r in rows
+                   if isinstance(r.get(key), (int, float)) and math.isfinite(float(r[key]))]
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o", ms=3, alpha=0.5,
+                        color="tab:blue")
+            med = []
+            for lv in levels:
+                v = _finite([r for r in rows if r.get(pk) == lv], key)
+                if v:
+                    v.sort()
+                    med.append((pos[lv], v[len(v) // 2] if len(v) % 2 else
+                                0.5 * (v[len(v) // 2 - 1] + v[len(v) // 2])))
+            if med:
+                ax.plot([m[0] for m in med], [m[1] for m in med], "-", color="tab:red",
+                        lw=1.2, label="median")
+            if key in bars:
+                _shade_bar(ax, bars[key], vertical=False)
+            if not numeric:
+                ax.set_xticks(list(range(len(levels))), [str(v) for v in levels])
+            ax.set_title(key, fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.set_xlabel(pk, fontsize=7)
+        for ax in axes.ravel()[len(keys):]:
+            ax.set_visible(False)
+        fig.tight_layout()
+        name = f"vs_{_safe_name(pk)}.png"
+        fig.savefig(out / name, dpi=80)
+        plt.close(fig)
+        figs.append((name, f"every metric against {pk}: each run (dots) and the median per "
+                           "value (red); shaded: the paper bar"))
+    return figs
+
+
+def _f(v: Any) -> str:
+    if isinstance(v, bool) or v is None:
+        return "-" if v is None else str(v)
+    if isinstance(v, (int, float)):
+        return R._fmt(float(v))
+    return str(v)
+
+
+def write_sweep_report(out: Path, plan, rows: Sequence[Mapping], summary: Mapping) -> Path:
+    """index.html + PNGs for a finished sweep."""
+    out = Path(out)
+    params = list(plan.sets)
+    swept = plan.swept
+    mkeys = list(summary["metrics"])
+    figs = make_figures(out, rows, mkeys, swept, plan.scenario)
+    e = html.escape
+    title = f"nfodd sweep: {plan.scenario}"
+    p = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(title)}</title>"
+         f"<style>{R._CSS}</style></head><body><h1>{e(title)}</h1>"]
+    sw = summary.get("sweep_wall_s")
+    p.append(f"<p>{summary['runs']} runs ({len(plan.seeds)} seeds x {plan.combinations} "
+             f"parameter combinations, {plan.duration_s:g} s simulated each): "
+             f"<b>{summary[STATUS_OK]} ok</b>, "
+             f"{summary[STATUS_DIVERGED]} diverged, {summary[STATUS_FAILED]} failed. "
+             f"Sum of run wall times {summary['run_wall_s']['sum']:.1f} s"
+             + (f"; this invocation took {sw:.1f} s." if sw is not None else ".")
+             + f" Table: <code>{TABLE_PARQUET}</code>, <code>{TABLE_CSV}</code>.</p>")
+    if summary["bars"]:
+        p.append("<h2>Paper bars: share of runs that meet each</h2><table><tr><th>bar</th>"
+                 "<th>paper</th><th>runs meeting it</th><th>share</th></tr>")
+        for b in summary["bars"]:
+            share = "-" if b["share"] is None else f"{100 * b['share']:.0f} %"
+            p.append(f"<tr><td><code>{e(b['bar'])}</code></td><td>{e(b['paper'])}</td>"
+                     f"<td class='num'>{b['met']} / {b['runs']}</td><td class='num'>{share}</td>"
+                     "</tr>")
+        p.append("</table><p>A failed run meets no bar. Bars: "
+                 f"<code>{e(summary['bars_defined_in'])}</code>.</p>")
+    p.append("<h2>Metrics over the runs</h2><table><tr><th>metric</th><th>key</th><th>n</th>"
+             "<th>p5</th><th>p50</th><th>p95</th><th>worst</th></tr>")
+    for k, m in summary["metrics"].items():
+        p.append(f"<tr><td>{e(_label(k))}</td><td><code>{e(k)}</code></td>"
+                 f"<td class='num'>{m['n']}</td>"
+                 + "".join(f"<td class='num'>{e(_f(m[c]))}</td>"
+                           for c in ("p5", "p50", "p95", "worst"))
+                 + "</tr>")
+    p.append("</table>")
+    if summary.get("groups"):
+        p.append("<h2>Per parameter combination (median; bars met)</h2><table><tr>"
+                 + "".join(f"<th>{e(k)}</th>" for k in swept)
+                 + "<th>runs</th><th>ok</th>"
+                 + "".join(f"<th>{e(b['metric'])} (bar)</th>" for b in summary["bars"])
+                 + "".join(f"<th>{e(k)} p50</th>" for k in mkeys[:6]) + "</tr>")
+        for g in summary["groups"]:
+            p.append("<tr>" + "".join(f"<td>{e(_f(g['params'][k]))}</td>" for k in swept)
+                     + f"<td class='num'>{g['runs']}</td><td class='num'>{g[STATUS_OK]}</td>"
+                     + "".join(f"<td class='num'>{b['met']}/{b['runs']}</td>" for b in g["bars"])
+                     + "".join(f"<td class='num'>{e(_f(g['metrics'][k]['p50']))}</td>"
+                               for k in mkeys[:6]) + "</tr>")
+        p.append("</table>")
+    if summary["failures"]:
+        p.append(f"<h2>Runs not ok ({len(summary['failures'])})</h2><ul>")
+        for f in summary["failures"][:100]:
+            pv = " ".join(f"{k}={v}" for k, v in f["params"].items())
+            p.append(f"<li><code>{e(f['run_id'])}</code> seed {f['seed']} {e(pv)}: "
+                     f"<b>{e(f['status'])}</b>: {e(f['error'])}</li>")
+        p.append("</ul>")
+    p.append("<h2>Figures</h2>")
+    for fname, caption in figs:
+        b64 = base64.b64encode((out / fname).read_bytes()).decode("ascii")
+        p.append(f"<figure><img alt='{e(fname)}' src='data:image/png;base64,{b64}'>"
+                 f"<figcaption><b>{e(fname)}</b>: {e(caption)}</figcaption></figure>")
+    cols = [c for c in table_columns(rows, params) if c not in ("scenario", "worker", "warnings")]
+    p.append(f"<h2>Runs</h2><p>{min(len(rows), HTML_MAX_ROWS)} of {len(rows)} shown; all in "
+             f"<code>{TABLE_CSV}</code>.</p><table><tr>"
+             + "".join(f"<th>{e(c)}</th>" for c in cols) + "</tr>")
+    for r in rows[:HTML_MAX_ROWS]:
+        p.append("<tr>" + "".join(f"<td class='num'>{e(_f(r.get(c)))}</td>" for c in cols)
+                 + "</tr>")
+    p.append("</table>")
+    what = {"scenario": plan.scenario, "seeds": plan.seeds, "sets": plan.sets,
+            "duration_s": plan.duration_s}
+    p.append("<h2>Sweep</h2><pre>" + e(json.dumps(what, indent=2, default=str)) + "</pre>")
+    p.append("</body></html>")
+    path = out / "index.html"
+    tmp = out / "index.html.tmp"
+    tmp.write_text("\n".join(p), encoding="utf-8")
+    os.replace(tmp, path)
+    return path
