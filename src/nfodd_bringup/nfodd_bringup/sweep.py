@@ -503,9 +503,11 @@ def rows_frame(rows: Sequence[Mapping], param_keys: Sequence[str] = ()):
     for c in df.columns:  # Parquet needs one type per column: mixed values become text
         if df[c].dtype == object:
             vals = [v for v in df[c] if not absent(v)]
-            if len({type(v) for v in vals}) > 1 or (vals and not isinstance(vals[0], str)):
-                if not all(isinstance(v, bool) for v in vals):
-                    df[c] = [None if absent(v) else str(v) for v in df[c]]
+            kinds = {type(v) for v in vals}
+            if kinds and kinds != {str} and kinds != {bool}:
+                df[c] = [None if absent(v) else str(v) for v in df[c]]
+            else:
+                df[c] = [None if absent(v) else v for v in df[c]]
     return df
 
 
@@ -779,9 +781,12 @@ class _Cluster:
                                             preload=[__name__])
                 self.client = Client(self.cluster)
                 self.describe = f"local cluster, {workers} worker processes"
-        except OSError as e:
+        except Exception as e:  # noqa: BLE001 - OSError, TimeoutError, ValueError (address)
             self.close()
-            raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+            if scheduler:
+                raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                 f"{_error_text(e)}") from None
+            raise SweepError(f"cannot start a local Dask cluster: {_error_text(e)}") from None
         try:
             self.client.wait_for_workers(1, timeout=120)
         except Exception:  # noqa: BLE001 - distributed raises TimeoutError flavours

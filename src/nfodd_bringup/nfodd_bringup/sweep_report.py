@@ -38,17 +38,18 @@ def _finite(rows: Sequence[Mapping], key: str) -> List[float]:
 
 
 def _shade_bar(ax, bar: Bar, vertical: bool) -> None:
-    lo = bar.lo if bar.lo is not None else -math.inf
-    hi = bar.hi if bar.hi is not None else math.inf
-    span = ax.axvspan if vertical else ax.axhspan
-    lims = ax.get_xlim() if vertical else ax.get_ylim()
-    a, b = max(lo, min(lims)), min(hi, max(lims))
-    if a < b:
-        span(a, b, color="tab:green", alpha=0.12, label=f"paper bar: {bar.text()}")
     line = ax.axvline if vertical else ax.axhline
-    for v in (bar.lo, bar.hi):
+    for v in (bar.lo, bar.hi):  # the bar's edges first: they widen the axis to show them
         if v is not None:
             line(v, color="tab:green", lw=1.0, ls="--")
+    lims = ax.get_xlim() if vertical else ax.get_ylim()
+    lo = bar.lo if bar.lo is not None else -math.inf
+    hi = bar.hi if bar.hi is not None else math.inf
+    a, b = max(lo, min(lims)), min(hi, max(lims))
+    if a < b:
+        span = ax.axvspan if vertical else ax.axhspan
+        span(a, b, color="tab:green", alpha=0.12, label=f"paper bar: {bar.text()}")
+        (ax.set_xlim if vertical else ax.set_ylim)(lims)
 
 
 def _safe_name(key: str) -> str:
