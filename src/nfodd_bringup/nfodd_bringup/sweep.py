@@ -250,7 +250,7 @@ class Plan:
 
     @property
     def swept(self) -> List[str]:
-        """The keys given more than one value (the others only set a parameter)."""
+        """Return the keys given more than one value (the others only set a parameter)."""
         return [k for k, v in self.sets.items() if len(v) > 1]
 
     @property
@@ -420,7 +420,7 @@ def run_one(task: Mapping[str, Any]) -> dict:
 
 
 def _write_bag(result, bag_dir: Path) -> None:
-    """The run's bag at bag_dir, written beside it first so a killed run leaves no half bag."""
+    """Write the run's bag to bag_dir via a sibling directory, so a kill leaves no half bag."""
     import shutil
 
     from .recording import write_inprocess_bag
@@ -532,7 +532,7 @@ def write_table(out: Path, rows: Sequence[Mapping], param_keys: Sequence[str] = 
 
 
 def read_table(out: Path):
-    """The table of a sweep directory (Parquet if present, else CSV) as a DataFrame."""
+    """Read the table of a sweep directory (Parquet if present, else CSV) as a DataFrame."""
     import pandas as pd
     out = Path(out)
     if (out / TABLE_PARQUET).exists():
@@ -561,7 +561,7 @@ def metric_keys(rows: Sequence[Mapping]) -> List[str]:
 
 
 def worst_of(metric: str, values: Sequence[float], bars: Sequence[Bar] = ()) -> Optional[float]:
-    """The worst finite value by :data:`WORSE_WHEN` (or a bar's band); None if undirected."""
+    """Return the worst finite value by :data:`WORSE_WHEN` (or a bar's band); None: undirected."""
     vals = [v for v in values if math.isfinite(v)]
     if not vals:
         return None
@@ -650,11 +650,13 @@ def _fmt(v) -> str:
 
 
 def format_summary(s: Mapping, wall_s: Optional[float] = None) -> str:
-    """The summary as plain text (what the command prints at its end)."""
+    """Format the summary as plain text (what the command prints at its end)."""
     head = (f"{s['scenario']}: {s['runs']} runs: {s[STATUS_OK]} ok, {s[STATUS_DIVERGED]} "
             f"diverged, {s[STATUS_FAILED]} failed")
     if wall_s is not None:
-        head += f"; sweep wall time {wall_s:.1f} s"
+        n = s.get("executed_runs")
+        head += (f"; this invocation ran {n} of them in {wall_s:.1f} s" if n is not None
+                 else f"; sweep wall time {wall_s:.1f} s")
     head += f" (sum of run wall times {s['run_wall_s']['sum']:.1f} s)"
     lines = [head, ""]
     hdr = ("metric", "n", "p5", "p50", "p95", "worst")
@@ -885,6 +887,7 @@ def run_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str]
         return res
     res.summary = summarise(plan.scenario, rows, plan.swept)
     res.summary["sweep_wall_s"] = wall
+    res.summary["executed_runs"] = len(pending)
     (out / SUMMARY_JSON).write_text(json.dumps(_json_safe(res.summary), indent=2) + "\n")
     (out / SUMMARY_TXT).write_text(format_summary(res.summary, wall) + "\n")
     if report:
@@ -973,7 +976,7 @@ def _execute(pending: Sequence[RunSpec], journal: Journal, out: Path, keys: Sequ
 
 
 def _row_of(fut, spec: RunSpec) -> dict:
-    """A finished future's row; a task the cluster lost (its worker died) is a failed row."""
+    """Return a finished future's row; a task the cluster lost (worker died) is a failed row."""
     try:
         return fut.result()
     except Exception as e:  # noqa: BLE001
