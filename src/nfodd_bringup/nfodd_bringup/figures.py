@@ -76,7 +76,8 @@ def envelope(t: np.ndarray, y: np.ndarray, columns: int = 2000) -> Tuple[np.ndar
     return tt, yy
 
 
-def _plt():
+def pyplot():
+    """Matplotlib's pyplot on the non-interactive Agg backend."""
     import matplotlib
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
@@ -106,7 +107,7 @@ def _has(data, *topics) -> bool:
 
 
 def _save(fig, out_dir: Path, fname: str, caption: str, note: Optional[str] = None) -> Drawn:
-    plt = _plt()
+    plt = pyplot()
     fig.savefig(Path(out_dir) / fname, dpi=110)
     plt.close(fig)
     return Drawn(fname, caption, note)
@@ -174,7 +175,7 @@ def hysteresis_loops(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
                            metrics.get("hysteresis_width_aic_pct")))
     if not panels:
         return Drawn(note="hysteresis loops: needs PZT drive/command and LDV slider topics")
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.6), squeeze=False)
     for ax, (title, xlabel, x, y, wpct) in zip(axes[0], panels):
         ax.plot(x / 1000, y / 1000, lw=0.6)
@@ -196,7 +197,7 @@ def _tracking_panels(data, spec: AnalysisSpec, window: Optional[Window], fname: 
     panels = [p for p in panels if _has(data, p[0])]
     if not panels:
         return Drawn(note=f"{fname}: needs the LDV and system-error topics")
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.4 * len(panels) + 0.6), sharex=True,
                              squeeze=False)
     for ax, (topic, ylabel, scale) in zip(axes[:, 0], panels):
@@ -235,7 +236,7 @@ def free_flight(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
         return Drawn(note="free flying height: needs the LDV flying-height topic")
     y = data.float64[T.LDV_FLYING_HEIGHT_NM]
     ctrl = spec.control_start_s
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 3.6))
     _plot_series(ax, y, window=(0.0, min(ctrl, len(y) * TS)))
     ax.set_xlabel("time (s)")
@@ -253,7 +254,7 @@ def free_flight_zoom(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
     if not _has(data, T.LDV_FLYING_HEIGHT_NM):
         return Drawn(note="free flying zoom: needs the LDV flying-height topic")
     y = data.float64[T.LDV_FLYING_HEIGHT_NM]
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, (a, b), lab in zip(axes, (spec.takeoff_zoom(), spec.free_zoom()), ("(a)", "(b)")):
         _plot_series(ax, y, window=(a, b))
@@ -274,7 +275,7 @@ def flying_height_control(data, spec: AnalysisSpec, metrics, out_dir: Path) -> D
     y = data.float64[T.LDV_FLYING_HEIGHT_NM]
     sp, ctrl = float(spec.setpoint_nm), spec.control_start_s
     bw, aw = spec.before_window(), spec.after_window()
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=(10, 6.5))
     gs = fig.add_gridspec(2, 2)
     ax = fig.add_subplot(gs[0, :])
@@ -316,7 +317,7 @@ def bode_model(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
     w = np.nan_to_num(W[-1])
     f = np.logspace(0, math.log10(0.5 / TS), 400)
     h = _fir_response(w, f)
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     a1.semilogx(f, 20 * np.log10(np.maximum(np.abs(h), 1e-12)),
                 label=f"identified model (FIR, {w.size} taps, sample {int(k[-1])})")
@@ -351,7 +352,7 @@ def model_error(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
         return Drawn(note="modelling error: no /nfodd/aic/model_error_nm topic")
     me = data.float64[T.AIC_MODEL_ERROR_NM]
     two = _has(data, T.LDV_SLIDER_NM)
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(2 if two else 1, 1, figsize=(9, 5.5 if two else 3.2), sharex=True,
                              squeeze=False)
     _plot_series(axes[0, 0], me)
@@ -384,7 +385,7 @@ def controller_weights(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Draw
         return Drawn(note="controller weights: no /nfodd/aic/controller_weights messages")
     k, W = data.weights[T.CONTROLLER_WEIGHTS]
     tk = k * TS
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
     lim = float(np.nanmax(np.abs(W))) or 1.0
     step = max(1, W.shape[0] // 2000)

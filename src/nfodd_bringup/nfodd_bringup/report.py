@@ -140,7 +140,7 @@ def format_table(rows: Sequence[Tuple[str, str, str, str]]) -> str:
 # ---------------------------------------------------------------------------------------------
 # HTML
 
-_CSS = """
+CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;
 padding:0 1em;color:#222;line-height:1.4}
 h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.6em}
@@ -159,7 +159,7 @@ def write_html(out_dir: Path, *, title: str, rows, figures: Sequence[Tuple[str, 
     out_dir = Path(out_dir)
     e = html.escape
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(title)}"
-             f"</title><style>{_CSS}</style></head><body><h1>{e(title)}</h1>"]
+             f"</title><style>{CSS}</style></head><body><h1>{e(title)}</h1>"]
     if warnings:
         parts.append("<h2>Warnings</h2>")
         parts += [f"<div class='warn'>{e(w)}</div>" for w in warnings]

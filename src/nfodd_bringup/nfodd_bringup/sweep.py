@@ -645,7 +645,7 @@ def _num(v) -> float:
 
 
 def _fmt(v) -> str:
-    from .report import _fmt as fmt
+    from .report import fmt
     return fmt(float(v)) if isinstance(v, (int, float)) and not isinstance(v, bool) else fmt(v)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, List, Mapping, Sequence, Tuple
 
 from . import report as R
+from .figures import pyplot
 from .sweep import (STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV, TABLE_PARQUET, Bar,
                     bars_for, table_columns)
 
@@ -59,7 +60,7 @@ def _safe_name(key: str) -> str:
 def make_figures(out: Path, rows: Sequence[Mapping], metric_keys: Sequence[str],
                  param_keys: Sequence[str], scenario: str) -> List[Tuple[str, str]]:
     """Write the PNGs; returns (file name, caption) pairs."""
-    plt = R._plt()
+    plt = pyplot()
     bars = {b.metric: b for b in bars_for(scenario)}
     figs = []
     for key in metric_keys:
@@ -132,7 +133,7 @@ def _f(v: Any) -> str:
     if isinstance(v, bool) or v is None:
         return "-" if v is None else str(v)
     if isinstance(v, (int, float)):
-        return R._fmt(float(v))
+        return R.fmt(float(v))
     return str(v)
 
 
@@ -146,7 +147,7 @@ def write_sweep_report(out: Path, plan, rows: Sequence[Mapping], summary: Mappin
     e = html.escape
     title = f"nfodd sweep: {plan.scenario}"
     p = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(title)}</title>"
-         f"<style>{R._CSS}</style></head><body><h1>{e(title)}</h1>"]
+         f"<style>{R.CSS}</style></head><body><h1>{e(title)}</h1>"]
     sw = summary.get("sweep_wall_s")
     p.append(f"<p>{summary['runs']} runs ({len(plan.seeds)} seeds x {plan.combinations} "
              f"parameter combinations, {plan.duration_s:g} s simulated each): "
