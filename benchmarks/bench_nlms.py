@@ -81,13 +81,6 @@ def main():
                 ldv.step(disk[k], slider[k])
 
         print(f"DualLdv.step ({label}):                       {best_us(ldv_step, n):6.2f} us")
-        ldv2 = DualLdv(cfg, seed=0)
-        da, sa = np.array(disk), np.array(slider)
-
-        def ldv_measure(m):
-            ldv2.measure(da[:m], sa[:m])
-
-        print(f"DualLdv.measure per sample ({label}):          {best_us(ldv_measure, n):6.2f} us")
 
 
 if __name__ == "__main__":

@@ -28,19 +28,36 @@ def runout(n, amp_nm=1000.0, seed=0):
             + 0.05 * amp_nm * np.sin(2 * np.pi * 1234 * t) + 5.0 * rng.standard_normal(n))
 
 
-def step_all(ldv, true):
-    return np.array([ldv.step(float(v)) for v in true])
+def measure(ldv, true):
+    """Step one beam through a record: (readings, per-sample dropout flags, saturated flags)."""
+    out, drop, sat = [], [], []
+    for v in np.asarray(true, dtype=float).tolist():
+        out.append(ldv.step(v))
+        drop.append(ldv.dropout)
+        sat.append(ldv.saturated)
+    return np.array(out), np.array(drop, dtype=bool), np.array(sat, dtype=bool)
+
+
+def readings(ldv, true):
+    return measure(ldv, true)[0]
+
+
+def measure_dual(dual, disk, slider):
+    """Step both beams through a record: arrays (disk_meas_nm, slider_meas_nm, fh_meas_nm)."""
+    rows = [dual.step(d, s) for d, s in zip(np.asarray(disk, dtype=float).tolist(),
+                                            np.asarray(slider, dtype=float).tolist())]
+    return tuple(np.array(c) for c in zip(*rows))
 
 
 def test_ideal_instrument_returns_truth():
     x = runout(5000) + 2500.0
-    out = Ldv(ideal(), seed=1).measure(x)
+    out = readings(Ldv(ideal(), seed=1), x)
     np.testing.assert_allclose(out, x, rtol=0, atol=1e-9)
 
 
 def test_zero_at_start_reads_offset_then_changes():
     x = runout(2000) + 1800.0
-    out = Ldv(ideal(zero_at_start=True, zero_offset_nm=7.0), seed=1).measure(x)
+    out = readings(Ldv(ideal(zero_at_start=True, zero_offset_nm=7.0), seed=1), x)
     np.testing.assert_allclose(out, x - x[0] + 7.0, rtol=0, atol=1e-9)
     assert out[0] == 7.0
 
@@ -51,7 +68,7 @@ def test_fast_decoder_is_its_group_delay():
     t = np.arange(n) * SAMPLE_PERIOD_S
     f = 300.0
     x = 1000.0 * np.sin(2 * np.pi * f * t)
-    out = Ldv(ideal(decoder_bandwidth_hz=20000.0), 0).measure(x)
+    out = readings(Ldv(ideal(decoder_bandwidth_hz=20000.0), 0), x)
     tau = np.sqrt(2) / (2 * np.pi * 20000.0)
     expected = 1000.0 * np.sin(2 * np.pi * f * (t - tau))
     assert np.max(np.abs(out[1000:] - expected[1000:])) < 0.2
@@ -64,7 +81,7 @@ def test_decoder_and_antialias_filters_only_lag_slow_signals():
     n = 20000
     t = np.arange(n) * SAMPLE_PERIOD_S
     x = 1000.0 * np.sin(2 * np.pi * 90 * t) + 500.0
-    out = Ldv(ideal(decoder_bandwidth_hz=4000.0, antialias_cutoff_hz=3000.0, antialias_order=4), 0).measure(x)
+    out = readings(Ldv(ideal(decoder_bandwidth_hz=4000.0, antialias_cutoff_hz=3000.0, antialias_order=4), 0), x)
     err = out[2000:] - x[2000:]
     # group delay of the two filters ~ 0.6 + 1.7 samples -> |err| <= 2 pi 90 * 1000 nm * 2.3e-4 s = 130 nm
     assert np.max(np.abs(err)) < 150.0
@@ -75,7 +92,7 @@ def test_decoder_and_antialias_filters_only_lag_slow_signals():
 def test_displacement_noise_rms_matches_config():
     sigma = 3.0
     x = runout(40000)
-    out = Ldv(ideal(displacement_noise_nm_rms=sigma), seed=4).measure(x)
+    out = readings(Ldv(ideal(displacement_noise_nm_rms=sigma), seed=4), x)
     err = out - x
     n = err.size
     # sample std of Gaussian noise has relative std ~ 1/sqrt(2n) = 0.35 %; allow 5 sigma
@@ -89,7 +106,7 @@ def test_velocity_noise_rms_matches_config_and_random_walks():
     sigma_um_s = 200.0
     x = runout(40000)
     ldv = Ldv(ideal(velocity_noise_um_per_s_rms=sigma_um_s), seed=5)
-    err = ldv.measure(x) - x
+    err = readings(ldv, x) - x
     v_err_um_s = np.diff(err) / SAMPLE_PERIOD_S * 1e-3
     n = v_err_um_s.size
     assert abs(np.std(v_err_um_s) / sigma_um_s - 1.0) < 5.0 / np.sqrt(2 * n)
@@ -101,8 +118,8 @@ def test_velocity_noise_rms_matches_config_and_random_walks():
 def test_leaky_integrator_bounds_the_random_walk():
     sigma_um_s = 200.0
     x = np.zeros(200000)
-    free = Ldv(ideal(velocity_noise_um_per_s_rms=sigma_um_s), seed=6).measure(x)
-    leak = Ldv(ideal(velocity_noise_um_per_s_rms=sigma_um_s, integrator_leak_hz=1.0), seed=6).measure(x)
+    free = readings(Ldv(ideal(velocity_noise_um_per_s_rms=sigma_um_s), seed=6), x)
+    leak = readings(Ldv(ideal(velocity_noise_um_per_s_rms=sigma_um_s, integrator_leak_hz=1.0), seed=6), x)
     # OU stationary std = s / sqrt(1 - a^2), s = per-sample increment std
     s = sigma_um_s * 1e3 * SAMPLE_PERIOD_S
     a = np.exp(-2 * np.pi * 1.0 * SAMPLE_PERIOD_S)
@@ -117,7 +134,7 @@ def test_quantisation_step_and_grid():
     q = 2 * fs_nm / 2 ** bits
     assert ldv.quantisation_step_nm == pytest.approx(q, rel=0, abs=0)
     x = runout(10000, amp_nm=3000.0)
-    out = ldv.measure(x)
+    out = readings(ldv, x)
     codes = out / q
     np.testing.assert_array_equal(codes, np.round(codes))  # on the grid
     assert np.max(np.abs(out - x)) <= q / 2 + 1e-9  # nearest level
@@ -131,11 +148,11 @@ def test_adc_overrange_clips_and_flags():
     ldv = Ldv(ideal(adc_bits=bits, adc_full_scale_nm=fs_nm), seed=0)
     q = 2 * fs_nm / 2 ** bits
     x = runout(3000, amp_nm=2000.0)
-    out = ldv.measure(x)
+    out, _, saturated = measure(ldv, x)
     assert out.max() == pytest.approx((2 ** (bits - 1) - 1) * q, abs=1e-12)
     assert out.min() == pytest.approx(-(2 ** (bits - 1)) * q, abs=1e-12)
     over = (np.round(x / q) > 2 ** (bits - 1) - 1) | (np.round(x / q) < -(2 ** (bits - 1)))
-    np.testing.assert_array_equal(ldv.last_saturated_mask, over)
+    np.testing.assert_array_equal(saturated, over)
     assert ldv.adc_overrange_count == over.sum() > 0
 
 
@@ -161,12 +178,12 @@ def test_velocity_range_limits_slew_and_flags():
     vmax = 0.01  # m/s -> 1000 nm per sample
     ldv = Ldv(ideal(velocity_range_m_per_s=vmax), seed=0)
     x = np.concatenate((np.zeros(10), np.full(10, 5000.0), np.zeros(10)))  # 5 um jumps
-    out = ldv.measure(x)
+    out, _, saturated = measure(ldv, x)
     dmax = vmax * 1e9 * SAMPLE_PERIOD_S
     assert np.max(np.abs(np.diff(out))) <= dmax + 1e-9
     assert out[10] == pytest.approx(dmax)
     assert ldv.velocity_saturation_count == 2  # one sample at each jump
-    assert ldv.last_saturated_mask[10] and ldv.last_saturated_mask[20]
+    np.testing.assert_array_equal(np.flatnonzero(saturated), [10, 20])
 
 
 def test_dropout_rate_and_hold():
@@ -174,8 +191,7 @@ def test_dropout_rate_and_hold():
     n = 200000
     x = runout(n)
     ldv = Ldv(ideal(dropout_probability=p, dropout_max_samples=lmax), seed=9)
-    out = ldv.measure(x)
-    drop = ldv.last_dropout_mask
+    out, drop, _ = measure(ldv, x)
     onsets = np.flatnonzero(drop & ~np.concatenate(([False], drop[:-1])))
     assert ldv.dropout_count >= onsets.size  # back-to-back dropouts merge in the mask
     free = n - drop.sum()
@@ -197,7 +213,7 @@ def test_dropout_rate_and_hold():
 def test_dropout_losing_motion_leaves_offset():
     x = 0.5 * np.arange(20000.0)  # steady motion, 0.5 nm per sample
     ldv = Ldv(ideal(dropout_probability=0.002, dropout_max_samples=3, dropout_loses_motion=True), seed=2)
-    out = ldv.measure(x)
+    out = readings(ldv, x)
     lost = 0.5 * ldv.dropout_samples
     assert ldv.dropout_samples > 0
     assert out[-1] == pytest.approx(x[-1] - lost, abs=1e-6)
@@ -208,7 +224,7 @@ def test_flying_height_is_beam1_minus_beam2():
     disk = runout(n, seed=1)
     slider = disk + 1500.0 + 100.0 * np.sin(np.arange(n) * 0.01)
     dual = DualLdv(DualLdvConfig(), seed=3)  # defaults: noise, quantisation, dropout on
-    d, s, fh = dual.measure(disk, slider)
+    d, s, fh = measure_dual(dual, disk, slider)
     np.testing.assert_array_equal(fh, s - d)
     dual2 = DualLdv(DualLdvConfig(), seed=3)
     for k in range(200):
@@ -216,7 +232,7 @@ def test_flying_height_is_beam1_minus_beam2():
         assert f == sm - dm
     # with both beams ideal the measured flying height is the true one
     ideal_dual = DualLdv(DualLdvConfig(slider=ideal(), disk=ideal()), seed=0)
-    _, _, fh_ideal = ideal_dual.measure(disk, slider)
+    _, _, fh_ideal = measure_dual(ideal_dual, disk, slider)
     np.testing.assert_allclose(fh_ideal, slider - disk, atol=1e-9)
 
 
@@ -225,9 +241,9 @@ def test_determinism_for_a_seed():
     disk = runout(n)
     slider = disk + 1500.0
     cfg = dual_ldv_config_from_mapping({"dropout_probability": 1e-3, "velocity_noise_um_per_s_rms": 10.0})
-    a = DualLdv(cfg, seed=11).measure(disk, slider)
-    b = DualLdv(cfg, seed=11).measure(disk, slider)
-    c = DualLdv(cfg, seed=12).measure(disk, slider)
+    a = measure_dual(DualLdv(cfg, seed=11), disk, slider)
+    b = measure_dual(DualLdv(cfg, seed=11), disk, slider)
+    c = measure_dual(DualLdv(cfg, seed=12), disk, slider)
     for u, v in zip(a, b):
         np.testing.assert_array_equal(u, v)
     assert not np.array_equal(a[0], c[0])
@@ -235,37 +251,39 @@ def test_determinism_for_a_seed():
     assert not np.array_equal(a[0] - disk, a[1] - slider)
     # reset replays
     dual = DualLdv(cfg, seed=11)
-    dual.measure(disk[:100], slider[:100])
+    measure_dual(dual, disk[:100], slider[:100])
     dual.reset()
-    np.testing.assert_array_equal(dual.measure(disk, slider)[2], a[2])
+    np.testing.assert_array_equal(measure_dual(dual, disk, slider)[2], a[2])
 
 
-@pytest.mark.parametrize("overrides", [
-    {},
-    {"dropout_probability": 3e-3, "antialias_cutoff_hz": 2500.0, "antialias_order": 3,
-     "velocity_noise_um_per_s_rms": 80.0, "slider_dropout_loses_motion": True,
-     "disk_integrator_leak_hz": 0.5, "adc_bits": 12, "velocity_range_m_per_s": 0.003,
-     "displacement_range_nm": 1400.0, "disk_zero_at_start": False},
-])
-def test_step_equals_measure(overrides):
+def test_counters_match_the_per_sample_flags():
+    # every imperfection on at once: the counters are the per-sample flags summed
     n = 12000
     disk = runout(n, amp_nm=1200.0)
     slider = disk + 300.0 * np.cos(np.arange(n) * 0.003)
-    cfg = dual_ldv_config_from_mapping(overrides)
-    a = DualLdv(cfg, seed=21)
-    stepped = np.array([a.step(float(d), float(s)) for d, s in zip(disk, slider)])
-    b = DualLdv(cfg, seed=21)
-    # mixing block sizes and step() must not change anything (random streams are chunk-invariant)
-    parts = []
-    for lo, hi in [(0, 1), (1, 777), (777, 5001)]:
-        parts.append(np.column_stack(b.measure(disk[lo:hi], slider[lo:hi])))
-    parts.append(np.array([b.step(float(d), float(s)) for d, s in zip(disk[5001:6000], slider[5001:6000])]))
-    parts.append(np.column_stack(b.measure(disk[6000:], slider[6000:])))
-    np.testing.assert_array_equal(stepped, np.vstack(parts))
-    assert a.status() == b.status()
-    if overrides:
-        st = a.status()
-        assert st["disk"]["dropout_count"] > 0 and st["slider"]["saturation_count"] > 0
+    cfg = dual_ldv_config_from_mapping({
+        "dropout_probability": 3e-3, "antialias_cutoff_hz": 2500.0, "antialias_order": 3,
+        "velocity_noise_um_per_s_rms": 80.0, "slider_dropout_loses_motion": True,
+        "disk_integrator_leak_hz": 0.5, "adc_bits": 12, "velocity_range_m_per_s": 0.003,
+        "displacement_range_nm": 1400.0, "disk_zero_at_start": False})
+    dual = DualLdv(cfg, seed=21)
+    flags = {b: ([], []) for b in ("disk", "slider")}
+    for d, s in zip(disk.tolist(), slider.tolist()):
+        dual.step(d, s)
+        for name in flags:
+            beam = getattr(dual, name)
+            flags[name][0].append(beam.dropout)
+            flags[name][1].append(beam.saturated)
+    st = dual.status()
+    for name, (drop, sat) in flags.items():
+        assert st[name]["samples"] == n
+        assert st[name]["dropout_samples"] == sum(drop) > 0
+        assert st[name]["saturation_count"] == sum(sat) > 0
+        assert st[name]["saturation_count"] <= (st[name]["velocity_saturation_count"]
+                                                + st[name]["range_saturation_count"]
+                                                + st[name]["adc_overrange_count"])
+        onsets = sum(1 for k in range(1, n) if drop[k] and not drop[k - 1])
+        assert 0 < onsets <= st[name]["dropout_count"]  # back-to-back dropouts merge
 
 
 def test_config_mapping_scheme():
@@ -300,8 +318,8 @@ def test_default_config_is_realistic():
     assert 0.0 < cfg.slider.dropout_probability < 1e-3
     x = runout(20000)
     dual = DualLdv(cfg, seed=0)
-    d, s, fh = dual.measure(x, x + 1000.0)
+    d, drop, _ = measure(dual.disk, x)
     err = d - (x - x[0])
-    good = ~dual.disk.last_dropout_mask
+    good = ~drop
     # 1 nm rms noise + the 20 kHz decoder's 11 us lag (4.6 nm rms on 1 um at 90 Hz + harmonics)
     assert 3.0 < np.std(err[good][100:]) < 8.0

@@ -97,9 +97,8 @@ Randomness and speed
 --------------------
 Every noise source of every beam has its own ``numpy.random.Generator`` spawned from one
 ``SeedSequence(seed)``; numbers are drawn in blocks and consumed one per sample (or, for
-the dropout length, one per onset). A stream's values do not depend on how it is chunked,
-so :meth:`Ldv.step` and the vectorised :meth:`Ldv.measure` give bit-identical results and
-may be mixed freely. Disabled sources draw nothing. ``step`` works on Python floats only.
+the dropout length, one per onset), so a stream's values do not depend on how the run is
+cut into blocks. Disabled sources draw nothing. ``step`` works on Python floats only.
 """
 
 from __future__ import annotations
@@ -266,8 +265,7 @@ class Ldv:
     Per-sample flags of the last sample: ``dropout``, ``saturated`` (any of velocity range,
     displacement range, A/D over-range). Counters: ``dropout_count`` (onsets),
     ``dropout_samples``, ``velocity_saturation_count``, ``range_saturation_count``,
-    ``adc_overrange_count``, ``samples``. After :meth:`measure`, ``last_dropout_mask`` and
-    ``last_saturated_mask`` hold the per-sample flags of that block.
+    ``adc_overrange_count``, ``samples``.
     """
 
     def __init__(self, config: Optional[LdvConfig] = None, seed: SeedLike = 0):
@@ -323,8 +321,6 @@ class Ldv:
         self.adc_overrange_count = 0
         self.samples = 0
         self._saturated_samples = 0
-        self.last_dropout_mask = np.zeros(0, dtype=bool)
-        self.last_saturated_mask = np.zeros(0, dtype=bool)
 
     def _start(self, true0: float) -> None:
         # Calibration (stage 6): the decoder is zeroed at the first sample.
@@ -438,99 +434,6 @@ class Ldv:
         self.samples += 1
         return x
 
-    # ------------------------------------------------------------------ vectorised
-    def measure(self, true_nm) -> np.ndarray:
-        """Vectorised :meth:`step` over an array; bit-identical to repeated ``step`` calls."""
-        t = np.asarray(true_nm, dtype=float).ravel()
-        n = t.size
-        if n == 0:
-            return np.zeros(0)
-        first = not self._started
-        dx = np.empty(n)
-        if first:
-            self._start(float(t[0]))
-            dx[0] = 0.0
-        else:
-            dx[0] = t[0] - self._prev_true
-        dx[1:] = t[1:] - t[:-1]
-        self._prev_true = float(t[-1])
-        sat = np.zeros(n, dtype=bool)
-        m = self._dx_max
-        if m > 0.0:
-            over = (dx > m) | (dx < -m)
-            self.velocity_saturation_count += int(over.sum())
-            sat |= over
-            dx = np.clip(dx, -m, m)
-        if self._dec is not None:
-            dx, zf = signal.sosfilt(self._dec_sos, dx, zi=np.array([[self._dz0, self._dz1]]))
-            self._dz0, self._dz1 = float(zf[0, 0]), float(zf[0, 1])
-        if self._vn_sigma > 0.0:
-            dx = dx + self._vn_sigma * self._vn.take(n)
-        drop = np.zeros(n, dtype=bool)
-        if self._p_drop > 0.0:
-            u = self._du.take(n)
-            k = 0  # first index not covered by a running dropout
-            left = self._drop_left
-            if left > 0:
-                k = min(left, n)
-                drop[:k] = True
-                left -= k
-            for c in np.flatnonzero(u < self._p_drop).tolist():
-                if c < k or (first and c == 0):
-                    continue
-                length = 1 + int(self._dl.next() * self._drop_max)
-                drop[c:c + length] = True
-                self.dropout_count += 1
-                k = c + length
-                left = max(0, k - n)
-            self._drop_left = left
-            self.dropout_samples += int(drop.sum())
-            if self.config.dropout_loses_motion:
-                dx = np.where(drop, 0.0, dx)
-        if self._leak == 1.0:
-            # Sequential sum from the carried state, the same additions as step().
-            x = np.cumsum(np.concatenate(([self._x_int], dx)))[1:]
-        else:
-            x = np.empty(n)
-            acc, a = self._x_int, self._leak
-            for i, v in enumerate(dx.tolist()):
-                acc = acc * a + v
-                x[i] = acc
-        self._x_int = float(x[-1])
-        x = x + self._offset
-        if self._dn_sigma > 0.0:
-            x = x + self._dn_sigma * self._dn.take(n)
-        r = self._range
-        if r > 0.0:
-            over = (x > r) | (x < -r)
-            self.range_saturation_count += int(over.sum())
-            sat |= over
-            x = np.clip(x, -r, r)
-        if self._aa is not None:
-            x, zf = signal.sosfilt(self._aa_sos, x, zi=np.array(self._aaz))
-            self._aaz = [[float(a), float(b)] for a, b in zf]
-        q = self.quantisation_step_nm
-        if q > 0.0:
-            code = np.round(x / q)
-            over = (code > self._code_max) | (code < self._code_min)
-            self.adc_overrange_count += int(over.sum())
-            sat |= over
-            x = np.clip(code, self._code_min, self._code_max) * q
-        if drop.any():
-            # Hold the last good sample (forward fill; before the block: the carried value).
-            idx = np.where(drop, -1, np.arange(n))
-            idx = np.maximum.accumulate(idx)
-            held = np.where(idx >= 0, x[np.maximum(idx, 0)], self._last_out)
-            x = np.where(drop, held, x)
-        self._last_out = float(x[-1])
-        self.dropout = bool(drop[-1])
-        self.saturated = bool(sat[-1])
-        self._saturated_samples += int(sat.sum())
-        self.samples += n
-        self.last_dropout_mask = drop
-        self.last_saturated_mask = sat
-        return x
-
 
 class DualLdv:
     """Beam 1 on the slider and beam 2 on the disk; flying height = beam 1 - beam 2 (nm)."""
@@ -550,14 +453,6 @@ class DualLdv:
         """(disk_meas_nm, slider_meas_nm, flying_height_meas_nm) of one 100 us sample."""
         d = self.disk.step(disk_true_nm)
         s = self.slider.step(slider_true_nm)
-        return d, s, s - d
-
-    def measure(self, disk_true_nm, slider_true_nm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Vectorised :meth:`step`: arrays (disk_meas_nm, slider_meas_nm, flying_height_meas_nm)."""
-        d = self.disk.measure(disk_true_nm)
-        s = self.slider.measure(slider_true_nm)
-        if d.shape != s.shape:
-            raise ValueError("disk and slider records must have the same length")
         return d, s, s - d
 
     @property
