@@ -48,9 +48,10 @@ from typing import Optional, Union
 import numpy as np
 from scipy import signal
 
-from nfodd_common.random_stream import BlockStream
+from nfodd_common.biquad import SosFilter
 from nfodd_common.constants import SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, param
+from nfodd_common.random_stream import BlockStream
 
 _NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ
 _WARMUP_SAMPLES = 4096  # settles the shaping filter before sample 0 (>= 0.4 s of its dynamics)
@@ -108,10 +109,9 @@ class TrainingSignal:
             gen = np.random.Generator(np.random.PCG64(self._seed_seq))
             self._noise = BlockStream(gen.standard_normal)
             if self._sos is not None:
-                self._sec = [[float(v) for v in s] for s in self._sos]
                 _, zf = signal.sosfilt(self._sos, self._noise.take(_WARMUP_SAMPLES),
                                        zi=np.zeros((self._sos.shape[0], 2)))
-                self._z = [[float(a), float(b)] for a, b in zf]
+                self._filter = SosFilter(self._sos, zi=zf)
         else:
             gen = np.random.Generator(np.random.PCG64(self._seed_seq))
             state = gen.integers(0, 2, size=c.prbs_bits).astype(np.int8)
@@ -138,12 +138,7 @@ class TrainingSignal:
             return p[k % len(p)]
         x = self._noise.next()
         if self._sos is not None:
-            # Direct form II transposed, the same arithmetic as scipy.signal.sosfilt.
-            for s, z in zip(self._sec, self._z):
-                y = s[0] * x + z[0]
-                z[0] = s[1] * x - s[4] * y + z[1]
-                z[1] = s[2] * x - s[5] * y
-                x = y
+            x = self._filter.step(x)
         return self._scale * x
 
     def generate(self, n: Optional[int] = None) -> np.ndarray:
@@ -155,8 +150,7 @@ class TrainingSignal:
             return self._period[np.arange(k, k + n) % self._period.size]
         x = self._noise.take(n)
         if self._sos is not None:
-            x, zf = signal.sosfilt(self._sos, x, zi=np.array(self._z))
-            self._z = [[float(a), float(b)] for a, b in zf]
+            x, self._filter.zi = signal.sosfilt(self._sos, x, zi=self._filter.zi)
         return self._scale * x
 
 

@@ -20,6 +20,7 @@ from typing import Sequence
 import numpy as np
 from scipy import signal
 
+from nfodd_common.biquad import SosFilter
 from nfodd_common.constants import SAMPLE_PERIOD_S
 from nfodd_common.params import ConfigError, param
 
@@ -215,7 +216,7 @@ def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S, n_freq: int = 
     }
 
 
-# --- per-sample filters (pure Python floats; numpy per sample would be ~10x slower) --------
+# --- per-sample G_p (pure Python floats; numpy per sample would be ~10x slower) ------------
 class DirectFormFilter:
     """Transposed direct form II, b and a in powers of z^-1 with a[0] == 1.
 
@@ -246,28 +247,6 @@ class DirectFormFilter:
 
     def reset(self) -> None:
         self._s = [0.0] * self._n
-
-
-class SosFilter:
-    """Cascade of biquads (rows b0 b1 b2 a0 a1 a2, a0 == 1), transposed DF-II per section."""
-
-    __slots__ = ("_sec",)
-
-    def __init__(self, sos: np.ndarray):
-        self._sec = [[float(r[0]), float(r[1]), float(r[2]), float(r[4]), float(r[5]), 0.0, 0.0]
-                     for r in np.asarray(sos, dtype=float)]
-
-    def step(self, x: float) -> float:
-        for s in self._sec:
-            y = s[0] * x + s[5]
-            s[5] = s[1] * x - s[3] * y + s[6]
-            s[6] = s[2] * x - s[4] * y
-            x = y
-        return x
-
-    def reset(self) -> None:
-        for s in self._sec:
-            s[5] = s[6] = 0.0
 
 
 # --- head loop ---------------------------------------------------------------------------

@@ -111,9 +111,10 @@ from typing import Any, Mapping, Optional, Union
 import numpy as np
 from scipy import signal
 
-from nfodd_common.random_stream import BlockStream
+from nfodd_common.biquad import SosFilter
 from nfodd_common.constants import SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, check_value, describe, param
+from nfodd_common.random_stream import BlockStream
 
 _NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ  # keep digital stand-ins clearly below Nyquist
 
@@ -281,10 +282,10 @@ class Ldv:
             if c.integrator_leak_hz > 0.0 else 1.0
         self._dn_sigma = c.displacement_noise_nm_rms
         self._range = c.displacement_range_nm
-        self._dec_sos = _decoder_sos(c.decoder_bandwidth_hz)
+        dec_sos = _decoder_sos(c.decoder_bandwidth_hz)
         self._aa_sos = _sos_or_none(c.antialias_cutoff_hz, c.antialias_order)
-        self._dec = [float(v) for v in self._dec_sos[0]] if self._dec_sos is not None else None
-        self._aa = [[float(v) for v in s] for s in self._aa_sos] if self._aa_sos is not None else None
+        self._dec = SosFilter(dec_sos) if dec_sos is not None else None
+        self._aa = SosFilter(self._aa_sos) if self._aa_sos is not None else None
         if c.adc_bits > 0:
             self.quantisation_step_nm = 2.0 * c.adc_full_scale_nm / (2 ** c.adc_bits)
             self._code_min = -(2 ** (c.adc_bits - 1))
@@ -308,8 +309,9 @@ class Ldv:
         self._prev_true = 0.0
         self._x_int = 0.0
         self._offset = 0.0
-        self._dz0 = self._dz1 = 0.0
-        self._aaz = [[0.0, 0.0] for _ in (self._aa or [])]
+        for f in (self._dec, self._aa):
+            if f is not None:
+                f.reset()
         self._drop_left = 0
         self._last_out = 0.0
         self.dropout = False
@@ -327,10 +329,9 @@ class Ldv:
         c = self.config
         self._offset = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
         self._prev_true = true0
-        if self._aa_sos is not None:
+        if self._aa is not None:
             # Steady state at the start level: the anti-alias filter adds no start transient.
-            zi = signal.sosfilt_zi(self._aa_sos) * self._offset
-            self._aaz = [[float(a), float(b)] for a, b in zi]
+            self._aa.zi = signal.sosfilt_zi(self._aa_sos) * self._offset
         self._started = True
 
     @property
@@ -361,13 +362,10 @@ class Ldv:
                 dx = -m
                 sat = True
                 self.velocity_saturation_count += 1
-        # (3) decoder output low-pass, direct form II transposed (same arithmetic as sosfilt).
-        s = self._dec
-        if s is not None:
-            y = s[0] * dx + self._dz0
-            self._dz0 = s[1] * dx - s[4] * y + self._dz1
-            self._dz1 = s[2] * dx - s[5] * y
-            dx = y
+        # (3) decoder output low-pass.
+        f = self._dec
+        if f is not None:
+            dx = f.step(dx)
         # (4) velocity noise floor at the decoder output.
         if self._vn_sigma > 0.0:
             dx = dx + self._vn_sigma * self._vn.next()
@@ -405,12 +403,9 @@ class Ldv:
                 sat = True
                 self.range_saturation_count += 1
         # (9) anti-alias filter.
-        if self._aa is not None:
-            for s, z in zip(self._aa, self._aaz):
-                y = s[0] * x + z[0]
-                z[0] = s[1] * x - s[4] * y + z[1]
-                z[1] = s[2] * x - s[5] * y
-                x = y
+        f = self._aa
+        if f is not None:
+            x = f.step(x)
         # (10) sample-and-hold + quantiser.
         q = self.quantisation_step_nm
         if q > 0.0:
