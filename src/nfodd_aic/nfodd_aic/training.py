@@ -49,11 +49,10 @@ import numpy as np
 from scipy import signal
 
 from nfodd_common.biquad import SosFilter
-from nfodd_common.constants import SAMPLE_RATE_HZ
+from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, param
 from nfodd_common.random_stream import BlockStream
 
-_NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ
 _WARMUP_SAMPLES = 4096  # settles the shaping filter before sample 0 (>= 0.4 s of its dynamics)
 
 KINDS = ("noise", "prbs")
@@ -67,9 +66,9 @@ class TrainingConfig:
     rms_nm: float = param(500.0, "rms amplitude of the training signal (nm); prbs: +/- this value",
                           0.0, 1.0e6)
     band_low_hz: float = param(0.0, "noise: lower band edge (Hz); 0 = low-pass (includes DC)", 0.0,
-                               _NYQUIST_LIMIT_HZ)
+                               FILTER_CORNER_MAX_HZ)
     band_high_hz: float = param(3000.0, "noise: upper band edge (Hz); 0 = white up to Nyquist", 0.0,
-                                _NYQUIST_LIMIT_HZ)
+                                FILTER_CORNER_MAX_HZ)
     filter_order: int = param(4, "noise: Butterworth order of the band-limiting filter", 1, 10)
     prbs_bits: int = param(10, "prbs: register length n, period 2^n - 1 bits", 2, 20)
     prbs_clock_divider: int = param(1, "prbs: samples per bit (spectral nulls at multiples of 10 kHz / this)",
@@ -105,15 +104,14 @@ class TrainingSignal:
         """Restart the sequence from the seed."""
         c = self.config
         self.samples = 0
+        gen = np.random.Generator(np.random.PCG64(self._seed_seq))
         if c.kind == "noise":
-            gen = np.random.Generator(np.random.PCG64(self._seed_seq))
             self._noise = BlockStream(gen.standard_normal)
             if self._sos is not None:
                 _, zf = signal.sosfilt(self._sos, self._noise.take(_WARMUP_SAMPLES),
                                        zi=np.zeros((self._sos.shape[0], 2)))
                 self._filter = SosFilter(self._sos, zi=zf)
         else:
-            gen = np.random.Generator(np.random.PCG64(self._seed_seq))
             state = gen.integers(0, 2, size=c.prbs_bits).astype(np.int8)
             if not state.any():
                 state[0] = 1  # the all-zero state is the LFSR's fixed point

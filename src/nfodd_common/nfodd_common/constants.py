@@ -14,6 +14,10 @@ SPINDLE_HZ = SPINDLE_RPM / 60.0  # 90 Hz
 #: Non-integer on purpose: 10 kHz / 90 Hz = 111.11 samples per revolution.
 SAMPLES_PER_REV = SAMPLE_RATE_HZ / SPINDLE_HZ
 
+#: Highest corner a digital filter of the simulation is designed for (bilinear, pre-warped):
+#: clearly below the 5 kHz Nyquist frequency.
+FILTER_CORNER_MAX_HZ = 0.45 * SAMPLE_RATE_HZ
+
 #: Reference model M(z) = z^-20 (paper section 4).
 REFERENCE_DELAY_SAMPLES = 20
 
@@ -45,19 +49,10 @@ SETPOINT_MIN_NM = 100.0
 SETPOINT_MAX_NM = 3000.0
 
 
-def sample_time_s(k: int) -> float:
-    """Simulated time of sample k (sample k is at k x 100 us)."""
-    return k * SAMPLE_PERIOD_S
-
-
-def sample_time_ns(k: int) -> int:
-    """Simulated time of sample k in integer nanoseconds (exact, for bag log times)."""
-    return k * SAMPLE_PERIOD_NS
-
-
 def samples(duration_s: float) -> int:
     """Number of whole samples in a duration."""
     return int(round(duration_s / SAMPLE_PERIOD_S))
+
 
 #: Each node draws its random numbers from the run's seed plus its own offset, so the graph
 #: and the in-process runner give every component the same stream.

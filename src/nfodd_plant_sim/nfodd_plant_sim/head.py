@@ -47,11 +47,6 @@ def round_sig(x: float, sig: int = PAPER_SIG_FIGS) -> float:
     return round(x, sig - 1 - int(math.floor(math.log10(abs(x)))))
 
 
-def head_tf() -> signal.TransferFunction:
-    """G_p(s) of eq. 1 (V -> um)."""
-    return signal.TransferFunction(GP_NUM_S, GP_DEN_S)
-
-
 def head_dc_gain_um_per_v() -> float:
     return GP_NUM_S[-1] / GP_DEN_S[-1]
 
@@ -110,6 +105,12 @@ class Compensator:
             rows.append([g * c for c in bz] + az)
         return np.array(rows, dtype=float)
 
+    @property
+    def has_integrator(self) -> bool:
+        """Whether a pole factor vanishes at z = 1 exactly (a (z - 1) factor)."""
+        # polyval of the expanded denominator at 1 would only give rounding noise there
+        return any(abs(np.polyval(f, 1.0)) == 0.0 for f in self.pole_factors)
+
 
 _ZEROS_EQ3 = ((1.0, -1.027, 0.9057), (1.0, -1.938, 0.9794), (1.0, -0.9233))
 
@@ -157,9 +158,7 @@ def analyse_compensator(comp: Compensator, ts: float = SAMPLE_PERIOD_S) -> dict:
     """DC gain, integrator test, zeros and poles (as z, rad/s, Hz, damping)."""
     b, a = comp.tf()
     zeros, poles = np.roots(b), np.roots(a)
-    # An exact pole at z = 1 comes from a (z - 1) factor; polyval(a, 1) would only give
-    # rounding noise there, so the integrator is detected from the factors.
-    integ = any(abs(np.polyval(f, 1.0)) == 0.0 for f in comp.pole_factors)
+    integ = comp.has_integrator
     return {
         "dc_gain": float("inf") if integ else float(np.polyval(b, 1.0) / np.polyval(a, 1.0)),
         "has_integrator": bool(integ),
@@ -193,8 +192,7 @@ def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S, n_freq: int = 
     T = L / (1.0 + L)
     S = 1.0 / (1.0 + L)
     bw_i = int(np.argmax(np.abs(T) < abs(T[0]) / np.sqrt(2.0)))
-    integ = any(abs(np.polyval(f, 1.0)) == 0.0 for f in comp.pole_factors)
-    l_dc = np.inf if integ else np.polyval(lb, 1.0) / np.polyval(la, 1.0)
+    l_dc = np.inf if comp.has_integrator else np.polyval(lb, 1.0) / np.polyval(la, 1.0)
     t_dc = 1.0 if not np.isfinite(l_dc) else float(l_dc / (1.0 + l_dc))
     pk = int(np.argmax(np.abs(T)))
     return {

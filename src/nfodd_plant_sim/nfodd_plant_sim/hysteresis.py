@@ -182,7 +182,7 @@ def analytic_width_pct(h: PrandtlIshlinskii, amplitude: float) -> float:
     """Width of the symmetric loop of the given input amplitude, in % (closed form)."""
     a = float(amplitude)
     width = sum(w * 2.0 * min(r, a - r) for r, w in zip(h.r, h.w) if r < a)
-    pp = 2.0 * h.w0 * a + sum(w * 2.0 * (a - r) for r, w in zip(h.r, h.w) if r < a)
+    pp = output_pp(h, a)
     return 100.0 * width / pp if pp > 0 else 0.0
 
 

@@ -112,11 +112,9 @@ import numpy as np
 from scipy import signal
 
 from nfodd_common.biquad import SosFilter
-from nfodd_common.constants import SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
+from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, check_value, describe, param
 from nfodd_common.random_stream import BlockStream
-
-_NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ  # keep digital stand-ins clearly below Nyquist
 
 SeedLike = Union[int, np.random.SeedSequence, None]
 
@@ -147,7 +145,7 @@ class LdvConfig:
         20000.0, "displacement output range, +/- (nm); beyond it the output clips and is flagged; 0 = unlimited",
         0.0, 1.0e8)
     antialias_cutoff_hz: float = param(
-        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter", 0.0, _NYQUIST_LIMIT_HZ)
+        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter", 0.0, FILTER_CORNER_MAX_HZ)
     antialias_order: int = param(2, "anti-alias filter order", 1, 8)
     adc_bits: int = param(16, "A/D resolution (bits); 0 = ideal converter (no quantisation, no over-range)",
                           0, 32)
@@ -252,7 +250,7 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
     """Velocity decoder as one second-order section (see stage 3 of the module docstring)."""
     if cutoff_hz <= 0.0:
         return None
-    if cutoff_hz <= _NYQUIST_LIMIT_HZ:
+    if cutoff_hz <= FILTER_CORNER_MAX_HZ:
         return signal.butter(2, cutoff_hz, btype="low", fs=SAMPLE_RATE_HZ, output="sos")
     # DC group delay of a 2nd-order Butterworth, sqrt(2)/omega_c, in samples (< 0.5 here).
     delay = math.sqrt(2.0) / (2.0 * math.pi * cutoff_hz * SAMPLE_PERIOD_S)
@@ -353,15 +351,10 @@ class Ldv:
         sat = False
         # (2) Doppler frequency beyond the decoder's tracking range is lost.
         m = self._dx_max
-        if m > 0.0:
-            if dx > m:
-                dx = m
-                sat = True
-                self.velocity_saturation_count += 1
-            elif dx < -m:
-                dx = -m
-                sat = True
-                self.velocity_saturation_count += 1
+        if m > 0.0 and (dx > m or dx < -m):
+            dx = m if dx > 0.0 else -m
+            sat = True
+            self.velocity_saturation_count += 1
         # (3) decoder output low-pass.
         f = self._dec
         if f is not None:
@@ -393,15 +386,10 @@ class Ldv:
             x = x + self._dn_sigma * self._dn.next()
         # (8) output range.
         r = self._range
-        if r > 0.0:
-            if x > r:
-                x = r
-                sat = True
-                self.range_saturation_count += 1
-            elif x < -r:
-                x = -r
-                sat = True
-                self.range_saturation_count += 1
+        if r > 0.0 and (x > r or x < -r):
+            x = r if x > 0.0 else -r
+            sat = True
+            self.range_saturation_count += 1
         # (9) anti-alias filter.
         f = self._aa
         if f is not None:
@@ -410,12 +398,8 @@ class Ldv:
         q = self.quantisation_step_nm
         if q > 0.0:
             code = round(x / q)
-            if code > self._code_max:
-                code = self._code_max
-                sat = True
-                self.adc_overrange_count += 1
-            elif code < self._code_min:
-                code = self._code_min
+            if code > self._code_max or code < self._code_min:
+                code = self._code_max if code > 0 else self._code_min
                 sat = True
                 self.adc_overrange_count += 1
             x = code * q
