@@ -1,4 +1,5 @@
-"""Adaptive inverse control (paper section 3, figure 4) of the nfodd flying height.
+"""
+Adaptive inverse control (paper section 3, figure 4) of the nfodd flying height.
 
 ``nlms`` holds the tapped-delay-line FIR filters adapted by LMS / normalised LMS
 (eq. 10, 12-13, 40-41); ``training`` the persistently exciting identification signals

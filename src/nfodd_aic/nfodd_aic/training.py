@@ -1,5 +1,8 @@
-"""Training signals for the identification phase (paper section 4: 0-2 s, "AIC only drives the
-PZT bender without control by using a training signal so as to capture plant dynamics P(z)").
+"""
+Training signals for the identification phase (paper section 4: 0-2 s).
+
+"AIC only drives the PZT bender without control by using a training signal so as to capture
+plant dynamics P(z)".
 
 Two kinds, both seeded and available per sample (:meth:`TrainingSignal.step`) or as arrays
 (:meth:`TrainingSignal.generate`, bit-identical to repeated ``step``):
@@ -62,18 +65,20 @@ KINDS = ("noise", "prbs")
 class TrainingConfig:
     """Identification training signal (drive to the compensated head loop, nm)."""
 
-    kind: str = param("noise", "'noise' (band-limited white Gaussian) or 'prbs' (maximum-length sequence)")
+    kind: str = param(
+        "noise", "'noise' (band-limited white Gaussian) or 'prbs' (maximum-length sequence)")
     rms_nm: float = param(500.0, "rms amplitude of the training signal (nm); prbs: +/- this value",
                           0.0, 1.0e6)
     band_low_hz: float = param(0.0, "noise: lower band edge (Hz); 0 = low-pass (includes DC)", 0.0,
                                FILTER_CORNER_MAX_HZ)
-    band_high_hz: float = param(3000.0, "noise: upper band edge (Hz); 0 = white up to Nyquist", 0.0,
-                                FILTER_CORNER_MAX_HZ)
+    band_high_hz: float = param(
+        3000.0, "noise: upper band edge (Hz); 0 = white up to Nyquist", 0.0, FILTER_CORNER_MAX_HZ)
     filter_order: int = param(4, "noise: Butterworth order of the band-limiting filter", 1, 10)
     prbs_bits: int = param(10, "prbs: register length n, period 2^n - 1 bits", 2, 20)
-    prbs_clock_divider: int = param(1, "prbs: samples per bit (spectral nulls at multiples of 10 kHz / this)",
-                                    1, 1000)
-    duration_s: float = param(2.0, "length of the identification phase (s); paper: 0-2 s", 0.0, 3600.0)
+    prbs_clock_divider: int = param(
+        1, "prbs: samples per bit (spectral nulls at multiples of 10 kHz / this)", 1, 1000)
+    duration_s: float = param(
+        2.0, "length of the identification phase (s); paper: 0-2 s", 0.0, 3600.0)
 
 
 class TrainingSignal:
@@ -85,7 +90,8 @@ class TrainingSignal:
         c = self.config
         if c.kind not in KINDS:
             raise ConfigError(f"training kind must be one of {KINDS}, got {c.kind!r}")
-        self._seed_seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        self._seed_seq = (seed if isinstance(seed, np.random.SeedSequence)
+                          else np.random.SeedSequence(seed))
         self._sos = None
         self._scale = 0.0
         if c.kind == "noise":
@@ -122,13 +128,12 @@ class TrainingSignal:
 
     @property
     def n_samples(self) -> int:
-        """Samples in the configured identification phase (duration_s at 10 kHz)."""
+        """Return the samples in the configured identification phase (duration_s at 10 kHz)."""
         return int(round(self.config.duration_s * SAMPLE_RATE_HZ))
 
-    # --------------------------------------------------------------- noise stream
     # --------------------------------------------------------------- output
     def step(self) -> float:
-        """The next sample (nm)."""
+        """Return the next sample (nm)."""
         k = self.samples
         self.samples = k + 1
         if self.config.kind == "prbs":
@@ -140,7 +145,7 @@ class TrainingSignal:
         return self._scale * x
 
     def generate(self, n: Optional[int] = None) -> np.ndarray:
-        """The next n samples (default: the identification phase, duration_s) as an array."""
+        """Return the next n samples (default: the identification phase) as an array."""
         n = self.n_samples if n is None else int(n)
         k = self.samples
         self.samples = k + n
@@ -161,18 +166,21 @@ def _band_filter(low_hz: float, high_hz: float, order: int) -> Optional[np.ndarr
         return signal.butter(order, high_hz, btype="lowpass", fs=SAMPLE_RATE_HZ, output="sos")
     if not low_hz < high_hz:
         raise ConfigError(f"band_low_hz ({low_hz}) must be below band_high_hz ({high_hz})")
-    return signal.butter(order, [low_hz, high_hz], btype="bandpass", fs=SAMPLE_RATE_HZ, output="sos")
+    return signal.butter(order, [low_hz, high_hz], btype="bandpass", fs=SAMPLE_RATE_HZ,
+                         output="sos")
 
 
-def band_limited_noise(n: int, rms_nm: float = 500.0, band_hz: tuple = (0.0, 3000.0), order: int = 4,
-                       seed: int = 0) -> np.ndarray:
-    """n samples of band-limited white Gaussian noise (nm); see :class:`TrainingSignal`."""
-    cfg = TrainingConfig(kind="noise", rms_nm=rms_nm, band_low_hz=band_hz[0], band_high_hz=band_hz[1],
-                         filter_order=order)
+def band_limited_noise(n: int, rms_nm: float = 500.0, band_hz: tuple = (0.0, 3000.0),
+                       order: int = 4, seed: int = 0) -> np.ndarray:
+    """Return n samples of band-limited white Gaussian noise (nm); see :class:`TrainingSignal`."""
+    cfg = TrainingConfig(kind="noise", rms_nm=rms_nm, band_low_hz=band_hz[0],
+                         band_high_hz=band_hz[1], filter_order=order)
     return TrainingSignal(cfg, seed).generate(n)
 
 
-def prbs(n: int, rms_nm: float = 500.0, bits: int = 10, clock_divider: int = 1, seed: int = 0) -> np.ndarray:
-    """n samples of a +/- rms_nm maximum-length sequence; see :class:`TrainingSignal`."""
-    cfg = TrainingConfig(kind="prbs", rms_nm=rms_nm, prbs_bits=bits, prbs_clock_divider=clock_divider)
+def prbs(n: int, rms_nm: float = 500.0, bits: int = 10, clock_divider: int = 1,
+         seed: int = 0) -> np.ndarray:
+    """Return n samples of a +/- rms_nm maximum-length sequence; see :class:`TrainingSignal`."""
+    cfg = TrainingConfig(kind="prbs", rms_nm=rms_nm, prbs_bits=bits,
+                         prbs_clock_divider=clock_divider)
     return TrainingSignal(cfg, seed).generate(n)

@@ -1,4 +1,5 @@
-"""Second-order sections (biquads) stepped one sample at a time on plain Python floats.
+"""
+Second-order sections (biquads) stepped one sample at a time on plain Python floats.
 
 Filters are designed with ``scipy.signal`` (``butter(..., output="sos")`` and friends) and
 whole records are filtered with ``scipy.signal.sosfilt``. A core whose loop runs one 100 us
@@ -44,7 +45,7 @@ class SosFilter:
 
     @property
     def zi(self) -> np.ndarray:
-        """The state as ``sosfilt`` takes and returns it: shape (n_sections, 2)."""
+        """Get or set the state as ``sosfilt`` takes and returns it: shape (n_sections, 2)."""
         return np.array([[s[5], s[6]] for s in self._sec])
 
     @zi.setter

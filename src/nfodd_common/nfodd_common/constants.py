@@ -1,4 +1,5 @@
-"""Shared physical and timing constants of the NFODD rig (one source of truth).
+"""
+Shared physical and timing constants of the NFODD rig (one source of truth).
 
 Every package imports these rather than re-typing numbers. Units are in the names.
 """
@@ -50,7 +51,7 @@ SETPOINT_MAX_NM = 3000.0
 
 
 def samples(duration_s: float) -> int:
-    """Number of whole samples in a duration."""
+    """Return the number of whole samples in a duration."""
     return int(round(duration_s / SAMPLE_PERIOD_S))
 
 

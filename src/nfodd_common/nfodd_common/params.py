@@ -1,4 +1,5 @@
-"""Declarative parameters: one dataclass per core carries defaults, descriptions and ranges.
+"""
+Declarative parameters: one dataclass per core carries defaults, descriptions and ranges.
 
 A core's configuration is a dataclass whose fields are made with :func:`param`. The same
 metadata feeds the ROS 2 node (``ParameterDescriptor`` with description and range), the YAML
@@ -21,7 +22,7 @@ class ConfigError(ValueError):
 
 def param(default: Any, description: str, lo: Optional[float] = None, hi: Optional[float] = None,
           read_only: bool = False) -> Any:
-    """A dataclass field with a description and an optional closed range [lo, hi]."""
+    """Make a dataclass field with a description and an optional closed range [lo, hi]."""
     return dataclasses.field(
         default=default,
         metadata={"description": description, "lo": lo, "hi": hi, "read_only": read_only},
@@ -83,5 +84,5 @@ def from_mapping(cfg_type: type[T], values: Optional[Mapping[str, Any]] = None) 
 
 
 def to_mapping(cfg: Any) -> dict:
-    """The config as a plain dict (for YAML, JSON and ROS parameter overrides)."""
+    """Return the config as a plain dict (for YAML, JSON and ROS parameter overrides)."""
     return dataclasses.asdict(cfg)

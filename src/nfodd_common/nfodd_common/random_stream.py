@@ -1,4 +1,5 @@
-"""A random stream drawn in blocks, for per-sample cores that must also run vectorised.
+"""
+A random stream drawn in blocks, for per-sample cores that must also run vectorised.
 
 Drawing one number per 100 us sample from numpy costs a microsecond each; drawing blocks and
 handing them out keeps the per-sample path cheap, and because scalar ``next()`` and array

@@ -1,5 +1,8 @@
-"""NFODD plant physics (pure Python, numpy/scipy only): head G_p and compensator C_p,
-PZT hysteresis, disk runout/spin-up/index, air bearing, and the composed PlantSim.
+"""
+NFODD plant physics (pure Python, numpy/scipy only).
+
+Head G_p and compensator C_p, PZT hysteresis, disk runout/spin-up/index, air bearing, and
+the composed PlantSim.
 
 The public names of :mod:`nfodd_plant_sim.plant` are re-exported lazily (PEP 562) so that
 ``python -m nfodd_plant_sim.head`` / ``.plant`` run without a double import.

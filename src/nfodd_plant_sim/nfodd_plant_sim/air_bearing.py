@@ -1,13 +1,14 @@
-"""Slider on the gas film: nonlinear air-bearing spring and squeeze-film damper, contact.
+"""
+Slider on the gas film: nonlinear air-bearing spring and squeeze-film damper, contact.
 
 z axis up (nfodd_common.topics), z = 0 is the surface of the undeformed, stopped disk.
 Forces on the slider (mass m), with h = z - d the flying height and y the bender tip:
 
-  suspension   F_s  = -F_p - k_s (z - y) - c_s (dz/dt - dy/dt)      preload + bender spring
-  air bearing  F_ab = s(omega) F_0 ((h_n + h_0) / (h + h_0))^n         h >= 0, held at h = 0 below
-  squeeze film F_sq = -c_0 ((h_n + h_0) / (h + h_0))^3 dh/dt           Reynolds squeeze term ~ 1/h^3
-  meniscus     F_m  = -F_adh min(1, 1 - h / h_m)                        0 <= h < h_m, else 0
-  contact      F_c  = -k_c h - c_c dh/dt                                 h < 0 only
+  suspension   F_s  = -F_p - k_s (z - y) - c_s (dz/dt - dy/dt)   preload + bender spring
+  air bearing  F_ab = s(omega) F_0 ((h_n + h_0) / (h + h_0))^n      h >= 0, held at h = 0 below
+  squeeze film F_sq = -c_0 ((h_n + h_0) / (h + h_0))^3 dh/dt        Reynolds squeeze ~ 1/h^3
+  meniscus     F_m  = -F_adh min(1, 1 - h / h_m)                     0 <= h < h_m, else 0
+  contact      F_c  = -k_c h - c_c dh/dt                              h < 0 only
 
 s(omega) = (omega / omega_f)^p: the film pressure scales with the bearing number
 Lambda ~ omega (p = 1 in the low-Lambda, incompressible limit). F_0 = F_p + k_s h_n makes
@@ -43,33 +44,48 @@ class AirBearingConfig:
     air_bearing_enabled: bool = param(
         True, "slider loaded on the disk (false: head on the bench, no disk under it: the "
         "slider displacement is the bender displacement of G_p and contact is not evaluated)")
-    slider_mass_mg: float = param(20.0, "slider + lens + bender tip effective mass (mg)", 0.01, 10000.0)
+    slider_mass_mg: float = param(
+        20.0, "slider + lens + bender tip effective mass (mg)", 0.01, 10000.0)
     suspension_stiffness_n_per_m: float = param(
         2000.0, "k_s, stiffness between bender tip and slider (N/m)", 1.0, 1e6)
-    suspension_damping_n_s_per_m: float = param(0.005, "c_s, structural damping of k_s (N s/m)", 0.0, 100.0)
-    preload_mn: float = param(0.6, "F_p, suspension preload (gram load) pushing the slider to the disk (mN)", 0.0, 1000.0)
+    suspension_damping_n_s_per_m: float = param(
+        0.005, "c_s, structural damping of k_s (N s/m)", 0.0, 100.0)
+    preload_mn: float = param(
+        0.6, "F_p, suspension preload (gram load) pushing the slider to the disk (mN)",
+        0.0, 1000.0)
     flying_height_nominal_nm: float = param(
-        1550.0, "h_n, equilibrium flying height at full speed, zero drive, flat disk (nm)", 10.0, 20000.0)
-    film_offset_nm: float = param(100.0, "h_0, regularisation of the film law at h = 0 (nm)", 1.0, 5000.0)
+        1550.0, "h_n, equilibrium flying height at full speed, zero drive, flat disk (nm)",
+        10.0, 20000.0)
+    film_offset_nm: float = param(
+        100.0, "h_0, regularisation of the film law at h = 0 (nm)", 1.0, 5000.0)
     pressure_exponent: float = param(0.6, "n in F_ab ~ (1/(h + h_0))^n", 0.05, 4.0)
     speed_exponent: float = param(1.0, "p in s(omega) = (omega / omega_f)^p", 0.1, 4.0)
     squeeze_damping_n_s_per_m: float = param(
         0.15, "c_0, squeeze-film damping at the nominal flying height (N s/m)", 0.0, 100.0)
-    contact_stiffness_n_per_m: float = param(1e6, "k_c, contact stiffness for h < 0 (N/m)", 1e3, 1e9)
-    contact_damping_n_s_per_m: float = param(6.0, "c_c, contact damping for h < 0 (N s/m)", 0.0, 1e4)
+    contact_stiffness_n_per_m: float = param(
+        1e6, "k_c, contact stiffness for h < 0 (N/m)", 1e3, 1e9)
+    contact_damping_n_s_per_m: float = param(
+        6.0, "c_c, contact damping for h < 0 (N s/m)", 0.0, 1e4)
     meniscus_force_mn: float = param(
-        10.0, "F_adh, stiction/meniscus force (about 1 gf) holding a resting slider on the disk (mN); "
-        "sets the take-off speed (calibrated: take-off ~0.26 s with the default spin-up)", 0.0, 1000.0)
-    meniscus_range_nm: float = param(20.0, "h_m, height over which the meniscus force vanishes (nm)", 0.1, 1000.0)
+        10.0, "F_adh, stiction/meniscus force (about 1 gf) holding a resting slider on the disk "
+        "(mN); sets the take-off speed (calibrated: take-off ~0.26 s with the default spin-up)",
+        0.0, 1000.0)
+    meniscus_range_nm: float = param(
+        20.0, "h_m, height over which the meniscus force vanishes (nm)", 0.1, 1000.0)
     air_bearing_substeps: int = param(4, "integration sub-steps per sample", 1, 64)
 
 
 class AirBearingSlider:
-    """Slider state in SI (z in m). ``advance`` integrates over one sample interval with the
-    bender tip and disk surface moving linearly between their sample values (the bender's
-    ZOH model gives exact samples; linear interpolation between them is second order)."""
+    """
+    Slider state in SI (z in m).
 
-    def __init__(self, config: AirBearingConfig, omega_full_rad_s: float, ts: float = SAMPLE_PERIOD_S):
+    ``advance`` integrates over one sample interval with the bender tip and disk surface
+    moving linearly between their sample values (the bender's ZOH model gives exact samples;
+    linear interpolation between them is second order).
+    """
+
+    def __init__(self, config: AirBearingConfig, omega_full_rad_s: float,
+                 ts: float = SAMPLE_PERIOD_S):
         c = config
         self.config = c
         self.enabled = c.air_bearing_enabled
@@ -100,7 +116,7 @@ class AirBearingSlider:
         return (omega / self.omega_full) ** self.p
 
     def rest_on(self, d_um: float, y_um: float = 0.0) -> None:
-        """Static equilibrium on the stopped disk: preload + stiction on the contact spring."""
+        """Put the slider at rest on the stopped disk: preload + stiction on the contact spring."""
         if not self.enabled:
             self.z, self.v = y_um * UM, 0.0
             return
@@ -111,8 +127,11 @@ class AirBearingSlider:
 
     def advance(self, y0_um: float, y1_um: float, d0_um: float, d1_um: float,
                 s0: float, s1: float) -> bool:
-        """Integrate over [t_k, t_k+1). Returns True if the slider touched (h <= 0) on any
-        sub-step."""
+        """
+        Integrate over [t_k, t_k+1).
+
+        Returns True if the slider touched (h <= 0) on any sub-step.
+        """
         z, v = self.z, self.v
         dt, n_sub, m = self.dt, self.n_sub, self.m
         y0, dy = y0_um * UM, (y1_um - y0_um) * UM

@@ -1,4 +1,5 @@
-"""Disk under the beam spot: spin-up, rotation angle, axial runout and spindle index.
+"""
+Disk under the beam spot: spin-up, rotation angle, axial runout and spindle index.
 
 The repeatable runout is geometric: a warped disk presents the same surface height at the
 same angle every revolution, so it is a function of theta only (fundamental at the spindle
@@ -25,33 +26,43 @@ _BLOCK = 8192
 @dataclass
 class DiskConfig:
     disk_deformation_pp_um: float = param(
-        2.0, "repeatable axial runout under the spot, peak-to-peak (um; paper 4.2: 2 um)", 0.0, 50.0)
-    runout_harmonics: int = param(4, "number of runout harmonics of the spindle frequency (1 = pure once-around)", 1, 16)
+        2.0, "repeatable axial runout under the spot, peak-to-peak (um; paper 4.2: 2 um)",
+        0.0, 50.0)
+    runout_harmonics: int = param(
+        4, "number of runout harmonics of the spindle frequency (1 = pure once-around)", 1, 16)
     harmonic_decay: float = param(
-        0.35, "amplitude ratio of harmonic n+1 to harmonic n (a warped disk is dominated by the once-around)", 0.0, 1.0)
+        0.35, "amplitude ratio of harmonic n+1 to harmonic n (a warped disk is dominated by the "
+        "once-around)", 0.0, 1.0)
     nonrepeatable_pp_frac: float = param(
-        0.03, "non-repeatable (flutter) runout at full speed, ~6 sigma p-p as a fraction of disk_deformation_pp_um", 0.0, 1.0)
+        0.03, "non-repeatable (flutter) runout at full speed, ~6 sigma p-p as a fraction of "
+        "disk_deformation_pp_um", 0.0, 1.0)
     nonrepeatable_low_hz: float = param(150.0, "flutter band lower edge (Hz)", 1.0, 4000.0)
     nonrepeatable_high_hz: float = param(1500.0, "flutter band upper edge (Hz)", 2.0, 4900.0)
     spindle_rpm: float = param(SPINDLE_RPM, "final spindle speed (rpm; paper: 5400)", 0.0, 20000.0)
     spinup_profile: str = param(
-        "first_order", "'ramp': constant angular acceleration (current-limited spindle motor) up to "
-        "spindle_rpm in spinup_time_s; 'first_order': omega = omega_f (1 - exp(-t / spinup_time_s)); "
-        "'none': already at speed at t = 0")
+        "first_order", "'ramp': constant angular acceleration (current-limited spindle motor) up "
+        "to spindle_rpm in spinup_time_s; 'first_order': omega = omega_f (1 - exp(-t / "
+        "spinup_time_s)); 'none': already at speed at t = 0")
     spinup_time_s: float = param(
-        0.4, "time constant for 'first_order' (99.3 % of speed at 2 s), or ramp duration (s)", 1e-3, 100.0)
+        0.4, "time constant for 'first_order' (99.3 % of speed at 2 s), or ramp duration (s)",
+        1e-3, 100.0)
 
     def __post_init__(self):
         if self.spinup_profile not in ("ramp", "first_order", "none"):
-            raise ConfigError(f"spinup_profile must be 'ramp', 'first_order' or 'none', got {self.spinup_profile!r}")
+            raise ConfigError("spinup_profile must be 'ramp', 'first_order' or 'none', "
+                              f"got {self.spinup_profile!r}")
         if self.nonrepeatable_low_hz >= self.nonrepeatable_high_hz:
             raise ConfigError("nonrepeatable_low_hz must be below nonrepeatable_high_hz")
 
 
 class Disk:
-    """Per-sample disk. ``step()`` returns (disk_um, omega_rad_s, theta_rad, index) of the
-    current sample k and advances to k+1. theta and omega are closed-form in t (no
-    accumulated rounding), so the index pattern is exact."""
+    """
+    Per-sample disk.
+
+    ``step()`` returns (disk_um, omega_rad_s, theta_rad, index) of the current sample k and
+    advances to k+1. theta and omega are closed-form in t (no accumulated rounding), so the
+    index pattern is exact.
+    """
 
     def __init__(self, config: DiskConfig, rng: np.random.Generator, ts: float = SAMPLE_PERIOD_S):
         self.config = config
@@ -63,17 +74,20 @@ class Disk:
         self._phases = [float(p) for p in rng.uniform(0.0, TWO_PI, n)]
         # scale so the repeatable runout is exactly disk_deformation_pp_um peak-to-peak
         th = np.linspace(0.0, TWO_PI, 8192, endpoint=False)
-        shape = sum(a * np.cos((i + 1) * th + p) for i, (a, p) in enumerate(zip(self._amps, self._phases)))
+        shape = sum(a * np.cos((i + 1) * th + p)
+                    for i, (a, p) in enumerate(zip(self._amps, self._phases)))
         span = float(shape.max() - shape.min())
         scale = config.disk_deformation_pp_um / span if span > 0 else 0.0
         self._amps = [a * scale for a in self._amps]
         # flutter: white noise through a band-pass, normalised to unit std at steady state
         self._nrro_rng = np.random.default_rng(rng.integers(2 ** 63))
         nyq = 0.5 / ts
-        self._sos = signal.butter(2, [config.nonrepeatable_low_hz / nyq, min(config.nonrepeatable_high_hz / nyq, 0.99)],
+        self._sos = signal.butter(2, [config.nonrepeatable_low_hz / nyq,
+                                      min(config.nonrepeatable_high_hz / nyq, 0.99)],
                                   btype="bandpass", output="sos")
         imp = signal.sosfilt(self._sos, np.r_[1.0, np.zeros(1 << 16)])
-        self._nrro_gain = config.nonrepeatable_pp_frac * config.disk_deformation_pp_um / 6.0 / float(np.sqrt(np.sum(imp ** 2)))
+        self._nrro_gain = (config.nonrepeatable_pp_frac * config.disk_deformation_pp_um / 6.0
+                           / float(np.sqrt(np.sum(imp ** 2))))
         self._zi = np.zeros((self._sos.shape[0], 2))
         self._buf: list[float] = []
         self._pos = 0
@@ -122,7 +136,8 @@ class Disk:
         t = self._k * self.ts
         omega = self.omega_at(t)
         theta = self.theta_at(t)
-        d = self.runout_um(theta) + self._nrro_next() * (omega / self.omega_full if self.omega_full > 0 else 0.0)
+        speed = omega / self.omega_full if self.omega_full > 0 else 0.0
+        d = self.runout_um(theta) + self._nrro_next() * speed
         rev = int(theta // TWO_PI)
         # index on the first sample at or after theta passes a multiple of 2 pi
         index = 1.0 if rev > self._rev else 0.0

@@ -1,4 +1,5 @@
-"""Pickup head G_p (paper eq. 1/2), compensator C_p (eq. 3) and the compensated head loop.
+"""
+Pickup head G_p (paper eq. 1/2), compensator C_p (eq. 3) and the compensated head loop.
 
 Units of the head loop (a modelling decision, see docs/plant.md): G_p maps PZT volts to
 bender-tip displacement in micrometres, so its DC gain 4.453 is um/V. The loop error is in
@@ -52,7 +53,8 @@ def head_dc_gain_um_per_v() -> float:
 
 
 def head_discrete(ts: float = SAMPLE_PERIOD_S) -> tuple[np.ndarray, np.ndarray]:
-    """ZOH discretisation of eq. 1 as (b, a) in powers of z^-1, len(b) == len(a), b[0] == 0.
+    """
+    ZOH discretisation of eq. 1 as (b, a) in powers of z^-1, len(b) == len(a), b[0] == 0.
 
     This is what the simulation uses; the paper's rounded eq. 2 is only the check.
     """
@@ -69,9 +71,13 @@ def head_discrete(ts: float = SAMPLE_PERIOD_S) -> tuple[np.ndarray, np.ndarray]:
 # --- eq. 3: compensator -----------------------------------------------------------------
 @dataclass(frozen=True)
 class Compensator:
-    """C(z) = gain * prod(zero factors) / prod(pole factors); factors are monic polynomials
-    in z (highest power first), each of degree 1 or 2. Kept factored so the per-sample
-    cascade realises the poles exactly as printed (an integrator stays exactly at z = 1)."""
+    """
+    C(z) = gain * prod(zero factors) / prod(pole factors).
+
+    The factors are monic polynomials in z (highest power first), each of degree 1 or 2.
+    Kept factored so the per-sample cascade realises the poles exactly as printed (an
+    integrator stays exactly at z = 1).
+    """
 
     name: str
     gain: float
@@ -148,7 +154,8 @@ def _root_table(roots: np.ndarray, ts: float) -> list[dict]:
         s = complex(np.log(r)) / ts if abs(r) > 0 else complex(-np.inf)
         wn = abs(s)
         out.append({
-            "z": complex(r), "abs": float(abs(r)), "wn_rad_s": float(wn), "f_hz": float(wn / (2 * np.pi)),
+            "z": complex(r), "abs": float(abs(r)), "wn_rad_s": float(wn),
+            "f_hz": float(wn / (2 * np.pi)),
             "zeta": float(-s.real / wn) if wn > 0 and np.isfinite(wn) else float("nan"),
         })
     return out
@@ -169,7 +176,8 @@ def analyse_compensator(comp: Compensator, ts: float = SAMPLE_PERIOD_S) -> dict:
 
 
 def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S, n_freq: int = 200_000) -> dict:
-    """Unity-feedback loop L = C_p G_p (G_p = ZOH of eq. 1, hysteresis taken as unity gain).
+    """
+    Unity-feedback loop L = C_p G_p (G_p = ZOH of eq. 1, hysteresis taken as unity gain).
 
     Margins from a dense grid of the frequency response; the bandwidth is the first
     frequency where |T| drops 3 dB below its DC value.
@@ -216,7 +224,8 @@ def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S, n_freq: int = 
 
 # --- per-sample G_p (pure Python floats; numpy per sample would be ~10x slower) ------------
 class DirectFormFilter:
-    """Transposed direct form II, b and a in powers of z^-1 with a[0] == 1.
+    """
+    Transposed direct form II, b and a in powers of z^-1 with a[0] == 1.
 
     ``output()`` is y(k) before x(k) is known, valid only when b[0] == 0 (strictly proper),
     which lets the head loop read y(k) before it computes v(k).
@@ -263,13 +272,15 @@ class HeadConfig:
 
     def __post_init__(self):
         if self.compensator not in COMPENSATORS:
-            raise ConfigError(f"compensator must be one of {sorted(COMPENSATORS)}, got {self.compensator!r}")
+            raise ConfigError(f"compensator must be one of {sorted(COMPENSATORS)}, "
+                              f"got {self.compensator!r}")
         if self.head_loop not in ("closed", "open"):
             raise ConfigError(f"head_loop must be 'closed' or 'open', got {self.head_loop!r}")
 
 
 class HeadLoop:
-    """Per-sample compensated head loop; the hysteresis sits between C_p and G_p.
+    """
+    Per-sample compensated head loop; the hysteresis sits between C_p and G_p.
 
     ``displacement_um()`` is y(k) (depends on inputs up to k-1); ``step(r_um)`` applies the
     drive of sample k and returns (v(k), y(k+1)).
@@ -301,7 +312,8 @@ class HeadLoop:
 
 def closed_loop_block(r_um: np.ndarray, comp: Compensator = COMPENSATOR_CORRECTED,
                       ts: float = SAMPLE_PERIOD_S) -> np.ndarray:
-    """Linear (no hysteresis) closed-loop bender response y(k) to r(k) via lfilter.
+    """
+    Linear (no hysteresis) closed-loop bender response y(k) to r(k) via lfilter.
 
     T = CG / (1 + CG); y(k) of the per-sample loop is T applied to r, with G's one-sample
     delay inside T (b_T[0] == 0), so it matches HeadLoop to rounding.
@@ -313,43 +325,15 @@ def closed_loop_block(r_um: np.ndarray, comp: Compensator = COMPENSATOR_CORRECTE
     return signal.lfilter(lb, la + lb, r_um)
 
 
-def _print_analysis() -> None:
-    np.set_printoptions(precision=6, suppress=False)
-    b, a = head_discrete()
-    print("G_p(s) DC gain %.4f um/V" % head_dc_gain_um_per_v())
-    for name, r in (("poles", np.roots(GP_DEN_S)), ("zeros", np.roots(GP_NUM_S))):
-        for x in r[r.imag >= 0]:
-            print("  G_p %s s=%s |s|=%.1f rad/s (%.1f Hz) zeta=%.4f" % (name, np.round(x, 2), abs(x), abs(x) / 2 / np.pi, -x.real / abs(x)))
-    print("ZOH Ts=1e-4 num:", b[1:], "-> 4 s.f.", [round_sig(x) for x in b[1:]], "paper", GP_NUM_Z_PAPER)
-    print("ZOH Ts=1e-4 den:", a, "-> 4 s.f.", [round_sig(x) for x in a], "paper", GP_DEN_Z_PAPER)
-    for comp in (COMPENSATOR_PAPER, COMPENSATOR_CORRECTED):
-        an = analyse_compensator(comp)
-        print(f"\n== C_p '{comp.name}': {comp.note}")
-        print("  DC gain %.3f, integrator: %s, pole nearest z=1: %.6f" % (an["dc_gain"], an["has_integrator"], an["pole_nearest_one"]))
-        for kind in ("zeros", "poles"):
-            for r in an[kind]:
-                print("  %s z=%s |z|=%.5f wn=%.1f rad/s (%.1f Hz) zeta=%.4f" % (
-                    kind[:-1], np.round(r["z"], 5), r["abs"], r["wn_rad_s"], r["f_hz"], r["zeta"]))
-        la = loop_analysis(comp)
-        print("  loop: stable=%s max|pole|=%.6f L(1)=%.4g T(1)=%.6f ss error=%.3f%%" % (
-            la["stable"], la["max_pole_abs"], la["loop_dc_gain"], la["closed_loop_dc_gain"], la["steady_state_error_pct"]))
-        print("  gain crossovers (rad/s, PM deg):", [(round(w, 1), round(p, 2)) for w, p in la["gain_crossovers"]])
-        print("  phase crossovers (rad/s, GM dB):", [(round(w, 1), round(g, 2)) for w, g in la["phase_crossovers"]])
-        print("  bandwidth %.1f rad/s (%.1f Hz); |T| peak %.2f dB at %.1f Hz; |S| peak %.2f dB" % (
-            la["bandwidth_rad_s"], la["bandwidth_hz"], la["t_peak_db"], la["t_peak_hz"], la["s_peak_db"]))
-        print("  closed-loop poles:", ", ".join("%.5f" % abs(p) for p in la["closed_loop_poles"]))
-
-
-if __name__ == "__main__":
-    _print_analysis()
-
-
-
 def head_frequency_response(config: HeadConfig, freq_hz: np.ndarray,
                             ts: float = SAMPLE_PERIOD_S) -> np.ndarray:
-    """Linear response from drive to head displacement (um/um) at ``freq_hz``: the closed loop
-    T = C_p G_p / (1 + C_p G_p), or the open-loop gain x G_p. Hysteresis and the air bearing
-    are left out: this is the part of P(z) the paper identifies by swept sine (section 2)."""
+    """
+    Linear response from drive to head displacement (um/um) at ``freq_hz``.
+
+    That is the closed loop T = C_p G_p / (1 + C_p G_p), or the open-loop gain x G_p.
+    Hysteresis and the air bearing are left out: this is the part of P(z) the paper
+    identifies by swept sine (section 2).
+    """
     bg, ag = head_discrete(ts)
     zinv = np.exp(-2j * np.pi * np.asarray(freq_hz, dtype=float) * ts)
     g = np.polyval(bg[::-1], zinv) / np.polyval(ag[::-1], zinv)
@@ -358,3 +342,41 @@ def head_frequency_response(config: HeadConfig, freq_hz: np.ndarray,
     bc, ac = COMPENSATORS[config.compensator].tf()  # powers of z, equal degrees
     c = np.polyval(bc[::-1], zinv) / np.polyval(ac[::-1], zinv)
     return c * g / (1.0 + c * g)
+
+
+def _print_analysis() -> None:
+    np.set_printoptions(precision=6, suppress=False)
+    b, a = head_discrete()
+    print("G_p(s) DC gain %.4f um/V" % head_dc_gain_um_per_v())
+    for name, r in (("poles", np.roots(GP_DEN_S)), ("zeros", np.roots(GP_NUM_S))):
+        for x in r[r.imag >= 0]:
+            print("  G_p %s s=%s |s|=%.1f rad/s (%.1f Hz) zeta=%.4f" % (
+                name, np.round(x, 2), abs(x), abs(x) / 2 / np.pi, -x.real / abs(x)))
+    print("ZOH Ts=1e-4 num:", b[1:], "-> 4 s.f.", [round_sig(x) for x in b[1:]],
+          "paper", GP_NUM_Z_PAPER)
+    print("ZOH Ts=1e-4 den:", a, "-> 4 s.f.", [round_sig(x) for x in a], "paper", GP_DEN_Z_PAPER)
+    for comp in (COMPENSATOR_PAPER, COMPENSATOR_CORRECTED):
+        an = analyse_compensator(comp)
+        print(f"\n== C_p '{comp.name}': {comp.note}")
+        print("  DC gain %.3f, integrator: %s, pole nearest z=1: %.6f" % (
+            an["dc_gain"], an["has_integrator"], an["pole_nearest_one"]))
+        for kind in ("zeros", "poles"):
+            for r in an[kind]:
+                print("  %s z=%s |z|=%.5f wn=%.1f rad/s (%.1f Hz) zeta=%.4f" % (
+                    kind[:-1], np.round(r["z"], 5), r["abs"], r["wn_rad_s"], r["f_hz"], r["zeta"]))
+        la = loop_analysis(comp)
+        print("  loop: stable=%s max|pole|=%.6f L(1)=%.4g T(1)=%.6f ss error=%.3f%%" % (
+            la["stable"], la["max_pole_abs"], la["loop_dc_gain"], la["closed_loop_dc_gain"],
+            la["steady_state_error_pct"]))
+        print("  gain crossovers (rad/s, PM deg):",
+              [(round(w, 1), round(p, 2)) for w, p in la["gain_crossovers"]])
+        print("  phase crossovers (rad/s, GM dB):",
+              [(round(w, 1), round(g, 2)) for w, g in la["phase_crossovers"]])
+        print("  bandwidth %.1f rad/s (%.1f Hz); |T| peak %.2f dB at %.1f Hz; |S| peak %.2f dB" % (
+            la["bandwidth_rad_s"], la["bandwidth_hz"], la["t_peak_db"], la["t_peak_hz"],
+            la["s_peak_db"]))
+        print("  closed-loop poles:", ", ".join("%.5f" % abs(p) for p in la["closed_loop_poles"]))
+
+
+if __name__ == "__main__":
+    _print_analysis()

@@ -1,4 +1,5 @@
-"""PZT bender hysteresis: rate-independent Prandtl-Ishlinskii (PI) operator.
+"""
+PZT bender hysteresis: rate-independent Prandtl-Ishlinskii (PI) operator.
 
     H[v](k) = w0 * v(k) + sum_i w_i * P_{r_i}[v](k)
 
@@ -28,14 +29,16 @@ from nfodd_common.params import ConfigError, param
 
 def loop_width_pct(inp: Sequence[float], out: Sequence[float], n_grid: int = 401,
                    central: float = 0.98) -> float:
-    """Hysteresis imprecision in percent: max vertical loop width / output peak-to-peak.
+    """
+    Hysteresis imprecision in percent: max vertical loop width / output peak-to-peak.
 
     The input is cut into monotone runs; every ascending run and every descending run is
     interpolated onto a common grid of input levels (the inner 98 % of the input range, so
     the turning points, where both branches meet, do not need to be resolved), the ascending
     and descending runs are each averaged, and the width is the largest |descending -
-    ascending| over the grid (``central``: the fraction of the input range the grid spans). Pass whole periods in steady state (e.g. drop the first cycle);
-    a phase lag of a dynamic system shows up as width too, so use a quasi-static input.
+    ascending| over the grid (``central``: the fraction of the input range the grid spans).
+    Pass whole periods in steady state (e.g. drop the first cycle); a phase lag of a dynamic
+    system shows up as width too, so use a quasi-static input.
     """
     x = np.asarray(inp, dtype=float)
     y = np.asarray(out, dtype=float)
@@ -81,10 +84,12 @@ class HysteresisConfig:
     imprecision_pct: float = param(
         15.0, "loop width of the reference loop, % of its output p-p (paper 4.1: 15 %)", 0.0, 60.0)
     reference_pp_um: float = param(
-        50.0, "bender displacement p-p (um) of the quasi-static calibration loop (paper fig. 7: 50 um)", 0.1, 200.0)
+        50.0, "bender displacement p-p (um) of the quasi-static calibration loop (paper fig. 7: "
+        "50 um)", 0.1, 200.0)
     hysteresis_operators: int = param(8, "number of play operators", 1, 32)
     threshold_min_frac: float = param(
-        0.01, "smallest play threshold as a fraction of the reference input amplitude (makes small loops hysteretic)", 1e-4, 1.0)
+        0.01, "smallest play threshold as a fraction of the reference input amplitude (makes "
+        "small loops hysteretic)", 1e-4, 1.0)
     threshold_max_frac: float = param(
         0.9, "largest play threshold as a fraction of the reference input amplitude", 1e-3, 1.0)
     weight_exponent: float = param(
@@ -114,12 +119,15 @@ class PrandtlIshlinskii:
 
     @classmethod
     def calibrated(cls, config: HysteresisConfig, ref_amplitude_v: float) -> "PrandtlIshlinskii":
-        """Calibrated so the loop of input amplitude ``ref_amplitude_v`` has the configured width."""
+        """Calibrate so that the loop of input amplitude ``ref_amplitude_v`` has the width."""
         a = float(ref_amplitude_v)
         if not config.hysteresis_enabled or config.imprecision_pct == 0.0:
             return cls(1.0, [], [])
-        f = np.geomspace(config.threshold_min_frac, config.threshold_max_frac, config.hysteresis_operators) \
-            if config.hysteresis_operators > 1 else np.array([config.threshold_min_frac])
+        if config.hysteresis_operators > 1:
+            f = np.geomspace(config.threshold_min_frac, config.threshold_max_frac,
+                             config.hysteresis_operators)
+        else:
+            f = np.array([config.threshold_min_frac])
         r = a * f
         q = f ** config.weight_exponent
         # centre width per unit weight and p-p per unit weight of the reference loop
@@ -133,8 +141,8 @@ class PrandtlIshlinskii:
         w0 = (2.0 * a - c * pp_q) / (2.0 * a)
         if w0 <= 0.0:
             raise ConfigError(
-                f"imprecision_pct={config.imprecision_pct} needs a negative linear weight with these "
-                "thresholds (not invertible); lower it or widen the thresholds")
+                f"imprecision_pct={config.imprecision_pct} needs a negative linear weight with "
+                "these thresholds (not invertible); lower it or widen the thresholds")
         return cls(w0, r, c * q)
 
     def step(self, v: float) -> float:
@@ -164,8 +172,11 @@ class PrandtlIshlinskii:
         return self.w0 + sum(self.w)
 
     def inverse(self) -> "PrandtlIshlinskii":
-        """The exact PI inverse (same operator class; thresholds and weights in closed form),
-        for the virgin initial state."""
+        """
+        Return the exact PI inverse, for the virgin initial state.
+
+        It is the same operator class, with thresholds and weights in closed form.
+        """
         r, w = self.r, self.w
         w0i = 1.0 / self.w0
         ri, wi = [], []
@@ -186,7 +197,6 @@ def analytic_width_pct(h: PrandtlIshlinskii, amplitude: float) -> float:
     return 100.0 * width / pp if pp > 0 else 0.0
 
 
-
 def output_pp(h: PrandtlIshlinskii, amplitude: float) -> float:
     """Output peak-to-peak of the symmetric steady loop of the given input amplitude."""
     a = float(amplitude)
@@ -194,8 +204,11 @@ def output_pp(h: PrandtlIshlinskii, amplitude: float) -> float:
 
 
 def amplitude_for_output_pp(h: PrandtlIshlinskii, pp: float) -> float:
-    """Input amplitude whose steady symmetric loop has output p-p ``pp`` (output_pp is
-    increasing in the amplitude, so bisection is safe)."""
+    """
+    Return the input amplitude whose steady symmetric loop has output p-p ``pp``.
+
+    output_pp is increasing in the amplitude, so bisection is safe.
+    """
     lo, hi = 0.0, max(pp, 1e-12)
     while output_pp(h, hi) < pp:
         hi *= 2.0

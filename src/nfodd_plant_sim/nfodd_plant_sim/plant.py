@@ -1,10 +1,12 @@
-"""The plant: compensated PZT head loop + hysteresis + disk + air-bearing slider.
+"""
+The plant: compensated PZT head loop + hysteresis + disk + air-bearing slider.
 
 Sample contract (docs/architecture.md): ``PlantSim.step(drive_nm)`` returns the values at
 t_k, before drive_nm acts; drive_nm is then held (ZOH) over [t_k, t_k+1) while the state
 advances, so drive(k) first shows in sample k+1.
 
-``python -m nfodd_plant_sim.plant`` (or ``plant.report()``) prints the experiment numbers quoted in docs/plant.md.
+``python -m nfodd_plant_sim.plant`` (or ``plant.report()``) prints the experiment numbers
+quoted in docs/plant.md.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ TAKEOFF_MIN_FLIGHT_S = 0.01
 
 
 class PlantSample(NamedTuple):
-    disk_nm: float            #: disk surface under the spot at t_k (z up, 0 = undeformed stopped disk)
+    disk_nm: float            #: disk surface under the spot at t_k (z up, 0 = stopped disk)
     slider_nm: float          #: true slider position at t_k (same zero)
     flying_height_nm: float   #: slider - disk; <= 0 is contact
     spindle_index: float      #: 1.0 on the sample at/after theta crosses a multiple of 2 pi
@@ -63,9 +65,13 @@ for _sec, _typ in _SECTIONS.items():
 
 
 def plant_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> PlantConfig:
-    """PlantConfig from overrides. Keys may be flat field names (``spinup_time_s``), dotted
-    (``disk.spinup_time_s``) or a nested mapping per section (``{"disk": {...}}``). Every
-    value is validated against its field's type and range (nfodd_common.params)."""
+    """
+    Build a PlantConfig from overrides.
+
+    Keys may be flat field names (``spinup_time_s``), dotted (``disk.spinup_time_s``) or a
+    nested mapping per section (``{"disk": {...}}``). Every value is validated against its
+    field's type and range (nfodd_common.params).
+    """
     per: dict[str, dict] = {s: {} for s in _SECTIONS}
     for key, val in dict(values or {}).items():
         if key in _SECTIONS and isinstance(val, Mapping):
@@ -77,7 +83,8 @@ def plant_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> Pla
         name = key.split(".", 1)[1] if "." in key else key
         sec = FIELD_SECTION.get(name)
         if sec is None or ("." in key and key.split(".", 1)[0] != sec):
-            raise ConfigError(f"plant: unknown parameter '{key}' (known: {', '.join(sorted(FIELD_SECTION))})")
+            raise ConfigError(f"plant: unknown parameter '{key}' "
+                              f"(known: {', '.join(sorted(FIELD_SECTION))})")
         per[sec][name] = val
     return PlantConfig(**{s: from_mapping(t, per[s]) for s, t in _SECTIONS.items()})
 
@@ -93,7 +100,8 @@ def plant_config_to_mapping(cfg: PlantConfig) -> dict:
 class PlantSim:
     """Per-sample plant. Deterministic for a given (config, seed)."""
 
-    def __init__(self, config: Optional[PlantConfig] = None, seed: int = 0, ts: float = SAMPLE_PERIOD_S):
+    def __init__(self, config: Optional[PlantConfig] = None, seed: int = 0,
+                 ts: float = SAMPLE_PERIOD_S):
         self.config = cfg = config if config is not None else PlantConfig()
         self.seed = seed
         self.ts = ts
@@ -185,7 +193,8 @@ class PlantSim:
     def stats(self) -> dict:
         return {
             "contact_samples": self.contact_samples, "contact_events": self.contact_events,
-            "first_contact_time_s": self.first_contact_time_s, "takeoff_time_s": self.takeoff_time_s,
+            "first_contact_time_s": self.first_contact_time_s,
+            "takeoff_time_s": self.takeoff_time_s,
             "first_touchdown_time_s": self.first_touchdown_time_s,
         }
 
@@ -193,10 +202,15 @@ class PlantSim:
 # --- experiments quoted in docs/plant.md ----------------------------------------------------
 def hysteresis_experiment(pp_um: float, overrides: Optional[Mapping[str, Any]] = None,
                           freq_hz: float = 1.0, cycles: int = 3, seed: int = 0) -> dict:
-    """Drive a quasi-static sine of ``pp_um`` peak-to-peak and measure the loop width of the
-    slider (and bender) displacement against the drive over the last two cycles."""
+    """
+    Drive a quasi-static sine of ``pp_um`` peak-to-peak and measure the loop width.
+
+    The width is that of the slider (and bender) displacement against the drive over the
+    last two cycles.
+    """
     from .hysteresis import loop_width_pct
-    ov = {"air_bearing_enabled": False, "disk_deformation_pp_um": 0.0, "nonrepeatable_pp_frac": 0.0}
+    ov = {"air_bearing_enabled": False, "disk_deformation_pp_um": 0.0,
+          "nonrepeatable_pp_frac": 0.0}
     ov.update(overrides or {})
     sim = PlantSim(plant_config_from_mapping(ov), seed=seed)
     n_cyc = int(round(1.0 / (freq_hz * sim.ts)))
@@ -220,17 +234,20 @@ def report() -> None:
     a5 = amplitude_for_output_pp(h, 5.0 / sim.gain_um_per_v)
     print("PI: w0=%.4f, thresholds V=%s" % (h.w0, np.round(h.r, 4)))
     print("    weights=%s, max slope %.3f" % (np.round(h.w, 4), h.max_slope))
-    print("PI alone: 50 um loop (A=%.3f V) width %.2f %%; 5 um loop (A=%.3f V, %.3f of A50) width %.2f %%;"
-          " A50/10 gives %.2f um p-p with width %.2f %%" % (
+    print("PI alone: 50 um loop (A=%.3f V) width %.2f %%; 5 um loop (A=%.3f V, %.3f of A50) "
+          "width %.2f %%; A50/10 gives %.2f um p-p with width %.2f %%" % (
               a50, analytic_width_pct(h, a50), a5, a5 / a50, analytic_width_pct(h, a5),
               output_pp(h, a50 / 10) * sim.gain_um_per_v, analytic_width_pct(h, a50 / 10)))
     for label, ov in (("open loop (bench)", {"head_loop": "open"}),
-                      ("closed loop, corrected C_p (bench)", {"head_loop": "closed", "compensator": "corrected"}),
-                      ("closed loop, paper C_p (bench)", {"head_loop": "closed", "compensator": "paper"})):
+                      ("closed loop, corrected C_p (bench)",
+                       {"head_loop": "closed", "compensator": "corrected"}),
+                      ("closed loop, paper C_p (bench)",
+                       {"head_loop": "closed", "compensator": "paper"})):
         for pp in (50.0, 5.0):
             res = hysteresis_experiment(pp, ov)
-            print("%-36s %4.0f um: slider-vs-drive width %.3f %%, p-p %.0f nm, gain %.4f, max|v| %.2f V" % (
-                label, pp, res["slider_width_pct"], res["slider_pp_nm"], res["gain"], res["max_abs_v"]))
+            print("%-36s %4.0f um: slider-vs-drive width %.3f %%, p-p %.0f nm, gain %.4f, "
+                  "max|v| %.2f V" % (label, pp, res["slider_width_pct"], res["slider_pp_nm"],
+                                     res["gain"], res["max_abs_v"]))
     # spin-up and free flight
     for seed in (0, 1, 2):
         s = PlantSim(seed=seed)
@@ -239,22 +256,25 @@ def report() -> None:
         dt = (time.perf_counter() - t0) / 25000 * 1e6
         m = (r["t_s"] >= 2.0) & (r["t_s"] < 2.5)
         fh = r["flying_height_nm"][m]
-        print("seed %d: take-off %.4f s, contacts %s; fh 2.0-2.5 s min/mean/max %.0f/%.0f/%.0f nm (p-p %.0f), "
-              "disk p-p %.0f nm, slider p-p %.0f nm; %.1f us/sample" % (
+        print("seed %d: take-off %.4f s, contacts %s; fh 2.0-2.5 s min/mean/max "
+              "%.0f/%.0f/%.0f nm (p-p %.0f), disk p-p %.0f nm, slider p-p %.0f nm; "
+              "%.1f us/sample" % (
                   seed, s.takeoff_time_s, s.stats(), fh.min(), fh.mean(), fh.max(), np.ptp(fh),
                   np.ptp(r["disk_nm"][m]), np.ptp(r["slider_nm"][m]), dt))
     # flying-height authority of the bender at full speed
     for loop in ("closed", "open"):
-        base = PlantSim(plant_config_from_mapping({"spinup_profile": "none", "head_loop": loop}), seed=0)
-        up = PlantSim(plant_config_from_mapping({"spinup_profile": "none", "head_loop": loop}), seed=0)
+        cfg = {"spinup_profile": "none", "head_loop": loop}
+        base = PlantSim(plant_config_from_mapping(cfg), seed=0)
+        up = PlantSim(plant_config_from_mapping(cfg), seed=0)
         n = 10000
         rb = base.run(np.zeros(n))
         ru = up.run(np.full(n, 1000.0))
         m = slice(5000, n)
-        print("authority (%s loop): +1000 nm drive -> mean head +%.0f nm, mean fh +%.0f nm, mean slider +%.0f nm" % (
-            loop, ru["head_nm"][m].mean() - rb["head_nm"][m].mean(),
-            ru["flying_height_nm"][m].mean() - rb["flying_height_nm"][m].mean(),
-            ru["slider_nm"][m].mean() - rb["slider_nm"][m].mean()))
+        print("authority (%s loop): +1000 nm drive -> mean head +%.0f nm, mean fh +%.0f nm, "
+              "mean slider +%.0f nm" % (
+                  loop, ru["head_nm"][m].mean() - rb["head_nm"][m].mean(),
+                  ru["flying_height_nm"][m].mean() - rb["flying_height_nm"][m].mean(),
+                  ru["slider_nm"][m].mean() - rb["slider_nm"][m].mean()))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Dual laser Doppler vibrometer (LDV) and A/D card of the nfodd rig (paper section 4, fig. 5/11).
+"""
+Dual laser Doppler vibrometer (LDV) and A/D card of the nfodd rig (paper section 4, fig. 5/11).
 
 Beam 1 looks at the slider (pickup head), beam 2 at the disk surface under the head. Each
 beam's displacement output is sampled by an A/D card at 10 kHz; the flying height is beam 1
@@ -25,9 +26,10 @@ The plant hands us the true displacement x(k) at the sample instants t_k = k x 1
    for f_c > 0.45 f_s the decoder is realised as a first-order Thiran all-pass with exactly
    that DC group delay D (in samples): H(z) = (a + z^-1) / (1 + a z^-1), a = (1 - D)/(1 + D)
    - unit magnitude, phase delay within 0.3 % of the true filter's at 318 Hz, 3 % at 1 kHz
-   and 9 % at 1.6 kHz (the head resonances), i.e. phase errors below 0.6 degree in band. For f_c <= 0.45 f_s it is a digital (bilinear,
-   pre-warped) Butterworth. 0 = ideal. Both have unity DC gain and are linear, so
-   filtering the velocity and then integrating equals filtering the displacement: no drift.
+   and 9 % at 1.6 kHz (the head resonances), i.e. phase errors below 0.6 degree in band.
+   For f_c <= 0.45 f_s it is a digital (bilinear, pre-warped) Butterworth. 0 = ideal. Both
+   have unity DC gain and are linear, so filtering the velocity and then integrating equals
+   filtering the displacement: no drift.
 4. **Velocity noise floor** ``velocity_noise_um_per_s_rms``: white noise at the decoder
    output, rms over the sampled band 0 ... f_s/2 (density = rms / sqrt(f_s/2)). It is
    *integrated* by step 5, so it produces a random walk of the displacement
@@ -124,35 +126,40 @@ class LdvConfig:
     """One LDV beam plus its A/D channel. 0 disables a stage (see the module docstring)."""
 
     velocity_range_m_per_s: float = param(
-        0.5, "velocity decoder tracking range (m/s); faster motion is clipped and flagged; 0 = unlimited",
-        0.0, 100.0)
+        0.5, "velocity decoder tracking range (m/s); faster motion is clipped and flagged; 0 = "
+        "unlimited", 0.0, 100.0)
     decoder_bandwidth_hz: float = param(
-        20000.0, "velocity decoder bandwidth (Hz), 2nd-order Butterworth; above 4.5 kHz realised as its "
-        "in-band group delay (Thiran all-pass), below as a digital Butterworth; 0 = ideal", 0.0, 1.0e6)
+        20000.0, "velocity decoder bandwidth (Hz), 2nd-order Butterworth; above 4.5 kHz realised "
+        "as its in-band group delay (Thiran all-pass), below as a digital Butterworth; 0 = ideal",
+        0.0, 1.0e6)
     velocity_noise_um_per_s_rms: float = param(
-        0.0, "white velocity noise at the decoder output, rms over 0..5 kHz (um/s); integrated, so it "
-        "random-walks the displacement", 0.0, 1.0e6)
+        0.0, "white velocity noise at the decoder output, rms over 0..5 kHz (um/s); integrated, "
+        "so it random-walks the displacement", 0.0, 1.0e6)
     integrator_leak_hz: float = param(
-        0.0, "corner of the leaky displacement integrator (Hz); 0 = exact, DC-coupled integration", 0.0, 10.0)
+        0.0, "corner of the leaky displacement integrator (Hz); 0 = exact, DC-coupled integration",
+        0.0, 10.0)
     zero_at_start: bool = param(
-        True, "true: the displacement decoder is reset at the first sample (reads zero_offset_nm); "
-        "false: it starts at the true displacement + zero_offset_nm")
-    zero_offset_nm: float = param(0.0, "reading of the first sample relative to the calibration (nm)",
-                                  -1.0e7, 1.0e7)
+        True, "true: the displacement decoder is reset at the first sample (reads "
+        "zero_offset_nm); false: it starts at the true displacement + zero_offset_nm")
+    zero_offset_nm: float = param(
+        0.0, "reading of the first sample relative to the calibration (nm)", -1.0e7, 1.0e7)
     displacement_noise_nm_rms: float = param(
         1.0, "white displacement noise of the displacement decoder output, rms (nm)", 0.0, 1.0e5)
     displacement_range_nm: float = param(
-        20000.0, "displacement output range, +/- (nm); beyond it the output clips and is flagged; 0 = unlimited",
-        0.0, 1.0e8)
+        20000.0, "displacement output range, +/- (nm); beyond it the output clips and is flagged; "
+        "0 = unlimited", 0.0, 1.0e8)
     antialias_cutoff_hz: float = param(
-        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter", 0.0, FILTER_CORNER_MAX_HZ)
+        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter",
+        0.0, FILTER_CORNER_MAX_HZ)
     antialias_order: int = param(2, "anti-alias filter order", 1, 8)
-    adc_bits: int = param(16, "A/D resolution (bits); 0 = ideal converter (no quantisation, no over-range)",
-                          0, 32)
+    adc_bits: int = param(
+        16, "A/D resolution (bits); 0 = ideal converter (no quantisation, no over-range)", 0, 32)
     adc_full_scale_nm: float = param(
-        10000.0, "A/D full scale, +/- (nm); quantisation step = 2 * full scale / 2**bits", 1.0e-3, 1.0e8)
+        10000.0, "A/D full scale, +/- (nm); quantisation step = 2 * full scale / 2**bits",
+        1.0e-3, 1.0e8)
     dropout_probability: float = param(
-        1.0e-5, "probability per sample (outside a dropout) that a speckle dropout starts", 0.0, 0.5)
+        1.0e-5, "probability per sample (outside a dropout) that a speckle dropout starts",
+        0.0, 0.5)
     dropout_max_samples: int = param(4, "a dropout lasts 1..this many samples (uniform)", 1, 10000)
     dropout_loses_motion: bool = param(
         False, "true: the decoder loses the fringe count during a dropout (permanent offset); "
@@ -167,19 +174,21 @@ def _disk_beam_default() -> LdvConfig:
 
 @dataclass
 class DualLdvConfig:
-    """Beam 1 (slider) and beam 2 (disk). Flat overrides: see :func:`dual_ldv_config_from_mapping`."""
+    """Beam 1 (slider) and beam 2 (disk); flat overrides: :func:`dual_ldv_config_from_mapping`."""
 
     slider: LdvConfig = dataclasses.field(
         default_factory=LdvConfig, metadata={"description": "beam 1, on the slider (pickup head)"})
     disk: LdvConfig = dataclasses.field(
-        default_factory=_disk_beam_default, metadata={"description": "beam 2, on the disk surface"})
+        default_factory=_disk_beam_default,
+        metadata={"description": "beam 2, on the disk surface"})
 
 
 BEAMS = ("slider", "disk")
 
 
 def dual_ldv_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> DualLdvConfig:
-    """Build a :class:`DualLdvConfig` from defaults and a flat (YAML / ROS parameter) mapping.
+    """
+    Build a :class:`DualLdvConfig` from defaults and a flat (YAML / ROS parameter) mapping.
 
     Scheme: ``<field>`` (an :class:`LdvConfig` field name, e.g. ``adc_bits``) sets both beams;
     ``slider_<field>`` / ``disk_<field>`` set one beam and win over the unprefixed key,
@@ -198,7 +207,8 @@ def dual_ldv_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> 
         for beam in BEAMS:
             prefix = beam + "_"
             if key.startswith(prefix) and key[len(prefix):] in field_names:
-                per_beam[beam][key[len(prefix):]] = check_value(LdvConfig, key[len(prefix):], value)
+                name = key[len(prefix):]
+                per_beam[beam][name] = check_value(LdvConfig, name, value)
                 break
         else:
             if key not in field_names:
@@ -217,7 +227,7 @@ def dual_ldv_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> 
 
 
 def dual_ldv_config_to_mapping(cfg: DualLdvConfig) -> dict:
-    """The config as a flat ``slider_<field>`` / ``disk_<field>`` dict (inverse of the above)."""
+    """Return the config as a flat ``slider_<field>`` / ``disk_<field>`` dict (the inverse)."""
     out = {}
     for beam in BEAMS:
         for name, value in dataclasses.asdict(getattr(cfg, beam)).items():
@@ -234,7 +244,8 @@ def describe_dual_ldv_config() -> list[dict]:
         for d in describe(LdvConfig):
             d = dict(d)
             d["default"] = getattr(beam_default, d["name"])
-            d["description"] = f"beam {'1 (slider)' if beam == 'slider' else '2 (disk)'}: {d['description']}"
+            label = "1 (slider)" if beam == "slider" else "2 (disk)"
+            d["description"] = f"beam {label}: {d['description']}"
             d["name"] = f"{beam}_{d['name']}"
             out.append(d)
     return out
@@ -259,7 +270,8 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
 
 
 class Ldv:
-    """One LDV beam + A/D channel. ``step(true_nm) -> measured_nm`` once per 100 us sample.
+    """
+    One LDV beam + A/D channel. ``step(true_nm) -> measured_nm`` once per 100 us sample.
 
     Per-sample flags of the last sample: ``dropout``, ``saturated`` (any of velocity range,
     displacement range, A/D over-range). Counters: ``dropout_count`` (onsets),
@@ -334,7 +346,7 @@ class Ldv:
 
     @property
     def saturation_count(self) -> int:
-        """Samples on which any stage saturated (velocity, range or A/D)."""
+        """Count the samples on which any stage saturated (velocity, range or A/D)."""
         return self._saturated_samples
 
     # ------------------------------------------------------------------ per sample
