@@ -9,6 +9,29 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = sorted(p.parent for p in (ROOT / "src").glob("*/package.xml"))
+PYTHON_PACKAGES = [p for p in PACKAGES
+                   if ET.parse(p / "package.xml").getroot().findtext("export/build_type")
+                   == "ament_python"]
+LINTERS = ("flake8", "pep257")
+
+#: (package, linter) pairs that do not pass yet: the tree-wide reflow (line length, docstring
+#: style) comes after the merge. Strict: once a pair is clean its test XPASSes, which fails,
+#: and the pair must be taken off this list so it stays clean.
+NOT_YET_CLEAN = {
+    ("nfodd_aic", "flake8"), ("nfodd_aic", "pep257"),
+    ("nfodd_bringup", "flake8"), ("nfodd_bringup", "pep257"),
+    ("nfodd_common", "flake8"), ("nfodd_common", "pep257"),
+    ("nfodd_plant_sim", "flake8"), ("nfodd_plant_sim", "pep257"),
+    ("nfodd_sensors", "flake8"), ("nfodd_sensors", "pep257"),
+}
+
+
+def _lint_params():
+    for pkg in PYTHON_PACKAGES:
+        for linter in LINTERS:
+            marks = ([pytest.mark.xfail(strict=True, reason="reflow pending")]
+                     if (pkg.name, linter) in NOT_YET_CLEAN else [])
+            yield pytest.param(pkg, linter, marks=marks, id=f"{pkg.name}-{linter}")
 
 
 def test_pyflakes_clean():
@@ -28,6 +51,12 @@ def test_package_xml_format3(pkg):
         assert (pkg / "resource" / pkg.name).is_file(), "ament index marker"
         cfg = (pkg / "setup.cfg").read_text()
         assert f"$base/lib/{pkg.name}" in cfg, "console scripts must land where ros2 run looks"
+        # the linter tests of the ament_python package template (ros2 pkg create)
+        for linter in LINTERS:
+            assert (pkg / "test" / f"test_{linter}.py").is_file(), f"test/test_{linter}.py"
+        test_depends = {e.text for e in root.findall("test_depend")}
+        assert {"ament_flake8", "ament_pep257", "python3-pytest"} <= test_depends
+        assert "tests_require=[\"pytest\"]" in (pkg / "setup.py").read_text()
     else:
         assert build_type == "ament_cmake"
     email = root.find("maintainer").get("email")
@@ -43,3 +72,19 @@ def test_console_scripts_have_their_modules():
         for name, module in re.findall(r'"(\w+) = ([\w.]+):main"', setup.read_text()):
             path = pkg / (module.replace(".", "/") + ".py")
             assert path.is_file(), f"{pkg.name}: console script {name} -> missing {path}"
+
+
+#: The call each package's test/test_<linter>.py makes (the ament_python package template).
+LINTER_CALLS = {
+    "flake8": "from ament_flake8.main import main; raise SystemExit(main(argv=[]))",
+    "pep257": "from ament_pep257.main import main; raise SystemExit(main(argv=['.', 'test']))",
+}
+
+
+@pytest.mark.parametrize("pkg, linter", list(_lint_params()))
+def test_package_linters(pkg, linter):
+    # what `colcon test` runs, from the package directory, without a nested pytest per package
+    pytest.importorskip(f"ament_{linter}")
+    r = subprocess.run([sys.executable, "-c", LINTER_CALLS[linter]], cwd=pkg,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]

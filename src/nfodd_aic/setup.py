@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer="nfodd maintainers",
     maintainer_email="maintainers@nfodd-project.org",
-    description="NLMS adaptive filters, training signals, adaptive modeler and inverse controller for nfodd.",
+    description="NLMS adaptive filters, training signals, adaptive modeler and inverse "
+                "controller for nfodd.",
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={

@@ -23,6 +23,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- mcap and rosbags have no rosdep keys on every platform; scripts/setup.sh installs them with pip -->
 
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer="nfodd maintainers",
     maintainer_email="maintainers@nfodd-project.org",
-    description="NFODD plant physics: pickup head, compensator, PZT hysteresis, disk, air bearing.",
+    description="NFODD plant physics: pickup head, compensator, PZT hysteresis, disk, "
+                "air bearing.",
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={
