@@ -50,7 +50,8 @@ def test_paper_notches_sit_on_the_head_resonances():
     for wn, res in zip(notch, HEAD_RESONANCES_RAD_S):
         assert abs(wn - res) / res < 0.03
     # and on the identified G_p poles (2055 and 10013 rad/s) within 0.5 %
-    gp_poles = sorted(abs(p) for p in np.roots([1.0, 1203.0, 1.047e8, 2.657e10, 4.235e14]) if p.imag > 0)
+    gp_poles = sorted(abs(p) for p in np.roots([1.0, 1203.0, 1.047e8, 2.657e10, 4.235e14])
+                      if p.imag > 0)
     for wn, wp in zip(notch, gp_poles):
         assert abs(wn - wp) / wp < 0.005
     # the lightly damped complex pole pair cancels G_p's anti-resonance (3256 rad/s)
@@ -107,7 +108,8 @@ def test_loop_width_measure():
     assert loop_width_pct(x, 3 * x) == pytest.approx(0.0, abs=1e-9)
     # ellipse y = sin(wt - phi): vertical width at x=0 is 2 sin(phi), p-p 2
     phi = 0.1
-    assert loop_width_pct(x, np.sin(2 * np.pi * t - phi)) == pytest.approx(100 * math.sin(phi), rel=0.01)
+    assert loop_width_pct(x, np.sin(2 * np.pi * t - phi)) == pytest.approx(100 * math.sin(phi),
+                                                                           rel=0.01)
 
 
 def test_hysteresis_50um_calibrated_to_15pct():
@@ -158,11 +160,13 @@ def test_spindle_index_at_90hz():
 
 
 def test_disk_runout_amplitude_and_geometry():
-    disk = Disk(DiskConfig(spinup_profile="none", nonrepeatable_pp_frac=0.0), np.random.default_rng(5))
+    disk = Disk(DiskConfig(spinup_profile="none", nonrepeatable_pp_frac=0.0),
+                np.random.default_rng(5))
     d = np.array([disk.step()[0] for _ in range(2000)])
     assert np.ptp(d) == pytest.approx(2.0, rel=0.02)
     th = np.linspace(0, 2 * np.pi, 50)
-    assert [disk.runout_um(x) for x in th] == pytest.approx([disk.runout_um(x + 2 * np.pi) for x in th], abs=1e-12)
+    assert [disk.runout_um(x) for x in th] == pytest.approx(
+        [disk.runout_um(x + 2 * np.pi) for x in th], abs=1e-12)
 
 
 # --- air bearing / plant -------------------------------------------------------------------

@@ -11,9 +11,10 @@ from nfodd_sensors.ldv import (DualLdv, DualLdvConfig, Ldv, LdvConfig, describe_
                                dual_ldv_config_from_mapping, dual_ldv_config_to_mapping)
 
 # Every imperfection off: the instrument must then return the truth.
-IDEAL = dict(velocity_range_m_per_s=0.0, decoder_bandwidth_hz=0.0, velocity_noise_um_per_s_rms=0.0,
-             integrator_leak_hz=0.0, zero_at_start=False, displacement_noise_nm_rms=0.0,
-             displacement_range_nm=0.0, antialias_cutoff_hz=0.0, adc_bits=0, dropout_probability=0.0)
+IDEAL = dict(velocity_range_m_per_s=0.0, decoder_bandwidth_hz=0.0,
+             velocity_noise_um_per_s_rms=0.0, integrator_leak_hz=0.0, zero_at_start=False,
+             displacement_noise_nm_rms=0.0, displacement_range_nm=0.0, antialias_cutoff_hz=0.0,
+             adc_bits=0, dropout_probability=0.0)
 
 
 def ideal(**overrides) -> LdvConfig:
@@ -24,7 +25,8 @@ def runout(n, amp_nm=1000.0, seed=0):
     """Disk-like test signal: 90 Hz runout with harmonics plus a little broadband motion."""
     t = np.arange(n) * SAMPLE_PERIOD_S
     rng = np.random.default_rng(seed)
-    return (amp_nm * np.sin(2 * np.pi * 90 * t + 0.3) + 0.3 * amp_nm * np.sin(2 * np.pi * 270 * t + 1.0)
+    return (amp_nm * np.sin(2 * np.pi * 90 * t + 0.3)
+            + 0.3 * amp_nm * np.sin(2 * np.pi * 270 * t + 1.0)
             + 0.05 * amp_nm * np.sin(2 * np.pi * 1234 * t) + 5.0 * rng.standard_normal(n))
 
 
@@ -81,9 +83,11 @@ def test_decoder_and_antialias_filters_only_lag_slow_signals():
     n = 20000
     t = np.arange(n) * SAMPLE_PERIOD_S
     x = 1000.0 * np.sin(2 * np.pi * 90 * t) + 500.0
-    out = readings(Ldv(ideal(decoder_bandwidth_hz=4000.0, antialias_cutoff_hz=3000.0, antialias_order=4), 0), x)
+    cfg = ideal(decoder_bandwidth_hz=4000.0, antialias_cutoff_hz=3000.0, antialias_order=4)
+    out = readings(Ldv(cfg, 0), x)
     err = out[2000:] - x[2000:]
-    # group delay of the two filters ~ 0.6 + 1.7 samples -> |err| <= 2 pi 90 * 1000 nm * 2.3e-4 s = 130 nm
+    # group delay of the two filters ~ 0.6 + 1.7 samples
+    # -> |err| <= 2 pi 90 * 1000 nm * 2.3e-4 s = 130 nm
     assert np.max(np.abs(err)) < 150.0
     assert abs(np.mean(err)) < 1.0  # no drift / DC error
     assert np.max(np.abs(err)) > 10.0  # the filters do something
@@ -119,7 +123,8 @@ def test_leaky_integrator_bounds_the_random_walk():
     sigma_um_s = 200.0
     x = np.zeros(200000)
     free = readings(Ldv(ideal(velocity_noise_um_per_s_rms=sigma_um_s), seed=6), x)
-    leak = readings(Ldv(ideal(velocity_noise_um_per_s_rms=sigma_um_s, integrator_leak_hz=1.0), seed=6), x)
+    leaky = ideal(velocity_noise_um_per_s_rms=sigma_um_s, integrator_leak_hz=1.0)
+    leak = readings(Ldv(leaky, seed=6), x)
     # OU stationary std = s / sqrt(1 - a^2), s = per-sample increment std
     s = sigma_um_s * 1e3 * SAMPLE_PERIOD_S
     a = np.exp(-2 * np.pi * 1.0 * SAMPLE_PERIOD_S)
@@ -212,7 +217,8 @@ def test_dropout_rate_and_hold():
 
 def test_dropout_losing_motion_leaves_offset():
     x = 0.5 * np.arange(20000.0)  # steady motion, 0.5 nm per sample
-    ldv = Ldv(ideal(dropout_probability=0.002, dropout_max_samples=3, dropout_loses_motion=True), seed=2)
+    ldv = Ldv(ideal(dropout_probability=0.002, dropout_max_samples=3, dropout_loses_motion=True),
+              seed=2)
     out = readings(ldv, x)
     lost = 0.5 * ldv.dropout_samples
     assert ldv.dropout_samples > 0
@@ -240,7 +246,8 @@ def test_determinism_for_a_seed():
     n = 20000
     disk = runout(n)
     slider = disk + 1500.0
-    cfg = dual_ldv_config_from_mapping({"dropout_probability": 1e-3, "velocity_noise_um_per_s_rms": 10.0})
+    cfg = dual_ldv_config_from_mapping({"dropout_probability": 1e-3,
+                                        "velocity_noise_um_per_s_rms": 10.0})
     a = measure_dual(DualLdv(cfg, seed=11), disk, slider)
     b = measure_dual(DualLdv(cfg, seed=11), disk, slider)
     c = measure_dual(DualLdv(cfg, seed=12), disk, slider)
@@ -287,7 +294,8 @@ def test_counters_match_the_per_sample_flags():
 
 
 def test_config_mapping_scheme():
-    cfg = dual_ldv_config_from_mapping({"adc_bits": 14, "slider_adc_bits": 18, "disk_dropout_probability": 0.0})
+    cfg = dual_ldv_config_from_mapping({"adc_bits": 14, "slider_adc_bits": 18,
+                                        "disk_dropout_probability": 0.0})
     assert cfg.slider.adc_bits == 18 and cfg.disk.adc_bits == 14
     assert cfg.disk.dropout_probability == 0.0
     assert cfg.slider.dropout_probability == LdvConfig().dropout_probability
