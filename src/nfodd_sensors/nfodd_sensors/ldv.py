@@ -296,6 +296,9 @@ class Ldv:
         self._aa_sos = _sos_or_none(c.antialias_cutoff_hz, c.antialias_order)
         self._dec = SosFilter(dec_sos) if dec_sos is not None else None
         self._aa = SosFilter(self._aa_sos) if self._aa_sos is not None else None
+        # bound once: the per-sample path calls them without an attribute lookup
+        self._dec_step = self._dec.step if self._dec is not None else None
+        self._aa_step = self._aa.step if self._aa is not None else None
         if c.adc_bits > 0:
             self.quantisation_step_nm = 2.0 * c.adc_full_scale_nm / (2 ** c.adc_bits)
             self._code_min = -(2 ** (c.adc_bits - 1))
@@ -368,9 +371,9 @@ class Ldv:
             sat = True
             self.velocity_saturation_count += 1
         # (3) decoder output low-pass.
-        f = self._dec
+        f = self._dec_step
         if f is not None:
-            dx = f.step(dx)
+            dx = f(dx)
         # (4) velocity noise floor at the decoder output.
         if self._vn_sigma > 0.0:
             dx = dx + self._vn_sigma * self._vn.next()
@@ -403,9 +406,9 @@ class Ldv:
             sat = True
             self.range_saturation_count += 1
         # (9) anti-alias filter.
-        f = self._aa
+        f = self._aa_step
         if f is not None:
-            x = f.step(x)
+            x = f(x)
         # (10) sample-and-hold + quantiser.
         q = self.quantisation_step_nm
         if q > 0.0:
