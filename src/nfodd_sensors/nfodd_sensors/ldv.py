@@ -1,4 +1,5 @@
-"""Dual laser Doppler vibrometer (LDV) and A/D card of the nfodd rig (paper section 4, fig. 5/11).
+"""
+Dual laser Doppler vibrometer (LDV) and A/D card of the nfodd rig (paper section 4, fig. 5/11).
 
 Beam 1 looks at the slider (pickup head), beam 2 at the disk surface under the head. Each
 beam's displacement output is sampled by an A/D card at 10 kHz; the flying height is beam 1
@@ -25,9 +26,10 @@ The plant hands us the true displacement x(k) at the sample instants t_k = k x 1
    for f_c > 0.45 f_s the decoder is realised as a first-order Thiran all-pass with exactly
    that DC group delay D (in samples): H(z) = (a + z^-1) / (1 + a z^-1), a = (1 - D)/(1 + D)
    - unit magnitude, phase delay within 0.3 % of the true filter's at 318 Hz, 3 % at 1 kHz
-   and 9 % at 1.6 kHz (the head resonances), i.e. phase errors below 0.6 degree in band. For f_c <= 0.45 f_s it is a digital (bilinear,
-   pre-warped) Butterworth. 0 = ideal. Both have unity DC gain and are linear, so
-   filtering the velocity and then integrating equals filtering the displacement: no drift.
+   and 9 % at 1.6 kHz (the head resonances), i.e. phase errors below 0.6 degree in band.
+   For f_c <= 0.45 f_s it is a digital (bilinear, pre-warped) Butterworth. 0 = ideal. Both
+   have unity DC gain and are linear, so filtering the velocity and then integrating equals
+   filtering the displacement: no drift.
 4. **Velocity noise floor** ``velocity_noise_um_per_s_rms``: white noise at the decoder
    output, rms over the sampled band 0 ... f_s/2 (density = rms / sqrt(f_s/2)). It is
    *integrated* by step 5, so it produces a random walk of the displacement
@@ -97,9 +99,8 @@ Randomness and speed
 --------------------
 Every noise source of every beam has its own ``numpy.random.Generator`` spawned from one
 ``SeedSequence(seed)``; numbers are drawn in blocks and consumed one per sample (or, for
-the dropout length, one per onset). A stream's values do not depend on how it is chunked,
-so :meth:`Ldv.step` and the vectorised :meth:`Ldv.measure` give bit-identical results and
-may be mixed freely. Disabled sources draw nothing. ``step`` works on Python floats only.
+the dropout length, one per onset), so a stream's values do not depend on how the run is
+cut into blocks. Disabled sources draw nothing. ``step`` works on Python floats only.
 """
 
 from __future__ import annotations
@@ -112,11 +113,10 @@ from typing import Any, Mapping, Optional, Union
 import numpy as np
 from scipy import signal
 
-from nfodd_common.random_stream import BlockStream
-from nfodd_common.constants import SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
+from nfodd_common.biquad import SosFilter
+from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, check_value, describe, param
-
-_NYQUIST_LIMIT_HZ = 0.45 * SAMPLE_RATE_HZ  # keep digital stand-ins clearly below Nyquist
+from nfodd_common.random_stream import BlockStream
 
 SeedLike = Union[int, np.random.SeedSequence, None]
 
@@ -126,35 +126,40 @@ class LdvConfig:
     """One LDV beam plus its A/D channel. 0 disables a stage (see the module docstring)."""
 
     velocity_range_m_per_s: float = param(
-        0.5, "velocity decoder tracking range (m/s); faster motion is clipped and flagged; 0 = unlimited",
-        0.0, 100.0)
+        0.5, "velocity decoder tracking range (m/s); faster motion is clipped and flagged; 0 = "
+        "unlimited", 0.0, 100.0)
     decoder_bandwidth_hz: float = param(
-        20000.0, "velocity decoder bandwidth (Hz), 2nd-order Butterworth; above 4.5 kHz realised as its "
-        "in-band group delay (Thiran all-pass), below as a digital Butterworth; 0 = ideal", 0.0, 1.0e6)
+        20000.0, "velocity decoder bandwidth (Hz), 2nd-order Butterworth; above 4.5 kHz realised "
+        "as its in-band group delay (Thiran all-pass), below as a digital Butterworth; 0 = ideal",
+        0.0, 1.0e6)
     velocity_noise_um_per_s_rms: float = param(
-        0.0, "white velocity noise at the decoder output, rms over 0..5 kHz (um/s); integrated, so it "
-        "random-walks the displacement", 0.0, 1.0e6)
+        0.0, "white velocity noise at the decoder output, rms over 0..5 kHz (um/s); integrated, "
+        "so it random-walks the displacement", 0.0, 1.0e6)
     integrator_leak_hz: float = param(
-        0.0, "corner of the leaky displacement integrator (Hz); 0 = exact, DC-coupled integration", 0.0, 10.0)
+        0.0, "corner of the leaky displacement integrator (Hz); 0 = exact, DC-coupled integration",
+        0.0, 10.0)
     zero_at_start: bool = param(
-        True, "true: the displacement decoder is reset at the first sample (reads zero_offset_nm); "
-        "false: it starts at the true displacement + zero_offset_nm")
-    zero_offset_nm: float = param(0.0, "reading of the first sample relative to the calibration (nm)",
-                                  -1.0e7, 1.0e7)
+        True, "true: the displacement decoder is reset at the first sample (reads "
+        "zero_offset_nm); false: it starts at the true displacement + zero_offset_nm")
+    zero_offset_nm: float = param(
+        0.0, "reading of the first sample relative to the calibration (nm)", -1.0e7, 1.0e7)
     displacement_noise_nm_rms: float = param(
         1.0, "white displacement noise of the displacement decoder output, rms (nm)", 0.0, 1.0e5)
     displacement_range_nm: float = param(
-        20000.0, "displacement output range, +/- (nm); beyond it the output clips and is flagged; 0 = unlimited",
-        0.0, 1.0e8)
+        20000.0, "displacement output range, +/- (nm); beyond it the output clips and is flagged; "
+        "0 = unlimited", 0.0, 1.0e8)
     antialias_cutoff_hz: float = param(
-        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter", 0.0, _NYQUIST_LIMIT_HZ)
+        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter",
+        0.0, FILTER_CORNER_MAX_HZ)
     antialias_order: int = param(2, "anti-alias filter order", 1, 8)
-    adc_bits: int = param(16, "A/D resolution (bits); 0 = ideal converter (no quantisation, no over-range)",
-                          0, 32)
+    adc_bits: int = param(
+        16, "A/D resolution (bits); 0 = ideal converter (no quantisation, no over-range)", 0, 32)
     adc_full_scale_nm: float = param(
-        10000.0, "A/D full scale, +/- (nm); quantisation step = 2 * full scale / 2**bits", 1.0e-3, 1.0e8)
+        10000.0, "A/D full scale, +/- (nm); quantisation step = 2 * full scale / 2**bits",
+        1.0e-3, 1.0e8)
     dropout_probability: float = param(
-        1.0e-5, "probability per sample (outside a dropout) that a speckle dropout starts", 0.0, 0.5)
+        1.0e-5, "probability per sample (outside a dropout) that a speckle dropout starts",
+        0.0, 0.5)
     dropout_max_samples: int = param(4, "a dropout lasts 1..this many samples (uniform)", 1, 10000)
     dropout_loses_motion: bool = param(
         False, "true: the decoder loses the fringe count during a dropout (permanent offset); "
@@ -169,19 +174,21 @@ def _disk_beam_default() -> LdvConfig:
 
 @dataclass
 class DualLdvConfig:
-    """Beam 1 (slider) and beam 2 (disk). Flat overrides: see :func:`dual_ldv_config_from_mapping`."""
+    """Beam 1 (slider) and beam 2 (disk); flat overrides: :func:`dual_ldv_config_from_mapping`."""
 
     slider: LdvConfig = dataclasses.field(
         default_factory=LdvConfig, metadata={"description": "beam 1, on the slider (pickup head)"})
     disk: LdvConfig = dataclasses.field(
-        default_factory=_disk_beam_default, metadata={"description": "beam 2, on the disk surface"})
+        default_factory=_disk_beam_default,
+        metadata={"description": "beam 2, on the disk surface"})
 
 
 BEAMS = ("slider", "disk")
 
 
 def dual_ldv_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> DualLdvConfig:
-    """Build a :class:`DualLdvConfig` from defaults and a flat (YAML / ROS parameter) mapping.
+    """
+    Build a :class:`DualLdvConfig` from defaults and a flat (YAML / ROS parameter) mapping.
 
     Scheme: ``<field>`` (an :class:`LdvConfig` field name, e.g. ``adc_bits``) sets both beams;
     ``slider_<field>`` / ``disk_<field>`` set one beam and win over the unprefixed key,
@@ -200,7 +207,8 @@ def dual_ldv_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> 
         for beam in BEAMS:
             prefix = beam + "_"
             if key.startswith(prefix) and key[len(prefix):] in field_names:
-                per_beam[beam][key[len(prefix):]] = check_value(LdvConfig, key[len(prefix):], value)
+                name = key[len(prefix):]
+                per_beam[beam][name] = check_value(LdvConfig, name, value)
                 break
         else:
             if key not in field_names:
@@ -219,7 +227,7 @@ def dual_ldv_config_from_mapping(values: Optional[Mapping[str, Any]] = None) -> 
 
 
 def dual_ldv_config_to_mapping(cfg: DualLdvConfig) -> dict:
-    """The config as a flat ``slider_<field>`` / ``disk_<field>`` dict (inverse of the above)."""
+    """Return the config as a flat ``slider_<field>`` / ``disk_<field>`` dict (the inverse)."""
     out = {}
     for beam in BEAMS:
         for name, value in dataclasses.asdict(getattr(cfg, beam)).items():
@@ -236,7 +244,8 @@ def describe_dual_ldv_config() -> list[dict]:
         for d in describe(LdvConfig):
             d = dict(d)
             d["default"] = getattr(beam_default, d["name"])
-            d["description"] = f"beam {'1 (slider)' if beam == 'slider' else '2 (disk)'}: {d['description']}"
+            label = "1 (slider)" if beam == "slider" else "2 (disk)"
+            d["description"] = f"beam {label}: {d['description']}"
             d["name"] = f"{beam}_{d['name']}"
             out.append(d)
     return out
@@ -252,7 +261,7 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
     """Velocity decoder as one second-order section (see stage 3 of the module docstring)."""
     if cutoff_hz <= 0.0:
         return None
-    if cutoff_hz <= _NYQUIST_LIMIT_HZ:
+    if cutoff_hz <= FILTER_CORNER_MAX_HZ:
         return signal.butter(2, cutoff_hz, btype="low", fs=SAMPLE_RATE_HZ, output="sos")
     # DC group delay of a 2nd-order Butterworth, sqrt(2)/omega_c, in samples (< 0.5 here).
     delay = math.sqrt(2.0) / (2.0 * math.pi * cutoff_hz * SAMPLE_PERIOD_S)
@@ -261,13 +270,13 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
 
 
 class Ldv:
-    """One LDV beam + A/D channel. ``step(true_nm) -> measured_nm`` once per 100 us sample.
+    """
+    One LDV beam + A/D channel. ``step(true_nm) -> measured_nm`` once per 100 us sample.
 
     Per-sample flags of the last sample: ``dropout``, ``saturated`` (any of velocity range,
     displacement range, A/D over-range). Counters: ``dropout_count`` (onsets),
     ``dropout_samples``, ``velocity_saturation_count``, ``range_saturation_count``,
-    ``adc_overrange_count``, ``samples``. After :meth:`measure`, ``last_dropout_mask`` and
-    ``last_saturated_mask`` hold the per-sample flags of that block.
+    ``adc_overrange_count``, ``samples``.
     """
 
     def __init__(self, config: Optional[LdvConfig] = None, seed: SeedLike = 0):
@@ -283,10 +292,13 @@ class Ldv:
             if c.integrator_leak_hz > 0.0 else 1.0
         self._dn_sigma = c.displacement_noise_nm_rms
         self._range = c.displacement_range_nm
-        self._dec_sos = _decoder_sos(c.decoder_bandwidth_hz)
+        dec_sos = _decoder_sos(c.decoder_bandwidth_hz)
         self._aa_sos = _sos_or_none(c.antialias_cutoff_hz, c.antialias_order)
-        self._dec = [float(v) for v in self._dec_sos[0]] if self._dec_sos is not None else None
-        self._aa = [[float(v) for v in s] for s in self._aa_sos] if self._aa_sos is not None else None
+        self._dec = SosFilter(dec_sos) if dec_sos is not None else None
+        self._aa = SosFilter(self._aa_sos) if self._aa_sos is not None else None
+        # bound once: the per-sample path calls them without an attribute lookup
+        self._dec_step = self._dec.step if self._dec is not None else None
+        self._aa_step = self._aa.step if self._aa is not None else None
         if c.adc_bits > 0:
             self.quantisation_step_nm = 2.0 * c.adc_full_scale_nm / (2 ** c.adc_bits)
             self._code_min = -(2 ** (c.adc_bits - 1))
@@ -310,8 +322,9 @@ class Ldv:
         self._prev_true = 0.0
         self._x_int = 0.0
         self._offset = 0.0
-        self._dz0 = self._dz1 = 0.0
-        self._aaz = [[0.0, 0.0] for _ in (self._aa or [])]
+        for f in (self._dec, self._aa):
+            if f is not None:
+                f.reset()
         self._drop_left = 0
         self._last_out = 0.0
         self.dropout = False
@@ -323,23 +336,20 @@ class Ldv:
         self.adc_overrange_count = 0
         self.samples = 0
         self._saturated_samples = 0
-        self.last_dropout_mask = np.zeros(0, dtype=bool)
-        self.last_saturated_mask = np.zeros(0, dtype=bool)
 
     def _start(self, true0: float) -> None:
         # Calibration (stage 6): the decoder is zeroed at the first sample.
         c = self.config
         self._offset = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
         self._prev_true = true0
-        if self._aa_sos is not None:
+        if self._aa is not None:
             # Steady state at the start level: the anti-alias filter adds no start transient.
-            zi = signal.sosfilt_zi(self._aa_sos) * self._offset
-            self._aaz = [[float(a), float(b)] for a, b in zi]
+            self._aa.zi = signal.sosfilt_zi(self._aa_sos) * self._offset
         self._started = True
 
     @property
     def saturation_count(self) -> int:
-        """Samples on which any stage saturated (velocity, range or A/D)."""
+        """Count the samples on which any stage saturated (velocity, range or A/D)."""
         return self._saturated_samples
 
     # ------------------------------------------------------------------ per sample
@@ -356,22 +366,14 @@ class Ldv:
         sat = False
         # (2) Doppler frequency beyond the decoder's tracking range is lost.
         m = self._dx_max
-        if m > 0.0:
-            if dx > m:
-                dx = m
-                sat = True
-                self.velocity_saturation_count += 1
-            elif dx < -m:
-                dx = -m
-                sat = True
-                self.velocity_saturation_count += 1
-        # (3) decoder output low-pass, direct form II transposed (same arithmetic as sosfilt).
-        s = self._dec
-        if s is not None:
-            y = s[0] * dx + self._dz0
-            self._dz0 = s[1] * dx - s[4] * y + self._dz1
-            self._dz1 = s[2] * dx - s[5] * y
-            dx = y
+        if m > 0.0 and (dx > m or dx < -m):
+            dx = m if dx > 0.0 else -m
+            sat = True
+            self.velocity_saturation_count += 1
+        # (3) decoder output low-pass.
+        f = self._dec_step
+        if f is not None:
+            dx = f(dx)
         # (4) velocity noise floor at the decoder output.
         if self._vn_sigma > 0.0:
             dx = dx + self._vn_sigma * self._vn.next()
@@ -399,32 +401,20 @@ class Ldv:
             x = x + self._dn_sigma * self._dn.next()
         # (8) output range.
         r = self._range
-        if r > 0.0:
-            if x > r:
-                x = r
-                sat = True
-                self.range_saturation_count += 1
-            elif x < -r:
-                x = -r
-                sat = True
-                self.range_saturation_count += 1
+        if r > 0.0 and (x > r or x < -r):
+            x = r if x > 0.0 else -r
+            sat = True
+            self.range_saturation_count += 1
         # (9) anti-alias filter.
-        if self._aa is not None:
-            for s, z in zip(self._aa, self._aaz):
-                y = s[0] * x + z[0]
-                z[0] = s[1] * x - s[4] * y + z[1]
-                z[1] = s[2] * x - s[5] * y
-                x = y
+        f = self._aa_step
+        if f is not None:
+            x = f(x)
         # (10) sample-and-hold + quantiser.
         q = self.quantisation_step_nm
         if q > 0.0:
             code = round(x / q)
-            if code > self._code_max:
-                code = self._code_max
-                sat = True
-                self.adc_overrange_count += 1
-            elif code < self._code_min:
-                code = self._code_min
+            if code > self._code_max or code < self._code_min:
+                code = self._code_max if code > 0 else self._code_min
                 sat = True
                 self.adc_overrange_count += 1
             x = code * q
@@ -436,99 +426,6 @@ class Ldv:
         if sat:
             self._saturated_samples += 1
         self.samples += 1
-        return x
-
-    # ------------------------------------------------------------------ vectorised
-    def measure(self, true_nm) -> np.ndarray:
-        """Vectorised :meth:`step` over an array; bit-identical to repeated ``step`` calls."""
-        t = np.asarray(true_nm, dtype=float).ravel()
-        n = t.size
-        if n == 0:
-            return np.zeros(0)
-        first = not self._started
-        dx = np.empty(n)
-        if first:
-            self._start(float(t[0]))
-            dx[0] = 0.0
-        else:
-            dx[0] = t[0] - self._prev_true
-        dx[1:] = t[1:] - t[:-1]
-        self._prev_true = float(t[-1])
-        sat = np.zeros(n, dtype=bool)
-        m = self._dx_max
-        if m > 0.0:
-            over = (dx > m) | (dx < -m)
-            self.velocity_saturation_count += int(over.sum())
-            sat |= over
-            dx = np.clip(dx, -m, m)
-        if self._dec is not None:
-            dx, zf = signal.sosfilt(self._dec_sos, dx, zi=np.array([[self._dz0, self._dz1]]))
-            self._dz0, self._dz1 = float(zf[0, 0]), float(zf[0, 1])
-        if self._vn_sigma > 0.0:
-            dx = dx + self._vn_sigma * self._vn.take(n)
-        drop = np.zeros(n, dtype=bool)
-        if self._p_drop > 0.0:
-            u = self._du.take(n)
-            k = 0  # first index not covered by a running dropout
-            left = self._drop_left
-            if left > 0:
-                k = min(left, n)
-                drop[:k] = True
-                left -= k
-            for c in np.flatnonzero(u < self._p_drop).tolist():
-                if c < k or (first and c == 0):
-                    continue
-                length = 1 + int(self._dl.next() * self._drop_max)
-                drop[c:c + length] = True
-                self.dropout_count += 1
-                k = c + length
-                left = max(0, k - n)
-            self._drop_left = left
-            self.dropout_samples += int(drop.sum())
-            if self.config.dropout_loses_motion:
-                dx = np.where(drop, 0.0, dx)
-        if self._leak == 1.0:
-            # Sequential sum from the carried state, the same additions as step().
-            x = np.cumsum(np.concatenate(([self._x_int], dx)))[1:]
-        else:
-            x = np.empty(n)
-            acc, a = self._x_int, self._leak
-            for i, v in enumerate(dx.tolist()):
-                acc = acc * a + v
-                x[i] = acc
-        self._x_int = float(x[-1])
-        x = x + self._offset
-        if self._dn_sigma > 0.0:
-            x = x + self._dn_sigma * self._dn.take(n)
-        r = self._range
-        if r > 0.0:
-            over = (x > r) | (x < -r)
-            self.range_saturation_count += int(over.sum())
-            sat |= over
-            x = np.clip(x, -r, r)
-        if self._aa is not None:
-            x, zf = signal.sosfilt(self._aa_sos, x, zi=np.array(self._aaz))
-            self._aaz = [[float(a), float(b)] for a, b in zf]
-        q = self.quantisation_step_nm
-        if q > 0.0:
-            code = np.round(x / q)
-            over = (code > self._code_max) | (code < self._code_min)
-            self.adc_overrange_count += int(over.sum())
-            sat |= over
-            x = np.clip(code, self._code_min, self._code_max) * q
-        if drop.any():
-            # Hold the last good sample (forward fill; before the block: the carried value).
-            idx = np.where(drop, -1, np.arange(n))
-            idx = np.maximum.accumulate(idx)
-            held = np.where(idx >= 0, x[np.maximum(idx, 0)], self._last_out)
-            x = np.where(drop, held, x)
-        self._last_out = float(x[-1])
-        self.dropout = bool(drop[-1])
-        self.saturated = bool(sat[-1])
-        self._saturated_samples += int(sat.sum())
-        self.samples += n
-        self.last_dropout_mask = drop
-        self.last_saturated_mask = sat
         return x
 
 
@@ -550,14 +447,6 @@ class DualLdv:
         """(disk_meas_nm, slider_meas_nm, flying_height_meas_nm) of one 100 us sample."""
         d = self.disk.step(disk_true_nm)
         s = self.slider.step(slider_true_nm)
-        return d, s, s - d
-
-    def measure(self, disk_true_nm, slider_true_nm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Vectorised :meth:`step`: arrays (disk_meas_nm, slider_meas_nm, flying_height_meas_nm)."""
-        d = self.disk.measure(disk_true_nm)
-        s = self.slider.measure(slider_true_nm)
-        if d.shape != s.shape:
-            raise ValueError("disk and slider records must have the same length")
         return d, s, s - d
 
     @property
