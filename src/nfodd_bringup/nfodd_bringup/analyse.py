@@ -1,4 +1,5 @@
-"""``nfodd analyse <bag>``: the paper's metrics (and optionally figures and an HTML report) of a
+"""
+``nfodd analyse <bag>``: the paper's metrics (and optionally figures and an HTML report) of a
 recorded run.
 
 Exit codes: 0 success (warnings possible), 2 the bag cannot be analysed (missing, empty,
@@ -114,7 +115,8 @@ def _bag_params(custom: dict) -> Optional[dict]:
 
 
 def spec_for_bag(custom: dict, scenario_arg: Optional[str]) -> AnalysisSpec:
-    """Derive the AnalysisSpec of a bag from its scenario's parameters.
+    """
+    Derive the AnalysisSpec of a bag from its scenario's parameters.
 
     From ``--scenario`` (a shipped name or a .yaml file) if given; else from what the bag
     records: the whole scenario (custom_data ``nfodd_scenario``, both backends write it), else

@@ -1,4 +1,5 @@
-"""What the analysis of a run needs to know about its scenario, derived from its parameters.
+"""
+What the analysis of a run needs to know about its scenario, derived from its parameters.
 
 :func:`analysis_spec` reads a :class:`~nfodd_bringup.scenarios.Scenario`'s node parameters
 (never its name): the kind is the controller's ``mode`` (``tracking``, ``hysteresis``,
@@ -76,7 +77,8 @@ def _shift(t0: float, rel: Window) -> Window:
 
 def default_aic_window(control_start_s: float, t_end: float,
                        open_window: Optional[Window]) -> Optional[Window]:
-    """Return the last 1 s of [control_start_s + 0.5 s, t_end] outside the open-loop window.
+    """
+    Return the last 1 s of [control_start_s + 0.5 s, t_end] outside the open-loop window.
 
     If the open-loop window lies inside that span, the longer part before or after it; None if
     nothing is left.
@@ -240,7 +242,8 @@ class AnalysisSpec:
 
 
 def analysis_spec(scenario: "Scenario") -> AnalysisSpec:
-    """Derive the analysis of a scenario from its controller and plant parameters.
+    """
+    Derive the analysis of a scenario from its controller and plant parameters.
 
     Raises ConfigError for parameters the cores reject and MetricsError for an unknown mode.
     """

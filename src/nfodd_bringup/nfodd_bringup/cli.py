@@ -1,4 +1,5 @@
-"""``nfodd``: run the paper's experiments (in-process or as a ROS 2 node graph) and analyse bags.
+"""
+``nfodd``: run the paper's experiments (in-process or as a ROS 2 node graph) and analyse bags.
 
     nfodd run <scenario> [--backend inprocess|graph] [--seed N] [--duration S]
                          [--json FILE] [--out DIR] [--no-report] [--composed]

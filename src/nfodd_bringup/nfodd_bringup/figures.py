@@ -1,4 +1,5 @@
-"""The figures of ``nfodd analyse --report`` (matplotlib, Agg): one function per figure.
+"""
+The figures of ``nfodd analyse --report`` (matplotlib, Agg): one function per figure.
 
 Each figure function takes the bag's data (``bag.read_bag``'s result), the run's
 :class:`~nfodd_bringup.analysis_spec.AnalysisSpec` (windows and setpoint from there), the

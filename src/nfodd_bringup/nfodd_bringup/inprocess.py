@@ -1,4 +1,5 @@
-"""In-process runner: the four cores wired by function calls, in the dataflow order of
+"""
+In-process runner: the four cores wired by function calls, in the dataflow order of
 docs/architecture.md. The node graph runs the same objects in separate processes and must give
 the same samples; this is the reference it is tested against.
 """

@@ -1,4 +1,5 @@
-"""The paper's figures of merit, computed from per-sample signals.
+"""
+The paper's figures of merit, computed from per-sample signals.
 
 One implementation, shared by the in-process runner and ``nfodd analyse``.
 
@@ -99,7 +100,8 @@ def as_spec(spec: Union[AnalysisSpec, Mapping]) -> AnalysisSpec:
 
 def loop_width_pct(input_signal: Sequence[float], output_signal: Sequence[float],
                    grid_points: int = LOOP_GRID_POINTS, central: float = 0.9) -> float:
-    """Hysteresis loop width in % of the output peak-to-peak (definition in the module doc).
+    """
+    Hysteresis loop width in % of the output peak-to-peak (definition in the module doc).
 
     NaN if the loop has no rising or no falling run covering the grid, or a flat output.
     """
@@ -159,7 +161,8 @@ def convergence_unavailable(n_samples: int, control_start_s: float) -> Optional[
 
 
 def convergence_time_s(fh: np.ndarray, setpoint_nm: float, control_start_s: float) -> float:
-    """Time from switch-on until the flying height has settled at its setpoint; NaN if never.
+    """
+    Time from switch-on until the flying height has settled at its setpoint; NaN if never.
 
     The run after ``control_start_s`` is cut into contiguous one-revolution windows (1/90 s).
     A window is *in band* when all three hold:

@@ -1,4 +1,5 @@
-"""One progress line on stderr, for ``nfodd run`` and ``nfodd analyse``.
+"""
+One progress line on stderr, for ``nfodd run`` and ``nfodd analyse``.
 
 ``nfodd run`` shows simulated samples, ``nfodd analyse`` bag bytes read and figures drawn.
 

@@ -1,4 +1,5 @@
-"""What every nfodd bag carries besides the topics, and writing the in-process run's bag.
+"""
+What every nfodd bag carries besides the topics, and writing the in-process run's bag.
 
 Both backends describe a run with :func:`run_custom_data` (the graph's recorder and the
 in-process runner alike), so ``nfodd analyse`` finds the scenario, the seed and the true plant's

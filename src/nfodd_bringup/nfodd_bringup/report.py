@@ -1,4 +1,5 @@
-"""Paper reference values, the paper-vs-run table and the HTML report of ``nfodd analyse``.
+"""
+Paper reference values, the paper-vs-run table and the HTML report of ``nfodd analyse``.
 
 The figures are ``figures.py``'s; the HTML page is self-contained (figures embedded).
 

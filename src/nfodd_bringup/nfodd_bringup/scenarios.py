@@ -1,4 +1,5 @@
-"""The paper's experiments as ROS 2 parameter files (``share/nfodd_bringup/config/<name>.yaml``).
+"""
+The paper's experiments as ROS 2 parameter files (``share/nfodd_bringup/config/<name>.yaml``).
 
 One YAML per experiment, in the ``ros__parameters`` format that ``ros2 run ... --ros-args
 --params-file`` and launch files take: a ``/**`` section with the run-level keys (scenario,

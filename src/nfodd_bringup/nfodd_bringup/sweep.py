@@ -1,4 +1,5 @@
-"""``nfodd sweep``: Monte Carlo and parameter sweeps of the in-process runner on Dask.
+"""
+``nfodd sweep``: Monte Carlo and parameter sweeps of the in-process runner on Dask.
 
 Every combination of seeds x the cartesian product of the ``--set`` values is one run of
 :func:`nfodd_bringup.inprocess.run_inprocess` followed by
@@ -755,7 +756,8 @@ def _check_worker() -> str:
 
 
 def dask_setup(worker) -> None:
-    """Dask preload hook of the local cluster's workers: Ctrl-C is the client's to handle.
+    """
+    Dask preload hook of the local cluster's workers: Ctrl-C is the client's to handle.
 
     A terminal's Ctrl-C reaches every process of the group; the client then shuts the cluster
     down in order, so a worker ignores it instead of dying with a traceback.
@@ -897,7 +899,8 @@ def run_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str]
 
 
 class _StopRequest:
-    """SIGINT/SIGTERM handler that only sets a flag: the loop stops at its next turn.
+    """
+    SIGINT/SIGTERM handler that only sets a flag: the loop stops at its next turn.
 
     A KeyboardInterrupt raised at a random point may land inside Dask's callbacks, where it is
     swallowed; a second Ctrl-C raises at once.

@@ -1,4 +1,5 @@
-"""Figures and the HTML page of ``nfodd sweep`` (the run report's style, figures embedded).
+"""
+Figures and the HTML page of ``nfodd sweep`` (the run report's style, figures embedded).
 
 - ``dist_<metric>.png``: distribution of one metric over the sweep's runs, the paper bar shaded.
 - ``vs_<node.param>.png``: each metric against one swept parameter: every run, and the median.

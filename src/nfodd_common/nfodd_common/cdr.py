@@ -1,4 +1,5 @@
-"""The one CDR codec for the fixed-size std_msgs types nfodd puts on the wire and in bags.
+"""
+The one CDR codec for the fixed-size std_msgs types nfodd puts on the wire and in bags.
 
 Pure Python (no rclpy): the nodes use it on ``raw=True`` subscriptions and serialized
 publications, the bag writer and reader use it for records. A payload starts with the 4-byte

@@ -1,4 +1,5 @@
-"""Safety supervisor of the drive electronics: keeps the slider off the disk.
+"""
+Safety supervisor of the drive electronics: keeps the slider off the disk.
 
 It sits between the drive input (``/nfodd/pzt/drive``, the commanded bender displacement) and
 the compensated PZT head loop, inside the plant side, and needs no other node. Per sample it
@@ -195,7 +196,8 @@ class Supervisor:
 
     def step(self, k: int, drive_nm: Optional[float], gap_nm: Optional[float] = None,
              contact: bool = False) -> float:
-        """Supervise sample k; return the drive applied over [t_k, t_k+1).
+        """
+        Supervise sample k; return the drive applied over [t_k, t_k+1).
 
         ``drive_nm`` is the drive input (None or non-finite = missing), ``gap_nm`` the gap at
         t_k (None: no gap signal, e.g. the head on the bench), ``contact`` whether the plant

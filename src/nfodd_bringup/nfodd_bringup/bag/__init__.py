@@ -1,4 +1,5 @@
-"""rosbag2-compatible MCAP bags: a fast writer for 10 kHz Float64 topics and a fast reader.
+"""
+rosbag2-compatible MCAP bags: a fast writer for 10 kHz Float64 topics and a fast reader.
 
 A bag is a directory ``<bag>/`` holding ``metadata.yaml`` (rosbag2 metadata version 8, as
 ``ros2 bag`` of Jazzy writes and reads it) and ``<bag>_0.mcap``: profile ``ros2``, schemas

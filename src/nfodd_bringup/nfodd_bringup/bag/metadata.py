@@ -1,4 +1,5 @@
-"""What a bag says about itself: rosbag2 ``metadata.yaml``, QoS profiles and custom data.
+"""
+What a bag says about itself: rosbag2 ``metadata.yaml``, QoS profiles and custom data.
 
 ``metadata.yaml`` is rosbag2 metadata version 8, as ``ros2 bag`` of Jazzy writes and reads it;
 the writer keeps it current while recording (atomically replaced) so a killed recorder leaves

@@ -1,4 +1,5 @@
-r"""Message types in a bag: definitions, RIHS01 type hashes and CDR, from the ROS install.
+r"""
+Message types in a bag: definitions, RIHS01 type hashes and CDR, from the ROS install.
 
 Nothing here is typed in by hand:
 
@@ -175,7 +176,8 @@ def encode_clock(time_ns: int) -> bytes:
 
 def encode_filter_weights(sample_index: int, weights: Sequence[float],
                           stamp_ns: Optional[int] = None, frame_id: str = "") -> bytes:
-    """Serialize an nfodd_interfaces/msg/FilterWeights (CDR, little endian).
+    """
+    Serialize an nfodd_interfaces/msg/FilterWeights (CDR, little endian).
 
     ``stamp_ns`` defaults to the simulated time of ``sample_index`` (k x 100 us).
     """

@@ -1,4 +1,5 @@
-"""read_bag: a bag directory (or one ``.mcap`` file) into numpy arrays; bag_summary.
+"""
+read_bag: a bag directory (or one ``.mcap`` file) into numpy arrays; bag_summary.
 
 The reader scans the file's records linearly and does not need the summary, which is what makes
 a file cut off by a killed recorder readable up to its last complete chunk. The outer loop reads
@@ -343,7 +344,8 @@ def _weights_topic(var: list, topic: str, out: BagData) -> None:
 def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = None,
              progress: Optional[Callable[[float], None]] = None,
              require_topics: Optional[Iterable[str]] = None) -> BagData:
-    """Read a bag directory (or one ``.mcap`` file) into numpy arrays.
+    """
+    Read a bag directory (or one ``.mcap`` file) into numpy arrays.
 
     ``topics``: decode only these (None: all). ``progress(fraction)`` is called as file bytes
     are consumed. ``require_topics``: raise :class:`BagError` if any of them is absent.

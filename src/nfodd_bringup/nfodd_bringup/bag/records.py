@@ -1,4 +1,5 @@
-"""The MCAP record layer the bag writer and reader share.
+"""
+The MCAP record layer the bag writer and reader share.
 
 Every record that is not one per message is an ``mcap.records`` object, framed by the ``mcap``
 library: :func:`record_bytes` writes one with its ``RecordBuilder`` and :func:`read_record`

@@ -1,4 +1,5 @@
-"""BagWriter: a rosbag2 bag directory with one MCAP file, fast for 10 kHz Float64 topics.
+"""
+BagWriter: a rosbag2 bag directory with one MCAP file, fast for 10 kHz Float64 topics.
 
 The file is framed with the record classes of the ``mcap`` library (header, schemas, channels,
 metadata, chunk, data end, summary, footer; :mod:`.records`), but the writer builds the chunk
@@ -41,7 +42,8 @@ class _Topic(md.TopicEntry):
 
 
 class BagWriter:
-    """Write a rosbag2 bag directory with one MCAP file.
+    """
+    Write a rosbag2 bag directory with one MCAP file.
 
     ``BagWriter(bag_dir, custom_data=..., compression="zstd"|"lz4"|"none", chunk_size=bytes)``.
     Topics of installed types (see :func:`.msgtypes.is_known`) are registered on their first
@@ -112,7 +114,8 @@ class BagWriter:
 
     def add_topic(self, name: str, msg_type: str, qos: Union[str, Mapping, None] = "default", *,
                   msgdef: Optional[str] = None, type_hash: Optional[str] = None) -> int:
-        """Register a topic; returns its channel id. Re-adding the same name+type is a no-op.
+        """
+        Register a topic; returns its channel id. Re-adding the same name+type is a no-op.
 
         For a type whose ``.msg`` file is not installed pass ``msgdef`` (the full ``ros2msg``
         text); its ``topic_type_hash`` is then ``type_hash`` or, if not given, empty.
@@ -163,7 +166,8 @@ class BagWriter:
 
     def write_float64_block(self, start_sample: int,
                             columns: Mapping[str, Sequence[float]]) -> None:
-        """Vectorised: ``columns[topic][i]`` is sample ``start_sample + i`` of each topic.
+        """
+        Vectorised: ``columns[topic][i]`` is sample ``start_sample + i`` of each topic.
 
         Written in chunk-sized slices, interleaved by sample across the topics.
         """
