@@ -1,6 +1,7 @@
 """
-``nfodd analyse <bag>``: the paper's metrics (and optionally figures and an HTML report) of a
-recorded run.
+``nfodd analyse <bag>``: the paper's metrics of a recorded run.
+
+Optionally also figures and an HTML report.
 
 Exit codes: 0 success (warnings possible), 2 the bag cannot be analysed (missing, empty,
 corrupt, not an MCAP bag, or lacking the scenario's topics) or bad arguments. Errors are one

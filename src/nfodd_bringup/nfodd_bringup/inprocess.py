@@ -1,7 +1,8 @@
 """
-In-process runner: the four cores wired by function calls, in the dataflow order of
-docs/architecture.md. The node graph runs the same objects in separate processes and must give
-the same samples; this is the reference it is tested against.
+In-process runner: the four cores wired by function calls.
+
+They run in the dataflow order of docs/architecture.md. The node graph runs the same objects in
+separate processes and must give the same samples; this is the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ COLUMNS = (T.PLANT_DISK_NM, T.PLANT_SLIDER_NM, T.PLANT_FLYING_HEIGHT_NM, T.SPIND
 
 
 def build_stages(scn: Scenario):
-    """The four core objects of a scenario, seeded as the graph's nodes seed them."""
+    """Build the four core objects of a scenario, seeded as the graph's nodes seed them."""
     plant = PlantSim(plant_config_from_mapping(scn.node_params("plant_sim")),
                      seed=scn.seed + C.SEED_OFFSET_PLANT)
     ldv = DualLdv(dual_ldv_config_from_mapping(scn.node_params("ldv_sensors")),

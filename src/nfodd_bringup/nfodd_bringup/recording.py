@@ -53,7 +53,7 @@ def run_custom_data(scn: Scenario, backend: str, wall_s: Optional[float] = None,
 
 
 def write_inprocess_bag(result, bag_dir: Path) -> Path:
-    """The in-process run as a bag with the same topics the graph's recorder writes."""
+    """Write the in-process run as a bag with the same topics the graph's recorder writes."""
     custom = run_custom_data(result.scenario, "inprocess", result.wall_s, result.real_time_factor)
     with bagmod.BagWriter(bag_dir, custom_data=custom) as w:
         w.write_float64_block(0, result.signals)

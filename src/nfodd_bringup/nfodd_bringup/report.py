@@ -128,7 +128,7 @@ def metrics_rows(spec: AnalysisSpec, metrics: Mapping, extra: Optional[Mapping] 
 
 
 def format_table(rows: Sequence[Tuple[str, str, str, str]]) -> str:
-    """The rows as a plain-text table: metric | paper | this run."""
+    """Format the rows as a plain-text table: metric | paper | this run."""
     head = ("metric", "paper", "this run")
     body = [(r[1], r[2] or "-", r[3]) for r in rows]
     w = [max(len(x[i]) for x in [head] + body) for i in range(3)]

@@ -26,7 +26,11 @@ RUN_KEYS = ("scenario", "seed", "duration_s")
 
 
 def config_dir() -> Path:
-    """The installed share/nfodd_bringup/config, or the source tree's config/ when run from src."""
+    """
+    Return the directory of the scenario parameter files.
+
+    The installed share/nfodd_bringup/config, or the source tree's config/ when run from src.
+    """
     try:
         from ament_index_python.packages import get_package_share_directory
         d = Path(get_package_share_directory("nfodd_bringup")) / "config"
@@ -67,7 +71,11 @@ class Scenario:
         return self.node_params("inverse_controller")
 
     def analysis_spec(self):
-        """What the analysis needs (kind, phase times, setpoint, windows): analysis_spec.py."""
+        """
+        Return what the analysis needs (kind, phase times, setpoint, windows).
+
+        Derived in analysis_spec.py.
+        """
         from .analysis_spec import analysis_spec
         return analysis_spec(self)
 
@@ -76,7 +84,11 @@ class Scenario:
         return self.analysis_spec().to_dict()
 
     def to_params_yaml(self) -> str:
-        """This scenario as a ROS 2 parameter file (what the graph's nodes are started with)."""
+        """
+        Render this scenario as a ROS 2 parameter file.
+
+        It is what the graph's nodes are started with.
+        """
         doc: dict[str, Any] = {"/**": {"ros__parameters": {
             "scenario": self.name, "seed": self.seed, "duration_s": float(self.duration_s)}}}
         for node in NODES:
