@@ -7,17 +7,26 @@ metrics and the output directory, and returns a :class:`Drawn`: the file written
 caption, or a note saying why it was not drawn. Figures are drawn only when their topics are
 present; long signals are decimated to a min/max envelope per pixel column, so peaks survive.
 
-| file | paper | content |
-|---|---|---|
-| fig07_hysteresis_50um.png / fig08_hysteresis_5um.png | 7 / 8 | LDV slider vs PZT drive (open loop) and vs M x (AIC) |
-| fig09_tracking.png | 9 | head displacement, disk deformation, tracking (system) error over the run |
-| fig10_tracking_zoom.png | 10 | the same, zoomed on the tracking window |
-| fig12_free_flying_height.png | 12 | LDV flying height before control starts (free flying, take-off) |
-| fig13_free_flying_zoom.png | 13 | zooms of the take-off and of free flight |
-| fig14_flying_height_1650.png / fig15_flying_height_800.png | 14 / 15 | control history + zooms of the before/after windows |
-| fig_bode_model.png | (2/3) | identified model (last model weights as an FIR) vs the true plant (custom_data true_plant_frd) |
-| fig_model_error.png | - | modelling error over time and its level in dB |
-| fig_controller_weights.png | - | controller weights over time (heat map and a few taps) |
+Files, each with the paper's figure number and content:
+
+``fig07_hysteresis_50um.png`` / ``fig08_hysteresis_5um.png`` (paper: 7 / 8)
+    LDV slider vs PZT drive (open loop) and vs M x (AIC)
+``fig09_tracking.png`` (paper: 9)
+    head displacement, disk deformation, tracking (system) error over the run
+``fig10_tracking_zoom.png`` (paper: 10)
+    the same, zoomed on the tracking window
+``fig12_free_flying_height.png`` (paper: 12)
+    LDV flying height before control starts (free flying, take-off)
+``fig13_free_flying_zoom.png`` (paper: 13)
+    zooms of the take-off and of free flight
+``fig14_flying_height_1650.png`` / ``fig15_flying_height_800.png`` (paper: 14 / 15)
+    control history + zooms of the before/after windows
+``fig_bode_model.png`` (cf. paper 2 / 3)
+    identified model (last model weights as an FIR) vs the true plant (custom_data true_plant_frd)
+``fig_model_error.png`` (not in the paper)
+    modelling error over time and its level in dB
+``fig_controller_weights.png`` (not in the paper)
+    controller weights over time (heat map and a few taps)
 
 A hysteresis or flying-height run with other parameters than the paper's (stroke, setpoint)
 gets an unnumbered file, e.g. ``fig_flying_height_1200.png``.

@@ -16,26 +16,49 @@ Topics: system error = ``/nfodd/aic/system_error_nm`` (M x - d), LDV slider/disk
 ``/nfodd/ldv/*``, PZT drive = ``/nfodd/pzt/drive``, command x = ``/nfodd/aic/command_nm``, model
 error = ``/nfodd/aic/model_error_nm``, true flying height = ``/nfodd/plant/flying_height_nm``.
 
-| key | kind | definition |
-|---|---|---|
-| ``tracking_error_peak_nm`` | tracking | max abs(system error) over the tracking window (fig. 10) |
-| ``tracking_error_rms_nm`` | tracking | rms of the system error over [control_start_s + 0.5 s, end of run] ("after convergence") |
-| ``tracking_error_vs_disk_peak_nm`` | tracking | max abs(e - mean(e)) over the tracking window, e = LDV slider - LDV disk (the head against the disk, constant gap removed) |
-| ``disk_deformation_pp_nm`` | tracking | max - min of the LDV disk displacement over the tracking window, extended to at least one revolution (1/90 s) from its start |
-| ``tracking_error_pct`` | tracking | 100 x tracking_error_peak_nm / disk_deformation_pp_nm |
-| ``hysteresis_width_open_pct`` | hysteresis | loop width (below) of LDV slider (output) vs PZT drive (input) over the open-loop window |
-| ``hysteresis_width_aic_pct`` | hysteresis | loop width of LDV slider vs M x = command delayed by 20 samples (the reference model output) over the AIC window |
-| ``hysteresis_reduction_pct`` | hysteresis | 100 x (1 - width_aic / width_open) |
-| ``setpoint_nm`` | flying_height | the scenario's flying-height setpoint |
-| ``fh_mean_before_nm``, ``fh_pp_before_nm`` | flying_height | mean and max - min of the LDV flying height over the before window (fig. 14b/15b) |
-| ``fh_midrange_before_nm`` | flying_height | (max + min) / 2 over the before window (the paper's "average" is this) |
-| ``fh_mean_after_nm``, ``fh_pp_after_nm``, ``fh_midrange_after_nm`` | flying_height | the same over the after window (fig. 14c/15c) |
-| ``fh_variation_reduction_pct`` | flying_height | 100 x (1 - fh_pp_after_nm / fh_pp_before_nm) |
-| ``fh_mean_error_after_nm`` | flying_height | fh_mean_after_nm - setpoint_nm |
-| ``convergence_time_s`` | flying_height | see :func:`convergence_time_s`; NaN (JSON null, "not converged") if the run never settles in the bands |
-| ``contact_samples`` | flying_height | number of samples with true flying height <= 0 (plant topic; count as a float) |
-| ``model_error_db`` | all | 10 log10(mean(model_error^2) / mean(s^2)) over [identification_end_s - 0.2, identification_end_s], s = LDV slider minus its mean over that window |
-| ``model_error_db_end`` | all | the same over the last 0.5 s of the run |
+Keys, each with its run kind and definition:
+
+``tracking_error_peak_nm`` (tracking)
+    max abs(system error) over the tracking window (fig. 10)
+``tracking_error_rms_nm`` (tracking)
+    rms of the system error over [control_start_s + 0.5 s, end of run] ("after convergence")
+``tracking_error_vs_disk_peak_nm`` (tracking)
+    max abs(e - mean(e)) over the tracking window, e = LDV slider - LDV disk (the head against the
+    disk, constant gap removed)
+``disk_deformation_pp_nm`` (tracking)
+    max - min of the LDV disk displacement over the tracking window, extended to at least one
+    revolution (1/90 s) from its start
+``tracking_error_pct`` (tracking)
+    100 x tracking_error_peak_nm / disk_deformation_pp_nm
+``hysteresis_width_open_pct`` (hysteresis)
+    loop width (below) of LDV slider (output) vs PZT drive (input) over the open-loop window
+``hysteresis_width_aic_pct`` (hysteresis)
+    loop width of LDV slider vs M x = command delayed by 20 samples (the reference model output)
+    over the AIC window
+``hysteresis_reduction_pct`` (hysteresis)
+    100 x (1 - width_aic / width_open)
+``setpoint_nm`` (flying_height)
+    the scenario's flying-height setpoint
+``fh_mean_before_nm``, ``fh_pp_before_nm`` (flying_height)
+    mean and max - min of the LDV flying height over the before window (fig. 14b/15b)
+``fh_midrange_before_nm`` (flying_height)
+    (max + min) / 2 over the before window (the paper's "average" is this)
+``fh_mean_after_nm``, ``fh_pp_after_nm``, ``fh_midrange_after_nm`` (flying_height)
+    the same over the after window (fig. 14c/15c)
+``fh_variation_reduction_pct`` (flying_height)
+    100 x (1 - fh_pp_after_nm / fh_pp_before_nm)
+``fh_mean_error_after_nm`` (flying_height)
+    fh_mean_after_nm - setpoint_nm
+``convergence_time_s`` (flying_height)
+    see :func:`convergence_time_s`; NaN (JSON null, "not converged") if the run never settles in
+    the bands
+``contact_samples`` (flying_height)
+    number of samples with true flying height <= 0 (plant topic; count as a float)
+``model_error_db`` (all)
+    10 log10(mean(model_error^2) / mean(s^2)) over [identification_end_s - 0.2,
+    identification_end_s], s = LDV slider minus its mean over that window
+``model_error_db_end`` (all)
+    the same over the last 0.5 s of the run
 
 Loop width (:func:`loop_width_pct`): the input's samples are split into monotonic runs (rising:
 input increasing, falling: decreasing); on a grid of 201 input levels spanning the central 90 %
