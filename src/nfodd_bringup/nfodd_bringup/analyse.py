@@ -226,7 +226,8 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
                     "simulated duration (s)": f"{data.duration_s:.4f}",
                     "truncated": data.truncated, "MCAP profile": data.profile,
                     "written by": data.library}
-        topics = [(t, typ, data.message_counts.get(t, 0)) for t, typ in sorted(data.topics.items())]
+        topics = [(t, typ, data.message_counts.get(t, 0))
+                  for t, typ in sorted(data.topics.items())]
         index = report.write_html(out_dir, title=f"nfodd run: {spec.name}", rows=rows,
                                   figures=figs, spec=spec, bag_info=bag_info, topics=topics,
                                   warnings=data.warnings, notes=notes,

@@ -53,7 +53,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise CliError(f"{bag_dir} already holds a bag; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     print(f"nfodd: scenario {scn.name}, seed {scn.seed}, {scn.duration_s:g} s simulated, "
-          f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}", file=sys.stderr)
+          f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}",
+          file=sys.stderr)
 
     if args.backend == "inprocess":
         from .inprocess import run_inprocess
@@ -106,22 +107,27 @@ def build_parser() -> argparse.ArgumentParser:
                "--backend graph --out runs/fh1650")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     r = sub.add_parser("run", help="run a paper experiment and report on it",
-                       description="Run a scenario end to end: simulate, record a bag (OUT/bag), print "
-                                   "the paper's numbers beside this run's and write an HTML report "
-                                   "(OUT/report/index.html).")
+                       description="Run a scenario end to end: simulate, record a bag (OUT/bag), "
+                                   "print the paper's numbers beside this run's and write an HTML "
+                                   "report (OUT/report/index.html).")
     r.add_argument("scenario", help=f"one of {', '.join(SCENARIOS)}, or a parameter .yaml file")
     r.add_argument("--backend", choices=("inprocess", "graph"), default="inprocess",
                    help="inprocess: the cores in this process; graph: each ROS 2 node its own "
                         "process over DDS (default: inprocess)")
     r.add_argument("--seed", type=int, help="random seed (default: the scenario file's)")
-    r.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
-    r.add_argument("--json", metavar="FILE", help='write {"scenario": ..., "metrics": {...}} to FILE')
-    r.add_argument("--out", metavar="DIR", help="output directory (default: runs/<scenario>-<backend>-<time>)")
-    r.add_argument("--no-report", action="store_true", help="print the table only, no figures/HTML")
+    r.add_argument("--duration", type=float, metavar="S",
+                   help="simulated seconds (default: the scenario's)")
+    r.add_argument("--json", metavar="FILE",
+                   help='write {"scenario": ..., "metrics": {...}} to FILE')
+    r.add_argument("--out", metavar="DIR",
+                   help="output directory (default: runs/<scenario>-<backend>-<time>)")
+    r.add_argument("--no-report", action="store_true",
+                   help="print the table only, no figures/HTML")
     r.add_argument("--composed", action="store_true",
                    help="graph backend: all nodes in one process (one executor)")
     r.set_defaults(func=cmd_run)
-    a = sub.add_parser("analyse", help="analyse a recorded bag (see: nfodd analyse --help)", add_help=False)
+    a = sub.add_parser("analyse", help="analyse a recorded bag (see: nfodd analyse --help)",
+                       add_help=False)
     a.add_argument("rest", nargs=argparse.REMAINDER)
     a.set_defaults(func=None)
     s = sub.add_parser("scenarios", help="list the scenarios and their parameter files")
@@ -151,7 +157,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     try:
         return args.func(args)
-    except (CliError, ConfigError) as e:  # ConfigError: bad node parameters found when building the cores
+    except (CliError, ConfigError) as e:
+        # ConfigError: bad node parameters found when building the cores
         print(f"nfodd: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -57,10 +57,12 @@ class RunResult:
 
     @property
     def real_time_factor(self) -> float:
-        return self.n_samples * C.SAMPLE_PERIOD_S / self.wall_s if self.wall_s > 0 else float("nan")
+        return (self.n_samples * C.SAMPLE_PERIOD_S / self.wall_s if self.wall_s > 0
+                else float("nan"))
 
 
-def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] = None) -> RunResult:
+def run_inprocess(scn: Scenario,
+                  progress: Optional[Callable[[int, int], None]] = None) -> RunResult:
     """Play a scenario without ROS; deterministic for the scenario's seed."""
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)

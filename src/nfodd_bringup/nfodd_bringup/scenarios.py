@@ -19,7 +19,8 @@ import yaml
 
 from nfodd_common.params import ConfigError
 
-SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650", "flying-height-800")
+SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
+             "flying-height-800")
 NODES = ("plant_sim", "ldv_sensors", "adaptive_modeler", "inverse_controller")
 NODE_NAMESPACE = "/nfodd"
 RUN_KEYS = ("scenario", "seed", "duration_s")
@@ -48,8 +49,8 @@ def scenario_path(name_or_path: str) -> Path:
             raise ConfigError(f"scenario file {p} does not exist")
         return p
     if name_or_path not in SCENARIOS:
-        raise ConfigError(f"unknown scenario '{name_or_path}' (choose from: {', '.join(SCENARIOS)}, "
-                          f"or give a .yaml file)")
+        raise ConfigError(f"unknown scenario '{name_or_path}' "
+                          f"(choose from: {', '.join(SCENARIOS)}, or give a .yaml file)")
     return config_dir() / f"{name_or_path}.yaml"
 
 
@@ -106,7 +107,8 @@ class Scenario:
                    params=d.get("params", {}))
 
 
-def load_scenario(name_or_path: str, seed: Optional[int] = None, duration_s: Optional[float] = None) -> Scenario:
+def load_scenario(name_or_path: str, seed: Optional[int] = None,
+                  duration_s: Optional[float] = None) -> Scenario:
     path = scenario_path(name_or_path)
     try:
         doc = yaml.safe_load(path.read_text()) or {}
