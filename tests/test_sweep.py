@@ -281,7 +281,7 @@ def test_paper_bar_shares_count_failed_runs_as_not_met():
             {"run_id": "c", "status": "diverged", "fh_variation_reduction_pct": math.nan,
              "fh_mean_error_after_nm": 5.0, "contact_after_takeoff_samples": 3.0},
             {"run_id": "d", "status": "failed"}]
-    s = S.summarise("flying-height-1650", rows)
+    s = S.summarise("flying-height-1650", rows, paper_experiment="flying-height-1650")
     shares = {b["metric"]: (b["met"], b["runs"]) for b in s["bars"]}
     assert shares == {"fh_variation_reduction_pct": (1, 4), "fh_mean_error_after_nm": (2, 4),
                       "contact_after_takeoff_samples": (2, 4)}

@@ -100,7 +100,7 @@ class Bar:
 _NO_CONTACT = Bar("contact_after_takeoff_samples", None, 0.0,
                   "the slider never touches the disk after take-off")
 
-#: scenario name -> its bars (paper section 4; tests/test_paper_results.py).
+#: paper experiment (``AnalysisSpec.paper_experiment``, derived from the parameters) -> its bars (paper section 4; tests/test_paper_results.py).
 PAPER_BARS: Dict[str, Tuple[Bar, ...]] = {
     "tracking": (
         Bar("disk_deformation_pp_nm", 1800.0, 2200.0, "a 2 um deformation (+-10 %)"),
@@ -136,8 +136,9 @@ WORSE_WHEN: Dict[str, str] = {
 }
 
 
-def bars_for(scenario_name: str) -> Tuple[Bar, ...]:
-    return PAPER_BARS.get(scenario_name, ())
+def bars_for(paper_experiment: Optional[str]) -> Tuple[Bar, ...]:
+    """Return the bars of a paper experiment (``AnalysisSpec.paper_experiment``); none if None."""
+    return PAPER_BARS.get(paper_experiment, ()) if paper_experiment else ()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -248,6 +249,8 @@ class Plan:
     sets: Dict[str, List[Any]]
     duration_s: float
     runs: List[RunSpec] = field(default_factory=list)
+    #: the paper experiment the base scenario's parameters reproduce (None: no paper bars)
+    paper_experiment: Optional[str] = None
 
     @property
     def swept(self) -> List[str]:
@@ -273,11 +276,11 @@ def plan_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str
     from nfodd_common.params import ConfigError
 
     from .inprocess import build_stages
-    from .metrics import MetricsError, scenario_kind
+    from .analysis_spec import MetricsError, analysis_spec
     from .scenarios import load_scenario
     try:
         base = load_scenario(scenario, duration_s=duration_s)
-        scenario_kind(base.name)
+        experiment = analysis_spec(base).paper_experiment
     except (ConfigError, MetricsError) as e:
         raise SweepError(f"{scenario}: {e}") from None
     known = node_parameters()
@@ -288,7 +291,8 @@ def plan_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str
             raise SweepError(f"--set {key} is given twice")
         parsed[key] = values
     seeds = list(seeds) if seeds else [base.seed]
-    plan = Plan(scenario=base.name, seeds=seeds, sets=parsed, duration_s=base.duration_s)
+    plan = Plan(scenario=base.name, seeds=seeds, sets=parsed, duration_s=base.duration_s,
+                paper_experiment=experiment)
     keys = list(parsed)
     combos = [dict(zip(keys, vals)) for vals in itertools.product(*(parsed[k] for k in keys))]
     for combo in combos:  # every node parameter checked, as `nfodd run` does
@@ -601,10 +605,10 @@ def _bar_share(bar: Bar, rows: Sequence[Mapping]) -> dict:
             "share": (met / len(rows)) if rows else None}
 
 
-def summarise(plan_scenario: str, rows: Sequence[Mapping], param_keys: Sequence[str] = ()
-              ) -> dict:
+def summarise(plan_scenario: str, rows: Sequence[Mapping], param_keys: Sequence[str] = (),
+              paper_experiment: Optional[str] = None) -> dict:
     """Percentiles and worst value per metric, paper-bar shares; overall and per combination."""
-    bars = bars_for(plan_scenario)
+    bars = bars_for(paper_experiment)
     counts = {s: sum(1 for r in rows if r.get("status") == s)
               for s in (STATUS_OK, STATUS_DIVERGED, STATUS_FAILED)}
     keys = metric_keys(rows)
@@ -887,7 +891,7 @@ def run_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str]
     res = SweepResult(plan=plan, rows=rows, interrupted=interrupted, wall_s=wall, out=out)
     if interrupted:
         return res
-    res.summary = summarise(plan.scenario, rows, plan.swept)
+    res.summary = summarise(plan.scenario, rows, plan.swept, plan.paper_experiment)
     res.summary["sweep_wall_s"] = wall
     res.summary["executed_runs"] = len(pending)
     (out / SUMMARY_JSON).write_text(json.dumps(_json_safe(res.summary), indent=2) + "\n")

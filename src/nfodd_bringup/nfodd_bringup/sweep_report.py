@@ -15,7 +15,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, List, Mapping, Sequence, Tuple
+from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
 from . import report as R
 from .figures import pyplot
@@ -59,10 +59,11 @@ def _safe_name(key: str) -> str:
 
 
 def make_figures(out: Path, rows: Sequence[Mapping], metric_keys: Sequence[str],
-                 param_keys: Sequence[str], scenario: str) -> List[Tuple[str, str]]:
+                 param_keys: Sequence[str], paper_experiment: Optional[str]
+                 ) -> List[Tuple[str, str]]:
     """Write the PNGs; returns (file name, caption) pairs."""
     plt = pyplot()
-    bars = {b.metric: b for b in bars_for(scenario)}
+    bars = {b.metric: b for b in bars_for(paper_experiment)}
     figs = []
     for key in metric_keys:
         vals = _finite(rows, key)
@@ -144,7 +145,7 @@ def write_sweep_report(out: Path, plan, rows: Sequence[Mapping], summary: Mappin
     params = list(plan.sets)
     swept = plan.swept
     mkeys = list(summary["metrics"])
-    figs = make_figures(out, rows, mkeys, swept, plan.scenario)
+    figs = make_figures(out, rows, mkeys, swept, plan.paper_experiment)
     e = html.escape
     title = f"nfodd sweep: {plan.scenario}"
     p = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(title)}</title>"
