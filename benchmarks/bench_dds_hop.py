@@ -30,19 +30,20 @@ def _child(role: str, n: int, rate: float, burst: int) -> None:
     import rclpy
     from std_msgs.msg import Float64
 
-    from nfodd_common import ros_node_utils as U
+    from nfodd_common.cdr import encode_float64
+    from nfodd_ros.qos import SAMPLE_QOS
     rclpy.init()
     node = rclpy.create_node(f"hop_{role}")
     topic = "/nfodd_bench/hop"
     if role == "pub":
-        pub = node.create_publisher(Float64, topic, U.SAMPLE_QOS)
+        pub = node.create_publisher(Float64, topic, SAMPLE_QOS)
         while pub.get_subscription_count() == 0:
             time.sleep(0.05)
         time.sleep(0.5)
         period = burst / rate
         c0, t0 = time.process_time(), time.monotonic()
         for k in range(n):
-            pub.publish(U.float64_cdr(float(k)))
+            pub.publish(encode_float64(float(k)))
             if (k + 1) % burst == 0:
                 rest = t0 + (k + 1) // burst * period - time.monotonic()
                 if rest > 0:
@@ -59,7 +60,7 @@ def _child(role: str, n: int, rate: float, burst: int) -> None:
                 mark["c0"], mark["t0"] = time.process_time(), time.monotonic()
             got["n"] += 1
 
-        node.create_subscription(Float64, topic, cb, U.SAMPLE_QOS, raw=True)
+        node.create_subscription(Float64, topic, cb, SAMPLE_QOS, raw=True)
         ex = EventsExecutor()
         ex.add_node(node)
         deadline = time.monotonic() + 60 + n / rate
@@ -75,20 +76,24 @@ def _child(role: str, n: int, rate: float, burst: int) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rate", type=float, default=5000.0, help="messages per second (default 5000)")
-    ap.add_argument("--burst", type=int, default=5, help="messages published back to back (default 5)")
-    ap.add_argument("--messages", type=int, default=10000, help="messages to send (<= the per-sample QoS depth, 10000)")
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rate", type=float, default=5000.0,
+                    help="messages per second (default 5000)")
+    ap.add_argument("--burst", type=int, default=5,
+                    help="messages published back to back (default 5)")
+    ap.add_argument("--messages", type=int, default=10000,
+                    help="messages to send (<= the per-sample QoS depth, 10000)")
     ap.add_argument("--domain", type=int, default=173, help="ROS_DOMAIN_ID of the two processes")
     ap.add_argument("--child", choices=("pub", "sub"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    from nfodd_common import ros_node_utils as U
     from nfodd_common import topics as T
+    from nfodd_ros.qos import SAMPLE_QOS_DEPTH
     if a.child:
         _child(a.child, a.messages, a.rate, a.burst)
         return 0
-    if not 1 <= a.messages <= U.SAMPLE_QOS_DEPTH:
-        ap.error(f"--messages must be 1..{U.SAMPLE_QOS_DEPTH} (the per-sample QoS depth)")
+    if not 1 <= a.messages <= SAMPLE_QOS_DEPTH:
+        ap.error(f"--messages must be 1..{SAMPLE_QOS_DEPTH} (the per-sample QoS depth)")
     if a.rate <= 0 or a.burst < 1:
         ap.error("--rate must be > 0 and --burst >= 1")
     env = dict(os.environ, ROS_DOMAIN_ID=str(a.domain))
@@ -102,7 +107,8 @@ def main(argv=None) -> int:
         p = json.loads(pub.stdout.strip().splitlines()[-1])
         s = json.loads(sub_out.strip().splitlines()[-1])
     except (IndexError, ValueError):
-        print(f"benchmark failed: publisher said {pub.stdout!r}, subscriber said {sub_out!r}", file=sys.stderr)
+        print(f"benchmark failed: publisher said {pub.stdout!r}, subscriber said {sub_out!r}",
+              file=sys.stderr)
         return 1
     if "error" in s:
         print(f"benchmark failed: subscriber {s['error']}", file=sys.stderr)
@@ -112,9 +118,11 @@ def main(argv=None) -> int:
     floor_us = pubs * p["cpu_us_per_msg"] + deliveries * s["cpu_us_per_msg"]
     cores = os.cpu_count() or 1
     print(f"one Float64 hop between processes at {a.rate:g} msg/s in bursts of {a.burst}:")
-    print(f"  publish : {p['cpu_us_per_msg']:6.1f} us CPU per message ({p['msg_per_s']:.0f} msg/s)")
+    print(f"  publish : {p['cpu_us_per_msg']:6.1f} us CPU per message "
+          f"({p['msg_per_s']:.0f} msg/s)")
     print(f"  take    : {s['cpu_us_per_msg']:6.1f} us CPU per message (EventsExecutor, raw)")
-    print(f"node graph: {pubs} publications + {deliveries} deliveries per sample need >= {floor_us:.0f} us CPU "
+    print(f"node graph: {pubs} publications + {deliveries} deliveries per sample need "
+          f">= {floor_us:.0f} us CPU "
           f"per sample; on {cores} cores that caps the real-time factor at "
           f"{cores * 100.0 / floor_us:.2f}x (before any computation)")
     return 0

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>nfodd_common</exec_depend>
+  <exec_depend>nfodd_ros</exec_depend>
   <exec_depend>nfodd_interfaces</exec_depend>
   <exec_depend>nfodd_plant_sim</exec_depend>
   <exec_depend>nfodd_sensors</exec_depend>

@@ -3,13 +3,9 @@
 <package format="3">
   <name>nfodd_common</name>
   <version>0.1.0</version>
-  <description>Shared constants (sample rate, spindle speed, filter sizes), topic names with units and declarative parameter metadata for the nfodd packages. Pure Python; only ros_node_utils (the nodes' shared rclpy plumbing) imports ROS.</description>
+  <description>Shared constants (sample rate, spindle speed, filter sizes), topic names with units and declarative parameter metadata for the nfodd packages. Pure Python, no ROS imports (the nodes' rclpy glue lives in nfodd_ros); also the one CDR codec of the Float64/UInt64 messages (cdr.py).</description>
   <maintainer email="maintainers@nfodd-project.org">nfodd maintainers</maintainer>
   <license>Apache-2.0</license>
-
-  <exec_depend>rclpy</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>diagnostic_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

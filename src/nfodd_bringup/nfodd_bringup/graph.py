@@ -4,17 +4,24 @@
 ``recorder``, ``inverse_controller``, ``adaptive_modeler``, ``ldv_sensors`` and ``plant_sim`` (the
 installed console scripts, found through the ament index) in namespace /nfodd with
 ``use_sim_time:=true``, logs each to ``out_dir/logs/<node>.log`` and follows the recorder's
-progress. When the recorder has finalised the bag (exit 0) the other nodes are stopped with
-SIGINT (then SIGTERM, then SIGKILL). A node that dies early, a stalled run or a failed start
+progress in its status file ``out_dir/recorder_status.json`` (:mod:`.run_status`). When the
+recorder has finalised the bag (exit 0) the other nodes are stopped with SIGINT (then SIGTERM,
+then SIGKILL). A node that dies early, a stalled run or a failed start
 raises :class:`GraphError` (one line, naming the node, plus the tail of its log); Ctrl-C stops
 the recorder first (so the bag is closed), then the rest, and re-raises KeyboardInterrupt.
 With ``composed=True`` one ``composed`` process runs all five nodes on one executor.
+
+Why a status file and not the recorder's log or its progress topic: a log line is text for
+people (a reworded line silently broke progress and the wall time); a subscription to
+/nfodd/flow/recorder_progress would put a DDS participant into the CLI process and, in
+composed mode, make that intra-process topic go out over DDS too (an outside subscriber), so the
+launcher would change what it measures; and neither carries the recorder's wall time or
+whether the bag is closed. The file carries all of it, atomically replaced.
 """
 
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import time
@@ -24,6 +31,7 @@ from typing import Callable, Dict, List, Optional
 
 from nfodd_common import constants as C
 
+from .run_status import read_status
 from .scenarios import Scenario
 
 #: (node name, package, executable), in start order: subscribers before publishers.
@@ -35,9 +43,8 @@ NODES = (
     ("plant_sim", "nfodd_plant_sim", "plant_sim"),
 )
 COMPOSED = ("composed", "nfodd_bringup", "composed")
-
-_PROGRESS = re.compile(rb"recorded (\d+)/(\d+) samples")
-_WALL = re.compile(rb"bag closed: .* \(wall ([0-9.]+) s")
+#: the recorder's status file in the output directory
+STATUS_FILE = "recorder_status.json"
 
 
 class GraphError(RuntimeError):
@@ -52,7 +59,7 @@ class GraphError(RuntimeError):
 @dataclass
 class GraphResult:
     bag_dir: Path
-    wall_s: float                     # recorder: first sample to complete bag (the run's wall time)
+    wall_s: float                     # recorder: first sample to complete bag (run wall time)
     returncodes: Dict[str, Optional[int]] = field(default_factory=dict)
     total_s: float = 0.0              # launcher: start of the first process to the end of teardown
     log_dir: Optional[Path] = None
@@ -88,7 +95,8 @@ class _Proc:
         self.name = name
         self.log = log
         self._f = open(log, "wb")
-        self.p = subprocess.Popen(cmd, stdout=self._f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        self.p = subprocess.Popen(cmd, stdout=self._f, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL,
                                   env=env, start_new_session=True)
 
     def poll(self) -> Optional[int]:
@@ -117,7 +125,8 @@ class _Proc:
 
 def stop_all(procs: List[_Proc], int_timeout: float = 5.0, term_timeout: float = 3.0) -> None:
     """SIGINT -> SIGTERM -> SIGKILL, with timeouts; every process (group) is reaped."""
-    for sig, timeout in ((signal.SIGINT, int_timeout), (signal.SIGTERM, term_timeout), (signal.SIGKILL, 5.0)):
+    steps = ((signal.SIGINT, int_timeout), (signal.SIGTERM, term_timeout), (signal.SIGKILL, 5.0))
+    for sig, timeout in steps:
         alive = [p for p in procs if p.poll() is None]
         if not alive:
             break
@@ -135,8 +144,9 @@ def stop_all(procs: List[_Proc], int_timeout: float = 5.0, term_timeout: float =
         p.close()
 
 
-def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None, composed: bool = False,
-              progress: Optional[Callable[[int, int], None]] = None, node_log_dir: Optional[Path] = None,
+def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
+              composed: bool = False, progress: Optional[Callable[[int, int], None]] = None,
+              node_log_dir: Optional[Path] = None,
               require_recorder: bool = True, stall_timeout_s: float = 60.0,
               extra_args: Optional[Dict[str, List[str]]] = None) -> GraphResult:
     """Run ``scn`` as a ROS 2 node graph; returns when the recorder has closed the bag."""
@@ -149,6 +159,8 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None, 
     log_dir.mkdir(parents=True, exist_ok=True)
     params = out_dir / "params.yaml"
     params.write_text(scn.to_params_yaml())
+    status_path = out_dir / STATUS_FILE
+    status_path.unlink(missing_ok=True)  # a previous run's
     n_total = C.samples(scn.duration_s)
 
     env = dict(os.environ)
@@ -162,7 +174,8 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None, 
     common = ["--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true"]
     if not require_recorder:
         common += ["-p", "require_recorder:=false"]
-    rec_args = ["-p", f"bag_dir:={bag_dir}", "-p", f"scenario_path:={params}"]
+    rec_args = ["-p", f"bag_dir:={bag_dir}", "-p", f"scenario_path:={params}",
+                "-p", f"status_file:={status_path}"]
     specs = [COMPOSED] if composed else list(NODES)
     cmds = []
     for name, pkg, exe in specs:
@@ -175,11 +188,9 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None, 
     procs: List[_Proc] = []
     t0 = time.monotonic()
     rec_name = "composed" if composed else "recorder"
-    rec_log = log_dir / f"{rec_name}.log"
-    seen = 0
     last_progress_t = time.monotonic()
     last_n = -1
-    record_wall: Optional[float] = None
+    status = None
     try:
         for name, cmd in cmds:
             procs.append(_Proc(name, cmd, log_dir / f"{name}.log", env))
@@ -189,42 +200,26 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None, 
             progress(0, n_total)
         while True:
             time.sleep(0.1)
-            # progress from the recorder's log
-            try:
-                with open(rec_log, "rb") as f:
-                    f.seek(seen)
-                    chunk = f.read()
-            except OSError:
-                chunk = b""
-            if chunk:
-                cut = chunk.rfind(b"\n") + 1
-                seen += cut
-                text = chunk[:cut]
-                found = _PROGRESS.findall(text)
-                if found:
-                    n = int(found[-1][0])
-                    if n != last_n:
-                        last_n, last_progress_t = n, time.monotonic()
-                        if progress is not None:
-                            progress(min(n, n_total), n_total)
-                m = _WALL.findall(text)
-                if m:
-                    record_wall = float(m[-1])
-            rc = rec.poll()
+            rc = rec.poll()  # before the status: a status read after the exit is the last one
+            status = read_status(status_path) or status
+            if status is not None and status.recorded != last_n:
+                last_n, last_progress_t = status.recorded, time.monotonic()
+                if progress is not None:
+                    progress(min(last_n, n_total), n_total)
             if rc is not None:
-                if rc != 0:
-                    raise GraphError(f"node {rec_name} exited with code {rc} before the bag was complete "
-                                     f"(log: {rec.log})", tail(rec.log), node=rec_name)
+                if rc != 0 or status is None or status.state != "done":
+                    raise GraphError(f"node {rec_name} exited with code {rc} before the bag was "
+                                     f"complete (log: {rec.log})", tail(rec.log), node=rec_name)
                 break
             for p in procs:
                 if p is not rec and p.poll() is not None:
                     raise GraphError(f"node {p.name} died (exit code {p.poll()}) at sample "
-                                     f"{max(last_n, 0)}/{n_total} (log: {p.log})", tail(p.log), node=p.name)
+                                     f"{max(last_n, 0)}/{n_total} (log: {p.log})", tail(p.log),
+                                     node=p.name)
             if time.monotonic() - last_progress_t > stall_timeout_s:
-                raise GraphError(f"no progress for {stall_timeout_s:g} s at sample {max(last_n, 0)}/{n_total}; "
-                                 f"see the logs in {log_dir}", tail(rec.log), node=None)
-        if progress is not None:
-            progress(n_total, n_total)
+                raise GraphError(f"no progress for {stall_timeout_s:g} s at sample "
+                                 f"{max(last_n, 0)}/{n_total}; see the logs in {log_dir}",
+                                 tail(rec.log), node=None)
     except KeyboardInterrupt:
         _stop_recorder_first(procs, rec_name)
         stop_all(procs)
@@ -238,12 +233,9 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None, 
         raise
     stop_all(procs)
     total = time.monotonic() - t0
-    # one last look at the recorder's closing line
-    if record_wall is None:
-        m = _WALL.findall(rec_log.read_bytes() if rec_log.exists() else b"")
-        record_wall = float(m[-1]) if m else None
-    return GraphResult(bag_dir=bag_dir, wall_s=record_wall if record_wall else total,
-                       returncodes={p.name: p.poll() for p in procs}, total_s=total, log_dir=log_dir)
+    return GraphResult(bag_dir=bag_dir, wall_s=status.wall_s or total,
+                       returncodes={p.name: p.poll() for p in procs}, total_s=total,
+                       log_dir=log_dir)
 
 
 def _stop_recorder_first(procs: List[_Proc], rec_name: str) -> None:

@@ -8,7 +8,8 @@ plant's flow control. Once every per-sample topic holds samples(duration_s) mess
 closed and the node exits 0; on Ctrl-C the bag is closed too.
 
 Parameters: bag_dir (required), scenario_path (the params file, for the bag's scenario
-description), compression (zstd | lz4 | none), credit_period_samples.
+description), compression (zstd | lz4 | none), credit_period_samples, status_file (a JSON
+status the launcher follows, see :mod:`nfodd_bringup.run_status`; none by default).
 """
 
 from __future__ import annotations
@@ -16,24 +17,40 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from std_msgs.msg import Float64, UInt64
+
 from nfodd_common import constants as C
-from nfodd_common import ros_node_utils as U
 from nfodd_common import topics as T
+from nfodd_common.cdr import decode_float64
 from nfodd_common.params import ConfigError
+from nfodd_interfaces.msg import FilterWeights
+from nfodd_ros.diagnostics import Diagnostics
+from nfodd_ros.node import Node
+from nfodd_ros.parameters import declare_params, declare_run_params, read_params
+from nfodd_ros.qos import CREDIT_QOS, SAMPLE_QOS, SETPOINT_QOS, WEIGHTS_QOS
+from nfodd_ros.runner import main_for
+from nfodd_ros.watch import RateLimitedLog, WaitingLogger, steady_timer
 
 from . import bag as bagmod
 from .recording import run_custom_data
+from .run_status import RunStatus, write_status
 from .scenarios import Scenario, load_scenario
 
 RECORDER_PARAMS = (
-    {"name": "bag_dir", "default": "", "type": str, "description": "bag directory to create (must not hold files)",
+    {"name": "bag_dir", "default": "", "type": str,
+     "description": "bag directory to create (must not hold files)",
      "read_only": True},
     {"name": "scenario_path", "default": "", "type": str,
-     "description": "the scenario's params file (recorded in the bag's custom_data)", "read_only": True},
-    {"name": "compression", "default": "zstd", "type": str, "description": "chunk compression: zstd, lz4 or none",
+     "description": "the scenario's params file (recorded in the bag's custom_data)",
+     "read_only": True},
+    {"name": "compression", "default": "zstd", "type": str,
+     "description": "chunk compression: zstd, lz4 or none",
      "read_only": True},
     {"name": "credit_period_samples", "default": 100, "type": int, "lo": 1, "hi": 100000,
      "description": "publish the recording progress every N samples", "read_only": True},
+    {"name": "status_file", "default": "", "type": str,
+     "description": "JSON status file to keep up to date (run_status; empty: none)",
+     "read_only": True},
 )
 
 
@@ -41,14 +58,13 @@ def custom_data_for(scn: Scenario, wall_s=None, rtf=None) -> dict:
     return run_custom_data(scn, "graph", wall_s, rtf)
 
 
-class RecorderNode(U.Node):
+class RecorderNode(Node):
+    """Every per-sample topic, the weight snapshots and the setpoint into one bag."""
+
     def __init__(self, **kw):
         super().__init__("recorder", namespace=T.NAMESPACE, **kw)
-        from nfodd_interfaces.msg import FilterWeights
-        from rclpy.task import Future
-        from std_msgs.msg import Float64, UInt64
-        run = U.declare_run_params(self)
-        p = U.read_params(self, U.declare_params(self, RECORDER_PARAMS))
+        run = declare_run_params(self)
+        p = read_params(self, declare_params(self, RECORDER_PARAMS))
         if not p["bag_dir"]:
             raise ConfigError("recorder: parameter 'bag_dir' is required (-p bag_dir:=DIR)")
         if p["scenario_path"]:
@@ -67,8 +83,9 @@ class RecorderNode(U.Node):
         self.bag_dir = Path(p["bag_dir"])
         for t in self.topics:  # channels in the table's order
             self.bag.add_topic(t, T.FLOAT64_TYPE, "sensor_reliable")
-        self.done = Future()
-        self.exit_code = 0
+        self.status_file = Path(p["status_file"]) if p["status_file"] else None
+        self._status_written: tuple = ()
+        self._finished = False
         self.counts = [0] * len(self.topics)
         self.recorded = 0
         self._total = 0
@@ -77,23 +94,26 @@ class RecorderNode(U.Node):
         self._check_every = max(1, self._credit_period * len(self.topics) // 2)
         self._t_first = None
         self._t_end = None
-        self._credit_pub = self.create_publisher(UInt64, T.FLOW_CREDIT, U.CREDIT_QOS)
+        self._credit_pub = self.create_publisher(UInt64, T.FLOW_CREDIT, CREDIT_QOS)
         self._credit_msg = UInt64()
         self._last_credit = -1
         for i, t in enumerate(self.topics):
-            self.create_subscription(Float64, t, self._make_cb(i, t), U.SAMPLE_QOS, raw=True)
+            self.create_subscription(Float64, t, self._make_cb(i, t), SAMPLE_QOS, raw=True)
         # one snapshot per weights topic at every sample s < n with (s + 1) % period == 0
         self._weights_expected = self.n_total // C.MODEL_COPY_PERIOD_SAMPLES
         self._weights_count = {T.MODEL_WEIGHTS: 0, T.CONTROLLER_WEIGHTS: 0}
         for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
-            self.create_subscription(FilterWeights, t, lambda m, t=t: self._on_weights(t, m), U.WEIGHTS_QOS)
-        self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint, U.SETPOINT_QOS)
-        self._tick = U.steady_timer(self, 0.1, self._on_tick)
-        self._progress_log = U.RateLimitedLog(self, 1.0)
-        self.waiting = U.WaitingLogger(self)
-        self.diag = U.Diagnostics(self, lambda: self.recorded, self.state,
-                                  lambda: {"bag": str(self.bag_dir), "messages": self._total})
+            self.create_subscription(FilterWeights, t, lambda m, t=t: self._on_weights(t, m),
+                                     WEIGHTS_QOS)
+        self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint,
+                                 SETPOINT_QOS)
+        self._tick = steady_timer(self, 0.1, self._on_tick)
+        self._progress_log = RateLimitedLog(self, 1.0)
+        self.waiting = WaitingLogger(self)
+        self.diag = Diagnostics(self, lambda: self.recorded, self.state,
+                                lambda: {"bag": str(self.bag_dir), "messages": self._total})
         self.get_logger().info(f"recording {self.n_total} samples into {self.bag_dir}")
+        self._write_status()
 
     def state(self) -> str:
         if self._t_end is not None:
@@ -103,7 +123,7 @@ class RecorderNode(U.Node):
     def _make_cb(self, i: int, topic: str):
         counts = self.counts
         write = self.bag.write_float64
-        value = U.float64_from_cdr
+        value = decode_float64
         n = self.n_total
 
         def cb(data) -> None:
@@ -155,10 +175,30 @@ class RecorderNode(U.Node):
             if self._total == 0:
                 self.waiting(f"samples on {len(self.topics)} per-sample topics")
             self._progress_log(f"recorded {self.recorded}/{self.n_total} samples")
+            self._write_status()
+
+    def _write_status(self, wall_s=None, rtf=None) -> None:
+        """Keep the status file (if any) up to date; rewritten only when it changed."""
+        if self.status_file is None:
+            return
+        if self._finished:
+            state = "done" if self._t_end is not None else "closed"
+        else:
+            state = "recording" if self._total else "waiting"
+        status = RunStatus(state=state, recorded=self.recorded, total=self.n_total,
+                           wall_s=wall_s, real_time_factor=rtf)
+        key = (state, self.recorded)
+        if key == self._status_written and not self._finished:
+            return
+        try:
+            write_status(self.status_file, status)
+            self._status_written = key
+        except OSError as exc:
+            self.get_logger().warning(f"status file {self.status_file}: {exc}")
 
     def finish(self) -> None:
         """Close the bag (idempotent): at the end of the run and on Ctrl-C."""
-        if getattr(self, "_finished", False):
+        if self._finished:
             return
         self._finished = True
         end = self._t_end or time.monotonic()
@@ -169,13 +209,14 @@ class RecorderNode(U.Node):
         except Exception as exc:  # noqa: BLE001
             self.get_logger().warning(f"custom data: {exc}")
         self.bag.close()
+        self._write_status(wall, rtf)
         self.get_logger().info(f"recorded {self.recorded}/{self.n_total} samples; "
                                f"bag closed: {self.bag_dir} (wall {wall:.2f} s, "
                                f"real-time factor {rtf if rtf is not None else float('nan'):.3f})")
 
 
 def main(args=None) -> None:
-    U.main_for(RecorderNode, "recorder")
+    main_for(RecorderNode, "recorder")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,57 @@
+"""The recorder's status file: how far a graph run got, for the launcher (no log parsing).
+
+The recorder (``-p status_file:=PATH``) rewrites one small JSON object atomically (a temporary
+file in the same directory, then ``os.replace``), so a reader sees the previous or the new
+status, never half of one:
+
+``{"state": "waiting" | "recording" | "done" | "closed", "recorded": int, "total": int,
+"wall_s": float | null, "real_time_factor": float | null}``
+
+``recorded``: complete samples written (every per-sample topic holds them); ``done``: the bag
+is complete and closed; ``closed``: the bag was closed before it was complete (Ctrl-C);
+``wall_s``: first sample to the end of the recording (set with ``done`` / ``closed``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Optional
+
+#: states of a recording; the last two mean the bag is closed
+STATES = ("waiting", "recording", "done", "closed")
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    state: str
+    recorded: int
+    total: int
+    wall_s: Optional[float] = None
+    real_time_factor: Optional[float] = None
+
+    @property
+    def closed(self) -> bool:
+        """The recorder has closed the bag (complete or not)."""
+        return self.state in ("done", "closed")
+
+
+def write_status(path: Path, status: RunStatus) -> None:
+    """Replace the status file at ``path`` with ``status`` (atomically)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(asdict(status)))
+    os.replace(tmp, path)
+
+
+def read_status(path: Path) -> Optional[RunStatus]:
+    """The status at ``path``, or None while there is none (not written yet, or unreadable)."""
+    try:
+        d = json.loads(Path(path).read_text())
+        return RunStatus(state=str(d["state"]), recorded=int(d["recorded"]),
+                         total=int(d["total"]), wall_s=d.get("wall_s"),
+                         real_time_factor=d.get("real_time_factor"))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None

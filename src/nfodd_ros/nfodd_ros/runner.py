@@ -1,0 +1,117 @@
+"""The standard ``main()`` of the nfodd executables: init, build, spin, shut down cleanly."""
+
+from __future__ import annotations
+
+import signal
+import sys
+from typing import Callable, Optional, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+
+from nfodd_common.params import ConfigError
+
+from .bus import IntraProcessBus
+from .node import Node
+
+
+class NodeExit(Exception):
+    """Raised by node construction to exit with a code after a log line."""
+
+    def __init__(self, code: int, message: str = ""):
+        super().__init__(message)
+        self.code = code
+
+
+def log_cost(nodes: Sequence[Node], name: str) -> None:
+    """One line at the end of a run: the process's CPU per sample (the benchmark reads it)."""
+    d = next((n.diag for n in nodes if n.diag is not None), None)
+    if d is None:
+        return
+    d.update()
+    print(f"[{name}] cost: {d.cpu_us_per_sample:.0f} us CPU per sample (process, all threads), "
+          f"real-time factor {d.rtf:.3f}", file=sys.stderr)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = None,
+              name: str = "nfodd", bus: Optional[IntraProcessBus] = None) -> int:
+    """Init rclpy, build the nodes, spin one EventsExecutor, shut down; returns the exit code.
+
+    Each factory builds one :class:`~nfodd_ros.node.Node` (after ``rclpy.init``). A node may
+    set ``node.exit_code`` and complete ``node.done`` to end the process; SIGINT/SIGTERM end it
+    with exit 0; either way every node's ``finish()`` runs. A ConfigError while building a node
+    is one log line and exit code 2. ``bus``: the composed process's intra-process bus (the
+    nodes were built with it), given the executor to yield to.
+    """
+    args = list(sys.argv if args is None else args)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001  bad --ros-args
+        print(f"[{name}] error: cannot initialise ROS: {exc}", file=sys.stderr)
+        return 2
+    stop = Future()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        if not stop.done():
+            stop.set_result(signum)
+
+    old_int = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    nodes: list = []
+    executor = None
+    try:
+        try:
+            for f in factories:
+                nodes.append(f())
+        except ConfigError as exc:
+            print(f"[{name}] configuration error: {exc}", file=sys.stderr)
+            return 2
+        except NodeExit as exc:
+            if str(exc):
+                print(f"[{name}] {exc}", file=sys.stderr)
+            return exc.code
+        executor = EventsExecutor()
+        if bus is not None:
+            bus.executor = executor
+        for n in nodes:
+            executor.add_node(n)
+            n.done.add_done_callback(lambda f: (stop.done() or stop.set_result("done")))
+        # a SIGINT arriving inside the C++ spin only sets the flag; poll it with a short timeout
+        while not stop.done():
+            executor.spin_until_future_complete(stop, timeout_sec=0.2)
+        log_cost(nodes, name)
+        rc = 0
+        for n in nodes:
+            rc = max(rc, int(n.exit_code or 0))
+            n.finish()
+        return rc
+    except (KeyboardInterrupt, ExternalShutdownException):
+        for n in nodes:
+            try:
+                n.finish()
+            except Exception:  # noqa: BLE001
+                pass
+        return 0
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+        try:
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
+            for n in nodes:
+                n.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
+        if rclpy.ok():
+            try:
+                rclpy.shutdown()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def main_for(factory: Callable[[], Node], name: str) -> None:
+    """``main`` of a single-node executable."""
+    sys.exit(run_nodes([factory], name=name))

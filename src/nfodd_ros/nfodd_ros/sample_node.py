@@ -1,0 +1,132 @@
+"""The skeleton of a per-sample node: sample k is processed once every input of sample k is here.
+
+A per-sample node names its input and output topics (``std_msgs/Float64``, one message per
+sample; the n-th message on a topic is sample n) and implements :meth:`SampleNode.step`: the
+inputs of one sample in, its outputs out (the core's ``step``, plus what the node publishes
+besides). :class:`SampleNode` holds the rest: one FIFO per input, the subscriber gate (nothing
+is published before every expected subscriber matched), the loop over complete samples, the
+0.25 s tick (gate log, stall log), the node's state and its diagnostics.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Sequence
+
+from std_msgs.msg import Float64
+
+from nfodd_common import constants as C
+from nfodd_common import topics as T
+from nfodd_common.cdr import decode_float64, encode_float64
+
+from .diagnostics import Diagnostics
+from .node import Node
+from .parameters import declare_run_params
+from .qos import SAMPLE_QOS
+from .watch import StallWatch, SubscriberGate, steady_timer
+
+
+class SampleNode(Node):
+    """A node of the per-sample dataflow (namespace /nfodd, run parameters declared).
+
+    ``inputs``: the per-sample topics :meth:`step` takes, in its argument order; ``outputs``:
+    the per-sample topics it publishes, in the order of :meth:`step`'s result (values beyond
+    the last output are not published). Hooks a node may override: :meth:`limit`,
+    :meth:`on_start`, :meth:`stall_extra`, :meth:`diag_values`. A node that publishes more
+    than Float64 outputs adds those publishers to :attr:`gate` (``gate.add``).
+    """
+
+    #: period (s, wall clock) of the tick that opens the gate and logs stalls
+    TICK_S = 0.25
+
+    def __init__(self, node_name: str, inputs: Sequence[str], outputs: Sequence[str], **kwargs):
+        super().__init__(node_name, namespace=T.NAMESPACE, **kwargs)
+        run = declare_run_params(self)
+        self.seed = int(run["seed"])
+        self.n_total = C.samples(run["duration_s"])
+        self.require_recorder = bool(run["require_recorder"])
+        #: samples processed (and published) so far; during :meth:`step`, the sample's index
+        self.k = 0
+        #: the gate opened and :meth:`on_start` ran
+        self.started = False
+        #: {topic: FIFO of the values received and not yet processed}
+        self.inputs = {t: deque() for t in inputs}
+        self._queues = list(self.inputs.values())
+        #: {topic: Publisher} of the outputs
+        self.sample_pubs = {t: self.create_publisher(Float64, t, SAMPLE_QOS) for t in outputs}
+        self._publish = [p.publish for p in self.sample_pubs.values()]
+        self.gate = SubscriberGate(self, self.sample_pubs, self.require_recorder)
+        for topic, q in self.inputs.items():
+            self.create_subscription(Float64, topic, self._input_callback(q), SAMPLE_QOS, raw=True)
+        self.stall = StallWatch(self, self.inputs)
+        self._tick = steady_timer(self, self.TICK_S, self._on_tick)
+        self.diag = Diagnostics(self, lambda: self.k, self.state, self.diag_values)
+
+    # ------------------------------------------------------------------ what a node implements
+    def step(self, *values: float) -> Sequence[float]:
+        """Process sample :attr:`k`: its input values in, its output values out."""
+        raise NotImplementedError
+
+    def limit(self) -> int:
+        """Samples below this index may be processed now (default: all of the run)."""
+        return self.n_total
+
+    def on_start(self) -> None:
+        """Called once, when the gate opens, before the first sample."""
+
+    def stall_extra(self) -> Sequence[str]:
+        """What else the next sample waits for (for the stall log line)."""
+        return ()
+
+    def diag_values(self) -> dict:
+        """Node-specific /diagnostics key values."""
+        return {}
+
+    # ------------------------------------------------------------------ the skeleton
+    def state(self) -> str:
+        """Node state for /diagnostics."""
+        if not self.gate.open:
+            return "waiting for subscribers"
+        return "done" if self.k >= self.n_total else "running"
+
+    def process_ready(self) -> None:
+        """Process every sample whose inputs are all here (and that :meth:`limit` allows).
+
+        Nothing a sample publishes reaches this node before the loop ends (DDS delivers in a
+        later executor callback, the intra-process bus after this callback returns), so the
+        queues and the limit are read once.
+        """
+        if not self.started:
+            if not self.gate.check():
+                return
+            self.started = True
+            self.on_start()
+        queues = self._queues
+        k = self.k
+        n = min(self.limit() - k, *map(len, queues))
+        if n <= 0:
+            return
+        columns = [[q.popleft() for _ in range(n)] for q in queues]
+        step, publish, encode = self.step, self._publish, encode_float64
+        for values in zip(*columns):
+            for pub, v in zip(publish, step(*values)):
+                pub(encode(v))
+            k += 1
+            self.k = k
+
+    def _input_callback(self, queue):
+        """Subscription callback of one input: queue the value, process if a sample is complete."""
+        append, decode, process = queue.append, decode_float64, self.process_ready
+        others = [q for q in self._queues if q is not queue]
+
+        def on_value(data) -> None:
+            append(decode(data))
+            if all(others):
+                process()
+        return on_value
+
+    def _on_tick(self) -> None:
+        if not self.gate.ready():
+            return
+        self.process_ready()
+        self.stall(self.k, self.n_total, self.stall_extra())
