@@ -25,6 +25,8 @@ from .parameters import declare_run_params
 from .qos import SAMPLE_QOS
 from .watch import StallWatch, SubscriberGate, steady_timer
 
+_popleft = deque.popleft
+
 
 class SampleNode(Node):
     """A node of the per-sample dataflow (namespace /nfodd, run parameters declared).
@@ -94,7 +96,8 @@ class SampleNode(Node):
 
         Nothing a sample publishes reaches this node before the loop ends (DDS delivers in a
         later executor callback, the intra-process bus after this callback returns), so the
-        queues and the limit are read once.
+        limit is read once. This is the graph's hot path: in the composed process it runs once
+        per sample, so its fixed cost counts as much as the loop's.
         """
         if not self.started:
             if not self.gate.check():
@@ -102,17 +105,20 @@ class SampleNode(Node):
             self.started = True
             self.on_start()
         queues = self._queues
-        k = self.k
-        n = min(self.limit() - k, *map(len, queues))
-        if n <= 0:
+        if not all(queues):
             return
-        columns = [[q.popleft() for _ in range(n)] for q in queues]
-        step, publish, encode = self.step, self._publish, encode_float64
-        for values in zip(*columns):
-            for pub, v in zip(publish, step(*values)):
+        k = self.k
+        limit = self.limit()
+        if k >= limit:
+            return
+        step, publish, encode, pop = self.step, self._publish, encode_float64, _popleft
+        while True:
+            for pub, v in zip(publish, step(*map(pop, queues))):
                 pub(encode(v))
             k += 1
             self.k = k
+            if k >= limit or not all(queues):
+                return
 
     def _input_callback(self, queue):
         """Subscription callback of one input: queue the value, process if a sample is complete."""
