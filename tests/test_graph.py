@@ -4,7 +4,10 @@
 2. setpoint changed mid-run through the service; bad setpoints (topic, service, parameter) refused;
 3. a node started alone logs what it waits for and exits 0 on SIGINT without a traceback;
 4. a node killed mid-run: run_graph raises GraphError naming it, no orphans;
-5. the launch file compiles and references existing executables and config files.
+5. the launch file compiles and references existing executables and config files;
+6. the launcher follows the recorder's status file (not its log).
+
+No fixed sleeps: every wait polls for its condition with a generous deadline.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ rclpy = pytest.importorskip("rclpy")
 from nfodd_bringup import graph as G  # noqa: E402
 from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
+from nfodd_bringup.run_status import RunStatus, read_status, write_status  # noqa: E402
 from nfodd_bringup.scenarios import SCENARIOS, Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
@@ -55,6 +59,14 @@ def _domain():
         os.environ["ROS_DOMAIN_ID"] = old
 
 
+def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
+    """Poll ``condition()`` until true; fail after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
+        time.sleep(0.05)
+
+
 def _procs_mentioning(text: str) -> list[int]:
     out = []
     for d in Path("/proc").iterdir():
@@ -75,9 +87,14 @@ def test_graph_equals_inprocess(tmp_path, composed):
     scn = short_scenario()
     ref = run_inprocess(scn)
     seen = []
-    res = G.run_graph(scn, tmp_path, domain_id=DOMAIN, composed=composed, progress=lambda k, n: seen.append(k))
+    res = G.run_graph(scn, tmp_path, domain_id=DOMAIN, composed=composed,
+                      progress=lambda k, n: seen.append(k))
     assert all(rc is not None for rc in res.returncodes.values())
+    # the last progress report is the recorder's final status (seen, not assumed)
     assert seen and seen[-1] == C.samples(scn.duration_s)
+    final = read_status(tmp_path / G.STATUS_FILE)
+    assert final is not None and final.state == "done" and final.recorded == final.total
+    assert res.wall_s == final.wall_s > 0
     data = read_bag(res.bag_dir)
     n = C.samples(scn.duration_s)
     for topic, ref_values in ref.signals.items():
@@ -200,19 +217,29 @@ def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
     params.write_text(short_scenario().to_params_yaml())
     exe = G.executable("nfodd_plant_sim", "plant_sim")
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 40), PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true"],
+    p = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params),
+                          "-p", "use_sim_time:=true"],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    expected = f"waiting for subscribers on {T.PLANT_DISK_NM}: ldv_sensors, recorder"
+    lines: list = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, b"")),
+                              daemon=True)
+    reader.start()
     try:
-        time.sleep(3.0)
+        # SIGINT only once the node is up and waiting (not while it is still importing)
+        wait_for(lambda: any(expected.encode() in ln for ln in lines) or p.poll() is not None,
+                 timeout_s=120, what="the 'waiting for subscribers' line")
+        assert p.poll() is None, b"".join(lines).decode(errors="replace")
         p.send_signal(signal.SIGINT)
-        out, _ = p.communicate(timeout=15)
+        p.wait(timeout=30)
+        reader.join(timeout=10)
     finally:
         if p.poll() is None:
             p.kill()
-    text = out.decode(errors="replace")
+    text = b"".join(lines).decode(errors="replace")
     assert p.returncode == 0, text
     assert "Traceback" not in text, text
-    assert f"waiting for subscribers on {T.PLANT_DISK_NM}: ldv_sensors, recorder" in text, text
+    assert expected in text, text
 
 
 def test_config_error_is_one_line(tmp_path):
@@ -240,9 +267,8 @@ def test_killed_node_raises_graph_error_without_orphans(tmp_path):
     th = threading.Thread(target=run, daemon=True)
     th.start()
     marker = str(tmp_path)
-    deadline = time.monotonic() + 60
-    while progress["n"] < 2000 and time.monotonic() < deadline and th.is_alive():
-        time.sleep(0.1)
+    wait_for(lambda: progress["n"] >= 2000 or not th.is_alive(), what="2000 samples recorded")
+    assert progress["n"] >= 2000, f"no progress seen: {box.get('err')}"
     victims = [pid for pid in _procs_mentioning(marker)
                if "ldv_sensors" in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")]
     assert victims, "ldv_sensors process not found"
@@ -253,8 +279,7 @@ def test_killed_node_raises_graph_error_without_orphans(tmp_path):
     assert isinstance(err, G.GraphError), err
     assert "ldv_sensors" in str(err) and err.node == "ldv_sensors"
     assert "\n" not in str(err)
-    time.sleep(0.5)
-    assert _procs_mentioning(marker) == []
+    wait_for(lambda: _procs_mentioning(marker) == [], timeout_s=10, what="no process left")
     # the recorder was stopped first and closed the bag: readable up to where it got
     data = read_bag(tmp_path / "bag")
     assert len(data.float64[T.PLANT_DISK_NM]) > 0
@@ -268,21 +293,21 @@ def test_ctrl_c_on_the_cli_closes_the_bag_and_stops_every_node(tmp_path):
                           "--duration", "30", "--out", str(out), "--no-report"],
                          env={**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)}, stdin=subprocess.DEVNULL,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    rec_log = out / "logs" / "recorder.log"
-    deadline = time.monotonic() + 60
-    def recorded() -> int:
-        counts = re.findall(r"recorded (\d+)/", rec_log.read_text()) if rec_log.exists() else []
-        return int(counts[-1]) if counts else 0
+    status_file = out / G.STATUS_FILE
 
-    while time.monotonic() < deadline and recorded() < 1000:
-        time.sleep(0.2)
+    def recorded() -> int:
+        st = read_status(status_file)
+        return st.recorded if st is not None else 0
+
+    wait_for(lambda: recorded() >= 1000 or p.poll() is not None, what="1000 samples recorded")
+    assert p.poll() is None, p.communicate()[1]
     os.killpg(p.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole foreground group
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1] == "nfodd: interrupted"
-    time.sleep(0.5)
-    assert _procs_mentioning(str(out)) == []
+    wait_for(lambda: _procs_mentioning(str(out)) == [], timeout_s=10, what="no process left")
+    assert read_status(status_file).state == "closed"  # the recorder closed the bag early
     data = read_bag(out / "bag")  # finalised by the recorder, not cut off
     assert not data.truncated
     assert len(data.float64[T.PLANT_DISK_NM]) > 0
@@ -352,3 +377,19 @@ def test_launch_file_compiles_and_references_existing_things(tmp_path):
         cfg = n.kw["parameters"][0]
         assert Path(cfg).is_file() and Path(cfg).name == "flying-height-1650.yaml"
         assert {"use_sim_time": True} in n.kw["parameters"]
+
+
+# ------------------------------------------------------------------------------ 6
+def test_status_file_roundtrip_and_atomic_replace(tmp_path):
+    path = tmp_path / G.STATUS_FILE
+    assert read_status(path) is None  # not written yet
+    write_status(path, RunStatus(state="recording", recorded=1200, total=8000))
+    write_status(path, RunStatus(state="done", recorded=8000, total=8000, wall_s=2.5,
+                                 real_time_factor=0.32))
+    st = read_status(path)
+    assert st == RunStatus(state="done", recorded=8000, total=8000, wall_s=2.5,
+                           real_time_factor=0.32)
+    assert st.closed
+    assert [p.name for p in tmp_path.iterdir()] == [G.STATUS_FILE]  # no temporary left
+    path.write_text('{"state": "recor')  # not something write_status leaves, but never a crash
+    assert read_status(path) is None
