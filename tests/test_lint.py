@@ -43,3 +43,52 @@ def test_console_scripts_have_their_modules():
         for name, module in re.findall(r'"(\w+) = ([\w.]+):main"', setup.read_text()):
             path = pkg / (module.replace(".", "/") + ".py")
             assert path.is_file(), f"{pkg.name}: console script {name} -> missing {path}"
+
+
+# The rooms (docs/architecture.md): which package may import what.
+ROS = {"rclpy", "rcl_interfaces", "std_msgs", "std_srvs", "diagnostic_msgs", "rosgraph_msgs",
+       "builtin_interfaces", "nfodd_interfaces", "nfodd_ros"}
+CORE_PACKAGES = ("nfodd_plant_sim", "nfodd_sensors", "nfodd_aic")
+
+
+def _imported_top_names(path: Path) -> set:
+    import ast
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+def _modules(pkg: str):
+    return sorted((ROOT / "src" / pkg / pkg).glob("*.py"))
+
+
+def test_rooms_nfodd_common_and_cores_import_no_ros():
+    for pkg in ("nfodd_common",) + CORE_PACKAGES:
+        for mod in _modules(pkg):
+            if mod.name.endswith("_node.py"):
+                continue
+            bad = _imported_top_names(mod) & (ROS | {"nfodd_bringup"} | set(CORE_PACKAGES) - {pkg})
+            assert not bad, f"{pkg}/{mod.name} imports {sorted(bad)}"
+    common = set().union(*(_imported_top_names(m) for m in _modules("nfodd_common")))
+    assert not common & {p.name for p in PACKAGES} - {"nfodd_common"}, "nfodd_common is the root"
+
+
+def test_rooms_nfodd_ros_holds_no_physics():
+    for mod in _modules("nfodd_ros"):
+        bad = _imported_top_names(mod) & (set(CORE_PACKAGES) | {"nfodd_bringup", "numpy", "scipy"})
+        assert not bad, f"nfodd_ros/{mod.name} imports {sorted(bad)}"
+
+
+def test_rooms_nodes_import_their_core_and_nfodd_ros_only():
+    nodes = [m for pkg in CORE_PACKAGES for m in _modules(pkg) if m.name.endswith("_node.py")]
+    assert len(nodes) == 4
+    for mod in nodes:
+        names = _imported_top_names(mod)
+        own = mod.parent.name
+        assert "nfodd_ros" in names, mod.name
+        bad = names & ((set(CORE_PACKAGES) - {own}) | {"nfodd_bringup"})
+        assert not bad, f"{own}/{mod.name} imports {sorted(bad)}"
