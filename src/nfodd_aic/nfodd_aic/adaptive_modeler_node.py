@@ -24,7 +24,7 @@ from .modeler import AdaptiveModeler, ModelerConfig
 
 
 def weights_msg(sample_index: int, weights) -> FilterWeights:
-    """A FilterWeights snapshot of ``sample_index`` (stamped with its simulated time)."""
+    """Make the FilterWeights snapshot of ``sample_index`` (stamped with its simulated time)."""
     m = FilterWeights()
     ns = int(sample_index) * C.SAMPLE_PERIOD_NS
     m.header.stamp.sec = ns // 1_000_000_000

@@ -24,8 +24,10 @@ from .recorder_node import RecorderNode
 
 
 def factories(bus: Optional[IntraProcessBus] = None) -> list:
-    """The node factories in build order (subscribers first, so the publishers find them
-    matched as early as possible), each building its node on ``bus``."""
+    """Return the node factories, each building its node on ``bus``.
+
+    In build order: subscribers first, so the publishers find them matched as early as possible.
+    """
     classes = [RecorderNode, InverseControllerNode, AdaptiveModelerNode, LdvSensorsNode,
                PlantSimNode]
     return [functools.partial(cls, bus=bus) for cls in classes]

@@ -66,7 +66,7 @@ class GraphResult:
 
 
 def executable(package: str, exe: str) -> Path:
-    """The installed console script of ``package`` (what ``ros2 run package exe`` starts)."""
+    """Find the installed console script of ``package`` (what ``ros2 run package exe`` starts)."""
     try:
         from ament_index_python.packages import PackageNotFoundError, get_package_prefix
     except ImportError:  # pragma: no cover

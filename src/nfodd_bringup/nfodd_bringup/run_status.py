@@ -34,7 +34,7 @@ class RunStatus:
 
     @property
     def closed(self) -> bool:
-        """The recorder has closed the bag (complete or not)."""
+        """Whether the recorder has closed the bag (complete or not)."""
         return self.state in ("done", "closed")
 
 
@@ -47,7 +47,7 @@ def write_status(path: Path, status: RunStatus) -> None:
 
 
 def read_status(path: Path) -> Optional[RunStatus]:
-    """The status at ``path``, or None while there is none (not written yet, or unreadable)."""
+    """Read the status at ``path``; None while there is none (not written yet, or unreadable)."""
     try:
         d = json.loads(Path(path).read_text())
         return RunStatus(state=str(d["state"]), recorded=int(d["recorded"]),

@@ -54,7 +54,7 @@ class IntraProcessBus:
         return _BusPublisher(pub, self, topic)
 
     def guard(self, callback):
-        """``callback`` wrapped so that deliveries it causes wait until it has returned."""
+        """Wrap ``callback`` so that deliveries it causes wait until it has returned."""
         def guarded(*args, **kwargs):
             self._depth += 1
             try:

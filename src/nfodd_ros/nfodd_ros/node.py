@@ -32,7 +32,7 @@ class Node(RclpyNode):
         self.diag = None
 
     def finish(self) -> None:
-        """Called once when the process ends (after the executor stopped, or on Ctrl-C)."""
+        """Clean up once when the process ends (after the executor stopped, or on Ctrl-C)."""
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)

@@ -20,7 +20,7 @@ _PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEG
 
 
 def descriptor(d: dict) -> ParameterDescriptor:
-    """ParameterDescriptor of one ``describe()`` entry (description, range, read_only)."""
+    """Build the ParameterDescriptor of a ``describe()`` entry (description, range, read_only)."""
     kind = d.get("type", type(d["default"]))
     pd = ParameterDescriptor(name=d["name"],
                              type=_PTYPE.get(kind, ParameterType.PARAMETER_NOT_SET),

@@ -113,5 +113,5 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = No
 
 
 def main_for(factory: Callable[[], Node], name: str) -> None:
-    """``main`` of a single-node executable."""
+    """Run a single-node executable (its ``main``)."""
     sys.exit(run_nodes([factory], name=name))

@@ -70,23 +70,23 @@ class SampleNode(Node):
         raise NotImplementedError
 
     def limit(self) -> int:
-        """Samples below this index may be processed now (default: all of the run)."""
+        """Return the index below which samples may be processed now (default: the run)."""
         return self.n_total
 
     def on_start(self) -> None:
-        """Called once, when the gate opens, before the first sample."""
+        """Run once, when the gate opens, before the first sample."""
 
     def stall_extra(self) -> Sequence[str]:
-        """What else the next sample waits for (for the stall log line)."""
+        """Name what else the next sample waits for (for the stall log line)."""
         return ()
 
     def diag_values(self) -> dict:
-        """Node-specific /diagnostics key values."""
+        """Return the node-specific /diagnostics key values."""
         return {}
 
     # ------------------------------------------------------------------ the skeleton
     def state(self) -> str:
-        """Node state for /diagnostics."""
+        """Return the node state for /diagnostics."""
         if not self.gate.open:
             return "waiting for subscribers"
         return "done" if self.k >= self.n_total else "running"

@@ -94,7 +94,7 @@ class SubscriberGate:
         return False
 
     def log_waiting(self) -> None:
-        """The ``waiting for subscribers on TOPIC: node, node`` lines."""
+        """Log the ``waiting for subscribers on TOPIC: node, node`` lines."""
         for t, names in self.missing().items():
             self.log(f"waiting for subscribers on {t}: {', '.join(names)}")
 
@@ -121,5 +121,5 @@ class StallWatch:
 
 
 def steady_timer(node: Node, period_s: float, callback: Callable[[], None]):
-    """A wall-clock timer (ticks even while the simulated /clock stands still)."""
+    """Create a wall-clock timer (it ticks even while the simulated /clock stands still)."""
     return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
