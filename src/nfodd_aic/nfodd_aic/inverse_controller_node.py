@@ -59,6 +59,7 @@ class InverseControllerNode(SampleNode):
             raise ConfigError(f"inverse_controller: {exc}") from None
         #: model snapshots received
         self.snapshots = 0
+        self.limit = self.samples_allowed()
         #: True while the node itself writes ``setpoint_nm`` (not a user request)
         self._syncing = False
         self._w_pub = self.create_publisher(FilterWeights, T.CONTROLLER_WEIGHTS, WEIGHTS_QOS)
@@ -87,7 +88,8 @@ class InverseControllerNode(SampleNode):
         # (drive, command, system error, phase): the first three are the outputs
         return self.ctrl.step(k, disk_nm, slider_nm, index)
 
-    def limit(self) -> int:
+    def samples_allowed(self) -> int:
+        """Samples below this index have every model snapshot they need."""
         # sample k needs the snapshots due by k - LATENCY: (k - LATENCY + 1) // PERIOD of them
         return min(self.n_total, (self.snapshots + 1) * PERIOD + LATENCY - 1)
 
@@ -99,6 +101,7 @@ class InverseControllerNode(SampleNode):
     def _on_weights(self, msg) -> None:
         self.ctrl.queue_model_weights(int(msg.sample_index), np.asarray(msg.weights, dtype=float))
         self.snapshots += 1
+        self.limit = self.samples_allowed()
         self.process_ready()
 
     # ------------------------------------------------------------------ status

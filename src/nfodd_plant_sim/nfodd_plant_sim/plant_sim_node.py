@@ -58,6 +58,8 @@ class PlantSimNode(SampleNode):
         self.clock_period = int(extra["clock_period_samples"])
         #: samples the recorder wrote (None: no recorder, no flow control)
         self.credit = 0 if self.require_recorder else None
+        if self.credit is not None:
+            self.limit = min(self.n_total, self.credit + self.window)
         self._clock_pub = self.create_publisher(Clock, T.CLOCK, 10)
         self._clock_msg = Clock()
         self.create_subscription(UInt64, T.FLOW_CREDIT, self._on_credit, CREDIT_QOS)
@@ -71,11 +73,6 @@ class PlantSimNode(SampleNode):
             self._publish_clock(self.k + 1)
         return s
 
-    def limit(self) -> int:
-        if self.credit is None:
-            return self.n_total
-        return min(self.n_total, self.credit + self.window)
-
     def stall_extra(self):
         held = (self.inputs[T.PZT_DRIVE] and self.credit is not None
                 and self.k >= self.credit + self.window)
@@ -88,6 +85,7 @@ class PlantSimNode(SampleNode):
     def _on_credit(self, msg) -> None:
         if self.credit is None or msg.data > self.credit:
             self.credit = int(msg.data)
+            self.limit = min(self.n_total, self.credit + self.window)
             self.process_ready()
 
     def _publish_clock(self, k: int) -> None:

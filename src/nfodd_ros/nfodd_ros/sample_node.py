@@ -33,9 +33,11 @@ class SampleNode(Node):
 
     ``inputs``: the per-sample topics :meth:`step` takes, in its argument order; ``outputs``:
     the per-sample topics it publishes, in the order of :meth:`step`'s result (values beyond
-    the last output are not published). Hooks a node may override: :meth:`limit`,
-    :meth:`on_start`, :meth:`stall_extra`, :meth:`diag_values`. A node that publishes more
-    than Float64 outputs adds those publishers to :attr:`gate` (``gate.add``).
+    the last output are not published). Hooks a node may override: :meth:`on_start`,
+    :meth:`stall_extra`, :meth:`diag_values`; a node that holds samples back (flow window,
+    model snapshots) sets :attr:`limit` and calls :meth:`process_ready` when it rises (an
+    attribute, not a method: the composed process reads it once per sample). A node that
+    publishes more than Float64 outputs adds those publishers to :attr:`gate` (``gate.add``).
     """
 
     #: period (s, wall clock) of the tick that opens the gate and logs stalls
@@ -49,6 +51,8 @@ class SampleNode(Node):
         self.require_recorder = bool(run["require_recorder"])
         #: samples processed (and published) so far; during :meth:`step`, the sample's index
         self.k = 0
+        #: samples below this index may be processed now (default: the whole run)
+        self.limit = self.n_total
         #: the gate opened and :meth:`on_start` ran
         self.started = False
         #: {topic: FIFO of the values received and not yet processed}
@@ -69,10 +73,6 @@ class SampleNode(Node):
         """Process sample :attr:`k`: its input values in, its output values out."""
         raise NotImplementedError
 
-    def limit(self) -> int:
-        """Return the index below which samples may be processed now (default: the run)."""
-        return self.n_total
-
     def on_start(self) -> None:
         """Run once, when the gate opens, before the first sample."""
 
@@ -92,7 +92,7 @@ class SampleNode(Node):
         return "done" if self.k >= self.n_total else "running"
 
     def process_ready(self) -> None:
-        """Process every sample whose inputs are all here (and that :meth:`limit` allows).
+        """Process every sample whose inputs are all here (and below :attr:`limit`).
 
         Nothing a sample publishes reaches this node before the loop ends (DDS delivers in a
         later executor callback, the intra-process bus after this callback returns), so the
@@ -108,7 +108,7 @@ class SampleNode(Node):
         if not all(queues):
             return
         k = self.k
-        limit = self.limit()
+        limit = self.limit
         if k >= limit:
             return
         step, publish, encode, pop = self.step, self._publish, encode_float64, _popleft
