@@ -61,6 +61,11 @@ def custom_data_for(scn: Scenario, wall_s=None, rtf=None) -> dict:
 class RecorderNode(Node):
     """Every per-sample topic, the weight snapshots and the setpoint into one bag."""
 
+    #: how often (s, wall clock) the status file is rewritten during a run (a write costs
+    #: ~0.3 ms CPU and up to a few ms of wall time here; the launcher polls at 10 Hz and its
+    #: stall timeout is 60 s; the progress log line it replaces came once a second too)
+    STATUS_PERIOD_S = 1.0
+
     def __init__(self, **kw):
         super().__init__("recorder", namespace=T.NAMESPACE, **kw)
         run = declare_run_params(self)
@@ -84,7 +89,8 @@ class RecorderNode(Node):
         for t in self.topics:  # channels in the table's order
             self.bag.add_topic(t, T.FLOAT64_TYPE, "sensor_reliable")
         self.status_file = Path(p["status_file"]) if p["status_file"] else None
-        self._status_written: tuple = ()
+        self._status_written = ("", -1)  # (state, recorded) in the file
+        self._status_t = 0.0
         self._finished = False
         self.counts = [0] * len(self.topics)
         self.recorded = 0
@@ -178,7 +184,10 @@ class RecorderNode(Node):
             self._write_status()
 
     def _write_status(self, wall_s=None, rtf=None) -> None:
-        """Keep the status file (if any) up to date; rewritten only when it changed."""
+        """Keep the status file (if any) up to date.
+
+        Rewritten at once when the state changes, at most every STATUS_PERIOD_S for progress.
+        """
         if self.status_file is None:
             return
         if self._finished:
@@ -187,12 +196,16 @@ class RecorderNode(Node):
             state = "recording" if self._total else "waiting"
         status = RunStatus(state=state, recorded=self.recorded, total=self.n_total,
                            wall_s=wall_s, real_time_factor=rtf)
-        key = (state, self.recorded)
-        if key == self._status_written and not self._finished:
+        now = time.monotonic()
+        last_state, last_recorded = self._status_written
+        progressed = (self.recorded != last_recorded
+                      and now - self._status_t >= self.STATUS_PERIOD_S)
+        if not (self._finished or state != last_state or progressed):
             return
         try:
             write_status(self.status_file, status)
-            self._status_written = key
+            self._status_written = (state, self.recorded)
+            self._status_t = now
         except OSError as exc:
             self.get_logger().warning(f"status file {self.status_file}: {exc}")
 
