@@ -62,6 +62,7 @@ class SampleNode(Node):
         self.sample_pubs = {t: self.create_publisher(Float64, t, SAMPLE_QOS) for t in outputs}
         self._publish = [p.publish for p in self.sample_pubs.values()]
         self.gate = SubscriberGate(self, self.sample_pubs, self.require_recorder)
+        self._loop = self._make_loop()
         for topic, q in self.inputs.items():
             self.create_subscription(Float64, topic, self._input_callback(q), SAMPLE_QOS, raw=True)
         self.stall = StallWatch(self, self.inputs)
@@ -104,21 +105,57 @@ class SampleNode(Node):
                 return
             self.started = True
             self.on_start()
+        if self.k < self.limit:
+            self._loop(self.k, self.limit)
+
+    def _make_loop(self):
+        """Build the loop of :meth:`process_ready`, written out for 1, 2 and 3 inputs.
+
+        In the composed process it runs once per sample and node, so it is spelled like the
+        per-node loops it replaces (``while q0 and q1 ...``), without a generic ``all()`` /
+        ``map()`` per sample; more inputs take the generic loop.
+        """
         queues = self._queues
-        if not all(queues):
-            return
-        k = self.k
-        limit = self.limit
-        if k >= limit:
-            return
-        step, publish, encode, pop = self.step, self._publish, encode_float64, _popleft
-        while True:
-            for pub, v in zip(publish, step(*map(pop, queues))):
-                pub(encode(v))
-            k += 1
-            self.k = k
-            if k >= limit or not all(queues):
-                return
+        step, publish, encode = self.step, self._publish, encode_float64
+
+        if len(queues) == 1:
+            (q0,) = queues
+            pop0 = q0.popleft
+
+            def loop(k: int, limit: int) -> None:
+                while q0 and k < limit:
+                    for pub, v in zip(publish, step(pop0())):
+                        pub(encode(v))
+                    k += 1
+                    self.k = k
+        elif len(queues) == 2:
+            q0, q1 = queues
+            pop0, pop1 = q0.popleft, q1.popleft
+
+            def loop(k: int, limit: int) -> None:
+                while q0 and q1 and k < limit:
+                    for pub, v in zip(publish, step(pop0(), pop1())):
+                        pub(encode(v))
+                    k += 1
+                    self.k = k
+        elif len(queues) == 3:
+            q0, q1, q2 = queues
+            pop0, pop1, pop2 = q0.popleft, q1.popleft, q2.popleft
+
+            def loop(k: int, limit: int) -> None:
+                while q0 and q1 and q2 and k < limit:
+                    for pub, v in zip(publish, step(pop0(), pop1(), pop2())):
+                        pub(encode(v))
+                    k += 1
+                    self.k = k
+        else:
+            def loop(k: int, limit: int) -> None:
+                while all(queues) and k < limit:
+                    for pub, v in zip(publish, step(*map(_popleft, queues))):
+                        pub(encode(v))
+                    k += 1
+                    self.k = k
+        return loop
 
     def _input_callback(self, queue):
         """Subscription callback of one input: queue the value, process if a sample is complete."""
