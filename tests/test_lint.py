@@ -19,10 +19,6 @@ LINTERS = ("flake8", "pep257")
 #: and the pair must be taken off this list so it stays clean.
 NOT_YET_CLEAN = {
     ("nfodd_aic", "flake8"), ("nfodd_aic", "pep257"),
-    ("nfodd_bringup", "flake8"), ("nfodd_bringup", "pep257"),
-    ("nfodd_common", "flake8"), ("nfodd_common", "pep257"),
-    ("nfodd_plant_sim", "flake8"), ("nfodd_plant_sim", "pep257"),
-    ("nfodd_sensors", "flake8"), ("nfodd_sensors", "pep257"),
 }
 
 

@@ -1,4 +1,5 @@
-"""``adaptive_modeler``: the adaptive plant model P_hat (AdaptiveModeler) as a ROS 2 node.
+"""
+``adaptive_modeler``: the adaptive plant model P_hat (AdaptiveModeler) as a ROS 2 node.
 
 Sample k is processed as soon as drive(k) (/nfodd/pzt/drive) and the measured slider of
 sample k (/nfodd/ldv/slider_displacement_nm) arrived. Publishes the modelling error per sample

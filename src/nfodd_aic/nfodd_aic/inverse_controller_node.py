@@ -1,4 +1,5 @@
-"""``inverse_controller``: the adaptive inverse controller C_hat (InverseController) as a node.
+"""
+``inverse_controller``: the adaptive inverse controller C_hat (InverseController) as a node.
 
 It first publishes the L initial drives (``initial_drives()``); then sample k is processed as
 soon as the measured disk, slider (LDV) and the spindle index of sample k arrived and every

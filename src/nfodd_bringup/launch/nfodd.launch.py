@@ -1,4 +1,5 @@
-"""Start the nfodd node graph on a ROS 2 install:
+"""
+Start the nfodd node graph on a ROS 2 install.
 
     ros2 launch nfodd_bringup nfodd.launch.py scenario:=flying-height-1650 [bag_dir:=DIR]
         [composed:=false] [record:=true]
@@ -74,9 +75,11 @@ def _nodes(context, *args, **kwargs):
 def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("scenario", default_value="flying-height-1650",
-                              description="scenario name (share/nfodd_bringup/config/<name>.yaml) or a .yaml file"),
+                              description="scenario name (share/nfodd_bringup/config/"
+                                          "<name>.yaml) or a .yaml file"),
         DeclareLaunchArgument("bag_dir", default_value="",
-                              description="bag directory the recorder creates (default runs/<scenario>-launch/bag)"),
+                              description="bag directory the recorder creates (default "
+                                          "runs/<scenario>-launch/bag)"),
         DeclareLaunchArgument("record", default_value="true", description="start the recorder"),
         DeclareLaunchArgument("composed", default_value="false",
                               description="all nodes in one process (the composed executable)"),

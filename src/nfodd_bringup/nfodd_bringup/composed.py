@@ -1,4 +1,5 @@
-"""``composed``: the five nfodd nodes in one process on one EventsExecutor.
+"""
+``composed``: the five nfodd nodes in one process on one EventsExecutor.
 
 Same parameters as the separate executables (``--ros-args --params-file FILE -p bag_dir:=...``);
 the process exits with the recorder once the bag is complete (or on Ctrl-C, bag closed). The
@@ -24,7 +25,8 @@ from .recorder_node import RecorderNode
 
 
 def factories(bus: Optional[IntraProcessBus] = None) -> list:
-    """Return the node factories, each building its node on ``bus``.
+    """
+    Return the node factories, each building its node on ``bus``.
 
     In build order: subscribers first, so the publishers find them matched as early as possible.
     """

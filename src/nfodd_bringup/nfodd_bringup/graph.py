@@ -1,4 +1,5 @@
-"""The node-graph backend: start the nfodd nodes as processes, wait for the bag, tear down.
+"""
+The node-graph backend: start the nfodd nodes as processes, wait for the bag, tear down.
 
 :func:`run_graph` writes ``out_dir/params.yaml`` (the scenario as a ROS 2 parameter file), starts
 ``recorder``, ``inverse_controller``, ``adaptive_modeler``, ``ldv_sensors`` and ``plant_sim`` (the

@@ -1,4 +1,5 @@
-"""``recorder``: writes every per-sample topic of the graph into a rosbag2 MCAP bag.
+"""
+``recorder``: writes every per-sample topic of the graph into a rosbag2 MCAP bag.
 
 Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots
 and to the setpoint input; the log time of the n-th message on a per-sample topic is n x 100 us,
@@ -184,7 +185,8 @@ class RecorderNode(Node):
             self._write_status()
 
     def _write_status(self, wall_s=None, rtf=None) -> None:
-        """Keep the status file (if any) up to date.
+        """
+        Keep the status file (if any) up to date.
 
         Rewritten at once when the state changes, at most every STATUS_PERIOD_S for progress.
         """

@@ -1,4 +1,5 @@
-"""The recorder's status file: how far a graph run got, for the launcher (no log parsing).
+"""
+The recorder's status file: how far a graph run got, for the launcher (no log parsing).
 
 The recorder (``-p status_file:=PATH``) rewrites one small JSON object atomically (a temporary
 file in the same directory, then ``os.replace``), so a reader sees the previous or the new

@@ -100,7 +100,8 @@ class Bar:
 _NO_CONTACT = Bar("contact_after_takeoff_samples", None, 0.0,
                   "the slider never touches the disk after take-off")
 
-#: paper experiment (``AnalysisSpec.paper_experiment``, derived from the parameters) -> its bars (paper section 4; tests/test_paper_results.py).
+#: paper experiment (``AnalysisSpec.paper_experiment``, derived from the parameters) -> its
+#: bars (paper section 4; tests/test_paper_results.py).
 PAPER_BARS: Dict[str, Tuple[Bar, ...]] = {
     "tracking": (
         Bar("disk_deformation_pp_nm", 1800.0, 2200.0, "a 2 um deformation (+-10 %)"),

@@ -1,4 +1,5 @@
-"""Topic and service names of the NFODD graph, with their units (one source of truth).
+"""
+Topic and service names of the NFODD graph, with their units (one source of truth).
 
 Every per-sample signal is its own ``std_msgs/msg/Float64`` topic carrying exactly one
 message per 100 us sample, in sample order. The n-th message on a per-sample topic is
@@ -32,15 +33,23 @@ PLANT_SUPERVISOR_STATE = "/nfodd/plant/supervisor_state"
 PER_SAMPLE_TOPICS = {
     PLANT_DISK_NM: ("nm", "plant_sim", "true disk surface displacement under the beam spot"),
     PLANT_SLIDER_NM: ("nm", "plant_sim", "true slider (pickup head) displacement"),
-    PLANT_FLYING_HEIGHT_NM: ("nm", "plant_sim", "true flying height, slider minus disk; <= 0 is contact"),
-    SPINDLE_INDEX: ("1", "plant_sim", "spindle index pulse: 1.0 on the sample of the once-per-revolution mark, else 0.0"),
+    PLANT_FLYING_HEIGHT_NM: ("nm", "plant_sim",
+                             "true flying height, slider minus disk; <= 0 is contact"),
+    SPINDLE_INDEX: ("1", "plant_sim",
+                    "spindle index pulse: 1.0 on the sample of the once-per-revolution mark, "
+                    "else 0.0"),
     LDV_DISK_NM: ("nm", "ldv_sensors", "disk displacement measured by LDV beam 2"),
     LDV_SLIDER_NM: ("nm", "ldv_sensors", "slider displacement measured by LDV beam 1"),
     LDV_FLYING_HEIGHT_NM: ("nm", "ldv_sensors", "measured flying height, beam 1 minus beam 2"),
-    PZT_DRIVE: ("nm", "inverse_controller", "drive to the compensated PZT head loop (commanded bender displacement, nm)"),
-    AIC_COMMAND_NM: ("nm", "inverse_controller", "AIC command input x(k): desired slider displacement, led by the reference delay"),
-    AIC_SYSTEM_ERROR_NM: ("nm", "inverse_controller", "system error e_s(k) = M x(k) - d(k) (fig. 4)"),
-    AIC_MODEL_ERROR_NM: ("nm", "adaptive_modeler", "modelling error e(k) = d(k) - y_hat(k) (eq. 10)"),
+    PZT_DRIVE: ("nm", "inverse_controller",
+                "drive to the compensated PZT head loop (commanded bender displacement, nm)"),
+    AIC_COMMAND_NM: ("nm", "inverse_controller",
+                     "AIC command input x(k): desired slider displacement, led by the "
+                     "reference delay"),
+    AIC_SYSTEM_ERROR_NM: ("nm", "inverse_controller",
+                          "system error e_s(k) = M x(k) - d(k) (fig. 4)"),
+    AIC_MODEL_ERROR_NM: ("nm", "adaptive_modeler",
+                         "modelling error e(k) = d(k) - y_hat(k) (eq. 10)"),
 }
 
 # --- low-rate and event topics --------------------------------------------------------
@@ -83,6 +92,6 @@ EXPECTED_SUBSCRIBERS = {
 
 
 def expected_subscribers(topic: str, require_recorder: bool = True) -> tuple:
-    """The nodes a publisher of ``topic`` waits for (without the recorder if not required)."""
+    """Return the nodes a publisher of ``topic`` waits for (without the recorder if not required)."""
     subs = EXPECTED_SUBSCRIBERS.get(topic, ())
     return subs if require_recorder else tuple(s for s in subs if s != RECORDER)

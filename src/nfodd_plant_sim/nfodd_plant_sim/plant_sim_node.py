@@ -1,4 +1,5 @@
-"""``plant_sim``: the rig's plant (PlantSim) as a ROS 2 node.
+"""
+``plant_sim``: the rig's plant (PlantSim) as a ROS 2 node.
 
 Sample k is computed as soon as drive(k) arrived on /nfodd/pzt/drive (the n-th drive message is
 the drive of sample n) and the recorder's flow credit allows it: the plant never runs more than

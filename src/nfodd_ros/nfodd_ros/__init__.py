@@ -1,4 +1,5 @@
-"""The rclpy glue of the nfodd nodes (the cores never import it; it holds no physics).
+"""
+The rclpy glue of the nfodd nodes (the cores never import it; it holds no physics).
 
 One module per concern:
 

@@ -1,4 +1,5 @@
-"""Intra-process delivery for the composed process (rclpy has no intra-process communication).
+"""
+Intra-process delivery for the composed process (rclpy has no intra-process communication).
 
 One :class:`IntraProcessBus` per composed process: ``composed.main`` makes it and hands it to
 every node it builds (``Node(..., bus=bus)``) and to :func:`~nfodd_ros.runner.run_nodes`. There
@@ -15,7 +16,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 
 class IntraProcessBus:
-    """rclcpp-style intra-process communication for rclpy.
+    """
+    rclcpp-style intra-process communication for rclpy.
 
     In the composed process, a message published on a graph topic reaches the subscribers in
     the same process by a function call instead of a DDS round trip, and goes out over DDS only

@@ -15,7 +15,8 @@ from .watch import steady_timer
 
 
 class Diagnostics:
-    """Node state, real-time factor, sample count and node-specific values, once a second.
+    """
+    Node state, real-time factor, sample count and node-specific values, once a second.
 
     ``values()`` returns the node-specific key values (str -> anything); ``state()`` the node
     state text (e.g. "waiting", "running", "done"). The real-time factor is the simulated time

@@ -11,7 +11,8 @@ from .bus import IntraProcessBus
 
 
 class Node(RclpyNode):
-    """rclpy Node with the nfodd run contract.
+    """
+    rclpy Node with the nfodd run contract.
 
     * ``bus``: in the composed process, the :class:`~nfodd_ros.bus.IntraProcessBus` its graph
       topics go through (publishers and subscriptions on the bus's topics are delivered by

@@ -1,4 +1,5 @@
-"""ROS 2 parameters from the declarative metadata of :mod:`nfodd_common.params`.
+"""
+ROS 2 parameters from the declarative metadata of :mod:`nfodd_common.params`.
 
 A core's config fields (``describe()`` entries: name, default, type, description, range,
 read-only) become declared parameters with a ``ParameterDescriptor``; rclpy then type- and
@@ -36,7 +37,8 @@ def descriptor(d: dict) -> ParameterDescriptor:
 
 
 def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
-    """Declare each ``describe()`` entry as a parameter; returns the names.
+    """
+    Declare each ``describe()`` entry as a parameter; returns the names.
 
     Overrides from ``--params-file`` are type- and range-checked by rclpy at declaration; a
     violation is turned into a :class:`ConfigError` (one clear line).
@@ -57,7 +59,8 @@ def read_params(node: Node, names: Iterable[str]) -> dict:
 
 
 def declare_optional(node: Node, name: str, description: str):
-    """Declare ``name`` without a default and any type; returns its override or None.
+    """
+    Declare ``name`` without a default and any type; returns its override or None.
 
     For keys that only matter when the user gives them (e.g. a value that sets both LDV beams).
     """
@@ -70,7 +73,8 @@ def declare_optional(node: Node, name: str, description: str):
 
 
 def given_params(node: Node, names: Iterable[str]) -> set[str]:
-    """Which of the not yet declared ``names`` the user gave (params file or ``-p``).
+    """
+    Which of the not yet declared ``names`` the user gave (params file or ``-p``).
 
     rclpy 7.1 keeps the overrides private (``Node._parameter_overrides``), and a declared
     parameter's value cannot tell "given" from "given equal to the default". So each name is

@@ -38,7 +38,8 @@ def log_cost(nodes: Sequence[Node], name: str) -> None:
 
 def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = None,
               name: str = "nfodd", bus: Optional[IntraProcessBus] = None) -> int:
-    """Init rclpy, build the nodes, spin one EventsExecutor, shut down; returns the exit code.
+    """
+    Init rclpy, build the nodes, spin one EventsExecutor, shut down; returns the exit code.
 
     Each factory builds one :class:`~nfodd_ros.node.Node` (after ``rclpy.init``). A node may
     set ``node.exit_code`` and complete ``node.done`` to end the process; SIGINT/SIGTERM end it

@@ -1,4 +1,5 @@
-"""The skeleton of a per-sample node: sample k is processed once every input of sample k is here.
+"""
+The skeleton of a per-sample node: sample k is processed once every input of sample k is here.
 
 A per-sample node names its input and output topics (``std_msgs/Float64``, one message per
 sample; the n-th message on a topic is sample n) and implements :meth:`SampleNode.step`: the
@@ -29,7 +30,8 @@ _popleft = deque.popleft
 
 
 class SampleNode(Node):
-    """A node of the per-sample dataflow (namespace /nfodd, run parameters declared).
+    """
+    A node of the per-sample dataflow (namespace /nfodd, run parameters declared).
 
     ``inputs``: the per-sample topics :meth:`step` takes, in its argument order; ``outputs``:
     the per-sample topics it publishes, in the order of :meth:`step`'s result (values beyond
@@ -93,7 +95,8 @@ class SampleNode(Node):
         return "done" if self.k >= self.n_total else "running"
 
     def process_ready(self) -> None:
-        """Process every sample whose inputs are all here (and below :attr:`limit`).
+        """
+        Process every sample whose inputs are all here (and below :attr:`limit`).
 
         Nothing a sample publishes reaches this node before the loop ends (DDS delivers in a
         later executor callback, the intra-process bus after this callback returns), so the
@@ -109,7 +112,8 @@ class SampleNode(Node):
             self._loop(self.k, self.limit)
 
     def _make_loop(self):
-        """Build the loop of :meth:`process_ready`, written out for 1, 2 and 3 inputs.
+        """
+        Build the loop of :meth:`process_ready`, written out for 1, 2 and 3 inputs.
 
         In the composed process it runs once per sample and node, so it is spelled like the
         per-node loops it replaces (``while q0 and q1 ...``), without a generic ``all()`` /

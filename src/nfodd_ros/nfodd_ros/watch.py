@@ -1,4 +1,5 @@
-"""What a node says while it waits: rate-limited log lines, the subscriber gate, the stall watch.
+"""
+What a node says while it waits: rate-limited log lines, the subscriber gate, the stall watch.
 
 * :class:`SubscriberGate`: "do not publish before every expected subscriber matched", with a
   ~1 Hz "waiting for subscribers on ..." log line.
@@ -43,7 +44,8 @@ class WaitingLogger:
 
 
 class SubscriberGate:
-    """Holds a node's per-sample output until every expected subscriber matched.
+    """
+    Holds a node's per-sample output until every expected subscriber matched.
 
     ``publishers``: {topic: Publisher}; the expected subscribers come from
     :data:`nfodd_common.topics.EXPECTED_SUBSCRIBERS` (minus the recorder if not required).
@@ -100,7 +102,8 @@ class SubscriberGate:
 
 
 class StallWatch:
-    """Called from a node's periodic tick.
+    """
+    Called from a node's periodic tick.
 
     When the node's sample count has not moved since the last tick, it logs (at most once a
     second) which inputs the next sample is still waiting for.

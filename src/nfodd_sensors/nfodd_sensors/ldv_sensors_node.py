@@ -1,4 +1,5 @@
-"""``ldv_sensors``: the dual laser Doppler vibrometer + A/D (DualLdv) as a ROS 2 node.
+"""
+``ldv_sensors``: the dual laser Doppler vibrometer + A/D (DualLdv) as a ROS 2 node.
 
 Sample k is measured as soon as the plant's true disk and slider displacement of sample k
 arrived (the n-th message on each is sample n). Publishes the measured disk, slider and flying
