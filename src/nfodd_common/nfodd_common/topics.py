@@ -92,6 +92,6 @@ EXPECTED_SUBSCRIBERS = {
 
 
 def expected_subscribers(topic: str, require_recorder: bool = True) -> tuple:
-    """Return the nodes a publisher of ``topic`` waits for (without the recorder if not required)."""
+    """Return the nodes a publisher of ``topic`` waits for (the recorder only if required)."""
     subs = EXPECTED_SUBSCRIBERS.get(topic, ())
     return subs if require_recorder else tuple(s for s in subs if s != RECORDER)
