@@ -28,6 +28,11 @@ AIC_MODEL_ERROR_NM = "/nfodd/aic/model_error_nm"
 #: Filled by the in-process runner; not yet in PER_SAMPLE_TOPICS (the plant node does not
 #: publish it yet).
 PLANT_SUPERVISOR_STATE = "/nfodd/plant/supervisor_state"
+#: Per-sample validity of the two LDV beams, a bit mask carried as Float64 (0.0 = both valid):
+#: bit 0 disk beam dropout (signal lost), bit 1 disk beam clipped (out of range), bit 2 slider
+#: beam dropout, bit 3 slider beam clipped. Published by ldv_sensors (issue 9, sensor validity).
+LDV_VALIDITY = "/nfodd/ldv/validity"
+LDV_DISK_DROPOUT, LDV_DISK_CLIPPED, LDV_SLIDER_DROPOUT, LDV_SLIDER_CLIPPED = 1, 2, 4, 8
 
 #: Ordered table of the per-sample topics: name -> (unit, publishing node, description).
 PER_SAMPLE_TOPICS = {
