@@ -405,3 +405,82 @@ def test_harmonic_assist_cancels_weak_harmonics():
     assert rms_h < rms_fir / 5, (rms_fir, rms_h)
     assert np.abs(es_h[tail]).max() < 0.05 * pp  # the paper's band: 5 % of the deformation
 
+
+# ------------------------------------------------------------------- DC channel (split_dc)
+@pytest.mark.parametrize("disk_offset_nm", [-800.0, -790.0, 0.0, 3000.0])
+def test_dc_channel_reaches_setpoint_wherever_the_disk_sits(disk_offset_nm):
+    """The slider flies at h_free = 1550 nm above the disk with zero drive; the setpoint is
+    800 nm. The drive's constant part that gets there (-750 nm through a unit-DC-gain plant)
+    has nothing to do with where the LDV's zero puts the disk: at -800 nm the command's mean
+    (disk + setpoint) is 0 um, and a DC weight multiplying it could do nothing at all."""
+    b, a = PLANT_B
+    h_free, setpoint = 1550.0, 800.0
+    per = C.SAMPLES_PER_REV
+    marks = set(int(math.ceil(m * per)) for m in range(200))
+    # control from 0.6 s: the controller's 0.1 s mean of the disk position has settled by then
+    cfg = ControllerConfig(mode="flying_height", setpoint_nm=setpoint, identification_end_s=0.0,
+                           control_start_s=0.6)
+    ctrl = InverseController(cfg)
+    ctrl.queue_model_weights(-C.MODEL_COPY_LATENCY_SAMPLES, impulse_response(b, a))
+    plant = DiffEqPlant(b, a)
+    drives = deque(ctrl.initial_drives())
+    n = 12000
+    fh = np.empty(n)
+    for k in range(n):
+        slider = disk_offset_nm + h_free + plant.step(drives.popleft())
+        fh[k] = slider - disk_offset_nm
+        drives.append(ctrl.step(k, disk_offset_nm, slider, 1.0 if k in marks else 0.0)[0])
+    # within 20 nm of the setpoint 0.35 s after switch-on, and staying there
+    assert np.all(np.abs(fh[9500:] - setpoint) < 20.0), (fh[9500], fh[-1])
+    assert abs(fh[-1000:].mean() - setpoint) < 2.0
+
+
+# ------------------------------------------------------------ spindle angle and preview average
+def test_spindle_angle_from_fitted_revolution_start():
+    """Index marks fall on the first sample at or after each true crossing (up to a sample late,
+    in a 9-revolution pattern for 111.11 samples); the angle the spindle-locked channels use
+    must not inherit that jitter: apart from a constant offset it follows the true angle to
+    within half a sample peak-to-peak (the latest mark alone: a whole sample)."""
+    p_true = 1.0e4 / 90.0
+    marks = set(int(math.ceil(m * p_true)) for m in range(50))
+    rp = RevolutionPreview(20)
+    errs, errs_last = [], []
+
+    def wrap(x):
+        return (x + math.pi) % (2 * math.pi) - math.pi
+
+    for k in range(40 * 112):
+        rp.push(k, 0.0, k in marks)
+        if k > 20 * 112:
+            true_angle = 2 * math.pi * k / p_true
+            errs.append(wrap(rp.angle(k) - true_angle))
+            from_last = 2 * math.pi * (k - rp.last_mark) / rp.period_samples
+            errs_last.append(wrap(from_last - true_angle))
+    to_samples = p_true / (2 * math.pi)
+    assert np.ptp(errs) * to_samples < 0.5, np.ptp(errs) * to_samples
+    assert np.ptp(errs_last) * to_samples > 0.8  # what the fit is for
+
+
+def test_revolution_preview_average_rejects_non_repeatable_part():
+    """A repeatable runout plus white non-repeatable noise: read one revolution back, the noise
+    is all prediction error (its full variance); averaged over s revolutions per angle the error
+    variance drops to ~1/(2s - 1) of it, while the repeatable part still comes through."""
+    p_true = 1.0e4 / 90.0
+    rng = np.random.default_rng(3)
+    n = 400 * 112
+    k = np.arange(n + 40)
+    rep = 1000.0 * np.sin(2 * np.pi * k / p_true) + 300.0 * np.cos(4 * np.pi * k / p_true + 0.4)
+    sigma = 10.0
+    noisy = rep + sigma * rng.standard_normal(k.size)
+    marks = set(int(math.ceil(m * p_true)) for m in range(n // 100))
+    res = {}
+    for s in (1.0, 4.0):
+        rp = RevolutionPreview(20, smoothing_revs=s)
+        err = []
+        for i in range(n):
+            rp.push(i, float(noisy[i]), i in marks)
+            if i > 100 * 112:
+                err.append(rp.ahead(i) - rep[i + 20])
+        res[s] = np.std(err)
+    assert 0.85 * sigma < res[1.0] < 1.2 * sigma
+    assert res[4.0] < sigma / math.sqrt(7.0) * 1.25, res

@@ -39,3 +39,16 @@ def test_tracking_error_within_paper_band():
     _, m = _run("tracking")
     assert m["disk_deformation_pp_nm"] == pytest.approx(2000.0, rel=0.1)
     assert m["tracking_error_peak_nm"] <= 50.0  # paper fig. 10: within +-50 nm
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13, 14, 15])
+def test_flying_height_800_reaches_setpoint_on_other_seeds(seed):
+    """Not only the shipped seed: the flying height settles at the setpoint (issue 11 bar: within
+    20 nm) within 1.5 s of switch-on, without contact. Seed 13 stalled at ~1420 nm when the DC
+    channel's regressor was the command's mean, which depends on where the LDV's zero puts the
+    disk."""
+    scn = load_scenario("flying-height-800", seed=seed, duration_s=7.5)
+    r = run_inprocess(scn)
+    fh = r.signals[T.LDV_FLYING_HEIGHT_NM]
+    assert abs(fh[int(7.0 / 1e-4):].mean() - 800.0) <= 20.0
+    assert np.all(r.signals[T.PLANT_FLYING_HEIGHT_NM][int(0.5 / 1e-4):] > 0.0)

@@ -60,9 +60,14 @@ class ControllerConfig:
     control_start_s: float = param(6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)",
                                    0.0, 3600.0)
     control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached")
-    split_dc: bool = param(True, "train C_hat on the command's variation and give its constant part (setpoint "
-                           "plus mean disk position) a separate one-weight NLMS channel; False = the paper's "
-                           "single FIR on x")
+    split_dc: bool = param(
+        True, "train C_hat on the command's variation and give the drive's constant part a "
+        "separate one-weight NLMS channel on a constant reference (a bias; not in hysteresis "
+        "mode, whose sine has no constant part); False = the paper's single FIR on x")
+    dc_reference_um: float = param(
+        1.0, "split_dc: the bias channel's constant reference (um); its weight is the bias drive "
+        "per um of reference, so its step does not depend on where the LDV's zero puts the "
+        "command's mean", 0.01, 100.0)
     harmonic_orders: int = param(0, "spindle-synchronous assist beside the FIR: cancel the residual at "
                                  "harmonics 1..n of the spindle by a 2-weight filtered-x NLMS each, normalised "
                                  "by the model's gain there (0 = off, the paper's FIR alone)", 0, 40)
@@ -72,6 +77,10 @@ class ControllerConfig:
                                        "slower instead of with a huge step", 0.0, 1.0)
     preview: bool = param(True, "lead the command by the reference delay using the previous revolution")
     preview_average_revs: int = param(16, "revolutions averaged for the spindle period estimate", 1, 1000)
+    preview_smoothing_revs: float = param(
+        4.0, "revolution preview: time constant (revolutions) of the per-angle average of the "
+        "disk measurement the command is read from; 1 = the previous revolution alone; more "
+        "keeps non-repeatable runout and sensor dropouts out of the command", 1.0, 1000.0)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
     training_rms_nm: float = param(1000.0, "training signal rms (nm)", 0.0, 20000.0)
     training_band_hz: float = param(500.0, "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so power above ~500 Hz is wasted against the disturbance", 10.0, 4500.0)
@@ -87,27 +96,52 @@ class ControllerConfig:
 class RevolutionPreview:
     """Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
 
-    The spindle index marks revolutions on integer samples; the period (~111.11 samples, not an
-    integer) is estimated as the mean spacing of the last ``average_revs`` marks, and the
-    previous revolution is read with linear interpolation between samples.
+    The spindle index marks revolutions on integer samples (the first sample at or after the
+    true crossing, so each mark is up to one sample late); the period (~111.11 samples, not an
+    integer) and the fractional sample of the latest revolution start (``origin``) are a
+    least-squares line through the last ``average_revs`` + 1 marks, and the previous
+    revolution is read with linear interpolation between samples. (Taken from the latest mark
+    alone, the revolution start jumps by up to a sample from one revolution to the next - a
+    10 Hz sawtooth for 111.11 samples per revolution - which phase-modulates everything
+    locked to the spindle angle.)
+
+    With ``smoothing_revs`` s > 1 the buffer holds a per-angle exponential average over
+    revolutions instead of the raw signal: y(k) = v(k)/s + (1 - 1/s) y(k - period), a comb
+    filter with unit gain at the spindle harmonics. Only the repeatable part of a signal can be
+    predicted a revolution ahead; a non-repeatable part (disk flutter, a held sensor sample)
+    read back from the previous revolution is pure prediction error, and the average divides
+    its variance by 2s - 1.
     """
 
-    def __init__(self, lead_samples: int, average_revs: int = 16, history: int = 4096):
+    def __init__(self, lead_samples: int, average_revs: int = 16, history: int = 4096,
+                 smoothing_revs: float = 1.0):
         self.lead = lead_samples
         self.average_revs = average_revs
+        self._beta = 1.0 / max(1.0, float(smoothing_revs))
         self._n = history
         self._buf = np.zeros(history)
         self._marks: list[int] = []
         self.period_samples = float("nan")
+        self.origin = float("nan")
 
     def push(self, k: int, value: float, index_pulse: bool) -> None:
+        beta = self._beta
+        if beta < 1.0 and len(self._marks) >= 2:
+            value = beta * value + (1.0 - beta) * self._at(k - self.period_samples)
         self._buf[k % self._n] = value
         if index_pulse:
             self._marks.append(k)
             if len(self._marks) > self.average_revs + 1:
                 del self._marks[0]
-            if len(self._marks) >= 2:
-                self.period_samples = (self._marks[-1] - self._marks[0]) / (len(self._marks) - 1)
+            m = len(self._marks)
+            if m >= 2:
+                # least-squares m_i = a + p i, i = 0 .. m-1 (once per revolution, a few points)
+                i_mean = 0.5 * (m - 1)
+                m_mean = sum(self._marks) / m
+                sxy = sum((i - i_mean) * (v - m_mean) for i, v in enumerate(self._marks))
+                sxx = m * (m * m - 1) / 12.0
+                self.period_samples = sxy / sxx
+                self.origin = m_mean + self.period_samples * (m - 1 - i_mean)
 
     @property
     def ready(self) -> bool:
@@ -118,11 +152,18 @@ class RevolutionPreview:
         """Sample of the latest spindle index pulse."""
         return self._marks[-1]
 
+    def angle(self, k: float) -> float:
+        """Spindle angle (rad, not wrapped) at sample k from the fitted revolution start."""
+        return 2.0 * math.pi * (k - self.origin) / self.period_samples
+
     def ahead(self, k: int) -> float:
         """Estimate of the signal at sample k + lead from the latest whole revolutions."""
         p = self.period_samples
         revs = max(1, math.ceil((self.lead + 1) / p))
-        t = k + self.lead - revs * p
+        return self._at(k + self.lead - revs * p)
+
+    def _at(self, t: float) -> float:
+        """The buffer at the fractional sample t (linear interpolation)."""
         i0 = math.floor(t)
         f = t - i0
         n = self._n
@@ -147,7 +188,8 @@ class InverseController:
         self.model_copy = np.zeros(C.MODEL_TAPS)
         self._pending: list[tuple[int, np.ndarray]] = []
         self._x_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS, c.reference_delay_samples + 1))
-        self._preview = RevolutionPreview(c.reference_delay_samples, c.preview_average_revs)
+        self._preview = RevolutionPreview(c.reference_delay_samples, c.preview_average_revs,
+                                          smoothing_revs=c.preview_smoothing_revs)
         self._training = TrainingSignal(TrainingConfig(kind=c.training_kind, rms_nm=c.training_rms_nm,
                                                        band_high_hz=c.training_band_hz,
                                                        duration_s=max(c.identification_end_s, 1e-4)),
@@ -261,9 +303,14 @@ class InverseController:
         # 2. filtered-x regressor: P_hat copy applied to the FIR's input, delayed by the latency
         self._xf_fifo.append(float(np.dot(self.model_copy, Xa[:C.MODEL_TAPS])))
         Xf = self._xf_tdl.push(self._xf_fifo.pop(0))
-        if split:
-            # x_dc is nearly constant, so P_hat x_dc ~ P_hat(1) x_dc (the model's DC gain).
-            self._xdc_fifo.append(float(self.model_copy.sum()) * x_dc)
+        # hysteresis mode: a command without a constant part (the bench sine), no bias channel
+        bias = split and c.mode != "hysteresis"
+        if bias:
+            # The bias channel's reference r is constant: P_hat r = P_hat(1) r (model DC gain).
+            # (Its regressor used to be x_dc itself: the mean disk position in the LDV's frame plus
+            # the setpoint, which can sit anywhere, even near 0 um, where the step ~ alpha x_dc^2
+            # all but vanished and the flying height stalled far from the setpoint.)
+            self._xdc_fifo.append(float(self.model_copy.sum()) * c.dc_reference_um)
             xf_dc = self._xdc_fifo.pop(0)
 
         j = k + c.drive_latency_samples
@@ -274,9 +321,9 @@ class InverseController:
             # 3. train C_hat on the system error (fig. 4), then drive with it
             self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
             drive = self.filter.predict(Xc)
-            if split:
+            if bias:
                 self.dc_weight += c.controller_alpha * e_s * xf_dc / (c.controller_gamma + xf_dc * xf_dc)
-                drive += self.dc_weight * x_dc
+                drive += self.dc_weight * c.dc_reference_um
             if c.harmonic_orders and self._preview.ready:
                 drive += self._harmonic_step(k, e_s)
             drive *= unit
@@ -313,7 +360,7 @@ class InverseController:
             mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
             self._harm_mag_l, self._harm_phase_l, self._harm_mu_l = mag.tolist(), np.angle(g).tolist(), mu.tolist()
             self._harm_stale = False
-        theta_k = 2.0 * math.pi * (k - pv.last_mark) / pv.period_samples
+        theta_k = pv.angle(k)
         theta_j = theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples
         # A handful of orders: plain floats beat numpy's per-call overhead on the per-sample path.
         cos, sin = math.cos, math.sin
