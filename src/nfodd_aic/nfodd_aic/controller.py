@@ -6,8 +6,9 @@ Per sample k the controller
    surface one reference delay ahead plus the flying-height setpoint. The disk's runout repeats
    once per revolution, so "20 samples ahead" is read from the previous revolution (the
    *revolution preview*, aligned by the spindle index with a fractional, non-integer period of
-   ~111.11 samples). Following the live disk measurement through M(z) = z^-20 instead would lag
-   the disk by 2 ms = 65 degrees at 90 Hz and could not hold the flying height;
+   ~111.11 samples; by default a per-angle average over a few revolutions, the repeatable
+   part). Following the live disk measurement through M(z) = z^-20 instead would lag the disk
+   by 2 ms = 65 degrees at 90 Hz and could not hold the flying height;
 2. computes u = C_hat x (eq. 38-39), the drive the D/A applies at sample k + L (L = the outer
    loop's pipeline latency, ``DRIVE_LATENCY_SAMPLES``);
 3. filters x through the model copy P_hat (figure 4, lower part) and delays it by L, giving the
