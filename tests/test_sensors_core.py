@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from nfodd_common import topics as T
 from nfodd_common.constants import SAMPLE_PERIOD_S
 from nfodd_common.params import ConfigError
 from nfodd_sensors.ldv import (DualLdv, DualLdvConfig, Ldv, LdvConfig, describe_dual_ldv_config,
@@ -331,3 +332,109 @@ def test_default_config_is_realistic():
     good = ~drop
     # 1 nm rms noise + the 20 kHz decoder's 11 us lag (4.6 nm rms on 1 um at 90 Hz + harmonics)
     assert 3.0 < np.std(err[good][100:]) < 8.0
+
+
+# ---------------------------------------------------------------------------------------------
+# validity: the per-sample bit mask DualLdv.last_validity (published on /nfodd/ldv/validity)
+
+# The contract of nfodd_common.topics, spelled out: bit 0/1 disk dropout/clipped, 2/3 slider.
+DISK_DROPOUT, DISK_CLIPPED, SLIDER_DROPOUT, SLIDER_CLIPPED = 1, 2, 4, 8
+
+
+def test_validity_bits_are_the_topic_contract():
+    assert (T.LDV_DISK_DROPOUT, T.LDV_DISK_CLIPPED, T.LDV_SLIDER_DROPOUT,
+            T.LDV_SLIDER_CLIPPED) == (DISK_DROPOUT, DISK_CLIPPED, SLIDER_DROPOUT, SLIDER_CLIPPED)
+
+
+def measure_dual_validity(dual, disk, slider):
+    """Step both beams: (disk_meas_nm, slider_meas_nm, validity masks) as arrays."""
+    d_out, s_out, masks = [], [], []
+    for d, s in zip(np.asarray(disk, dtype=float).tolist(),
+                    np.asarray(slider, dtype=float).tolist()):
+        dm, sm, _ = dual.step(d, s)
+        d_out.append(dm)
+        s_out.append(sm)
+        masks.append(dual.last_validity)
+    return np.array(d_out), np.array(s_out), np.array(masks)
+
+
+def held(out):
+    """Samples that repeat the previous reading (a dropout of an ideal beam on a moving target)."""
+    return np.concatenate(([False], out[1:] == out[:-1]))
+
+
+@pytest.mark.parametrize("dropout_beam", ["disk", "slider"])
+def test_validity_flags_every_held_sample_and_every_clipped_one(dropout_beam):
+    # one beam ideal but for long dropouts, the other ideal but for a saturating output range
+    r = 1500.0
+    n = 30000
+    clip_beam = "slider" if dropout_beam == "disk" else "disk"
+    cfg = DualLdvConfig(**{dropout_beam: ideal(dropout_probability=2e-3, dropout_max_samples=300),
+                           clip_beam: ideal(displacement_range_nm=r)})
+    disk = runout(n, amp_nm=2000.0, seed=1)  # continuous + noise: no two samples alike
+    slider = runout(n, amp_nm=2000.0, seed=2) + 200.0
+    d_out, s_out, mask = measure_dual_validity(DualLdv(cfg, seed=5), disk, slider)
+    truth = {"disk": disk, "slider": slider}
+    out = {"disk": d_out, "slider": s_out}
+    bits = {"disk": (DISK_DROPOUT, DISK_CLIPPED), "slider": (SLIDER_DROPOUT, SLIDER_CLIPPED)}
+    drop_bit = bits[dropout_beam][0]
+    clip_bit = bits[clip_beam][1]
+    # only the two bits that can occur occur
+    assert set(np.unique(mask)) <= {0, drop_bit, clip_bit, drop_bit | clip_bit}
+    # dropout: exactly the held samples (the reading repeats, the truth moved on)
+    hold = held(out[dropout_beam])
+    assert hold.sum() > 1000  # long dropouts really happened
+    np.testing.assert_array_equal((mask & drop_bit) != 0, hold)
+    assert np.all(out[dropout_beam][hold] != truth[dropout_beam][hold])
+    np.testing.assert_allclose(out[dropout_beam][~hold], truth[dropout_beam][~hold], atol=1e-9)
+    # clipped: exactly the samples whose truth is beyond the range
+    beyond = np.abs(truth[clip_beam]) > r
+    assert beyond.sum() > 1000
+    np.testing.assert_array_equal((mask & clip_bit) != 0, beyond)
+    # valid samples are the others
+    np.testing.assert_array_equal(mask == 0, ~hold & ~beyond)
+
+
+@pytest.mark.parametrize("stage", ["velocity", "range", "adc"])
+def test_validity_clipped_for_every_saturating_stage(stage):
+    n = 4000
+    slider = runout(n, amp_nm=2000.0, seed=3)
+    disk = runout(n, amp_nm=200.0, seed=4)
+    if stage == "velocity":
+        slider = np.concatenate((np.zeros(10), np.full(10, 5000.0), np.zeros(10)))
+        disk = np.zeros(slider.size)
+        beam = ideal(velocity_range_m_per_s=0.01)  # 1000 nm per sample
+        expected = np.zeros(slider.size, dtype=bool)
+        expected[[10, 20]] = True  # the two 5 um jumps
+    elif stage == "range":
+        beam = ideal(displacement_range_nm=1000.0)
+        expected = np.abs(slider) > 1000.0
+    else:
+        bits, fs_nm = 16, 1000.0
+        beam = ideal(adc_bits=bits, adc_full_scale_nm=fs_nm)
+        codes = np.round(slider / (2 * fs_nm / 2 ** bits))
+        expected = (codes > 2 ** (bits - 1) - 1) | (codes < -(2 ** (bits - 1)))
+    cfg = DualLdvConfig(slider=beam, disk=ideal())
+    _, _, mask = measure_dual_validity(DualLdv(cfg, seed=0), disk, slider)
+    assert expected.sum() > 0
+    np.testing.assert_array_equal(mask, np.where(expected, SLIDER_CLIPPED, 0))
+
+
+def test_validity_of_a_clipped_dropout_has_both_bits_and_matches_the_counters():
+    # one beam with everything at once: a held sample can be clipped too (the decoder runs on)
+    n = 20000
+    disk = runout(n, amp_nm=2000.0, seed=6)
+    cfg = DualLdvConfig(disk=ideal(displacement_range_nm=1500.0, dropout_probability=5e-3,
+                                   dropout_max_samples=50), slider=ideal())
+    dual = DualLdv(cfg, seed=8)
+    _, _, mask = measure_dual_validity(dual, disk, np.zeros(n))
+    beyond = np.abs(disk) > 1500.0
+    np.testing.assert_array_equal((mask & DISK_CLIPPED) != 0, beyond)
+    assert np.count_nonzero(mask & DISK_DROPOUT) == dual.disk.dropout_samples > 0
+    assert np.count_nonzero(mask == DISK_DROPOUT | DISK_CLIPPED) > 0
+    assert not np.any(mask & (SLIDER_DROPOUT | SLIDER_CLIPPED))
+    # reset: valid again, and the same masks replay
+    dual.reset()
+    assert dual.last_validity == 0
+    np.testing.assert_array_equal(measure_dual_validity(dual, disk, np.zeros(n))[2], mask)
+

@@ -74,6 +74,14 @@ The plant hands us the true displacement x(k) at the sample instants t_k = k x 1
     permanent offset, as with a real fringe counter; bled off only by a leaky
     integrator). No dropout can start at the very first (calibration) sample.
 
+Validity
+--------
+Every sample carries its validity: per beam ``dropout`` (every held sample of a dropout) and
+``saturated`` (clipped: stage 2, 8 or 10 saturated), and for both beams the bit mask
+``DualLdv.last_validity`` with the bits of ``nfodd_common.topics`` (``LDV_DISK_DROPOUT`` ...),
+which the node publishes on ``/nfodd/ldv/validity``. The measured value of an invalid sample
+is still what the instrument outputs (the held or the clipped value); consumers decide.
+
 Drift, honestly
 ---------------
 Integrating an analog velocity signal drifts (noise -> random walk, bias -> ramp). A
@@ -114,6 +122,7 @@ import numpy as np
 from scipy import signal
 
 from nfodd_common.biquad import SosFilter
+from nfodd_common import topics as T
 from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
 from nfodd_common.params import ConfigError, check_value, describe, param
 from nfodd_common.random_stream import BlockStream
@@ -274,13 +283,19 @@ class Ldv:
     One LDV beam + A/D channel. ``step(true_nm) -> measured_nm`` once per 100 us sample.
 
     Per-sample flags of the last sample: ``dropout``, ``saturated`` (any of velocity range,
-    displacement range, A/D over-range). Counters: ``dropout_count`` (onsets),
-    ``dropout_samples``, ``velocity_saturation_count``, ``range_saturation_count``,
-    ``adc_overrange_count``, ``samples``.
+    displacement range, A/D over-range), and both as the int bit mask ``validity``: 0 for a
+    valid sample, ``dropout_bit`` for a dropout (the held sample), ``clipped_bit`` for a
+    saturated one (both bits if both). The bits default to the disk beam's of
+    ``nfodd_common.topics`` (1, 2); :class:`DualLdv` gives the slider beam its own. Counters:
+    ``dropout_count`` (onsets), ``dropout_samples``, ``velocity_saturation_count``,
+    ``range_saturation_count``, ``adc_overrange_count``, ``samples``.
     """
 
-    def __init__(self, config: Optional[LdvConfig] = None, seed: SeedLike = 0):
+    def __init__(self, config: Optional[LdvConfig] = None, seed: SeedLike = 0,
+                 dropout_bit: int = T.LDV_DISK_DROPOUT, clipped_bit: int = T.LDV_DISK_CLIPPED):
         self.config = config if config is not None else LdvConfig()
+        self.dropout_bit = dropout_bit
+        self.clipped_bit = clipped_bit
         seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         # Spawned once: SeedSequence.spawn is stateful, reset() must re-seed the same children.
         self._stream_seqs = seq.spawn(4)
@@ -329,6 +344,7 @@ class Ldv:
         self._last_out = 0.0
         self.dropout = False
         self.saturated = False
+        self.validity = 0
         self.dropout_count = 0
         self.dropout_samples = 0
         self.velocity_saturation_count = 0
@@ -425,28 +441,51 @@ class Ldv:
         self.saturated = sat
         if sat:
             self._saturated_samples += 1
+            self.validity = (self.clipped_bit | self.dropout_bit) if drop else self.clipped_bit
+        else:
+            self.validity = self.dropout_bit if drop else 0
         self.samples += 1
         return x
 
 
 class DualLdv:
-    """Beam 1 on the slider and beam 2 on the disk; flying height = beam 1 - beam 2 (nm)."""
+    """
+    Beam 1 on the slider and beam 2 on the disk; flying height = beam 1 - beam 2 (nm).
+
+    ``last_validity``: the validity bit mask of the last sample (int, 0 = both beams valid;
+    bits ``LDV_DISK_DROPOUT``, ``LDV_DISK_CLIPPED``, ``LDV_SLIDER_DROPOUT``,
+    ``LDV_SLIDER_CLIPPED`` of ``nfodd_common.topics``), set by :meth:`step`. A dropout flags
+    every held sample; a clipped sample is one on which any stage of the beam saturated.
+    """
 
     def __init__(self, config: Optional[DualLdvConfig] = None, seed: SeedLike = 0):
         self.config = config if config is not None else DualLdvConfig()
         seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         slider_seq, disk_seq = seq.spawn(2)
-        self.slider = Ldv(self.config.slider, slider_seq)
-        self.disk = Ldv(self.config.disk, disk_seq)
+        self.slider = Ldv(self.config.slider, slider_seq,
+                          dropout_bit=T.LDV_SLIDER_DROPOUT, clipped_bit=T.LDV_SLIDER_CLIPPED)
+        self.disk = Ldv(self.config.disk, disk_seq,
+                        dropout_bit=T.LDV_DISK_DROPOUT, clipped_bit=T.LDV_DISK_CLIPPED)
+        # bound once: step is on the per-sample path
+        self._disk_step = self.disk.step
+        self._slider_step = self.slider.step
+        self.last_validity = 0
 
     def reset(self) -> None:
+        """Reset both beams to power-on (see :meth:`Ldv.reset`)."""
         self.slider.reset()
         self.disk.reset()
+        self.last_validity = 0
 
     def step(self, disk_true_nm: float, slider_true_nm: float) -> tuple[float, float, float]:
-        """(disk_meas_nm, slider_meas_nm, flying_height_meas_nm) of one 100 us sample."""
-        d = self.disk.step(disk_true_nm)
-        s = self.slider.step(slider_true_nm)
+        """
+        Measure one 100 us sample: (disk_meas_nm, slider_meas_nm, flying_height_meas_nm).
+
+        Sets :attr:`last_validity` to the sample's validity bit mask.
+        """
+        d = self._disk_step(disk_true_nm)
+        s = self._slider_step(slider_true_nm)
+        self.last_validity = self.disk.validity | self.slider.validity
         return d, s, s - d
 
     @property
