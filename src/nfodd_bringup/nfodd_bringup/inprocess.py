@@ -28,7 +28,7 @@ from .scenarios import Scenario
 COLUMNS = (T.PLANT_DISK_NM, T.PLANT_SLIDER_NM, T.PLANT_FLYING_HEIGHT_NM, T.SPINDLE_INDEX,
            T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.LDV_FLYING_HEIGHT_NM, T.PZT_DRIVE,
            T.AIC_COMMAND_NM, T.AIC_SYSTEM_ERROR_NM, T.AIC_MODEL_ERROR_NM,
-           T.PLANT_SUPERVISOR_STATE)
+           T.PLANT_SUPERVISOR_STATE, T.LDV_VALIDITY)
 
 
 def build_stages(scn: Scenario):
@@ -86,7 +86,7 @@ def run_inprocess(scn: Scenario,
         drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index)
         drives.append(drive)
         cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
-                      dm, sm, fhm, u, cmd, es, e, s.supervisor_state)
+                      dm, sm, fhm, u, cmd, es, e, s.supervisor_state, ldv.last_validity)
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - t0

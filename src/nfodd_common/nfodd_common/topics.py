@@ -55,6 +55,9 @@ PER_SAMPLE_TOPICS = {
                           "system error e_s(k) = M x(k) - d(k) (fig. 4)"),
     AIC_MODEL_ERROR_NM: ("nm", "adaptive_modeler",
                          "modelling error e(k) = d(k) - y_hat(k) (eq. 10)"),
+    LDV_VALIDITY: ("1", "ldv_sensors",
+                   "LDV validity bit mask: 0 both beams valid; 1 disk dropout, 2 disk clipped, "
+                   "4 slider dropout, 8 slider clipped"),
 }
 
 # --- low-rate and event topics --------------------------------------------------------
@@ -91,6 +94,7 @@ EXPECTED_SUBSCRIBERS = {
     AIC_COMMAND_NM: (RECORDER,),
     AIC_SYSTEM_ERROR_NM: (RECORDER,),
     AIC_MODEL_ERROR_NM: (RECORDER,),
+    LDV_VALIDITY: (RECORDER,),
     MODEL_WEIGHTS: ("inverse_controller", RECORDER),
     CONTROLLER_WEIGHTS: (RECORDER,),
 }

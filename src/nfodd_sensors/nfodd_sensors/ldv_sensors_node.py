@@ -3,7 +3,9 @@
 
 Sample k is measured as soon as the plant's true disk and slider displacement of sample k
 arrived (the n-th message on each is sample n). Publishes the measured disk, slider and flying
-height, one std_msgs/Float64 per sample.
+height, and the sample's validity bit mask (``/nfodd/ldv/validity``, 0.0 = both beams valid,
+bits ``LDV_*_DROPOUT`` / ``LDV_*_CLIPPED`` of ``nfodd_common.topics``), one std_msgs/Float64 each
+per sample.
 
 Parameters: ``slider_<field>`` / ``disk_<field>`` per beam, and the unprefixed ``<field>`` (unset
 by default) that sets both beams; a per-beam value given in the params file wins.
@@ -40,16 +42,19 @@ def ldv_mapping_from_node(node) -> dict:
 
 
 class LdvSensorsNode(SampleNode):
-    """True disk and slider in; measured disk, slider and flying height out."""
+    """True disk and slider in; measured disk, slider, flying height and validity out."""
 
     def __init__(self, **kw):
         super().__init__("ldv_sensors", inputs=(T.PLANT_DISK_NM, T.PLANT_SLIDER_NM),
-                         outputs=(T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.LDV_FLYING_HEIGHT_NM), **kw)
+                         outputs=(T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.LDV_FLYING_HEIGHT_NM,
+                                  T.LDV_VALIDITY), **kw)
         cfg = dual_ldv_config_from_mapping(ldv_mapping_from_node(self))
         self.ldv = DualLdv(cfg, seed=self.seed + C.SEED_OFFSET_SENSORS)
+        self._ldv_step = self.ldv.step
 
     def step(self, disk_nm: float, slider_nm: float):
-        return self.ldv.step(disk_nm, slider_nm)
+        d, s, fh = self._ldv_step(disk_nm, slider_nm)
+        return d, s, fh, float(self.ldv.last_validity)
 
     def diag_values(self) -> dict:
         backlog = "/".join(str(len(q)) for q in self.inputs.values())
