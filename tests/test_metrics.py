@@ -275,3 +275,28 @@ def test_convergence_band_is_at_least_a_tenth_of_the_error_before_control():
     got = convergence_time_s(fh, 1650.0, 6.0)
     # revolution windows of 1/90 s from 6 s: window 45 starts at 6.5 s, the first clean one
     assert got == pytest.approx(round(45 / 90 / TS) * TS, abs=2 * TS)
+
+
+# ---------------------------------------------------------------------------------------------
+# LDV validity counts
+
+def test_ldv_validity_counts_per_bit_and_absent_topic_is_no_error():
+    t = t_axis(1.0)
+    sig = {T.LDV_FLYING_HEIGHT_NM: 1650 + 10 * np.sin(2 * np.pi * 90 * t)}
+    mask = np.zeros(t.size)
+    mask[10:20] = 1.0    # disk dropout: 10
+    mask[30:33] = 2.0    # disk clipped: 3
+    mask[40:47] = 4.0    # slider dropout: 7
+    mask[50:55] = 12.0   # slider dropout and clipped: 5
+    mask[60] = np.nan    # not a mask: invalid, no bit
+    spec = flying_height(1650.0, control_start_s=0.5)
+    m = compute_metrics(spec, dict(sig, **{T.LDV_VALIDITY: mask}))
+    assert m["ldv_invalid_samples"] == 10 + 3 + 7 + 5 + 1
+    assert (m["ldv_disk_dropout_samples"], m["ldv_disk_clipped_samples"],
+            m["ldv_slider_dropout_samples"], m["ldv_slider_clipped_samples"]) == (10, 3, 12, 5)
+    old = compute_metrics(spec, sig)  # a bag from before the validity topic
+    assert not [k for k in old if k.startswith("ldv_")]
+    assert not [s for s in old["_missing"] if "ldv_" in s or T.LDV_VALIDITY in s]
+    assert set(m) - set(old) == {"ldv_invalid_samples", "ldv_disk_dropout_samples",
+                                 "ldv_disk_clipped_samples", "ldv_slider_dropout_samples",
+                                 "ldv_slider_clipped_samples"}

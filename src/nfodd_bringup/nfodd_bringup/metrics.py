@@ -59,6 +59,13 @@ Keys, each with its run kind and definition:
     identification_end_s], s = LDV slider minus its mean over that window
 ``model_error_db_end`` (all)
     the same over the last 0.5 s of the run
+``ldv_invalid_samples`` (all, if the run has ``/nfodd/ldv/validity``)
+    number of samples whose LDV validity mask is not 0 (either beam in a dropout or clipped;
+    a value that is no mask, e.g. NaN, counts as invalid too)
+``ldv_{disk,slider}_{dropout,clipped}_samples`` (all, if the run has ``/nfodd/ldv/validity``)
+    number of samples with that bit of the mask set (``nfodd_common.topics.LDV_*``); a sample
+    can have several; a value that is no mask has none. A bag recorded before the validity
+    topic existed has none of these keys and no ``_missing`` entry for them (not an error)
 
 Loop width (:func:`loop_width_pct`): the input's samples are split into monotonic runs (rising:
 input increasing, falling: decreasing); on a grid of 201 input levels spanning the central 90 %
@@ -383,6 +390,27 @@ def _model_error(spec: AnalysisSpec, r: _Results) -> None:
         r.missing.append("model_error_db_end: run shorter than 0.5 s")
 
 
+#: metrics key -> bit of the LDV validity mask it counts
+LDV_VALIDITY_KEYS = {
+    "ldv_disk_dropout_samples": T.LDV_DISK_DROPOUT,
+    "ldv_disk_clipped_samples": T.LDV_DISK_CLIPPED,
+    "ldv_slider_dropout_samples": T.LDV_SLIDER_DROPOUT,
+    "ldv_slider_clipped_samples": T.LDV_SLIDER_CLIPPED,
+}
+
+
+def _ldv_validity(r: _Results) -> None:
+    """Count the invalid LDV samples, in all and per bit; nothing if the topic is absent."""
+    v = r.sig.get(T.LDV_VALIDITY)
+    if v is None or v.size == 0:
+        return  # a bag from before the validity topic: nothing to say, nothing missing
+    r.out["ldv_invalid_samples"] = float(np.count_nonzero(v != 0.0))
+    is_mask = np.isfinite(v) & (v >= 0.0) & (v < 16.0) & (v == np.floor(v))
+    bits = np.where(is_mask, v, 0.0).astype(np.int64)
+    for key, bit in LDV_VALIDITY_KEYS.items():
+        r.out[key] = float(np.count_nonzero(bits & bit))
+
+
 _BY_KIND: Dict[str, Callable[[AnalysisSpec, _Results], None]] = {
     "tracking": _tracking, "hysteresis": _hysteresis, "flying_height": _flying_height}
 
@@ -407,5 +435,6 @@ def compute_metrics(spec: Union[AnalysisSpec, Mapping],
     r = _Results(signals)
     _BY_KIND[spec.kind](spec, r)
     _model_error(spec, r)
+    _ldv_validity(r)
     r.out["_missing"] = r.missing
     return r.out
