@@ -33,7 +33,7 @@ def main() -> None:
     for k in range(n):
         u = drives.popleft()
         t0 = pc(); s = plant.step(u)
-        t1 = pc(); dm, sm, _ = ldv.step(s.disk_nm, s.slider_nm)
+        t1 = pc(); dm, sm, _ = ldv.step(s.disk_nm, s.slider_nm); ldv.last_validity
         t2 = pc(); modeler.step(u, sm); snap = modeler.pop_snapshot()
         if snap is not None:
             ctrl.queue_model_weights(*snap)
