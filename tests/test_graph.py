@@ -85,7 +85,11 @@ def _procs_mentioning(text: str) -> list[int]:
 @pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
 def test_graph_equals_inprocess(tmp_path, composed):
     scn = short_scenario()
+    # speckle dropouts on both beams, so the validity topic is not all zeros
+    scn.params.setdefault("ldv_sensors", {}).update(dropout_probability=1e-3,
+                                                    dropout_max_samples=20)
     ref = run_inprocess(scn)
+    assert np.count_nonzero(ref.signals[T.LDV_VALIDITY]) > 20
     seen = []
     res = G.run_graph(scn, tmp_path, domain_id=DOMAIN, composed=composed,
                       progress=lambda k, n: seen.append(k))
