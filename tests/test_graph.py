@@ -97,8 +97,8 @@ def test_graph_equals_inprocess(tmp_path, composed):
     assert res.wall_s == final.wall_s > 0
     data = read_bag(res.bag_dir)
     n = C.samples(scn.duration_s)
-    # every topic the graph publishes (the in-process run also has the plant-side supervisor
-    # state, which the plant node does not publish yet)
+    # every topic the graph publishes, the plant-side supervisor state included (it retracts in
+    # this short scenario: the gap guard at ~0.31 s, seed 3)
     for topic in T.PER_SAMPLE_TOPICS:
         ref_values = ref.signals[topic]
         got = data.float64[topic]

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from nfodd_bringup.analysis_spec import AnalysisSpec
 from nfodd_bringup.metrics import (MetricsError, compute_metrics, convergence_time_s,
                                    default_aic_window, loop_width_pct, model_error_db)
 from nfodd_common import topics as T
@@ -67,7 +68,8 @@ def test_tracking_metrics_known_values():
     err[int(2.47 / TS)] = -50.0                         # the peak in the window
     slider = disk + 30000 + 25 * np.cos(2 * np.pi * 450 * t)
     sig = {T.AIC_SYSTEM_ERROR_NM: err, T.LDV_DISK_NM: disk, T.LDV_SLIDER_NM: slider,
-           T.AIC_MODEL_ERROR_NM: 0.01 * slider - 0.01 * slider.mean()}
+           T.AIC_MODEL_ERROR_NM: 0.01 * slider - 0.01 * slider.mean(),
+           T.PLANT_SUPERVISOR_STATE: np.zeros(t.size)}
     m = compute_metrics(dict(TRACKING, control_start_s=2.0), sig)
     assert m["tracking_error_peak_nm"] == pytest.approx(50.0)
     assert m["disk_deformation_pp_nm"] == pytest.approx(2000.0, rel=1e-4)
@@ -75,6 +77,7 @@ def test_tracking_metrics_known_values():
     assert m["tracking_error_vs_disk_peak_nm"] == pytest.approx(25.0, abs=0.1)
     assert m["tracking_error_rms_nm"] == pytest.approx(40 / math.sqrt(2), rel=1e-2)
     assert m["_missing"] == []
+    assert m["supervisor_final_state"] == "ok" and m["supervisor_transitions"] == []
     # the override of the window moves the peak
     m2 = compute_metrics(dict(TRACKING, tracking_window_s=[2.48, 2.5]), sig)
     assert m2["tracking_error_peak_nm"] == pytest.approx(40.0, rel=1e-3)
@@ -275,3 +278,63 @@ def test_convergence_band_is_at_least_a_tenth_of_the_error_before_control():
     got = convergence_time_s(fh, 1650.0, 6.0)
     # revolution windows of 1/90 s from 6 s: window 45 starts at 6.5 s, the first clean one
     assert got == pytest.approx(round(45 / 90 / TS) * TS, abs=2 * TS)
+
+
+# ---------------------------------------------------------------------------------------------
+# safety supervisor section (codes: 0 ok, 1 degraded, 2 retracting, 3 parked, 4 contact)
+
+def _codes(*runs):
+    return np.concatenate([np.full(n, float(c)) for c, n in runs])
+
+
+def test_supervisor_metrics_from_the_state_column():
+    from nfodd_bringup.metrics import supervisor_fault
+    from nfodd_bringup.report import metrics_rows
+    # ok 1000 samples, degraded 20, ok 30 (recovered), degraded 15, retracting 3, parked to the end
+    codes = _codes((0, 1000), (1, 20), (0, 30), (1, 15), (2, 3), (3, 932))
+    fh = np.full(codes.size, 1500.0)
+    fh[:200] = 0.0          # resting, then flying from sample 200 (take-off: 100 samples flight)
+    fh[205] = -1.0          # a skid 5 samples in: not yet taken off (flight shorter than 10 ms)
+    fh[600:603] = -2.0      # three contact samples after take-off
+    m = compute_metrics(flying_height(1650.0, control_start_s=0.05),
+                        {T.LDV_FLYING_HEIGHT_NM: fh, T.PLANT_FLYING_HEIGHT_NM: fh,
+                         T.PLANT_SUPERVISOR_STATE: codes})
+    assert m["supervisor_final_state"] == "parked"
+    assert m["supervisor_transitions"] == [
+        {"t_s": 0.1, "state": "degraded"}, {"t_s": 0.102, "state": "ok"},
+        {"t_s": 0.105, "state": "degraded"}, {"t_s": 0.1065, "state": "retracting"},
+        {"t_s": 0.1068, "state": "parked"}]
+    # from the start of the episode that retracted (0.105 s) to parked (0.1068 s)
+    assert m["time_to_safe_state_s"] == pytest.approx(0.0018, abs=1e-12)
+    assert m["contact_samples_after_takeoff"] == 3.0
+    line = supervisor_fault(m)
+    assert line == ("supervisor retracted at 0.1065 s; head parked at 0.1068 s; "
+                    "3 contact samples after take-off")
+    rows = {r[0]: r[3] for r in metrics_rows(AnalysisSpec.from_dict(flying_height(1650.0)), m)}
+    assert rows["supervisor_final_state"] == "parked"
+    assert rows["supervisor_transitions"].endswith("0.1065 s retracting; 0.1068 s parked")
+    assert rows["time_to_safe_state_s"] == "0.0018"
+
+
+def test_supervisor_reasons_and_no_fault():
+    from nfodd_bringup.metrics import supervisor_fault
+    codes = _codes((0, 50), (1, 10), (2, 2), (3, 8))
+    trs = [{"sample": 50, "to": "degraded", "reason": "drive missing"},
+           {"sample": 60, "to": "retracting", "reason": "no valid drive for 11 samples"},
+           {"sample": 62, "to": "parked", "reason": "park drive reached"}]
+    m = compute_metrics(TRACKING, {T.PLANT_SUPERVISOR_STATE: codes}, transitions=trs)
+    assert [t.get("reason") for t in m["supervisor_transitions"]] == [
+        "drive missing", "no valid drive for 11 samples", "park drive reached"]
+    assert supervisor_fault(m) == ("supervisor retracted at 0.0060 s (no valid drive for 11 "
+                                   "samples); head parked at 0.0062 s (park drive reached)")
+    never = compute_metrics(TRACKING, {T.PLANT_SUPERVISOR_STATE: _codes((0, 70), (2, 30))})
+    assert never["time_to_safe_state_s"] != never["time_to_safe_state_s"]  # NaN: never parked
+    assert never["supervisor_final_state"] == "retracting"
+    ok = compute_metrics(TRACKING, {T.PLANT_SUPERVISOR_STATE: _codes((0, 50), (1, 5), (0, 5))})
+    assert ok["supervisor_final_state"] == "ok" and "time_to_safe_state_s" not in ok
+    assert supervisor_fault(ok) is None  # a degraded episode that recovered is no fault
+    stuck = compute_metrics(TRACKING, {T.PLANT_SUPERVISOR_STATE: _codes((0, 50), (1, 5))})
+    assert supervisor_fault(stuck) == "supervisor degraded since 0.0050 s"
+    missing = compute_metrics(TRACKING, {})
+    assert "supervisor_final_state" not in missing
+    assert any(s.startswith("supervisor_final_state") for s in missing["_missing"])

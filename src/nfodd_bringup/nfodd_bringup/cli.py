@@ -24,6 +24,10 @@ from .progress import Progress
 from .scenarios import SCENARIOS, load_scenario
 
 
+#: exit status of a run that ended in a fault (the safety supervisor retracted the head)
+FAULT_EXIT_CODE = 3
+
+
 class CliError(Exception):
     """A user error, printed as one line."""
 
@@ -37,7 +41,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
     from .bag import read_bag
     from .inprocess import build_stages
-    from .metrics import compute_metrics, json_safe
+    from .metrics import compute_metrics, json_safe, supervisor_fault
 
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
@@ -65,7 +69,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         finally:
             bar.close()
         write_inprocess_bag(result, bag_dir)
-        metrics = compute_metrics(spec, result.signals)
+        metrics = compute_metrics(spec, result.signals,
+                                  result.stats["supervisor"]["transitions"])
         rtf, wall = result.real_time_factor, result.wall_s
     else:
         from .graph import GraphError, run_graph
@@ -95,6 +100,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     rc = analysemod.main(argv)
     if rc == 0 and not args.no_report:
         print(f"nfodd: open {(out / 'report' / 'index.html').resolve()}", file=sys.stderr)
+    fault = supervisor_fault(metrics)  # after the bag, metrics and report are written
+    if fault:
+        print(f"nfodd: fault: {fault}; bag kept at {bag_dir}", file=sys.stderr)
+        return rc or FAULT_EXIT_CODE
     return rc
 
 

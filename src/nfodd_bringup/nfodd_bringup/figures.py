@@ -27,6 +27,8 @@ Files, each with the paper's figure number and content:
     modelling error over time and its level in dB
 ``fig_controller_weights.png`` (not in the paper)
     controller weights over time (heat map and a few taps)
+``fig_supervisor.png`` (not in the paper)
+    the plant-side safety supervisor's state over the run, with the true flying height
 
 A hysteresis or flying-height run with other parameters than the paper's (stroke, setpoint)
 gets an unnumbered file, e.g. ``fig_flying_height_1200.png``.
@@ -416,6 +418,37 @@ def controller_weights(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Draw
                  "five largest final taps below).")
 
 
+def supervisor(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
+    """Plot the supervisor state code over time above the true flying height."""
+    if not _has(data, T.PLANT_SUPERVISOR_STATE):
+        return Drawn(note="supervisor: no /nfodd/plant/supervisor_state topic")
+    from nfodd_plant_sim.supervisor import STATE_CODES
+    st = data.float64[T.PLANT_SUPERVISOR_STATE]
+    two = _has(data, T.PLANT_FLYING_HEIGHT_NM)
+    plt = pyplot()
+    fig, axes = plt.subplots(2 if two else 1, 1, figsize=(9, 5.0 if two else 2.6), sharex=True,
+                             squeeze=False)
+    a1 = axes[0, 0]
+    a1.step(*envelope(_time(len(st)), st), where="post", lw=0.9)
+    a1.set_yticks(sorted(STATE_CODES.values()))
+    a1.set_yticklabels(sorted(STATE_CODES, key=STATE_CODES.get), fontsize=8)
+    a1.set_ylim(-0.3, max(STATE_CODES.values()) + 0.3)
+    a1.grid(alpha=0.3)
+    a1.set_title("Safety supervisor: " + str(metrics.get("supervisor_final_state", "?"))
+                 + " at the end")
+    if two:
+        _plot_series(axes[1, 0], data.float64[T.PLANT_FLYING_HEIGHT_NM], unit_scale=1e-3)
+        axes[1, 0].axhline(0.0, color="k", lw=0.6)
+        axes[1, 0].set_ylabel("true flying height (um)")
+        axes[1, 0].grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    trs = metrics.get("supervisor_transitions") or []
+    told = "; ".join(f"{t['t_s']:.4f} s {t['state']}" for t in trs) or "no transition"
+    return _save(fig, out_dir, "fig_supervisor.png", f"Safety supervisor state ({told}) and "
+                 "the true flying height.")
+
+
 FigureFn = Callable[..., Drawn]
 
 _BY_KIND = {
@@ -425,7 +458,7 @@ _BY_KIND = {
                       ("flying-height control", flying_height_control)],
 }
 _ALWAYS = [("Bode plot", bode_model), ("modelling error", model_error),
-           ("controller weights", controller_weights)]
+           ("controller weights", controller_weights), ("supervisor", supervisor)]
 
 
 def figures_for(spec: AnalysisSpec) -> List[Tuple[str, FigureFn]]:

@@ -214,8 +214,10 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
                 break
             for p in procs:
                 if p is not rec and p.poll() is not None:
+                    fault = _plant_fault(by_name)
                     raise GraphError(f"node {p.name} died (exit code {p.poll()}) at sample "
-                                     f"{max(last_n, 0)}/{n_total} (log: {p.log})", tail(p.log),
+                                     f"{max(last_n, 0)}/{n_total} (log: {p.log})"
+                                     + (f"; plant_sim {fault}" if fault else ""), tail(p.log),
                                      node=p.name)
             if time.monotonic() - last_progress_t > stall_timeout_s:
                 raise GraphError(f"no progress for {stall_timeout_s:g} s at sample "
@@ -237,6 +239,21 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
     return GraphResult(bag_dir=bag_dir, wall_s=status.wall_s or total,
                        returncodes={p.name: p.poll() for p in procs}, total_s=total,
                        log_dir=log_dir)
+
+
+#: how long (s) a node's death leaves plant_sim to park the head (its drive watchdog, then
+#: its samples acknowledged) before the recorder is stopped
+PLANT_FAULT_GRACE_S = 20.0
+
+
+def _plant_fault(by_name: Dict[str, _Proc]) -> str:
+    """Give plant_sim time to end on its drive fault; return its ``fault: ...`` line or ""."""
+    plant = by_name.get("plant_sim")
+    if plant is None:
+        return ""
+    plant.wait(PLANT_FAULT_GRACE_S)
+    lines = [ln for ln in tail(plant.log, 40).splitlines() if "fault: " in ln]
+    return lines[-1][lines[-1].index("fault: "):] if lines else ""
 
 
 def _stop_recorder_first(procs: List[_Proc], rec_name: str) -> None:

@@ -59,6 +59,20 @@ Keys, each with its run kind and definition:
     identification_end_s], s = LDV slider minus its mean over that window
 ``model_error_db_end`` (all)
     the same over the last 0.5 s of the run
+``supervisor_final_state`` (all)
+    the plant-side safety supervisor's state (name: ok, degraded, retracting, parked, contact)
+    on the last sample of ``/nfodd/plant/supervisor_state``
+``supervisor_transitions`` (all)
+    every change of that code: a list of {t_s, state} (t_s = k x 100 us of the first sample
+    with the new code); with ``reason`` when the caller has the supervisor's own record (the
+    in-process run's stats; a bag holds the codes only)
+``time_to_safe_state_s`` (all)
+    from the start of the non-ok episode that led to the first retract (its first non-ok
+    sample) to the first parked sample; NaN if the head never parked, absent without a retract
+``contact_samples_after_takeoff`` (all)
+    samples with true flying height <= 0 after the take-off: the start of the first flight
+    (h > 0) lasting 10 ms (the plant's definition; sampled at t_k, the plant's own count also
+    has the integration sub-steps)
 
 Loop width (:func:`loop_width_pct`): the input's samples are split into monotonic runs (rising:
 input increasing, falling: decreasing); on a grid of 201 input levels spanning the central 90 %
@@ -78,11 +92,14 @@ import numpy as np
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_plant_sim.hysteresis import loop_width_pct as plant_loop_width_pct
+from nfodd_plant_sim.plant import TAKEOFF_MIN_FLIGHT_S
+from nfodd_plant_sim.supervisor import STATE_NAMES
 
 from .analysis_spec import AnalysisSpec, MetricsError, default_aic_window
 
 __all__ = ["MetricsError", "compute_metrics", "convergence_time_s", "default_aic_window",
-           "loop_width_pct", "model_error_db", "as_spec", "json_safe"]
+           "loop_width_pct", "model_error_db", "as_spec", "json_safe", "supervisor_fault",
+           "supervisor_metrics"]
 
 TS = C.SAMPLE_PERIOD_S
 REV_S = 1.0 / C.SPINDLE_HZ
@@ -383,6 +400,97 @@ def _model_error(spec: AnalysisSpec, r: _Results) -> None:
         r.missing.append("model_error_db_end: run shorter than 0.5 s")
 
 
+def takeoff_sample(fh: np.ndarray) -> Optional[int]:
+    """First sample of the first flight (h > 0) lasting TAKEOFF_MIN_FLIGHT_S; None if none."""
+    need = int(round(TAKEOFF_MIN_FLIGHT_S / TS))
+    flying = np.concatenate([[False], np.asarray(fh) > 0.0, [False]])
+    d = np.diff(flying.astype(np.int8))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    long = np.flatnonzero(ends - starts >= need)
+    return int(starts[long[0]]) if long.size else None
+
+
+def supervisor_metrics(codes: np.ndarray, fh: Optional[np.ndarray] = None,
+                       transitions: Optional[Sequence[Mapping]] = None) -> Dict[str, object]:
+    """
+    Return the supervisor keys of the module docstring from the per-sample state codes.
+
+    ``fh``: the true flying height (for ``contact_samples_after_takeoff``); ``transitions``:
+    the supervisor's own record (``Supervisor.stats()["transitions"]``), whose reasons are
+    attached to the changes of the codes at the same samples.
+    """
+    codes = np.asarray(codes, dtype=float)
+    out: Dict[str, object] = {}
+    if codes.size == 0:
+        return out
+    reasons = {(int(t["sample"]), str(t["to"])): str(t["reason"]) for t in transitions or ()}
+
+    def name(c) -> str:
+        return STATE_NAMES.get(int(c), f"code {c:g}") if math.isfinite(c) else "invalid"
+
+    change = np.flatnonzero(np.diff(codes) != 0) + 1
+    if codes[0] != 0.0:
+        change = np.concatenate([[0], change])
+    trs = []
+    for k in change.tolist():
+        st = name(codes[k])
+        tr = {"t_s": round(k * TS, 10), "state": st}
+        if (k, st) in reasons:
+            tr["reason"] = reasons[(k, st)]
+        trs.append(tr)
+    out["supervisor_final_state"] = name(codes[-1])
+    out["supervisor_transitions"] = trs
+    retract = np.flatnonzero(codes >= 2.0)
+    if retract.size:
+        k_r = int(retract[0])
+        ok_before = np.flatnonzero(codes[:k_r] == 0.0)
+        k_start = int(ok_before[-1]) + 1 if ok_before.size else 0
+        parked = np.flatnonzero(codes[k_r:] == 3.0)
+        out["time_to_safe_state_s"] = (round((k_r + int(parked[0]) - k_start) * TS, 10)
+                                       if parked.size else float("nan"))
+    if fh is not None and len(fh):
+        fh = np.asarray(fh, dtype=float)
+        k0 = takeoff_sample(fh)
+        out["contact_samples_after_takeoff"] = (float(np.count_nonzero(fh[k0:] <= 0.0))
+                                                if k0 is not None else 0.0)
+    return out
+
+
+def supervisor_fault(metrics: Mapping) -> Optional[str]:
+    """
+    One line saying how a run ended in a fault, or None if it did not.
+
+    A fault: the supervisor's final state is not ok, or it ever retracted (or touched).
+    """
+    trs = metrics.get("supervisor_transitions") or []
+    final = metrics.get("supervisor_final_state")
+    bad = [t for t in trs if t["state"] in ("retracting", "parked", "contact")]
+    if final in (None, "ok") and not bad:
+        return None
+    parts = []
+    for t in bad:
+        what = {"retracting": "supervisor retracted", "parked": "head parked",
+                "contact": "head touched the disk"}[t["state"]]
+        why = f" ({t['reason']})" if t.get("reason") else ""
+        parts.append(f"{what} at {t['t_s']:.4f} s{why}")
+    if not bad:
+        last = trs[-1] if trs else None
+        parts.append(f"supervisor {final}" + (f" since {last['t_s']:.4f} s" if last else "")
+                     + (f" ({last['reason']})" if last and last.get("reason") else ""))
+    n = metrics.get("contact_samples_after_takeoff")
+    if n:
+        parts.append(f"{n:.0f} contact samples after take-off")
+    return "; ".join(parts)
+
+
+def _supervisor(r: _Results) -> None:
+    keys = ["supervisor_final_state", "supervisor_transitions", "time_to_safe_state_s",
+            "contact_samples_after_takeoff"]
+    if r.need(keys, [T.PLANT_SUPERVISOR_STATE]):
+        r.out.update(supervisor_metrics(r.sig[T.PLANT_SUPERVISOR_STATE],
+                                        r.sig.get(T.PLANT_FLYING_HEIGHT_NM)))
+
+
 _BY_KIND: Dict[str, Callable[[AnalysisSpec, _Results], None]] = {
     "tracking": _tracking, "hysteresis": _hysteresis, "flying_height": _flying_height}
 
@@ -400,12 +508,20 @@ def json_safe(obj):
     return obj
 
 
-def compute_metrics(spec: Union[AnalysisSpec, Mapping],
-                    signals: Mapping[str, np.ndarray]) -> Dict[str, object]:
-    """Compute the figures of merit of one run (see the module docstring for every key)."""
+def compute_metrics(spec: Union[AnalysisSpec, Mapping], signals: Mapping[str, np.ndarray],
+                    transitions: Optional[Sequence[Mapping]] = None) -> Dict[str, object]:
+    """
+    Compute the figures of merit of one run (see the module docstring for every key).
+
+    ``transitions``: the supervisor's own record with reasons (in-process runs), if any.
+    """
     spec = as_spec(spec)
     r = _Results(signals)
     _BY_KIND[spec.kind](spec, r)
     _model_error(spec, r)
+    _supervisor(r)
+    if transitions and "supervisor_transitions" in r.out:
+        r.out.update(supervisor_metrics(r.sig[T.PLANT_SUPERVISOR_STATE],
+                                        r.sig.get(T.PLANT_FLYING_HEIGHT_NM), transitions))
     r.out["_missing"] = r.missing
     return r.out

@@ -82,6 +82,10 @@ LABELS = {
     "contact_samples": "samples in contact (true flying height <= 0)",
     "model_error_db": "modelling error at end of identification (dB)",
     "model_error_db_end": "modelling error at end of run (dB)",
+    "supervisor_final_state": "safety supervisor state at the end",
+    "supervisor_transitions": "safety supervisor transitions (time of the new state)",
+    "time_to_safe_state_s": "time from fault detection to parked head (s)",
+    "contact_samples_after_takeoff": "samples in contact after take-off",
 }
 
 
@@ -106,9 +110,23 @@ NOT_CONVERGED = "not converged"
 
 
 def fmt_metric(key: str, v) -> str:
-    """fmt(v), except that a NaN (or JSON null) convergence time reads "not converged"."""
+    """
+    Return fmt(v), except for the keys that read better otherwise.
+
+    A NaN (or JSON null) convergence time reads "not converged", the supervisor transitions
+    "t s state; ...", a missing time to safe state "not parked".
+    """
     if key == "convergence_time_s" and (v is None or (isinstance(v, float) and math.isnan(v))):
         return NOT_CONVERGED
+    if key == "supervisor_transitions":
+        return "; ".join(f"{t['t_s']:.4f} s {t['state']}" for t in v) if v else "none"
+    if key == "time_to_safe_state_s" and (v is None or (isinstance(v, float) and math.isnan(v))):
+        return "not parked"
+    if key == "time_to_safe_state_s":
+        return f"{v:.4f}"
+    if key in ("contact_samples", "contact_samples_after_takeoff") and isinstance(v, float) \
+            and math.isfinite(v):
+        return f"{v:.0f}"
     return fmt(v)
 
 

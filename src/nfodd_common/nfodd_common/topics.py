@@ -25,8 +25,7 @@ AIC_SYSTEM_ERROR_NM = "/nfodd/aic/system_error_nm"
 AIC_MODEL_ERROR_NM = "/nfodd/aic/model_error_nm"
 #: Plant-side safety supervisor state per sample, as a Float64 code (table:
 #: nfodd_plant_sim.supervisor.STATE_CODES: 0 ok, 1 degraded, 2 retracting, 3 parked, 4 contact).
-#: Filled by the in-process runner; not yet in PER_SAMPLE_TOPICS (the plant node does not
-#: publish it yet).
+#: Published by plant_sim (one per sample, the state after sample k), recorded like the others.
 PLANT_SUPERVISOR_STATE = "/nfodd/plant/supervisor_state"
 #: Per-sample validity of the two LDV beams, a bit mask carried as Float64 (0.0 = both valid):
 #: bit 0 disk beam dropout (signal lost), bit 1 disk beam clipped (out of range), bit 2 slider
@@ -55,6 +54,9 @@ PER_SAMPLE_TOPICS = {
                           "system error e_s(k) = M x(k) - d(k) (fig. 4)"),
     AIC_MODEL_ERROR_NM: ("nm", "adaptive_modeler",
                          "modelling error e(k) = d(k) - y_hat(k) (eq. 10)"),
+    PLANT_SUPERVISOR_STATE: ("1", "plant_sim",
+                             "safety supervisor state code after sample k: 0 ok, 1 degraded, "
+                             "2 retracting, 3 parked, 4 contact"),
 }
 
 # --- low-rate and event topics --------------------------------------------------------
@@ -91,6 +93,7 @@ EXPECTED_SUBSCRIBERS = {
     AIC_COMMAND_NM: (RECORDER,),
     AIC_SYSTEM_ERROR_NM: (RECORDER,),
     AIC_MODEL_ERROR_NM: (RECORDER,),
+    PLANT_SUPERVISOR_STATE: (RECORDER,),
     MODEL_WEIGHTS: ("inverse_controller", RECORDER),
     CONTROLLER_WEIGHTS: (RECORDER,),
 }

@@ -4,26 +4,54 @@
 Sample k is computed as soon as drive(k) arrived on /nfodd/pzt/drive (the n-th drive message is
 the drive of sample n) and the recorder's flow credit allows it: the plant never runs more than
 ``flow_window_samples`` ahead of the samples the recorder wrote. Publishes the per-sample
-disk / slider / flying height / spindle index (std_msgs/Float64, one message per sample) and
-/clock every ``clock_period_samples`` samples. Stops after ``duration_s``.
+disk / slider / flying height / spindle index and the safety supervisor's state code
+(std_msgs/Float64, one message per sample) and /clock every ``clock_period_samples`` samples.
+Stops after ``duration_s``.
+
+Drive watchdog (the graph's side of the supervisor's missing-drive input, docs/plant.md
+section 9): once drives flow (sample 0 processed), if the plant waits for the drive of sample k
+longer than ``drive_timeout_s`` (wall clock; not while the flow window holds it), or the drive's
+publisher disappears (its count drops to zero after it had matched), the plant stops taking
+drives for good: every later drive is ignored (the retract is latched), it steps with no drive
+(``PlantSim.step(None)``: the supervisor holds, then retracts on its deterministic ramp), publishes
+until the head is parked plus ``FAULT_RUN_ON_SAMPLES``, waits (bounded) until the subscribers
+acknowledged those samples, logs one ``fault:`` line with the cause and exits with
+:data:`FAULT_EXIT_CODE`. The wall clock only decides at which sample the drive stops; what
+follows is the same for every run. It cannot finish the scenario: the controller's topics stop,
+so the recorder's bag can never be complete; exiting at once with the cause lets ``nfodd run``
+fail fast with a bag that ends with the head parked.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 
+from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt64
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
+from nfodd_common.cdr import encode_float64
 from nfodd_common.params import describe
 from nfodd_ros.parameters import declare_params, read_params
 from nfodd_ros.qos import CREDIT_QOS, SAMPLE_QOS_DEPTH
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
+from nfodd_ros.watch import steady_timer
 
 from .plant import PlantConfig, PlantSim, plant_config_from_mapping
+from .supervisor import CONTACT, OK, PARKED
+
+#: exit code of a run the drive watchdog ended (2 is a configuration error)
+FAULT_EXIT_CODE = 3
+#: samples published after the head reached its park drive (50 ms: the bag shows it stays)
+FAULT_RUN_ON_SAMPLES = 500
+#: most samples published after a drive fault, flow window or not (the queues hold 10 000)
+FAULT_MAX_SAMPLES = SAMPLE_QOS_DEPTH // 4
+#: longest wait (s, wall clock) for the subscribers to acknowledge the samples after a fault
+FAULT_ACK_TIMEOUT_S = 3.0
 
 NODE_EXTRA_PARAMS = (
     {"name": "flow_window_samples", "default": 2000, "type": int, "lo": 1,
@@ -32,6 +60,12 @@ NODE_EXTRA_PARAMS = (
      "read_only": True},
     {"name": "clock_period_samples", "default": 100, "type": int, "lo": 1, "hi": 100000,
      "description": "publish /clock every N samples", "read_only": True},
+    {"name": "drive_timeout_s", "default": 0.5, "type": float, "lo": 0.01, "hi": 600.0,
+     "description": "drive watchdog (wall clock): waiting this long for the drive of a sample "
+                    "is a lost drive; the supervisor holds, retracts and the run ends with a "
+                    "fault (generous: a loaded machine runs the graph at ~0.1x real time; a "
+                    "real drive checks every 100 us sample, see drive_hold_s)",
+     "read_only": True},
 )
 
 
@@ -50,13 +84,26 @@ class PlantSimNode(SampleNode):
     def __init__(self, **kw):
         super().__init__("plant_sim", inputs=(T.PZT_DRIVE,),
                          outputs=(T.PLANT_DISK_NM, T.PLANT_SLIDER_NM, T.PLANT_FLYING_HEIGHT_NM,
-                                  T.SPINDLE_INDEX), **kw)
+                                  T.SPINDLE_INDEX, T.PLANT_SUPERVISOR_STATE), **kw)
         names = declare_params(self, plant_param_entries())
         cfg = plant_config_from_mapping(read_params(self, names))
         extra = read_params(self, declare_params(self, NODE_EXTRA_PARAMS))
         self.plant = PlantSim(cfg, seed=self.seed + C.SEED_OFFSET_PLANT)
         self.window = int(extra["flow_window_samples"])
         self.clock_period = int(extra["clock_period_samples"])
+        self.drive_timeout_s = float(extra["drive_timeout_s"])
+        self.supervisor = self.plant.supervisor
+        self._logged = 0  # supervisor transitions logged
+        #: why the drive stopped (None: no drive fault) and the first sample without a drive
+        self.fault_cause = None
+        self.fault_sample = None
+        self._fault_done = False
+        self._wait_k = -1  # the sample the watchdog saw waiting for its drive, and since when
+        self._wait_t = 0.0
+        self._drive_pubs = 0  # most drive publishers matched so far, and their nodes
+        self._drive_pub_names: list = []
+        self._drive_queue = self.inputs[T.PZT_DRIVE]
+        self._watchdog = steady_timer(self, min(0.05, self.drive_timeout_s / 5), self._watch)
         #: samples the recorder wrote (None: no recorder, no flow control)
         self.credit = 0 if self.require_recorder else None
         if self.credit is not None:
@@ -67,23 +114,124 @@ class PlantSimNode(SampleNode):
         self.get_logger().info(f"plant_sim: {self.n_total} samples, flow window {self.window}, "
                                f"seed {self.seed}")
 
-    def step(self, drive_nm: float):
-        # PlantSample starts with disk, slider, flying height, spindle index: the outputs
+    def step(self, drive_nm):
+        # the outputs: disk, slider, flying height, spindle index, supervisor state
         s = self.plant.step(drive_nm)
+        if len(self.supervisor.transitions) > self._logged:
+            self._log_transitions()
         if (self.k + 1) % self.clock_period == 0:
             self._publish_clock(self.k + 1)
-        return s
+        return s[0], s[1], s[2], s[3], s[7]
+
+    def _log_transitions(self) -> None:
+        for tr in self.supervisor.transitions[self._logged:]:
+            self.get_logger().warning(f"supervisor: {tr.from_state} -> {tr.to_state} at sample "
+                                      f"{tr.sample} ({tr.t_s:.4f} s): {tr.reason}")
+        self._logged = len(self.supervisor.transitions)
+
+    # ------------------------------------------------------------------ drive watchdog
+    def process_ready(self) -> None:
+        if self.fault_cause is None:
+            SampleNode.process_ready(self)
+        else:
+            self._drive_queue.clear()  # latched: a late drive is ignored
+
+    def _watch(self) -> None:
+        """Watchdog tick (wall clock): a drive publisher gone, or a drive overdue."""
+        if self.fault_cause is not None or not self.started or self.k >= self.n_total:
+            return
+        n = self.count_publishers(T.PZT_DRIVE)
+        if n > self._drive_pubs:
+            self._drive_pubs = n
+            self._drive_pub_names = sorted(
+                i.node_name for i in self.get_publishers_info_by_topic(T.PZT_DRIVE))
+        elif n == 0 and self._drive_pubs > 0:
+            gone = ", ".join(self._drive_pub_names) or "unknown node"
+            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
+            return
+        if self.k == 0 or self._drive_queue or self.k >= self.limit:
+            self._wait_k = -1  # not waiting for a drive (not armed yet, or held by the flow)
+            return
+        now = time.monotonic()
+        if self._wait_k != self.k:
+            self._wait_k, self._wait_t = self.k, now
+        elif now - self._wait_t >= self.drive_timeout_s:
+            who = ", ".join(self._drive_pub_names) or "no publisher"
+            self._drive_fault(f"no drive for sample {self.k} within {self.drive_timeout_s:g} s "
+                              f"(publisher: {who})")
+
+    def _drive_fault(self, cause: str) -> None:
+        """Stop taking drives; step without one until the head is parked; end the run."""
+        self.fault_cause, self.fault_sample = cause, self.k
+        self._drive_queue.clear()
+        self.get_logger().warning(f"drive fault at sample {self.k} "
+                                  f"({self.k * C.SAMPLE_PERIOD_S:.4f} s): {cause}; stepping "
+                                  "without a drive (the supervisor holds, then retracts)")
+        step, publish, sup = self.step, [p.publish for p in self.sample_pubs.values()], \
+            self.supervisor
+        end = min(self.n_total, self.k + FAULT_MAX_SAMPLES)
+        k = self.k
+        while k < end:
+            if sup.safe_sample is not None and k > sup.safe_sample + FAULT_RUN_ON_SAMPLES:
+                break
+            for pub, v in zip(publish, step(None)):
+                pub(encode_float64(v))
+            k += 1
+            self.k = k
+        self._end_faulted()
+
+    def _end_faulted(self) -> None:
+        deadline = time.monotonic() + FAULT_ACK_TIMEOUT_S
+        for pub in self.sample_pubs.values():
+            left = deadline - time.monotonic()
+            if left <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                break
+        st = self.supervisor.stats()
+        parts = [f"fault: {self.fault_cause} at sample {self.fault_sample} "
+                 f"({self.fault_sample * C.SAMPLE_PERIOD_S:.4f} s)"]
+        if st["retract_time_s"] is not None:
+            why = next((t["reason"] for t in st["transitions"] if t["to"] == "retracting"), "")
+            parts.append(f"supervisor retracted at {st['retract_time_s']:.4f} s ({why})")
+        if st["state"] == PARKED:
+            parts.append(f"head parked at {st['safe_state_time_s']:.4f} s")
+        elif st["state"] == CONTACT:
+            parts.append("head touched the disk")
+        elif st["state"] == OK:
+            parts.append("supervisor still ok")
+        parts.append(f"{self.k} samples published")
+        self.get_logger().error("; ".join(parts))
+        self._fault_done = True
+        self.exit_code = FAULT_EXIT_CODE
+        if not self.done.done():
+            self.done.set_result(True)
 
     def stall_extra(self):
         held = (self.inputs[T.PZT_DRIVE] and self.credit is not None
                 and self.k >= self.credit + self.window)
         return [f"{T.FLOW_CREDIT} (recorded {self.credit})"] if held else []
 
+    def state(self) -> str:
+        if self.fault_cause is not None:
+            return "error"
+        return super().state()
+
     def diag_values(self) -> dict:
+        st = self.supervisor.stats()
         return {"credit": self.credit, "drive_backlog": len(self.inputs[T.PZT_DRIVE]),
-                **self.plant.stats()}
+                **self.plant.stats(),
+                "supervisor_transitions": len(st["transitions"]),
+                "supervisor_last_transition": (
+                    f"{st['transitions'][-1]['to']} at {st['transitions'][-1]['t_s']:.4f} s: "
+                    f"{st['transitions'][-1]['reason']}" if st["transitions"] else "none"),
+                **{f"supervisor_{k}": st[k] for k in (
+                    "range_limited_samples", "slew_limited_samples", "drive_missing_samples",
+                    "guard_dips", "contact_samples_armed", "retract_time_s",
+                    "safe_state_time_s")},
+                "drive_fault": self.fault_cause or "none"}
 
     def _on_credit(self, msg) -> None:
+        if self.fault_cause is not None:
+            return
         if self.credit is None or msg.data > self.credit:
             self.credit = int(msg.data)
             self.limit = min(self.n_total, self.credit + self.window)

@@ -1,0 +1,221 @@
+"""Process faults in the node graph (real processes over DDS) and the fault scenarios' CLI runs.
+
+1. SIGKILL / SIGINT of the inverse controller once control is on: the plant's drive watchdog
+   (timeout, or the drive publisher gone) steps without a drive, the supervisor holds, retracts
+   and parks the head; the bag is readable and ends parked, no contact after take-off, the
+   run's error names the node that died and the plant's fault;
+2. SIGSTOP of the controller: no drive within drive_timeout_s, the same retract; the plant ends
+   the run with its fault line;
+3. ``nfodd run`` of each shipped fault scenario (in-process) exits 3 with one ``nfodd: fault:``
+   line after writing the bag and the JSON.
+
+No fixed sleeps: every wait polls for its condition with a generous deadline.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from nfodd_bringup import graph as G  # noqa: E402
+from nfodd_bringup.bag import read_bag  # noqa: E402
+from nfodd_bringup.run_status import read_status  # noqa: E402
+from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
+from nfodd_common import constants as C  # noqa: E402
+from nfodd_common import topics as T  # noqa: E402
+
+DOMAIN = 150 + ((os.getpid() + 17) % 40)  # isolated from other runs on this machine
+ROOT = Path(__file__).resolve().parent.parent
+FAULTS = ROOT / "src" / "nfodd_bringup" / "config" / "faults"
+CONTROL_START_S = 0.4
+#: the supervisor codes of docs/plant.md section 9 (written out: not read from the code)
+OK, DEGRADED, RETRACTING, PARKED = 0.0, 1.0, 2.0, 3.0
+
+
+def fault_scenario(duration_s: float = 2.0) -> Scenario:
+    """Flying height with control on at 0.4 s; seed 3 flies without a supervisor event to 0.8 s
+    (in-process), so any retract in these tests is the fault's."""
+    scn = load_scenario("flying-height-1650", seed=3, duration_s=duration_s)
+    params = {k: dict(v) for k, v in scn.params.items()}
+    params["inverse_controller"].update(identification_end_s=0.3,
+                                        control_start_s=CONTROL_START_S)
+    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _domain():
+    old = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
+    yield
+    if old is None:
+        os.environ.pop("ROS_DOMAIN_ID", None)
+    else:
+        os.environ["ROS_DOMAIN_ID"] = old
+
+
+def wait_for(condition, timeout_s: float = 120.0, what: str = "condition") -> None:
+    """Poll ``condition()`` until true; fail after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
+        time.sleep(0.05)
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(
+            errors="replace")
+    except OSError:
+        return ""
+
+
+def _procs_mentioning(text: str) -> list[int]:
+    return [int(d.name) for d in Path("/proc").iterdir()
+            if d.name.isdigit() and int(d.name) != os.getpid() and text in _cmdline(int(d.name))]
+
+
+def _runs(codes: np.ndarray) -> list[float]:
+    """The sequence of distinct consecutive values (the state sequence)."""
+    keep = np.concatenate([[True], np.diff(codes) != 0])
+    return codes[keep].tolist()
+
+
+def _graph_with_fault(tmp_path, sig):
+    """Run the graph, send ``sig`` to the controller once control is on; returns what happened."""
+    scn = fault_scenario()
+    box: dict = {}
+
+    def run():
+        try:
+            box["res"] = G.run_graph(scn, tmp_path, domain_id=DOMAIN)
+        except BaseException as exc:  # noqa: BLE001
+            box["err"] = exc
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    status_file = tmp_path / G.STATUS_FILE
+    on = C.samples(CONTROL_START_S) + 500  # 50 ms of control recorded
+
+    def recorded() -> int:
+        st = read_status(status_file)
+        return st.recorded if st is not None else 0
+
+    wait_for(lambda: recorded() >= on or not th.is_alive(), what=f"{on} samples recorded")
+    assert th.is_alive(), f"the run ended before the fault: {box}"
+    victims = [pid for pid in _procs_mentioning(str(tmp_path))
+               if "nfodd_aic/inverse_controller" in _cmdline(pid)]
+    assert len(victims) == 1, "inverse_controller process not found"
+    at = recorded()
+    os.kill(victims[0], sig)
+    try:
+        th.join(timeout=180)
+        assert not th.is_alive(), "run_graph did not return after the fault"
+    finally:
+        if sig == signal.SIGSTOP:  # clean up the stopped process whatever happened
+            for s in (signal.SIGCONT, signal.SIGKILL):
+                try:
+                    os.kill(victims[0], s)
+                except ProcessLookupError:
+                    pass
+    wait_for(lambda: _procs_mentioning(str(tmp_path)) == [], timeout_s=30,
+             what="no process left")
+    return box.get("err"), at
+
+
+def _check_bag_parked(tmp_path, fault_after: int):
+    data = read_bag(tmp_path / "bag")
+    assert not data.truncated
+    codes = data.float64[T.PLANT_SUPERVISOR_STATE]
+    fh = data.float64[T.PLANT_FLYING_HEIGHT_NM]
+    assert len(codes) == len(fh) > fault_after
+    assert _runs(codes) == [OK, DEGRADED, RETRACTING, PARKED]
+    first_bad = int(np.argmax(codes != OK))
+    assert first_bad >= fault_after  # the watchdog's retract, after the controller went
+    assert np.all(codes[-500:] == PARKED)  # the plant went on stepping after parking
+    # the plant published beyond the controller's last sample (it no longer needs drives)
+    assert len(fh) > len(data.float64[T.AIC_SYSTEM_ERROR_NM])
+    # no contact after take-off (the slider flies from ~0.25 s; 0.3 s is after take-off)
+    assert np.all(fh[C.samples(0.3):] > 0.0)
+    return data
+
+
+@pytest.mark.parametrize("sig,cause", [
+    # killed: its DDS participant lingers until its lease ends, the drive timeout fires first
+    (signal.SIGKILL, "no drive for sample"),
+    # a clean exit removes its publisher at once: the publisher count drops to zero
+    (signal.SIGINT, f"the publisher of {T.PZT_DRIVE} (inverse_controller) disappeared")],
+                         ids=["sigkill", "sigint"])
+def test_controller_death_parks_the_head_and_keeps_the_bag(tmp_path, sig, cause):
+    err, at = _graph_with_fault(tmp_path, sig)
+    assert isinstance(err, G.GraphError), err
+    msg = str(err)
+    assert "\n" not in msg
+    assert err.node == "inverse_controller" and "node inverse_controller died" in msg
+    assert f"plant_sim fault: {cause}" in msg and "inverse_controller" in msg.split("fault:")[1]
+    assert "head parked at" in msg
+    _check_bag_parked(tmp_path, at)
+    plant_log = (tmp_path / "logs" / "plant_sim.log").read_text()
+    assert "Traceback" not in plant_log
+    assert "supervisor: degraded -> retracting" in plant_log  # the transition, logged once
+    assert plant_log.count("-> retracting") == 1
+
+
+def test_controller_stopped_times_out_and_parks_the_head(tmp_path):
+    err, at = _graph_with_fault(tmp_path, signal.SIGSTOP)
+    assert isinstance(err, G.GraphError), err
+    msg = str(err)
+    assert "\n" not in msg
+    # the controller is alive but silent: the plant's watchdog ends the run (exit code 3)
+    assert err.node == "plant_sim" and "exit code 3" in msg
+    assert "fault: no drive for sample" in msg and "(publisher: inverse_controller)" in msg
+    assert "supervisor retracted at" in msg and "head parked at" in msg
+    _check_bag_parked(tmp_path, at)
+
+
+# ------------------------------------------------------------------------------ in-process CLI
+@pytest.mark.parametrize("name,retract_s,parked_s,why", [
+    ("fault-alpha-2", (2.5, 2.51), (2.5, 2.51), "drive limited"),
+    ("fault-ldv-saturation", (2.5, 2.51), (2.5, 2.51), "drive limited"),
+    # 2.8 s + drive_hold_s (2 ms), then one ramp step of 5000 nm
+    ("fault-drive-loss", (2.802, 2.802), (2.8021, 2.8021), "no valid drive"),
+])
+def test_cli_run_of_a_fault_scenario_exits_with_the_cause(tmp_path, name, retract_s, parked_s,
+                                                          why):
+    out, js = tmp_path / "run", tmp_path / "m.json"
+    cli = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
+    p = subprocess.run([sys.executable, str(cli), "run", str(FAULTS / f"{name}.yaml"),
+                        "--out", str(out), "--json", str(js), "--no-report"],
+                       stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 3, p.stderr
+    assert "Traceback" not in p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("nfodd: fault: supervisor retracted at "), last
+    assert why in last and "head parked at" in last and f"bag kept at {out / 'bag'}" in last
+    assert [ln for ln in p.stderr.splitlines() if "fault" in ln] == [last]
+    # the data was written before the exit
+    m = json.loads(js.read_text())["metrics"]
+    assert m["supervisor_final_state"] == "parked"
+    assert m["contact_samples_after_takeoff"] == 0.0
+    trs = m["supervisor_transitions"]
+    assert [t["state"] for t in trs] == ["degraded", "retracting", "parked"]
+    assert all(t["reason"] for t in trs)
+    assert retract_s[0] <= trs[1]["t_s"] <= retract_s[1]
+    assert parked_s[0] <= trs[2]["t_s"] <= parked_s[1]
+    data = read_bag(out / "bag")
+    codes = data.float64[T.PLANT_SUPERVISOR_STATE]
+    assert len(codes) == C.samples(5.0) and codes[-1] == PARKED
+    k_park = int(round(trs[2]["t_s"] / C.SAMPLE_PERIOD_S))
+    assert codes[k_park] == PARKED and codes[k_park - 1] == RETRACTING
+    fh = data.float64[T.PLANT_FLYING_HEIGHT_NM]
+    assert np.all(fh[C.samples(0.3):] > 0.0)
