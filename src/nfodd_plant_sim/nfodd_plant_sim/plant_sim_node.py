@@ -9,7 +9,10 @@ disk / slider / flying height / spindle index and the safety supervisor's state 
 Stops after ``duration_s``.
 
 Drive watchdog (the graph's side of the supervisor's missing-drive input, docs/plant.md
-section 9): once drives flow (sample 0 processed), if the plant waits for the drive of sample k
+section 9): once the whole loop runs (:data:`WATCHDOG_ARM_SAMPLES` processed: the controller
+has used the modeler's first snapshot, so every node's subscriber gate is open; before that a
+node still waiting for its subscribers holds the drives back), if the plant waits for the drive
+of sample k
 longer than ``drive_timeout_s`` (wall clock; not while the flow window holds it), or the drive's
 publisher disappears (its count drops to zero after it had matched), the plant stops taking
 drives for good: every later drive is ignored (the retract is latched), it steps with no drive
@@ -44,6 +47,11 @@ from nfodd_ros.watch import steady_timer
 from .plant import PlantConfig, PlantSim, plant_config_from_mapping
 from .supervisor import CONTACT, OK, PARKED
 
+#: samples after which the drive watchdog is armed: the drive computed from the sample that
+#: first used the modeler's first weight snapshot (tagged PERIOD - 1, used from PERIOD - 1 +
+#: LATENCY) has arrived
+WATCHDOG_ARM_SAMPLES = (C.MODEL_COPY_PERIOD_SAMPLES + C.MODEL_COPY_LATENCY_SAMPLES
+                        + C.DRIVE_LATENCY_SAMPLES)
 #: exit code of a run the drive watchdog ended (2 is a configuration error)
 FAULT_EXIT_CODE = 3
 #: samples published after the head reached its park drive (50 ms: the bag shows it stays)
@@ -60,11 +68,11 @@ NODE_EXTRA_PARAMS = (
      "read_only": True},
     {"name": "clock_period_samples", "default": 100, "type": int, "lo": 1, "hi": 100000,
      "description": "publish /clock every N samples", "read_only": True},
-    {"name": "drive_timeout_s", "default": 0.5, "type": float, "lo": 0.01, "hi": 600.0,
+    {"name": "drive_timeout_s", "default": 2.0, "type": float, "lo": 0.01, "hi": 600.0,
      "description": "drive watchdog (wall clock): waiting this long for the drive of a sample "
                     "is a lost drive; the supervisor holds, retracts and the run ends with a "
-                    "fault (generous: a loaded machine runs the graph at ~0.1x real time; a "
-                    "real drive checks every 100 us sample, see drive_hold_s)",
+                    "fault (generous: a loaded 2-core machine runs the graph at 0.01-0.1x real "
+                    "time; a real drive checks every 100 us sample, see drive_hold_s)",
      "read_only": True},
 )
 
@@ -103,7 +111,7 @@ class PlantSimNode(SampleNode):
         self._drive_pubs = 0  # most drive publishers matched so far, and their nodes
         self._drive_pub_names: list = []
         self._drive_queue = self.inputs[T.PZT_DRIVE]
-        self._watchdog = steady_timer(self, min(0.05, self.drive_timeout_s / 5), self._watch)
+        self._watchdog = steady_timer(self, min(0.05, self.drive_timeout_s / 10), self._watch)
         #: samples the recorder wrote (None: no recorder, no flow control)
         self.credit = 0 if self.require_recorder else None
         if self.credit is not None:
@@ -149,7 +157,7 @@ class PlantSimNode(SampleNode):
             gone = ", ".join(self._drive_pub_names) or "unknown node"
             self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
             return
-        if self.k == 0 or self._drive_queue or self.k >= self.limit:
+        if self.k < WATCHDOG_ARM_SAMPLES or self._drive_queue or self.k >= self.limit:
             self._wait_k = -1  # not waiting for a drive (not armed yet, or held by the flow)
             return
         now = time.monotonic()
