@@ -304,3 +304,22 @@ def test_supervisor_changes_nothing_when_nothing_goes_wrong():
     for t in on.signals:
         if t != T.PLANT_SUPERVISOR_STATE:
             assert np.array_equal(on.signals[t], off.signals[t]), t
+
+
+def test_state_column_gives_the_supervisor_record():
+    """The metrics read the transitions from the recorded codes alone (as from a bag): the same
+    samples and states as the supervisor's own record, whose reasons they attach."""
+    from nfodd_bringup.metrics import supervisor_metrics
+    res = _run("fault-drive-loss")
+    sv = res.stats["supervisor"]
+    codes = res.signals[T.PLANT_SUPERVISOR_STATE]
+    m = supervisor_metrics(codes, res.signals[T.PLANT_FLYING_HEIGHT_NM])
+    assert [(round(t["t_s"] / TS), t["state"]) for t in m["supervisor_transitions"]] == \
+        [(t["sample"], t["to"]) for t in sv["transitions"]]
+    assert m["supervisor_final_state"] == sv["state"] == "parked"
+    assert m["contact_samples_after_takeoff"] == 0.0
+    ks = [t["sample"] for t in sv["transitions"]]
+    assert m["time_to_safe_state_s"] == pytest.approx((ks[2] - ks[0]) * TS, abs=1e-12)
+    with_reasons = supervisor_metrics(codes, None, sv["transitions"])
+    assert [t["reason"] for t in with_reasons["supervisor_transitions"]] == \
+        [t["reason"] for t in sv["transitions"]]
