@@ -44,7 +44,9 @@ ROOT = Path(__file__).resolve().parent.parent
 def short_scenario(duration_s: float = 0.8, seed: int = 3) -> Scenario:
     scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
     params = {k: dict(v) for k, v in scn.params.items()}
-    params.setdefault("inverse_controller", {}).update(identification_end_s=0.2, control_start_s=0.3)
+    # control from 0.4 s: switched on at 0.3 s, 50 ms after take-off, the loop pulls the head to
+    # 180 nm at 0.313 s (seed 3) and the plant's supervisor retracts it for the rest of the run
+    params.setdefault("inverse_controller", {}).update(identification_end_s=0.3, control_start_s=0.4)
     return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
 
 
@@ -97,8 +99,8 @@ def test_graph_equals_inprocess(tmp_path, composed):
     assert res.wall_s == final.wall_s > 0
     data = read_bag(res.bag_dir)
     n = C.samples(scn.duration_s)
-    # every topic the graph publishes, the plant-side supervisor state included (it retracts in
-    # this short scenario: the gap guard at ~0.31 s, seed 3)
+    # every topic the graph publishes, the plant-side supervisor state included (all ok in this
+    # run; tests/test_faults_graph.py has graph runs that retract)
     for topic in T.PER_SAMPLE_TOPICS:
         ref_values = ref.signals[topic]
         got = data.float64[topic]
