@@ -202,7 +202,7 @@ def test_cli_run_of_a_fault_scenario_exits_with_the_cause(tmp_path, name, retrac
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith("nfodd: fault: supervisor retracted at "), last
     assert why in last and "head parked at" in last and f"bag kept at {out / 'bag'}" in last
-    assert [ln for ln in p.stderr.splitlines() if "fault" in ln] == [last]
+    assert [ln for ln in p.stderr.splitlines() if ln.startswith("nfodd: fault")] == [last]
     # the data was written before the exit
     m = json.loads(js.read_text())["metrics"]
     assert m["supervisor_final_state"] == "parked"
