@@ -41,12 +41,14 @@ DOMAIN = 150 + (os.getpid() % 40)  # isolated from other runs on this machine
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def short_scenario(duration_s: float = 0.8, seed: int = 3) -> Scenario:
+def short_scenario(duration_s: float = 0.8, seed: int = 3, identification_end_s: float = 0.3,
+                   control_start_s: float = 0.4) -> Scenario:
     scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
     params = {k: dict(v) for k, v in scn.params.items()}
     # control from 0.4 s: switched on at 0.3 s, 50 ms after take-off, the loop pulls the head to
     # 180 nm at 0.313 s (seed 3) and the plant's supervisor retracts it for the rest of the run
-    params.setdefault("inverse_controller", {}).update(identification_end_s=0.3, control_start_s=0.4)
+    params.setdefault("inverse_controller", {}).update(identification_end_s=identification_end_s,
+                                                       control_start_s=control_start_s)
     return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
 
 
@@ -149,7 +151,11 @@ def test_setpoint_changes_mid_run(tmp_path, composed):
 
     # composed runs faster than real time: a longer run leaves the client time for its calls,
     # which must be served while the samples flow (not once the run is over)
-    scn = short_scenario(duration_s=5.0 if composed else 1.5)
+    # control on after a 1 s identification: switched on 0.1 s after take-off with a model of
+    # 0.2-0.3 s, the loop pulls the head below the supervisor's 200 nm guard on seeds 1-5
+    # (in-process, measured) and the head is parked, which this test is not about
+    scn = short_scenario(duration_s=5.0 if composed else 2.2, identification_end_s=1.0,
+                         control_start_s=1.1)
     box: dict = {}
 
     def run():
@@ -178,10 +184,10 @@ def test_setpoint_changes_mid_run(tmp_path, composed):
             assert fut.done(), "service call timed out"
             return fut.result()
 
-        deadline = time.monotonic() + 60
-        while credit["n"] < 4000 and time.monotonic() < deadline and th.is_alive():
+        deadline = time.monotonic() + 300  # a condition wait; the graph runs ~0.1x here
+        while credit["n"] < 11500 and time.monotonic() < deadline and th.is_alive():
             ex.spin_once(timeout_sec=0.05)
-        assert credit["n"] >= 4000, f"graph did not progress: {box.get('err')}"
+        assert credit["n"] >= 11500, f"graph did not progress: {box.get('err')}"
         assert cli.wait_for_service(timeout_sec=10)
 
         r = call(cli, SetFlyingHeight.Request(height_nm=1200.0))
