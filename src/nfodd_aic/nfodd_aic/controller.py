@@ -45,7 +45,8 @@ class ControllerConfig:
 
     mode: str = param("flying_height", "command: flying_height (disk + setpoint), tracking (disk + gap held "
                       "at control start) or hysteresis (sine, disk ignored)")
-    setpoint_nm: float = param(1650.0, "flying-height setpoint (nm)", C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM)
+    setpoint_nm: float = param(1650.0, "flying-height setpoint (nm)", C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM,
+                               read_only=False)  # applied at run time (inverse_controller_node)
     controller_taps: int = param(C.CONTROLLER_TAPS, "FIR length of C_hat", 1, 2000, read_only=True)
     controller_alpha: float = param(C.NLMS_ALPHA, "NLMS alpha of the filtered-x update (section 4: as the model)",
                                     0.0, 2.0)
@@ -59,7 +60,8 @@ class ControllerConfig:
     identification_end_s: float = param(2.0, "training signal until (s); paper: 0-2 s", 0.0, 3600.0)
     control_start_s: float = param(6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)",
                                    0.0, 3600.0)
-    control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached")
+    control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached",
+                                  read_only=False)  # applied at run time (inverse_controller_node)
     split_dc: bool = param(True, "train C_hat on the command's variation and give its constant part (setpoint "
                            "plus mean disk position) a separate one-weight NLMS channel; False = the paper's "
                            "single FIR on x")

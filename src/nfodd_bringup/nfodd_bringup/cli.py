@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -33,9 +34,43 @@ def _default_out(scenario: str, backend: str) -> Path:
     return Path("runs") / f"{scenario}-{backend}-{stamp}"
 
 
+def _why(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def check_output_dir(path: Path, option: str) -> None:
+    """Create ``path`` (and its parents) and check that a file can be written in it."""
+    if path.exists() and not path.is_dir():
+        raise CliError(f"{option} {path}: is a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise CliError(f"{option} {path}: cannot write there: {_why(exc)}") from None
+
+
+def check_output_file(path: Path, option: str) -> None:
+    """Check that ``path`` can be written (its directory exists and is writable) without it."""
+    if path.is_dir():
+        raise CliError(f"{option} {path}: is a directory")
+    parent = path.parent
+    if not parent.is_dir():
+        raise CliError(f"{option} {path}: directory {parent} does not exist")
+    try:
+        if path.exists():
+            with open(path, "r+b"):
+                pass
+        else:
+            with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{path.name}."):
+                pass
+    except OSError as exc:
+        raise CliError(f"{option} {path}: cannot write it: {_why(exc)}") from None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
-    from .bag import read_bag
+    from .bag import BagError, read_bag
     from .inprocess import build_stages
     from .metrics import compute_metrics, json_safe
 
@@ -44,14 +79,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         spec = analysis_spec(scn)  # the controller's mode is one the analysis knows
         build_stages(scn)  # every node parameter checked before anything runs
     except (ConfigError, MetricsError) as e:
-        raise CliError(f"{args.scenario}: {e}") from None
+        text = str(e)  # a scenario file's errors name the file already
+        raise CliError(text if text.startswith(args.scenario) else f"{args.scenario}: {text}") \
+            from None
     out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
     bag_dir = out / "bag"
-    if bag_dir.exists() and not bag_dir.is_dir():
-        raise CliError(f"{bag_dir} is a file; choose another --out")
     if bag_dir.is_dir() and any(bag_dir.iterdir()):
         raise CliError(f"{bag_dir} already holds a bag; choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    # every output path is checked before the run: a bad --json must not lose a run's metrics
+    if bag_dir.exists() and not bag_dir.is_dir():
+        raise CliError(f"{bag_dir} is a file; choose another --out")
+    check_output_dir(out, "--out")
+    if args.json:
+        check_output_file(Path(args.json), "--json")
     print(f"nfodd: scenario {scn.name}, seed {scn.seed}, {scn.duration_s:g} s simulated, "
           f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}",
           file=sys.stderr)
@@ -64,7 +104,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             result = run_inprocess(scn, progress=bar)
         finally:
             bar.close()
-        write_inprocess_bag(result, bag_dir)
+        try:
+            write_inprocess_bag(result, bag_dir)
+        except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
+            raise CliError(str(e)) from None
         metrics = compute_metrics(spec, result.signals)
         rtf, wall = result.real_time_factor, result.wall_s
     else:
@@ -87,7 +130,11 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
     if args.json:
         doc = {"scenario": scn.name, "metrics": json_safe(metrics)}
-        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        try:
+            Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        except OSError as exc:  # checked before the run; the disk may have filled since
+            raise CliError(f"--json {args.json}: cannot write it: {_why(exc)} "
+                           f"(the bag {bag_dir} is kept)") from None
     # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
     argv = [str(bag_dir)]
     if not args.no_report:

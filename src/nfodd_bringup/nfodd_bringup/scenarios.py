@@ -5,6 +5,11 @@ One YAML per experiment, in the ``ros__parameters`` format that ``ros2 run ... -
 --params-file`` and launch files take: a ``/**`` section with the run-level keys (scenario,
 seed, duration_s) and one section per node. The in-process runner reads the same files, so both
 backends run the same configuration.
+
+Every value is checked at load against the parameter metadata the graph's nodes declare (type
+and range, :func:`nfodd_common.params.check_entry`), so the in-process runner refuses what the
+nodes refuse; an integer for a float parameter (``setpoint_nm: 1650``) is taken as a float on
+both backends (the graph's params file gets ``1650.0``).
 """
 
 from __future__ import annotations
@@ -17,13 +22,70 @@ from typing import Any, Optional
 
 import yaml
 
-from nfodd_common.params import ConfigError
+from nfodd_common.params import ConfigError, check_entry, coerce_entry, describe, run_entry
 
 SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
              "flying-height-800")
 NODES = ("plant_sim", "ldv_sensors", "adaptive_modeler", "inverse_controller")
 NODE_NAMESPACE = "/nfodd"
 RUN_KEYS = ("scenario", "seed", "duration_s")
+
+
+def node_param_entries(node: str) -> dict:
+    """
+    ``{name: describe() entry}`` of the parameters a node declares from its core's config.
+
+    The node-only extras (plant_sim's flow window and clock period, the recorder's) are not
+    here: the in-process runner has no use for them and the graph's nodes check them.
+    """
+    if node == "inverse_controller":
+        from nfodd_aic.controller import ControllerConfig
+        entries = describe(ControllerConfig)
+    elif node == "adaptive_modeler":
+        from nfodd_aic.modeler import ModelerConfig
+        entries = describe(ModelerConfig)
+    elif node == "plant_sim":
+        import dataclasses
+        from nfodd_plant_sim.plant import PlantConfig
+        sections = PlantConfig()
+        entries = [d for f in dataclasses.fields(PlantConfig)
+                   for d in describe(type(getattr(sections, f.name)))]
+    elif node == "ldv_sensors":
+        from nfodd_sensors.ldv import LdvConfig, describe_dual_ldv_config
+        entries = describe_dual_ldv_config() + describe(LdvConfig)
+    else:
+        entries = []
+    return {d["name"]: d for d in entries}
+
+
+def check_node_params(node: str, values: dict, where: str = "") -> dict:
+    """
+    Check a node's values against the metadata its node declares; return them ROS-typed.
+
+    Known names are type- and range-checked (one-line :class:`ConfigError`) and an int for a
+    float parameter becomes a float; other names are left for the cores to refuse.
+    """
+    entries = node_param_entries(node)
+    out = {}
+    for k, v in values.items():
+        d = entries.get(k)
+        if d is not None:
+            try:
+                check_entry(d, v)
+            except ConfigError as exc:
+                raise ConfigError(f"{where}{node}: {exc}") from None
+            v = coerce_entry(d, v)
+        out[k] = v
+    return out
+
+
+def check_run_value(name: str, value: Any, where: str = "") -> Any:
+    """Check a run-level value (seed, duration_s, ...) as the nodes do; return it typed."""
+    d = run_entry(name)
+    try:
+        return coerce_entry(d, check_entry(d, value))
+    except ConfigError as exc:
+        raise ConfigError(f"{where}{exc}") from None
 
 
 def config_dir() -> Path:
@@ -92,8 +154,9 @@ class Scenario:
         """
         doc: dict[str, Any] = {"/**": {"ros__parameters": {
             "scenario": self.name, "seed": self.seed, "duration_s": float(self.duration_s)}}}
-        for node in NODES:
-            doc[f"{NODE_NAMESPACE}/{node}"] = {"ros__parameters": self.node_params(node)}
+        for node in NODES:  # values set after load (a sweep's --set) get ROS types too
+            values = check_node_params(node, self.node_params(node))
+            doc[f"{NODE_NAMESPACE}/{node}"] = {"ros__parameters": values}
         return yaml.safe_dump(doc, sort_keys=False)
 
     def to_json(self) -> str:
@@ -129,11 +192,15 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
         if node not in NODES and node != "recorder":
             raise ConfigError(f"{path}: unknown node section '{key}' (nodes: {', '.join(NODES)})")
         params[node] = dict(values)
+    where = f"{path}: "
+    for key in ("seed", "duration_s", "scenario", "require_recorder"):
+        if key in run:
+            run[key] = check_run_value(key, run[key], where)
+    for node, values in params.items():
+        params[node] = check_node_params(node, values, where)
     name = str(run.get("scenario", path.stem))
-    seed = int(run.get("seed", 1) if seed is None else seed)
-    dur = float(run.get("duration_s", 10.0) if duration_s is None else duration_s)
-    if not (dur > 0):
-        raise ConfigError(f"duration must be positive, got {dur}")
-    if seed < 0:
-        raise ConfigError(f"seed must be >= 0, got {seed}")
-    return Scenario(name=name, seed=seed, duration_s=dur, params=params, path=os.fspath(path))
+    seed = run.get("seed", 1) if seed is None else check_run_value("seed", seed, "--seed: ")
+    dur = (run.get("duration_s", 10.0) if duration_s is None
+           else check_run_value("duration_s", duration_s, "--duration: "))
+    return Scenario(name=name, seed=seed, duration_s=float(dur), params=params,
+                    path=os.fspath(path))

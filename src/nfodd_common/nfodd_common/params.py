@@ -5,6 +5,15 @@ A core's configuration is a dataclass whose fields are made with :func:`param`. 
 metadata feeds the ROS 2 node (``ParameterDescriptor`` with description and range), the YAML
 files in ``share/`` and the in-process runner, so a default lives in exactly one place.
 Nothing here imports ROS.
+
+Parameters are read-only by default: a node reads its config once, at start, so a change at run
+time would be accepted and ignored. A field the node does apply at run time (with the same
+validation as at start) opts in with ``param(..., read_only=False)``.
+
+Types are strict and the same on both backends: a bool is not a number, an integer parameter
+takes an integer only (``1.7`` and ``2.0`` are refused, as rclpy refuses a double for an integer
+parameter), and a float parameter takes an integer, converted to a float (``setpoint_nm: 1650``;
+:func:`coerce_entry` does this before a value reaches a ROS parameter file or ``param set``).
 """
 
 from __future__ import annotations
@@ -21,8 +30,12 @@ class ConfigError(ValueError):
 
 
 def param(default: Any, description: str, lo: Optional[float] = None, hi: Optional[float] = None,
-          read_only: bool = False) -> Any:
-    """Make a dataclass field with a description and an optional closed range [lo, hi]."""
+          read_only: bool = True) -> Any:
+    """
+    Make a dataclass field with a description and an optional closed range [lo, hi].
+
+    ``read_only=False``: the node applies a change at run time (``ros2 param set``).
+    """
     return dataclasses.field(
         default=default,
         metadata={"description": description, "lo": lo, "hi": hi, "read_only": read_only},
@@ -40,19 +53,26 @@ def describe(cfg_type: type) -> list[dict]:
             "description": f.metadata.get("description", ""),
             "lo": f.metadata.get("lo"),
             "hi": f.metadata.get("hi"),
-            "read_only": f.metadata.get("read_only", False),
+            "read_only": f.metadata.get("read_only", True),
         })
     return out
 
 
-def check_value(cfg_type: type, name: str, value: Any) -> Any:
-    """Validate one value against a field's type and range; return it coerced to the type."""
-    fields = {f.name: f for f in dataclasses.fields(cfg_type)}
-    if name not in fields:
-        raise ConfigError(f"{cfg_type.__name__}: unknown parameter '{name}' "
-                          f"(known: {', '.join(sorted(fields))})")
-    f = fields[name]
-    kind = type(f.default)
+def _range_text(lo: Any, hi: Any) -> str:
+    def text(v, none):
+        return none if v is None else (str(v) if isinstance(v, int) else f"{v:g}")
+    return f"[{text(lo, '-inf')}, {text(hi, 'inf')}]"
+
+
+def check_entry(d: Mapping[str, Any], value: Any) -> Any:
+    """
+    Validate ``value`` against a :func:`describe` entry (type and range); return it coerced.
+
+    A bool is not a number; an integer parameter takes an integer only; a float parameter takes
+    a finite int or float (returned as a float).
+    """
+    name = d["name"]
+    kind = d.get("type", type(d.get("default")))
     if kind is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"parameter '{name}' must be true or false, got {value!r}")
@@ -60,20 +80,39 @@ def check_value(cfg_type: type, name: str, value: Any) -> Any:
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"parameter '{name}' must be a number, got {value!r}")
-        if kind is int and float(value) != int(value):
+        if kind is int and not isinstance(value, int):
             raise ConfigError(f"parameter '{name}' must be an integer, got {value!r}")
-        value = kind(value)
-        if not math.isfinite(value):
-            raise ConfigError(f"parameter '{name}' must be finite, got {value!r}")
-        lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+        if kind is float:
+            if not math.isfinite(value):
+                raise ConfigError(f"parameter '{name}' must be finite, got {value!r}")
+            value = float(value)
+        lo, hi = d.get("lo"), d.get("hi")
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise ConfigError(f"parameter '{name}' = {value} is outside its range [{lo}, {hi}]")
+            raise ConfigError(f"parameter '{name}' = {value!r} is outside its range "
+                              f"{_range_text(lo, hi)}")
         return value
     if kind is str:
         if not isinstance(value, str):
             raise ConfigError(f"parameter '{name}' must be a string, got {value!r}")
         return value
     return value
+
+
+def coerce_entry(d: Mapping[str, Any], value: Any) -> Any:
+    """Return ``value`` as the ROS type of entry ``d``: an int for a float parameter as float."""
+    kind = d.get("type", type(d.get("default")))
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def check_value(cfg_type: type, name: str, value: Any) -> Any:
+    """Validate one value against a field's type and range; return it coerced to the type."""
+    entries = {d["name"]: d for d in describe(cfg_type)}
+    if name not in entries:
+        raise ConfigError(f"{cfg_type.__name__}: unknown parameter '{name}' "
+                          f"(known: {', '.join(sorted(entries))})")
+    return check_entry(entries[name], value)
 
 
 def from_mapping(cfg_type: type[T], values: Optional[Mapping[str, Any]] = None) -> T:
@@ -86,3 +125,29 @@ def from_mapping(cfg_type: type[T], values: Optional[Mapping[str, Any]] = None) 
 def to_mapping(cfg: Any) -> dict:
     """Return the config as a plain dict (for YAML, JSON and ROS parameter overrides)."""
     return dataclasses.asdict(cfg)
+
+
+#: Run-level parameters every node of a run reads (the ``/**`` section of a scenario file).
+#: The duration's upper bound keeps a run within memory (the in-process runner holds every
+#: sample: 10 minutes = 6e6 samples x 12 signals x 8 bytes = 0.6 GB).
+RUN_PARAMS = (
+    {"name": "scenario", "default": "", "type": str,
+     "description": "scenario name (from the params file)", "lo": None, "hi": None,
+     "read_only": True},
+    {"name": "seed", "default": 1, "type": int,
+     "description": "run seed; each core adds its SEED_OFFSET_*", "lo": 0, "hi": 2**31 - 1,
+     "read_only": True},
+    {"name": "duration_s", "default": 10.0, "type": float,
+     "description": "simulated duration (s)", "lo": 1e-4, "hi": 600.0, "read_only": True},
+    {"name": "require_recorder", "default": True, "type": bool,
+     "description": "wait for the recorder's subscriptions before publishing", "lo": None,
+     "hi": None, "read_only": True},
+)
+
+
+def run_entry(name: str) -> dict:
+    """Return the :data:`RUN_PARAMS` entry ``name``."""
+    for d in RUN_PARAMS:
+        if d["name"] == name:
+            return dict(d)
+    raise KeyError(name)

@@ -5,6 +5,11 @@ A core's config fields (``describe()`` entries: name, default, type, description
 read-only) become declared parameters with a ``ParameterDescriptor``; rclpy then type- and
 range-checks every ``--params-file`` / ``-p`` override at declaration, and a violation becomes
 a :class:`~nfodd_common.params.ConfigError` (one log line, exit code 2).
+
+Declared parameters are read-only unless their entry says ``read_only: False`` (the node
+applies those at run time), so ``ros2 param set`` refuses a change the node would ignore. An
+integer for a double parameter is taken as a double, at declaration and at ``param set``, as
+the in-process runner takes it (:func:`nfodd_common.params.coerce_entry`).
 """
 
 from __future__ import annotations
@@ -13,8 +18,9 @@ from typing import Iterable
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
-from nfodd_common.params import ConfigError
+from nfodd_common.params import ConfigError, RUN_PARAMS
 
 _PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -26,7 +32,7 @@ def descriptor(d: dict) -> ParameterDescriptor:
     pd = ParameterDescriptor(name=d["name"],
                              type=_PTYPE.get(kind, ParameterType.PARAMETER_NOT_SET),
                              description=str(d.get("description", "")),
-                             read_only=bool(d.get("read_only", False)))
+                             read_only=bool(d.get("read_only", True)))
     lo, hi = d.get("lo"), d.get("hi")
     if kind is float and lo is not None and hi is not None:
         pd.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
@@ -36,20 +42,54 @@ def descriptor(d: dict) -> ParameterDescriptor:
     return pd
 
 
+def _declare_double_from_int(node: Node, d: dict):
+    """
+    Declare a double parameter whose override is an integer (``setpoint_nm: 1650``).
+
+    Returns the parameter, or None when the override is not an integer (the caller reports
+    the original error).
+    """
+    name = d["name"]
+    probe = node.declare_parameter(name, None, ParameterDescriptor(name=name,
+                                                                   dynamic_typing=True))
+    value = probe.value
+    node.undeclare_parameter(name)
+    if isinstance(value, bool) or not isinstance(value, int):
+        return None
+    return node.declare_parameter(name, float(value), descriptor(d), ignore_override=True)
+
+
 def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
     """
     Declare each ``describe()`` entry as a parameter; returns the names.
 
     Overrides from ``--params-file`` are type- and range-checked by rclpy at declaration; a
-    violation is turned into a :class:`ConfigError` (one clear line).
+    violation is turned into a :class:`ConfigError` (one clear line). An integer override of
+    a double parameter is taken as a double, at declaration and at run time.
     """
     names = []
+    doubles = set(getattr(node, "_nfodd_doubles", ()))
     for d in entries:
+        kind = d.get("type", type(d["default"]))
         try:
-            node.declare_parameter(d["name"], d["default"], descriptor(d))
+            try:
+                node.declare_parameter(d["name"], d["default"], descriptor(d))
+            except Exception:  # noqa: BLE001 - InvalidParameterTypeException and others
+                if kind is not float or _declare_double_from_int(node, d) is None:
+                    raise
         except Exception as exc:  # InvalidParameterTypeException, InvalidParameterValueException
             raise ConfigError(f"{node.get_name()}: parameter '{d['name']}': {exc}") from None
+        if kind is float:
+            doubles.add(d["name"])
         names.append(d["name"])
+    if not hasattr(node, "_nfodd_doubles"):
+        def int_to_double(params, node=node):
+            """Pre-set callback: an integer for a declared double parameter becomes a double."""
+            return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                    if p.name in node._nfodd_doubles and p.type_ == Parameter.Type.INTEGER
+                    else p for p in params]
+        node.add_pre_set_parameters_callback(int_to_double)
+    node._nfodd_doubles = doubles
     return names
 
 
@@ -58,15 +98,16 @@ def read_params(node: Node, names: Iterable[str]) -> dict:
     return {n: node.get_parameter(n).value for n in names}
 
 
-def declare_optional(node: Node, name: str, description: str):
+def declare_optional(node: Node, name: str, description: str, read_only: bool = True):
     """
     Declare ``name`` without a default and any type; returns its override or None.
 
     For keys that only matter when the user gives them (e.g. a value that sets both LDV beams).
+    Read-only unless ``read_only=False``: the node reads it once, at start.
     """
     try:
         p = node.declare_parameter(name, None, ParameterDescriptor(
-            name=name, dynamic_typing=True, description=description))
+            name=name, dynamic_typing=True, description=description, read_only=read_only))
     except Exception as exc:  # noqa: BLE001
         raise ConfigError(f"{node.get_name()}: parameter '{name}': {exc}") from None
     return p.value
@@ -83,24 +124,10 @@ def given_params(node: Node, names: Iterable[str]) -> set[str]:
     """
     given = set()
     for name in names:
-        if declare_optional(node, name, "probe") is not None:
+        if declare_optional(node, name, "probe", read_only=False) is not None:
             given.add(name)
         node.undeclare_parameter(name)
     return given
-
-
-#: Parameters every node of a run reads (the scenario file sets them for all nodes).
-RUN_PARAMS = (
-    {"name": "scenario", "default": "", "type": str,
-     "description": "scenario name (from the params file)", "read_only": True},
-    {"name": "seed", "default": 1, "type": int,
-     "description": "run seed; each core adds its SEED_OFFSET_*", "lo": 0, "hi": 2**31 - 1,
-     "read_only": True},
-    {"name": "duration_s", "default": 10.0, "type": float,
-     "description": "simulated duration (s)", "lo": 1e-4, "hi": 1e6, "read_only": True},
-    {"name": "require_recorder", "default": True, "type": bool,
-     "description": "wait for the recorder's subscriptions before publishing", "read_only": True},
-)
 
 
 def declare_run_params(node: Node) -> dict:

@@ -10,10 +10,15 @@ run; ``python benchmarks/bench_bag.py`` measures both). Messages inside a chunk 
 log time (ties: channel registration order, then write order), each chunk is followed by its
 message index records, and schemas and channels are written in the data section before their
 first chunk, so a file cut off by a killed recorder stays readable up to its last complete chunk.
+
+A full disk (or any other write error) raises one :class:`BagError` naming the file and the
+bytes it holds; the file is cut back to its last complete record (so it stays readable up to
+its last complete chunk), no temporary file is left, and ``close()`` then adds nothing.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import time
 import zlib
@@ -94,11 +99,16 @@ class BagWriter:
         self._t_max: Optional[int] = None
         self._closed = False
         self._last_meta_write = 0.0
-        self._f = open(self.mcap_path, "wb")
-        self._f.write(MCAP_MAGIC)
+        #: the write error that ended the recording (raised again by later writes)
+        self._failed: Optional[BagError] = None
+        #: file offsets where a complete record (a chunk: with its message indexes) ends
+        self._boundaries: List[int] = []
+        # unbuffered: every write reaches the file, so a write error is seen where it happens
+        # and the file's size is what was written
+        self._f = open(self.mcap_path, "wb", buffering=0)
+        self._write(MCAP_MAGIC)
         self._write_record(Header(profile="ros2", library=LIBRARY))
         self._write_metadata_record(NFODD_METADATA_NAME, self._custom)
-        self._f.flush()
         self._write_metadata_yaml()
 
     # ---- public API ---------------------------------------------------------------------
@@ -149,7 +159,6 @@ class BagWriter:
         if msg_type == msgtypes.FLOAT64:
             self._fbuf[name] = []
             self._fblocks[name] = []
-        self._f.flush()
         self._write_metadata_yaml()
         return cid
 
@@ -218,7 +227,6 @@ class BagWriter:
         """Write the buffered messages as a chunk and flush the file (not a summary)."""
         self._check_open()
         self._flush_chunk()
-        self._f.flush()
 
     def close(self) -> None:
         """Finish the MCAP file (summary, footer) and write metadata.yaml. Idempotent."""
@@ -232,15 +240,18 @@ class BagWriter:
                 "rosbag2", {"serialized_metadata": md.serialized_metadata(self._information())})
             self._write_record(DataEnd(data_section_crc=0))
             self._write_summary()
-            self._f.flush()
             if self._fsync:
-                os.fsync(self._f.fileno())
+                try:
+                    os.fsync(self._f.fileno())
+                except OSError as exc:
+                    self._fail(exc)
         finally:
             self._fbuf = {}  # later write_float64 calls take the slow path and raise
             try:
                 self._f.close()
-            finally:
-                self._write_metadata_yaml(force=True)
+            except OSError:  # unbuffered: nothing is lost here
+                pass
+            self._write_metadata_yaml(force=True)
 
     def __enter__(self) -> "BagWriter":
         return self
@@ -263,6 +274,8 @@ class BagWriter:
     # ---- internals ----------------------------------------------------------------------
 
     def _check_open(self) -> None:
+        if self._failed is not None:
+            raise self._failed
         if self._closed:
             raise BagError(f"{self.bag_dir}: bag writer is closed")
 
@@ -291,16 +304,58 @@ class BagWriter:
         if self._pending >= self._chunk_msgs or self._extra_bytes >= self._chunk_bytes:
             self._flush_chunk()
 
+    def _tell(self) -> int:
+        if self._failed is not None:
+            raise self._failed
+        return self._f.tell()
+
+    def _write(self, data: bytes, complete: bool = True) -> None:
+        """Write all of ``data``; ``complete``: a record (group) ends here."""
+        if self._failed is not None:
+            raise self._failed
+        view = memoryview(data)
+        try:
+            while view:
+                view = view[self._f.write(view):]
+        except OSError as exc:
+            self._fail(exc)
+        if complete:
+            self._boundaries.append(self._f.tell())
+
+    def _fail(self, exc: OSError):
+        """Cut the file back to its last complete record and raise one BagError (once)."""
+        if self._failed is None:
+            kept = 0
+            try:
+                size = os.fstat(self._f.fileno()).st_size
+                kept = max([b for b in self._boundaries if b <= size], default=0)
+                os.ftruncate(self._f.fileno(), kept)
+            except (OSError, ValueError):
+                pass
+            what = "disk full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
+            chunks = sum(1 for c in self._chunk_indexes
+                         if c.chunk_start_offset + c.chunk_length <= kept)
+            self._failed = BagError(
+                f"{self.mcap_path}: {what} after {kept} bytes written; the bag is kept up to its "
+                f"last complete chunk ({chunks} chunk{'s' if chunks != 1 else ''})")
+            self._closed = True
+            try:
+                self._f.close()
+            except OSError:
+                pass
+            self._write_metadata_yaml(force=True)
+        raise self._failed from None
+
     def _write_record(self, rec) -> int:
         data = record_bytes(rec)
-        off = self._f.tell()
-        self._f.write(data)
+        off = self._tell()
+        self._write(data)
         return off
 
     def _write_metadata_record(self, name: str, data: Mapping[str, str]) -> None:
         rec = record_bytes(Metadata(name=name, metadata=dict(data)))
-        off = self._f.tell()
-        self._f.write(rec)
+        off = self._tell()
+        self._write(rec)
         self._metadata_indexes.append(MetadataIndex(offset=off, length=len(rec), name=name))
 
     def _fixed_records(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -414,14 +469,14 @@ class BagWriter:
             compression=self.compression, data=comp, message_start_time=t_start,
             message_end_time=t_end, uncompressed_crc=zlib.crc32(data),
             uncompressed_size=len(data)))
-        chunk_off = self._f.tell()
-        self._f.write(chunk)
-        mi_start = self._f.tell()
+        chunk_off = self._tell()
+        self._write(chunk, complete=not index_records)
+        mi_start = self._tell()
         mi_offsets = {}
         pos = mi_start
-        for cid, recb in index_records:
+        for i, (cid, recb) in enumerate(index_records):
             mi_offsets[cid] = pos
-            self._f.write(recb)
+            self._write(recb, complete=i == len(index_records) - 1)
             pos += len(recb)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=t_start, message_end_time=t_end, chunk_start_offset=chunk_off,
@@ -430,11 +485,10 @@ class BagWriter:
             compressed_size=len(comp), uncompressed_size=len(data)))
         now = time.monotonic()
         if now - self._last_meta_write >= self._metadata_interval_s:
-            self._f.flush()
             self._write_metadata_yaml()
 
     def _write_summary(self) -> None:
-        summary_start = self._f.tell()
+        summary_start = self._tell()
         groups: List[bytes] = []
         offsets: List[SummaryOffset] = []
         length = 0
@@ -465,9 +519,9 @@ class BagWriter:
         footer = Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
                         summary_crc=0)
         footer.summary_crc = zlib.crc32(record_bytes(footer)[:-4], zlib.crc32(summary))
-        self._f.write(summary)
-        self._write_record(footer)
-        self._f.write(MCAP_MAGIC)
+        self._write(summary, complete=False)
+        self._write(record_bytes(footer), complete=False)
+        self._write(MCAP_MAGIC)
 
     def _information(self) -> dict:
         return md.bagfile_information(self.file_name, self._topics.values(), self._msg_count,
@@ -475,4 +529,11 @@ class BagWriter:
 
     def _write_metadata_yaml(self, force: bool = False) -> None:
         self._last_meta_write = time.monotonic()
-        md.write_metadata_yaml(self.metadata_path, self._information(), self._fsync or force)
+        try:
+            md.write_metadata_yaml(self.metadata_path, self._information(), self._fsync or force)
+        except OSError as exc:
+            # no stray metadata.yaml.tmp; the previous metadata.yaml (if any) stays
+            self.metadata_path.with_name(self.metadata_path.name + ".tmp").unlink(
+                missing_ok=True)
+            if self._failed is None:
+                self._fail(exc)
