@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -371,6 +372,141 @@ def test_build_stages_rejects_bad_overrides():
         scn.params.setdefault(node, {}).update(params)
         with pytest.raises(ConfigError):
             build_stages(scn)
+
+
+# ------------------------------------------------------------------------------- issue 9: user errors
+NFODD = Path(__file__).resolve().parent.parent / "install/nfodd_bringup/lib/nfodd_bringup/nfodd"
+
+
+def _one_line(capsys, rc) -> str:
+    """rc != 0 and stderr is exactly one line, ``nfodd: error: ...``; no traceback anywhere."""
+    cap = capsys.readouterr()
+    assert rc not in (0, None)
+    assert "Traceback" not in cap.err + cap.out
+    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("nfodd: error: "), cap.err
+    return lines[0]
+
+
+@pytest.mark.parametrize("value,says", [("inf", "finite"), ("1e6", "600"), ("nan", "finite"),
+                                        ("0", "range")])
+def test_cli_duration_must_be_finite_and_in_range(tmp_path, capsys, value, says):
+    line = _one_line(capsys, cli.main(["run", "flying-height-1650", "--duration", value,
+                                       "--out", str(tmp_path / "o"), "--no-report"]))
+    assert "duration" in line and says in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_out_on_a_file_or_below_one(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("keep me\n")
+    for out in (f, f / "sub"):
+        line = _one_line(capsys, cli.main(["run", "flying-height-1650", "--duration", "0.05",
+                                           "--out", str(out), "--no-report"]))
+        assert str(out) in line and "--out" in line
+    assert f.read_text() == "keep me\n"
+
+
+def test_cli_out_on_a_read_only_path(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        # root writes through file permissions: /proc refuses everyone
+        out = (ro / "x") if not os.access(ro, os.W_OK) else Path("/proc/nfodd-test/x")
+        line = _one_line(capsys, cli.main(["run", "flying-height-1650", "--duration", "0.05",
+                                           "--out", str(out), "--no-report"]))
+        assert str(out) in line and "cannot write" in line
+    finally:
+        ro.chmod(0o755)
+
+
+@pytest.mark.parametrize("where", ["missing-dir", "a-directory"])
+def test_cli_json_checked_before_the_run(tmp_path, capsys, where):
+    j = tmp_path / "nonexistent" / "x.json" if where == "missing-dir" else tmp_path
+    out = tmp_path / "o"
+    line = _one_line(capsys, cli.main(["run", "flying-height-1650", "--duration", "0.05",
+                                       "--out", str(out), "--json", str(j), "--no-report"]))
+    assert "--json" in line and str(j) in line
+    assert not (out / "bag").exists()  # refused before anything ran
+
+
+@pytest.mark.parametrize("run,ctrl,says", [
+    ({"seed": "one"}, {}, "seed"),
+    ({"seed": 1.7}, {}, "seed"),            # an error, not silently 1
+    ({"seed": True}, {}, "seed"),
+    ({"duration_s": "long"}, {}, "duration_s"),
+    ({}, {"mode": "banana"}, "banana"),
+    ({}, {"controller_taps": 2.0}, "controller_taps"),
+])
+def test_cli_bad_yaml_values_are_one_line(tmp_path, capsys, run, ctrl, says):
+    f = _short_yaml(tmp_path / "bad.yaml", duration_s=0.05, extra_ctrl=ctrl)
+    doc = yaml.safe_load(f.read_text())
+    doc["/**"]["ros__parameters"].update(run)
+    f.write_text(yaml.safe_dump(doc))
+    line = _one_line(capsys, cli.main(["run", str(f), "--out", str(tmp_path / "o"),
+                                       "--no-report"]))
+    assert says in line
+
+
+def test_int_for_a_float_parameter_is_a_float_in_the_graphs_params_file(tmp_path):
+    f = _short_yaml(tmp_path / "int.yaml", duration_s=0.05, extra_ctrl={"setpoint_nm": 1650})
+    scn = load_scenario(str(f))
+    assert type(scn.controller["setpoint_nm"]) is float
+    doc = yaml.safe_load(scn.to_params_yaml())
+    assert type(doc["/nfodd/inverse_controller"]["ros__parameters"]["setpoint_nm"]) is float
+    scn.params["inverse_controller"]["drive_limit_nm"] = 20000  # set after load (a sweep)
+    doc = yaml.safe_load(scn.to_params_yaml())
+    assert type(doc["/nfodd/inverse_controller"]["ros__parameters"]["drive_limit_nm"]) is float
+
+
+def test_cli_subprocess_one_line_no_traceback(tmp_path):
+    """The installed entry point, as a user runs it."""
+    import subprocess
+    p = subprocess.run([str(NFODD), "run", "flying-height-1650", "--duration", "inf",
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("nfodd: error: "), p.stderr
+    assert "Traceback" not in p.stderr + p.stdout
+
+
+def _tmpfs(path: Path, size: str):
+    import subprocess
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a {size} tmpfs (needs root): {r.stderr.strip()}")
+
+
+def test_cli_disk_full_is_one_line_and_the_bag_stays_readable(tmp_path, capsys):
+    import subprocess
+    disk = tmp_path / "disk"
+    _tmpfs(disk, "2m")
+    try:
+        out = disk / "o"
+        rc = cli.main(["run", "flying-height-1650", "--duration", "5", "--out", str(out),
+                       "--no-report"])
+        cap = capsys.readouterr()
+        assert rc == 2
+        assert "Traceback" not in cap.err + cap.out
+        errors = [ln for ln in cap.err.splitlines() if "error" in ln.lower()]
+        assert len(errors) == 1 and errors[0].startswith("nfodd: error: "), cap.err
+        mcap = out / "bag" / "bag_0.mcap"
+        size = mcap.stat().st_size
+        assert str(mcap) in errors[0] and f"after {size} bytes written" in errors[0]
+        assert "disk full" in errors[0]
+        assert sorted(p.name for p in (out / "bag").iterdir()) == ["bag_0.mcap", "metadata.yaml"]
+        data = read_bag(out / "bag")
+        assert data.truncated
+        n = len(data.float64[T.PZT_DRIVE])
+        assert 0 < n < C.samples(5.0)
+        ref = run_inprocess(load_scenario("flying-height-1650", duration_s=n * TS))
+        for t in (T.PZT_DRIVE, T.PLANT_FLYING_HEIGHT_NM):
+            assert np.array_equal(data.float64[t], ref.signals[t][:n]), t
+    finally:
+        subprocess.run(["umount", str(disk)], check=False)
 
 
 # ------------------------------------------------------------------------------- progress line
