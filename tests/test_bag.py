@@ -566,3 +566,70 @@ def test_unreadable_bags_raise_bag_error(tmp_path, bag):
         "version": 5, "storage_identifier": "sqlite3", "relative_file_paths": ["sqlite_0.db3"]}}))
     (sq / "sqlite_0.db3").write_bytes(b"SQLite format 3\x00")
     assert "sqlite3" in _one_line_error(sq)
+
+
+# ---------------------------------------------------------------------------------------------
+# a full disk (issue 9): one BagError naming the file and its bytes, readable up to the last
+# chunk, no stray metadata.yaml.tmp
+
+class _FullDisk:
+    """The writer's file, which takes ``room`` more bytes and then raises ENOSPC."""
+
+    def __init__(self, f, room: int):
+        self._f, self.room = f, room
+
+    def write(self, data):
+        import errno
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = self._f.write(memoryview(data)[:self.room])  # a short write, then the error
+        self.room -= n
+        return n
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+
+@pytest.mark.parametrize("frac", [0.0, 0.3, 0.71, 0.995])
+def test_disk_full_is_one_bag_error_and_the_bag_stays_readable(tmp_path, monkeypatch, frac):
+    full = tmp_path / "complete"
+    _write(full)
+    total = (full / "complete_0.mcap").stat().st_size
+    import nfodd_bringup.bag.metadata as md
+    real_write_meta = md.write_metadata_yaml
+    room = {"left": None}
+
+    def meta_on_full_disk(path, info, durable):  # metadata.yaml fails too once the disk is full
+        if room["left"] is not None and room["left"].room <= 0:
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("")  # what open() leaves behind before its write fails
+            raise OSError(28, "No space left on device")
+        real_write_meta(path, info, durable)
+
+    monkeypatch.setattr(md, "write_metadata_yaml", meta_on_full_disk)
+    real_init = BagWriter.__init__
+
+    def init(self, *a, **kw):
+        real_init(self, *a, **kw)
+        room["start"] = self._f.tell()  # the header, written before the disk fills
+        self._f = room["left"] = _FullDisk(self._f, int(frac * total))
+
+    monkeypatch.setattr(BagWriter, "__init__", init)
+    path = tmp_path / "full"
+    with pytest.raises(BagError) as ei:
+        _write(path)
+    mcap = path / "full_0.mcap"
+    size = mcap.stat().st_size
+    msg = str(ei.value)
+    assert "\n" not in msg and str(mcap) in msg and f"disk full after {size} bytes" in msg
+    assert ei.value.__cause__ is None and ei.value.__suppress_context__
+    assert size <= room["start"] + int(frac * total)
+    assert sorted(p.name for p in path.iterdir()) == ["full_0.mcap", "metadata.yaml"]
+    data = read_bag(path)
+    assert data.truncated
+    vals = _values()
+    for t in FLOAT_TOPICS:
+        got = data.float64.get(t, np.empty(0))
+        assert np.array_equal(got, vals[t][:len(got)]), t
+    if frac >= 0.7:
+        assert len(data.float64[FLOAT_TOPICS[0]]) > 0

@@ -238,7 +238,8 @@ class BagWriter:
             self._write_metadata_record(NFODD_METADATA_NAME, self._custom)
             self._write_metadata_record(
                 "rosbag2", {"serialized_metadata": md.serialized_metadata(self._information())})
-            self._write_record(DataEnd(data_section_crc=0))
+            # not a place to cut: a file ending in data-end would look complete without a summary
+            self._write(record_bytes(DataEnd(data_section_crc=0)), complete=False)
             self._write_summary()
             if self._fsync:
                 try:
