@@ -1,0 +1,214 @@
+"""Property-based tests (hypothesis) of the user-facing validators (issue 9, section 6).
+
+1. setpoint validation: any value is accepted iff it is a finite number in [100, 3000] nm;
+2. parameter validation: ``from_mapping`` accepts a value iff it has the field's type and lies
+   in its declared range (the oracle below is written from the rules, not from the code);
+3. the bag reader on random truncations and bit flips of a small bag: a one-line BagError or a
+   result (with warnings), never another exception, and never a wrong number.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from nfodd_aic.controller import ControllerConfig, InverseController
+from nfodd_aic.modeler import ModelerConfig
+from nfodd_bringup.bag import BagError, BagWriter, read_bag
+from nfodd_common import constants as C
+from nfodd_common.params import RUN_PARAMS, ConfigError, check_entry, describe, from_mapping
+from nfodd_sensors.ldv import LdvConfig
+
+SETTINGS = settings(max_examples=150, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+ANY_VALUE = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(min_value=-1e4, max_value=1e4),
+    st.integers(min_value=-2**40, max_value=2**40),
+    st.integers(min_value=-5, max_value=5000),
+    st.booleans(),
+    st.text(max_size=5),
+    st.none(),
+)
+
+
+# ------------------------------------------------------------------------------- 1. setpoints
+@SETTINGS
+@given(value=st.one_of(ANY_VALUE, st.floats(min_value=50.0, max_value=3100.0)))
+def test_setpoint_accepted_iff_finite_and_in_range(value):
+    ctrl = InverseController(ControllerConfig())
+    before = ctrl.setpoint_nm
+    ok, msg = ctrl.set_setpoint(value)
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    expected = number and math.isfinite(value) and 100.0 <= value <= 3000.0
+    if isinstance(value, bool):  # a node refuses a bool before this validator (its callback)
+        return
+    assert ok is expected, (value, msg)
+    assert isinstance(msg, str) and msg and "\n" not in msg
+    assert ctrl.setpoint_nm == (float(value) if expected else before)
+    # the declared parameter range (param set at start, scenario files) is the same rule
+    entry = next(d for d in describe(ControllerConfig) if d["name"] == "setpoint_nm")
+    try:
+        check_entry(entry, value)
+        declared_ok = True
+    except ConfigError:
+        declared_ok = False
+    assert declared_ok is expected
+    assert (C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM) == (100.0, 3000.0)
+
+
+# ------------------------------------------------------------------------------- 2. parameters
+def _oracle(kind, lo, hi, value) -> bool:
+    """The rules of nfodd_common.params, stated independently."""
+    if kind is bool:
+        return type(value) is bool
+    if kind is str:
+        return type(value) is str
+    if kind is int:
+        ok = type(value) is int
+    elif kind is float:
+        ok = type(value) in (int, float) and math.isfinite(value)
+    else:
+        return True
+    return ok and (lo is None or value >= lo) and (hi is None or value <= hi)
+
+
+CONFIGS = (ControllerConfig, ModelerConfig, LdvConfig)
+FIELDS = [(cfg, f.name) for cfg in CONFIGS for f in dataclasses.fields(cfg)
+          if type(f.default) in (bool, int, float)]
+
+
+def _near_range(lo, hi):
+    """Values at, inside and just outside a declared range (where mistakes live)."""
+    edges = [v for v in (lo, hi) if v is not None]
+    if not edges:
+        return ANY_VALUE
+    return st.sampled_from(edges).flatmap(lambda e: st.sampled_from(
+        [e, e - 1, e + 1, float(e), float(e) - 1e-9, float(e) + 1e-9, int(e), -e]))
+
+
+@st.composite
+def field_and_value(draw):
+    cfg, name = draw(st.sampled_from(FIELDS))
+    f = next(x for x in dataclasses.fields(cfg) if x.name == name)
+    lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+    return cfg, f, draw(st.one_of(ANY_VALUE, _near_range(lo, hi)))
+
+
+@SETTINGS
+@given(fv=field_and_value())
+def test_from_mapping_accepts_iff_right_type_and_in_range(fv):
+    cfg, f, value = fv
+    kind, lo, hi = type(f.default), f.metadata.get("lo"), f.metadata.get("hi")
+    expected = _oracle(kind, lo, hi, value)
+    try:
+        got = from_mapping(cfg, {f.name: value})
+    except ConfigError as exc:
+        assert not expected, (cfg.__name__, f.name, value, exc)
+        assert "\n" not in str(exc) and f.name in str(exc)
+        return
+    assert expected, (cfg.__name__, f.name, value)
+    v = getattr(got, f.name)
+    assert type(v) is kind and v == value  # an int for a float is that float
+
+
+@SETTINGS
+@given(d=st.sampled_from([d for d in RUN_PARAMS if d["type"] in (int, float)]), value=ANY_VALUE)
+def test_run_parameters_accept_iff_right_type_and_in_range(d, value):
+    expected = _oracle(d["type"], d["lo"], d["hi"], value)
+    try:
+        check_entry(d, value)
+        ok = True
+    except ConfigError:
+        ok = False
+    assert ok is expected, (d["name"], value)
+
+
+# ------------------------------------------------------------------------------- 3. bag reader
+N = 300
+TOPICS = ("/p/a", "/p/b", "/p/c")
+_DIR = Path(tempfile.mkdtemp(prefix="nfodd-prop-"))
+
+
+def _values():
+    rng = np.random.default_rng(7)
+    return {t: rng.normal(0.0, 1000.0, N) for t in TOPICS}
+
+
+def _small_bag(compression: str) -> bytes:
+    path = _DIR / f"src-{compression}"
+    vals = _values()
+    with BagWriter(path, chunk_size=2048, compression=compression, fsync=False) as w:
+        for k in range(N):
+            for t in TOPICS:
+                w.write_float64(t, k, float(vals[t][k]))
+    return (path / f"{path.name}_0.mcap").read_bytes()
+
+
+BAGS = {c: _small_bag(c) for c in ("none", "zstd")}
+VALUES = _values()
+
+
+@st.composite
+def damaged(draw):
+    comp = draw(st.sampled_from(sorted(BAGS)))
+    data = bytearray(BAGS[comp])
+    cut = draw(st.one_of(st.none(), st.integers(min_value=0, max_value=len(data))))
+    if cut is not None:
+        del data[cut:]
+    for _ in range(draw(st.integers(min_value=0 if cut is not None else 1, max_value=4))):
+        if not data:
+            break
+        i = draw(st.integers(min_value=0, max_value=len(data) - 1))
+        data[i] ^= 1 << draw(st.integers(min_value=0, max_value=7))
+    return comp, bytes(data)
+
+
+_COUNT = [0]
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=damaged())
+def test_read_bag_on_a_damaged_file_is_one_line_or_right_numbers(case):
+    comp, data = case
+    _COUNT[0] += 1
+    f = _DIR / f"case{_COUNT[0]}.mcap"
+    f.write_bytes(data)
+    try:
+        try:
+            out = read_bag(f)
+        except BagError as exc:
+            assert str(exc) and "\n" not in str(exc)
+            return
+        for w in out.warnings:
+            assert "\n" not in w
+        for t, got in out.float64.items():
+            if t not in VALUES:
+                continue  # a flipped topic name: not a number of a written topic
+            k = out.log_time_ns[t] // 100_000  # log time = sample index x 100 us
+            assert np.all((k >= 0) & (k < N)), t
+            assert np.array_equal(got, VALUES[t][k]), (t, comp)
+    finally:
+        f.unlink(missing_ok=True)
+
+
+def teardown_module(module):
+    shutil.rmtree(_DIR, ignore_errors=True)
+
+
+def test_the_damage_strategy_can_produce_an_intact_prefix():
+    """A cut at the full length with no flips reads back everything (the check can pass)."""
+    f = _DIR / "intact.mcap"
+    f.write_bytes(BAGS["zstd"])
+    out = read_bag(f)
+    assert all(np.array_equal(out.float64[t], VALUES[t]) for t in TOPICS)
+    assert pytest.approx(out.log_time_ns[TOPICS[0]][-1]) == (N - 1) * 100_000
