@@ -161,9 +161,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         # ConfigError: bad node parameters found when building the cores
         print(f"nfodd: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("nfodd: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        # graph.RunStopped (SIGTERM, SIGHUP): its one line and exit code 128 + signal
+        print(f"nfodd: {e or 'interrupted'}", file=sys.stderr)
+        return int(getattr(e, "exit_code", 130))
 
 
 if __name__ == "__main__":

@@ -12,6 +12,15 @@ raises :class:`GraphError` (one line, naming the node, plus the tail of its log)
 the recorder first (so the bag is closed), then the rest, and re-raises KeyboardInterrupt.
 With ``composed=True`` one ``composed`` process runs all five nodes on one executor.
 
+The launcher owns its children. SIGTERM and SIGHUP of the launcher (when it runs in the main
+thread) are handled like Ctrl-C: the recorder closes the bag, every node is stopped, and
+:class:`RunStopped` (a KeyboardInterrupt with ``exit_code`` 128 + signal and a one-line
+message) is raised. Every child gets ``NFODD_PARENT_PID`` (the launcher's pid): the node
+runner arms ``PR_SET_PDEATHSIG`` (SIGTERM) and checks its parent pid on a steady timer, so
+even after SIGKILL of the launcher the nodes stop (the recorder closing the bag) and exit 1.
+Every node of a run gets the run's ``run_id`` (a fresh ``run-<uuid4 hex>``); before starting
+anything the launcher refuses a domain that already has nodes in /nfodd (:func:`stale_nodes`).
+
 Why a status file and not the recorder's log or its progress topic: a log line is text for
 people (a reworded line silently broke progress and the wall time); a subscription to
 /nfodd/flow/recorder_progress would put a DDS participant into the CLI process and, in
@@ -25,12 +34,15 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
 from nfodd_common import constants as C
+from nfodd_common import topics as T
 
 from .run_status import read_status
 from .scenarios import Scenario
@@ -46,6 +58,19 @@ NODES = (
 COMPOSED = ("composed", "nfodd_bringup", "composed")
 #: the recorder's status file in the output directory
 STATUS_FILE = "recorder_status.json"
+
+
+#: how long (s) :func:`stale_nodes` waits for DDS discovery to show nodes of /nfodd
+STALE_CHECK_S = 2.0
+
+
+class RunStopped(KeyboardInterrupt):
+    """SIGTERM / SIGHUP stopped the run: every node stopped, the bag closed (one-line message)."""
+
+    def __init__(self, signum: int, message: str = ""):
+        super().__init__(message)
+        self.signum = int(signum)
+        self.exit_code = 128 + self.signum
 
 
 class GraphError(RuntimeError):
@@ -89,6 +114,48 @@ def tail(path: Path, lines: int = 15) -> str:
     except OSError:
         return ""
     return "\n".join(text.rstrip().splitlines()[-lines:])
+
+
+def stale_nodes(domain_id: Optional[int] = None, wait_s: float = STALE_CHECK_S) -> List[str]:
+    """
+    Return the nodes in namespace /nfodd that ROS_DOMAIN_ID ``domain_id`` already has.
+
+    A short-lived rclpy context polls ``get_node_names_and_namespaces()`` every 50 ms until a
+    node of /nfodd shows or ``wait_s`` has passed. DDS discovery has no "complete" event: a
+    new participant learns of the others from their announcements (Fast DDS sends its first
+    ones at 100 ms intervals, then every few seconds), so an empty answer is only believed
+    after a bounded wait; an answer with nodes returns at once. The context is shut down
+    before any node starts, so the run itself has no participant in the launcher.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = rclpy.Context()
+    kw = {} if domain_id is None else {"domain_id": int(domain_id)}
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO, **kw)
+    try:
+        node = rclpy.create_node(f"nfodd_launcher_check_{os.getpid()}", context=ctx,
+                                 enable_rosout=False, start_parameter_services=False)
+        try:
+            deadline = time.monotonic() + wait_s
+            while True:
+                found = sorted(f"{ns.rstrip('/')}/{name}"
+                               for name, ns in node.get_node_names_and_namespaces()
+                               if ns.rstrip("/") == T.NAMESPACE)
+                if found or time.monotonic() >= deadline:
+                    return found
+                time.sleep(0.05)
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def _domain_of(env: dict) -> int:
+    try:
+        return int(env.get("ROS_DOMAIN_ID", "") or 0)
+    except ValueError:
+        return 0
 
 
 class _Proc:
@@ -149,8 +216,14 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
               composed: bool = False, progress: Optional[Callable[[int, int], None]] = None,
               node_log_dir: Optional[Path] = None,
               require_recorder: bool = True, stall_timeout_s: float = 60.0,
-              extra_args: Optional[Dict[str, List[str]]] = None) -> GraphResult:
-    """Run ``scn`` as a ROS 2 node graph; returns when the recorder has closed the bag."""
+              extra_args: Optional[Dict[str, List[str]]] = None,
+              check_domain: bool = True, run_id: Optional[str] = None) -> GraphResult:
+    """
+    Run ``scn`` as a ROS 2 node graph; returns when the recorder has closed the bag.
+
+    ``check_domain``: refuse (GraphError) when the domain already has nodes in /nfodd.
+    ``run_id``: the run's id given to every node (default: a new ``run-<uuid4 hex>``).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     bag_dir = out_dir / "bag"
@@ -171,8 +244,17 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
     env.setdefault("PYTHONUNBUFFERED", "1")
     env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
+    env["NFODD_PARENT_PID"] = str(os.getpid())  # the children stop when the launcher is gone
+    if check_domain:
+        found = stale_nodes(domain_id if domain_id is not None else _domain_of(env))
+        if found:
+            shown = ", ".join(found[:5]) + (", ..." if len(found) > 5 else "")
+            raise GraphError(f"ROS_DOMAIN_ID {_domain_of(env)} already has nfodd nodes "
+                             f"({shown}): stop them or pick another domain (ROS_DOMAIN_ID)")
+    run_id = run_id or f"run-{uuid.uuid4().hex}"
 
-    common = ["--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true"]
+    common = ["--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true",
+              "-p", f"run_id:={run_id}"]
     if not require_recorder:
         common += ["-p", "require_recorder:=false"]
     rec_args = ["-p", f"bag_dir:={bag_dir}", "-p", f"scenario_path:={params}",
@@ -192,6 +274,17 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
     last_progress_t = time.monotonic()
     last_n = -1
     status = None
+    stopping: list = []
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        if not stopping:  # once: the teardown itself is not interrupted again
+            stopping.append(signum)
+            raise RunStopped(signum)
+
+    handled = (signal.SIGTERM, signal.SIGHUP)
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        old_handlers = {sig: signal.signal(sig, on_signal) for sig in handled}
     try:
         for name, cmd in cmds:
             procs.append(_Proc(name, cmd, log_dir / f"{name}.log", env))
@@ -221,17 +314,32 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
                 raise GraphError(f"no progress for {stall_timeout_s:g} s at sample "
                                  f"{max(last_n, 0)}/{n_total}; see the logs in {log_dir}",
                                  tail(rec.log), node=None)
+    except RunStopped as exc:
+        stopping.append(exc.signum)
+        _stop_recorder_first(procs, rec_name)
+        stop_all(procs)
+        st = read_status(status_path)
+        got = f"{st.recorded}/{st.total} samples" if st is not None else "no samples"
+        raise RunStopped(exc.signum, f"{signal.Signals(exc.signum).name}: every node stopped, "
+                                     f"bag closed with {got}: {bag_dir}") from None
     except KeyboardInterrupt:
+        stopping.append(signal.SIGINT)
         _stop_recorder_first(procs, rec_name)
         stop_all(procs)
         raise
     except GraphError:
+        stopping.append(0)
         _stop_recorder_first(procs, rec_name)
         stop_all(procs)
         raise
     except BaseException:
+        stopping.append(0)
         stop_all(procs)
         raise
+    finally:
+        for sig, old in old_handlers.items():
+            signal.signal(sig, old)
+    stopping.append(0)
     stop_all(procs)
     total = time.monotonic() - t0
     return GraphResult(bag_dir=bag_dir, wall_s=status.wall_s or total,

@@ -10,11 +10,21 @@ closed and the node exits 0; on Ctrl-C the bag is closed too.
 
 Parameters: bag_dir (required), scenario_path (the params file, for the bag's scenario
 description), compression (zstd | lz4 | none), credit_period_samples, status_file (a JSON
-status the launcher follows, see :mod:`nfodd_bringup.run_status`; none by default).
+status the launcher follows, see :mod:`nfodd_bringup.run_status`; none by default),
+gap_timeout_s.
+
+Run identity and alignment: the recorder joins the run like every node
+(:class:`~nfodd_ros.membership.RunMembership`, before it subscribes; it refuses a run in
+progress or of another run id) and records the run id. A per-sample topic that stops for
+``gap_timeout_s`` while another goes on is a *gap*; messages beyond a topic's expected count
+(samples(duration_s), plus the L initial drives on the drive topic) are a *misalignment*.
+Each is logged (one line), listed in the status file's ``gaps`` and in the bag's custom data
+(``sample_gaps``, a JSON list), so the analysis can refuse to line the topics up.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -26,6 +36,7 @@ from nfodd_common.cdr import decode_float64
 from nfodd_common.params import ConfigError
 from nfodd_interfaces.msg import FilterWeights
 from nfodd_ros.diagnostics import Diagnostics
+from nfodd_ros.membership import RunMembership
 from nfodd_ros.node import Node
 from nfodd_ros.parameters import declare_params, declare_run_params, read_params
 from nfodd_ros.qos import CREDIT_QOS, SAMPLE_QOS, SETPOINT_QOS, WEIGHTS_QOS
@@ -52,11 +63,21 @@ RECORDER_PARAMS = (
     {"name": "status_file", "default": "", "type": str,
      "description": "JSON status file to keep up to date (run_status; empty: none)",
      "read_only": True},
+    {"name": "gap_timeout_s", "default": 5.0, "type": float, "lo": 0.1, "hi": 3600.0,
+     "description": "a per-sample topic still for this long (wall clock) while another goes "
+                    "on is reported as a sample gap", "read_only": True},
 )
+#: custom_data keys of the run identity and the alignment report
+KEY_RUN_ID = "run_id"
+KEY_SAMPLE_GAPS = "sample_gaps"
 
 
-def custom_data_for(scn: Scenario, wall_s=None, rtf=None) -> dict:
-    return run_custom_data(scn, "graph", wall_s, rtf)
+def custom_data_for(scn: Scenario, wall_s=None, rtf=None, run_id: str = "",
+                    gaps=()) -> dict:
+    d = run_custom_data(scn, "graph", wall_s, rtf)
+    d[KEY_RUN_ID] = run_id
+    d[KEY_SAMPLE_GAPS] = json.dumps(list(gaps))
+    return d
 
 
 class RecorderNode(Node):
@@ -90,10 +111,20 @@ class RecorderNode(Node):
         for t in self.topics:  # channels in the table's order
             self.bag.add_topic(t, T.FLOAT64_TYPE, "sensor_reliable")
         self.status_file = Path(p["status_file"]) if p["status_file"] else None
-        self._status_written = ("", -1)  # (state, recorded) in the file
+        self._status_written = ("", -1, 0)  # (state, recorded, gaps) in the file
         self._status_t = 0.0
         self._finished = False
         self.counts = [0] * len(self.topics)
+        #: messages beyond a topic's expected count; (count, time) of each topic's last change
+        self.extra = [0] * len(self.topics)
+        self._allowed_extra = [C.DRIVE_LATENCY_SAMPLES if t == T.PZT_DRIVE else 0
+                               for t in self.topics]
+        self._last_change = [(0, time.monotonic())] * len(self.topics)
+        self._max_at_change = [0] * len(self.topics)
+        self._gap_timeout = float(p["gap_timeout_s"])
+        #: one line per gap or misalignment found
+        self.gaps: list = []
+        self._gapped: set = set()
         self.recorded = 0
         self._total = 0
         self._next_check = 0
@@ -104,16 +135,16 @@ class RecorderNode(Node):
         self._credit_pub = self.create_publisher(UInt64, T.FLOW_CREDIT, CREDIT_QOS)
         self._credit_msg = UInt64()
         self._last_credit = -1
-        for i, t in enumerate(self.topics):
-            self.create_subscription(Float64, t, self._make_cb(i, t), SAMPLE_QOS, raw=True)
         # one snapshot per weights topic at every sample s < n with (s + 1) % period == 0
         self._weights_expected = self.n_total // C.MODEL_COPY_PERIOD_SAMPLES
         self._weights_count = {T.MODEL_WEIGHTS: 0, T.CONTROLLER_WEIGHTS: 0}
-        for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
-            self.create_subscription(FilterWeights, t, lambda m, t=t: self._on_weights(t, m),
-                                     WEIGHTS_QOS)
-        self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint,
-                                 SETPOINT_QOS)
+        self._subscribed = False
+        self.membership = None
+        if self.bus is None:
+            peers = {pub for _, pub, _ in T.PER_SAMPLE_TOPICS.values()}
+            self.membership = RunMembership(self, run["run_id"], peers)
+        else:
+            self._subscribe()
         self._tick = steady_timer(self, 0.1, self._on_tick)
         self._progress_log = RateLimitedLog(self, 1.0)
         self.waiting = WaitingLogger(self)
@@ -121,6 +152,67 @@ class RecorderNode(Node):
                                 lambda: {"bag": str(self.bag_dir), "messages": self._total})
         self.get_logger().info(f"recording {self.n_total} samples into {self.bag_dir}")
         self._write_status()
+
+    @property
+    def run_id(self) -> str:
+        """The run this recording belongs to ("" if none was given or adopted)."""
+        return self.membership.run_id if self.membership is not None else ""
+
+    def _subscribe(self) -> None:
+        self._subscribed = True
+        for i, t in enumerate(self.topics):
+            self.create_subscription(Float64, t, self._make_cb(i, t), SAMPLE_QOS, raw=True)
+        for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
+            self.create_subscription(FilterWeights, t, lambda m, t=t: self._on_weights(t, m),
+                                     WEIGHTS_QOS)
+        self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint,
+                                 SETPOINT_QOS)
+
+    def _join(self) -> bool:
+        """Subscribe once the run is joined; refuse (one line, exit code 1) a run in progress."""
+        if self._subscribed:
+            return True
+        verdict = self.membership.verdict()
+        if verdict is None:
+            return False
+        if verdict:
+            self.get_logger().error(verdict)
+            self.exit_code = 1
+            if not self.done.done():
+                self.done.set_result(False)
+            return False
+        self._subscribe()
+        return True
+
+    def _report_gap(self, line: str) -> None:
+        self.gaps.append(line)
+        self.get_logger().warning(line)
+
+    def _check_gaps(self) -> None:
+        """A topic still for gap_timeout_s while another went on: a gap (reported once)."""
+        now = time.monotonic()
+        top = max(self.counts)
+        for i, c in enumerate(self.counts):
+            last, t = self._last_change[i]
+            if c != last:
+                self._last_change[i] = (c, now)
+                self._max_at_change[i] = top
+                continue
+            if (i in self._gapped or c >= self.n_total or now - t < self._gap_timeout
+                    or top <= self._max_at_change[i]):
+                continue
+            self._gapped.add(i)
+            j = self.counts.index(top)
+            self._report_gap(f"sample gap: {self.topics[i]} stopped at sample {c} for "
+                             f"{now - t:.1f} s while {self.topics[j]} went on to sample {top}")
+
+    def _check_extra(self) -> None:
+        for i, x in enumerate(self.extra):
+            if x > self._allowed_extra[i] and ("extra", i) not in self._gapped:
+                self._gapped.add(("extra", i))
+                self._report_gap(f"sample misalignment: {self.topics[i]} carried {x} "
+                                 f"message(s) beyond sample {self.n_total - 1} (expected "
+                                 f"{self._allowed_extra[i]}): its samples are shifted")
 
     def state(self) -> str:
         if self._t_end is not None:
@@ -133,10 +225,13 @@ class RecorderNode(Node):
         value = decode_float64
         n = self.n_total
 
+        extra = self.extra
+
         def cb(data) -> None:
             k = counts[i]
             if k >= n:
-                return  # e.g. the drives of samples n .. n+L-1: not part of the run
+                extra[i] += 1  # e.g. the drives of samples n .. n+L-1: not part of the run
+                return
             counts[i] = k + 1
             write(topic, k, value(data))
             self._total += 1
@@ -174,10 +269,14 @@ class RecorderNode(Node):
                 self.done.set_result(True)
 
     def _on_tick(self) -> None:
-        if self._t_end is not None:
+        if self._t_end is not None or self.done.done() or not self._join():
             return
+        if self.membership is not None:
+            self.membership.announce(self.recorded)
         if self._total:
             self._check()
+            self._check_gaps()
+            self._check_extra()
         if self._t_end is None:
             if self._total == 0:
                 self.waiting(f"samples on {len(self.topics)} per-sample topics")
@@ -197,16 +296,18 @@ class RecorderNode(Node):
         else:
             state = "recording" if self._total else "waiting"
         status = RunStatus(state=state, recorded=self.recorded, total=self.n_total,
-                           wall_s=wall_s, real_time_factor=rtf)
+                           wall_s=wall_s, real_time_factor=rtf, run_id=self.run_id,
+                           gaps=tuple(self.gaps))
         now = time.monotonic()
-        last_state, last_recorded = self._status_written
+        last_state, last_recorded, last_gaps = self._status_written
         progressed = (self.recorded != last_recorded
                       and now - self._status_t >= self.STATUS_PERIOD_S)
-        if not (self._finished or state != last_state or progressed):
+        if not (self._finished or state != last_state or progressed
+                or len(self.gaps) != last_gaps):
             return
         try:
             write_status(self.status_file, status)
-            self._status_written = (state, self.recorded)
+            self._status_written = (state, self.recorded, len(self.gaps))
             self._status_t = now
         except OSError as exc:
             self.get_logger().warning(f"status file {self.status_file}: {exc}")
@@ -219,8 +320,11 @@ class RecorderNode(Node):
         end = self._t_end or time.monotonic()
         wall = (end - self._t_first) if self._t_first is not None else 0.0
         rtf = self.recorded * C.SAMPLE_PERIOD_S / wall if wall > 0 else None
+        if self._total:
+            self._check_extra()
         try:
-            self.bag.update_custom_data(custom_data_for(self.scenario, wall, rtf))
+            self.bag.update_custom_data(custom_data_for(self.scenario, wall, rtf, self.run_id,
+                                                        self.gaps))
         except Exception as exc:  # noqa: BLE001
             self.get_logger().warning(f"custom data: {exc}")
         self.bag.close()

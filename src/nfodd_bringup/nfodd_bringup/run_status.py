@@ -6,11 +6,13 @@ file in the same directory, then ``os.replace``), so a reader sees the previous 
 status, never half of one:
 
 ``{"state": "waiting" | "recording" | "done" | "closed", "recorded": int, "total": int,
-"wall_s": float | null, "real_time_factor": float | null}``
+"wall_s": float | null, "real_time_factor": float | null, "run_id": str, "gaps": [str]}``
 
 ``recorded``: complete samples written (every per-sample topic holds them); ``done``: the bag
 is complete and closed; ``closed``: the bag was closed before it was complete (Ctrl-C);
-``wall_s``: first sample to the end of the recording (set with ``done`` / ``closed``).
+``wall_s``: first sample to the end of the recording (set with ``done`` / ``closed``);
+``run_id``: the run the recorder joined; ``gaps``: one line per per-sample topic gap or
+misalignment the recorder found (empty: the topics advanced together).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import json
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Tuple
 
 #: states of a recording; the last two mean the bag is closed
 STATES = ("waiting", "recording", "done", "closed")
@@ -32,6 +34,8 @@ class RunStatus:
     total: int
     wall_s: Optional[float] = None
     real_time_factor: Optional[float] = None
+    run_id: str = ""
+    gaps: Tuple[str, ...] = ()
 
     @property
     def closed(self) -> bool:
@@ -43,7 +47,9 @@ def write_status(path: Path, status: RunStatus) -> None:
     """Replace the status file at ``path`` with ``status`` (atomically)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(asdict(status)))
+    d = asdict(status)
+    d["gaps"] = list(status.gaps)
+    tmp.write_text(json.dumps(d))
     os.replace(tmp, path)
 
 
@@ -53,6 +59,8 @@ def read_status(path: Path) -> Optional[RunStatus]:
         d = json.loads(Path(path).read_text())
         return RunStatus(state=str(d["state"]), recorded=int(d["recorded"]),
                          total=int(d["total"]), wall_s=d.get("wall_s"),
-                         real_time_factor=d.get("real_time_factor"))
+                         real_time_factor=d.get("real_time_factor"),
+                         run_id=str(d.get("run_id", "")),
+                         gaps=tuple(str(g) for g in d.get("gaps", ())))
     except (OSError, ValueError, KeyError, TypeError):
         return None

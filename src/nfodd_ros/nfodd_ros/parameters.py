@@ -100,9 +100,15 @@ RUN_PARAMS = (
      "description": "simulated duration (s)", "lo": 1e-4, "hi": 1e6, "read_only": True},
     {"name": "require_recorder", "default": True, "type": bool,
      "description": "wait for the recorder's subscriptions before publishing", "read_only": True},
+    {"name": "run_id", "default": "", "type": str,
+     "description": "the run this node belongs to (the nfodd launcher sets it; empty: adopt "
+                    "the id of the graph it joins)", "read_only": True},
+    {"name": "input_lost_grace_s", "default": 5.0, "type": float, "lo": 0.0, "hi": 3600.0,
+     "description": "wall-clock seconds a node waits after an input lost its publisher before "
+                    "it stops with exit code 1", "read_only": True},
 )
 
 
 def declare_run_params(node: Node) -> dict:
-    """scenario, seed, duration_s, require_recorder; returns their values."""
+    """Declare scenario, seed, duration_s, require_recorder, run_id, input_lost_grace_s."""
     return read_params(node, declare_params(node, RUN_PARAMS))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
 import sys
 from typing import Callable, Optional, Sequence
@@ -16,6 +18,43 @@ from nfodd_common.params import ConfigError
 
 from .bus import IntraProcessBus
 from .node import Node
+
+
+#: environment variable the nfodd launcher sets in its children: its own pid. A node that
+#: finds its parent gone (PR_SET_PDEATHSIG, or the pid check on a steady timer) stops with
+#: exit code 1. Nodes started by hand or by ``ros2 launch`` do not have it and are unaffected.
+PARENT_PID_ENV = "NFODD_PARENT_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def launcher_pid() -> Optional[int]:
+    """Return the launcher's pid from :data:`PARENT_PID_ENV`, or None (not started by it)."""
+    text = os.environ.get(PARENT_PID_ENV, "")
+    try:
+        pid = int(text)
+    except ValueError:
+        return None
+    return pid if pid > 1 else None
+
+
+def parent_gone(pid: Optional[int]) -> bool:
+    """Whether the launcher ``pid`` is no longer this process's parent."""
+    return pid is not None and os.getppid() != pid
+
+
+def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
+    """
+    Ask the kernel for ``sig`` when the parent exits (Linux ``PR_SET_PDEATHSIG``).
+
+    The signal fires when the parent *thread* that forked this process ends; the launcher
+    starts its children from the thread that waits for them. Returns False where prctl is
+    not available (the pid check on the steady timer still applies).
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 class NodeExit(Exception):
@@ -48,6 +87,12 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = No
     nodes were built with it), given the executor to yield to.
     """
     args = list(sys.argv if args is None else args)
+    parent = launcher_pid()
+    if parent is not None:
+        set_parent_death_signal(signal.SIGTERM)
+        if parent_gone(parent):  # the launcher died before the death signal was armed
+            print(f"[{name}] launcher (pid {parent}) is gone: not starting", file=sys.stderr)
+            return 1
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001  bad --ros-args
@@ -61,6 +106,14 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = No
 
     old_int = signal.signal(signal.SIGINT, on_signal)
     old_term = signal.signal(signal.SIGTERM, on_signal)
+    lost_parent = []
+
+    def check_parent() -> None:
+        if parent_gone(parent) and not lost_parent:
+            lost_parent.append(True)
+            print(f"[{name}] launcher (pid {parent}) is gone: stopping", file=sys.stderr)
+            if not stop.done():
+                stop.set_result("parent")
     nodes: list = []
     executor = None
     try:
@@ -81,10 +134,15 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = No
             executor.add_node(n)
             n.done.add_done_callback(lambda f: (stop.done() or stop.set_result("done")))
         # a SIGINT arriving inside the C++ spin only sets the flag; poll it with a short timeout
+        # (the same loop checks the launcher, every 0.2 s of wall clock)
         while not stop.done():
             executor.spin_until_future_complete(stop, timeout_sec=0.2)
+            if parent is not None:
+                check_parent()
+        if parent is not None:
+            check_parent()  # the death signal (SIGTERM) arrives as a signal: say why
         log_cost(nodes, name)
-        rc = 0
+        rc = 1 if lost_parent else 0
         for n in nodes:
             rc = max(rc, int(n.exit_code or 0))
             n.finish()

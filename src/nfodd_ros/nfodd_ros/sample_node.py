@@ -7,12 +7,20 @@ inputs of one sample in, its outputs out (the core's ``step``, plus what the nod
 besides). :class:`SampleNode` holds the rest: one FIFO per input, the subscriber gate (nothing
 is published before every expected subscriber matched), the loop over complete samples, the
 0.25 s tick (gate log, stall log), the node's state and its diagnostics.
+
+Run identity and lost peers (separate processes; the composed process has no outside peers):
+the node first joins the run (:class:`~nfodd_ros.membership.RunMembership`: it refuses, in one
+line and with exit code 1, a graph that is past sample 0 or runs another ``run_id``) and only
+then subscribes to its inputs; an input whose publisher count drops to zero after it had
+matched calls :meth:`SampleNode.on_input_lost` (default: one line, then exit code 1 after
+``input_lost_grace_s``).
 """
 
 from __future__ import annotations
 
+import time
 from collections import deque
-from typing import Sequence
+from typing import Optional, Sequence
 
 from std_msgs.msg import Float64
 
@@ -21,6 +29,7 @@ from nfodd_common import topics as T
 from nfodd_common.cdr import decode_float64, encode_float64
 
 from .diagnostics import Diagnostics
+from .membership import RunMembership
 from .node import Node
 from .parameters import declare_run_params
 from .qos import SAMPLE_QOS
@@ -36,7 +45,7 @@ class SampleNode(Node):
     ``inputs``: the per-sample topics :meth:`step` takes, in its argument order; ``outputs``:
     the per-sample topics it publishes, in the order of :meth:`step`'s result (values beyond
     the last output are not published). Hooks a node may override: :meth:`on_start`,
-    :meth:`stall_extra`, :meth:`diag_values`; a node that holds samples back (flow window,
+    :meth:`stall_extra`, :meth:`diag_values`, :meth:`on_input_lost`; a node that holds samples back (flow window,
     model snapshots) sets :attr:`limit` and calls :meth:`process_ready` when it rises (an
     attribute, not a method: the composed process reads it once per sample). A node that
     publishes more than Float64 outputs adds those publishers to :attr:`gate` (``gate.add``).
@@ -51,6 +60,7 @@ class SampleNode(Node):
         self.seed = int(run["seed"])
         self.n_total = C.samples(run["duration_s"])
         self.require_recorder = bool(run["require_recorder"])
+        self.input_lost_grace_s = float(run["input_lost_grace_s"])
         #: samples processed (and published) so far; during :meth:`step`, the sample's index
         self.k = 0
         #: samples below this index may be processed now (default: the whole run)
@@ -65,8 +75,19 @@ class SampleNode(Node):
         self._publish = [p.publish for p in self.sample_pubs.values()]
         self.gate = SubscriberGate(self, self.sample_pubs, self.require_recorder)
         self._loop = self._make_loop()
-        for topic, q in self.inputs.items():
-            self.create_subscription(Float64, topic, self._input_callback(q), SAMPLE_QOS, raw=True)
+        #: {topic: Subscription} of the inputs (None on the composed process's bus)
+        self.input_subs: dict = {}
+        #: inputs whose publisher was matched once; inputs reported lost
+        self._matched: set = set()
+        self.lost_inputs: list = []
+        self._stop_at: Optional[float] = None
+        #: the run this node belongs to (None in the composed process: joined at once)
+        self.membership = None
+        if self.bus is None:
+            peers = {T.PER_SAMPLE_TOPICS[t][1] for t in inputs if t in T.PER_SAMPLE_TOPICS}
+            self.membership = RunMembership(self, run["run_id"], peers)
+        else:
+            self._subscribe_inputs()
         self.stall = StallWatch(self, self.inputs)
         self._tick = steady_timer(self, self.TICK_S, self._on_tick)
         self.diag = Diagnostics(self, lambda: self.k, self.state, self.diag_values)
@@ -87,9 +108,26 @@ class SampleNode(Node):
         """Return the node-specific /diagnostics key values."""
         return {}
 
+    def on_input_lost(self, topic: str) -> None:
+        """
+        React to ``topic`` losing its publisher (its count dropped to zero after a match).
+
+        Default: one warning line naming the topic and its publishing node, then the node
+        stops with exit code 1 after ``input_lost_grace_s`` (wall clock). The plant
+        overrides this to hand over to its safety supervisor.
+        """
+        who = T.PER_SAMPLE_TOPICS.get(topic, ("", "its publisher"))[1]
+        self.get_logger().warning(
+            f"input {topic} lost its publisher ({who}) at sample {self.k}: stopping in "
+            f"{self.input_lost_grace_s:g} s")
+        if self._stop_at is None:
+            self._stop_at = time.monotonic() + self.input_lost_grace_s
+
     # ------------------------------------------------------------------ the skeleton
     def state(self) -> str:
         """Return the node state for /diagnostics."""
+        if not self.input_subs:
+            return "joining the run"
         if not self.gate.open:
             return "waiting for subscribers"
         return "done" if self.k >= self.n_total else "running"
@@ -104,7 +142,8 @@ class SampleNode(Node):
         per sample, so its fixed cost counts as much as the loop's.
         """
         if not self.started:
-            if not self.gate.check():
+            # not before the node joined the run (a snapshot or a credit may come first)
+            if not self.input_subs or not self.gate.check():
                 return
             self.started = True
             self.on_start()
@@ -161,6 +200,46 @@ class SampleNode(Node):
                     self.k = k
         return loop
 
+    def _subscribe_inputs(self) -> None:
+        for topic, q in self.inputs.items():
+            self.input_subs[topic] = self.create_subscription(
+                Float64, topic, self._input_callback(q), SAMPLE_QOS, raw=True)
+
+    def _join(self) -> bool:
+        """Whether the node joined the run (subscribed to its inputs); refuse in one line."""
+        m = self.membership
+        if m is None or self.input_subs:
+            return True
+        verdict = m.verdict()
+        if verdict is None:
+            return False
+        if verdict:
+            self.get_logger().error(verdict)
+            self.exit_code = 1
+            if not self.done.done():
+                self.done.set_result(False)
+            self.membership = None
+            return False
+        self._subscribe_inputs()
+        return True
+
+    def _watch_inputs(self) -> None:
+        """Call :meth:`on_input_lost` once for each input whose publishers all left."""
+        for topic, sub in self.input_subs.items():
+            if sub is None or topic in self.lost_inputs:
+                continue
+            if sub.get_publisher_count() > 0:
+                self._matched.add(topic)
+            elif topic in self._matched and self.k < self.n_total:
+                self.lost_inputs.append(topic)
+                self.on_input_lost(topic)
+        if self._stop_at is not None and time.monotonic() >= self._stop_at:
+            self._stop_at = None
+            self.get_logger().error(f"stopping: lost {', '.join(self.lost_inputs)}")
+            self.exit_code = 1
+            if not self.done.done():
+                self.done.set_result(False)
+
     def _input_callback(self, queue):
         """Subscription callback of one input: queue the value, process if a sample is complete."""
         append, decode, process = queue.append, decode_float64, self.process_ready
@@ -173,6 +252,11 @@ class SampleNode(Node):
         return on_value
 
     def _on_tick(self) -> None:
+        if self.done.done() or not self._join():
+            return
+        if self.membership is not None:
+            self.membership.announce(self.k)
+        self._watch_inputs()
         if not self.gate.ready():
             return
         self.process_ready()
