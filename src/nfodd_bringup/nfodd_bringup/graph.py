@@ -60,8 +60,9 @@ COMPOSED = ("composed", "nfodd_bringup", "composed")
 STATUS_FILE = "recorder_status.json"
 
 
-#: how long (s) :func:`stale_nodes` waits for DDS discovery to show nodes of /nfodd
-STALE_CHECK_S = 2.0
+#: how long (s) :func:`stale_nodes` waits for DDS discovery to show nodes of /nfodd (on an
+#: idle machine a live node shows within ~0.5 s; 2 s missed one on a loaded 2-core machine)
+STALE_CHECK_S = 3.0
 
 
 class RunStopped(KeyboardInterrupt):

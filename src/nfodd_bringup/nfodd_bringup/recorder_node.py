@@ -141,8 +141,7 @@ class RecorderNode(Node):
         self._subscribed = False
         self.membership = None
         if self.bus is None:
-            peers = {pub for _, pub, _ in T.PER_SAMPLE_TOPICS.values()}
-            self.membership = RunMembership(self, run["run_id"], peers)
+            self.membership = RunMembership(self, run["run_id"], self.topics)
         else:
             self._subscribe()
         self._tick = steady_timer(self, 0.1, self._on_tick)

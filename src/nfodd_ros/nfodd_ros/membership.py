@@ -11,8 +11,9 @@ A node joins before it subscribes to its per-sample inputs. Nothing in the graph
 sample 0 before every node subscribed (the subscriber gates), so a node that finds a peer past
 sample 0 came late (a restart, a stale node): its sample 0 would be the run's sample N, and it
 refuses in one line instead of joining shifted. A node whose ``run_id`` parameter is set (the
-nfodd launcher sets it) also refuses a peer of another run; a node started by hand
-(``run_id`` empty) adopts the id of the first peer that has one.
+nfodd launcher sets it) also refuses any peer of another run (or of none: a stale node started
+by hand); a node started by hand (``run_id`` empty) adopts the id of the first peer that has
+one.
 """
 
 from __future__ import annotations
@@ -31,27 +32,35 @@ RUN_TOPIC = T.NAMESPACE + "/run"
 #: latched: a node joining later gets every live peer's last announcement
 RUN_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                      depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: how long (s, wall clock) a joining node waits to hear from the publishers of its inputs.
-#: DDS discovery has no "complete" event; a node hears every live peer within a few hundred
-#: ms on an idle machine (first announcements at 100 ms intervals), so 2 s covers a loaded
-#: one. It returns at once when every expected peer was heard.
-JOIN_WAIT_S = 2.0
+#: how long (s, wall clock) a joining node waits for the publishers of its inputs to show.
+#: DDS discovery has no "complete" event; a live peer shows within a few hundred ms on an idle
+#: machine (first announcements at 100 ms intervals), but 2 s missed one on a loaded 2-core
+#: machine. The wait ends at once when every expected peer was heard; in a launcher run they
+#: all come up, so only a node started alone pays it in full.
+JOIN_WAIT_S = 5.0
+#: how long (s) a node waits for a publisher of its inputs that it sees in the ROS graph but
+#: has not heard on RUN_TOPIC yet (the latched announcement follows the match); then it joins
+JOIN_MAX_WAIT_S = 30.0
 
 
 class RunMembership:
     """
     A node's announcement on :data:`RUN_TOPIC` and its join check.
 
-    ``expected``: the peers to hear before deciding (the publishers of the node's inputs);
-    :meth:`verdict` returns None while still listening, then "" (join) or the refusal line.
+    ``inputs``: the node's per-sample input topics; their publishers (from
+    :data:`nfodd_common.topics.PER_SAMPLE_TOPICS`) are the peers to hear before deciding, and
+    a publisher of one of them that is visible in the ROS graph is waited for (up to
+    :data:`JOIN_MAX_WAIT_S`). :meth:`verdict` returns None while still listening, then ""
+    (join) or the refusal line.
     """
 
-    def __init__(self, node, run_id: str, expected: Iterable[str] = ()):
+    def __init__(self, node, run_id: str, inputs: Iterable[str] = ()):
         self.node = node
         self.name = node.get_name()
         self.run_id = str(run_id)
         self.given = bool(self.run_id)
-        self.expected = set(expected) - {self.name}
+        self.inputs = [t for t in inputs if t in T.PER_SAMPLE_TOPICS]
+        self.expected = {T.PER_SAMPLE_TOPICS[t][1] for t in self.inputs} - {self.name}
         #: {node name: its latest announcement}
         self.peers: dict = {}
         self._t0 = time.monotonic()
@@ -69,6 +78,13 @@ class RunMembership:
         if name != self.name:
             self.peers[name] = {"run_id": run_id, "sample": sample}
 
+    def _visible(self) -> set:
+        """Names of the nodes the ROS graph shows publishing one of the inputs."""
+        names = set()
+        for t in self.inputs:
+            names.update(i.node_name for i in self.node.get_publishers_info_by_topic(t))
+        return names - {self.name}
+
     def announce(self, sample: int) -> None:
         """Publish this node's run id and progress if the progress changed."""
         if sample == self._sample:
@@ -79,13 +95,19 @@ class RunMembership:
 
     def verdict(self) -> Optional[str]:
         """None: still listening; "": join; else the one-line reason to refuse."""
-        heard = self.expected <= set(self.peers)
-        if not heard and time.monotonic() - self._t0 < JOIN_WAIT_S:
+        waited = time.monotonic() - self._t0
+        heard = set(self.peers)
+        if not self.expected <= heard and waited < JOIN_WAIT_S:
             return None
+        if self._visible() - heard and waited < JOIN_MAX_WAIT_S:
+            return None  # a live publisher of an input, its announcement not here yet
         for name, p in sorted(self.peers.items()):
-            if self.run_id and p["run_id"] and p["run_id"] != self.run_id:
+            # a node given its run id (by the launcher) accepts only peers of that run; a
+            # hand-started one (no id) only refuses peers of two different runs
+            if self.given and p["run_id"] != self.run_id:
+                other = f"run {p['run_id']}" if p["run_id"] else "no run id (started by hand)"
                 return (f"refusing to join: this node belongs to run {self.run_id} but {name} "
-                        f"on this domain runs {p['run_id']}")
+                        f"on this domain has {other}")
         ahead = [(p["sample"], name) for name, p in self.peers.items() if p["sample"] > 0]
         if ahead:
             sample, name = max(ahead)

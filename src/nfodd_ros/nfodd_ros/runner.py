@@ -6,6 +6,7 @@ import ctypes
 import os
 import signal
 import sys
+import time
 from typing import Callable, Optional, Sequence
 
 import rclpy
@@ -139,8 +140,13 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Optional[list] = No
             executor.spin_until_future_complete(stop, timeout_sec=0.2)
             if parent is not None:
                 check_parent()
-        if parent is not None:
-            check_parent()  # the death signal (SIGTERM) arrives as a signal: say why
+        if parent is not None and stop.result() == signal.SIGTERM:
+            # maybe the death signal: it fires as the launcher's threads exit, while the
+            # kernel may still show one of them as the parent; let the exit complete
+            deadline = time.monotonic() + 1.0
+            while not parent_gone(parent) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            check_parent()
         log_cost(nodes, name)
         rc = 1 if lost_parent else 0
         for n in nodes:

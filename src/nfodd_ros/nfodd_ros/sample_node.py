@@ -84,8 +84,7 @@ class SampleNode(Node):
         #: the run this node belongs to (None in the composed process: joined at once)
         self.membership = None
         if self.bus is None:
-            peers = {T.PER_SAMPLE_TOPICS[t][1] for t in inputs if t in T.PER_SAMPLE_TOPICS}
-            self.membership = RunMembership(self, run["run_id"], peers)
+            self.membership = RunMembership(self, run["run_id"], inputs)
         else:
             self._subscribe_inputs()
         self.stall = StallWatch(self, self.inputs)

@@ -13,6 +13,7 @@ runs of fixed-size 43-byte Float64/UInt64 message records are picked out with nu
 
 from __future__ import annotations
 
+import json
 import mmap
 import os
 import struct
@@ -23,6 +24,7 @@ from typing import Callable, Dict, Iterable, List, Optional, Tuple, Union
 import numpy as np
 from mcap.records import Channel, Chunk, Header, Metadata, Schema
 from mcap.stream_reader import get_chunk_data_stream
+from nfodd_common import topics as T
 from nfodd_common.cdr import decode_float64, decode_uint64
 
 from . import metadata as md
@@ -402,7 +404,45 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
                            f"(not a bag of this scenario, or recorded by another program?)")
     if not out.topics and not out.truncated:
         out.warnings.append(f"{bag}: the bag contains no topics")
+    _align(bag, out)
     return out
+
+
+#: per-sample topics besides T.PER_SAMPLE_TOPICS (the n-th message of each is sample n)
+_MORE_PER_SAMPLE = (getattr(T, "PLANT_SUPERVISOR_STATE", ""), getattr(T, "LDV_VALIDITY", ""))
+
+
+def _align(bag, out: BagData) -> None:
+    """
+    Never line up shifted signals: the n-th message of every per-sample topic is sample n.
+
+    The graph's recorder lists what it saw in custom_data ``sample_gaps``: a misalignment
+    (a topic carried more messages than the run has samples: a node rejoined) is a
+    :class:`BagError`; a gap is a warning. Per-sample topics of different lengths (a run
+    stopped early) are cut to the shortest, with a warning: cutting the end keeps them aligned.
+    """
+    try:
+        gaps = [str(g) for g in json.loads(out.custom_data.get("sample_gaps", "[]") or "[]")]
+    except (ValueError, TypeError):
+        gaps = ["custom_data sample_gaps is not a JSON list"]
+    shifted = [g for g in gaps if g.startswith("sample misalignment")]
+    if shifted:
+        raise BagError(f"{bag}: the recorder found shifted samples ({shifted[0]}); refusing "
+                       f"to line the topics up")
+    for g in gaps:
+        out.warnings.append(f"recorder: {g}")
+    names = set(T.PER_SAMPLE_TOPICS) | {t for t in _MORE_PER_SAMPLE if t}
+    lengths = {t: len(v) for t, v in out.float64.items() if t in names}
+    if len(set(lengths.values())) > 1:
+        n = min(lengths.values())
+        short = min(lengths, key=lengths.get)
+        long_ = max(lengths, key=lengths.get)
+        out.warnings.append(f"per-sample topics of different lengths ({short}: {n}, {long_}: "
+                            f"{lengths[long_]}): every topic cut to its first {n} samples")
+        for t in lengths:
+            out.float64[t] = out.float64[t][:n]
+            if t in out.log_time_ns:
+                out.log_time_ns[t] = out.log_time_ns[t][:n]
 
 
 def bag_summary(data: BagData) -> str:

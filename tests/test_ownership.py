@@ -1,0 +1,327 @@
+"""Process ownership and sample identity of the node graph (real processes over real DDS).
+
+a. SIGTERM / SIGHUP of `nfodd run --backend graph`: every node stops, the bag is finalised,
+   exit code 128 + signal, one line;
+b. SIGKILL of the launcher: the nodes notice their parent is gone and exit on their own;
+c. a stale nfodd node on the domain: the next `nfodd run` refuses with one line;
+d. nodes started by hand: SIGKILL the controller -> its peers name the lost input; restarted,
+   the controller refuses to rejoin the run in progress (one line, exit 1);
+e. the recorder reports a per-sample topic that stops while the others go on.
+
+No fixed sleeps: every wait polls for its condition with a generous deadline; every process
+started here is killed in a finally.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from nfodd_bringup import graph as G  # noqa: E402
+from nfodd_bringup.bag import BagError, read_bag  # noqa: E402
+from nfodd_bringup.run_status import read_status  # noqa: E402
+from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
+from nfodd_common import topics as T  # noqa: E402
+
+
+
+def domain(offset: int = 0) -> int:
+    """An isolated ROS_DOMAIN_ID in 150..189 (test_graph's range), one per test."""
+    return 150 + (os.getpid() + offset) % 40
+
+
+BASE = domain(0)
+ROOT = Path(__file__).resolve().parent.parent
+CLI = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
+NODE_EXES = {name: (pkg, exe) for name, pkg, exe in G.NODES}
+
+
+def wait_for(condition, timeout_s: float = 90.0, what: str = "condition") -> None:
+    """Poll ``condition()`` until true; fail after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
+        time.sleep(0.05)
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie waiting for its reaper does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+def procs_mentioning(text: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd and alive(int(d.name)):
+            out.append(int(d.name))
+    return out
+
+
+def node_pids(marker: str) -> list[int]:
+    """The node processes of a run (their command lines hold its params file)."""
+    return [pid for pid in procs_mentioning(marker) if "--ros-args" in
+            Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")]
+
+
+def kill_all(pids) -> None:
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def short_scenario(duration_s: float, seed: int = 3) -> Scenario:
+    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
+    params = {k: dict(v) for k, v in scn.params.items()}
+    params.setdefault("inverse_controller", {}).update(identification_end_s=0.2,
+                                                       control_start_s=0.3)
+    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
+
+
+def start_cli(out: Path, domain: int) -> subprocess.Popen:
+    env = {k: v for k, v in os.environ.items() if k != "NFODD_PARENT_PID"}
+    env["ROS_DOMAIN_ID"] = str(domain)
+    return subprocess.Popen([sys.executable, str(CLI), "run", "flying-height-1650", "--backend",
+                             "graph", "--duration", "30", "--out", str(out), "--no-report"],
+                            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def recorded(status_file: Path) -> int:
+    st = read_status(status_file)
+    return st.recorded if st is not None else 0
+
+
+# ------------------------------------------------------------------------------ a
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_stop_every_node_and_finalise_the_bag(tmp_path, sig):
+    out = tmp_path / "run"
+    status_file = out / G.STATUS_FILE
+    p = start_cli(out, BASE)
+    nodes: list = []
+    try:
+        wait_for(lambda: recorded(status_file) >= 1000 or p.poll() is not None,
+                 what="1000 samples recorded")
+        assert p.poll() is None, p.communicate()[1]
+        nodes = node_pids(str(out))
+        assert len(nodes) == len(G.NODES), nodes
+        p.send_signal(sig)  # what `timeout` or a closing terminal does: the launcher only
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        kill_all(node_pids(str(out)))
+    assert p.returncode == 128 + sig, err
+    assert "Traceback" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"nfodd: {signal.Signals(sig).name}: every node stopped, bag closed"),\
+        err
+    assert [pid for pid in nodes if alive(pid)] == []
+    assert read_status(status_file).state == "closed"
+    data = read_bag(out / "bag")
+    assert not data.truncated
+    assert len(data.float64[T.PLANT_DISK_NM]) >= 1000
+
+
+# ------------------------------------------------------------------------------ b
+def test_sigkill_of_the_launcher_the_nodes_exit_on_their_own(tmp_path):
+    out = tmp_path / "run"
+    status_file = out / G.STATUS_FILE
+    p = start_cli(out, BASE)
+    try:
+        wait_for(lambda: recorded(status_file) >= 1000 or p.poll() is not None,
+                 what="1000 samples recorded")
+        assert p.poll() is None, p.communicate()[1]
+        nodes = node_pids(str(out))
+        assert len(nodes) == len(G.NODES), nodes
+        p.kill()
+        p.wait(timeout=30)
+        wait_for(lambda: not any(alive(pid) for pid in nodes), timeout_s=60,
+                 what="every node to exit after its launcher died")
+    finally:
+        if p.poll() is None:
+            p.kill()
+        kill_all(node_pids(str(out)))
+    for log in (out / "logs").glob("*.log"):
+        text = log.read_text(errors="replace")
+        assert f"launcher (pid {p.pid}) is gone" in text, log.name
+        assert "Traceback" not in text, log.name
+    # the recorder, stopped by the death signal, closed its bag
+    assert read_status(status_file).state == "closed"
+    assert not read_bag(out / "bag").truncated
+
+
+# ------------------------------------------------------------------------------ c
+def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
+    dom = domain(1)
+    params = tmp_path / "params.yaml"
+    params.write_text(short_scenario(1.0).to_params_yaml())
+    stale_log = tmp_path / "stale.log"
+    env = {k: v for k, v in os.environ.items() if k != "NFODD_PARENT_PID"}
+    env.update(ROS_DOMAIN_ID=str(dom), PYTHONUNBUFFERED="1")
+    with open(stale_log, "wb") as f:
+        stale = subprocess.Popen([str(G.executable("nfodd_sensors", "ldv_sensors")),
+                                  "--ros-args", "--params-file", str(params)],
+                                 stdout=f, stderr=subprocess.STDOUT, env=env)
+    out = tmp_path / "run"
+    p = None
+    try:
+        wait_for(lambda: b"waiting for subscribers" in stale_log.read_bytes()
+                 or stale.poll() is not None, what="the stale node to be up")
+        assert stale.poll() is None, stale_log.read_text()
+        p = start_cli(out, dom)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait(timeout=30)
+        stale.kill()
+        stale.wait(timeout=30)
+        kill_all(node_pids(str(out)))
+    assert p.returncode == 2, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (
+        f"nfodd: error: ROS_DOMAIN_ID {dom} already has nfodd nodes (/nfodd/ldv_sensors): "
+        f"stop them or pick another domain (ROS_DOMAIN_ID)")
+    assert not (out / "logs").exists() or not list((out / "logs").iterdir())
+
+
+# ------------------------------------------------------------------------------ d
+def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
+    dom = domain(2)
+    params = tmp_path / "params.yaml"
+    params.write_text(short_scenario(30.0).to_params_yaml())
+    status_file = tmp_path / "status.json"
+    env = {k: v for k, v in os.environ.items() if k != "NFODD_PARENT_PID"}
+    env.update(ROS_DOMAIN_ID=str(dom), PYTHONUNBUFFERED="1",
+               RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    procs: dict = {}
+    logs: dict = {}
+
+    def start(name: str, tag: str = "") -> subprocess.Popen:
+        pkg, exe = NODE_EXES[name]
+        cmd = [str(G.executable(pkg, exe)), "--ros-args", "--params-file", str(params),
+               "-p", "use_sim_time:=true", "-p", "input_lost_grace_s:=600.0"]
+        if name == "recorder":
+            cmd += ["-p", f"bag_dir:={tmp_path / 'bag'}", "-p", f"status_file:={status_file}"]
+        logs[name + tag] = tmp_path / f"{name}{tag}.log"
+        with open(logs[name + tag], "wb") as f:
+            procs[name + tag] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
+                                                 env=env, stdin=subprocess.DEVNULL)
+        return procs[name + tag]
+
+    def text(name: str) -> str:
+        return logs[name].read_text(errors="replace")
+
+    try:
+        for name, _, _ in G.NODES:
+            start(name)
+        wait_for(lambda: recorded(status_file) >= 2000
+                 or any(q.poll() is not None for q in procs.values()),
+                 what="2000 samples recorded by the hand-started graph")
+        assert all(q.poll() is None for q in procs.values()), \
+            {n: text(n)[-2000:] for n, q in procs.items() if q.poll() is not None}
+        procs["inverse_controller"].kill()
+        lost = f"input {T.PZT_DRIVE} lost its publisher (inverse_controller)"
+        for peer in ("plant_sim", "adaptive_modeler"):
+            wait_for(lambda: lost in text(peer), what=f"{peer} to report the lost controller")
+        again = start("inverse_controller", "_restarted")
+        again.wait(timeout=120)
+        restarted = text("inverse_controller_restarted")
+        assert again.returncode == 1, restarted
+        assert "Traceback" not in restarted
+        refusals = [ln for ln in restarted.splitlines() if "refusing to join" in ln]
+        assert len(refusals) == 1, restarted
+        assert "already at sample" in refusals[0] and "start a new run" in refusals[0]
+        # the refused controller published nothing: the plant is still waiting at its sample
+        assert procs["plant_sim"].poll() is None
+    finally:
+        for q in procs.values():
+            if q.poll() is None:
+                q.kill()
+            q.wait(timeout=30)
+    for name in ("plant_sim", "adaptive_modeler", "ldv_sensors", "recorder"):
+        assert "Traceback" not in text(name), name
+
+
+# ------------------------------------------------------------------------------ e
+def test_the_recorder_reports_a_topic_that_stops_while_others_go_on(tmp_path):
+    scn = short_scenario(20.0)
+    box: dict = {}
+    progress = {"n": 0}
+
+    def run():
+        try:
+            G.run_graph(scn, tmp_path, domain_id=BASE, stall_timeout_s=600.0,
+                        progress=lambda k, n: progress.__setitem__("n", k),
+                        extra_args={"recorder": ["-p", "gap_timeout_s:=1.0"]})
+        except BaseException as exc:  # noqa: BLE001
+            box["err"] = exc
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    marker = str(tmp_path)
+    ldv = []
+    try:
+        wait_for(lambda: progress["n"] >= 2000 or not th.is_alive(), what="2000 samples")
+        assert progress["n"] >= 2000, f"no progress: {box.get('err')}"
+        ldv = [pid for pid in node_pids(marker) if "ldv_sensors" in
+               Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")]
+        assert len(ldv) == 1
+        os.kill(ldv[0], signal.SIGSTOP)  # its topics stop; the plant's go on (flow window)
+
+        def gaps():
+            st = read_status(tmp_path / G.STATUS_FILE)
+            return st.gaps if st is not None else ()
+        wait_for(lambda: gaps() or not th.is_alive(), what="the recorder to report a gap")
+        assert any(t in g for g in gaps() for t in (T.LDV_DISK_NM, T.LDV_SLIDER_NM,
+                                                    T.LDV_FLYING_HEIGHT_NM)), gaps()
+        os.kill(ldv[0], signal.SIGKILL)
+        th.join(timeout=120)
+        assert not th.is_alive()
+    finally:
+        kill_all(ldv)
+        th.join(timeout=120)
+        kill_all(node_pids(marker))
+    assert isinstance(box.get("err"), G.GraphError) and box["err"].node == "ldv_sensors"
+    rec_log = (tmp_path / "logs" / "recorder.log").read_text()
+    assert "sample gap: /nfodd/ldv/" in rec_log
+    data = read_bag(tmp_path / "bag")
+    assert any(w.startswith("recorder: sample gap: /nfodd/ldv/") for w in data.warnings)
+    # the topics are cut to a common length, never lined up shifted
+    lengths = {len(data.float64[t]) for t in T.PER_SAMPLE_TOPICS}
+    assert len(lengths) == 1
+    assert any("cut to its first" in w for w in data.warnings)
+
+
+def test_the_reader_refuses_a_bag_with_shifted_samples(tmp_path):
+    from nfodd_bringup import bag as bagmod
+    with bagmod.BagWriter(tmp_path / "bag", custom_data={
+            "sample_gaps": '["sample misalignment: /nfodd/pzt/drive carried 3 message(s) '
+                           'beyond sample 9 (expected 10): its samples are shifted"]'}) as w:
+        w.add_topic(T.PZT_DRIVE, T.FLOAT64_TYPE)
+        for k in range(10):
+            w.write_float64(T.PZT_DRIVE, k, float(k))
+    with pytest.raises(BagError) as exc:
+        read_bag(tmp_path / "bag")
+    assert "shifted" in str(exc.value) and "\n" not in str(exc.value)
