@@ -111,6 +111,10 @@ def test_graph_equals_inprocess(tmp_path, composed):
         assert np.array_equal(gidx, idx), topic
         assert np.array_equal(gw, w), topic
     assert data.custom_data["backend"] == "graph"
+    # every node got the run's id; the recorder wrote it, and found no gap
+    assert res.run_id.startswith("run-") and data.custom_data["run_id"] == res.run_id
+    assert final.run_id == res.run_id and final.gaps == ()
+    assert data.custom_data["sample_gaps"] == "[]"
     # every process ends with its CPU cost per sample (what benchmarks/bench_graph.py reads)
     logs = sorted((tmp_path / "logs").glob("*.log"))
     assert len(logs) == (1 if composed else len(G.NODES))

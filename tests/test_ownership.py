@@ -171,6 +171,18 @@ def test_sigkill_of_the_launcher_the_nodes_exit_on_their_own(tmp_path):
     assert not read_bag(out / "bag").truncated
 
 
+def test_a_node_whose_launcher_is_already_gone_does_not_start(tmp_path):
+    """The runner's parent-pid check: NFODD_PARENT_PID names a process that is not its parent."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain(3)), NFODD_PARENT_PID=str(os.getpid()))
+    wrapper = [sys.executable, "-c", "import subprocess, sys; "
+               "sys.exit(subprocess.call(sys.argv[1:]))",
+               str(G.executable("nfodd_sensors", "ldv_sensors"))]
+    p = subprocess.run(wrapper, capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert p.stderr.strip().splitlines() == [
+        f"[ldv_sensors] launcher (pid {os.getpid()}) is gone: not starting"], p.stderr
+
+
 # ------------------------------------------------------------------------------ c
 def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
     dom = domain(1)

@@ -6,10 +6,12 @@ Start the nfodd node graph on a ROS 2 install.
 
 The same processes and the same YAML (share/nfodd_bringup/config/<scenario>.yaml, or a .yaml
 path) as ``nfodd run --backend graph``: namespace /nfodd, use_sim_time true. When the recorder has
-finalised the bag it exits and the launch shuts the other nodes down.
+finalised the bag it exits and the launch shuts the other nodes down. Every node gets the
+launch's ``run_id`` (see docs/architecture.md, run identity).
 """
 
 import os
+import uuid
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
@@ -49,7 +51,9 @@ def _nodes(context, *args, **kwargs):
         bag_dir = os.path.join(os.getcwd(), "runs", f"{stem}-launch", "bag")
     record = _truthy(LaunchConfiguration("record").perform(context))
     composed = _truthy(LaunchConfiguration("composed").perform(context))
-    common = [params_file, {"use_sim_time": True}]
+    # one run id for every node of this launch (a node of another run refuses to join it);
+    # no NFODD_PARENT_PID: launch's own shutdown stops these nodes, not the nfodd launcher
+    common = [params_file, {"use_sim_time": True}, {"run_id": f"launch-{uuid.uuid4().hex}"}]
     if not record:
         common.append({"require_recorder": False})
     recorder_params = [{"bag_dir": bag_dir, "scenario_path": params_file}]

@@ -163,7 +163,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     except KeyboardInterrupt as e:
         # graph.RunStopped (SIGTERM, SIGHUP): its one line and exit code 128 + signal
-        print(f"nfodd: {e or 'interrupted'}", file=sys.stderr)
+        print(f"nfodd: {str(e) or 'interrupted'}", file=sys.stderr)
         return int(getattr(e, "exit_code", 130))
 
 

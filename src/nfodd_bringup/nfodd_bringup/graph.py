@@ -90,6 +90,7 @@ class GraphResult:
     returncodes: Dict[str, Optional[int]] = field(default_factory=dict)
     total_s: float = 0.0              # launcher: start of the first process to the end of teardown
     log_dir: Optional[Path] = None
+    run_id: str = ""                  # the id every node of the run was given
 
 
 def executable(package: str, exe: str) -> Path:
@@ -345,7 +346,7 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
     total = time.monotonic() - t0
     return GraphResult(bag_dir=bag_dir, wall_s=status.wall_s or total,
                        returncodes={p.name: p.poll() for p in procs}, total_s=total,
-                       log_dir=log_dir)
+                       log_dir=log_dir, run_id=run_id)
 
 
 def _stop_recorder_first(procs: List[_Proc], rec_name: str) -> None:

@@ -63,7 +63,7 @@ RECORDER_PARAMS = (
     {"name": "status_file", "default": "", "type": str,
      "description": "JSON status file to keep up to date (run_status; empty: none)",
      "read_only": True},
-    {"name": "gap_timeout_s", "default": 5.0, "type": float, "lo": 0.1, "hi": 3600.0,
+    {"name": "gap_timeout_s", "default": 10.0, "type": float, "lo": 0.1, "hi": 3600.0,
      "description": "a per-sample topic still for this long (wall clock) while another goes "
                     "on is reported as a sample gap", "read_only": True},
 )
@@ -139,6 +139,7 @@ class RecorderNode(Node):
         self._weights_expected = self.n_total // C.MODEL_COPY_PERIOD_SAMPLES
         self._weights_count = {T.MODEL_WEIGHTS: 0, T.CONTROLLER_WEIGHTS: 0}
         self._subscribed = False
+        self._given_run_id = str(run["run_id"])
         self.membership = None
         if self.bus is None:
             self.membership = RunMembership(self, run["run_id"], self.topics)
@@ -154,8 +155,8 @@ class RecorderNode(Node):
 
     @property
     def run_id(self) -> str:
-        """The run this recording belongs to ("" if none was given or adopted)."""
-        return self.membership.run_id if self.membership is not None else ""
+        """Return the run this recording belongs to ("" if none was given or adopted)."""
+        return self.membership.run_id if self.membership is not None else self._given_run_id
 
     def _subscribe(self) -> None:
         self._subscribed = True
@@ -188,7 +189,7 @@ class RecorderNode(Node):
         self.get_logger().warning(line)
 
     def _check_gaps(self) -> None:
-        """A topic still for gap_timeout_s while another went on: a gap (reported once)."""
+        """Report a topic still for gap_timeout_s while another went on (a gap, once)."""
         now = time.monotonic()
         top = max(self.counts)
         for i, c in enumerate(self.counts):

@@ -45,9 +45,10 @@ class SampleNode(Node):
     ``inputs``: the per-sample topics :meth:`step` takes, in its argument order; ``outputs``:
     the per-sample topics it publishes, in the order of :meth:`step`'s result (values beyond
     the last output are not published). Hooks a node may override: :meth:`on_start`,
-    :meth:`stall_extra`, :meth:`diag_values`, :meth:`on_input_lost`; a node that holds samples back (flow window,
-    model snapshots) sets :attr:`limit` and calls :meth:`process_ready` when it rises (an
-    attribute, not a method: the composed process reads it once per sample). A node that
+    :meth:`stall_extra`, :meth:`diag_values`, :meth:`on_input_lost`; a node that holds
+    samples back (flow window, model snapshots) sets :attr:`limit` and calls
+    :meth:`process_ready` when it rises (an attribute, not a method: the composed process
+    reads it once per sample). A node that
     publishes more than Float64 outputs adds those publishers to :attr:`gate` (``gate.add``).
     """
 
