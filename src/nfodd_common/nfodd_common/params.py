@@ -142,6 +142,12 @@ RUN_PARAMS = (
     {"name": "require_recorder", "default": True, "type": bool,
      "description": "wait for the recorder's subscriptions before publishing", "lo": None,
      "hi": None, "read_only": True},
+    {"name": "run_id", "default": "", "type": str,
+     "description": "the run this node belongs to (the nfodd launcher sets it; empty: adopt "
+                    "the id of the graph it joins)", "lo": None, "hi": None, "read_only": True},
+    {"name": "input_lost_grace_s", "default": 5.0, "type": float, "lo": 0.0, "hi": 3600.0,
+     "description": "wall-clock seconds a node waits after an input lost its publisher before "
+                    "it stops with exit code 1", "read_only": True},
 )
 
 

@@ -131,5 +131,5 @@ def given_params(node: Node, names: Iterable[str]) -> set[str]:
 
 
 def declare_run_params(node: Node) -> dict:
-    """scenario, seed, duration_s, require_recorder; returns their values."""
+    """Declare scenario, seed, duration_s, require_recorder, run_id, input_lost_grace_s."""
     return read_params(node, declare_params(node, RUN_PARAMS))

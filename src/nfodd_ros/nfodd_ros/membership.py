@@ -1,0 +1,125 @@
+"""
+Run identity: which run a node belongs to, and whether it may join the graph it finds.
+
+Every node of the graph announces itself on :data:`RUN_TOPIC` (std_msgs/String, JSON
+``{"run_id": str, "node": str, "sample": int}``; RELIABLE, TRANSIENT_LOCAL, depth 1: a late
+subscriber gets each live node's latest announcement at once). ``sample`` is how far the node
+got (samples processed, for the recorder samples recorded); it is re-announced at most every
+tick (0.25 s) when it changed, never per sample.
+
+A node joins before it subscribes to its per-sample inputs. Nothing in the graph advances past
+sample 0 before every node subscribed (the subscriber gates), so a node that finds a peer past
+sample 0 came late (a restart, a stale node): its sample 0 would be the run's sample N, and it
+refuses in one line instead of joining shifted. A node whose ``run_id`` parameter is set (the
+nfodd launcher sets it) also refuses any peer of another run (or of none: a stale node started
+by hand); a node started by hand (``run_id`` empty) adopts the id of the first peer that has
+one.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Iterable, Optional
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from nfodd_common import topics as T
+
+#: the run announcement topic (belongs in nfodd_common.topics; kept here until it moves there)
+RUN_TOPIC = T.NAMESPACE + "/run"
+#: latched: a node joining later gets every live peer's last announcement
+RUN_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                     depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: how long (s, wall clock) a joining node waits for the publishers of its inputs to show.
+#: DDS discovery has no "complete" event; a live peer shows within a few hundred ms on an idle
+#: machine (first announcements at 100 ms intervals), but 2 s missed one on a loaded 2-core
+#: machine. The wait ends at once when every expected peer was heard; in a launcher run they
+#: all come up, so only a node started alone pays it in full.
+JOIN_WAIT_S = 5.0
+#: how long (s) a node waits for a publisher of its inputs that it sees in the ROS graph but
+#: has not heard on RUN_TOPIC yet (the latched announcement follows the match); then it joins
+JOIN_MAX_WAIT_S = 30.0
+
+
+class RunMembership:
+    """
+    A node's announcement on :data:`RUN_TOPIC` and its join check.
+
+    ``inputs``: the node's per-sample input topics; their publishers (from
+    :data:`nfodd_common.topics.PER_SAMPLE_TOPICS`) are the peers to hear before deciding, and
+    a publisher of one of them that is visible in the ROS graph is waited for (up to
+    :data:`JOIN_MAX_WAIT_S`). :meth:`verdict` returns None while still listening, then ""
+    (join) or the refusal line.
+    """
+
+    def __init__(self, node, run_id: str, inputs: Iterable[str] = ()):
+        self.node = node
+        self.name = node.get_name()
+        self.run_id = str(run_id)
+        self.given = bool(self.run_id)
+        self.inputs = [t for t in inputs if t in T.PER_SAMPLE_TOPICS]
+        self.expected = {T.PER_SAMPLE_TOPICS[t][1] for t in self.inputs} - {self.name}
+        #: {node name: its latest announcement}
+        self.peers: dict = {}
+        self._t0 = time.monotonic()
+        self._sample = None
+        self._pub = node.create_publisher(String, RUN_TOPIC, RUN_QOS)
+        node.create_subscription(String, RUN_TOPIC, self._on_announcement, RUN_QOS)
+        self.announce(0)
+
+    def _on_announcement(self, msg) -> None:
+        try:
+            d = json.loads(msg.data)
+            name, run_id, sample = str(d["node"]), str(d["run_id"]), int(d["sample"])
+        except (ValueError, KeyError, TypeError):
+            return  # not ours
+        if name != self.name:
+            self.peers[name] = {"run_id": run_id, "sample": sample}
+
+    def _visible(self) -> set:
+        """Names of the nodes the ROS graph shows publishing one of the inputs."""
+        names = set()
+        for t in self.inputs:
+            names.update(i.node_name for i in self.node.get_publishers_info_by_topic(t))
+        return names - {self.name}
+
+    def announce(self, sample: int) -> None:
+        """Publish this node's run id and progress if the progress changed."""
+        if sample == self._sample:
+            return
+        self._sample = sample
+        self._pub.publish(String(data=json.dumps(
+            {"run_id": self.run_id, "node": self.name, "sample": int(sample)})))
+
+    def verdict(self) -> Optional[str]:
+        """None: still listening; "": join; else the one-line reason to refuse."""
+        waited = time.monotonic() - self._t0
+        heard = set(self.peers)
+        if not self.expected <= heard and waited < JOIN_WAIT_S:
+            return None
+        if self._visible() - heard and waited < JOIN_MAX_WAIT_S:
+            return None  # a live publisher of an input, its announcement not here yet
+        for name, p in sorted(self.peers.items()):
+            # a node given its run id (by the launcher) accepts only peers of that run; a
+            # hand-started one (no id) only refuses peers of two different runs
+            if self.given and p["run_id"] != self.run_id:
+                other = f"run {p['run_id']}" if p["run_id"] else "no run id (started by hand)"
+                return (f"refusing to join: this node belongs to run {self.run_id} but {name} "
+                        f"on this domain has {other}")
+        ahead = [(p["sample"], name) for name, p in self.peers.items() if p["sample"] > 0]
+        if ahead:
+            sample, name = max(ahead)
+            run = self.run_id or next((p["run_id"] for p in self.peers.values() if p["run_id"]),
+                                      "")
+            return (f"refusing to join: the run{' ' + run if run else ''} is already at sample "
+                    f"{sample} ({name}); a node cannot rejoin a run in progress (its sample 0 "
+                    f"would be the run's sample {sample}): start a new run")
+        if not self.run_id:
+            self.run_id = next((p["run_id"] for _, p in sorted(self.peers.items())
+                                if p["run_id"]), "")
+            if self.run_id:
+                self._sample = None
+                self.announce(0)
+        return ""
