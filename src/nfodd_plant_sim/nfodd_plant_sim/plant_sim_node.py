@@ -144,6 +144,14 @@ class PlantSimNode(SampleNode):
         else:
             self._drive_queue.clear()  # latched: a late drive is ignored
 
+    def on_input_lost(self, topic: str) -> None:
+        """Hand a lost drive publisher to the safety supervisor (not the default stop)."""
+        if topic != T.PZT_DRIVE:
+            SampleNode.on_input_lost(self, topic)
+        elif self.fault_cause is None and self.started and self.k < self.n_total:
+            gone = ", ".join(self._drive_pub_names) or "unknown node"
+            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
+
     def _watch(self) -> None:
         """Watchdog tick (wall clock): a drive publisher gone, or a drive overdue."""
         if self.fault_cause is not None or not self.started or self.k >= self.n_total:
