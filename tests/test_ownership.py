@@ -22,6 +22,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
@@ -30,6 +31,7 @@ from nfodd_bringup import graph as G  # noqa: E402
 from nfodd_bringup.bag import BagError, read_bag  # noqa: E402
 from nfodd_bringup.run_status import read_status  # noqa: E402
 from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
+from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
 
 
@@ -255,8 +257,11 @@ def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
             {n: text(n)[-2000:] for n, q in procs.items() if q.poll() is not None}
         procs["inverse_controller"].kill()
         lost = f"input {T.PZT_DRIVE} lost its publisher (inverse_controller)"
-        for peer in ("plant_sim", "adaptive_modeler"):
-            wait_for(lambda: lost in text(peer), what=f"{peer} to report the lost controller")
+        wait_for(lambda: lost in text("adaptive_modeler"),
+                 what="adaptive_modeler to report the lost controller")
+        # the plant hands a lost drive to its safety supervisor: drive fault, head parked
+        wait_for(lambda: "drive fault at sample" in text("plant_sim"),
+                 what="plant_sim to report its drive fault")
         again = start("inverse_controller", "_restarted")
         again.wait(timeout=120)
         restarted = text("inverse_controller_restarted")
@@ -265,8 +270,10 @@ def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
         refusals = [ln for ln in restarted.splitlines() if "refusing to join" in ln]
         assert len(refusals) == 1, restarted
         assert "already at sample" in refusals[0] and "start a new run" in refusals[0]
-        # the refused controller published nothing: the plant is still waiting at its sample
-        assert procs["plant_sim"].poll() is None
+        # the plant parked the head and ended the run with its fault status (exit 3)
+        procs["plant_sim"].wait(timeout=120)
+        assert procs["plant_sim"].returncode == 3, text("plant_sim")[-2000:]
+        assert "fault:" in text("plant_sim")
     finally:
         for q in procs.values():
             if q.poll() is None:
@@ -320,10 +327,13 @@ def test_the_recorder_reports_a_topic_that_stops_while_others_go_on(tmp_path):
     assert "sample gap: /nfodd/ldv/" in rec_log
     data = read_bag(tmp_path / "bag")
     assert any(w.startswith("recorder: sample gap: /nfodd/ldv/") for w in data.warnings)
-    # the topics are cut to a common length, never lined up shifted
-    lengths = {len(data.float64[t]) for t in T.PER_SAMPLE_TOPICS}
-    assert len(lengths) == 1
-    assert any("cut to its first" in w for w in data.warnings)
+    # the topics keep their own lengths, aligned from sample 0 (the n-th message is sample n:
+    # its log time says so), never lined up shifted
+    for t in T.PER_SAMPLE_TOPICS:
+        n = len(data.float64[t])
+        assert np.array_equal(data.log_time_ns[t], np.arange(n) * C.SAMPLE_PERIOD_NS), t
+    assert len({len(data.float64[t]) for t in T.PER_SAMPLE_TOPICS}) > 1
+    assert any("different lengths" in w for w in data.warnings)
 
 
 def test_the_reader_refuses_a_bag_with_shifted_samples(tmp_path):

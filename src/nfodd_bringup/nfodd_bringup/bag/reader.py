@@ -408,18 +408,16 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
     return out
 
 
-#: per-sample topics besides T.PER_SAMPLE_TOPICS (the n-th message of each is sample n)
-_MORE_PER_SAMPLE = (getattr(T, "PLANT_SUPERVISOR_STATE", ""), getattr(T, "LDV_VALIDITY", ""))
-
-
 def _align(bag, out: BagData) -> None:
     """
     Never line up shifted signals: the n-th message of every per-sample topic is sample n.
 
     The graph's recorder lists what it saw in custom_data ``sample_gaps``: a misalignment
     (a topic carried more messages than the run has samples: a node rejoined) is a
-    :class:`BagError`; a gap is a warning. Per-sample topics of different lengths (a run
-    stopped early) are cut to the shortest, with a warning: cutting the end keeps them aligned.
+    :class:`BagError`; a gap is a warning. Per-sample topics of different lengths (a run that
+    ended in a fault: the plant goes on until the head is parked after the controller stopped)
+    keep every sample, with a warning: the n-th message is sample n on every topic, so they
+    stay aligned from sample 0 and an analysis uses the samples it has.
     """
     try:
         gaps = [str(g) for g in json.loads(out.custom_data.get("sample_gaps", "[]") or "[]")]
@@ -431,18 +429,13 @@ def _align(bag, out: BagData) -> None:
                        f"to line the topics up")
     for g in gaps:
         out.warnings.append(f"recorder: {g}")
-    names = set(T.PER_SAMPLE_TOPICS) | {t for t in _MORE_PER_SAMPLE if t}
-    lengths = {t: len(v) for t, v in out.float64.items() if t in names}
+    lengths = {t: len(v) for t, v in out.float64.items() if t in T.PER_SAMPLE_TOPICS}
     if len(set(lengths.values())) > 1:
-        n = min(lengths.values())
         short = min(lengths, key=lengths.get)
         long_ = max(lengths, key=lengths.get)
-        out.warnings.append(f"per-sample topics of different lengths ({short}: {n}, {long_}: "
-                            f"{lengths[long_]}): every topic cut to its first {n} samples")
-        for t in lengths:
-            out.float64[t] = out.float64[t][:n]
-            if t in out.log_time_ns:
-                out.log_time_ns[t] = out.log_time_ns[t][:n]
+        out.warnings.append(f"per-sample topics of different lengths ({short}: "
+                            f"{lengths[short]}, {long_}: {lengths[long_]}): each keeps its "
+                            f"samples, aligned from sample 0")
 
 
 def bag_summary(data: BagData) -> str:
