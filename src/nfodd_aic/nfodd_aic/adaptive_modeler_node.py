@@ -5,7 +5,10 @@ Sample k is processed as soon as drive(k) (/nfodd/pzt/drive) and the measured sl
 sample k (/nfodd/ldv/slider_displacement_nm) arrived. Publishes the modelling error per sample
 and, every ``copy_period_samples``, a weight snapshot (nfodd_interfaces/FilterWeights,
 sample_index = the snapshot's sample, header.stamp = its simulated time).
-Service /nfodd/aic/reset_model (std_srvs/Trigger) forgets the model.
+Service /nfodd/aic/reset_model (std_srvs/Trigger) forgets the model; during control the
+inverse controller does not take the collapsed model copy and freezes on its old one (see
+``InverseController``), so a reset does not drop the head. The divergence guard's actions are
+logged with their reasons and its state is in the diagnostics.
 """
 
 from __future__ import annotations
@@ -22,6 +25,13 @@ from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 
 from .modeler import AdaptiveModeler, ModelerConfig
+
+
+def log_guard_events(node, events, logged: int) -> int:
+    """Log the guard events from index ``logged`` on as warnings; return the new count."""
+    for ev in events[logged:]:
+        node.get_logger().warning(f"guard: {ev.action} at sample {ev.sample}: {ev.reason}")
+    return len(events)
 
 
 def weights_msg(sample_index: int, weights) -> FilterWeights:
@@ -44,27 +54,35 @@ class AdaptiveModelerNode(SampleNode):
         names = declare_params(self, describe(ModelerConfig))
         self.modeler = AdaptiveModeler(from_mapping(ModelerConfig, read_params(self, names)))
         self.snapshots = 0
+        self._events_logged = 0
         self._w_pub = self.create_publisher(FilterWeights, T.MODEL_WEIGHTS, WEIGHTS_QOS)
         self.gate.add(T.MODEL_WEIGHTS, self._w_pub)
         self.create_service(Trigger, T.RESET_MODEL, self._on_reset)
 
     def step(self, drive_nm: float, slider_nm: float):
+        """Process one sample: modelling error out, a weight snapshot when one is due."""
         e = self.modeler.step(drive_nm, slider_nm)
         snap = self.modeler.pop_snapshot()
         if snap is not None:
             self._w_pub.publish(weights_msg(*snap))
             self.snapshots += 1
+        self._events_logged = log_guard_events(self, self.modeler.guard_events,
+                                               self._events_logged)
         return (e,)
 
     def diag_values(self) -> dict:
+        """Return the diagnostics of the modeler (snapshots, error, guard)."""
+        g = self.modeler.guard
         return {"snapshots": self.snapshots,
-                "model_error_nm": f"{self.modeler.last_error_nm:.3f}"}
+                "model_error_nm": f"{self.modeler.last_error_nm:.3f}",
+                "guard_state": g.state, "guard_events": len(g.events)}
 
     def _on_reset(self, request, response):
         self.modeler.reset()
         # keep counting samples: the snapshot schedule follows the sample index
         self.modeler.k = self.k - 1
-        self.get_logger().info(f"model reset at sample {self.k}")
+        self.get_logger().info(f"model reset at sample {self.k} (during control the inverse "
+                               "controller keeps its model copy and freezes)")
         response.success = True
         response.message = f"model weights reset at sample {self.k}"
         return response

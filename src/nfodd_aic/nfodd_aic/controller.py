@@ -32,12 +32,17 @@ from typing import Optional
 import numpy as np
 
 from nfodd_common import constants as C
+from nfodd_common import topics as T
 from nfodd_common.params import param
 
+from . import guard as G
 from .nlms import NlmsFilter, TapDelayLine
 from .training import TrainingConfig, TrainingSignal
 
 MODES = ("flying_height", "tracking", "hysteresis")
+#: LDV validity bits (nfodd_common.topics) of the disk resp. the slider measurement.
+DISK_BAD = T.LDV_DISK_DROPOUT | T.LDV_DISK_CLIPPED
+SLIDER_BAD = T.LDV_SLIDER_DROPOUT | T.LDV_SLIDER_CLIPPED
 
 
 @dataclass
@@ -92,6 +97,46 @@ class ControllerConfig:
     open_loop_start_s: float = param(0.0, "hysteresis mode: command drives the PZT directly from (s)", 0.0, 3600.0)
     open_loop_end_s: float = param(0.0, "hysteresis mode: ... until (s); equal to start = no open-loop phase",
                                    0.0, 3600.0)
+    guard_enabled: bool = param(
+        True, "divergence guard of the control loop (README, adaptive loop guard): freeze, fall "
+        "back to the last good weights, then AIC off; false = the unguarded paper loop")
+    guard_settle_s: float = param(
+        0.1, "guard: weight and error watchdogs arm this long after control starts (s); "
+        "saturation and a weight norm above floor x ratio act at once", 0.0, 3600.0)
+    guard_baseline_s: float = param(
+        0.5, "guard: time constant of the running baselines of weight norm and error energy "
+        "(s)", 1.0e-3, 3600.0)
+    guard_fast_samples: int = param(
+        20, "guard: averaging length of the error energy compared to its baseline (samples)",
+        1, 100000)
+    guard_weight_ratio: float = param(
+        10.0, "guard: trip when |W_c| exceeds this x its baseline (and the floor)", 1.5, 1.0e6)
+    guard_weight_floor: float = param(
+        0.5, "guard: |W_c| below this never trips (um/um); the shipped runs converge to ~0.1",
+        1.0e-6, 1.0e6)
+    guard_error_ratio: float = param(
+        16.0, "guard: trip when the error energy exceeds this x its baseline (and the floor "
+        "squared)", 1.5, 1.0e9)
+    guard_error_floor_nm: float = param(
+        200.0, "guard: an error rms below this never trips (nm)", 1.0, 1.0e6)
+    guard_saturation_samples: int = param(
+        5, "guard: consecutive drive samples at drive_limit_nm or slew-limited that trip (the "
+        "plant's supervisor retracts after 10)", 1, 100000)
+    guard_slew_nm: float = param(
+        5000.0, "guard: a drive step of this or more per sample counts as slew-limited (nm; "
+        "the supervisor's default slew limit x Ts)", 1.0, 1.0e6)
+    guard_recover_samples: int = param(
+        2000, "guard: samples on the last good weights to bring the error back before AIC is "
+        "switched off", 1, 10000000)
+    guard_ramp_nm_per_sample: float = param(
+        200.0, "after a guard action or a reset the drive moves at most this per sample (nm): "
+        "a ramp, never a step; AIC off ramps the drive to 0", 1.0, 1.0e6)
+    guard_model_ratio: float = param(
+        0.5, "during control a model copy whose norm falls below this x the copy in use (a "
+        "reset model) is not taken and the controller freezes on the old one", 0.0, 1.0)
+    dropout_limit_samples: int = param(
+        50, "consecutive invalid LDV samples bridged (no adaptation); a longer dropout is a "
+        "fault: AIC off, drive ramped to 0", 1, 1000000)
 
 
 class RevolutionPreview:
@@ -153,6 +198,12 @@ class RevolutionPreview:
         """Sample of the latest spindle index pulse."""
         return self._marks[-1]
 
+    def predict(self, k: int) -> float:
+        """Return the signal expected at sample k from the latest whole revolution."""
+        p = self.period_samples
+        revs = max(1, math.ceil(1.0 / p))
+        return self._at(k - revs * p)
+
     def angle(self, k: float) -> float:
         """Spindle angle (rad, not wrapped) at sample k from the fitted revolution start."""
         return 2.0 * math.pi * (k - self.origin) / self.period_samples
@@ -204,6 +255,10 @@ class InverseController:
         self._xac_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS))
         self.k = -1
         self.drive_limited_samples = 0
+        self._last_disk_nm = 0.0
+        self._last_slider_nm = 0.0
+        self._invalid_run = 0
+        self.invalid_samples = 0
 
     def reset_controller(self) -> None:
         """Forget C_hat (weights to zero) and its filtered-x history."""
@@ -218,6 +273,53 @@ class InverseController:
         self._harm_orders = np.arange(1, n + 1, dtype=float)
         self._harm_stale = True  # recompute P_hat's gain at the harmonics before the next use
         self.last_system_error_nm = 0.0
+        # the divergence guard starts over (its event list is kept across resets)
+        old = getattr(self, "guard", None)
+        self.guard = G.DivergenceGuard(
+            settle_samples=C.samples(c.guard_settle_s),
+            baseline_samples=C.samples(c.guard_baseline_s),
+            fast_samples=c.guard_fast_samples, weight_ratio=c.guard_weight_ratio,
+            weight_floor=c.guard_weight_floor, error_ratio=c.guard_error_ratio,
+            error_floor=c.guard_error_floor_nm / C.AIC_UNIT_NM,
+            saturation_samples=c.guard_saturation_samples,
+            recover_samples=c.guard_recover_samples, enabled=c.guard_enabled)
+        if old is not None:
+            self.guard.events = old.events
+        # ramp the drive from where it is (a reset or a guard action must not step it)
+        self._ramping = getattr(self, "last_drive_nm", 0.0) != 0.0
+        self.last_drive_nm = getattr(self, "last_drive_nm", 0.0)
+
+    @property
+    def guard_events(self) -> list:
+        """Every guard action so far: (sample, action, reason)."""
+        return self.guard.events
+
+    @property
+    def guard_state(self) -> float:
+        """Numeric guard state of the control loop: 0 ok, 1 frozen, 2 off."""
+        return self.guard.code
+
+    def _snapshot(self):
+        return (self.filter.w.copy(), self.dc_weight, [list(w) for w in self.harmonic_weights])
+
+    def _restore(self, good) -> None:
+        if good is None:
+            self.filter.w[:] = 0.0
+            self.dc_weight = 0.0
+            for w in self.harmonic_weights:
+                w[0] = w[1] = 0.0
+            return
+        w, dc, harm = good
+        self.filter.w[:] = w
+        self.dc_weight = dc
+        for dst, src in zip(self.harmonic_weights, harm):
+            dst[0], dst[1] = src
+
+    def freeze(self, reason: str) -> None:
+        """Stop adapting C_hat (weights kept), recorded as a guard event with ``reason``."""
+        if self.guard.state == G.OK:
+            self.guard.force(self.k, G.FREEZE, reason)
+            self._ramping = True
 
     def initial_drives(self) -> list[float]:
         """Drives of samples 0 .. L-1, before any measurement exists (the pipeline's fill)."""
@@ -226,7 +328,23 @@ class InverseController:
     def queue_model_weights(self, sample_index: int, weights_um: np.ndarray) -> None:
         """A P_hat snapshot taken after ``sample_index``; it becomes the model copy before
         sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES`` (a fixed, deterministic schedule)."""
-        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES, np.array(weights_um, dtype=float)))
+        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES,
+                              np.array(weights_um, dtype=float)))
+
+    def _take_model_copy(self, k: int, w: np.ndarray) -> None:
+        """Use a new model copy, unless it collapsed during control (a reset model)."""
+        c = self.config
+        if (c.guard_enabled and c.guard_model_ratio > 0.0
+                and self.phase(k + c.drive_latency_samples) == "control"
+                and self.guard.state != G.OFF):
+            old = G.weight_norm(self.model_copy)
+            new = G.weight_norm(w)
+            if old > 0.0 and not new >= c.guard_model_ratio * old:
+                self.freeze(f"model copy norm fell from {old:.4g} to {new:.4g} (model reset?): "
+                            "old copy kept, adaptation frozen")
+                return
+        self.model_copy = w
+        self._harm_stale = True
 
     def set_setpoint(self, height_nm: float) -> tuple[bool, str]:
         """Validate and apply a flying-height setpoint; the old one stays if refused."""
@@ -258,20 +376,42 @@ class InverseController:
         return "idle"
 
     # ------------------------------------------------------------------ per sample
-    def step(self, k: int, disk_meas_nm: float, slider_meas_nm: float, spindle_index: float) -> tuple:
-        """Process the measurements of sample k.
+    def step(self, k: int, disk_meas_nm: float, slider_meas_nm: float, spindle_index: float,
+             validity: int = 0) -> tuple:
+        """
+        Process the measurements of sample k.
 
-        Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for sample
-        k + L; command and system error are the values of sample k.
+        ``validity`` is the LDV's bit mask of the sample (``nfodd_common.topics``: disk or
+        slider dropout / clipped; 0 = both valid). An invalid sample does not adapt anything;
+        a bad disk sample is bridged by the revolution preview's prediction, a bad slider
+        sample by the last valid one; more than ``dropout_limit_samples`` in a row switch AIC
+        off. Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for
+        sample k + L; command and system error are the values of sample k.
         """
         c = self.config
         self.k = k
         unit = C.AIC_UNIT_NM
-        fh = slider_meas_nm - disk_meas_nm
-        self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap, for tracking mode
+        valid = True
+        if validity:
+            valid = False
+            self._invalid_run += 1
+            self.invalid_samples += 1
+            if validity & DISK_BAD:
+                disk_meas_nm = (self._preview.predict(k) if self._preview.ready
+                                else self._last_disk_nm)
+            if validity & SLIDER_BAD:
+                slider_meas_nm = self._last_slider_nm
+            if self._invalid_run == c.dropout_limit_samples + 1 and self.guard.state != G.OFF:
+                self.guard.force(k, G.DISABLE, f"LDV invalid for {self._invalid_run} samples "
+                                 f"(mask {int(validity)}): AIC off, drive ramps to 0")
+        else:
+            self._invalid_run = 0
+            self._last_disk_nm = disk_meas_nm
+            self._last_slider_nm = slider_meas_nm
+            fh = slider_meas_nm - disk_meas_nm
+            self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap (tracking)
         while self._pending and self._pending[0][0] <= k:
-            self.model_copy = self._pending.pop(0)[1]
-            self._harm_stale = True
+            self._take_model_copy(k, self._pending.pop(0)[1])
 
         # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
         if c.mode == "hysteresis":
@@ -318,15 +458,23 @@ class InverseController:
         phase = self.phase(j)
         training = self._training.step()  # one draw per sample, whatever the phase: same sequence in every run
         Xc = Xa[:c.controller_taps]
-        if phase == "control":
+        guard = self.guard
+        if phase == "control" and guard.state == G.OFF:
+            drive = 0.0  # AIC off: the head is left to the compensator loop (ramped below)
+        elif phase == "control":
             # 3. train C_hat on the system error (fig. 4), then drive with it
-            self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
+            adapt = valid and guard.state == G.OK
+            if adapt:
+                self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
             drive = self.filter.predict(Xc)
             if bias:
-                self.dc_weight += c.controller_alpha * e_s * xf_dc / (c.controller_gamma + xf_dc * xf_dc)
+                if adapt:
+                    den = c.controller_gamma + xf_dc * xf_dc
+                    if den > 0.0:
+                        self.dc_weight += c.controller_alpha * e_s * xf_dc / den
                 drive += self.dc_weight * c.dc_reference_um
             if c.harmonic_orders and self._preview.ready:
-                drive += self._harmonic_step(k, e_s)
+                drive += self._harmonic_step(k, e_s if adapt else 0.0)
             drive *= unit
         elif phase == "identify":
             drive = training
@@ -336,9 +484,30 @@ class InverseController:
         else:
             drive = 0.0
         lim = c.drive_limit_nm
+        limited = False
         if drive > lim or drive < -lim:
             drive = lim if drive > 0 else -lim
             self.drive_limited_samples += 1
+            limited = True
+        prev = self.last_drive_nm
+        if self._ramping or guard.state != G.OK:
+            # a ramp from the last drive, never a step (after a reset or a guard action)
+            r = c.guard_ramp_nm_per_sample
+            if drive > prev + r:
+                drive = prev + r
+            elif drive < prev - r:
+                drive = prev - r
+            else:
+                self._ramping = False
+        if phase == "control" and valid:
+            slewed = drive - prev >= c.guard_slew_nm or prev - drive >= c.guard_slew_nm
+            ev = guard.step(k, G.weight_norm(self.filter.w), e_s, limited or slewed,
+                            self._snapshot)
+            if ev is not None and ev.action == G.FREEZE:
+                self._restore(guard.last_good())
+        elif valid:
+            guard.observe_error(e_s)
+        self.last_drive_nm = drive
         self.last_system_error_nm = e_s * unit
         return drive, x * unit, e_s * unit, phase
 

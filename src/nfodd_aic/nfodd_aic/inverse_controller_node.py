@@ -10,7 +10,8 @@ m-th message on /nfodd/pzt/drive is the drive of sample m.
 Inputs: /nfodd/flying_height_setpoint (std_msgs/Float64, nm), service /nfodd/set_flying_height
 (nfodd_interfaces/SetFlyingHeight), parameter ``setpoint_nm`` at run time; start/stop
 identification (std_srvs/Trigger), enable control (std_srvs/SetBool), reset controller
-(std_srvs/Trigger). Bad setpoints (NaN, inf, out of range) are refused with a warning and the
+(std_srvs/Trigger: the drive ramps from where it is, never steps). The divergence guard's
+actions are logged with their reasons, its state is in the diagnostics. Bad setpoints (NaN, inf, out of range) are refused with a warning and the
 previous setpoint stays.
 """
 
@@ -33,7 +34,7 @@ from nfodd_ros.qos import SETPOINT_QOS, WEIGHTS_QOS
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 
-from .adaptive_modeler_node import weights_msg
+from .adaptive_modeler_node import log_guard_events, weights_msg
 from .controller import ControllerConfig, InverseController
 
 PERIOD = C.MODEL_COPY_PERIOD_SAMPLES
@@ -60,6 +61,7 @@ class InverseControllerNode(SampleNode):
             raise ConfigError(f"inverse_controller: {exc}") from None
         #: model snapshots received
         self.snapshots = 0
+        self._events_logged = 0
         self.limit = self.samples_allowed()
         #: True while the node itself writes ``setpoint_nm`` (not a user request)
         self._syncing = False
@@ -87,7 +89,11 @@ class InverseControllerNode(SampleNode):
         if (k + 1) % PERIOD == 0:
             self._w_pub.publish(weights_msg(k, self.ctrl.weights))
         # (drive, command, system error, phase): the first three are the outputs
-        return self.ctrl.step(k, disk_nm, slider_nm, index)
+        out = self.ctrl.step(k, disk_nm, slider_nm, index)
+        if len(self.ctrl.guard_events) > self._events_logged:
+            self._events_logged = log_guard_events(self, self.ctrl.guard_events,
+                                                   self._events_logged)
+        return out
 
     def samples_allowed(self) -> int:
         """Samples below this index have every model snapshot they need."""
@@ -112,7 +118,10 @@ class InverseControllerNode(SampleNode):
                 "setpoint_nm": c.setpoint_nm, "control_enabled": c.control_enabled,
                 "identification_forced": c.identification_forced, "snapshots": self.snapshots,
                 "system_error_nm": f"{c.last_system_error_nm:.3f}",
-                "drive_limited_samples": c.drive_limited_samples}
+                "drive_limited_samples": c.drive_limited_samples,
+                "guard_state": c.guard.state, "guard_events": len(c.guard_events),
+                "guard_last": (f"{c.guard_events[-1].action} at {c.guard_events[-1].sample}"
+                               if c.guard_events else "")}
 
     # ------------------------------------------------------------------ setpoints and services
     def _apply_setpoint(self, value, source: str) -> tuple[bool, str]:
@@ -190,8 +199,10 @@ class InverseControllerNode(SampleNode):
 
     def _on_reset(self, request, response):
         self.ctrl.reset_controller()
-        self.get_logger().info(f"controller reset at sample {self.k}")
-        response.success, response.message = True, f"controller weights reset at sample {self.k}"
+        self.get_logger().info(f"controller reset at sample {self.k} (drive ramps from "
+                               f"{self.ctrl.last_drive_nm:g} nm, guard re-armed)")
+        response.success = True
+        response.message = f"controller weights reset at sample {self.k}; the drive ramps"
         return response
 
 

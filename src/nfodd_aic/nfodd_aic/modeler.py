@@ -19,9 +19,12 @@ from typing import Optional
 
 import numpy as np
 
-from nfodd_common.constants import AIC_UNIT_NM, MODEL_COPY_PERIOD_SAMPLES, MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA
+from nfodd_common import constants as C
+from nfodd_common.constants import (AIC_UNIT_NM, MODEL_COPY_PERIOD_SAMPLES, MODEL_TAPS,
+                                    NLMS_ALPHA, NLMS_GAMMA)
 from nfodd_common.params import param
 
+from . import guard as G
 from .nlms import NlmsFilter, TapDelayLine
 
 
@@ -38,6 +41,31 @@ class ModelerConfig:
     copy_period_samples: int = param(MODEL_COPY_PERIOD_SAMPLES,
                                      "a weight snapshot for the controller's model copy every N samples",
                                      1, 100000, read_only=True)
+    guard_enabled: bool = param(
+        True, "divergence guard of P_hat: freeze on the last good snapshot when the weights or "
+        "the modelling error run away")
+    guard_settle_s: float = param(
+        1.0, "guard: its weight and error watchdogs arm this long after the first sample (s)",
+        0.0, 3600.0)
+    guard_baseline_s: float = param(
+        0.5, "guard: time constant of the baselines of |P_hat| and the error energy (s)",
+        1.0e-3, 3600.0)
+    guard_fast_samples: int = param(
+        20, "guard: averaging length of the error energy compared to its baseline (samples)",
+        1, 100000)
+    guard_weight_ratio: float = param(
+        10.0, "guard: trip when |P_hat| exceeds this x its baseline (and the floor)", 1.5, 1.0e6)
+    guard_weight_floor: float = param(
+        1.0, "guard: |P_hat| below this never trips (um/um); the shipped runs converge to "
+        "~0.13", 1.0e-6, 1.0e6)
+    guard_error_ratio: float = param(
+        100.0, "guard: trip when the error energy exceeds this x its baseline (and the floor "
+        "squared)", 1.5, 1.0e9)
+    guard_error_floor_nm: float = param(
+        500.0, "guard: a modelling error rms below this never trips (nm)", 1.0, 1.0e6)
+    guard_recover_samples: int = param(
+        2000, "guard: samples on the last good weights before P_hat stays frozen for good",
+        1, 10000000)
 
 
 class _DcBlocker:
@@ -78,21 +106,62 @@ class AdaptiveModeler:
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
         self.last_error_nm = 0.0
+        self.invalid_samples = 0
+        old = getattr(self, "guard", None)
+        self.guard = G.DivergenceGuard(
+            settle_samples=C.samples(c.guard_settle_s),
+            baseline_samples=C.samples(c.guard_baseline_s),
+            fast_samples=c.guard_fast_samples, weight_ratio=c.guard_weight_ratio,
+            weight_floor=c.guard_weight_floor, error_ratio=c.guard_error_ratio,
+            error_floor=c.guard_error_floor_nm / AIC_UNIT_NM, saturation_samples=1 << 62,
+            recover_samples=c.guard_recover_samples, snapshot_samples=c.copy_period_samples,
+            enabled=c.guard_enabled)
+        if old is not None:
+            self.guard.events = old.events
 
-    def step(self, drive_nm: float, slider_meas_nm: float) -> float:
-        """Process sample k: u(k) applied drive, d(k) measured slider; returns e(k) in nm."""
+    @property
+    def guard_events(self) -> list:
+        """Every guard action so far: (sample, action, reason)."""
+        return self.guard.events
+
+    @property
+    def guard_state(self) -> float:
+        """Numeric guard state of the modeler: 0 ok, 1 frozen, 2 off (frozen for good)."""
+        return self.guard.code
+
+    def step(self, drive_nm: float, slider_meas_nm: float, valid: bool = True) -> float:
+        """
+        Process sample k: u(k) applied drive, d(k) measured slider; returns e(k) in nm.
+
+        ``valid`` False (an LDV dropout or a clipped sample): no adaptation, and the slider
+        is bridged by the model's prediction y_hat (so e(k) = 0 and the DC blocker carries on
+        from y_hat instead of the bad value).
+        """
         self.k += 1
         u = self._hp_u(drive_nm / AIC_UNIT_NM)
-        d = self._hp_d(slider_meas_nm / AIC_UNIT_NM)
         X = self._tdl.push(u)
-        if self.adapting:
-            _, e = self.filter.update(d, X, self._tdl.energy)
+        if not valid:
+            self.invalid_samples += 1
+            self._hp_d.y1 = self.filter.predict(X)
+            e = 0.0
         else:
-            e = d - self.filter.predict(X)
+            d = self._hp_d(slider_meas_nm / AIC_UNIT_NM)
+            if self.adapting and self.guard.state == G.OK:
+                _, e = self.filter.update(d, X, self._tdl.energy)
+            else:
+                e = d - self.filter.predict(X)
+            ev = self.guard.step(self.k, G.weight_norm(self.filter.w), e, False,
+                                 self._weights_copy)
+            if ev is not None and ev.action == G.FREEZE:
+                good = self.guard.last_good()
+                self.filter.w[:] = 0.0 if good is None else good
         if (self.k + 1) % self.config.copy_period_samples == 0:
             self._snapshot = (self.k, self.filter.w.copy())
         self.last_error_nm = e * AIC_UNIT_NM
         return self.last_error_nm
+
+    def _weights_copy(self) -> np.ndarray:
+        return self.filter.w.copy()
 
     def pop_snapshot(self) -> Optional[tuple[int, np.ndarray]]:
         """The (sample index, weights) snapshot taken at this sample, if one is due."""

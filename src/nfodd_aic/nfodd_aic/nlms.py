@@ -248,30 +248,51 @@ class FirFilter:
         return y, e, hist
 
 
-class NlmsFilter(FirFilter):
-    """Normalised LMS (eq. 40-41): mu(k) = alpha / (gamma + X^T X)."""
+#: Floor of the NLMS denominator gamma + X^T X (in the filter's signal unit squared). With the
+#: paper's gamma = 1 it never acts; with gamma = 0 it keeps the first samples (X = 0, where the
+#: update is 0 / 0) from dividing by zero: the step stays finite and the update is 0 there.
+#: For the AIC filters (um) 1e-6 um^2 is 1 nm^2, far below the LDV noise over 100 taps.
+MIN_DENOMINATOR = 1.0e-6
 
-    def __init__(self, n_taps: int = MODEL_TAPS, alpha: float = NLMS_ALPHA, gamma: float = NLMS_GAMMA,
-                 w: Optional[np.ndarray] = None):
+
+class NlmsFilter(FirFilter):
+    """
+    Normalised LMS (eq. 40-41): mu(k) = alpha / (gamma + X^T X).
+
+    The denominator is floored at ``min_denominator`` (:data:`MIN_DENOMINATOR`), so gamma = 0
+    is safe at X = 0.
+    """
+
+    def __init__(self, n_taps: int = MODEL_TAPS, alpha: float = NLMS_ALPHA,
+                 gamma: float = NLMS_GAMMA, w: Optional[np.ndarray] = None,
+                 min_denominator: float = MIN_DENOMINATOR):
         super().__init__(n_taps, w)
         if not (alpha >= 0.0 and gamma >= 0.0):
             raise ValueError("alpha and gamma must be >= 0")
         self.alpha = float(alpha)
         self.gamma = float(gamma)
+        if not min_denominator > 0.0:
+            raise ValueError("min_denominator must be > 0")
+        self.min_denominator = float(min_denominator)
 
     @classmethod
     def from_config(cls, cfg: NlmsConfig, w: Optional[np.ndarray] = None) -> "NlmsFilter":
         return cls(cfg.n_taps, cfg.alpha, cfg.gamma, w)
 
     def step_size(self, energy: float) -> float:
-        return self.alpha / (self.gamma + energy)  # eq. 41
+        """Return mu(k) = alpha / max(gamma + X^T X, min_denominator) (eq. 41)."""
+        den = self.gamma + energy
+        return self.alpha / (den if den > self.min_denominator else self.min_denominator)
 
     def apply_error(self, e: float, X: np.ndarray, energy: Optional[float] = None) -> None:
         """Update the weights with an error ``e`` computed elsewhere (filtered-x LMS, eq. 40)."""
         # eq. 40 with eq. 41 inlined (saves a method call per sample).
         if energy is None:
             energy = self._dot(X, X)
-        self._axpy(X, self._w, a=self.alpha / (self.gamma + energy) * e)
+        den = self.gamma + energy
+        if den < self.min_denominator:  # gamma = 0 and X = 0 (a filter's first samples)
+            den = self.min_denominator
+        self._axpy(X, self._w, a=self.alpha / den * e)
 
 
 class LmsFilter(FirFilter):
