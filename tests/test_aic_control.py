@@ -139,7 +139,8 @@ def test_filtered_x_with_sign_flipped_model_diverges(plant, f_hz):
     b, a = plant
     h = impulse_response(b, a)
     _, y_good, _, _ = run_sine_loop(b, a, f_hz, N_LOOP, h)
-    ctrl, y_bad, _, _ = run_sine_loop(b, a, f_hz, N_LOOP, -h)
+    # the unguarded loop (the divergence guard would freeze it: asserted below)
+    ctrl, y_bad, _, _ = run_sine_loop(b, a, f_hz, N_LOOP, -h, guard_enabled=False)
     ref = 1000.0 * np.sin(2 * math.pi * f_hz * TS * np.arange(N_LOOP))
     rms_ref = np.sqrt(np.mean(ref[-TAIL:] ** 2))
     rms_good = np.sqrt(np.mean((ref - y_good)[-TAIL:] ** 2))
@@ -148,6 +149,14 @@ def test_filtered_x_with_sign_flipped_model_diverges(plant, f_hz):
     assert rms_bad > 1000 * rms_good
     # the weights ran away until the drive hit the amplifier limit
     assert ctrl.drive_limited_samples > 0
+    # with the divergence guard (default on) the same loop is frozen and then switched off
+    guarded, y_g, _, _ = run_sine_loop(b, a, f_hz, N_LOOP, -h)
+    assert [e.action for e in guarded.guard_events] == ["freeze", "recovered"]
+    assert "error energy" in guarded.guard_events[0].reason
+    assert guarded.drive_limited_samples == 0
+    # (a slow divergence inflates the error baseline: frozen at ~4.5 x the error of doing
+    # nothing, far below the unguarded run; see the report)
+    assert np.sqrt(np.mean((ref - y_g)[-TAIL:] ** 2)) < rms_bad
 
 
 def test_model_copy_takes_effect_after_copy_latency():

@@ -17,9 +17,7 @@ LINTERS = ("flake8", "pep257")
 #: (package, linter) pairs that do not pass yet: the tree-wide reflow (line length, docstring
 #: style) comes after the merge. Strict: once a pair is clean its test XPASSes, which fails,
 #: and the pair must be taken off this list so it stays clean.
-NOT_YET_CLEAN = {
-    ("nfodd_aic", "flake8"), ("nfodd_aic", "pep257"),
-}
+NOT_YET_CLEAN: set = set()
 
 
 def _lint_params():

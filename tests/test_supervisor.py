@@ -252,6 +252,8 @@ def _run(name, duration_s=3.0, **plant):
     from nfodd_bringup.scenarios import load_scenario
     scn = load_scenario(str(FAULTS / f"{name}.yaml"), duration_s=duration_s)
     scn.params.setdefault("plant_sim", {}).update(plant)
+    # the supervisor alone, as the last line of defence (the AIC's own guard would act first)
+    scn.params.setdefault("inverse_controller", {}).setdefault("guard_enabled", False)
     return run_inprocess(scn)
 
 

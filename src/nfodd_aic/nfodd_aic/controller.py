@@ -1,4 +1,5 @@
-"""Adaptive inverse controller C_hat(z) trained by filtered-x NLMS (paper section 3.2, figure 4).
+"""
+Adaptive inverse controller C_hat(z) trained by filtered-x NLMS (paper section 3.2, figure 4).
 
 Per sample k the controller
 
@@ -49,22 +50,29 @@ SLIDER_BAD = T.LDV_SLIDER_DROPOUT | T.LDV_SLIDER_CLIPPED
 class ControllerConfig:
     """Inverse controller parameters (section 3.2 and 4)."""
 
-    mode: str = param("flying_height", "command: flying_height (disk + setpoint), tracking (disk + gap held "
-                      "at control start) or hysteresis (sine, disk ignored)")
-    setpoint_nm: float = param(1650.0, "flying-height setpoint (nm)", C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM)
+    mode: str = param(
+        "flying_height",
+        "command: flying_height (disk + setpoint), tracking (disk + gap held at control start) "
+        "or hysteresis (sine, disk ignored)")
+    setpoint_nm: float = param(
+        1650.0, "flying-height setpoint (nm)", C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM)
     controller_taps: int = param(C.CONTROLLER_TAPS, "FIR length of C_hat", 1, 2000, read_only=True)
-    controller_alpha: float = param(C.NLMS_ALPHA, "NLMS alpha of the filtered-x update (section 4: as the model)",
-                                    0.0, 2.0)
-    controller_gamma: float = param(C.NLMS_GAMMA, "NLMS gamma of the filtered-x update (um^2)", 0.0, 1.0e6)
-    reference_delay_samples: int = param(C.REFERENCE_DELAY_SAMPLES, "reference model M(z) = z^-n (section 4: 20)",
-                                         0, 99, read_only=True)
-    drive_latency_samples: int = param(C.DRIVE_LATENCY_SAMPLES,
-                                       "samples between the measurement a drive is computed from and the "
-                                       "sample it is applied at", 1, 100, read_only=True)
+    controller_alpha: float = param(
+        C.NLMS_ALPHA, "NLMS alpha of the filtered-x update (section 4: as the model)", 0.0, 2.0)
+    controller_gamma: float = param(
+        C.NLMS_GAMMA, "NLMS gamma of the filtered-x update (um^2)", 0.0, 1.0e6)
+    reference_delay_samples: int = param(
+        C.REFERENCE_DELAY_SAMPLES, "reference model M(z) = z^-n (section 4: 20)",
+        0, 99, read_only=True)
+    drive_latency_samples: int = param(
+        C.DRIVE_LATENCY_SAMPLES,
+        "samples between the measurement a drive is computed from and the sample it is applied "
+        "at", 1, 100, read_only=True)
     identification_start_s: float = param(0.0, "training signal from (s)", 0.0, 3600.0)
-    identification_end_s: float = param(2.0, "training signal until (s); paper: 0-2 s", 0.0, 3600.0)
-    control_start_s: float = param(6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)",
-                                   0.0, 3600.0)
+    identification_end_s: float = param(
+        2.0, "training signal until (s); paper: 0-2 s", 0.0, 3600.0)
+    control_start_s: float = param(
+        6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)", 0.0, 3600.0)
     control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached")
     split_dc: bool = param(
         True, "train C_hat on the command's variation and give the drive's constant part a "
@@ -74,29 +82,40 @@ class ControllerConfig:
         1.0, "split_dc: the bias channel's constant reference (um); its weight is the bias drive "
         "per um of reference, so its step does not depend on where the LDV's zero puts the "
         "command's mean", 0.01, 100.0)
-    harmonic_orders: int = param(0, "spindle-synchronous assist beside the FIR: cancel the residual at "
-                                 "harmonics 1..n of the spindle by a 2-weight filtered-x NLMS each, normalised "
-                                 "by the model's gain there (0 = off, the paper's FIR alone)", 0, 40)
+    harmonic_orders: int = param(
+        0, "spindle-synchronous assist beside the FIR: cancel the residual at harmonics 1..n of "
+        "the spindle by a 2-weight filtered-x NLMS each, normalised by the model's gain there "
+        "(0 = off, the paper's FIR alone)", 0, 40)
     harmonic_alpha: float = param(0.004, "NLMS alpha of each harmonic channel", 0.0, 1.0)
-    harmonic_gain_floor: float = param(0.1, "a harmonic channel's step is normalised by max(|G_h|, floor x max_h "
-                                       "|G_h|)^2: orders where the model is weak (and least trustworthy) adapt "
-                                       "slower instead of with a huge step", 0.0, 1.0)
-    preview: bool = param(True, "lead the command by the reference delay using the previous revolution")
-    preview_average_revs: int = param(16, "revolutions averaged for the spindle period estimate", 1, 1000)
+    harmonic_gain_floor: float = param(
+        0.1,
+        "a harmonic channel's step is normalised by max(|G_h|, floor x max_h |G_h|)^2: orders "
+        "where the model is weak (and least trustworthy) adapt slower instead of with a huge "
+        "step", 0.0, 1.0)
+    preview: bool = param(
+        True, "lead the command by the reference delay using the previous revolution")
+    preview_average_revs: int = param(
+        16, "revolutions averaged for the spindle period estimate", 1, 1000)
     preview_smoothing_revs: float = param(
         4.0, "revolution preview: time constant (revolutions) of the per-angle average of the "
         "disk measurement the command is read from; 1 = the previous revolution alone; more "
         "keeps non-repeatable runout and sensor dropouts out of the command", 1.0, 1000.0)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
     training_rms_nm: float = param(1000.0, "training signal rms (nm)", 0.0, 20000.0)
-    training_band_hz: float = param(500.0, "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so power above ~500 Hz is wasted against the disturbance", 10.0, 4500.0)
-    drive_limit_nm: float = param(30000.0, "PZT amplifier range: |drive| is limited to this (nm)", 1.0, 1.0e6)
-    hysteresis_amplitude_nm: float = param(25000.0, "hysteresis mode: sine amplitude (nm); 25000 = 50 um pp",
-                                           0.0, 1.0e6)
-    hysteresis_frequency_hz: float = param(1.0, "hysteresis mode: sine frequency (Hz)", 0.01, 1000.0)
-    open_loop_start_s: float = param(0.0, "hysteresis mode: command drives the PZT directly from (s)", 0.0, 3600.0)
-    open_loop_end_s: float = param(0.0, "hysteresis mode: ... until (s); equal to start = no open-loop phase",
-                                   0.0, 3600.0)
+    training_band_hz: float = param(
+        500.0,
+        "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so "
+        "power above ~500 Hz is wasted against the disturbance", 10.0, 4500.0)
+    drive_limit_nm: float = param(
+        30000.0, "PZT amplifier range: |drive| is limited to this (nm)", 1.0, 1.0e6)
+    hysteresis_amplitude_nm: float = param(
+        25000.0, "hysteresis mode: sine amplitude (nm); 25000 = 50 um pp", 0.0, 1.0e6)
+    hysteresis_frequency_hz: float = param(
+        1.0, "hysteresis mode: sine frequency (Hz)", 0.01, 1000.0)
+    open_loop_start_s: float = param(
+        0.0, "hysteresis mode: command drives the PZT directly from (s)", 0.0, 3600.0)
+    open_loop_end_s: float = param(
+        0.0, "hysteresis mode: ... until (s); equal to start = no open-loop phase", 0.0, 3600.0)
     guard_enabled: bool = param(
         True, "divergence guard of the control loop (README, adaptive loop guard): freeze, fall "
         "back to the last good weights, then AIC off; false = the unguarded paper loop")
@@ -129,8 +148,9 @@ class ControllerConfig:
         2000, "guard: samples on the last good weights to bring the error back before AIC is "
         "switched off", 1, 10000000)
     guard_ramp_nm_per_sample: float = param(
-        200.0, "after a guard action or a reset the drive moves at most this per sample (nm): "
-        "a ramp, never a step; AIC off ramps the drive to 0", 1.0, 1.0e6)
+        50.0, "after a guard action or a reset the drive moves at most this per sample (nm): "
+        "a ramp, never a step; AIC off ramps the drive to 0; 50 nm = 0.5 um/ms, slow enough "
+        "for the supervisor's 1 ms time-to-contact guard", 1.0, 1.0e6)
     guard_model_ratio: float = param(
         0.5, "during control a model copy whose norm falls below this x the copy in use (a "
         "reset model) is not taken and the controller freezes on the old one", 0.0, 1.0)
@@ -140,7 +160,8 @@ class ControllerConfig:
 
 
 class RevolutionPreview:
-    """Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
+    """
+    Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
 
     The spindle index marks revolutions on integer samples (the first sample at or after the
     true crossing, so each mark is up to one sample late); the period (~111.11 samples, not an
@@ -205,7 +226,7 @@ class RevolutionPreview:
         return self._at(k - revs * p)
 
     def angle(self, k: float) -> float:
-        """Spindle angle (rad, not wrapped) at sample k from the fitted revolution start."""
+        """Return the spindle's angle in rad (not wrapped) at sample k from the fit."""
         return 2.0 * math.pi * (k - self.origin) / self.period_samples
 
     def ahead(self, k: int) -> float:
@@ -215,7 +236,7 @@ class RevolutionPreview:
         return self._at(k + self.lead - revs * p)
 
     def _at(self, t: float) -> float:
-        """The buffer at the fractional sample t (linear interpolation)."""
+        """Return the buffer at the fractional sample t (linear interpolation)."""
         i0 = math.floor(t)
         f = t - i0
         n = self._n
@@ -239,13 +260,15 @@ class InverseController:
         self.reset_controller()
         self.model_copy = np.zeros(C.MODEL_TAPS)
         self._pending: list[tuple[int, np.ndarray]] = []
-        self._x_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS, c.reference_delay_samples + 1))
+        self._x_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS,
+                                       c.reference_delay_samples + 1))
         self._preview = RevolutionPreview(c.reference_delay_samples, c.preview_average_revs,
                                           smoothing_revs=c.preview_smoothing_revs)
-        self._training = TrainingSignal(TrainingConfig(kind=c.training_kind, rms_nm=c.training_rms_nm,
-                                                       band_high_hz=c.training_band_hz,
-                                                       duration_s=max(c.identification_end_s, 1e-4)),
-                                        seed=self._seed)
+        self._training = TrainingSignal(
+            TrainingConfig(kind=c.training_kind, rms_nm=c.training_rms_nm,
+                           band_high_hz=c.training_band_hz,
+                           duration_s=max(c.identification_end_s, 1e-4)),
+            seed=self._seed)
         self.setpoint_nm = c.setpoint_nm
         self.control_enabled = c.control_enabled
         self.identification_forced: Optional[bool] = None  # None: follow the schedule
@@ -326,8 +349,12 @@ class InverseController:
         return [0.0] * self.config.drive_latency_samples
 
     def queue_model_weights(self, sample_index: int, weights_um: np.ndarray) -> None:
-        """A P_hat snapshot taken after ``sample_index``; it becomes the model copy before
-        sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES`` (a fixed, deterministic schedule)."""
+        """
+        Queue a P_hat snapshot taken after ``sample_index``.
+
+        It becomes the model copy before sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES``
+        (a fixed, deterministic schedule).
+        """
         self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES,
                               np.array(weights_um, dtype=float)))
 
@@ -355,7 +382,8 @@ class InverseController:
         if not math.isfinite(h):
             return False, f"setpoint {h} nm is not finite"
         if not (C.SETPOINT_MIN_NM <= h <= C.SETPOINT_MAX_NM):
-            return False, (f"setpoint {h:g} nm is outside [{C.SETPOINT_MIN_NM:g}, {C.SETPOINT_MAX_NM:g}] nm")
+            return False, (f"setpoint {h:g} nm is outside "
+                           f"[{C.SETPOINT_MIN_NM:g}, {C.SETPOINT_MAX_NM:g}] nm")
         self.setpoint_nm = h
         return True, f"flying-height setpoint {h:g} nm"
 
@@ -404,6 +432,7 @@ class InverseController:
             if self._invalid_run == c.dropout_limit_samples + 1 and self.guard.state != G.OFF:
                 self.guard.force(k, G.DISABLE, f"LDV invalid for {self._invalid_run} samples "
                                  f"(mask {int(validity)}): AIC off, drive ramps to 0")
+                self._ramping = True
         else:
             self._invalid_run = 0
             self._last_disk_nm = disk_meas_nm
@@ -415,8 +444,9 @@ class InverseController:
 
         # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
         if c.mode == "hysteresis":
-            x_ac = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz
-                                                        * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
+            x_ac = c.hysteresis_amplitude_nm * math.sin(
+                2.0 * math.pi * c.hysteresis_frequency_hz
+                * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
             x_dc = 0.0
         else:
             self._preview.push(k, disk_meas_nm, spindle_index > 0.5)
@@ -456,14 +486,18 @@ class InverseController:
 
         j = k + c.drive_latency_samples
         phase = self.phase(j)
-        training = self._training.step()  # one draw per sample, whatever the phase: same sequence in every run
+        # one draw per sample, whatever the phase: the same sequence in every run
+        training = self._training.step()
         Xc = Xa[:c.controller_taps]
         guard = self.guard
+        pre = None
         if phase == "control" and guard.state == G.OFF:
             drive = 0.0  # AIC off: the head is left to the compensator loop (ramped below)
         elif phase == "control":
             # 3. train C_hat on the system error (fig. 4), then drive with it
             adapt = valid and guard.state == G.OK
+            # the fallback copy is taken before this sample's update
+            pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
             if adapt:
                 self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
             drive = self.filter.predict(Xc)
@@ -479,8 +513,8 @@ class InverseController:
         elif phase == "identify":
             drive = training
         elif phase == "open_loop":
-            drive = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz * j
-                                                         * C.SAMPLE_PERIOD_S)
+            drive = c.hysteresis_amplitude_nm * math.sin(
+                2.0 * math.pi * c.hysteresis_frequency_hz * j * C.SAMPLE_PERIOD_S)
         else:
             drive = 0.0
         lim = c.drive_limit_nm
@@ -490,7 +524,7 @@ class InverseController:
             self.drive_limited_samples += 1
             limited = True
         prev = self.last_drive_nm
-        if self._ramping or guard.state != G.OK:
+        if self._ramping or guard.state == G.OFF:
             # a ramp from the last drive, never a step (after a reset or a guard action)
             r = c.guard_ramp_nm_per_sample
             if drive > prev + r:
@@ -502,9 +536,12 @@ class InverseController:
         if phase == "control" and valid:
             slewed = drive - prev >= c.guard_slew_nm or prev - drive >= c.guard_slew_nm
             ev = guard.step(k, G.weight_norm(self.filter.w), e_s, limited or slewed,
-                            self._snapshot)
+                            None if pre is None else (lambda: pre))
             if ev is not None and ev.action == G.FREEZE:
                 self._restore(guard.last_good())
+                self._ramping = True
+            elif ev is not None and ev.action == G.DISABLE:
+                self._ramping = True
         elif valid:
             guard.observe_error(e_s)
         self.last_drive_nm = drive
@@ -512,7 +549,8 @@ class InverseController:
         return drive, x * unit, e_s * unit, phase
 
     def _harmonic_step(self, k: int, e_s: float) -> float:
-        """Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
+        """
+        Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
 
         Each order h drives a_h cos(h theta) + b_h sin(h theta) at the spindle angle theta of the
         sample the drive is applied at; its filtered reference is the same pair shifted by the
@@ -525,18 +563,22 @@ class InverseController:
         orders = self._harm_orders
         if self._harm_stale:  # a new model copy: its response at the harmonics, and the steps
             w = self.model_copy
-            g = np.exp(-1j * np.outer(2.0 * math.pi * orders / pv.period_samples, np.arange(w.size))) @ w
+            g = np.exp(-1j * np.outer(2.0 * math.pi * orders / pv.period_samples,
+                                      np.arange(w.size))) @ w
             mag = np.abs(g)
-            mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
-            self._harm_mag_l, self._harm_phase_l, self._harm_mu_l = mag.tolist(), np.angle(g).tolist(), mu.tolist()
+            floor = c.harmonic_gain_floor * mag.max()
+            mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, floor) ** 2)
+            self._harm_mag_l = mag.tolist()
+            self._harm_phase_l = np.angle(g).tolist()
+            self._harm_mu_l = mu.tolist()
             self._harm_stale = False
         theta_k = pv.angle(k)
         theta_j = theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples
         # A handful of orders: plain floats beat numpy's per-call overhead on the per-sample path.
         cos, sin = math.cos, math.sin
         drive = 0.0
-        for h, (w, mag, phase, mu) in enumerate(zip(self.harmonic_weights, self._harm_mag_l,
-                                                     self._harm_phase_l, self._harm_mu_l), start=1):
+        chans = zip(self.harmonic_weights, self._harm_mag_l, self._harm_phase_l, self._harm_mu_l)
+        for h, (w, mag, phase, mu) in enumerate(chans, start=1):
             # filtered references: the response at sample k to unit cos / sin channels
             step = mu * e_s * mag
             ph = h * theta_k + phase

@@ -93,20 +93,25 @@ class DivergenceGuard:
     # ------------------------------------------------------------------ queries
     @property
     def code(self) -> float:
-        """The numeric state (0 ok, 1 frozen, 2 off)."""
+        """Return the numeric state (0 ok, 1 frozen, 2 off)."""
         return GUARD_CODES[self.state]
 
     @property
     def adapting_allowed(self) -> bool:
-        """False once the guard froze the loop."""
+        """Return False once the guard froze the loop."""
         return self.state == OK
 
     def armed(self, k: int) -> bool:
-        """True once ``settle_samples`` passed since the guard started watching."""
+        """Return True once ``settle_samples`` passed since the guard started watching."""
         return self._start is not None and k - self._start >= self.settle_samples
 
+    def snapshot_due(self, k: int) -> bool:
+        """Return True if :meth:`step` of sample k keeps a fallback snapshot (while ok)."""
+        return self.enabled and self.state == OK and (
+            self._start is None or (k - self._start) % self.snapshot_samples == 0)
+
     def last_good(self):
-        """The payload to fall back to (the older snapshot), or None if there is none."""
+        """Return the payload to fall back to (the older snapshot), or None."""
         return self._good[0][1] if self._good else None
 
     # ------------------------------------------------------------------ per sample

@@ -11,7 +11,8 @@ Inputs: /nfodd/flying_height_setpoint (std_msgs/Float64, nm), service /nfodd/set
 (nfodd_interfaces/SetFlyingHeight), parameter ``setpoint_nm`` at run time; start/stop
 identification (std_srvs/Trigger), enable control (std_srvs/SetBool), reset controller
 (std_srvs/Trigger: the drive ramps from where it is, never steps). The divergence guard's
-actions are logged with their reasons, its state is in the diagnostics. Bad setpoints (NaN, inf, out of range) are refused with a warning and the
+actions are logged with their reasons, its state is in the diagnostics. Bad setpoints (NaN,
+inf, out of range) are refused with a warning and the
 previous setpoint stays.
 """
 
@@ -96,7 +97,7 @@ class InverseControllerNode(SampleNode):
         return out
 
     def samples_allowed(self) -> int:
-        """Samples below this index have every model snapshot they need."""
+        """Return the index below which every sample has the model snapshots it needs."""
         # sample k needs the snapshots due by k - LATENCY: (k - LATENCY + 1) // PERIOD of them
         return min(self.n_total, (self.snapshots + 1) * PERIOD + LATENCY - 1)
 

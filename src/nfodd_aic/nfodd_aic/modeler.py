@@ -1,4 +1,5 @@
-"""Adaptive plant model P_hat(z): a 100-tap FIR identified by NLMS (paper section 3.1, eq. 40-41).
+"""
+Adaptive plant model P_hat(z): a 100-tap FIR identified by NLMS (paper section 3.1, eq. 40-41).
 
 The modeler sees the drive u(k) that the D/A applied at sample k and the measured slider
 displacement d(k) = y(k) + n(k) (eq. 4) and adapts P_hat to minimise e(k) = d(k) - y_hat(k)
@@ -32,15 +33,19 @@ from .nlms import NlmsFilter, TapDelayLine
 class ModelerConfig:
     """Adaptive modeler parameters (section 4: 100 weights, alpha 0.004, gamma 1)."""
 
-    model_taps: int = param(MODEL_TAPS, "FIR length of the plant model P_hat (section 4: 100)", 1, 2000,
-                            read_only=True)
-    model_alpha: float = param(NLMS_ALPHA, "NLMS step numerator alpha of eq. 41 for P_hat", 0.0, 2.0)
+    model_taps: int = param(
+        MODEL_TAPS, "FIR length of the plant model P_hat (section 4: 100)",
+        1, 2000, read_only=True)
+    model_alpha: float = param(
+        NLMS_ALPHA, "NLMS step numerator alpha of eq. 41 for P_hat", 0.0, 2.0)
     model_gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma of eq. 41 (um^2)", 0.0, 1.0e6)
-    dc_block_hz: float = param(1.0, "corner of the DC blocker applied to u and d before the NLMS (Hz); 0 = off",
-                               0.0, 100.0)
-    copy_period_samples: int = param(MODEL_COPY_PERIOD_SAMPLES,
-                                     "a weight snapshot for the controller's model copy every N samples",
-                                     1, 100000, read_only=True)
+    dc_block_hz: float = param(
+        1.0, "corner of the DC blocker applied to u and d before the NLMS (Hz); 0 = off",
+        0.0, 100.0)
+    copy_period_samples: int = param(
+        MODEL_COPY_PERIOD_SAMPLES,
+        "a weight snapshot for the controller's model copy every N samples",
+        1, 100000, read_only=True)
     guard_enabled: bool = param(
         True, "divergence guard of P_hat: freeze on the last good snapshot when the weights or "
         "the modelling error run away")
@@ -164,7 +169,7 @@ class AdaptiveModeler:
         return self.filter.w.copy()
 
     def pop_snapshot(self) -> Optional[tuple[int, np.ndarray]]:
-        """The (sample index, weights) snapshot taken at this sample, if one is due."""
+        """Return the (sample index, weights) snapshot of this sample, if one is due."""
         s, self._snapshot = self._snapshot, None
         return s
 

@@ -1,4 +1,5 @@
-"""Tapped-delay-line FIR filters adapted by LMS and normalised LMS (paper section 3.1, eq. 10-41).
+"""
+Tapped-delay-line FIR filters adapted by LMS and normalised LMS (paper section 3.1, eq. 10-41).
 
 Notation of the paper:
 
@@ -48,8 +49,10 @@ class NlmsConfig:
     """Normalised LMS FIR filter (eq. 40-41)."""
 
     n_taps: int = param(MODEL_TAPS, "number of FIR weights N (eq. 12-14)", 1, 10000)
-    alpha: float = param(NLMS_ALPHA, "NLMS step numerator alpha (eq. 41), stable for 0 < alpha < 2", 0.0, 2.0)
-    gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma (eq. 41), in (filter signal unit)^2", 0.0, 1.0e12)
+    alpha: float = param(
+        NLMS_ALPHA, "NLMS step numerator alpha (eq. 41), stable for 0 < alpha < 2", 0.0, 2.0)
+    gamma: float = param(
+        NLMS_GAMMA, "NLMS regulariser gamma (eq. 41), in (filter signal unit)^2", 0.0, 1.0e12)
 
 
 @dataclass
@@ -57,12 +60,14 @@ class LmsConfig:
     """Constant-step LMS FIR filter (eq. 40 with fixed mu)."""
 
     n_taps: int = param(MODEL_TAPS, "number of FIR weights N (eq. 12-14)", 1, 10000)
-    mu: float = param(1.0e-3, "constant step size mu (eq. 40); stable in the mean for mu < 2/lambda_max",
-                      0.0, 1.0e12)
+    mu: float = param(
+        1.0e-3, "constant step size mu (eq. 40); stable in the mean for mu < 2/lambda_max",
+        0.0, 1.0e12)
 
 
 class TapDelayLine:
-    """Regressor X(k) = [x(k), ..., x(k-N+1)] (eq. 13) with O(1) push and running energy X^T X.
+    """
+    Regressor X(k) = [x(k), ..., x(k-N+1)] (eq. 13) with O(1) push and running energy X^T X.
 
     A doubled circular buffer: sample k is written at positions p and p + N of a 2N array,
     with p moving backwards, so ``buf[p:p+N]`` is always the newest-first regressor as a
@@ -124,7 +129,7 @@ class TapDelayLine:
 
     @property
     def count(self) -> int:
-        """Number of samples pushed since the last reset."""
+        """Return the number of samples pushed since the last reset."""
         return self._count
 
 
@@ -137,7 +142,8 @@ def regressor_matrix(x, n_taps: int) -> np.ndarray:
 
 
 class FirFilter:
-    """FIR filter with N weights W; subclasses define the step size of the update (eq. 40).
+    """
+    FIR filter with N weights W; subclasses define the step size of the update (eq. 40).
 
     ``predict(X)`` is eq. 12, ``adapt(d, X)`` one update (eq. 10 and 40), ``update(d, X)``
     both with one inner product, ``run(d, x)`` a whole record.
@@ -161,7 +167,7 @@ class FirFilter:
     # ---------------------------------------------------------------- weights
     @property
     def w(self) -> np.ndarray:
-        """The weight vector W (eq. 14); assigning copies into it (it is updated in place)."""
+        """Return the weight vector W (eq. 14); assigning copies into it (updated in place)."""
         return self._w
 
     @w.setter
@@ -188,7 +194,8 @@ class FirFilter:
         return self._dot(X, self._w)
 
     def adapt(self, d: float, X: np.ndarray, energy: Optional[float] = None) -> float:
-        """One update W += mu e X (eq. 40) with e = d - X^T W (eq. 10); returns e.
+        """
+        One update W += mu e X (eq. 40) with e = d - X^T W (eq. 10); returns e.
 
         ``energy`` = X^T X if already known (e.g. :attr:`TapDelayLine.energy`), else computed.
         """
@@ -196,8 +203,9 @@ class FirFilter:
         self.apply_error(e, X, energy)
         return e
 
-    def update(self, d: float, X: np.ndarray, energy: Optional[float] = None) -> tuple[float, float]:
-        """predict + adapt with one inner product: returns (y, e), e computed before the update."""
+    def update(self, d: float, X: np.ndarray,
+               energy: Optional[float] = None) -> tuple[float, float]:
+        """Predict and adapt with one inner product: (y, e), e computed before the update."""
         y = self._dot(X, self._w)
         e = d - y
         self.apply_error(e, X, energy)
@@ -212,7 +220,8 @@ class FirFilter:
 
     # ---------------------------------------------------------------- whole record
     def run(self, d, x, keep_history: bool = True):
-        """Filter and adapt over a record; returns (y, e, W_history).
+        """
+        Filter and adapt over a record; returns (y, e, W_history).
 
         ``x`` is either the input signal (1-D, same length as ``d``; regressors are built with
         a :class:`TapDelayLine` starting from zeros, and its running energy is used) or a
@@ -298,7 +307,8 @@ class NlmsFilter(FirFilter):
 class LmsFilter(FirFilter):
     """Plain LMS (eq. 40 with constant mu); the paper's AIC uses LMS to save computation."""
 
-    def __init__(self, n_taps: int = MODEL_TAPS, mu: float = 1.0e-3, w: Optional[np.ndarray] = None):
+    def __init__(self, n_taps: int = MODEL_TAPS, mu: float = 1.0e-3,
+                 w: Optional[np.ndarray] = None):
         super().__init__(n_taps, w)
         self.mu = float(mu)
 
@@ -325,7 +335,8 @@ def autocorrelation_matrix(x, n_taps: int) -> np.ndarray:
 
 
 def lms_mean_stability_bound(x, n_taps: int) -> float:
-    """Largest constant mu for which eq. 40 converges in the mean: 2 / lambda_max(R).
+    """
+    Largest constant mu for which eq. 40 converges in the mean: 2 / lambda_max(R).
 
     (Eq. 36's 1/lambda_max is the same condition written for eq. 25's convention W += 2 mu e X.)
     """
