@@ -1,4 +1,5 @@
-"""Adaptive inverse controller C_hat(z) trained by filtered-x NLMS (paper section 3.2, figure 4).
+"""
+Adaptive inverse controller C_hat(z) trained by filtered-x NLMS (paper section 3.2, figure 4).
 
 Per sample k the controller
 
@@ -32,35 +33,47 @@ from typing import Optional
 import numpy as np
 
 from nfodd_common import constants as C
+from nfodd_common import topics as T
 from nfodd_common.params import param
 
+from . import guard as G
 from .nlms import NlmsFilter, TapDelayLine
 from .training import TrainingConfig, TrainingSignal
 
 MODES = ("flying_height", "tracking", "hysteresis")
+#: LDV validity bits (nfodd_common.topics) of the disk resp. the slider measurement.
+DISK_BAD = T.LDV_DISK_DROPOUT | T.LDV_DISK_CLIPPED
+SLIDER_BAD = T.LDV_SLIDER_DROPOUT | T.LDV_SLIDER_CLIPPED
 
 
 @dataclass
 class ControllerConfig:
     """Inverse controller parameters (section 3.2 and 4)."""
 
-    mode: str = param("flying_height", "command: flying_height (disk + setpoint), tracking (disk + gap held "
-                      "at control start) or hysteresis (sine, disk ignored)")
-    setpoint_nm: float = param(1650.0, "flying-height setpoint (nm)", C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM,
-                               read_only=False)  # applied at run time (inverse_controller_node)
+    mode: str = param(
+        "flying_height",
+        "command: flying_height (disk + setpoint), tracking (disk + gap held at control start) "
+        "or hysteresis (sine, disk ignored)")
+    setpoint_nm: float = param(
+        1650.0, "flying-height setpoint (nm)", C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM,
+        read_only=False)  # applied at run time (inverse_controller_node)
     controller_taps: int = param(C.CONTROLLER_TAPS, "FIR length of C_hat", 1, 2000, read_only=True)
-    controller_alpha: float = param(C.NLMS_ALPHA, "NLMS alpha of the filtered-x update (section 4: as the model)",
-                                    0.0, 2.0)
-    controller_gamma: float = param(C.NLMS_GAMMA, "NLMS gamma of the filtered-x update (um^2)", 0.0, 1.0e6)
-    reference_delay_samples: int = param(C.REFERENCE_DELAY_SAMPLES, "reference model M(z) = z^-n (section 4: 20)",
-                                         0, 99, read_only=True)
-    drive_latency_samples: int = param(C.DRIVE_LATENCY_SAMPLES,
-                                       "samples between the measurement a drive is computed from and the "
-                                       "sample it is applied at", 1, 100, read_only=True)
+    controller_alpha: float = param(
+        C.NLMS_ALPHA, "NLMS alpha of the filtered-x update (section 4: as the model)", 0.0, 2.0)
+    controller_gamma: float = param(
+        C.NLMS_GAMMA, "NLMS gamma of the filtered-x update (um^2)", 0.0, 1.0e6)
+    reference_delay_samples: int = param(
+        C.REFERENCE_DELAY_SAMPLES, "reference model M(z) = z^-n (section 4: 20)",
+        0, 99, read_only=True)
+    drive_latency_samples: int = param(
+        C.DRIVE_LATENCY_SAMPLES,
+        "samples between the measurement a drive is computed from and the sample it is applied "
+        "at", 1, 100, read_only=True)
     identification_start_s: float = param(0.0, "training signal from (s)", 0.0, 3600.0)
-    identification_end_s: float = param(2.0, "training signal until (s); paper: 0-2 s", 0.0, 3600.0)
-    control_start_s: float = param(6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)",
-                                   0.0, 3600.0)
+    identification_end_s: float = param(
+        2.0, "training signal until (s); paper: 0-2 s", 0.0, 3600.0)
+    control_start_s: float = param(
+        6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)", 0.0, 3600.0)
     control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached",
                                   read_only=False)  # applied at run time (inverse_controller_node)
     split_dc: bool = param(
@@ -71,33 +84,86 @@ class ControllerConfig:
         1.0, "split_dc: the bias channel's constant reference (um); its weight is the bias drive "
         "per um of reference, so its step does not depend on where the LDV's zero puts the "
         "command's mean", 0.01, 100.0)
-    harmonic_orders: int = param(0, "spindle-synchronous assist beside the FIR: cancel the residual at "
-                                 "harmonics 1..n of the spindle by a 2-weight filtered-x NLMS each, normalised "
-                                 "by the model's gain there (0 = off, the paper's FIR alone)", 0, 40)
+    harmonic_orders: int = param(
+        0, "spindle-synchronous assist beside the FIR: cancel the residual at harmonics 1..n of "
+        "the spindle by a 2-weight filtered-x NLMS each, normalised by the model's gain there "
+        "(0 = off, the paper's FIR alone)", 0, 40)
     harmonic_alpha: float = param(0.004, "NLMS alpha of each harmonic channel", 0.0, 1.0)
-    harmonic_gain_floor: float = param(0.1, "a harmonic channel's step is normalised by max(|G_h|, floor x max_h "
-                                       "|G_h|)^2: orders where the model is weak (and least trustworthy) adapt "
-                                       "slower instead of with a huge step", 0.0, 1.0)
-    preview: bool = param(True, "lead the command by the reference delay using the previous revolution")
-    preview_average_revs: int = param(16, "revolutions averaged for the spindle period estimate", 1, 1000)
+    harmonic_gain_floor: float = param(
+        0.1,
+        "a harmonic channel's step is normalised by max(|G_h|, floor x max_h |G_h|)^2: orders "
+        "where the model is weak (and least trustworthy) adapt slower instead of with a huge "
+        "step", 0.0, 1.0)
+    preview: bool = param(
+        True, "lead the command by the reference delay using the previous revolution")
+    preview_average_revs: int = param(
+        16, "revolutions averaged for the spindle period estimate", 1, 1000)
     preview_smoothing_revs: float = param(
         4.0, "revolution preview: time constant (revolutions) of the per-angle average of the "
         "disk measurement the command is read from; 1 = the previous revolution alone; more "
         "keeps non-repeatable runout and sensor dropouts out of the command", 1.0, 1000.0)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
     training_rms_nm: float = param(1000.0, "training signal rms (nm)", 0.0, 20000.0)
-    training_band_hz: float = param(500.0, "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so power above ~500 Hz is wasted against the disturbance", 10.0, 4500.0)
-    drive_limit_nm: float = param(30000.0, "PZT amplifier range: |drive| is limited to this (nm)", 1.0, 1.0e6)
-    hysteresis_amplitude_nm: float = param(25000.0, "hysteresis mode: sine amplitude (nm); 25000 = 50 um pp",
-                                           0.0, 1.0e6)
-    hysteresis_frequency_hz: float = param(1.0, "hysteresis mode: sine frequency (Hz)", 0.01, 1000.0)
-    open_loop_start_s: float = param(0.0, "hysteresis mode: command drives the PZT directly from (s)", 0.0, 3600.0)
-    open_loop_end_s: float = param(0.0, "hysteresis mode: ... until (s); equal to start = no open-loop phase",
-                                   0.0, 3600.0)
+    training_band_hz: float = param(
+        500.0,
+        "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so "
+        "power above ~500 Hz is wasted against the disturbance", 10.0, 4500.0)
+    drive_limit_nm: float = param(
+        30000.0, "PZT amplifier range: |drive| is limited to this (nm)", 1.0, 1.0e6)
+    hysteresis_amplitude_nm: float = param(
+        25000.0, "hysteresis mode: sine amplitude (nm); 25000 = 50 um pp", 0.0, 1.0e6)
+    hysteresis_frequency_hz: float = param(
+        1.0, "hysteresis mode: sine frequency (Hz)", 0.01, 1000.0)
+    open_loop_start_s: float = param(
+        0.0, "hysteresis mode: command drives the PZT directly from (s)", 0.0, 3600.0)
+    open_loop_end_s: float = param(
+        0.0, "hysteresis mode: ... until (s); equal to start = no open-loop phase", 0.0, 3600.0)
+    guard_enabled: bool = param(
+        True, "divergence guard of the control loop (README, adaptive loop guard): freeze, fall "
+        "back to the last good weights, then AIC off; false = the unguarded paper loop")
+    guard_settle_s: float = param(
+        0.1, "guard: weight and error watchdogs arm this long after control starts (s); "
+        "saturation and a weight norm above floor x ratio act at once", 0.0, 3600.0)
+    guard_baseline_s: float = param(
+        0.5, "guard: time constant of the running baselines of weight norm and error energy "
+        "(s)", 1.0e-3, 3600.0)
+    guard_fast_samples: int = param(
+        20, "guard: averaging length of the error energy compared to its baseline (samples)",
+        1, 100000)
+    guard_weight_ratio: float = param(
+        10.0, "guard: trip when |W_c| exceeds this x its baseline (and the floor)", 1.5, 1.0e6)
+    guard_weight_floor: float = param(
+        0.5, "guard: |W_c| below this never trips (um/um); the shipped runs converge to ~0.1",
+        1.0e-6, 1.0e6)
+    guard_error_ratio: float = param(
+        16.0, "guard: trip when the error energy exceeds this x its baseline (and the floor "
+        "squared)", 1.5, 1.0e9)
+    guard_error_floor_nm: float = param(
+        200.0, "guard: an error rms below this never trips (nm)", 1.0, 1.0e6)
+    guard_saturation_samples: int = param(
+        5, "guard: consecutive drive samples at drive_limit_nm or slew-limited that trip (the "
+        "plant's supervisor retracts after 10)", 1, 100000)
+    guard_slew_nm: float = param(
+        5000.0, "guard: a drive step of this or more per sample counts as slew-limited (nm; "
+        "the supervisor's default slew limit x Ts)", 1.0, 1.0e6)
+    guard_recover_samples: int = param(
+        2000, "guard: samples on the last good weights to bring the error back before AIC is "
+        "switched off", 1, 10000000)
+    guard_ramp_nm_per_sample: float = param(
+        50.0, "after a guard action or a reset the drive moves at most this per sample (nm): "
+        "a ramp, never a step; AIC off ramps the drive to 0; 50 nm = 0.5 um/ms, slow enough "
+        "for the supervisor's 1 ms time-to-contact guard", 1.0, 1.0e6)
+    guard_model_ratio: float = param(
+        0.5, "during control a model copy whose norm falls below this x the copy in use (a "
+        "reset model) is not taken and the controller freezes on the old one", 0.0, 1.0)
+    dropout_limit_samples: int = param(
+        50, "consecutive invalid LDV samples bridged (no adaptation); a longer dropout is a "
+        "fault: AIC off, drive ramped to 0", 1, 1000000)
 
 
 class RevolutionPreview:
-    """Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
+    """
+    Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
 
     The spindle index marks revolutions on integer samples (the first sample at or after the
     true crossing, so each mark is up to one sample late); the period (~111.11 samples, not an
@@ -155,8 +221,14 @@ class RevolutionPreview:
         """Sample of the latest spindle index pulse."""
         return self._marks[-1]
 
+    def predict(self, k: int) -> float:
+        """Return the signal expected at sample k from the latest whole revolution."""
+        p = self.period_samples
+        revs = max(1, math.ceil(1.0 / p))
+        return self._at(k - revs * p)
+
     def angle(self, k: float) -> float:
-        """Spindle angle (rad, not wrapped) at sample k from the fitted revolution start."""
+        """Return the spindle's angle in rad (not wrapped) at sample k from the fit."""
         return 2.0 * math.pi * (k - self.origin) / self.period_samples
 
     def ahead(self, k: int) -> float:
@@ -166,7 +238,7 @@ class RevolutionPreview:
         return self._at(k + self.lead - revs * p)
 
     def _at(self, t: float) -> float:
-        """The buffer at the fractional sample t (linear interpolation)."""
+        """Return the buffer at the fractional sample t (linear interpolation)."""
         i0 = math.floor(t)
         f = t - i0
         n = self._n
@@ -190,13 +262,15 @@ class InverseController:
         self.reset_controller()
         self.model_copy = np.zeros(C.MODEL_TAPS)
         self._pending: list[tuple[int, np.ndarray]] = []
-        self._x_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS, c.reference_delay_samples + 1))
+        self._x_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS,
+                                       c.reference_delay_samples + 1))
         self._preview = RevolutionPreview(c.reference_delay_samples, c.preview_average_revs,
                                           smoothing_revs=c.preview_smoothing_revs)
-        self._training = TrainingSignal(TrainingConfig(kind=c.training_kind, rms_nm=c.training_rms_nm,
-                                                       band_high_hz=c.training_band_hz,
-                                                       duration_s=max(c.identification_end_s, 1e-4)),
-                                        seed=self._seed)
+        self._training = TrainingSignal(
+            TrainingConfig(kind=c.training_kind, rms_nm=c.training_rms_nm,
+                           band_high_hz=c.training_band_hz,
+                           duration_s=max(c.identification_end_s, 1e-4)),
+            seed=self._seed)
         self.setpoint_nm = c.setpoint_nm
         self.control_enabled = c.control_enabled
         self.identification_forced: Optional[bool] = None  # None: follow the schedule
@@ -206,6 +280,10 @@ class InverseController:
         self._xac_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS))
         self.k = -1
         self.drive_limited_samples = 0
+        self._last_disk_nm = 0.0
+        self._last_slider_nm = 0.0
+        self._invalid_run = 0
+        self.invalid_samples = 0
 
     def reset_controller(self) -> None:
         """Forget C_hat (weights to zero) and its filtered-x history."""
@@ -220,15 +298,82 @@ class InverseController:
         self._harm_orders = np.arange(1, n + 1, dtype=float)
         self._harm_stale = True  # recompute P_hat's gain at the harmonics before the next use
         self.last_system_error_nm = 0.0
+        # the divergence guard starts over (its event list is kept across resets)
+        old = getattr(self, "guard", None)
+        self.guard = G.DivergenceGuard(
+            settle_samples=C.samples(c.guard_settle_s),
+            baseline_samples=C.samples(c.guard_baseline_s),
+            fast_samples=c.guard_fast_samples, weight_ratio=c.guard_weight_ratio,
+            weight_floor=c.guard_weight_floor, error_ratio=c.guard_error_ratio,
+            error_floor=c.guard_error_floor_nm / C.AIC_UNIT_NM,
+            saturation_samples=c.guard_saturation_samples,
+            recover_samples=c.guard_recover_samples, enabled=c.guard_enabled)
+        if old is not None:
+            self.guard.events = old.events
+        # ramp the drive from where it is (a reset or a guard action must not step it)
+        self._ramping = getattr(self, "last_drive_nm", 0.0) != 0.0
+        self.last_drive_nm = getattr(self, "last_drive_nm", 0.0)
+
+    @property
+    def guard_events(self) -> list:
+        """Every guard action so far: (sample, action, reason)."""
+        return self.guard.events
+
+    @property
+    def guard_state(self) -> float:
+        """Numeric guard state of the control loop: 0 ok, 1 frozen, 2 off."""
+        return self.guard.code
+
+    def _snapshot(self):
+        return (self.filter.w.copy(), self.dc_weight, [list(w) for w in self.harmonic_weights])
+
+    def _restore(self, good) -> None:
+        if good is None:
+            self.filter.w[:] = 0.0
+            self.dc_weight = 0.0
+            for w in self.harmonic_weights:
+                w[0] = w[1] = 0.0
+            return
+        w, dc, harm = good
+        self.filter.w[:] = w
+        self.dc_weight = dc
+        for dst, src in zip(self.harmonic_weights, harm):
+            dst[0], dst[1] = src
+
+    def freeze(self, reason: str) -> None:
+        """Stop adapting C_hat (weights kept), recorded as a guard event with ``reason``."""
+        if self.guard.state == G.OK:
+            self.guard.force(self.k, G.FREEZE, reason)
+            self._ramping = True
 
     def initial_drives(self) -> list[float]:
         """Drives of samples 0 .. L-1, before any measurement exists (the pipeline's fill)."""
         return [0.0] * self.config.drive_latency_samples
 
     def queue_model_weights(self, sample_index: int, weights_um: np.ndarray) -> None:
-        """A P_hat snapshot taken after ``sample_index``; it becomes the model copy before
-        sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES`` (a fixed, deterministic schedule)."""
-        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES, np.array(weights_um, dtype=float)))
+        """
+        Queue a P_hat snapshot taken after ``sample_index``.
+
+        It becomes the model copy before sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES``
+        (a fixed, deterministic schedule).
+        """
+        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES,
+                              np.array(weights_um, dtype=float)))
+
+    def _take_model_copy(self, k: int, w: np.ndarray) -> None:
+        """Use a new model copy, unless it collapsed during control (a reset model)."""
+        c = self.config
+        if (c.guard_enabled and c.guard_model_ratio > 0.0
+                and self.phase(k + c.drive_latency_samples) == "control"
+                and self.guard.state != G.OFF):
+            old = G.weight_norm(self.model_copy)
+            new = G.weight_norm(w)
+            if old > 0.0 and not new >= c.guard_model_ratio * old:
+                self.freeze(f"model copy norm fell from {old:.4g} to {new:.4g} (model reset?): "
+                            "old copy kept, adaptation frozen")
+                return
+        self.model_copy = w
+        self._harm_stale = True
 
     def set_setpoint(self, height_nm: float) -> tuple[bool, str]:
         """Validate and apply a flying-height setpoint; the old one stays if refused."""
@@ -239,7 +384,8 @@ class InverseController:
         if not math.isfinite(h):
             return False, f"setpoint {h} nm is not finite"
         if not (C.SETPOINT_MIN_NM <= h <= C.SETPOINT_MAX_NM):
-            return False, (f"setpoint {h:g} nm is outside [{C.SETPOINT_MIN_NM:g}, {C.SETPOINT_MAX_NM:g}] nm")
+            return False, (f"setpoint {h:g} nm is outside "
+                           f"[{C.SETPOINT_MIN_NM:g}, {C.SETPOINT_MAX_NM:g}] nm")
         self.setpoint_nm = h
         return True, f"flying-height setpoint {h:g} nm"
 
@@ -260,25 +406,49 @@ class InverseController:
         return "idle"
 
     # ------------------------------------------------------------------ per sample
-    def step(self, k: int, disk_meas_nm: float, slider_meas_nm: float, spindle_index: float) -> tuple:
-        """Process the measurements of sample k.
+    def step(self, k: int, disk_meas_nm: float, slider_meas_nm: float, spindle_index: float,
+             validity: int = 0) -> tuple:
+        """
+        Process the measurements of sample k.
 
-        Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for sample
-        k + L; command and system error are the values of sample k.
+        ``validity`` is the LDV's bit mask of the sample (``nfodd_common.topics``: disk or
+        slider dropout / clipped; 0 = both valid). An invalid sample does not adapt anything;
+        a bad disk sample is bridged by the revolution preview's prediction, a bad slider
+        sample by the last valid one; more than ``dropout_limit_samples`` in a row switch AIC
+        off. Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for
+        sample k + L; command and system error are the values of sample k.
         """
         c = self.config
         self.k = k
         unit = C.AIC_UNIT_NM
-        fh = slider_meas_nm - disk_meas_nm
-        self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap, for tracking mode
+        valid = True
+        if validity:
+            valid = False
+            self._invalid_run += 1
+            self.invalid_samples += 1
+            if validity & DISK_BAD:
+                disk_meas_nm = (self._preview.predict(k) if self._preview.ready
+                                else self._last_disk_nm)
+            if validity & SLIDER_BAD:
+                slider_meas_nm = self._last_slider_nm
+            if self._invalid_run == c.dropout_limit_samples + 1 and self.guard.state != G.OFF:
+                self.guard.force(k, G.DISABLE, f"LDV invalid for {self._invalid_run} samples "
+                                 f"(mask {int(validity)}): AIC off, drive ramps to 0")
+                self._ramping = True
+        else:
+            self._invalid_run = 0
+            self._last_disk_nm = disk_meas_nm
+            self._last_slider_nm = slider_meas_nm
+            fh = slider_meas_nm - disk_meas_nm
+            self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap (tracking)
         while self._pending and self._pending[0][0] <= k:
-            self.model_copy = self._pending.pop(0)[1]
-            self._harm_stale = True
+            self._take_model_copy(k, self._pending.pop(0)[1])
 
         # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
         if c.mode == "hysteresis":
-            x_ac = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz
-                                                        * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
+            x_ac = c.hysteresis_amplitude_nm * math.sin(
+                2.0 * math.pi * c.hysteresis_frequency_hz
+                * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
             x_dc = 0.0
         else:
             self._preview.push(k, disk_meas_nm, spindle_index > 0.5)
@@ -318,34 +488,71 @@ class InverseController:
 
         j = k + c.drive_latency_samples
         phase = self.phase(j)
-        training = self._training.step()  # one draw per sample, whatever the phase: same sequence in every run
+        # one draw per sample, whatever the phase: the same sequence in every run
+        training = self._training.step()
         Xc = Xa[:c.controller_taps]
-        if phase == "control":
+        guard = self.guard
+        pre = None
+        if phase == "control" and guard.state == G.OFF:
+            drive = 0.0  # AIC off: the head is left to the compensator loop (ramped below)
+        elif phase == "control":
             # 3. train C_hat on the system error (fig. 4), then drive with it
-            self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
+            adapt = valid and guard.state == G.OK
+            # the fallback copy is taken before this sample's update
+            pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
+            if adapt:
+                self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
             drive = self.filter.predict(Xc)
             if bias:
-                self.dc_weight += c.controller_alpha * e_s * xf_dc / (c.controller_gamma + xf_dc * xf_dc)
+                if adapt:
+                    den = c.controller_gamma + xf_dc * xf_dc
+                    if den > 0.0:
+                        self.dc_weight += c.controller_alpha * e_s * xf_dc / den
                 drive += self.dc_weight * c.dc_reference_um
             if c.harmonic_orders and self._preview.ready:
-                drive += self._harmonic_step(k, e_s)
+                drive += self._harmonic_step(k, e_s if adapt else 0.0)
             drive *= unit
         elif phase == "identify":
             drive = training
         elif phase == "open_loop":
-            drive = c.hysteresis_amplitude_nm * math.sin(2.0 * math.pi * c.hysteresis_frequency_hz * j
-                                                         * C.SAMPLE_PERIOD_S)
+            drive = c.hysteresis_amplitude_nm * math.sin(
+                2.0 * math.pi * c.hysteresis_frequency_hz * j * C.SAMPLE_PERIOD_S)
         else:
             drive = 0.0
         lim = c.drive_limit_nm
+        limited = False
         if drive > lim or drive < -lim:
             drive = lim if drive > 0 else -lim
             self.drive_limited_samples += 1
+            limited = True
+        prev = self.last_drive_nm
+        if self._ramping or guard.state == G.OFF:
+            # a ramp from the last drive, never a step (after a reset or a guard action)
+            r = c.guard_ramp_nm_per_sample
+            if drive > prev + r:
+                drive = prev + r
+            elif drive < prev - r:
+                drive = prev - r
+            else:
+                self._ramping = False
+        if phase == "control" and valid:
+            slewed = drive - prev >= c.guard_slew_nm or prev - drive >= c.guard_slew_nm
+            ev = guard.step(k, G.weight_norm(self.filter.w), e_s, limited or slewed,
+                            None if pre is None else (lambda: pre))
+            if ev is not None and ev.action == G.FREEZE:
+                self._restore(guard.last_good())
+                self._ramping = True
+            elif ev is not None and ev.action == G.DISABLE:
+                self._ramping = True
+        elif valid:
+            guard.observe_error(e_s)
+        self.last_drive_nm = drive
         self.last_system_error_nm = e_s * unit
         return drive, x * unit, e_s * unit, phase
 
     def _harmonic_step(self, k: int, e_s: float) -> float:
-        """Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
+        """
+        Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
 
         Each order h drives a_h cos(h theta) + b_h sin(h theta) at the spindle angle theta of the
         sample the drive is applied at; its filtered reference is the same pair shifted by the
@@ -358,18 +565,22 @@ class InverseController:
         orders = self._harm_orders
         if self._harm_stale:  # a new model copy: its response at the harmonics, and the steps
             w = self.model_copy
-            g = np.exp(-1j * np.outer(2.0 * math.pi * orders / pv.period_samples, np.arange(w.size))) @ w
+            g = np.exp(-1j * np.outer(2.0 * math.pi * orders / pv.period_samples,
+                                      np.arange(w.size))) @ w
             mag = np.abs(g)
-            mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, c.harmonic_gain_floor * mag.max()) ** 2)
-            self._harm_mag_l, self._harm_phase_l, self._harm_mu_l = mag.tolist(), np.angle(g).tolist(), mu.tolist()
+            floor = c.harmonic_gain_floor * mag.max()
+            mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, floor) ** 2)
+            self._harm_mag_l = mag.tolist()
+            self._harm_phase_l = np.angle(g).tolist()
+            self._harm_mu_l = mu.tolist()
             self._harm_stale = False
         theta_k = pv.angle(k)
         theta_j = theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples
         # A handful of orders: plain floats beat numpy's per-call overhead on the per-sample path.
         cos, sin = math.cos, math.sin
         drive = 0.0
-        for h, (w, mag, phase, mu) in enumerate(zip(self.harmonic_weights, self._harm_mag_l,
-                                                     self._harm_phase_l, self._harm_mu_l), start=1):
+        chans = zip(self.harmonic_weights, self._harm_mag_l, self._harm_phase_l, self._harm_mu_l)
+        for h, (w, mag, phase, mu) in enumerate(chans, start=1):
             # filtered references: the response at sample k to unit cos / sin channels
             step = mu * e_s * mag
             ph = h * theta_k + phase

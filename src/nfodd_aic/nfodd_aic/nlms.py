@@ -1,4 +1,5 @@
-"""Tapped-delay-line FIR filters adapted by LMS and normalised LMS (paper section 3.1, eq. 10-41).
+"""
+Tapped-delay-line FIR filters adapted by LMS and normalised LMS (paper section 3.1, eq. 10-41).
 
 Notation of the paper:
 
@@ -48,8 +49,10 @@ class NlmsConfig:
     """Normalised LMS FIR filter (eq. 40-41)."""
 
     n_taps: int = param(MODEL_TAPS, "number of FIR weights N (eq. 12-14)", 1, 10000)
-    alpha: float = param(NLMS_ALPHA, "NLMS step numerator alpha (eq. 41), stable for 0 < alpha < 2", 0.0, 2.0)
-    gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma (eq. 41), in (filter signal unit)^2", 0.0, 1.0e12)
+    alpha: float = param(
+        NLMS_ALPHA, "NLMS step numerator alpha (eq. 41), stable for 0 < alpha < 2", 0.0, 2.0)
+    gamma: float = param(
+        NLMS_GAMMA, "NLMS regulariser gamma (eq. 41), in (filter signal unit)^2", 0.0, 1.0e12)
 
 
 @dataclass
@@ -57,12 +60,14 @@ class LmsConfig:
     """Constant-step LMS FIR filter (eq. 40 with fixed mu)."""
 
     n_taps: int = param(MODEL_TAPS, "number of FIR weights N (eq. 12-14)", 1, 10000)
-    mu: float = param(1.0e-3, "constant step size mu (eq. 40); stable in the mean for mu < 2/lambda_max",
-                      0.0, 1.0e12)
+    mu: float = param(
+        1.0e-3, "constant step size mu (eq. 40); stable in the mean for mu < 2/lambda_max",
+        0.0, 1.0e12)
 
 
 class TapDelayLine:
-    """Regressor X(k) = [x(k), ..., x(k-N+1)] (eq. 13) with O(1) push and running energy X^T X.
+    """
+    Regressor X(k) = [x(k), ..., x(k-N+1)] (eq. 13) with O(1) push and running energy X^T X.
 
     A doubled circular buffer: sample k is written at positions p and p + N of a 2N array,
     with p moving backwards, so ``buf[p:p+N]`` is always the newest-first regressor as a
@@ -124,7 +129,7 @@ class TapDelayLine:
 
     @property
     def count(self) -> int:
-        """Number of samples pushed since the last reset."""
+        """Return the number of samples pushed since the last reset."""
         return self._count
 
 
@@ -137,7 +142,8 @@ def regressor_matrix(x, n_taps: int) -> np.ndarray:
 
 
 class FirFilter:
-    """FIR filter with N weights W; subclasses define the step size of the update (eq. 40).
+    """
+    FIR filter with N weights W; subclasses define the step size of the update (eq. 40).
 
     ``predict(X)`` is eq. 12, ``adapt(d, X)`` one update (eq. 10 and 40), ``update(d, X)``
     both with one inner product, ``run(d, x)`` a whole record.
@@ -161,7 +167,7 @@ class FirFilter:
     # ---------------------------------------------------------------- weights
     @property
     def w(self) -> np.ndarray:
-        """The weight vector W (eq. 14); assigning copies into it (it is updated in place)."""
+        """Return the weight vector W (eq. 14); assigning copies into it (updated in place)."""
         return self._w
 
     @w.setter
@@ -188,7 +194,8 @@ class FirFilter:
         return self._dot(X, self._w)
 
     def adapt(self, d: float, X: np.ndarray, energy: Optional[float] = None) -> float:
-        """One update W += mu e X (eq. 40) with e = d - X^T W (eq. 10); returns e.
+        """
+        One update W += mu e X (eq. 40) with e = d - X^T W (eq. 10); returns e.
 
         ``energy`` = X^T X if already known (e.g. :attr:`TapDelayLine.energy`), else computed.
         """
@@ -196,8 +203,9 @@ class FirFilter:
         self.apply_error(e, X, energy)
         return e
 
-    def update(self, d: float, X: np.ndarray, energy: Optional[float] = None) -> tuple[float, float]:
-        """predict + adapt with one inner product: returns (y, e), e computed before the update."""
+    def update(self, d: float, X: np.ndarray,
+               energy: Optional[float] = None) -> tuple[float, float]:
+        """Predict and adapt with one inner product: (y, e), e computed before the update."""
         y = self._dot(X, self._w)
         e = d - y
         self.apply_error(e, X, energy)
@@ -212,7 +220,8 @@ class FirFilter:
 
     # ---------------------------------------------------------------- whole record
     def run(self, d, x, keep_history: bool = True):
-        """Filter and adapt over a record; returns (y, e, W_history).
+        """
+        Filter and adapt over a record; returns (y, e, W_history).
 
         ``x`` is either the input signal (1-D, same length as ``d``; regressors are built with
         a :class:`TapDelayLine` starting from zeros, and its running energy is used) or a
@@ -248,36 +257,58 @@ class FirFilter:
         return y, e, hist
 
 
-class NlmsFilter(FirFilter):
-    """Normalised LMS (eq. 40-41): mu(k) = alpha / (gamma + X^T X)."""
+#: Floor of the NLMS denominator gamma + X^T X (in the filter's signal unit squared). With the
+#: paper's gamma = 1 it never acts; with gamma = 0 it keeps the first samples (X = 0, where the
+#: update is 0 / 0) from dividing by zero: the step stays finite and the update is 0 there.
+#: For the AIC filters (um) 1e-6 um^2 is 1 nm^2, far below the LDV noise over 100 taps.
+MIN_DENOMINATOR = 1.0e-6
 
-    def __init__(self, n_taps: int = MODEL_TAPS, alpha: float = NLMS_ALPHA, gamma: float = NLMS_GAMMA,
-                 w: Optional[np.ndarray] = None):
+
+class NlmsFilter(FirFilter):
+    """
+    Normalised LMS (eq. 40-41): mu(k) = alpha / (gamma + X^T X).
+
+    The denominator is floored at ``min_denominator`` (:data:`MIN_DENOMINATOR`), so gamma = 0
+    is safe at X = 0.
+    """
+
+    def __init__(self, n_taps: int = MODEL_TAPS, alpha: float = NLMS_ALPHA,
+                 gamma: float = NLMS_GAMMA, w: Optional[np.ndarray] = None,
+                 min_denominator: float = MIN_DENOMINATOR):
         super().__init__(n_taps, w)
         if not (alpha >= 0.0 and gamma >= 0.0):
             raise ValueError("alpha and gamma must be >= 0")
         self.alpha = float(alpha)
         self.gamma = float(gamma)
+        if not min_denominator > 0.0:
+            raise ValueError("min_denominator must be > 0")
+        self.min_denominator = float(min_denominator)
 
     @classmethod
     def from_config(cls, cfg: NlmsConfig, w: Optional[np.ndarray] = None) -> "NlmsFilter":
         return cls(cfg.n_taps, cfg.alpha, cfg.gamma, w)
 
     def step_size(self, energy: float) -> float:
-        return self.alpha / (self.gamma + energy)  # eq. 41
+        """Return mu(k) = alpha / max(gamma + X^T X, min_denominator) (eq. 41)."""
+        den = self.gamma + energy
+        return self.alpha / (den if den > self.min_denominator else self.min_denominator)
 
     def apply_error(self, e: float, X: np.ndarray, energy: Optional[float] = None) -> None:
         """Update the weights with an error ``e`` computed elsewhere (filtered-x LMS, eq. 40)."""
         # eq. 40 with eq. 41 inlined (saves a method call per sample).
         if energy is None:
             energy = self._dot(X, X)
-        self._axpy(X, self._w, a=self.alpha / (self.gamma + energy) * e)
+        den = self.gamma + energy
+        if den < self.min_denominator:  # gamma = 0 and X = 0 (a filter's first samples)
+            den = self.min_denominator
+        self._axpy(X, self._w, a=self.alpha / den * e)
 
 
 class LmsFilter(FirFilter):
     """Plain LMS (eq. 40 with constant mu); the paper's AIC uses LMS to save computation."""
 
-    def __init__(self, n_taps: int = MODEL_TAPS, mu: float = 1.0e-3, w: Optional[np.ndarray] = None):
+    def __init__(self, n_taps: int = MODEL_TAPS, mu: float = 1.0e-3,
+                 w: Optional[np.ndarray] = None):
         super().__init__(n_taps, w)
         self.mu = float(mu)
 
@@ -304,7 +335,8 @@ def autocorrelation_matrix(x, n_taps: int) -> np.ndarray:
 
 
 def lms_mean_stability_bound(x, n_taps: int) -> float:
-    """Largest constant mu for which eq. 40 converges in the mean: 2 / lambda_max(R).
+    """
+    Largest constant mu for which eq. 40 converges in the mean: 2 / lambda_max(R).
 
     (Eq. 36's 1/lambda_max is the same condition written for eq. 25's convention W += 2 mu e X.)
     """
