@@ -189,7 +189,6 @@ def test_controller_stopped_times_out_and_parks_the_head(tmp_path):
 # ------------------------------------------------------------------------------ in-process CLI
 @pytest.mark.parametrize("name,retract_s,parked_s,why", [
     ("fault-alpha-2", (2.5, 2.51), (2.5, 2.51), "drive limited"),
-    ("fault-ldv-saturation", (2.5, 2.51), (2.5, 2.51), "drive limited"),
     # 2.8 s + drive_hold_s (2 ms), then one ramp step of 5000 nm
     ("fault-drive-loss", (2.802, 2.802), (2.8021, 2.8021), "no valid drive"),
 ])

@@ -288,13 +288,24 @@ def test_fault_alpha_2_is_a_real_fault_without_the_supervisor():
 
 @pytest.mark.parametrize("name,word,after_s", [
     ("fault-alpha-2", "limited", 2.5),
-    ("fault-ldv-saturation", "limited", 2.5),
     ("fault-drive-loss", "no valid drive", 2.8),
 ])
 def test_fault_scenario_keeps_the_head_off_the_disk(name, word, after_s):
     a = _run(name)
     _check_safe(a, word, after_s)
     _check_repeat(a, _run(name))
+
+
+def test_ldv_saturation_is_caught_by_the_sensor_validity_not_the_supervisor():
+    """The slider beam clips at 1000 nm: the LDV flags the clipped samples, the AIC does not
+    adapt on them and, past its dropout limit, switches itself off; the head flies on the
+    compensator loop (no retract needed, no contact)."""
+    res = _run("fault-ldv-saturation")
+    assert np.count_nonzero(res.signals[T.LDV_VALIDITY].astype(int) & T.LDV_SLIDER_CLIPPED) > 1000
+    assert res.stats["supervisor"]["transitions"] == []
+    assert res.stats["plant"]["contact_samples_after_takeoff"] == 0
+    k0 = int(round(res.stats["plant"]["takeoff_time_s"] / TS))
+    assert res.signals[T.PLANT_FLYING_HEIGHT_NM][k0 + 200:].min() > 200.0
 
 
 def test_supervisor_changes_nothing_when_nothing_goes_wrong():

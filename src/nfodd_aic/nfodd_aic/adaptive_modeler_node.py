@@ -49,7 +49,7 @@ class AdaptiveModelerNode(SampleNode):
     """drive and measured slider in; modelling error (and weight snapshots) out."""
 
     def __init__(self, **kw):
-        super().__init__("adaptive_modeler", inputs=(T.PZT_DRIVE, T.LDV_SLIDER_NM),
+        super().__init__("adaptive_modeler", inputs=(T.PZT_DRIVE, T.LDV_SLIDER_NM, T.LDV_VALIDITY),
                          outputs=(T.AIC_MODEL_ERROR_NM,), **kw)
         names = declare_params(self, describe(ModelerConfig))
         self.modeler = AdaptiveModeler(from_mapping(ModelerConfig, read_params(self, names)))
@@ -59,9 +59,9 @@ class AdaptiveModelerNode(SampleNode):
         self.gate.add(T.MODEL_WEIGHTS, self._w_pub)
         self.create_service(Trigger, T.RESET_MODEL, self._on_reset)
 
-    def step(self, drive_nm: float, slider_nm: float):
+    def step(self, drive_nm: float, slider_nm: float, validity: float):
         """Process one sample: modelling error out, a weight snapshot when one is due."""
-        e = self.modeler.step(drive_nm, slider_nm)
+        e = self.modeler.step(drive_nm, slider_nm, not int(validity) & T.LDV_SLIDER_INVALID)
         snap = self.modeler.pop_snapshot()
         if snap is not None:
             self._w_pub.publish(weights_msg(*snap))

@@ -52,7 +52,8 @@ class InverseControllerNode(SampleNode):
 
     def __init__(self, **kw):
         super().__init__("inverse_controller",
-                         inputs=(T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.SPINDLE_INDEX),
+                         inputs=(T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.SPINDLE_INDEX,
+                                 T.LDV_VALIDITY),
                          outputs=(T.PZT_DRIVE, T.AIC_COMMAND_NM, T.AIC_SYSTEM_ERROR_NM), **kw)
         names = declare_params(self, describe(ControllerConfig))
         cfg = from_mapping(ControllerConfig, read_params(self, names))
@@ -85,12 +86,12 @@ class InverseControllerNode(SampleNode):
         for u in self.ctrl.initial_drives():
             drive.publish(encode_float64(u))
 
-    def step(self, disk_nm: float, slider_nm: float, index: float):
+    def step(self, disk_nm: float, slider_nm: float, index: float, validity: float):
         k = self.k
         if (k + 1) % PERIOD == 0:
             self._w_pub.publish(weights_msg(k, self.ctrl.weights))
         # (drive, command, system error, phase): the first three are the outputs
-        out = self.ctrl.step(k, disk_nm, slider_nm, index)
+        out = self.ctrl.step(k, disk_nm, slider_nm, index, int(validity))
         if len(self.ctrl.guard_events) > self._events_logged:
             self._events_logged = log_guard_events(self, self.ctrl.guard_events,
                                                    self._events_logged)

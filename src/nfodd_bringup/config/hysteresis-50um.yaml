@@ -23,6 +23,9 @@
 /nfodd/inverse_controller:
   ros__parameters:
     mode: hysteresis
+    # the inverse of the open head loop converges to |W_c| ~ 1.0 (50 um) and 0.74 (5 um),
+    # measured with the guard off: the guard's settling floor sits above that
+    guard_weight_floor: 2.0
     hysteresis_amplitude_nm: 25000.0
     hysteresis_frequency_hz: 1.0
     training_rms_nm: 5000.0

@@ -77,16 +77,17 @@ def run_inprocess(scn: Scenario,
         u = drives.popleft()
         s = plant_step(u)
         dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
-        e = model_step(u, sm)
+        v = ldv.last_validity
+        e = model_step(u, sm, not v & T.LDV_SLIDER_INVALID)
         snap = modeler.pop_snapshot()
         if snap is not None:
             ctrl.queue_model_weights(*snap)
             model_w.append(snap)
             ctrl_w.append((k, ctrl.weights.copy()))
-        drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index)
+        drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index, v)
         drives.append(drive)
         cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
-                      dm, sm, fhm, u, cmd, es, e, s.supervisor_state, ldv.last_validity)
+                      dm, sm, fhm, u, cmd, es, e, s.supervisor_state, v)
         if progress is not None and k % every == 0:
             progress(k, n)
     wall = time.perf_counter() - t0

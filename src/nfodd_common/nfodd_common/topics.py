@@ -32,6 +32,8 @@ PLANT_SUPERVISOR_STATE = "/nfodd/plant/supervisor_state"
 #: beam dropout, bit 3 slider beam clipped. Published by ldv_sensors (issue 9, sensor validity).
 LDV_VALIDITY = "/nfodd/ldv/validity"
 LDV_DISK_DROPOUT, LDV_DISK_CLIPPED, LDV_SLIDER_DROPOUT, LDV_SLIDER_CLIPPED = 1, 2, 4, 8
+#: The bits that make a sample useless to the modeler (its measured slider is bad).
+LDV_SLIDER_INVALID = LDV_SLIDER_DROPOUT | LDV_SLIDER_CLIPPED
 
 #: Ordered table of the per-sample topics: name -> (unit, publishing node, description).
 PER_SAMPLE_TOPICS = {
@@ -96,7 +98,7 @@ EXPECTED_SUBSCRIBERS = {
     AIC_COMMAND_NM: (RECORDER,),
     AIC_SYSTEM_ERROR_NM: (RECORDER,),
     AIC_MODEL_ERROR_NM: (RECORDER,),
-    LDV_VALIDITY: (RECORDER,),
+    LDV_VALIDITY: ("adaptive_modeler", "inverse_controller", RECORDER),
     PLANT_SUPERVISOR_STATE: (RECORDER,),
     MODEL_WEIGHTS: ("inverse_controller", RECORDER),
     CONTROLLER_WEIGHTS: (RECORDER,),

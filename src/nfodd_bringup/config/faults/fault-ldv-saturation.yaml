@@ -18,6 +18,9 @@
 /nfodd/inverse_controller:
   ros__parameters:
     harmonic_orders: 6
+    # The AIC divergence guard off: this file shows the plant-side supervisor as the last line
+    # of defence (with the guard on, the default, the guard catches the divergence first).
+    guard_enabled: false
     mode: flying_height
     setpoint_nm: 1650.0
     identification_end_s: 2.0
