@@ -27,9 +27,10 @@ ROOT = Path(__file__).resolve().parent.parent
 CLI = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
 SHORT = ["flying-height-1650", "--duration", "0.5", "--set", "identification_end_s=0.2",
          "--set", "control_start_s=0.3"]
-# model_gamma = 0 is inside the parameter's range but divides by zero in the first NLMS update
-# (a zero regressor): a run that raises.
+# model_gamma = 0 runs (the NLMS denominator is floored); the runs with it are made to raise by
+# the sweep's injected-failure hook, set for the CLI and the external workers below
 GRID = ["--seeds", "1-2", "--set", "adaptive_modeler.model_gamma=0,1"]
+ENV = {**os.environ, S.INJECT_FAILURE_ENV: "adaptive_modeler.model_gamma=0"}
 VOLATILE = ("wall_s", "worker", "finished_utc")
 
 
@@ -41,7 +42,8 @@ def _restore_sigint():
 def _sweep(args, **kw):
     return subprocess.Popen([sys.executable, str(CLI), "sweep", *args], stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, preexec_fn=_restore_sigint, **kw)
+                            start_new_session=True, preexec_fn=_restore_sigint,
+                            env=kw.pop("env", ENV), **kw)
 
 
 def _run_sweep(args, timeout=600):
@@ -115,7 +117,7 @@ def test_local_cluster_one_row_per_combination(local_sweep):
     assert m["worst"] == pytest.approx(float(vals.max()))  # a larger model error is worse
     assert "model_error_db_end" in stdout and "paper bars" in stdout
     html = (out / "index.html").read_text()
-    assert "nfodd sweep: flying-height-1650" in html and "ZeroDivisionError" in html
+    assert "nfodd sweep: flying-height-1650" in html and "injected failure" in html
     assert (out / "dist_model_error_db_end.png").stat().st_size > 1000
     assert (out / "vs_adaptive_modeler.model_gamma.png").stat().st_size > 1000
 
@@ -140,7 +142,7 @@ def test_failing_run_is_a_row_and_the_sweep_completes(local_sweep):
     bad = df[df["adaptive_modeler.model_gamma"] == 0]
     assert len(bad) == 2 and set(bad["status"]) == {"failed"}
     for err in bad["error"]:
-        assert err.startswith("ZeroDivisionError") and "\n" not in err
+        assert err.startswith("RuntimeError: injected failure") and "\n" not in err
     assert bad["model_error_db_end"].isna().all()
     assert "2 failed" in stdout
 
@@ -167,7 +169,7 @@ def test_external_dask_scheduler_gives_the_same_table(local_sweep, tmp_path):
         for _ in range(2):
             procs.append(subprocess.Popen([str(dask), "worker", addr, "--nthreads", "1",
                                            "--nworkers", "1", "--no-dashboard", "--host",
-                                           "127.0.0.1"], stdin=subprocess.DEVNULL,
+                                           "127.0.0.1"], stdin=subprocess.DEVNULL, env=ENV,
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                           start_new_session=True))
         client = Client(addr, timeout="120s")

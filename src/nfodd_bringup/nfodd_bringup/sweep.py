@@ -59,6 +59,10 @@ BAGS = "bags"
 STATUS_OK, STATUS_FAILED, STATUS_DIVERGED = "ok", "failed", "diverged"
 #: An error text starting with this means the cluster lost the task (worker died), not the run.
 CLUSTER_ERROR_PREFIX = "cluster: "
+#: Environment variable ``KEY=VALUE`` (a row column, e.g. ``adaptive_modeler.model_gamma=0``):
+#: runs whose parameter equals VALUE raise an injected error, so tests (and users checking a
+#: cluster) can see failing runs become rows without a core that really fails.
+INJECT_FAILURE_ENV = "NFODD_SWEEP_INJECT_FAILURE"
 #: The table is rewritten at most this often while the sweep runs (and always at its end).
 TABLE_WRITE_PERIOD_S = 2.0
 
@@ -384,6 +388,20 @@ def _where() -> str:
         return f"{socket.gethostname()}:{os.getpid()}"
 
 
+def _inject_failure(row: Mapping[str, Any]) -> None:
+    """Raise if :data:`INJECT_FAILURE_ENV` names this run's parameter value."""
+    spec = os.environ.get(INJECT_FAILURE_ENV, "")
+    key, sep, value = spec.partition("=")
+    if not sep or key not in row:
+        return
+    try:
+        hit = float(row[key]) == float(value)
+    except (TypeError, ValueError):
+        hit = str(row[key]) == value
+    if hit:
+        raise RuntimeError(f"injected failure ({INJECT_FAILURE_ENV}={spec})")
+
+
 def run_one(task: Mapping[str, Any]) -> dict:
     """Run one spec and return its table row; never raises for a failing run."""
     t0 = time.perf_counter()
@@ -398,6 +416,7 @@ def run_one(task: Mapping[str, Any]) -> dict:
         from .metrics import compute_metrics
         from .scenarios import Scenario
         scn = Scenario.from_json(task["scenario_json"])
+        _inject_failure(row)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             with np.errstate(all="warn"):
