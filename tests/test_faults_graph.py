@@ -20,7 +20,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ from nfodd_bringup.run_status import read_status  # noqa: E402
 from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
+from conditions import domain_env, wait_for as _wait_for  # noqa: E402  tests/conditions.py
 
 DOMAIN = 150 + ((os.getpid() + 17) % 40)  # isolated from other runs on this machine
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,21 +55,12 @@ def fault_scenario(duration_s: float = 2.0) -> Scenario:
 
 @pytest.fixture(scope="module", autouse=True)
 def _domain():
-    old = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
-    yield
-    if old is None:
-        os.environ.pop("ROS_DOMAIN_ID", None)
-    else:
-        os.environ["ROS_DOMAIN_ID"] = old
+    yield from domain_env(DOMAIN)
 
 
 def wait_for(condition, timeout_s: float = 120.0, what: str = "condition") -> None:
     """Poll ``condition()`` until true; fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
-        time.sleep(0.05)
+    _wait_for(condition, timeout_s, what)
 
 
 def _cmdline(pid: int) -> str:

@@ -36,6 +36,7 @@ from nfodd_bringup.run_status import RunStatus, read_status, write_status  # noq
 from nfodd_bringup.scenarios import SCENARIOS, Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
+from conditions import domain_env, wait_for as _wait_for  # noqa: E402  tests/conditions.py
 
 DOMAIN = 150 + (os.getpid() % 40)  # isolated from other runs on this machine
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,21 +55,12 @@ def short_scenario(duration_s: float = 0.8, seed: int = 3, identification_end_s:
 
 @pytest.fixture(scope="module", autouse=True)
 def _domain():
-    old = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
-    yield
-    if old is None:
-        os.environ.pop("ROS_DOMAIN_ID", None)
-    else:
-        os.environ["ROS_DOMAIN_ID"] = old
+    yield from domain_env(DOMAIN)
 
 
 def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
     """Poll ``condition()`` until true; fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
-        time.sleep(0.05)
+    _wait_for(condition, timeout_s, what)
 
 
 def _procs_mentioning(text: str) -> list[int]:

@@ -19,7 +19,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +32,7 @@ from nfodd_bringup.run_status import read_status  # noqa: E402
 from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
+from conditions import wait_for as _wait_for  # noqa: E402  tests/conditions.py
 
 
 
@@ -49,10 +49,7 @@ NODE_EXES = {name: (pkg, exe) for name, pkg, exe in G.NODES}
 
 def wait_for(condition, timeout_s: float = 90.0, what: str = "condition") -> None:
     """Poll ``condition()`` until true; fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
-        time.sleep(0.05)
+    _wait_for(condition, timeout_s, what)
 
 
 def alive(pid: int) -> bool:
