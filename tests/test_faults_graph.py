@@ -1,11 +1,11 @@
 """Process faults in the node graph (real processes over DDS) and the fault scenarios' CLI runs.
 
 1. SIGKILL / SIGINT of the inverse controller once control is on: the plant's drive watchdog
-   (timeout, or the drive publisher gone) steps without a drive, the supervisor holds, retracts
+   (its liveliness lost, or the drive publisher gone) steps without a drive, the supervisor holds, retracts
    and parks the head; the bag is readable and ends parked, no contact after take-off, the
    run's error names the node that died and the plant's fault;
-2. SIGSTOP of the controller: no drive within drive_timeout_s, the same retract; the plant ends
-   the run with its fault line;
+2. SIGSTOP of the controller: its liveliness lease runs out (a stopped process asserts
+   nothing), the same retract; the plant ends the run with its fault line;
 3. ``nfodd run`` of each shipped fault scenario (in-process) exits 3 with one ``nfodd: fault:``
    line after writing the bag and the JSON.
 
@@ -145,8 +145,9 @@ def _check_bag_parked(tmp_path, fault_after: int):
 
 
 @pytest.mark.parametrize("sig,cause", [
-    # killed: its DDS participant lingers until its lease ends, the drive timeout fires first
-    (signal.SIGKILL, "no drive for sample"),
+    # killed: its DDS participant lingers until its lease ends, but its writer's liveliness
+    # lease (1 s) runs out first
+    (signal.SIGKILL, f"the publisher of {T.PZT_DRIVE} (inverse_controller) lost its liveliness"),
     # a clean exit removes its publisher at once: the publisher count drops to zero
     (signal.SIGINT, f"the publisher of {T.PZT_DRIVE} (inverse_controller) disappeared")],
                          ids=["sigkill", "sigint"])
@@ -170,9 +171,11 @@ def test_controller_stopped_times_out_and_parks_the_head(tmp_path):
     assert isinstance(err, G.GraphError), err
     msg = str(err)
     assert "\n" not in msg
-    # the controller is alive but silent: the plant's watchdog ends the run (exit code 3)
+    # the controller's process exists but asserts nothing: the plant's watchdog ends the run
+    # (exit code 3)
     assert err.node == "plant_sim" and "exit code 3" in msg
-    assert "fault: no drive for sample" in msg and "(publisher: inverse_controller)" in msg
+    assert (f"fault: the publisher of {T.PZT_DRIVE} (inverse_controller) lost its liveliness"
+            in msg)
     assert "supervisor retracted at" in msg and "head parked at" in msg
     _check_bag_parked(tmp_path, at)
 

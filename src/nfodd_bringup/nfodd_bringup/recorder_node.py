@@ -16,7 +16,9 @@ gap_timeout_s.
 Run identity and alignment: the recorder joins the run like every node
 (:class:`~nfodd_ros.membership.RunMembership`, before it subscribes; it refuses a run in
 progress or of another run id) and records the run id. A per-sample topic that stops for
-``gap_timeout_s`` while another goes on is a *gap*; messages beyond a topic's expected count
+``gap_timeout_s`` while another goes on, and whose publisher is dead or stopped (it lost its
+liveliness, :data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S`, or disappeared: a
+publisher that is only slow on a loaded machine is not a gap), is a *gap*; messages beyond a topic's expected count
 (samples(duration_s), plus the L initial drives on the drive topic) are a *misalignment*.
 Each is logged (one line), listed in the status file's ``gaps`` and in the bag's custom data
 (``sample_gaps``, a JSON list), so the analysis can refuse to line the topics up.
@@ -28,6 +30,7 @@ import json
 import time
 from pathlib import Path
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from std_msgs.msg import Float64, UInt64
 
 from nfodd_common import constants as C
@@ -65,7 +68,8 @@ RECORDER_PARAMS = (
      "read_only": True},
     {"name": "gap_timeout_s", "default": 10.0, "type": float, "lo": 0.1, "hi": 3600.0,
      "description": "a per-sample topic still for this long (wall clock) while another goes "
-                    "on is reported as a sample gap", "read_only": True},
+                    "on, its publisher dead or stopped (liveliness lost or gone), is reported "
+                    "as a sample gap", "read_only": True},
 )
 #: custom_data keys of the run identity and the alignment report
 KEY_RUN_ID = "run_id"
@@ -122,6 +126,9 @@ class RecorderNode(Node):
         self._last_change = [(0, time.monotonic())] * len(self.topics)
         self._max_at_change = [0] * len(self.topics)
         self._gap_timeout = float(p["gap_timeout_s"])
+        #: per-sample subscriptions, and the topics whose publishers all lost liveliness
+        self._subs: list = []
+        self._not_alive: set = set()
         #: one line per gap or misalignment found
         self.gaps: list = []
         self._gapped: set = set()
@@ -161,7 +168,10 @@ class RecorderNode(Node):
     def _subscribe(self) -> None:
         self._subscribed = True
         for i, t in enumerate(self.topics):
-            self.create_subscription(Float64, t, self._make_cb(i, t), SAMPLE_QOS, raw=True)
+            self._subs.append(self.create_subscription(
+                Float64, t, self._make_cb(i, t), SAMPLE_QOS, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    liveliness=self._liveliness_callback(i))))
         for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
             self.create_subscription(FilterWeights, t, lambda m, t=t: self._on_weights(t, m),
                                      WEIGHTS_QOS)
@@ -184,12 +194,27 @@ class RecorderNode(Node):
         self._subscribe()
         return True
 
+    def _liveliness_callback(self, i: int):
+        def on_liveliness(info) -> None:
+            if info.alive_count == 0 and info.not_alive_count > 0:
+                self._not_alive.add(i)
+            else:
+                self._not_alive.discard(i)
+        return on_liveliness
+
+    def _publisher_down(self, i: int) -> bool:
+        """Whether topic i's publishers all lost liveliness or left (composed: never)."""
+        sub = self._subs[i] if i < len(self._subs) else None
+        if sub is None:  # the composed process's bus: no outside publisher to lose
+            return False
+        return i in self._not_alive or sub.get_publisher_count() == 0
+
     def _report_gap(self, line: str) -> None:
         self.gaps.append(line)
         self.get_logger().warning(line)
 
     def _check_gaps(self) -> None:
-        """Report a topic still for gap_timeout_s while another went on (a gap, once)."""
+        """Report a topic still for gap_timeout_s while another went on, its publisher down."""
         now = time.monotonic()
         top = max(self.counts)
         for i, c in enumerate(self.counts):
@@ -199,12 +224,13 @@ class RecorderNode(Node):
                 self._max_at_change[i] = top
                 continue
             if (i in self._gapped or c >= self.n_total or now - t < self._gap_timeout
-                    or top <= self._max_at_change[i]):
+                    or top <= self._max_at_change[i] or not self._publisher_down(i)):
                 continue
             self._gapped.add(i)
             j = self.counts.index(top)
             self._report_gap(f"sample gap: {self.topics[i]} stopped at sample {c} for "
-                             f"{now - t:.1f} s while {self.topics[j]} went on to sample {top}")
+                             f"{now - t:.1f} s while {self.topics[j]} went on to sample {top} "
+                             "(its publisher lost its liveliness or left)")
 
     def _check_extra(self) -> None:
         for i, x in enumerate(self.extra):

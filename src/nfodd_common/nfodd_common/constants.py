@@ -60,3 +60,9 @@ def samples(duration_s: float) -> int:
 SEED_OFFSET_PLANT = 0
 SEED_OFFSET_SENSORS = 1
 SEED_OFFSET_CONTROLLER = 2
+
+#: Liveliness lease (s) the per-sample topics' publishers offer (DDS AUTOMATIC liveliness:
+#: the publishing process's middleware asserts it, whatever its executor is doing). A
+#: subscriber that asks for it learns within about this long that a publisher's process was
+#: killed or stopped, while a process that is only slow (a loaded machine) stays alive.
+SAMPLE_LIVELINESS_LEASE_S = 1.0

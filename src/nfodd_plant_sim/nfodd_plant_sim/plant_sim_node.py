@@ -11,15 +11,21 @@ Stops after ``duration_s``.
 Drive watchdog (the graph's side of the supervisor's missing-drive input, docs/plant.md
 section 9): once the whole loop runs (:data:`WATCHDOG_ARM_SAMPLES` processed: the controller
 has used the modeler's first snapshot, so every node's subscriber gate is open; before that a
-node still waiting for its subscribers holds the drives back), if the plant waits for the drive
-of sample k
-longer than ``drive_timeout_s`` (wall clock; not while the flow window holds it), or the drive's
-publisher disappears (its count drops to zero after it had matched), the plant stops taking
-drives for good: every later drive is ignored (the retract is latched), it steps with no drive
-(``PlantSim.step(None)``: the supervisor holds, then retracts on its deterministic ramp), publishes
-until the head is parked plus ``FAULT_RUN_ON_SAMPLES``, waits (bounded) until the subscribers
-acknowledged those samples, logs one ``fault:`` line with the cause and exits with
-:data:`FAULT_EXIT_CODE`. The wall clock only decides at which sample the drive stops; what
+node still waiting for its subscribers holds the drives back), a *lost* drive is a fault:
+
+- its publisher lost its DDS liveliness (:data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S`:
+  the controller's process was killed or stopped; a process that is only slow, on a loaded
+  machine, keeps asserting it and is waited for: in the simulator no simulated time passes
+  while the plant waits);
+- its publisher disappeared (its count drops to zero after it had matched: a clean exit);
+- or the plant waited for the drive of one sample longer than ``drive_timeout_s`` (wall clock;
+  not while the flow window holds it): the backstop for a process that is alive but hung.
+
+After a fault the plant stops taking drives for good: every later drive is ignored (the retract
+is latched), it steps with no drive (``PlantSim.step(None)``: the supervisor holds, then
+retracts on its deterministic ramp), publishes until the head is parked plus
+``FAULT_RUN_ON_SAMPLES``, waits (bounded) until the subscribers acknowledged those samples,
+logs one ``fault:`` line with the cause and exits with :data:`FAULT_EXIT_CODE`. The wall clock only decides at which sample the drive stops; what
 follows is the same for every run. It cannot finish the scenario: the controller's topics stop,
 so the recorder's bag can never be complete; exiting at once with the cause lets ``nfodd run``
 fail fast with a bag that ends with the head parked.
@@ -68,11 +74,14 @@ NODE_EXTRA_PARAMS = (
      "read_only": True},
     {"name": "clock_period_samples", "default": 100, "type": int, "lo": 1, "hi": 100000,
      "description": "publish /clock every N samples", "read_only": True},
-    {"name": "drive_timeout_s", "default": 2.0, "type": float, "lo": 0.01, "hi": 600.0,
-     "description": "drive watchdog (wall clock): waiting this long for the drive of a sample "
-                    "is a lost drive; the supervisor holds, retracts and the run ends with a "
-                    "fault (generous: a loaded 2-core machine runs the graph at 0.01-0.1x real "
-                    "time; a real drive checks every 100 us sample, see drive_hold_s)",
+    {"name": "drive_timeout_s", "default": 30.0, "type": float, "lo": 0.01, "hi": 3600.0,
+     "description": "drive watchdog backstop (wall clock): waiting this long for the drive of "
+                    "one sample from a publisher that is still alive (hung) is a lost drive; "
+                    "the supervisor holds, retracts and the run ends with a fault. A killed or "
+                    "stopped controller is caught sooner, by its liveliness lease. Generous: a "
+                    "loaded 2-core machine runs the graph at 0.01-0.1x real time and a healthy "
+                    "process was seen silent for 2-30 s there; a real drive checks every "
+                    "100 us sample (drive_hold_s)",
      "read_only": True},
 )
 
@@ -152,6 +161,11 @@ class PlantSimNode(SampleNode):
             gone = ", ".join(self._drive_pub_names) or "unknown node"
             self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
 
+    def on_input_not_alive(self, topic: str) -> None:
+        """A drive publisher that lost its liveliness is the watchdog's (:meth:`_watch`)."""
+        if topic != T.PZT_DRIVE:
+            SampleNode.on_input_not_alive(self, topic)
+
     def _watch(self) -> None:
         """Watchdog tick (wall clock): a drive publisher gone, or a drive overdue."""
         if self.fault_cause is not None or not self.started or self.k >= self.n_total:
@@ -164,6 +178,12 @@ class PlantSimNode(SampleNode):
         elif n == 0 and self._drive_pubs > 0:
             gone = ", ".join(self._drive_pub_names) or "unknown node"
             self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
+            return
+        if self.k >= WATCHDOG_ARM_SAMPLES and T.PZT_DRIVE in self.inputs_not_alive:
+            who = ", ".join(self._drive_pub_names) or "unknown node"
+            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({who}) lost its liveliness "
+                              f"(no sign of life for {C.SAMPLE_LIVELINESS_LEASE_S:g} s: killed "
+                              "or stopped)")
             return
         if self.k < WATCHDOG_ARM_SAMPLES or self._drive_queue or self.k >= self.limit:
             self._wait_k = -1  # not waiting for a drive (not armed yet, or held by the flow)

@@ -1,13 +1,25 @@
 """QoS profiles of the nfodd graph's topics (publishers and subscribers use the same ones)."""
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                        ReliabilityPolicy)
+
+from nfodd_common.constants import SAMPLE_LIVELINESS_LEASE_S
 
 #: Depth of the per-sample topics' history: several times the plant's flow window.
 SAMPLE_QOS_DEPTH = 10000
 #: Per-sample Float64 topics: reliable (REP 2003: best-effort sensor-data subscribers still
-#: match), deep enough to hold the flow-control window several times over.
+#: match), deep enough to hold the flow-control window several times over, and an automatic
+#: liveliness lease of SAMPLE_LIVELINESS_LEASE_S: the nodes' subscriptions ask for it, so a
+#: killed or stopped publisher is seen within about a second (a slow one is not). A subscriber
+#: with default QoS (``ros2 topic echo``, ``ros2 bag record``) asks for an infinite lease and
+#: matches too; a publisher with default QoS offers an infinite lease and does not match the
+#: nodes' inputs.
 SAMPLE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                        depth=SAMPLE_QOS_DEPTH, durability=DurabilityPolicy.VOLATILE)
+                        depth=SAMPLE_QOS_DEPTH, durability=DurabilityPolicy.VOLATILE,
+                        liveliness=LivelinessPolicy.AUTOMATIC,
+                        liveliness_lease_duration=Duration(
+                            nanoseconds=int(SAMPLE_LIVELINESS_LEASE_S * 1e9)))
 #: Setpoint input topic (default QoS).
 SETPOINT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                           depth=10, durability=DurabilityPolicy.VOLATILE)

@@ -13,7 +13,10 @@ the node first joins the run (:class:`~nfodd_ros.membership.RunMembership`: it r
 line and with exit code 1, a graph that is past sample 0 or runs another ``run_id``) and only
 then subscribes to its inputs; an input whose publisher count drops to zero after it had
 matched calls :meth:`SampleNode.on_input_lost` (default: one line, then exit code 1 after
-``input_lost_grace_s``).
+``input_lost_grace_s``). The inputs ask for the publishers' liveliness lease
+(:data:`~nfodd_ros.qos.SAMPLE_QOS`): an input whose every publisher stopped asserting
+liveliness (its process killed or stopped; a slow process stays alive) calls
+:meth:`SampleNode.on_input_not_alive` (default: one warning line; back alive, one info line).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import time
 from collections import deque
 from typing import Optional, Sequence
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from std_msgs.msg import Float64
 
 from nfodd_common import constants as C
@@ -81,6 +85,10 @@ class SampleNode(Node):
         #: inputs whose publisher was matched once; inputs reported lost
         self._matched: set = set()
         self.lost_inputs: list = []
+        #: inputs whose publishers all lost their liveliness (set by the event callbacks),
+        #: and those already handed to :meth:`on_input_not_alive`
+        self.inputs_not_alive: set = set()
+        self._not_alive_seen: set = set()
         self._stop_at: Optional[float] = None
         #: the run this node belongs to (None in the composed process: joined at once)
         self.membership = None
@@ -122,6 +130,18 @@ class SampleNode(Node):
             f"{self.input_lost_grace_s:g} s")
         if self._stop_at is None:
             self._stop_at = time.monotonic() + self.input_lost_grace_s
+
+    def on_input_not_alive(self, topic: str) -> None:
+        """
+        React to every publisher of ``topic`` losing its liveliness (killed or stopped).
+
+        Default: one warning line; the node goes on waiting (the plant overrides this to hand
+        over to its safety supervisor).
+        """
+        who = T.PER_SAMPLE_TOPICS.get(topic, ("", "its publisher"))[1]
+        self.get_logger().warning(
+            f"input {topic}: its publisher ({who}) lost its liveliness at sample {self.k} "
+            "(killed or stopped): waiting")
 
     # ------------------------------------------------------------------ the skeleton
     def state(self) -> str:
@@ -203,7 +223,17 @@ class SampleNode(Node):
     def _subscribe_inputs(self) -> None:
         for topic, q in self.inputs.items():
             self.input_subs[topic] = self.create_subscription(
-                Float64, topic, self._input_callback(q), SAMPLE_QOS, raw=True)
+                Float64, topic, self._input_callback(q), SAMPLE_QOS, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    liveliness=self._liveliness_callback(topic)))
+
+    def _liveliness_callback(self, topic: str):
+        def on_liveliness(info) -> None:
+            if info.alive_count == 0 and info.not_alive_count > 0:
+                self.inputs_not_alive.add(topic)
+            else:
+                self.inputs_not_alive.discard(topic)
+        return on_liveliness
 
     def _join(self) -> bool:
         """Whether the node joined the run (subscribed to its inputs); refuse in one line."""
@@ -233,6 +263,14 @@ class SampleNode(Node):
             elif topic in self._matched and self.k < self.n_total:
                 self.lost_inputs.append(topic)
                 self.on_input_lost(topic)
+                continue
+            if topic in self.inputs_not_alive:
+                if topic not in self._not_alive_seen and self.k < self.n_total:
+                    self._not_alive_seen.add(topic)
+                    self.on_input_not_alive(topic)
+            elif topic in self._not_alive_seen:
+                self._not_alive_seen.discard(topic)
+                self.get_logger().info(f"input {topic}: its publisher is alive again")
         if self._stop_at is not None and time.monotonic() >= self._stop_at:
             self._stop_at = None
             self.get_logger().error(f"stopping: lost {', '.join(self.lost_inputs)}")

@@ -16,6 +16,8 @@ from typing import Dict, Iterable, List, Mapping, Optional, Tuple, Union
 
 import yaml
 
+from nfodd_common.constants import SAMPLE_LIVELINESS_LEASE_S
+
 from .records import BagError
 
 METADATA_VERSION = 8  # rosbag2 Jazzy (version 9, with QoS as YAML lists, is Kilted's)
@@ -40,7 +42,9 @@ _INF = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
 # durability: 1 transient_local, 2 volatile; liveliness: 1 automatic
 QOS_PRESETS: Dict[str, dict] = {
     "default": {"history": 1, "depth": 10, "reliability": 1, "durability": 2},
-    "sensor_reliable": {"history": 1, "depth": 1000, "reliability": 1, "durability": 2},
+    # the per-sample topics as the graph's publishers offer them (nfodd_ros.qos.SAMPLE_QOS)
+    "sensor_reliable": {"history": 1, "depth": 10000, "reliability": 1, "durability": 2,
+                        "liveliness_lease_s": SAMPLE_LIVELINESS_LEASE_S},
     "sensor_data": {"history": 1, "depth": 5, "reliability": 2, "durability": 2},
     "latched": {"history": 1, "depth": 1, "reliability": 1, "durability": 1},
     "clock": {"history": 1, "depth": 1, "reliability": 2, "durability": 2},
@@ -66,8 +70,14 @@ def qos_yaml(qos: Union[str, Mapping, None]) -> str:
     for key in ("deadline", "lifespan"):
         lines += [f"  {key}:", f"    sec: {_INF['sec']}", f"    nsec: {_INF['nsec']}"]
     lines.append(f"  liveliness: {int(p.get('liveliness', 1))}")
-    lines += ["  liveliness_lease_duration:", f"    sec: {_INF['sec']}",
-              f"    nsec: {_INF['nsec']}"]
+    lease_s = p.get("liveliness_lease_s")
+    if lease_s is None:
+        lease = _INF
+    else:
+        ns = int(round(float(lease_s) * 1e9))
+        lease = {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+    lines += ["  liveliness_lease_duration:", f"    sec: {lease['sec']}",
+              f"    nsec: {lease['nsec']}"]
     lines.append("  avoid_ros_namespace_conventions: false")
     return "\n".join(lines)
 
