@@ -1,8 +1,8 @@
 """QoS profiles of the nfodd graph's topics (publishers and subscribers use the same ones)."""
 
 from rclpy.duration import Duration
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
-                        ReliabilityPolicy)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile
+from rclpy.qos import ReliabilityPolicy
 
 from nfodd_common.constants import SAMPLE_LIVELINESS_LEASE_S
 
