@@ -131,3 +131,42 @@ def test_rooms_nodes_import_their_core_and_nfodd_ros_only():
         assert "nfodd_ros" in names, mod.name
         bad = names & ((set(CORE_PACKAGES) - {own}) | {"nfodd_bringup"})
         assert not bad, f"{own}/{mod.name} imports {sorted(bad)}"
+
+
+def _relative_imports(path: Path, level: int) -> set:
+    """Return the modules ``path`` imports with ``level`` leading dots (``from .x import``)."""
+    import ast
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.level == level:
+            if node.module:
+                out.add(node.module.split(".")[0])
+            else:
+                out.update(a.name for a in node.names)
+    return out
+
+
+#: nfodd_bringup/sweep, in import order: a module imports only the modules before it (the
+#: workers import `task` and what it needs, never the cluster, the CLI or matplotlib).
+SWEEP_MODULES = ("bars", "plan", "journal", "task", "summary", "report", "execute", "cli")
+#: the ROS processes of nfodd_bringup (and the launcher): the ROS-free rooms do not import them
+BRINGUP_ROS_MODULES = {"recorder_node", "composed", "graph"}
+
+
+def test_rooms_sweep_modules_import_only_the_ones_before_them():
+    sweep = ROOT / "src" / "nfodd_bringup" / "nfodd_bringup" / "sweep"
+    found = {m.stem for m in sweep.glob("*.py")} - {"__init__"}
+    assert found == set(SWEEP_MODULES), "list a new sweep module in SWEEP_MODULES"
+    for i, name in enumerate(SWEEP_MODULES):
+        inside = _relative_imports(sweep / f"{name}.py", 1)
+        later = inside & set(SWEEP_MODULES[i:])
+        assert not later, f"sweep/{name}.py imports sweep/{sorted(later)} (listed after it)"
+
+
+def test_rooms_sweep_and_bag_are_ros_free():
+    bringup = ROOT / "src" / "nfodd_bringup" / "nfodd_bringup"
+    for sub in ("sweep", "bag"):
+        for mod in sorted((bringup / sub).glob("*.py")):
+            bad = _imported_top_names(mod) & ROS
+            bad |= _relative_imports(mod, 2) & BRINGUP_ROS_MODULES
+            assert not bad, f"nfodd_bringup/{sub}/{mod.name} imports {sorted(bad)}"

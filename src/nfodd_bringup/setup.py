@@ -7,7 +7,7 @@ package_name = "nfodd_bringup"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=[package_name, package_name + ".bag"],
+    packages=[package_name, package_name + ".bag", package_name + ".sweep"],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

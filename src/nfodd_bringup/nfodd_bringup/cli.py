@@ -4,7 +4,7 @@
     nfodd run <scenario> [--backend inprocess|graph] [--seed N] [--duration S]
                          [--json FILE] [--out DIR] [--no-report] [--composed]
     nfodd analyse <bag> [--json FILE] [--report DIR] ...
-    nfodd sweep <scenario> --seeds 1-50 [--set key=v1,v2 ...] --out DIR   (see sweep.py)
+    nfodd sweep <scenario> --seeds 1-50 [--set key=v1,v2 ...] --out DIR   (see sweep/)
     nfodd scenarios
 """
 
@@ -188,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=None)
     s = sub.add_parser("scenarios", help="list the scenarios and their parameter files")
     s.set_defaults(func=cmd_scenarios)
-    from .sweep import add_parser as add_sweep_parser
+    from .sweep.cli import add_parser as add_sweep_parser
     add_sweep_parser(sub)
     return p
 

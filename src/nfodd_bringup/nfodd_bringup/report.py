@@ -175,6 +175,14 @@ pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.85em}
 """
 
 
+def figure_html(out_dir: Path, fname: str, caption: str) -> str:
+    """Return one ``<figure>``: the PNG ``out_dir/fname`` embedded as a data URI, captioned."""
+    e = html.escape
+    b64 = base64.b64encode((Path(out_dir) / fname).read_bytes()).decode("ascii")
+    return (f"<figure><img alt='{e(fname)}' src='data:image/png;base64,{b64}'>"
+            f"<figcaption><b>{e(fname)}</b>: {e(caption)}</figcaption></figure>")
+
+
 def write_html(out_dir: Path, *, title: str, rows, figures: Sequence[Tuple[str, str]],
                spec: AnalysisSpec, bag_info: Mapping, topics: Sequence[Tuple[str, str, int]],
                warnings: Sequence[str], notes: Sequence[str], custom_data: Mapping) -> Path:
@@ -197,10 +205,7 @@ def write_html(out_dir: Path, *, title: str, rows, figures: Sequence[Tuple[str, 
         parts += [f"<li>{e(n)}</li>" for n in notes]
         parts.append("</ul>")
     parts.append("<h2>Figures</h2>")
-    for fname, caption in figures:
-        b64 = base64.b64encode((out_dir / fname).read_bytes()).decode("ascii")
-        parts.append(f"<figure><img alt='{e(fname)}' src='data:image/png;base64,{b64}'>"
-                     f"<figcaption><b>{e(fname)}</b>: {e(caption)}</figcaption></figure>")
+    parts += [figure_html(out_dir, fname, caption) for fname, caption in figures]
     shown = dict(spec.to_dict(), windows=spec.resolved_windows(),
                  paper_experiment=spec.paper_experiment)
     parts.append("<h2>Analysis parameters (from the scenario)</h2><pre>"

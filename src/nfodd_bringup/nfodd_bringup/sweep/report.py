@@ -9,7 +9,6 @@ Figures and the HTML page of ``nfodd sweep`` (the run report's style, figures em
 
 from __future__ import annotations
 
-import base64
 import html
 import json
 import math
@@ -17,10 +16,11 @@ import os
 from pathlib import Path
 from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
-from . import report as R
-from .figures import pyplot
-from .sweep import (STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV, TABLE_PARQUET, Bar,
-                    bars_for, table_columns)
+from .. import report as R
+from ..figures import pyplot
+from .bars import Bar, bars_for
+from .journal import (STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV, TABLE_PARQUET,
+                      table_columns)
 
 #: Runs listed in the HTML table (the full table is in runs.csv / runs.parquet).
 HTML_MAX_ROWS = 300
@@ -198,10 +198,7 @@ def write_sweep_report(out: Path, plan, rows: Sequence[Mapping], summary: Mappin
                      f"<b>{e(f['status'])}</b>: {e(f['error'])}</li>")
         p.append("</ul>")
     p.append("<h2>Figures</h2>")
-    for fname, caption in figs:
-        b64 = base64.b64encode((out / fname).read_bytes()).decode("ascii")
-        p.append(f"<figure><img alt='{e(fname)}' src='data:image/png;base64,{b64}'>"
-                 f"<figcaption><b>{e(fname)}</b>: {e(caption)}</figcaption></figure>")
+    p += [R.figure_html(out, fname, caption) for fname, caption in figs]
     cols = [c for c in table_columns(rows, params) if c not in ("scenario", "worker", "warnings")]
     p.append(f"<h2>Runs</h2><p>{min(len(rows), HTML_MAX_ROWS)} of {len(rows)} shown; all in "
              f"<code>{TABLE_CSV}</code>.</p><table><tr>"

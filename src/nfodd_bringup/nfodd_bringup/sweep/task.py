@@ -1,0 +1,166 @@
+"""
+One run of a sweep, executed on a Dask worker: :func:`run_one` turns a task into a table row.
+
+A worker imports this module by its path (Dask pickles :func:`run_one` and
+:func:`check_worker` by reference), so a worker must run in the nfodd environment. A run that
+raises is a ``failed`` row with the error in one line; one whose signals or metrics are not
+finite, or whose slider touches the disk after take-off, is a ``diverged`` row with the reason
+(:func:`divergence_reasons`). Neither raises here.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import sys
+import time
+import traceback
+import warnings
+from pathlib import Path
+from typing import Any, Dict, List, Mapping
+
+from .journal import STATUS_DIVERGED, STATUS_FAILED, STATUS_OK
+
+#: Environment variable ``KEY=VALUE`` (a row column, e.g. ``adaptive_modeler.model_gamma=0``):
+#: runs whose parameter equals VALUE raise an injected error, so tests (and users checking a
+#: cluster) can see failing runs become rows without a core that really fails. It is read on
+#: the worker: set it for the workers' processes (a local cluster's inherit the CLI's).
+INJECT_FAILURE_ENV = "NFODD_SWEEP_INJECT_FAILURE"
+
+
+def error_text(exc: BaseException) -> str:
+    """Return an exception as one line: type, message, and where it was raised."""
+    tb = traceback.extract_tb(exc.__traceback__)
+    where = f" (at {Path(tb[-1].filename).name}:{tb[-1].lineno} in {tb[-1].name})" if tb else ""
+    msg = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {msg}{where}"
+
+
+def divergence_reasons(scn, result, metrics: Mapping[str, Any], extra: Mapping[str, Any]
+                       ) -> List[str]:
+    """Why a run that finished is not a valid result (empty: it is)."""
+    import numpy as np
+
+    from nfodd_common import constants as C
+    out = []
+    for topic, x in result.signals.items():
+        bad = np.flatnonzero(~np.isfinite(x))
+        if bad.size:
+            out.append(f"non-finite {topic} from t={bad[0] * C.SAMPLE_PERIOD_S:.4f} s")
+    ctrl_start = float(scn.metrics_spec().get("control_start_s", 0.0))
+    for k, v in metrics.items():
+        if k.startswith("_") or not isinstance(v, float) or math.isfinite(v):
+            continue
+        if k == "convergence_time_s" and scn.duration_s <= ctrl_start:
+            continue  # undefined, not diverged: the run ends before control starts
+        out.append(f"{k} is {v}")
+    t = extra.get("touchdown_time_s")
+    if t is not None and math.isfinite(t):
+        out.append(f"contact after take-off at t={t:.4f} s")
+    return out
+
+
+def _run_extras(result) -> Dict[str, float]:
+    import numpy as np
+
+    from nfodd_common import constants as C
+    from nfodd_common import topics as T
+    plant = result.stats.get("plant", {})
+    nan = float("nan")
+    takeoff = plant.get("takeoff_time_s")
+    touchdown = plant.get("first_touchdown_time_s")
+    fh = result.signals.get(T.PLANT_FLYING_HEIGHT_NM)
+    after = nan
+    if takeoff is not None and fh is not None:
+        after = float(np.count_nonzero(fh[C.samples(takeoff):] <= 0.0))
+    return {"takeoff_time_s": nan if takeoff is None else float(takeoff),
+            "touchdown_time_s": nan if touchdown is None else float(touchdown),
+            "contact_after_takeoff_samples": after,
+            "drive_limited_samples": float(result.stats.get("drive_limited_samples", 0))}
+
+
+def _where() -> str:
+    try:
+        from distributed import get_worker
+        return get_worker().address
+    except Exception:  # not on a Dask worker (called directly)
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _inject_failure(row: Mapping[str, Any]) -> None:
+    """Raise if :data:`INJECT_FAILURE_ENV` names this run's parameter value."""
+    spec = os.environ.get(INJECT_FAILURE_ENV, "")
+    key, sep, value = spec.partition("=")
+    if not sep or key not in row:
+        return
+    try:
+        hit = float(row[key]) == float(value)
+    except (TypeError, ValueError):
+        hit = str(row[key]) == value
+    if hit:
+        raise RuntimeError(f"injected failure ({INJECT_FAILURE_ENV}={spec})")
+
+
+def run_one(task: Mapping[str, Any]) -> dict:
+    """Run one spec and return its table row; never raises for a failing run."""
+    t0 = time.perf_counter()
+    row: Dict[str, Any] = {"run_id": task["run_id"], "scenario": task["scenario"],
+                           "seed": int(task["seed"]), "duration_s": float(task["duration_s"])}
+    row.update(task["params"])
+    caught: list = []
+    try:
+        import numpy as np
+
+        from ..inprocess import run_inprocess
+        from ..metrics import compute_metrics
+        from ..scenarios import Scenario
+        scn = Scenario.from_json(task["scenario_json"])
+        _inject_failure(row)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with np.errstate(all="warn"):
+                result = run_inprocess(scn)
+                metrics = compute_metrics(scn.metrics_spec(), result.signals)
+        extra = _run_extras(result)
+        reasons = divergence_reasons(scn, result, metrics, extra)
+        if task.get("bag_dir"):
+            _write_bag(result, Path(task["bag_dir"]))
+            row["bag"] = task["bag_dir"]
+        row["status"] = STATUS_DIVERGED if reasons else STATUS_OK
+        row["error"] = "; ".join(reasons)
+        row.update({k: float(v) for k, v in metrics.items()
+                    if not k.startswith("_") and isinstance(v, (int, float))})
+        row.update(extra)
+        row["missing_metrics"] = ", ".join(m.split(":", 1)[0] for m in metrics.get("_missing", []))
+    except Exception as exc:  # noqa: BLE001 - a failing run is a row, not the end of the sweep
+        row["status"] = STATUS_FAILED
+        row["error"] = error_text(exc)
+    msgs = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
+    row["warnings"] = "; ".join(msgs[:5]) + (f" (+{len(msgs) - 5} more)" if len(msgs) > 5 else "")
+    row["wall_s"] = time.perf_counter() - t0
+    row["worker"] = _where()
+    row["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return row
+
+
+def _write_bag(result, bag_dir: Path) -> None:
+    """Write the run's bag to bag_dir via a sibling directory, so a kill leaves no half bag."""
+    import shutil
+
+    from ..recording import write_inprocess_bag
+    tmp = bag_dir.with_name(bag_dir.name + ".partial")
+    for d in (tmp, bag_dir):
+        if d.exists():
+            shutil.rmtree(d)
+    bag_dir.parent.mkdir(parents=True, exist_ok=True)
+    write_inprocess_bag(result, tmp)
+    os.replace(tmp, bag_dir)
+
+
+def check_worker() -> str:
+    """Run on each worker before the sweep: the nfodd packages import there."""
+    from ..inprocess import run_inprocess
+    from ..metrics import compute_metrics
+    assert callable(run_inprocess) and callable(compute_metrics)
+    return f"{socket.gethostname()} python {sys.version.split()[0]}"
