@@ -406,6 +406,32 @@ def test_block_writer_and_uncompressed(tmp_path):
             np.testing.assert_array_equal(d.log_time_ns[t], np.arange(3000) * 100_000)
 
 
+def test_chunk_records_interleave_by_log_time_and_index_every_record():
+    from nfodd_bringup.bag import chunks
+    from nfodd_bringup.bag.records import FIXED_REC, MESSAGE_HEAD_SIZE, read_message
+    # two Float64 channels (one out of order), two other messages, one tying a Float64 time
+    blocks = [(np.array([2, 0, 1]), np.array([2.0, 0.0, 1.0]), 1),
+              (np.array([0, 1, 2]), np.array([10.0, 11.0, 12.0]), 2)]
+    rec, lt, c = chunks.float64_records(blocks)
+    assert lt.tolist() == [0, 0, 100_000, 100_000, 200_000, 200_000]
+    assert c.tolist() == [1, 2, 1, 2, 1, 2]  # ties keep the block order
+    assert rec["val"].tolist() == [0.0, 10.0, 1.0, 11.0, 2.0, 12.0]
+    assert rec["seq"].tolist() == [0, 0, 1, 1, 2, 2]
+    extras = [(50_000, 3, b"abc", 0), (100_000, 4, b"defgh", 7)]
+    data, all_lt, all_ch, all_off = chunks.chunk_records(rec, lt, c, extras)
+    assert len(data) == 6 * FIXED_REC.itemsize + 2 * MESSAGE_HEAD_SIZE + 3 + 5
+    order = np.argsort(all_off)
+    ends = list(all_off[order][1:]) + [len(data)]
+    seen = [read_message(data, int(all_off[i]), int(e)) for i, e in zip(order, ends)]
+    assert [(ch, t) for ch, t, _ in seen] == [(1, 0), (2, 0), (3, 50_000), (1, 100_000),
+                                              (2, 100_000), (4, 100_000), (1, 200_000),
+                                              (2, 200_000)]
+    assert [p for ch, _, p in seen if ch > 2] == [b"abc", b"defgh"]
+    assert [(int(all_ch[i]), int(all_lt[i])) for i in order] == [(ch, t) for ch, t, _ in seen]
+    with pytest.raises(BagError, match="negative sample index"):
+        chunks.float64_records([(np.array([-1]), np.array([0.0]), 1)])
+
+
 def test_close_is_idempotent_and_writer_refuses_after(tmp_path):
     w = BagWriter(tmp_path / "b", custom_data={"a": "1"})
     w.write_float64(T.PZT_DRIVE, 0, 1.0)

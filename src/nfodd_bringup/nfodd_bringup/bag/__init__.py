@@ -9,11 +9,12 @@ The log time and publish time of the message of sample k are ``k * 100_000`` ns 
 custom_data (str -> str) goes to ``metadata.yaml`` ``custom_data`` and to an MCAP Metadata
 record named ``nfodd`` (written at open and again, updated, at close; readers take the last).
 
-Modules: :mod:`.writer` (:class:`BagWriter`), :mod:`.reader` (:func:`read_bag`,
-:class:`BagData`, :func:`bag_summary`), :mod:`.metadata` (metadata.yaml, QoS profiles, custom
-data keys), :mod:`.msgtypes` (definitions, type hashes and CDR of the message types, from the
-ROS install and rosbags), :mod:`.records` (MCAP record framing from the ``mcap`` library, the
-numpy record layouts, :class:`BagError`).
+Modules: :mod:`.writer` (:class:`BagWriter`), :mod:`.chunks` (the bytes of its chunks and
+summary, built with numpy), :mod:`.reader` (:func:`read_bag`, :class:`BagData`,
+:func:`bag_summary`), :mod:`.metadata` (metadata.yaml, QoS profiles, custom data keys),
+:mod:`.msgtypes` (definitions, type hashes and CDR of the message types, from the ROS install
+and rosbags), :mod:`.records` (MCAP record framing from the ``mcap`` library, the numpy record
+layouts, :class:`BagError`).
 """
 
 from .metadata import (KEY_BACKEND, KEY_REAL_TIME_FACTOR, KEY_SCENARIO, KEY_SCENARIO_PARAMS,

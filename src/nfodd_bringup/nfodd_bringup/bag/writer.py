@@ -2,11 +2,12 @@
 BagWriter: a rosbag2 bag directory with one MCAP file, fast for 10 kHz Float64 topics.
 
 The file is framed with the record classes of the ``mcap`` library (header, schemas, channels,
-metadata, chunk, data end, summary, footer; :mod:`.records`), but the writer builds the chunk
-contents itself with numpy: a std_msgs/Float64 message record is a fixed 43 bytes, so a chunk of
+metadata, chunk, data end, summary, footer; :mod:`.records`), but the chunk contents are built
+with numpy (:mod:`.chunks`): a std_msgs/Float64 message record is a fixed 43 bytes, so a chunk of
 them is one array operation instead of a Python object per message
 (``mcap.writer.Writer.add_message`` costs ~6 us a message, which would be ~40 s for a 60 s
-run; ``python benchmarks/bench_bag.py`` measures both). Messages inside a chunk are sorted by
+run; ``python benchmarks/bench_bag.py`` measures both). This module holds the writer's state:
+the buffers, the topics, the file and its write errors. Messages inside a chunk are sorted by
 log time (ties: channel registration order, then write order), each chunk is followed by its
 message index records, and schemas and channels are written in the data section before their
 first chunk, so a file cut off by a killed recorder stays readable up to its last complete chunk.
@@ -27,15 +28,16 @@ from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
-                          MetadataIndex, Schema, Statistics, SummaryOffset)
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Header, Metadata, MetadataIndex,
+                          Schema, Statistics)
 from nfodd_common.cdr import encode_uint64
 
+from . import chunks
 from . import metadata as md
 from . import msgtypes
-from .records import (ENC_LE, FIXED_LEN, FIXED_REC, LIBRARY, MCAP_MAGIC, MESSAGE_HEAD_SIZE,
-                      NFODD_METADATA_NAME, SAMPLE_PERIOD_NS, BagError, Opcode, lz4,
-                      message_index_record, message_record, record_bytes, zstd)
+from .records import (FIXED_REC, LIBRARY, MCAP_MAGIC, MESSAGE_HEAD_SIZE, NFODD_METADATA_NAME,
+                      SAMPLE_PERIOD_NS, BagError, Opcode, lz4, message_index_record,
+                      record_bytes, zstd)
 
 
 @dataclass
@@ -359,84 +361,30 @@ class BagWriter:
         self._write(rec)
         self._metadata_indexes.append(MetadataIndex(offset=off, length=len(rec), name=name))
 
-    def _fixed_records(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Turn the buffered Float64 messages into FIXED_REC records in log-time order."""
-        ks, vs, cs = [], [], []
+    def _float64_blocks(self) -> List[Tuple[np.ndarray, np.ndarray, int]]:
+        """Take the buffered Float64 samples: (sample indexes, values, channel id) blocks."""
+        blocks = []
         for name, buf in self._fbuf.items():
             cid = self._topics[name].channel_id
-            blocks = self._fblocks[name]
+            pending = self._fblocks[name]
             if buf:
                 a = np.array(buf, dtype=np.float64).reshape(-1, 2)
-                blocks.append((a[:, 0].astype(np.int64), a[:, 1]))
+                pending.append((a[:, 0].astype(np.int64), a[:, 1]))
                 buf.clear()
-            for k, v in blocks:
-                ks.append(k)
-                vs.append(v)
-                cs.append(np.full(k.size, cid, dtype=np.uint16))
-            blocks.clear()
-        if not ks:
-            return np.empty(0, dtype=FIXED_REC), np.zeros(0, np.uint64), np.zeros(0, np.uint16)
-        k = np.concatenate(ks)
-        if k.size and k.min() < 0:
-            raise BagError("negative sample index")
-        lt = k.astype(np.uint64) * np.uint64(SAMPLE_PERIOD_NS)
-        v = np.concatenate(vs)
-        c = np.concatenate(cs)
-        if c.size > 1 and (np.any(np.diff(lt.view(np.int64)) < 0) or len(cs) > 1):
-            order = np.argsort(lt, kind="stable")
-            lt, v, c, k = lt[order], v[order], c[order], k[order]
-        rec = np.empty(lt.size, dtype=FIXED_REC)
-        rec["op"] = Opcode.MESSAGE
-        rec["len"] = FIXED_LEN
-        rec["ch"] = c
-        rec["seq"] = (k & 0xFFFFFFFF).astype(np.uint32)
-        rec["lt"] = lt
-        rec["pt"] = lt
-        rec["enc"] = ENC_LE
-        rec["val"] = v
-        return rec, lt, c
+            blocks += [(k, v, cid) for k, v in pending]
+            pending.clear()
+        return blocks
 
     def _flush_chunk(self) -> None:
         if self._pending == 0:
             return
-        rec, lt, c = self._fixed_records()
-        n = lt.size
+        rec, lt, c = chunks.float64_records(self._float64_blocks())
         extras = sorted(self._extras, key=lambda e: e[0]) if self._extras else []
         self._extras = []
         self._extra_bytes = 0
-        size = FIXED_REC.itemsize
-        recbytes = rec.tobytes()
-        pieces: List[bytes] = []
-        # offsets of the fixed records, shifted by the extra records inserted before them
-        shift = np.zeros(n, dtype=np.uint64)
-        ex_lt, ex_off, ex_ch = [], [], []
-        prev = 0
-        inserted = 0
-        if extras:
-            pos = np.searchsorted(lt, np.array([e[0] for e in extras], dtype=np.uint64),
-                                  side="right")
-            for (elt, ecid, payload, seq), p in zip(extras, pos):
-                p = int(p)
-                if p > prev:
-                    pieces.append(recbytes[prev * size:p * size])
-                    shift[prev:p] = inserted
-                    prev = p
-                erec = message_record(ecid, seq, elt, payload)
-                ex_off.append(p * size + inserted)
-                ex_lt.append(elt)
-                ex_ch.append(ecid)
-                pieces.append(erec)
-                inserted += len(erec)
-        if prev < n:
-            pieces.append(recbytes[prev * size:])
-            shift[prev:] = inserted
-        data = b"".join(pieces) if len(pieces) != 1 else pieces[0]
-        offsets = np.arange(n, dtype=np.uint64) * np.uint64(size) + shift
+        data, all_lt, all_ch, all_off = chunks.chunk_records(rec, lt, c, extras)
 
         # per-topic bookkeeping
-        all_lt = np.concatenate([lt, np.array(ex_lt, dtype=np.uint64)])
-        all_ch = np.concatenate([c, np.array(ex_ch, dtype=np.uint16)])
-        all_off = np.concatenate([offsets, np.array(ex_off, dtype=np.uint64)])
         t_start, t_end = int(all_lt.min()), int(all_lt.max())
         by_cid = {t.channel_id: t for t in self._topics.values()}
         index_records: List[Tuple[int, bytes]] = []
@@ -489,39 +437,20 @@ class BagWriter:
             self._write_metadata_yaml()
 
     def _write_summary(self) -> None:
-        summary_start = self._tell()
-        groups: List[bytes] = []
-        offsets: List[SummaryOffset] = []
-        length = 0
-
-        def group(opcode, records):
-            nonlocal length
-            body = b"".join(record_bytes(r) for r in records)
-            if body:
-                offsets.append(SummaryOffset(group_opcode=opcode,
-                                             group_start=summary_start + length,
-                                             group_length=len(body)))
-                groups.append(body)
-                length += len(body)
-
-        group(Opcode.SCHEMA, self._schemas.values())
-        group(Opcode.CHANNEL, self._channels.values())
-        group(Opcode.STATISTICS, [Statistics(
+        stats = Statistics(
             message_count=self._msg_count, schema_count=len(self._schemas),
             channel_count=len(self._channels), attachment_count=0,
             metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
             message_start_time=self._t_min or 0, message_end_time=self._t_max or 0,
-            channel_message_counts={t.channel_id: t.count for t in self._topics.values()})])
-        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
-        group(Opcode.METADATA_INDEX, self._metadata_indexes)
-        summary_offset_start = summary_start + length
-        summary = b"".join(groups) + b"".join(record_bytes(o) for o in offsets)
-        # The summary CRC covers the summary and the footer up to the CRC field (MCAP spec).
-        footer = Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                        summary_crc=0)
-        footer.summary_crc = zlib.crc32(record_bytes(footer)[:-4], zlib.crc32(summary))
+            channel_message_counts={t.channel_id: t.count for t in self._topics.values()})
+        summary, footer = chunks.summary_section(self._tell(), [
+            (Opcode.SCHEMA, self._schemas.values()),
+            (Opcode.CHANNEL, self._channels.values()),
+            (Opcode.STATISTICS, [stats]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes)])
         self._write(summary, complete=False)
-        self._write(record_bytes(footer), complete=False)
+        self._write(footer, complete=False)
         self._write(MCAP_MAGIC)
 
     def _information(self) -> dict:
