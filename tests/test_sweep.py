@@ -275,6 +275,16 @@ def test_bare_parameter_names_resolve_to_the_unique_node():
     assert S.parse_seeds("1-3,7,2") == [1, 2, 3, 7]
 
 
+def test_worker_functions_pickle_by_reference_to_their_module():
+    # what a `dask worker` process receives: a module path it imports, not the code itself
+    cloudpickle = pytest.importorskip("cloudpickle")
+    for fn in (S.run_one, S.check_worker, S.dask_setup):
+        blob = cloudpickle.dumps(fn)
+        assert fn.__module__.encode() in blob and len(blob) < 200, (fn.__name__, len(blob))
+        assert cloudpickle.loads(blob) is fn
+    assert S.run_one.__module__ == "nfodd_bringup.sweep.task"
+
+
 def test_paper_bar_shares_count_failed_runs_as_not_met():
     rows = [{"run_id": "a", "status": "ok", "fh_variation_reduction_pct": 70.0,
              "fh_mean_error_after_nm": 10.0, "contact_after_takeoff_samples": 0.0},

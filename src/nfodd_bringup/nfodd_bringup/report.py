@@ -183,6 +183,15 @@ def figure_html(out_dir: Path, fname: str, caption: str) -> str:
             f"<figcaption><b>{e(fname)}</b>: {e(caption)}</figcaption></figure>")
 
 
+def write_page(out_dir: Path, parts: Sequence[str]) -> Path:
+    """Write ``out_dir/index.html``, one part a line, replacing it atomically; return its path."""
+    path = Path(out_dir) / "index.html"
+    tmp = path.with_name("index.html.tmp")
+    tmp.write_text("\n".join(parts), encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
 def write_html(out_dir: Path, *, title: str, rows, figures: Sequence[Tuple[str, str]],
                spec: AnalysisSpec, bag_info: Mapping, topics: Sequence[Tuple[str, str, int]],
                warnings: Sequence[str], notes: Sequence[str], custom_data: Mapping) -> Path:
@@ -226,8 +235,4 @@ def write_html(out_dir: Path, *, title: str, rows, figures: Sequence[Tuple[str, 
         parts.append(f"<tr><td><code>{e(name)}</code></td><td>{e(typ)}</td>"
                      f"<td class='num'>{cnt}</td></tr>")
     parts.append("</table></body></html>")
-    path = out_dir / "index.html"
-    tmp = out_dir / "index.html.tmp"
-    tmp.write_text("\n".join(parts), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return write_page(out_dir, parts)

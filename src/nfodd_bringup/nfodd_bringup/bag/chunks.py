@@ -109,7 +109,7 @@ def chunk_records(rec: np.ndarray, lt: np.ndarray, c: np.ndarray, extras: Sequen
 def summary_section(summary_start: int, groups: Iterable[Tuple[int, Iterable]]
                     ) -> Tuple[bytes, bytes]:
     """
-    Return ``(summary, footer)`` for a summary section that starts at file offset ``summary_start``.
+    Return ``(summary, footer)`` of a summary section starting at file offset ``summary_start``.
 
     ``groups`` are ``(opcode, records)``; an empty group is left out. The summary holds the
     groups and then one Summary Offset record per group; the footer's CRC covers the summary

@@ -106,22 +106,16 @@ def rows_frame(rows: Sequence[Mapping], param_keys: Sequence[str] = ()):
 
 def write_table(out: Path, rows: Sequence[Mapping], param_keys: Sequence[str] = ()) -> List[Path]:
     """runs.parquet (if pyarrow is there) and runs.csv, each replaced atomically."""
-    df = rows_frame(rows, param_keys)
-    written = []
-    csv = out / TABLE_CSV
-    tmp = csv.with_suffix(".csv.tmp")
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, csv)
-    written.append(csv)
     import importlib.util
-    if importlib.util.find_spec("pyarrow") is None:
-        return written
-    pq = out / TABLE_PARQUET
-    tmp = pq.with_suffix(".parquet.tmp")
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, pq)
-    written.append(pq)
-    return written
+    df = rows_frame(rows, param_keys)
+    targets = [(out / TABLE_CSV, df.to_csv)]
+    if importlib.util.find_spec("pyarrow") is not None:
+        targets.append((out / TABLE_PARQUET, df.to_parquet))
+    for path, write in targets:
+        tmp = path.with_name(path.name + ".tmp")
+        write(tmp, index=False)
+        os.replace(tmp, path)
+    return [path for path, _ in targets]
 
 
 def read_table(out: Path):

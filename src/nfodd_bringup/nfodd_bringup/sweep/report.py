@@ -12,7 +12,6 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
@@ -58,77 +57,87 @@ def _safe_name(key: str) -> str:
     return "".join(c if c.isalnum() or c in "._-" else "_" for c in key)
 
 
+def _save(plt, fig, out: Path, name: str, dpi: int) -> str:
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=dpi)
+    plt.close(fig)
+    return name
+
+
+def _distribution(plt, out: Path, rows: Sequence[Mapping], key: str, bars: Mapping[str, Bar]
+                  ) -> Optional[Tuple[str, str]]:
+    """``dist_<metric>.png``: the histogram of one metric over the runs, its bar shaded."""
+    vals = _finite(rows, key)
+    if not vals:
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    bins = min(40, max(5, int(math.sqrt(len(vals))) * 2))
+    if max(vals) == min(vals):
+        bins = 1
+    ax.hist(vals, bins=bins, color="tab:blue", alpha=0.8)
+    if key in bars:
+        _shade_bar(ax, bars[key], vertical=True)
+        ax.legend(fontsize=7, loc="best")
+    ax.set_xlabel(_label(key))
+    ax.set_ylabel("runs")
+    ax.set_title(f"{key}: {len(vals)} of {len(rows)} runs finite", fontsize=9)
+    name = _save(plt, fig, out, f"dist_{_safe_name(key)}.png", dpi=90)
+    return name, (f"distribution of {_label(key)} over the runs"
+                  + (f"; shaded: the paper bar ({bars[key].paper})" if key in bars else ""))
+
+
+def _against(plt, out: Path, rows: Sequence[Mapping], pk: str, metric_keys: Sequence[str],
+             bars: Mapping[str, Bar]) -> Optional[Tuple[str, str]]:
+    """``vs_<node.param>.png``: every metric against one swept parameter, runs and median."""
+    xs_all = [r.get(pk) for r in rows]
+    numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs_all)
+    levels = sorted(set(xs_all), key=lambda v: (float(v) if numeric else str(v)))
+    keys = [k for k in metric_keys if _finite(rows, k)]
+    if not keys:
+        return None
+    ncol = 3 if len(keys) > 4 else max(1, len(keys))
+    nrow = math.ceil(len(keys) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 2.8 * nrow), squeeze=False)
+    for ax, key in zip(axes.ravel(), keys):
+        pos = {lv: (float(lv) if numeric else i) for i, lv in enumerate(levels)}
+        pts = [(pos[r.get(pk)], float(r[key])) for r in rows
+               if isinstance(r.get(key), (int, float)) and math.isfinite(float(r[key]))]
+        if pts:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o", ms=3, alpha=0.5,
+                    color="tab:blue")
+        med = []
+        for lv in levels:
+            v = _finite([r for r in rows if r.get(pk) == lv], key)
+            if v:
+                v.sort()
+                med.append((pos[lv], v[len(v) // 2] if len(v) % 2 else
+                            0.5 * (v[len(v) // 2 - 1] + v[len(v) // 2])))
+        if med:
+            ax.plot([m[0] for m in med], [m[1] for m in med], "-", color="tab:red",
+                    lw=1.2, label="median")
+        if key in bars:
+            _shade_bar(ax, bars[key], vertical=False)
+        if not numeric:
+            ax.set_xticks(list(range(len(levels))), [str(v) for v in levels])
+        ax.set_title(key, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel(pk, fontsize=7)
+    for ax in axes.ravel()[len(keys):]:
+        ax.set_visible(False)
+    name = _save(plt, fig, out, f"vs_{_safe_name(pk)}.png", dpi=80)
+    return name, (f"every metric against {pk}: each run (dots) and the median per "
+                  "value (red); shaded: the paper bar")
+
+
 def make_figures(out: Path, rows: Sequence[Mapping], metric_keys: Sequence[str],
                  param_keys: Sequence[str], paper_experiment: Optional[str]
                  ) -> List[Tuple[str, str]]:
     """Write the PNGs; returns (file name, caption) pairs."""
     plt = pyplot()
     bars = {b.metric: b for b in bars_for(paper_experiment)}
-    figs = []
-    for key in metric_keys:
-        vals = _finite(rows, key)
-        if not vals:
-            continue
-        fig, ax = plt.subplots(figsize=(6.4, 3.4))
-        bins = min(40, max(5, int(math.sqrt(len(vals))) * 2))
-        if max(vals) == min(vals):
-            bins = 1
-        ax.hist(vals, bins=bins, color="tab:blue", alpha=0.8)
-        if key in bars:
-            _shade_bar(ax, bars[key], vertical=True)
-            ax.legend(fontsize=7, loc="best")
-        ax.set_xlabel(_label(key))
-        ax.set_ylabel("runs")
-        ax.set_title(f"{key}: {len(vals)} of {len(rows)} runs finite", fontsize=9)
-        fig.tight_layout()
-        name = f"dist_{_safe_name(key)}.png"
-        fig.savefig(out / name, dpi=90)
-        plt.close(fig)
-        figs.append((name, f"distribution of {_label(key)} over the runs"
-                     + (f"; shaded: the paper bar ({bars[key].paper})" if key in bars else "")))
-    for pk in param_keys:
-        xs_all = [r.get(pk) for r in rows]
-        numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs_all)
-        levels = sorted(set(xs_all), key=lambda v: (float(v) if numeric else str(v)))
-        keys = [k for k in metric_keys if _finite(rows, k)]
-        if not keys:
-            continue
-        ncol = 3 if len(keys) > 4 else max(1, len(keys))
-        nrow = math.ceil(len(keys) / ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 2.8 * nrow), squeeze=False)
-        for ax, key in zip(axes.ravel(), keys):
-            pos = {lv: (float(lv) if numeric else i) for i, lv in enumerate(levels)}
-            pts = [(pos[r.get(pk)], float(r[key])) for r in rows
-                   if isinstance(r.get(key), (int, float)) and math.isfinite(float(r[key]))]
-            if pts:
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o", ms=3, alpha=0.5,
-                        color="tab:blue")
-            med = []
-            for lv in levels:
-                v = _finite([r for r in rows if r.get(pk) == lv], key)
-                if v:
-                    v.sort()
-                    med.append((pos[lv], v[len(v) // 2] if len(v) % 2 else
-                                0.5 * (v[len(v) // 2 - 1] + v[len(v) // 2])))
-            if med:
-                ax.plot([m[0] for m in med], [m[1] for m in med], "-", color="tab:red",
-                        lw=1.2, label="median")
-            if key in bars:
-                _shade_bar(ax, bars[key], vertical=False)
-            if not numeric:
-                ax.set_xticks(list(range(len(levels))), [str(v) for v in levels])
-            ax.set_title(key, fontsize=8)
-            ax.tick_params(labelsize=7)
-            ax.set_xlabel(pk, fontsize=7)
-        for ax in axes.ravel()[len(keys):]:
-            ax.set_visible(False)
-        fig.tight_layout()
-        name = f"vs_{_safe_name(pk)}.png"
-        fig.savefig(out / name, dpi=80)
-        plt.close(fig)
-        figs.append((name, f"every metric against {pk}: each run (dots) and the median per "
-                           "value (red); shaded: the paper bar"))
-    return figs
+    figs = [_distribution(plt, out, rows, key, bars) for key in metric_keys]
+    figs += [_against(plt, out, rows, pk, metric_keys, bars) for pk in param_keys]
+    return [f for f in figs if f is not None]
 
 
 def _f(v: Any) -> str:
@@ -211,8 +220,4 @@ def write_sweep_report(out: Path, plan, rows: Sequence[Mapping], summary: Mappin
             "duration_s": plan.duration_s}
     p.append("<h2>Sweep</h2><pre>" + e(json.dumps(what, indent=2, default=str)) + "</pre>")
     p.append("</body></html>")
-    path = out / "index.html"
-    tmp = out / "index.html.tmp"
-    tmp.write_text("\n".join(p), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return R.write_page(out, p)
