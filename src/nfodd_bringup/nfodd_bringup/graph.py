@@ -20,6 +20,9 @@ runner arms ``PR_SET_PDEATHSIG`` (SIGTERM) and checks its parent pid on a steady
 even after SIGKILL of the launcher the nodes stop (the recorder closing the bag) and exit 1.
 Every node of a run gets the run's ``run_id`` (a fresh ``run-<uuid4 hex>``); before starting
 anything the launcher refuses a domain that already has nodes in /nfodd (:func:`stale_nodes`).
+``wrap`` starts a node under a command prefix (``ip netns exec NS``, ``env VAR=...``): the
+prefix must exec the node in place, so its pid and parent stay the launcher's (both of those
+do), and the domain is checked under each prefix too (the node's network may differ).
 
 Why a status file and not the recorder's log or its progress topic: a log line is text for
 people (a reworded line silently broke progress and the wall time); a subscription to
@@ -31,9 +34,11 @@ whether the bag is closed. The file carries all of it, atomically replaced.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -153,6 +158,44 @@ def stale_nodes(domain_id: Optional[int] = None, wait_s: float = STALE_CHECK_S) 
         rclpy.shutdown(context=ctx)
 
 
+_STALE_CHECK_CODE = ("import json, sys; from nfodd_bringup.graph import stale_nodes; "
+                     "print(json.dumps(stale_nodes(int(sys.argv[1]))))")
+
+
+def stale_nodes_under(prefixes: List[List[str]], domain_id: int,
+                      env: Optional[dict] = None) -> List[str]:
+    """
+    Return :func:`stale_nodes` of ``domain_id`` as seen under each command prefix.
+
+    The prefix ``[]`` is this process; any other runs the check in a child started under it
+    (``ip netns exec NS``: another network, another set of DDS peers), all children at once.
+    """
+    wrapped = [q for q in prefixes if q]
+    checks = [subprocess.Popen(q + [sys.executable, "-c", _STALE_CHECK_CODE, str(domain_id)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               stdin=subprocess.DEVNULL, env=env, text=True) for q in wrapped]
+    try:
+        found = set(stale_nodes(domain_id)) if [] in prefixes else set()
+        for prefix, p in zip(wrapped, checks):
+            try:
+                out, err = p.communicate(timeout=STALE_CHECK_S + 60.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, err = p.communicate()
+            try:
+                found.update(json.loads(out.strip().splitlines()[-1]))
+            except (ValueError, IndexError):
+                why = (err.strip().splitlines() or ["no answer"])[-1]
+                raise GraphError(f"cannot check ROS_DOMAIN_ID {domain_id} under "
+                                 f"'{' '.join(prefix)}': {why}", err) from None
+    finally:
+        for p in checks:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    return sorted(found)
+
+
 def _domain_of(env: dict) -> int:
     try:
         return int(env.get("ROS_DOMAIN_ID", "") or 0)
@@ -219,12 +262,15 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
               node_log_dir: Optional[Path] = None,
               require_recorder: bool = True, stall_timeout_s: float = 60.0,
               extra_args: Optional[Dict[str, List[str]]] = None,
-              check_domain: bool = True, run_id: Optional[str] = None) -> GraphResult:
+              check_domain: bool = True, run_id: Optional[str] = None,
+              wrap: Optional[Dict[str, List[str]]] = None) -> GraphResult:
     """
     Run ``scn`` as a ROS 2 node graph; returns when the recorder has closed the bag.
 
     ``check_domain``: refuse (GraphError) when the domain already has nodes in /nfodd.
     ``run_id``: the run's id given to every node (default: a new ``run-<uuid4 hex>``).
+    ``wrap``: a command prefix per node name, e.g. ``{"plant_sim": ["ip", "netns", "exec",
+    "ns1"]}``; it must exec the node in place (see the module docstring).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -247,8 +293,17 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
     env.setdefault("PYTHONUNBUFFERED", "1")
     env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
     env["NFODD_PARENT_PID"] = str(os.getpid())  # the children stop when the launcher is gone
+    specs = [COMPOSED] if composed else list(NODES)
+    wrap = {name: list(prefix) for name, prefix in (wrap or {}).items()}
+    unknown = sorted(set(wrap) - {name for name, _, _ in specs})
+    if unknown:
+        raise GraphError(f"wrap names no node of this run: {', '.join(unknown)}")
     if check_domain:
-        found = stale_nodes(domain_id if domain_id is not None else _domain_of(env))
+        prefixes: List[List[str]] = []
+        for name, _, _ in specs:
+            if wrap.get(name, []) not in prefixes:
+                prefixes.append(wrap.get(name, []))
+        found = stale_nodes_under(prefixes, _domain_of(env), env)
         if found:
             shown = ", ".join(found[:5]) + (", ..." if len(found) > 5 else "")
             raise GraphError(f"ROS_DOMAIN_ID {_domain_of(env)} already has nfodd nodes "
@@ -261,10 +316,9 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
         common += ["-p", "require_recorder:=false"]
     rec_args = ["-p", f"bag_dir:={bag_dir}", "-p", f"scenario_path:={params}",
                 "-p", f"status_file:={status_path}"]
-    specs = [COMPOSED] if composed else list(NODES)
     cmds = []
     for name, pkg, exe in specs:
-        cmd = [str(executable(pkg, exe))] + common
+        cmd = wrap.get(name, []) + [str(executable(pkg, exe))] + common
         if name in ("recorder", "composed"):
             cmd += rec_args
         cmd += list((extra_args or {}).get(name, []))
