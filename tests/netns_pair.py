@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from typing import List, Optional
 
 ADDR_A = "10.77.0.1"
@@ -76,10 +77,17 @@ class NetnsPair:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def netem_available(self) -> bool:
+        """Whether this kernel has ``tc netem`` (sch_netem; not every kernel is built with it)."""
+        p = subprocess.run(["tc", "-n", self.a, "qdisc", "add", "dev", self.veth_a, "root",
+                            "netem", "delay", "0ms"], capture_output=True, timeout=30)
+        subprocess.run(["tc", "-n", self.a, "qdisc", "del", "dev", self.veth_a, "root"],
+                       capture_output=True, timeout=30)
+        return p.returncode == 0
+
     def set_delay(self, delay_ms: float) -> None:
-        """One-way netem delay ``delay_ms`` on both veth ends (0: remove it)."""
+        """One-way ``tc netem`` delay ``delay_ms`` on both veth ends (0: none)."""
         for ns, dev in ((self.a, self.veth_a), (self.b, self.veth_b)):
-            _ip("-n", ns, "link", "show", dev)  # fail loudly on a missing link
             subprocess.run(["tc", "-n", ns, "qdisc", "del", "dev", dev, "root"],
                            capture_output=True, timeout=30)
             if delay_ms > 0:
@@ -102,3 +110,52 @@ class NetnsPair:
         if static_peers:
             env.append(f"ROS_STATIC_PEERS={peer}")
         return ["ip", "netns", "exec", ns, "env", *env]
+
+
+class DelayLinePair(NetnsPair):
+    """
+    The same two namespaces, joined instead by TUN devices and a user-space delay line.
+
+    tests/delay_line.py copies every packet from one side to the other ``delay_ms`` after it
+    was sent (one-way: a round trip takes twice that): the stand-in for ``netem delay`` on
+    kernels without it. The copy costs CPU and a wake-up per packet, so compare its delayed
+    runs with its own 0 ms run, not with the veth pair.
+    """
+
+    def __init__(self, delay_ms: float, tag: Optional[str] = None):
+        super().__init__(tag)
+        self.veth_a, self.veth_b = self.veth_a.replace("nfv", "nft"), \
+            self.veth_b.replace("nfv", "nft")
+        self.delay_ms = float(delay_ms)
+        self.relay: Optional[subprocess.Popen] = None
+
+    def open(self) -> "DelayLinePair":
+        for ns in (self.a, self.b):
+            _ip("netns", "add", ns)
+            self.made.append(ns)
+        script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "delay_line.py")
+        self.relay = subprocess.Popen([sys.executable, script, self.veth_a, self.veth_b,
+                                       f"{self.delay_ms:g}"], stdout=subprocess.PIPE,
+                                      stdin=subprocess.DEVNULL, text=True)
+        if self.relay.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"delay line did not start (exit {self.relay.wait()})")
+        for ns, dev, addr in ((self.a, self.veth_a, ADDR_A), (self.b, self.veth_b, ADDR_B)):
+            _ip("link", "set", dev, "netns", ns)
+            _ip("-n", ns, "addr", "add", f"{addr}/{PREFIX_LEN}", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "multicast", "on")
+            _ip("-n", ns, "link", "set", "lo", "up")
+            _ip("-n", ns, "link", "set", dev, "up")
+        return self
+
+    def close(self) -> None:
+        if self.relay is not None and self.relay.poll() is None:
+            self.relay.terminate()
+            try:
+                self.relay.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.relay.kill()
+                self.relay.wait()
+        super().close()
+
+    def set_delay(self, delay_ms: float) -> None:
+        raise NotImplementedError("a DelayLinePair's delay is fixed: make one per delay")

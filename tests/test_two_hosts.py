@@ -35,7 +35,7 @@ from conditions import domain_env, wait_for  # noqa: E402  tests/conditions.py
 from netns_pair import NetnsPair, cannot_make  # noqa: E402  tests/netns_pair.py
 from test_graph import short_scenario  # noqa: E402
 
-DOMAIN = 190 + (os.getpid() % 40)  # the namespaces isolate it too; unique all the same
+DOMAIN = 60 + (os.getpid() % 40)  # a range no other test module uses (the host-side check sees it)
 #: the nodes of each "host"
 HOST_A = ("plant_sim", "ldv_sensors")
 HOST_B = ("adaptive_modeler", "inverse_controller", "recorder")
