@@ -177,7 +177,10 @@ def test_contact_while_armed_is_latched_and_the_ramp_goes_on():
 
 def test_state_codes_and_determinism():
     assert STATE_CODES == {"ok": 0.0, "degraded": 1.0, "retracting": 2.0, "parked": 3.0,
-                           "contact": 4.0}
+                           "contact": 4.0, "reloading": 5.0}
+    # the states where the supervisor, not the drive input, sets the drive
+    over = {k for k, v in STATE_CODES.items() if v >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE}
+    assert over == {"retracting", "parked", "contact", "reloading"}
     assert {STATE_NAMES[int(v)] for v in STATE_CODES.values()} == set(STATE_CODES)
     rng = np.random.default_rng(5)
     items = [(float(u), float(h)) for u, h in zip(rng.normal(0, 600, 400),
@@ -185,6 +188,103 @@ def test_state_codes_and_determinism():
     a, b = sup(), sup()
     assert seq(a, items) == seq(b, items)
     assert a.transitions == b.transitions and a.stats() == b.stats()
+
+
+# ------------------------------------------------------------------------------ reload
+def _near_contact(s, k0=10):
+    """Arm, then three samples inside the guard band: a near-contact retract at k0 + 2."""
+    arm(s)
+    seq(s, [(0.0, 190.0)] * 3, k0=k0)
+    assert s.retract_sample == k0 + 2
+
+
+def test_near_contact_retract_reloads_on_a_cross_fade_after_the_hold():
+    # park 900 nm at 200 nm/sample; hold 1 ms = 10 samples; reload over 0.5 ms = 5 samples
+    s = sup(reload_hold_s=0.001, reload_s=0.0005, max_reloads=2, recover_s=0.001)
+    _near_contact(s)
+    out, _ = seq(s, [(100.0, 5000.0)] * 30, k0=13)
+    # retract 12 (ramp 200, 400 ...), parked at 16 (900), reload starts 10 samples later
+    assert to_states(s) == [(10, "degraded"), (12, "retracting"), (16, "parked"),
+                            (26, "reloading"), (30, "degraded"), (40, "ok")]
+    # u = park + j / n (drive - park), j = 1 .. 5: 740, 580, 420, 260, then the drive itself
+    assert out[26 - 13:31 - 13] == pytest.approx([740.0, 580.0, 420.0, 260.0, 100.0])
+    assert out[-1] == 100.0 and s.reloads == 1
+    rs = [t.reason for t in s.transitions]
+    assert "reload 1 of 2 after 10 parked samples" in rs[1]
+    assert "reload 1 of 2 over 5 samples" in rs[3] and "complete" in rs[4]
+    assert s.stats()["reloads"] == 1 and s.retract_sample == 12
+
+
+def test_reloads_are_limited_then_the_retract_is_latched():
+    s = sup(reload_hold_s=0.001, reload_s=0.0005, max_reloads=1, recover_s=0.001)
+    _near_contact(s)
+    seq(s, [(0.0, 5000.0)] * 20, k0=13)
+    assert s.state == "degraded" and s.reloads == 1
+    seq(s, [(0.0, 190.0)] * 3, k0=33)  # a second near-contact: no reload left
+    seq(s, [(0.0, 5000.0)] * 100, k0=36)
+    assert s.state == "parked" and s.reloads == 1
+    assert "latched: 1 of 1 reloads used" in s.transitions[-2].reason
+    assert [t.to_state for t in s.transitions].count("reloading") == 1
+
+
+def test_a_near_contact_during_the_reload_retracts_again():
+    s = sup(reload_hold_s=0.001, reload_s=0.002, max_reloads=3)
+    _near_contact(s)
+    seq(s, [(0.0, 5000.0)] * 14, k0=13)  # parked at 16, reloading from 26
+    assert s.state == "reloading"
+    seq(s, [(0.0, 190.0)] * 3, k0=27)
+    assert [t.to_state for t in s.transitions][-3:] == ["reloading", "retracting", "parked"]
+    assert s.transitions[-2].sample == 29 and s.retract_sample == 12  # the first retract's
+    assert "reload 2 of 3" in s.transitions[-2].reason and s.reloads == 1
+
+
+@pytest.mark.parametrize("fault", ["drive", "limit", "touch"])
+def test_fault_retracts_never_reload(fault):
+    s = sup(reload_hold_s=0.001, reload_s=0.0005, max_reloads=3)
+    arm(s)
+    if fault == "drive":
+        seq(s, [(None, 1500.0)] * 10, k0=10)
+    elif fault == "limit":
+        seq(s, [(5000.0, 1500.0)] * 10, k0=10)
+    else:
+        s.step(10, 0.0, 600.0, contact=True)
+    seq(s, [(0.0, 5000.0)] * 200, k0=20)
+    assert s.reloads == 0 and "reloading" not in [t.to_state for t in s.transitions]
+    assert s.state in ("parked", "contact")
+    assert s.applied_nm == 900.0
+
+
+def test_no_reload_with_max_reloads_0():
+    s = sup(reload_hold_s=0.001, max_reloads=0)
+    _near_contact(s)
+    seq(s, [(0.0, 5000.0)] * 200, k0=13)
+    assert s.state == "parked" and s.reloads == 0
+
+
+def test_aic_cores_do_not_learn_from_overridden_drives():
+    """A drive the supervisor overrode (and the model's memory after it) trains nothing; the
+    controller does not count the held samples as an LDV dropout."""
+    from nfodd_aic.controller import ControllerConfig, InverseController
+    from nfodd_aic.modeler import AdaptiveModeler
+    rng = np.random.default_rng(3)
+    u, y = rng.normal(0, 500, 600), rng.normal(0, 500, 600)
+    a, b = AdaptiveModeler(), AdaptiveModeler()
+    for k in range(600):
+        over = 200 <= k < 250
+        a.step(u[k], y[k], True, over)
+        b.step(u[k], y[k], True)
+        if k == 199:
+            w = a.weights.copy()
+        if k == 249 + 100:  # 100 taps after the override ended: still frozen
+            assert np.array_equal(a.weights, w)
+    assert a.held_samples == 50 + 100 and not np.array_equal(a.weights, w)
+    assert not np.array_equal(a.weights, b.weights)
+    c = InverseController(ControllerConfig(control_start_s=0.0, identification_end_s=0.0))
+    for k in range(400):
+        c.step(k, 0.0, 1000.0, 0.0, T.LDV_SLIDER_CLIPPED if k >= 100 else 0, k >= 100)
+    assert c.guard_events == [] and c.held_samples == 300
+    c.step(400, 0.0, 1000.0, 0.0, T.LDV_SLIDER_CLIPPED, False)
+    assert c.guard_events == []  # 101 tail samples still held
 
 
 def test_disabled_supervisor_passes_everything():
@@ -317,6 +417,30 @@ def test_supervisor_changes_nothing_when_nothing_goes_wrong():
     for t in on.signals:
         if t != T.PLANT_SUPERVISOR_STATE:
             assert np.array_equal(on.signals[t], off.signals[t]), t
+
+
+def test_a_near_contact_in_identification_reloads_and_the_run_converges():
+    """flying-height-1650, seed 42: 23 ms after take-off the slider dips to 188 nm under the
+    training signal; the supervisor retracts, parks for 0.1 s, reloads, and the AIC (which did
+    not learn from the parked samples) identifies and controls as in any other run."""
+    from nfodd_bringup.inprocess import run_inprocess
+    from nfodd_bringup.metrics import supervisor_fault, supervisor_metrics
+    from nfodd_bringup.scenarios import load_scenario
+    res = run_inprocess(load_scenario("flying-height-1650", seed=42, duration_s=0.6))
+    sv = res.stats["supervisor"]
+    assert [t["to"] for t in sv["transitions"]] == [
+        "degraded", "retracting", "parked", "reloading", "degraded", "ok"]
+    assert "below the guard" in sv["transitions"][1]["reason"] and sv["reloads"] == 1
+    assert res.stats["plant"]["contact_samples_after_takeoff"] == 0
+    codes = res.signals[T.PLANT_SUPERVISOR_STATE]
+    k_re, k_done = sv["transitions"][3]["sample"], sv["transitions"][4]["sample"]
+    assert np.all(codes[k_re:k_done] == STATE_CODES["reloading"])
+    m = supervisor_metrics(codes, res.signals[T.PLANT_FLYING_HEIGHT_NM], sv["transitions"])
+    assert m["supervisor_reloads"] == 1.0 and m["supervisor_final_state"] == "ok"
+    assert supervisor_fault(m) is None
+    # the modeling error is 0 (bridged) on the held samples, not the parked head's offset
+    e = res.signals[T.AIC_MODEL_ERROR_NM]
+    assert not e[sv["transitions"][1]["sample"]:k_done + 100].any()
 
 
 def test_state_column_gives_the_supervisor_record():

@@ -1,9 +1,10 @@
 """
 ``adaptive_modeler``: the adaptive plant model P_hat (AdaptiveModeler) as a ROS 2 node.
 
-Sample k is processed as soon as drive(k) (/nfodd/pzt/drive) and the measured slider of
-sample k (/nfodd/ldv/slider_displacement_nm) arrived. Publishes the modelling error per sample
-and, every ``copy_period_samples``, a weight snapshot (nfodd_interfaces/FilterWeights,
+Sample k is processed as soon as drive(k) (/nfodd/pzt/drive), the measured slider of
+sample k (/nfodd/ldv/slider_displacement_nm), its LDV validity and the plant supervisor's state
+of sample k arrived (a drive the supervisor overrode is not learnt from). Publishes the
+modelling error per sample and, every ``copy_period_samples``, a weight snapshot (nfodd_interfaces/FilterWeights,
 sample_index = the snapshot's sample, header.stamp = its simulated time).
 Service /nfodd/aic/reset_model (std_srvs/Trigger) forgets the model; during control the
 inverse controller does not take the collapsed model copy and freezes on its old one (see
@@ -49,7 +50,8 @@ class AdaptiveModelerNode(SampleNode):
     """drive and measured slider in; modelling error (and weight snapshots) out."""
 
     def __init__(self, **kw):
-        super().__init__("adaptive_modeler", inputs=(T.PZT_DRIVE, T.LDV_SLIDER_NM, T.LDV_VALIDITY),
+        super().__init__("adaptive_modeler", inputs=(T.PZT_DRIVE, T.LDV_SLIDER_NM, T.LDV_VALIDITY,
+                                                     T.PLANT_SUPERVISOR_STATE),
                          outputs=(T.AIC_MODEL_ERROR_NM,), **kw)
         names = declare_params(self, describe(ModelerConfig))
         self.modeler = AdaptiveModeler(from_mapping(ModelerConfig, read_params(self, names)))
@@ -59,9 +61,10 @@ class AdaptiveModelerNode(SampleNode):
         self.gate.add(T.MODEL_WEIGHTS, self._w_pub)
         self.create_service(Trigger, T.RESET_MODEL, self._on_reset)
 
-    def step(self, drive_nm: float, slider_nm: float, validity: float):
+    def step(self, drive_nm: float, slider_nm: float, validity: float, supervisor: float):
         """Process one sample: modelling error out, a weight snapshot when one is due."""
-        e = self.modeler.step(drive_nm, slider_nm, not int(validity) & T.LDV_SLIDER_INVALID)
+        e = self.modeler.step(drive_nm, slider_nm, not int(validity) & T.LDV_SLIDER_INVALID,
+                              supervisor >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE)
         snap = self.modeler.pop_snapshot()
         if snap is not None:
             self._w_pub.publish(weights_msg(*snap))

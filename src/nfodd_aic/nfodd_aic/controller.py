@@ -284,6 +284,8 @@ class InverseController:
         self._last_slider_nm = 0.0
         self._invalid_run = 0
         self.invalid_samples = 0
+        self.held_samples = 0
+        self._hold_left = 0
 
     def reset_controller(self) -> None:
         """Forget C_hat (weights to zero) and its filtered-x history."""
@@ -407,7 +409,7 @@ class InverseController:
 
     # ------------------------------------------------------------------ per sample
     def step(self, k: int, disk_meas_nm: float, slider_meas_nm: float, spindle_index: float,
-             validity: int = 0) -> tuple:
+             validity: int = 0, drive_overridden: bool = False) -> tuple:
         """
         Process the measurements of sample k.
 
@@ -415,16 +417,31 @@ class InverseController:
         slider dropout / clipped; 0 = both valid). An invalid sample does not adapt anything;
         a bad disk sample is bridged by the revolution preview's prediction, a bad slider
         sample by the last valid one; more than ``dropout_limit_samples`` in a row switch AIC
-        off. Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for
+        off. ``drive_overridden`` True: the plant's safety supervisor, not this controller, set
+        the applied drive of sample k (retract, park, reload): nothing adapts and the guard
+        does not watch on that sample and the ``MODEL_TAPS`` after the override ends (the
+        plant's memory of drives that were not the controller's); the drive is computed as
+        usual. Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for
         sample k + L; command and system error are the values of sample k.
         """
         c = self.config
         self.k = k
         unit = C.AIC_UNIT_NM
         valid = True
+        held = False
+        if drive_overridden:
+            self._hold_left = C.MODEL_TAPS + 1
+        if self._hold_left:
+            # the supervisor drove the head (e.g. parked, the slider LDV out of range): these
+            # samples are not the controller's loop and no LDV dropout episode either
+            self._hold_left -= 1
+            self.held_samples += 1
+            held = True
+            self._invalid_run = 0
         if validity:
             valid = False
-            self._invalid_run += 1
+            if not held:
+                self._invalid_run += 1
             self.invalid_samples += 1
             if validity & DISK_BAD:
                 disk_meas_nm = (self._preview.predict(k) if self._preview.ready
@@ -441,6 +458,7 @@ class InverseController:
             self._last_slider_nm = slider_meas_nm
             fh = slider_meas_nm - disk_meas_nm
             self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap (tracking)
+        watch = valid and not held  # adapt and guard on this sample
         while self._pending and self._pending[0][0] <= k:
             self._take_model_copy(k, self._pending.pop(0)[1])
 
@@ -497,7 +515,7 @@ class InverseController:
             drive = 0.0  # AIC off: the head is left to the compensator loop (ramped below)
         elif phase == "control":
             # 3. train C_hat on the system error (fig. 4), then drive with it
-            adapt = valid and guard.state == G.OK
+            adapt = watch and guard.state == G.OK
             # the fallback copy is taken before this sample's update
             pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
             if adapt:
@@ -535,7 +553,7 @@ class InverseController:
                 drive = prev - r
             else:
                 self._ramping = False
-        if phase == "control" and valid:
+        if phase == "control" and watch:
             slewed = drive - prev >= c.guard_slew_nm or prev - drive >= c.guard_slew_nm
             ev = guard.step(k, G.weight_norm(self.filter.w), e_s, limited or slewed,
                             None if pre is None else (lambda: pre))
@@ -544,7 +562,7 @@ class InverseController:
                 self._ramping = True
             elif ev is not None and ev.action == G.DISABLE:
                 self._ramping = True
-        elif valid:
+        elif watch:
             guard.observe_error(e_s)
         self.last_drive_nm = drive
         self.last_system_error_nm = e_s * unit

@@ -2,7 +2,8 @@
 ``inverse_controller``: the adaptive inverse controller C_hat (InverseController) as a node.
 
 It first publishes the L initial drives (``initial_drives()``); then sample k is processed as
-soon as the measured disk, slider (LDV) and the spindle index of sample k arrived and every
+soon as the measured disk, slider (LDV), their validity, the spindle index and the plant
+supervisor's state of sample k arrived and every
 model snapshot the controller's model copy needs by sample k (sample_index +
 MODEL_COPY_LATENCY_SAMPLES <= k) was received, so the result does not depend on timing. The
 m-th message on /nfodd/pzt/drive is the drive of sample m.
@@ -53,7 +54,7 @@ class InverseControllerNode(SampleNode):
     def __init__(self, **kw):
         super().__init__("inverse_controller",
                          inputs=(T.LDV_DISK_NM, T.LDV_SLIDER_NM, T.SPINDLE_INDEX,
-                                 T.LDV_VALIDITY),
+                                 T.LDV_VALIDITY, T.PLANT_SUPERVISOR_STATE),
                          outputs=(T.PZT_DRIVE, T.AIC_COMMAND_NM, T.AIC_SYSTEM_ERROR_NM), **kw)
         names = declare_params(self, describe(ControllerConfig))
         cfg = from_mapping(ControllerConfig, read_params(self, names))
@@ -86,12 +87,14 @@ class InverseControllerNode(SampleNode):
         for u in self.ctrl.initial_drives():
             drive.publish(encode_float64(u))
 
-    def step(self, disk_nm: float, slider_nm: float, index: float, validity: float):
+    def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
+             supervisor: float):
         k = self.k
         if (k + 1) % PERIOD == 0:
             self._w_pub.publish(weights_msg(k, self.ctrl.weights))
         # (drive, command, system error, phase): the first three are the outputs
-        out = self.ctrl.step(k, disk_nm, slider_nm, index, int(validity))
+        out = self.ctrl.step(k, disk_nm, slider_nm, index, int(validity),
+                             supervisor >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE)
         if len(self.ctrl.guard_events) > self._events_logged:
             self._events_logged = log_guard_events(self, self.ctrl.guard_events,
                                                    self._events_logged)

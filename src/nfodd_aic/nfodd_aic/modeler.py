@@ -112,6 +112,8 @@ class AdaptiveModeler:
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
         self.last_error_nm = 0.0
         self.invalid_samples = 0
+        self.held_samples = 0
+        self._hold_left = 0
         old = getattr(self, "guard", None)
         self.guard = G.DivergenceGuard(
             settle_samples=C.samples(c.guard_settle_s),
@@ -134,19 +136,30 @@ class AdaptiveModeler:
         """Numeric guard state of the modeler: 0 ok, 1 frozen, 2 off (frozen for good)."""
         return self.guard.code
 
-    def step(self, drive_nm: float, slider_meas_nm: float, valid: bool = True) -> float:
+    def step(self, drive_nm: float, slider_meas_nm: float, valid: bool = True,
+             drive_overridden: bool = False) -> float:
         """
         Process sample k: u(k) applied drive, d(k) measured slider; returns e(k) in nm.
 
         ``valid`` False (an LDV dropout or a clipped sample): no adaptation, and the slider
         is bridged by the model's prediction y_hat (so e(k) = 0 and the DC blocker carries on
-        from y_hat instead of the bad value).
+        from y_hat instead of the bad value). ``drive_overridden`` True: the plant's safety
+        supervisor, not ``drive_nm``, set the drive of sample k (retract, park, reload); that
+        sample and the ``model_taps`` after the override ends (their regressor still holds
+        drives that were not applied) are bridged the same way.
         """
         self.k += 1
         u = self._hp_u(drive_nm / AIC_UNIT_NM)
         X = self._tdl.push(u)
-        if not valid:
+        if drive_overridden:
+            self._hold_left = self.config.model_taps + 1
+        if self._hold_left:
+            self._hold_left -= 1
+            self.held_samples += 1
+            valid = False
+        elif not valid:
             self.invalid_samples += 1
+        if not valid:
             self._hp_d.y1 = self.filter.predict(X)
             e = 0.0
         else:

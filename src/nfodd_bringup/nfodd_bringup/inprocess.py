@@ -78,13 +78,14 @@ def run_inprocess(scn: Scenario,
         s = plant_step(u)
         dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
         v = ldv.last_validity
-        e = model_step(u, sm, not v & T.LDV_SLIDER_INVALID)
+        over = s.supervisor_state >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
+        e = model_step(u, sm, not v & T.LDV_SLIDER_INVALID, over)
         snap = modeler.pop_snapshot()
         if snap is not None:
             ctrl.queue_model_weights(*snap)
             model_w.append(snap)
             ctrl_w.append((k, ctrl.weights.copy()))
-        drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index, v)
+        drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index, v, over)
         drives.append(drive)
         cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
                       dm, sm, fhm, u, cmd, es, e, s.supervisor_state, v)

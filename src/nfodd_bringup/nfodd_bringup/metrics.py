@@ -67,8 +67,10 @@ Keys, each with its run kind and definition:
     can have several; a value that is no mask has none. A bag recorded before the validity
     topic existed has none of these keys and no ``_missing`` entry for them (not an error)
 ``supervisor_final_state`` (all)
-    the plant-side safety supervisor's state (name: ok, degraded, retracting, parked, contact)
-    on the last sample of ``/nfodd/plant/supervisor_state``
+    the plant-side safety supervisor's state (name: ok, degraded, retracting, parked, contact,
+    reloading) on the last sample of ``/nfodd/plant/supervisor_state``
+``supervisor_reloads`` (all)
+    how many reloads after a near-contact retract started (changes to the reloading code)
 ``supervisor_transitions`` (all)
     every change of that code: a list of {t_s, state} (t_s = k x 100 us of the first sample
     with the new code); with ``reason`` when the caller has the supervisor's own record (the
@@ -106,7 +108,7 @@ from .analysis_spec import AnalysisSpec, MetricsError, default_aic_window
 
 __all__ = ["MetricsError", "compute_metrics", "convergence_time_s", "default_aic_window",
            "loop_width_pct", "model_error_db", "as_spec", "json_safe", "supervisor_fault",
-           "supervisor_metrics"]
+           "supervisor_metrics", "supervisor_note"]
 
 TS = C.SAMPLE_PERIOD_S
 REV_S = 1.0 / C.SPINDLE_HZ
@@ -468,6 +470,7 @@ def supervisor_metrics(codes: np.ndarray, fh: Optional[np.ndarray] = None,
         trs.append(tr)
     out["supervisor_final_state"] = name(codes[-1])
     out["supervisor_transitions"] = trs
+    out["supervisor_reloads"] = float(sum(t["state"] == "reloading" for t in trs))
     retract = np.flatnonzero(codes >= 2.0)
     if retract.size:
         k_r = int(retract[0])
@@ -488,12 +491,13 @@ def supervisor_fault(metrics: Mapping) -> Optional[str]:
     """
     One line saying how a run ended in a fault, or None if it did not.
 
-    A fault: the supervisor's final state is not ok, or it ever retracted (or touched).
+    A fault: the supervisor's final state is not ok, or it touched, or it retracted and did
+    not reload (a retract that reloaded and ended ok is not a fault: :func:`supervisor_note`).
     """
     trs = metrics.get("supervisor_transitions") or []
     final = metrics.get("supervisor_final_state")
     bad = [t for t in trs if t["state"] in ("retracting", "parked", "contact")]
-    if final in (None, "ok") and not bad:
+    if final in (None, "ok") and not any(t["state"] == "contact" for t in trs):
         return None
     parts = []
     for t in bad:
@@ -511,8 +515,21 @@ def supervisor_fault(metrics: Mapping) -> Optional[str]:
     return "; ".join(parts)
 
 
+def supervisor_note(metrics: Mapping) -> Optional[str]:
+    """One line on the reloads of a run that is no fault (None if it never reloaded)."""
+    trs = metrics.get("supervisor_transitions") or []
+    n = sum(t["state"] == "reloading" for t in trs)
+    if not n or supervisor_fault(metrics) is not None:
+        return None
+    first = next(t for t in trs if t["state"] in ("retracting", "parked"))
+    why = f" ({first['reason']})" if first.get("reason") else ""
+    return (f"the supervisor retracted at {first['t_s']:.4f} s{why} and reloaded "
+            f"{n} time(s); the run ended ok")
+
+
 def _supervisor(r: _Results) -> None:
-    keys = ["supervisor_final_state", "supervisor_transitions", "time_to_safe_state_s",
+    keys = ["supervisor_final_state", "supervisor_transitions", "supervisor_reloads",
+            "time_to_safe_state_s",
             "contact_samples_after_takeoff"]
     if r.need(keys, [T.PLANT_SUPERVISOR_STATE]):
         r.out.update(supervisor_metrics(r.sig[T.PLANT_SUPERVISOR_STATE],

@@ -84,6 +84,7 @@ LABELS = {
     "model_error_db_end": "modelling error at end of run (dB)",
     "supervisor_final_state": "safety supervisor state at the end",
     "supervisor_transitions": "safety supervisor transitions (time of the new state)",
+    "supervisor_reloads": "safety supervisor reloads after a near-contact retract",
     "time_to_safe_state_s": "time from fault detection to parked head (s)",
     "contact_samples_after_takeoff": "samples in contact after take-off",
 }

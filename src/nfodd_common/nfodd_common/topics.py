@@ -24,9 +24,13 @@ AIC_COMMAND_NM = "/nfodd/aic/command_nm"
 AIC_SYSTEM_ERROR_NM = "/nfodd/aic/system_error_nm"
 AIC_MODEL_ERROR_NM = "/nfodd/aic/model_error_nm"
 #: Plant-side safety supervisor state per sample, as a Float64 code (table:
-#: nfodd_plant_sim.supervisor.STATE_CODES: 0 ok, 1 degraded, 2 retracting, 3 parked, 4 contact).
-#: Published by plant_sim (one per sample, the state after sample k), recorded like the others.
+#: nfodd_plant_sim.supervisor.STATE_CODES: 0 ok, 1 degraded, 2 retracting, 3 parked, 4 contact,
+#: 5 reloading). Published by plant_sim (one per sample, the state after sample k), recorded like
+#: the others; the adaptive modeler and the inverse controller read it.
 PLANT_SUPERVISOR_STATE = "/nfodd/plant/supervisor_state"
+#: A supervisor code at or above this: the supervisor, not the controller, set the applied drive
+#: of the sample (retracting, parked, contact, reloading), so the AIC does not adapt on it.
+SUPERVISOR_DRIVE_OVERRIDDEN_CODE = 2.0
 #: Per-sample validity of the two LDV beams, a bit mask carried as Float64 (0.0 = both valid):
 #: bit 0 disk beam dropout (signal lost), bit 1 disk beam clipped (out of range), bit 2 slider
 #: beam dropout, bit 3 slider beam clipped. Published by ldv_sensors (issue 9, sensor validity).
@@ -61,7 +65,7 @@ PER_SAMPLE_TOPICS = {
                    "4 slider dropout, 8 slider clipped"),
     PLANT_SUPERVISOR_STATE: ("1", "plant_sim",
                              "safety supervisor state code after sample k: 0 ok, 1 degraded, "
-                             "2 retracting, 3 parked, 4 contact"),
+                             "2 retracting, 3 parked, 4 contact, 5 reloading"),
 }
 
 # --- low-rate and event topics --------------------------------------------------------
@@ -99,7 +103,7 @@ EXPECTED_SUBSCRIBERS = {
     AIC_SYSTEM_ERROR_NM: (RECORDER,),
     AIC_MODEL_ERROR_NM: (RECORDER,),
     LDV_VALIDITY: ("adaptive_modeler", "inverse_controller", RECORDER),
-    PLANT_SUPERVISOR_STATE: (RECORDER,),
+    PLANT_SUPERVISOR_STATE: ("adaptive_modeler", "inverse_controller", RECORDER),
     MODEL_WEIGHTS: ("inverse_controller", RECORDER),
     CONTROLLER_WEIGHTS: (RECORDER,),
 }

@@ -16,8 +16,15 @@ the compensated PZT head loop, inside the plant side, and needs no other node. P
 4. treats a drive at or beyond the range end, or slew-limited, for ``limit_retract_samples``
    consecutive samples as a run-away loop: retract;
 5. retracts on a deterministic ramp: from the last applied drive to ``park_drive_nm`` at
-   ``retract_rate_nm_per_s``; the drive input is ignored from then on (latched until
-   :meth:`Supervisor.reset`).
+   ``retract_rate_nm_per_s``; the drive input is ignored from then on;
+6. reloads after a near-contact: a retract caused by the gap guard (a dip, the debounce, the
+   floor or the time to contact; not a touch-down, a missing drive or a run-away drive, which
+   stay latched until :meth:`Supervisor.reset`) is followed, once parked for
+   ``reload_hold_s``, by a reload: the applied drive cross-fades from the park drive to the
+   drive input, u = park + (j / n) (drive - park) for j = 1 .. n, n = ``reload_s`` / Ts, the
+   range and slew limits and the gap guard acting all along (a near-contact during the reload
+   retracts again). Then *degraded* until ``recover_s`` passes quietly. After ``max_reloads``
+   reloads the next retract is latched.
 
 The gap it watches is the plant's true flying height. On hardware this is the drive's own gap
 signal (e.g. the near-field optical gap error signal), not the LDV of the experiment; it is
@@ -26,7 +33,9 @@ a single sample.
 
 States and their per-sample codes (:data:`STATE_CODES`): ``ok`` 0, ``degraded`` 1,
 ``retracting`` 2, ``parked`` 3, ``contact`` 4 (a touch-down while armed; latched, the ramp goes
-on). Every transition is recorded with its sample and reason. No randomness: the same inputs give
+on), ``reloading`` 5. A code at or above 2 (:data:`DRIVE_OVERRIDDEN_CODE`) means the supervisor,
+not the drive input, sets the drive: the adaptive loop must not learn from those samples.
+Every transition is recorded with its sample and reason. No randomness: the same inputs give
 the same samples.
 """
 
@@ -36,12 +45,17 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
+from nfodd_common import topics as T
 from nfodd_common.constants import SAMPLE_PERIOD_S
 from nfodd_common.params import ConfigError, param
 
 OK, DEGRADED, RETRACTING, PARKED, CONTACT = "ok", "degraded", "retracting", "parked", "contact"
+RELOADING = "reloading"
 #: State name -> the numeric code published per sample (Float64).
-STATE_CODES = {OK: 0.0, DEGRADED: 1.0, RETRACTING: 2.0, PARKED: 3.0, CONTACT: 4.0}
+STATE_CODES = {OK: 0.0, DEGRADED: 1.0, RETRACTING: 2.0, PARKED: 3.0, CONTACT: 4.0,
+               RELOADING: 5.0}
+#: Codes at or above this: the supervisor overrides the drive input (nfodd_common.topics).
+DRIVE_OVERRIDDEN_CODE = T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
 #: Code -> state name.
 STATE_NAMES = {int(v): k for k, v in STATE_CODES.items()}
 
@@ -92,6 +106,17 @@ class SupervisorConfig:
         5.0e7, "retract ramp rate towards park_drive_nm (nm/s), capped by the slew limit; "
         "5e7 = 5000 nm per sample (docs/plant.md section 9)", 1.0, 1.0e12)
 
+    max_reloads: int = param(
+        3, "reloads after near-contact retracts (gap guard); the retract after the last one "
+        "is latched; 0 = every retract is latched", 0, 1000)
+    reload_hold_s: float = param(
+        0.1, "a reloadable retract stays parked this long before the reload starts (s); 0.1 s "
+        "= 9 revolutions at full speed", 0.0, 3600.0)
+    reload_s: float = param(
+        0.05, "reload: the applied drive cross-fades from park_drive_nm to the drive input over "
+        "this long (s); 0.05 s: 10 um of park drive in 500 samples, the gap falls ~13 nm per "
+        "sample, a 200 nm guard band is then 15 samples to contact", 1.0e-4, 3600.0)
+
     def __post_init__(self):
         if abs(self.park_drive_nm) > self.drive_range_nm:
             raise ConfigError(f"park_drive_nm {self.park_drive_nm} is outside the drive range "
@@ -140,6 +165,8 @@ class Supervisor:
         self._arm_n = max(1, int(round(c.arm_s / ts)))
         self._ttc_n = c.guard_time_to_contact_s / ts  # in samples
         self._recover_n = int(round(c.recover_s / ts))
+        self._reload_hold_n = int(round(c.reload_hold_s / ts))
+        self._reload_n = max(1, int(round(c.reload_s / ts)))
         self.reset()
 
     def reset(self, applied_nm: float = 0.0) -> None:
@@ -166,7 +193,11 @@ class Supervisor:
         self._missing = 0     # consecutive missing drives
         self._quiet = 0       # samples since the last degrading event
         self._event = False   # a degrading event on this sample
-        self._latched = False
+        self._latched = False  # the supervisor sets the drive (retracting, parked, reloading)
+        self._reloadable = False  # the current retract was a near-contact (gap guard)
+        self._parked_k: Optional[int] = None  # sample the park drive was reached
+        self._reload_j = 0    # reload: cross-fade step j of n
+        self.reloads = 0
 
     # ------------------------------------------------------------------ transitions
     def _to(self, k: int, state: str, reason: str) -> None:
@@ -182,11 +213,22 @@ class Supervisor:
             self._dips = 0
             self._to(k, DEGRADED, reason)
 
-    def _retract(self, k: int, reason: str) -> None:
-        if not self._latched:
+    def _retract(self, k: int, reason: str, near_contact: bool = False) -> None:
+        """Retract (unless already retracting or parked); ``near_contact``: a reload may follow."""
+        if not self._latched or self.state == RELOADING:
             self._latched = True
-            self.retract_sample = k
-            self._to(k, RETRACTING, reason)
+            self._reloadable = near_contact and self.reloads < self.config.max_reloads
+            if self.retract_sample is None:
+                self.retract_sample = k
+            self._parked_k = None
+            if not near_contact:
+                why = "latched"
+            elif self._reloadable:
+                why = (f"reload {self.reloads + 1} of {self.config.max_reloads} after "
+                       f"{self._reload_hold_n} parked samples")
+            else:
+                why = f"latched: {self.reloads} of {self.config.max_reloads} reloads used"
+            self._to(k, RETRACTING, f"{reason}; {why}")
 
     # ------------------------------------------------------------------ per sample
     def drive_missing(self, k: int, gap_nm: Optional[float] = None,
@@ -213,6 +255,16 @@ class Supervisor:
             self._watch_gap(k, gap_nm, contact)
         last = self.applied_nm
         if self._latched:
+            if (self.state == PARKED and self._reloadable
+                    and k - self._parked_k >= self._reload_hold_n):
+                self._reload_j = 0
+                self._below = self._fast = self._dips = 0
+                self.reloads += 1  # attempts: a reload cut short by a retract counts
+                self._to(k, RELOADING, f"parked {k - self._parked_k} samples after a "
+                         f"near-contact: reload {self.reloads} of {self.config.max_reloads} "
+                         f"over {self._reload_n} samples")
+            if self.state == RELOADING:
+                return self._reload_step(k, drive_nm, last)
             if drive_nm is None or not math.isfinite(drive_nm):
                 self.drive_missing_samples += 1
             return self._ramp_step(k, last)
@@ -263,22 +315,23 @@ class Supervisor:
             self.min_gap_armed_nm = h
         if contact:
             self.contact_samples_armed += 1
+            self._reloadable = False
             if self.state != CONTACT:
                 self._retract(k, "touch-down")
                 self._to(k, CONTACT, f"touch-down while armed (gap {h:.0f} nm)")
             return
-        if self._latched:
+        if self._latched and self.state != RELOADING:
             return
         if h <= self._floor:
             self._retract(k, f"gap {h:.0f} nm at or below the minimum flying height "
-                             f"{self._floor:.0f} nm")
+                             f"{self._floor:.0f} nm", near_contact=True)
             return
         fall = h_prev - h  # nm per sample (the noise-free gap: no filtering needed)
         if fall > 0.0 and h < self._ttc_n * fall:
             self._fast += 1
             if self._fast >= self.config.guard_debounce_samples:
                 self._retract(k, f"gap {h:.0f} nm falling {fall:.0f} nm per sample: time to "
-                                 f"contact {h / fall:.1f} samples")
+                                 f"contact {h / fall:.1f} samples", near_contact=True)
                 return
         else:
             self._fast = 0
@@ -286,14 +339,14 @@ class Supervisor:
             self._below += 1
             if self._below >= self.config.guard_debounce_samples:
                 self._retract(k, f"gap {h:.0f} nm below the guard {self._guard:.0f} nm for "
-                                 f"{self._below} samples")
+                                 f"{self._below} samples", near_contact=True)
             elif self._below == 1:
                 self.guard_dips += 1
                 self._degrade(k, f"near-contact dip: gap {h:.0f} nm")
                 self._dips += 1
                 if self._dips >= self.config.guard_dips_to_retract:
                     self._retract(k, f"{self._dips} near-contact dips: the loop pushes the head "
-                                     "down")
+                                     "down", near_contact=True)
             else:
                 self._event = True
         else:
@@ -305,10 +358,39 @@ class Supervisor:
         r = self._ramp
         u = target if -r <= d <= r else last + (r if d > 0 else -r)
         self.applied_nm = u
-        if u == target and self.safe_sample is None:
-            self.safe_sample = k
+        if u == target:
+            if self.safe_sample is None:
+                self.safe_sample = k
             if self.state == RETRACTING:
+                self._parked_k = k
                 self._to(k, PARKED, f"park drive {target:.0f} nm reached")
+        return u
+
+    def _reload_step(self, k: int, drive_nm: Optional[float], last: float) -> float:
+        """Reload: cross-fade from the park drive to the drive input, limits still on."""
+        if drive_nm is None or not math.isfinite(drive_nm):
+            self.drive_missing_samples += 1
+            self._retract(k, "no valid drive during the reload")
+            return self._ramp_step(k, last)
+        n = self._reload_n
+        self._reload_j += 1
+        j = self._reload_j
+        park = self.config.park_drive_nm
+        u = drive_nm if j >= n else park + (j / n) * (drive_nm - park)
+        if u >= self._hi or u <= self._lo:
+            self.range_limited_samples += 1
+            u = self._hi if u > self._hi else (self._lo if u < self._lo else u)
+        du = u - last
+        if du > self._slew or du < -self._slew:
+            self.slew_limited_samples += 1
+            u = last + (self._slew if du > 0 else -self._slew)
+        self.applied_nm = u
+        if j >= n:
+            self._latched = self._reloadable = False
+            self._dips = self._limited = self._missing = self._quiet = 0
+            self._event = True
+            self._to(k, DEGRADED, f"reload {self.reloads} of {self.config.max_reloads} "
+                     f"complete: the drive input applies again")
         return u
 
     # ------------------------------------------------------------------ report
@@ -330,6 +412,7 @@ class Supervisor:
             "slew_limited_samples": self.slew_limited_samples,
             "drive_missing_samples": self.drive_missing_samples,
             "guard_dips": self.guard_dips,
+            "reloads": self.reloads,
             "contact_samples_armed": self.contact_samples_armed,
             "min_gap_armed_nm": self.min_gap_armed_nm,
         }
