@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
+from nfodd_common import constants as C
 from nfodd_common.params import ConfigError
 
 from .analysis_spec import MetricsError, analysis_spec
@@ -27,6 +28,17 @@ from .scenarios import SCENARIOS, load_scenario
 
 #: exit status of a run that ended in a fault (the safety supervisor retracted the head)
 FAULT_EXIT_CODE = 3
+#: exit status of a run that ended degraded: the AIC switched itself off (its divergence guard,
+#: or an LDV dropout past its limit) and the head flew on the compensator loop
+DEGRADED_EXIT_CODE = 4
+
+RUN_EXIT_STATUS = (
+    "Exit status: 0 ok; 2 error (bad arguments or scenario, a node of the graph died: the "
+    "metrics of the partial bag are still written); 3 fault (the safety supervisor retracted "
+    "the head and did not reload, or the head touched the disk); 4 degraded (the AIC switched "
+    "itself off, the head flew on the compensator loop); 128 + N stopped by signal N (130 "
+    "SIGINT, 143 SIGTERM, 129 SIGHUP: every node stopped, the bag closed). A fault or degraded "
+    "run prints one line naming the cause after the bag, JSON and report are written.")
 
 
 class CliError(Exception):
@@ -72,11 +84,113 @@ def check_output_file(path: Path, option: str) -> None:
         raise CliError(f"{option} {path}: cannot write it: {_why(exc)}") from None
 
 
+class _StopSignals:
+    """
+    SIGINT, SIGTERM and SIGHUP of an in-process run, as the graph launcher handles them.
+
+    While ``raising``, the first signal raises :class:`graph.RunStopped` (the run loop keeps
+    what it has); afterwards (the bag being written) a signal is only noted in ``pending``, so
+    the bag is closed before the exit.
+    """
+
+    SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+    def __init__(self):
+        self.raising = True
+        self.pending: Optional[int] = None
+        self._old: dict = {}
+
+    def __enter__(self):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            for name in self.SIGNALS:
+                sig = getattr(signal, name)
+                self._old[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum, frame):  # noqa: ARG002
+        from .graph import RunStopped
+        if self.raising:
+            self.raising = False
+            raise RunStopped(signum)
+        if self.pending is None:
+            self.pending = signum
+
+    def __exit__(self, *exc):
+        import signal
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+    return signal.Signals(signum).name
+
+
+def _graph_aic_events(log_dir: Optional[Path]) -> list:
+    """The inverse controller's guard 'disable' actions from its log (graph runs)."""
+    import re
+    if log_dir is None:
+        return []
+    pat = re.compile(r"guard: (disable) at sample (\d+): (.*)$")
+    events = []
+    for name in ("inverse_controller.log", "composed.log"):
+        try:
+            lines = (log_dir / name).read_text(errors="replace").splitlines()
+        except OSError:
+            continue
+        for ln in lines:
+            m = pat.search(ln)
+            if m and "inverse_controller" in ln:
+                events.append((int(m.group(2)), m.group(1), m.group(3)))
+    return events
+
+
+def _write_json(path: Optional[str], scenario: str, metrics, bag_dir: Path) -> None:
+    from .metrics import json_safe
+    if not path:
+        return
+    doc = {"scenario": scenario, "metrics": json_safe(metrics)}
+    try:
+        Path(path).write_text(json.dumps(doc, indent=2) + "\n")
+    except OSError as exc:  # checked before the run; the disk may have filled since
+        raise CliError(f"--json {path}: cannot write it: {_why(exc)} "
+                       f"(the bag {bag_dir} is kept)") from None
+
+
+def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> int:
+    """A graph run that failed (a node died): analyse what the bag holds, then the error line."""
+    from . import analyse as analysemod
+    from .bag import BagError, read_bag
+    from .metrics import compute_metrics
+    try:
+        data = read_bag(bag_dir)
+    except BagError as e:
+        print(f"nfodd: no metrics: {e}", file=sys.stderr)
+    else:
+        for w in data.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        try:
+            metrics = compute_metrics(spec, data.float64)
+        except Exception as e:  # noqa: BLE001  a partial bag: say why, keep the error line
+            print(f"nfodd: no metrics from the partial bag: {' '.join(str(e).split())}",
+                  file=sys.stderr)
+        else:
+            _write_json(args.json, scn.name, metrics, bag_dir)
+            argv = [str(bag_dir)]
+            if not args.no_report:
+                argv += ["--report", str(out / "report")]
+            analysemod.main(argv)  # its own one-line errors for what it cannot compute
+    raise CliError(f"{err} (partial bag kept at {bag_dir})")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
     from .bag import BagError, read_bag
     from .inprocess import build_stages
-    from .metrics import compute_metrics, json_safe, supervisor_fault
+    from .metrics import aic_switched_off, compute_metrics, supervisor_fault, supervisor_note
 
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
@@ -100,20 +214,37 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}",
           file=sys.stderr)
 
+    stop = _StopSignals()
     if args.backend == "inprocess":
         from .inprocess import run_inprocess
         from .recording import write_inprocess_bag
         bar = Progress("in-process")
-        try:
-            result = run_inprocess(scn, progress=bar)
-        finally:
-            bar.close()
-        try:
-            write_inprocess_bag(result, bag_dir)
-        except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
-            raise CliError(str(e)) from None
-        metrics = compute_metrics(spec, result.signals,
-                                  result.stats["supervisor"]["transitions"])
+        with stop:
+            try:
+                result = run_inprocess(scn, progress=bar, keep_on_interrupt=True)
+            finally:
+                stop.raising = False  # from here on a signal waits for the bag to be closed
+                bar.close()
+            try:
+                write_inprocess_bag(result, bag_dir)
+            except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
+                raise CliError(str(e)) from None
+            metrics = compute_metrics(spec, result.signals,
+                                      result.stats["supervisor"]["transitions"])
+            if result.interrupted is not None:
+                _write_json(args.json, scn.name, metrics, bag_dir)
+                signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
+                n = result.n_samples
+                print(f"nfodd: {_signal_name(signum)}: run stopped at sample {n}/"
+                      f"{C.samples(scn.duration_s)}, bag closed with {n} samples: {bag_dir}",
+                      file=sys.stderr)
+                return 128 + signum
+        if stop.pending is not None:  # a signal while the bag was written: it is closed now
+            _write_json(args.json, scn.name, metrics, bag_dir)
+            print(f"nfodd: {_signal_name(stop.pending)}: stopped after the run, bag closed: "
+                  f"{bag_dir}", file=sys.stderr)
+            return 128 + stop.pending
+        aic_off = aic_switched_off(result.stats.get("controller_guard_events", ()))
         rtf, wall = result.real_time_factor, result.wall_s
     else:
         from .graph import GraphError, run_graph
@@ -121,25 +252,24 @@ def cmd_run(args: argparse.Namespace) -> int:
         try:
             g = run_graph(scn, out, composed=args.composed, progress=bar)
         except GraphError as e:
-            raise CliError(str(e)) from None
+            err = e
+        else:
+            err = None
         finally:
             bar.close()
+        if err is not None:
+            return _partial_graph_run(args, scn, spec, out, bag_dir, err)
         data = read_bag(g.bag_dir)
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
         metrics = compute_metrics(spec, data.float64)
+        aic_off = aic_switched_off(_graph_aic_events(g.log_dir))
         wall = g.wall_s
         rtf = scn.duration_s / wall if wall > 0 else float("nan")
 
     print(f"nfodd: {scn.duration_s:g} s simulated in {wall:.1f} s wall clock "
           f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
-    if args.json:
-        doc = {"scenario": scn.name, "metrics": json_safe(metrics)}
-        try:
-            Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
-        except OSError as exc:  # checked before the run; the disk may have filled since
-            raise CliError(f"--json {args.json}: cannot write it: {_why(exc)} "
-                           f"(the bag {bag_dir} is kept)") from None
+    _write_json(args.json, scn.name, metrics, bag_dir)
     # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
     argv = [str(bag_dir)]
     if not args.no_report:
@@ -151,6 +281,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if fault:
         print(f"nfodd: fault: {fault}; bag kept at {bag_dir}", file=sys.stderr)
         return rc or FAULT_EXIT_CODE
+    note = supervisor_note(metrics)
+    if note:
+        print(f"nfodd: note: {note}", file=sys.stderr)
+    if aic_off:
+        print(f"nfodd: degraded: {aic_off}; the head flew on the compensator loop; bag kept at "
+              f"{bag_dir}", file=sys.stderr)
+        return rc or DEGRADED_EXIT_CODE
     return rc
 
 
@@ -165,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a paper experiment and report on it",
                        description="Run a scenario end to end: simulate, record a bag (OUT/bag), "
                                    "print the paper's numbers beside this run's and write an HTML "
-                                   "report (OUT/report/index.html).")
+                                   "report (OUT/report/index.html).",
+                       epilog=RUN_EXIT_STATUS)
     r.add_argument("scenario", help=f"one of {', '.join(SCENARIOS)}, or a parameter .yaml file")
     r.add_argument("--backend", choices=("inprocess", "graph"), default="inprocess",
                    help="inprocess: the cores in this process; graph: each ROS 2 node its own "

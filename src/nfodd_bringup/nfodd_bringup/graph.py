@@ -304,6 +304,9 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
                     progress(min(last_n, n_total), n_total)
             if rc is not None:
                 if rc != 0 or status is None or status.state != "done":
+                    if status is not None and status.error:  # e.g. disk full: path and bytes
+                        raise GraphError(f"{rec_name}: {status.error}", tail(rec.log),
+                                         node=rec_name)
                     raise GraphError(f"node {rec_name} exited with code {rc} before the bag was "
                                      f"complete (log: {rec.log})", tail(rec.log), node=rec_name)
                 break

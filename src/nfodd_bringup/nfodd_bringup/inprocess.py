@@ -50,6 +50,9 @@ class RunResult:
     weights: dict = field(default_factory=dict)  # topic -> (sample indices, 2-D weights)
     wall_s: float = 0.0
     stats: dict = field(default_factory=dict)
+    #: the KeyboardInterrupt (e.g. graph.RunStopped of a SIGTERM) that stopped the run early;
+    #: the signals then hold the samples completed before it
+    interrupted: Optional[BaseException] = None
 
     @property
     def n_samples(self) -> int:
@@ -61,9 +64,16 @@ class RunResult:
                 else float("nan"))
 
 
-def run_inprocess(scn: Scenario,
-                  progress: Optional[Callable[[int, int], None]] = None) -> RunResult:
-    """Play a scenario without ROS; deterministic for the scenario's seed."""
+def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] = None,
+                  keep_on_interrupt: bool = False) -> RunResult:
+    """
+    Play a scenario without ROS; deterministic for the scenario's seed.
+
+    ``keep_on_interrupt``: a KeyboardInterrupt (SIGINT, or the CLI's SIGTERM / SIGHUP handler
+    raising ``graph.RunStopped``) stops the loop and the result holds the samples completed so
+    far and the exception in ``interrupted``, so the caller can still write the bag (otherwise
+    it propagates).
+    """
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
     cols = np.empty((len(COLUMNS), n))
@@ -73,26 +83,38 @@ def run_inprocess(scn: Scenario,
     every = max(1, n // 100)
     plant_step, ldv_step, model_step, ctrl_step = plant.step, ldv.step, modeler.step, ctrl.step
     t0 = time.perf_counter()
-    for k in range(n):
-        u = drives.popleft()
-        s = plant_step(u)
-        dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
-        v = ldv.last_validity
-        over = s.supervisor_state >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
-        e = model_step(u, sm, not v & T.LDV_SLIDER_INVALID, over)
-        snap = modeler.pop_snapshot()
-        if snap is not None:
-            ctrl.queue_model_weights(*snap)
-            model_w.append(snap)
-            ctrl_w.append((k, ctrl.weights.copy()))
-        drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index, v, over)
-        drives.append(drive)
-        cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
-                      dm, sm, fhm, u, cmd, es, e, s.supervisor_state, v)
-        if progress is not None and k % every == 0:
-            progress(k, n)
+    k = 0
+    interrupted = None
+    try:
+        for k in range(n):
+            u = drives.popleft()
+            s = plant_step(u)
+            dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
+            v = ldv.last_validity
+            over = s.supervisor_state >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
+            e = model_step(u, sm, not v & T.LDV_SLIDER_INVALID, over)
+            snap = modeler.pop_snapshot()
+            if snap is not None:
+                ctrl.queue_model_weights(*snap)
+                model_w.append(snap)
+                ctrl_w.append((k, ctrl.weights.copy()))
+            drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index, v, over)
+            drives.append(drive)
+            cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
+                          dm, sm, fhm, u, cmd, es, e, s.supervisor_state, v)
+            if progress is not None and k % every == 0:
+                progress(k, n)
+    except KeyboardInterrupt as exc:
+        if not keep_on_interrupt:
+            raise
+        interrupted = exc
+    done = k if interrupted is not None else n  # sample k was under way: not kept
     wall = time.perf_counter() - t0
-    if progress is not None:
+    if interrupted is not None:
+        cols = cols[:, :done]
+        model_w = [s for s in model_w if s[0] < done]
+        ctrl_w = ctrl_w[:len(model_w)]
+    elif progress is not None:
         progress(n, n)
     signals = {name: cols[i] for i, name in enumerate(COLUMNS)}
     weights = {}
@@ -100,5 +122,10 @@ def run_inprocess(scn: Scenario,
         if snaps:
             weights[topic] = (np.array([s[0] for s in snaps]), np.array([s[1] for s in snaps]))
     stats = {"plant": plant.stats(), "drive_limited_samples": ctrl.drive_limited_samples,
-             "supervisor": plant.supervisor.stats()}
-    return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats)
+             "supervisor": plant.supervisor.stats(),
+             # the AIC guards' actions: (sample, action, reason) (nfodd_aic.guard)
+             "controller_guard_events": [tuple(ev) for ev in ctrl.guard_events],
+             "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events]}
+    return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats,
+                     interrupted=interrupted)
+

@@ -108,7 +108,7 @@ from .analysis_spec import AnalysisSpec, MetricsError, default_aic_window
 
 __all__ = ["MetricsError", "compute_metrics", "convergence_time_s", "default_aic_window",
            "loop_width_pct", "model_error_db", "as_spec", "json_safe", "supervisor_fault",
-           "supervisor_metrics", "supervisor_note"]
+           "supervisor_metrics", "supervisor_note", "aic_switched_off"]
 
 TS = C.SAMPLE_PERIOD_S
 REV_S = 1.0 / C.SPINDLE_HZ
@@ -513,6 +513,22 @@ def supervisor_fault(metrics: Mapping) -> Optional[str]:
     if n:
         parts.append(f"{n:.0f} contact samples after take-off")
     return "; ".join(parts)
+
+
+def aic_switched_off(controller_events: Sequence) -> Optional[str]:
+    """
+    One line saying the AIC switched itself off, or None if it did not.
+
+    ``controller_events``: the inverse controller's guard actions as (sample, action, reason)
+    (``InverseController.guard_events``); the action ``disable`` (its divergence guard, or an
+    LDV dropout longer than its limit) leaves the head to the compensator loop: the run is
+    degraded, not failed.
+    """
+    off = [ev for ev in controller_events if ev[1] == "disable"]
+    if not off:
+        return None
+    k, _, reason = off[0]
+    return f"AIC switched itself off at {int(k) * TS:.4f} s ({reason})"
 
 
 def supervisor_note(metrics: Mapping) -> Optional[str]:

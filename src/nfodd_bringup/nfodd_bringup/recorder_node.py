@@ -118,6 +118,8 @@ class RecorderNode(Node):
         self._status_written = ("", -1, 0)  # (state, recorded, gaps) in the file
         self._status_t = 0.0
         self._finished = False
+        #: why the bag could not be written (a BagError, e.g. the disk full), "" if it could
+        self.error = ""
         self.counts = [0] * len(self.topics)
         #: messages beyond a topic's expected count; (count, time) of each topic's last change
         self.extra = [0] * len(self.topics)
@@ -259,22 +261,50 @@ class RecorderNode(Node):
                 extra[i] += 1  # e.g. the drives of samples n .. n+L-1: not part of the run
                 return
             counts[i] = k + 1
-            write(topic, k, value(data))
+            try:
+                write(topic, k, value(data))
+            except bagmod.BagError as exc:
+                self._bag_failed(exc)
+                return
             self._total += 1
             if self._total >= self._next_check:
                 self._check()
         return cb
 
     def _on_weights(self, topic: str, msg) -> None:
-        if self._t_end is None:
-            self.bag.write_filter_weights(topic, int(msg.sample_index), msg.weights)
+        if self._t_end is None and not self.error:
+            try:
+                self.bag.write_filter_weights(topic, int(msg.sample_index), msg.weights)
+            except bagmod.BagError as exc:
+                self._bag_failed(exc)
+                return
             self._weights_count[topic] += 1
             if self.recorded >= self.n_total:
                 self._check()  # the per-sample topics are complete: this may be the last message
 
     def _on_setpoint(self, msg) -> None:
-        if self._t_end is None:
-            self.bag.write_float64(T.FLYING_HEIGHT_SETPOINT, self.recorded, float(msg.data))
+        if self._t_end is None and not self.error:
+            try:
+                self.bag.write_float64(T.FLYING_HEIGHT_SETPOINT, self.recorded, float(msg.data))
+            except bagmod.BagError as exc:
+                self._bag_failed(exc)
+
+    def _bag_failed(self, exc: Exception) -> None:
+        """
+        The bag cannot be written (e.g. the disk is full): say so once and end the node.
+
+        The writer has cut the file back to its last complete chunk and written metadata.yaml;
+        the error (path and bytes written) goes to the log and the status file, exit code 1.
+        """
+        if self.error:
+            return
+        self.error = " ".join(str(exc).split())
+        self.recorded = min(self.counts)
+        self.get_logger().error(f"recording stopped: {self.error}")
+        self.exit_code = 1
+        self.finish()
+        if not self.done.done():
+            self.done.set_result(True)
 
     def _check(self) -> None:
         if self._t_first is None:
@@ -323,7 +353,7 @@ class RecorderNode(Node):
             state = "recording" if self._total else "waiting"
         status = RunStatus(state=state, recorded=self.recorded, total=self.n_total,
                            wall_s=wall_s, real_time_factor=rtf, run_id=self.run_id,
-                           gaps=tuple(self.gaps))
+                           gaps=tuple(self.gaps), error=self.error)
         now = time.monotonic()
         last_state, last_recorded, last_gaps = self._status_written
         progressed = (self.recorded != last_recorded
@@ -353,7 +383,13 @@ class RecorderNode(Node):
                                                         self.gaps))
         except Exception as exc:  # noqa: BLE001
             self.get_logger().warning(f"custom data: {exc}")
-        self.bag.close()
+        try:
+            self.bag.close()
+        except bagmod.BagError as exc:  # the disk filled while closing: cut, one line
+            if not self.error:
+                self.error = " ".join(str(exc).split())
+                self.get_logger().error(f"recording stopped: {self.error}")
+                self.exit_code = 1
         self._write_status(wall, rtf)
         self.get_logger().info(f"recorded {self.recorded}/{self.n_total} samples; "
                                f"bag closed: {self.bag_dir} (wall {wall:.2f} s, "

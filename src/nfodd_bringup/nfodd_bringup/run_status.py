@@ -6,13 +6,15 @@ file in the same directory, then ``os.replace``), so a reader sees the previous 
 status, never half of one:
 
 ``{"state": "waiting" | "recording" | "done" | "closed", "recorded": int, "total": int,
-"wall_s": float | null, "real_time_factor": float | null, "run_id": str, "gaps": [str]}``
+"wall_s": float | null, "real_time_factor": float | null, "run_id": str, "gaps": [str],
+"error": str}``
 
 ``recorded``: complete samples written (every per-sample topic holds them); ``done``: the bag
 is complete and closed; ``closed``: the bag was closed before it was complete (Ctrl-C);
 ``wall_s``: first sample to the end of the recording (set with ``done`` / ``closed``);
 ``run_id``: the run the recorder joined; ``gaps``: one line per per-sample topic gap or
-misalignment the recorder found (empty: the topics advanced together).
+misalignment the recorder found (empty: the topics advanced together); ``error``: why the
+recorder gave up (e.g. the disk full: the path and the bytes written), empty if it did not.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ class RunStatus:
     real_time_factor: Optional[float] = None
     run_id: str = ""
     gaps: Tuple[str, ...] = ()
+    error: str = ""
 
     @property
     def closed(self) -> bool:
@@ -61,6 +64,7 @@ def read_status(path: Path) -> Optional[RunStatus]:
                          total=int(d["total"]), wall_s=d.get("wall_s"),
                          real_time_factor=d.get("real_time_factor"),
                          run_id=str(d.get("run_id", "")),
-                         gaps=tuple(str(g) for g in d.get("gaps", ())))
+                         gaps=tuple(str(g) for g in d.get("gaps", ())),
+                         error=str(d.get("error", "")))
     except (OSError, ValueError, KeyError, TypeError):
         return None

@@ -23,7 +23,8 @@ A run is keyed by its id, a hash of the fully resolved scenario (name, seed, dur
 node parameter, ``Scenario.to_json``): re-running a command with the same ``--out`` skips the runs
 already in the journal. A run that raises is a ``failed`` row with the error; one whose signals or
 metrics are not finite, or whose slider touches the disk after take-off, is a ``diverged`` row
-with the reason. Neither stops the sweep.
+with the reason; one whose AIC switched itself off (the head left to the compensator loop) is a
+``degraded`` row with the cause. None of them stops the sweep.
 
 The paper's acceptance bars (the numbers of ``tests/test_paper_results.py`` and the README's
 Results table) live in :data:`PAPER_BARS` below, with the direction in which each metric gets
@@ -57,6 +58,8 @@ PLAN_JSON = "sweep.json"
 BAGS = "bags"
 
 STATUS_OK, STATUS_FAILED, STATUS_DIVERGED = "ok", "failed", "diverged"
+#: the AIC switched itself off (``nfodd run`` exit 4); the cause is in the error column
+STATUS_DEGRADED = "degraded"
 #: An error text starting with this means the cluster lost the task (worker died), not the run.
 CLUSTER_ERROR_PREFIX = "cluster: "
 #: Environment variable ``KEY=VALUE`` (a row column, e.g. ``adaptive_modeler.model_gamma=0``):
@@ -427,8 +430,10 @@ def run_one(task: Mapping[str, Any]) -> dict:
         if task.get("bag_dir"):
             _write_bag(result, Path(task["bag_dir"]))
             row["bag"] = task["bag_dir"]
-        row["status"] = STATUS_DIVERGED if reasons else STATUS_OK
-        row["error"] = "; ".join(reasons)
+        from .metrics import aic_switched_off
+        off = aic_switched_off(result.stats.get("controller_guard_events", ()))
+        row["status"] = STATUS_DIVERGED if reasons else (STATUS_DEGRADED if off else STATUS_OK)
+        row["error"] = "; ".join(reasons) or (off or "")
         row.update({k: float(v) for k, v in metrics.items()
                     if not k.startswith("_") and isinstance(v, (int, float))})
         row.update(extra)
@@ -1027,7 +1032,8 @@ Dask cluster, and collect one row per run (parameters, seed, status, error, wall
 metric of `nfodd run`) in DIR/runs.parquet and DIR/runs.csv; then a summary (p5/p50/p95/worst per
 metric, share of runs meeting each of the paper's bars) in DIR/summary.txt and .json, plots and
 DIR/index.html. Runs that raise are 'failed' rows, runs with non-finite signals or metrics or
-contact after take-off are 'diverged' rows; neither stops the sweep.
+contact after take-off are 'diverged' rows, runs whose AIC switched itself off 'degraded' rows;
+none of them stops the sweep.
 """
 
 EPILOG = """\

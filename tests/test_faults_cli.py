@@ -1,0 +1,148 @@
+"""How `nfodd run` ends when something goes wrong (issue 9): exit status, one line, data kept.
+
+1. an AIC that switched itself off exits 4 (degraded) with one line, after bag and JSON;
+2. SIGTERM / SIGHUP of an in-process run close the bag (readable, metadata written, the
+   samples so far) and exit 128 + signal with one line;
+3. the graph recorder on a full disk (a small tmpfs): one line naming the bag file and the
+   bytes written, the bag readable up to its last chunk; `nfodd run --backend graph` still
+   writes the JSON of the partial bag before it exits 2.
+
+No fixed sleeps: the signal test waits for the run's 25 % progress line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nfodd_bringup import cli
+from nfodd_bringup.bag import read_bag
+from nfodd_common import constants as C
+from nfodd_common import topics as T
+from conditions import domain_env  # tests/conditions.py
+
+ROOT = Path(__file__).resolve().parent.parent
+FAULTS = ROOT / "src" / "nfodd_bringup" / "config" / "faults"
+NFODD = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
+DOMAIN = 110 + ((os.getpid() + 29) % 30)  # isolated from other runs on this machine
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _domain():
+    yield from domain_env(DOMAIN)
+
+
+def _nfodd(*args, timeout=900):
+    return subprocess.run([sys.executable, str(NFODD), *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+# ------------------------------------------------------------------------------ degraded
+def test_aic_switched_off_exits_4_with_one_line(tmp_path):
+    """The clipping slider LDV: the AIC switches itself off (no retract, no contact)."""
+    out, js = tmp_path / "run", tmp_path / "m.json"
+    p = _nfodd("run", FAULTS / "fault-ldv-saturation.yaml", "--duration", "3", "--out", out,
+               "--json", js, "--no-report")
+    assert p.returncode == cli.DEGRADED_EXIT_CODE == 4, p.stderr
+    assert "Traceback" not in p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("nfodd: degraded: AIC switched itself off at "), last
+    assert "LDV invalid for 51 samples" in last and f"bag kept at {out / 'bag'}" in last
+    assert [ln for ln in p.stderr.splitlines() if "degraded:" in ln] == [last]
+    m = json.loads(js.read_text())["metrics"]
+    assert m["supervisor_final_state"] == "ok" and m["contact_samples_after_takeoff"] == 0.0
+    assert len(read_bag(out / "bag").float64[T.PZT_DRIVE]) == C.samples(3.0)
+
+
+def test_run_help_documents_the_exit_status():
+    p = _nfodd("run", "--help", timeout=120)
+    text = " ".join(p.stdout.split())
+    assert "3 fault" in text and "4 degraded (the AIC switched itself off" in text
+    assert "143 SIGTERM" in text
+
+
+def test_aic_switched_off_reads_the_controllers_disable_action():
+    from nfodd_bringup.metrics import aic_switched_off
+    assert aic_switched_off([]) is None
+    assert aic_switched_off([(25000, "freeze", "weights"), (27000, "recovered", "ok")]) is None
+    line = aic_switched_off([(25000, "freeze", "w"), (45000, "disable", "drive saturated")])
+    assert line == "AIC switched itself off at 4.5000 s (drive saturated)"
+
+
+# ------------------------------------------------------------------------------ signals
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_inprocess_run_stopped_by_a_signal_closes_the_bag(tmp_path, sig):
+    out, js = tmp_path / "run", tmp_path / "m.json"
+    p = subprocess.Popen([sys.executable, str(NFODD), "run", "flying-height-1650", "--out",
+                          str(out), "--json", str(js)], stdin=subprocess.DEVNULL,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # a quarter of the run done (no tty: plain progress lines every 25 %)
+        seen = []
+        for line in p.stderr:  # ends (EOF) if the process exits first
+            seen.append(line)
+            if line.startswith("in-process: 25%"):
+                break
+        assert p.poll() is None, "".join(seen)
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 128 + sig, err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"nfodd: {signal.Signals(sig).name}: run stopped at sample "), last
+    assert "bag closed with" in last and str(out / "bag") in last
+    assert sorted(x.name for x in (out / "bag").iterdir()) == ["bag_0.mcap", "metadata.yaml"]
+    data = read_bag(out / "bag")
+    assert not data.truncated and not data.warnings
+    n = int(last.split("run stopped at sample ")[1].split("/")[0])
+    assert C.samples(2.5) <= n < C.samples(10.0)
+    for t in (T.PZT_DRIVE, T.PLANT_FLYING_HEIGHT_NM, T.PLANT_SUPERVISOR_STATE):
+        assert len(data.float64[t]) == n, t
+    assert json.loads(js.read_text())["scenario"] == "flying-height-1650"
+
+
+# ------------------------------------------------------------------------------ disk full
+def _tmpfs(path: Path, size: str):
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a {size} tmpfs (needs root): {r.stderr.strip()}")
+
+
+def test_graph_recorder_on_a_full_disk_is_one_line_and_the_bag_stays_readable(tmp_path):
+    pytest.importorskip("rclpy")
+    disk = tmp_path / "disk"
+    _tmpfs(disk, "1m")
+    try:
+        out, js = disk / "o", tmp_path / "m.json"
+        p = _nfodd("run", "flying-height-1650", "--duration", "5", "--backend", "graph",
+                   "--out", out, "--json", js, "--no-report")
+        assert p.returncode == 2, p.stderr
+        assert "Traceback" not in p.stderr
+        errors = [ln for ln in p.stderr.splitlines() if ln.startswith("nfodd: error: ")]
+        assert len(errors) == 1, p.stderr
+        mcap = out / "bag" / "bag_0.mcap"
+        size = mcap.stat().st_size
+        assert f"recorder: {mcap}: disk full after {size} bytes written" in errors[0]
+        assert "partial bag kept at" in errors[0]
+        assert sorted(x.name for x in (out / "bag").iterdir()) == ["bag_0.mcap", "metadata.yaml"]
+        data = read_bag(out / "bag")
+        n = len(data.float64[T.PZT_DRIVE])
+        assert 0 < n < C.samples(5.0)
+        assert np.all(np.isfinite(data.float64[T.PLANT_FLYING_HEIGHT_NM]))
+        # the metrics of what the bag holds were written before the exit
+        m = json.loads(js.read_text())["metrics"]
+        assert "supervisor_final_state" in m
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
