@@ -130,7 +130,7 @@ def _signal_name(signum: int) -> str:
 
 
 def _graph_aic_events(log_dir: Optional[Path]) -> list:
-    """The inverse controller's guard 'disable' actions from its log (graph runs)."""
+    """Return the inverse controller's guard 'disable' actions from its log (graph runs)."""
     import re
     if log_dir is None:
         return []
@@ -161,7 +161,7 @@ def _write_json(path: Optional[str], scenario: str, metrics, bag_dir: Path) -> N
 
 
 def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> int:
-    """A graph run that failed (a node died): analyse what the bag holds, then the error line."""
+    """Analyse what the bag of a failed graph run (a node died) holds, then the error line."""
     from . import analyse as analysemod
     from .bag import BagError, read_bag
     from .metrics import compute_metrics

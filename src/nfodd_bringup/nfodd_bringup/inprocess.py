@@ -128,4 +128,3 @@ def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] 
              "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events]}
     return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats,
                      interrupted=interrupted)
-

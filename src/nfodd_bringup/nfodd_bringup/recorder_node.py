@@ -291,7 +291,7 @@ class RecorderNode(Node):
 
     def _bag_failed(self, exc: Exception) -> None:
         """
-        The bag cannot be written (e.g. the disk is full): say so once and end the node.
+        Stop recording: the bag cannot be written (e.g. the disk is full); say so once.
 
         The writer has cut the file back to its last complete chunk and written metadata.yaml;
         the error (path and bytes written) goes to the log and the status file, exit code 1.
