@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 FAULTS = ROOT / "src" / "nfodd_bringup" / "config" / "faults"
 CONTROL_START_S = 0.4
 #: the supervisor codes of docs/plant.md section 9 (written out: not read from the code)
-OK, DEGRADED, RETRACTING, PARKED = 0.0, 1.0, 2.0, 3.0
+OK, DEGRADED, RETRACTING, PARKED, RELOADING = 0.0, 1.0, 2.0, 3.0, 5.0  # contact 4
 
 
 def fault_scenario(duration_s: float = 2.0) -> Scenario:

@@ -5,7 +5,8 @@ Sample k is processed as soon as drive(k) (/nfodd/pzt/drive), the measured slide
 sample k (/nfodd/ldv/slider_displacement_nm), its LDV validity and the plant supervisor's state
 of sample k arrived (a drive the supervisor overrode is not learnt from). Publishes the
 modelling error per sample and, every ``copy_period_samples``, a weight snapshot
-(nfodd_interfaces/FilterWeights, sample_index = the snapshot's sample, header.stamp = its simulated time).
+(nfodd_interfaces/FilterWeights, sample_index = the snapshot's sample, header.stamp = its
+simulated time).
 Service /nfodd/aic/reset_model (std_srvs/Trigger) forgets the model; during control the
 inverse controller does not take the collapsed model copy and freezes on its old one (see
 ``InverseController``), so a reset does not drop the head. The divergence guard's actions are
