@@ -23,7 +23,8 @@ A run is keyed by its id, a hash of the fully resolved scenario (name, seed, dur
 node parameter, ``Scenario.to_json``): re-running a command with the same ``--out`` skips the runs
 already in the journal. A run that raises is a ``failed`` row with the error; one whose signals or
 metrics are not finite, or whose slider touches the disk after take-off, is a ``diverged`` row
-with the reason. Neither stops the sweep.
+with the reason; one whose AIC switched itself off (the head left to the compensator loop) is a
+``degraded`` row with the cause. None of them stops the sweep.
 
 The paper's acceptance bars (the numbers of ``tests/test_paper_results.py`` and the README's
 Results table) live in :data:`PAPER_BARS` (:mod:`.bars`), with the direction in which each metric
@@ -51,8 +52,8 @@ from .bars import PAPER_BARS, WORSE_WHEN, Bar, bars_for
 from .cli import EPILOG, HELP, add_parser, cmd_sweep
 from .execute import (CLUSTER_ERROR_PREFIX, TABLE_WRITE_PERIOD_S, SweepProgress, SweepResult,
                       dask_setup, run_sweep)
-from .journal import (JOURNAL, STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV,
-                      TABLE_PARQUET, Journal, read_table, rows_frame, table_columns, write_table)
+from .journal import (JOURNAL, STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED, STATUS_OK,
+                      TABLE_CSV, TABLE_PARQUET, Journal, read_table, rows_frame, table_columns, write_table)
 from .plan import (BAGS, PLAN_JSON, Plan, RunSpec, SweepError, node_parameters, parse_seeds,
                    parse_set, plan_sweep, resolve_key, run_id_of)
 from .summary import (PERCENTILES, SUMMARY_JSON, SUMMARY_TXT, format_summary, metric_keys,
@@ -61,8 +62,9 @@ from .task import INJECT_FAILURE_ENV, check_worker, divergence_reasons, error_te
 
 __all__ = [
     "BAGS", "Bar", "CLUSTER_ERROR_PREFIX", "EPILOG", "HELP", "INJECT_FAILURE_ENV", "JOURNAL",
-    "Journal", "PAPER_BARS", "PERCENTILES", "PLAN_JSON", "Plan", "RunSpec", "STATUS_DIVERGED",
-    "STATUS_FAILED", "STATUS_OK", "SUMMARY_JSON", "SUMMARY_TXT", "SweepError", "SweepProgress",
+    "Journal", "PAPER_BARS", "PERCENTILES", "PLAN_JSON", "Plan", "RunSpec", "STATUS_DEGRADED",
+    "STATUS_DIVERGED", "STATUS_FAILED", "STATUS_OK", "SUMMARY_JSON", "SUMMARY_TXT", "SweepError",
+    "SweepProgress",
     "SweepResult", "TABLE_CSV", "TABLE_PARQUET", "TABLE_WRITE_PERIOD_S", "WORSE_WHEN",
     "add_parser", "bars_for", "check_worker", "cmd_sweep", "dask_setup", "divergence_reasons",
     "error_text", "format_summary", "metric_keys", "node_parameters", "parse_seeds", "parse_set",

@@ -17,7 +17,8 @@ Dask cluster, and collect one row per run (parameters, seed, status, error, wall
 metric of `nfodd run`) in DIR/runs.parquet and DIR/runs.csv; then a summary (p5/p50/p95/worst per
 metric, share of runs meeting each of the paper's bars) in DIR/summary.txt and .json, plots and
 DIR/index.html. Runs that raise are 'failed' rows, runs with non-finite signals or metrics or
-contact after take-off are 'diverged' rows; neither stops the sweep.
+contact after take-off are 'diverged' rows, runs whose AIC switched itself off 'degraded' rows;
+none of them stops the sweep.
 """
 
 EPILOG = """\

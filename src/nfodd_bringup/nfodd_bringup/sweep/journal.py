@@ -24,6 +24,8 @@ TABLE_PARQUET = "runs.parquet"
 TABLE_CSV = "runs.csv"
 
 STATUS_OK, STATUS_FAILED, STATUS_DIVERGED = "ok", "failed", "diverged"
+#: the AIC switched itself off (``nfodd run`` exit 4); the cause is in the error column
+STATUS_DEGRADED = "degraded"
 
 
 class Journal:

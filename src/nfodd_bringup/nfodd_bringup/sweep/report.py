@@ -18,8 +18,8 @@ from typing import Any, List, Mapping, Optional, Sequence, Tuple
 from .. import report as R
 from ..figures import pyplot
 from .bars import Bar, bars_for
-from .journal import (STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV, TABLE_PARQUET,
-                      table_columns)
+from .journal import (STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV,
+                      TABLE_PARQUET, table_columns)
 
 #: Runs listed in the HTML table (the full table is in runs.csv / runs.parquet).
 HTML_MAX_ROWS = 300
@@ -163,7 +163,8 @@ def write_sweep_report(out: Path, plan, rows: Sequence[Mapping], summary: Mappin
     p.append(f"<p>{summary['runs']} runs ({len(plan.seeds)} seeds x {plan.combinations} "
              f"parameter combinations, {plan.duration_s:g} s simulated each): "
              f"<b>{summary[STATUS_OK]} ok</b>, "
-             f"{summary[STATUS_DIVERGED]} diverged, {summary[STATUS_FAILED]} failed. "
+             + (f"{summary[STATUS_DEGRADED]} degraded, " if summary.get(STATUS_DEGRADED) else "")
+             + f"{summary[STATUS_DIVERGED]} diverged, {summary[STATUS_FAILED]} failed. "
              f"Sum of run wall times {summary['run_wall_s']['sum']:.1f} s"
              + (f"; this invocation took {sw:.1f} s." if sw is not None else ".")
              + f" Table: <code>{TABLE_PARQUET}</code>, <code>{TABLE_CSV}</code>.</p>")

@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 from .bars import WORSE_WHEN, Bar, bars_for
-from .journal import FIRST_COLUMNS, STATUS_DIVERGED, STATUS_FAILED, STATUS_OK, TABLE_CSV
+from .journal import (FIRST_COLUMNS, STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED, STATUS_OK,
+                      TABLE_CSV)
 
 SUMMARY_JSON = "summary.json"
 SUMMARY_TXT = "summary.txt"
@@ -82,7 +83,7 @@ def summarise(plan_scenario: str, rows: Sequence[Mapping], param_keys: Sequence[
     """Percentiles and worst value per metric, paper-bar shares; overall and per combination."""
     bars = bars_for(paper_experiment)
     counts = {s: sum(1 for r in rows if r.get("status") == s)
-              for s in (STATUS_OK, STATUS_DIVERGED, STATUS_FAILED)}
+              for s in (STATUS_OK, STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED)}
     keys = metric_keys(rows)
     for b in bars:
         if b.metric not in keys:
@@ -109,7 +110,7 @@ def summarise(plan_scenario: str, rows: Sequence[Mapping], param_keys: Sequence[
             out["groups"].append({
                 "params": dict(zip(param_keys, json.loads(gk))), "runs": len(grows),
                 **{s: sum(1 for r in grows if r.get("status") == s)
-                   for s in (STATUS_OK, STATUS_DIVERGED, STATUS_FAILED)},
+                   for s in (STATUS_OK, STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED)},
                 "metrics": {k: _stats(k, [_num(r.get(k)) for r in grows], bars) for k in keys},
                 "bars": [_bar_share(b, grows) for b in bars]})
     return out
@@ -128,8 +129,9 @@ def _fmt(v) -> str:
 
 def format_summary(s: Mapping, wall_s: Optional[float] = None) -> str:
     """Format the summary as plain text (what the command prints at its end)."""
-    head = (f"{s['scenario']}: {s['runs']} runs: {s[STATUS_OK]} ok, {s[STATUS_DIVERGED]} "
-            f"diverged, {s[STATUS_FAILED]} failed")
+    head = (f"{s['scenario']}: {s['runs']} runs: {s[STATUS_OK]} ok, "
+            + (f"{s[STATUS_DEGRADED]} degraded, " if s.get(STATUS_DEGRADED) else "")
+            + f"{s[STATUS_DIVERGED]} diverged, {s[STATUS_FAILED]} failed")
     if wall_s is not None:
         n = s.get("executed_runs")
         head += (f"; this invocation ran {n} of them in {wall_s:.1f} s" if n is not None

@@ -20,7 +20,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Dict, List, Mapping
 
-from .journal import STATUS_DIVERGED, STATUS_FAILED, STATUS_OK
+from .journal import STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED, STATUS_OK
 
 #: Environment variable ``KEY=VALUE`` (a row column, e.g. ``adaptive_modeler.model_gamma=0``):
 #: runs whose parameter equals VALUE raise an injected error, so tests (and users checking a
@@ -127,8 +127,10 @@ def run_one(task: Mapping[str, Any]) -> dict:
         if task.get("bag_dir"):
             _write_bag(result, Path(task["bag_dir"]))
             row["bag"] = task["bag_dir"]
-        row["status"] = STATUS_DIVERGED if reasons else STATUS_OK
-        row["error"] = "; ".join(reasons)
+        from ..metrics import aic_switched_off
+        off = aic_switched_off(result.stats.get("controller_guard_events", ()))
+        row["status"] = STATUS_DIVERGED if reasons else (STATUS_DEGRADED if off else STATUS_OK)
+        row["error"] = "; ".join(reasons) or (off or "")
         row.update({k: float(v) for k, v in metrics.items()
                     if not k.startswith("_") and isinstance(v, (int, float))})
         row.update(extra)
