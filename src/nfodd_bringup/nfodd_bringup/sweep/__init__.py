@@ -53,7 +53,8 @@ from .cli import EPILOG, HELP, add_parser, cmd_sweep
 from .execute import (CLUSTER_ERROR_PREFIX, TABLE_WRITE_PERIOD_S, SweepProgress, SweepResult,
                       dask_setup, run_sweep)
 from .journal import (JOURNAL, STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED, STATUS_OK,
-                      TABLE_CSV, TABLE_PARQUET, Journal, read_table, rows_frame, table_columns, write_table)
+                      TABLE_CSV, TABLE_PARQUET, Journal, read_table, rows_frame, table_columns,
+                      write_table)
 from .plan import (BAGS, PLAN_JSON, Plan, RunSpec, SweepError, node_parameters, parse_seeds,
                    parse_set, plan_sweep, resolve_key, run_id_of)
 from .summary import (PERCENTILES, SUMMARY_JSON, SUMMARY_TXT, format_summary, metric_keys,
