@@ -32,7 +32,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from nfodd_common.constants import SAMPLE_PERIOD_S
+from nfodd_common.kernels import njit
 from nfodd_common.params import param
 
 NM = 1e-9
@@ -75,6 +78,81 @@ class AirBearingConfig:
     air_bearing_substeps: int = param(4, "integration sub-steps per sample", 1, 64)
 
 
+#: Layout of the packed slider parameters (:func:`slider_advance`).
+_P_FIELDS = ("enabled", "ts", "n_sub", "dt", "m", "ks", "cs", "fp", "hn0", "h0", "n", "f0",
+             "c0", "kc", "cc", "fadh", "hm", "omega_full", "p")
+
+
+@njit
+def speed_factor(p, omega):
+    """Film pressure scale s(omega) = (omega / omega_f)^p (0 at standstill)."""
+    wf = p[17]
+    if wf <= 0.0 or omega <= 0.0:
+        return 0.0
+    return (omega / wf) ** p[18]
+
+
+@njit
+def slider_advance(p, st, y0_um, y1_um, d0_um, d1_um, s0, s1):
+    """
+    Integrate the slider state ``st`` = (z, v) over [t_k, t_k+1) in place (see the module doc).
+
+    ``p``: packed parameters (:data:`_P_FIELDS`). Returns True if h <= 0 on any sub-step.
+    """
+    z = st[0]
+    v = st[1]
+    ts = p[1]
+    n_sub = int(p[2])
+    dt = p[3]
+    m = p[4]
+    y0, dy = y0_um * UM, (y1_um - y0_um) * UM
+    d0, dd = d0_um * UM, (d1_um - d0_um) * UM
+    yd, ddot = dy / ts, dd / ts
+    ks, cs, fp = p[5], p[6], p[7]
+    touched = False
+    if p[0] == 0.0:
+        # bench: G_p was identified on the head itself, so the slider is the bender tip
+        st[0] = y0 + dy
+        st[1] = yd
+        return False
+    hn0, h0, n, f0, c0 = p[8], p[9], p[10], p[11], p[12]
+    kc, cc, fadh, hm = p[13], p[14], p[15], p[16]
+    ds = s1 - s0
+    for j in range(n_sub):
+        frac = (j + 0.5) / n_sub
+        y = y0 + dy * frac
+        d = d0 + dd * frac
+        s = s0 + ds * frac
+        h = z - d
+        F = -fp - ks * (z - y) - cs * (v - yd)
+        K = ks
+        C = cs
+        he = h if h > 0.0 else 0.0
+        g = hn0 / (he + h0)
+        if s > 0.0:
+            fab = s * f0 * g ** n
+            F += fab
+            if h > 0.0:
+                K += n * fab / (h + h0)
+        c = c0 * g * g * g
+        F -= c * (v - ddot)
+        C += c
+        if h < hm:
+            F -= fadh if h <= 0.0 else fadh * (1.0 - h / hm)
+        if h <= 0.0:
+            touched = True
+            if h < 0.0:
+                F -= kc * h + cc * (v - ddot)
+                K += kc
+                C += cc
+        dv = dt * (F - K * dt * v * 0.5) / (m + dt * dt * K * 0.25 + dt * C * 0.5)
+        z += dt * (v + 0.5 * dv)
+        v += dv
+    st[0] = z
+    st[1] = v
+    return touched
+
+
 class AirBearingSlider:
     """
     Slider state in SI (z in m).
@@ -107,13 +185,31 @@ class AirBearingSlider:
         self.fadh = c.meniscus_force_mn * 1e-3
         self.hm = c.meniscus_range_nm * NM
         self.omega_full = omega_full_rad_s
-        self.z = 0.0
-        self.v = 0.0
+        #: packed parameters and state (z, v) of :func:`slider_advance`
+        self.params = np.array([float(getattr(self, f)) if f != "enabled" else float(self.enabled)
+                                for f in _P_FIELDS])
+        self.state = np.zeros(2)
+
+    @property
+    def z(self) -> float:
+        """Slider position (m)."""
+        return float(self.state[0])
+
+    @z.setter
+    def z(self, value: float) -> None:
+        self.state[0] = value
+
+    @property
+    def v(self) -> float:
+        """Slider velocity (m/s)."""
+        return float(self.state[1])
+
+    @v.setter
+    def v(self, value: float) -> None:
+        self.state[1] = value
 
     def speed_factor(self, omega: float) -> float:
-        if self.omega_full <= 0.0 or omega <= 0.0:
-            return 0.0
-        return (omega / self.omega_full) ** self.p
+        return speed_factor(self.params, float(omega))
 
     def rest_on(self, d_um: float, y_um: float = 0.0) -> None:
         """Put the slider at rest on the stopped disk: preload + stiction on the contact spring."""
@@ -132,49 +228,5 @@ class AirBearingSlider:
 
         Returns True if the slider touched (h <= 0) on any sub-step.
         """
-        z, v = self.z, self.v
-        dt, n_sub, m = self.dt, self.n_sub, self.m
-        y0, dy = y0_um * UM, (y1_um - y0_um) * UM
-        d0, dd = d0_um * UM, (d1_um - d0_um) * UM
-        yd, ddot = dy / self.ts, dd / self.ts
-        ks, cs, fp = self.ks, self.cs, self.fp
-        touched = False
-        if not self.enabled:
-            # bench: G_p was identified on the head itself, so the slider is the bender tip
-            self.z, self.v = y0 + dy, yd
-            return False
-        hn0, h0, n, f0, c0 = self.hn0, self.h0, self.n, self.f0, self.c0
-        kc, cc, fadh, hm = self.kc, self.cc, self.fadh, self.hm
-        ds = s1 - s0
-        for j in range(n_sub):
-            frac = (j + 0.5) / n_sub
-            y = y0 + dy * frac
-            d = d0 + dd * frac
-            s = s0 + ds * frac
-            h = z - d
-            F = -fp - ks * (z - y) - cs * (v - yd)
-            K = ks
-            C = cs
-            he = h if h > 0.0 else 0.0
-            g = hn0 / (he + h0)
-            if s > 0.0:
-                fab = s * f0 * g ** n
-                F += fab
-                if h > 0.0:
-                    K += n * fab / (h + h0)
-            c = c0 * g * g * g
-            F -= c * (v - ddot)
-            C += c
-            if h < hm:
-                F -= fadh if h <= 0.0 else fadh * (1.0 - h / hm)
-            if h <= 0.0:
-                touched = True
-                if h < 0.0:
-                    F -= kc * h + cc * (v - ddot)
-                    K += kc
-                    C += cc
-            dv = dt * (F - K * dt * v * 0.5) / (m + dt * dt * K * 0.25 + dt * C * 0.5)
-            z += dt * (v + 0.5 * dv)
-            v += dv
-        self.z, self.v = z, v
-        return touched
+        return slider_advance(self.params, self.state, float(y0_um), float(y1_um),
+                              float(d0_um), float(d1_um), float(s0), float(s1))

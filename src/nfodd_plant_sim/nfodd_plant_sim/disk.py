@@ -17,10 +17,54 @@ import numpy as np
 from scipy import signal
 
 from nfodd_common.constants import SAMPLE_PERIOD_S, SPINDLE_RPM
+from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, param
 
 TWO_PI = 2.0 * math.pi
 _BLOCK = 8192
+_PROFILES = {"none": 0.0, "ramp": 1.0, "first_order": 2.0}
+
+
+@njit
+def spin(prm, t):
+    """(omega, theta) at time t, closed form; ``prm`` = (profile code, omega_f, T, ts)."""
+    wf = prm[1]
+    if prm[0] == 0.0:
+        return wf, wf * t
+    T = prm[2]
+    if prm[0] == 1.0:
+        om = wf * t / T if t < T else wf
+        th = 0.5 * wf * t * t / T if t < T else 0.5 * wf * T + wf * (t - T)
+        return om, th
+    return wf * (1.0 - math.exp(-t / T)), wf * (t - T * (1.0 - math.exp(-t / T)))
+
+
+@njit
+def runout(harm, theta):
+    """Repeatable runout at angle theta; ``harm`` rows: amplitudes, phases (order 1, 2, ...)."""
+    d = 0.0
+    for i in range(harm.shape[1]):
+        d += harm[0, i] * math.cos((i + 1) * theta + harm[1, i])
+    return d
+
+
+@njit
+def disk_step(prm, harm, buf, st, k):
+    """
+    Disk sample k: (disk_um, omega, theta, index); ``st[0]`` (last revolution) updated.
+
+    ``buf`` is the flutter block holding sample k at ``k % len(buf)`` (refilled by the caller).
+    """
+    t = k * prm[3]
+    omega, theta = spin(prm, t)
+    wf = prm[1]
+    speed = omega / wf if wf > 0 else 0.0
+    d = runout(harm, theta) + buf[k % buf.size] * speed
+    rev = int(theta // TWO_PI)
+    # index on the first sample at or after theta passes a multiple of 2 pi
+    index = 1.0 if rev > st[0] else 0.0
+    st[0] = rev
+    return d, omega, theta, index
 
 
 @dataclass
@@ -89,58 +133,39 @@ class Disk:
         self._nrro_gain = (config.nonrepeatable_pp_frac * config.disk_deformation_pp_um / 6.0
                            / float(np.sqrt(np.sum(imp ** 2))))
         self._zi = np.zeros((self._sos.shape[0], 2))
-        self._buf: list[float] = []
-        self._pos = 0
+        #: packed kernel arguments (:func:`disk_step`): parameters, harmonics, flutter block
+        #: and state (last revolution); sample k of the block is at k % _BLOCK
+        self.prm = np.array([_PROFILES[config.spinup_profile], self.omega_full,
+                             config.spinup_time_s, ts])
+        self.harm = np.array([self._amps, self._phases], dtype=float).reshape(2, n)
+        self.buf = np.zeros(_BLOCK)
+        self.st = np.zeros(1)
         self._k = 0
-        self._rev = 0
 
     # --- closed-form spin-up ---------------------------------------------------------------
     def omega_at(self, t: float) -> float:
-        cfg, wf = self.config, self.omega_full
-        if cfg.spinup_profile == "none":
-            return wf
-        T = cfg.spinup_time_s
-        if cfg.spinup_profile == "ramp":
-            return wf * t / T if t < T else wf
-        return wf * (1.0 - math.exp(-t / T))
+        return spin(self.prm, float(t))[0]
 
     def theta_at(self, t: float) -> float:
-        cfg, wf = self.config, self.omega_full
-        if cfg.spinup_profile == "none":
-            return wf * t
-        T = cfg.spinup_time_s
-        if cfg.spinup_profile == "ramp":
-            return 0.5 * wf * t * t / T if t < T else 0.5 * wf * T + wf * (t - T)
-        return wf * (t - T * (1.0 - math.exp(-t / T)))
+        return spin(self.prm, float(t))[1]
 
     def runout_um(self, theta: float) -> float:
         """Repeatable (geometric) runout at rotation angle theta."""
-        d = 0.0
-        h = 1
-        for a, p in zip(self._amps, self._phases):
-            d += a * math.cos(h * theta + p)
-            h += 1
-        return d
+        return runout(self.harm, float(theta))
 
-    def _nrro_next(self) -> float:
-        if self._pos >= len(self._buf):
-            x = self._nrro_rng.standard_normal(_BLOCK)
-            y, self._zi = signal.sosfilt(self._sos, x, zi=self._zi)
-            self._buf = (y * self._nrro_gain).tolist()
-            self._pos = 0
-        v = self._buf[self._pos]
-        self._pos += 1
-        return v
+    def refill_due(self) -> bool:
+        """Return True if the next :meth:`step` needs a new flutter block (:meth:`refill`)."""
+        return self._k % _BLOCK == 0
+
+    def refill(self) -> None:
+        """Draw the next flutter block (every _BLOCK samples, before the first of them)."""
+        x = self._nrro_rng.standard_normal(_BLOCK)
+        y, self._zi = signal.sosfilt(self._sos, x, zi=self._zi)
+        self.buf[:] = y * self._nrro_gain
 
     def step(self) -> tuple[float, float, float, float]:
-        t = self._k * self.ts
-        omega = self.omega_at(t)
-        theta = self.theta_at(t)
-        speed = omega / self.omega_full if self.omega_full > 0 else 0.0
-        d = self.runout_um(theta) + self._nrro_next() * speed
-        rev = int(theta // TWO_PI)
-        # index on the first sample at or after theta passes a multiple of 2 pi
-        index = 1.0 if rev > self._rev else 0.0
-        self._rev = rev
-        self._k += 1
-        return d, omega, theta, index
+        if self._k % _BLOCK == 0:
+            self.refill()
+        k = self._k
+        self._k = k + 1
+        return disk_step(self.prm, self.harm, self.buf, self.st, k)

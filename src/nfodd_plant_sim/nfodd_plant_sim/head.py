@@ -21,9 +21,12 @@ from typing import Sequence
 import numpy as np
 from scipy import signal
 
-from nfodd_common.biquad import SosFilter
+from nfodd_common.biquad import SosFilter, sos_step
 from nfodd_common.constants import SAMPLE_PERIOD_S
+from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, param
+
+from .hysteresis import PrandtlIshlinskii, pi_step
 
 # --- eq. 1: identified continuous-time head model (swept sine), V -> um -------------------
 GP_NUM_S = (1.779e8, 2.055e10, 1.886e15)
@@ -222,38 +225,65 @@ def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S, n_freq: int = 
     }
 
 
-# --- per-sample G_p (pure Python floats; numpy per sample would be ~10x slower) ------------
+# --- per-sample G_p and head loop: compiled kernels on packed float64 arrays ------------------
+@njit
+def df_step(ba, s, x):
+    """
+    One sample of the transposed direct form II filter; ``ba`` rows b, a; state ``s`` in place.
+
+    Valid for ``output() = s[0]`` before x is known only when b[0] == 0 (strictly proper).
+    """
+    n = s.size
+    y = ba[0, 0] * x + s[0]
+    for i in range(n - 1):
+        s[i] = s[i + 1] + ba[0, i + 1] * x - ba[1, i + 1] * y
+    s[n - 1] = ba[0, n] * x - ba[1, n] * y
+    return y
+
+
 class DirectFormFilter:
     """
-    Transposed direct form II, b and a in powers of z^-1 with a[0] == 1.
+    Transposed direct form II, b and a in powers of z^-1 with a[0] == 1 (kernel :func:`df_step`).
 
     ``output()`` is y(k) before x(k) is known, valid only when b[0] == 0 (strictly proper),
     which lets the head loop read y(k) before it computes v(k).
     """
 
-    __slots__ = ("_b", "_a", "_s", "_n")
+    __slots__ = ("ba", "s")
 
     def __init__(self, b: Sequence[float], a: Sequence[float]):
         if abs(a[0] - 1.0) > 1e-15:
             raise ValueError("a[0] must be 1")
-        self._b = [float(x) for x in b]
-        self._a = [float(x) for x in a]
-        self._n = len(self._a) - 1
-        self._s = [0.0] * self._n
+        if len(b) != len(a) or len(a) < 2:
+            raise ValueError("b and a must have the same length >= 2")
+        self.ba = np.array([b, a], dtype=float)
+        self.s = np.zeros(len(a) - 1)
 
     def output(self) -> float:
-        return self._s[0]
+        return float(self.s[0])
 
     def step(self, x: float) -> float:
-        b, a, s, n = self._b, self._a, self._s, self._n
-        y = b[0] * x + s[0]
-        for i in range(n - 1):
-            s[i] = s[i + 1] + b[i + 1] * x - a[i + 1] * y
-        s[n - 1] = b[n] * x - a[n] * y
-        return y
+        return df_step(self.ba, self.s, float(x))
 
     def reset(self) -> None:
-        self._s = [0.0] * self._n
+        self.s[:] = 0.0
+
+
+@njit
+def head_step(closed, olg, csec, gba, gs, hw0, hrw, hz, r_um):
+    """
+    One sample of the head loop (:class:`HeadLoop`): returns v(k); y(k+1) is then ``gs[0]``.
+
+    ``closed``: v = C_p(r - y) (``csec``: packed compensator sections), else v = olg r;
+    the PI hysteresis (``hw0``, ``hrw``, ``hz``; no operators = identity) sits before G_p.
+    """
+    if closed:
+        v = sos_step(csec, r_um - gs[0])
+    else:
+        v = olg * r_um
+    vh = pi_step(hw0, hrw[0], hrw[1], hz, v)
+    df_step(gba, gs, vh)
+    return v
 
 
 # --- head loop ---------------------------------------------------------------------------
@@ -283,7 +313,7 @@ class HeadLoop:
     Per-sample compensated head loop; the hysteresis sits between C_p and G_p.
 
     ``displacement_um()`` is y(k) (depends on inputs up to k-1); ``step(r_um)`` applies the
-    drive of sample k and returns (v(k), y(k+1)).
+    drive of sample k and returns (v(k), y(k+1)). Kernel :func:`head_step`.
     """
 
     def __init__(self, config: HeadConfig, hysteresis=None, ts: float = SAMPLE_PERIOD_S):
@@ -293,21 +323,22 @@ class HeadLoop:
         self._olg = float(config.open_loop_gain_v_per_um)
         self._c = SosFilter(self.compensator.sos())
         self._g = DirectFormFilter(*head_discrete(ts))
-        self._h = hysteresis
+        # no hysteresis: a PI operator without play operators is the identity (w0 = 1)
+        self._h = hysteresis if hysteresis is not None else PrandtlIshlinskii(1.0, [], [])
         self.voltage_v = 0.0
 
+    def kernel_args(self) -> tuple:
+        """The packed arguments of :func:`head_step` before ``r_um`` (arrays are the state)."""
+        h = self._h
+        return (self._closed, self._olg, self._c.sec, self._g.ba, self._g.s, h.w0, h.rw, h.z)
+
     def displacement_um(self) -> float:
-        return self._g.output()
+        return float(self._g.s[0])
 
     def step(self, r_um: float) -> tuple[float, float]:
-        if self._closed:
-            v = self._c.step(r_um - self._g.output())
-        else:
-            v = self._olg * r_um
+        v = head_step(*self.kernel_args(), float(r_um))
         self.voltage_v = v
-        vh = self._h.step(v) if self._h is not None else v
-        self._g.step(vh)
-        return v, self._g.output()
+        return v, float(self._g.s[0])
 
 
 def closed_loop_block(r_um: np.ndarray, comp: Compensator = COMPENSATOR_CORRECTED,

@@ -24,6 +24,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, param
 
 
@@ -101,10 +102,30 @@ class HysteresisConfig:
             raise ConfigError("threshold_min_frac must not exceed threshold_max_frac")
 
 
-class PrandtlIshlinskii:
-    """Per-sample PI operator (pure Python floats). ``step(v)`` returns H[v](k)."""
+@njit
+def pi_step(w0, r, w, z, v):
+    """H[v](k) of the PI operator; the play states ``z`` are updated in place."""
+    acc = w0 * v
+    for i in range(r.size):
+        zi = z[i]
+        if zi < v - r[i]:
+            zi = v - r[i]
+        elif zi > v + r[i]:
+            zi = v + r[i]
+        z[i] = zi
+        acc += w[i] * zi
+    return acc
 
-    __slots__ = ("w0", "r", "w", "_z", "_pairs")
+
+class PrandtlIshlinskii:
+    """
+    Per-sample PI operator. ``step(v)`` returns H[v](k) (kernel :func:`pi_step`).
+
+    ``rw`` packs the thresholds and weights as float64 arrays (rows r, w) and ``z`` the play
+    states, so a compiled caller can step the operator itself.
+    """
+
+    __slots__ = ("w0", "r", "w", "rw", "z")
 
     def __init__(self, w0: float, thresholds: Sequence[float], weights: Sequence[float],
                  state: Optional[Sequence[float]] = None):
@@ -114,8 +135,8 @@ class PrandtlIshlinskii:
         self.w0 = float(w0)
         self.r = [float(thresholds[i]) for i in order]
         self.w = [float(weights[i]) for i in order]
-        self._pairs = list(zip(self.r, self.w))
-        self._z = [0.0] * len(self.r) if state is None else [float(s) for s in state]
+        self.rw = np.array([self.r, self.w], dtype=float).reshape(2, len(self.r))
+        self.z = np.zeros(len(self.r)) if state is None else np.array(state, dtype=float)
 
     @classmethod
     def calibrated(cls, config: HysteresisConfig, ref_amplitude_v: float) -> "PrandtlIshlinskii":
@@ -146,25 +167,13 @@ class PrandtlIshlinskii:
         return cls(w0, r, c * q)
 
     def step(self, v: float) -> float:
-        z = self._z
-        acc = self.w0 * v
-        i = 0
-        for r, w in self._pairs:
-            zi = z[i]
-            if zi < v - r:
-                zi = v - r
-            elif zi > v + r:
-                zi = v + r
-            z[i] = zi
-            acc += w * zi
-            i += 1
-        return acc
+        return pi_step(self.w0, self.rw[0], self.rw[1], self.z, float(v))
 
     def run(self, v: Sequence[float]) -> np.ndarray:
         return np.array([self.step(float(x)) for x in v])
 
     def reset(self) -> None:
-        self._z = [0.0] * len(self.r)
+        self.z[:] = 0.0
 
     @property
     def max_slope(self) -> float:

@@ -18,11 +18,12 @@ from typing import Any, Mapping, NamedTuple, Optional, Sequence
 import numpy as np
 
 from nfodd_common.constants import SAMPLE_PERIOD_S
+from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, from_mapping, to_mapping
 
-from .air_bearing import AirBearingConfig, AirBearingSlider
-from .disk import Disk, DiskConfig
-from .head import HeadConfig, HeadLoop, head_dc_gain_um_per_v
+from .air_bearing import AirBearingConfig, AirBearingSlider, slider_advance, speed_factor
+from .disk import Disk, DiskConfig, disk_step
+from .head import HeadConfig, HeadLoop, head_dc_gain_um_per_v, head_step
 from .hysteresis import HysteresisConfig, PrandtlIshlinskii
 from .supervisor import FaultConfig, Supervisor, SupervisorConfig
 
@@ -102,8 +103,38 @@ def plant_config_to_mapping(cfg: PlantConfig) -> dict:
     return out
 
 
+@njit
+def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm, dbuf, dst,
+                  pst, k_disk, drive_um):
+    """
+    Advance the plant over [t_k, t_k+1) with the drive of sample k (one call per sample).
+
+    Head loop (:func:`head_step`), slider (:func:`slider_advance`) and the disk sample
+    ``k_disk`` two samples ahead (:func:`disk_step`). ``pst`` holds the disk samples k and
+    k+1 as (disk_um, omega, theta, index, speed factor) x 2; on return they are k+1 and k+2.
+    Returns (v(k), touched, disk_um, omega, theta, index) with the last four of sample k+1.
+    """
+    y_um = gs[0]
+    v = head_step(closed, olg, csec, gba, gs, hw0, hrw, hz, drive_um)
+    touched = slider_advance(sp, sst, y_um, gs[0], pst[0], pst[5], pst[4], pst[9])
+    for i in range(5):
+        pst[i] = pst[i + 5]
+    dn, wn, thn, idxn = disk_step(dprm, dharm, dbuf, dst, k_disk)
+    pst[5] = dn
+    pst[6] = wn
+    pst[7] = thn
+    pst[8] = idxn
+    pst[9] = speed_factor(sp, wn)
+    return v, touched, pst[0], pst[1], pst[2], pst[3]
+
+
 class PlantSim:
-    """Per-sample plant. Deterministic for a given (config, seed)."""
+    """
+    Per-sample plant. Deterministic for a given (config, seed).
+
+    The per-sample arithmetic is one compiled call (:func:`plant_advance`) on the components'
+    packed arrays; contact bookkeeping and the supervisor stay in Python.
+    """
 
     def __init__(self, config: Optional[PlantConfig] = None, seed: int = 0,
                  ts: float = SAMPLE_PERIOD_S):
@@ -121,10 +152,14 @@ class PlantSim:
         self.slider = AirBearingSlider(cfg.air_bearing, self.disk.omega_full, ts)
         self._bearing = cfg.air_bearing.air_bearing_enabled
         d, w, th, idx = self.disk.step()
-        self._cur = (d, w, th, idx, self.slider.speed_factor(w))
         d1, w1, th1, idx1 = self.disk.step()
-        self._nxt = (d1, w1, th1, idx1, self.slider.speed_factor(w1))
+        self._pst = np.array([d, w, th, idx, self.slider.speed_factor(w),
+                              d1, w1, th1, idx1, self.slider.speed_factor(w1)])
+        self._cur = (d, w, th, idx)
         self.slider.rest_on(d, 0.0)
+        self._args = self.head.kernel_args() + (
+            self.slider.params, self.slider.state, self.disk.prm, self.disk.harm,
+            self.disk.buf, self.disk.st, self._pst)
         self._touched = False
         self.k = 0
         self.omega_rad_s = w
@@ -145,12 +180,11 @@ class PlantSim:
         self._drive_loss_k = loss if loss is not None else -1
 
     def step(self, drive_nm: Optional[float]) -> PlantSample:
-        d, w, th, idx, s = self._cur
-        slider = self.slider
-        z_nm = slider.z * 1e9
+        d, w, th, idx = self._cur
+        z_nm = self.slider.state[0].item() * 1e9
         d_nm = d * 1e3
         h_nm = z_nm - d_nm
-        y_um = self.head.displacement_um()
+        y_um = self.head._g.s[0].item()
         contact = self._bearing and (self._touched or h_nm <= 0.0)
         k = self.k
         if contact:
@@ -181,12 +215,14 @@ class PlantSim:
                           sup.code)
         self.omega_rad_s, self.theta_rad = w, th
         # drive(k) acts over [t_k, t_k+1)
-        _, y1_um = self.head.step(drive_nm * 1e-3)
-        d1, _, _, _, s1 = self._nxt
-        self._touched = slider.advance(y_um, y1_um, d, d1, s, s1)
-        self._cur = self._nxt
-        dn, wn, thn, idxn = self.disk.step()
-        self._nxt = (dn, wn, thn, idxn, slider.speed_factor(wn))
+        disk = self.disk
+        if disk.refill_due():
+            disk.refill()
+        kd = disk._k
+        disk._k = kd + 1
+        v, self._touched, dn, wn, thn, idxn = plant_advance(*self._args, kd, drive_nm * 1e-3)
+        self.head.voltage_v = v
+        self._cur = (dn, wn, thn, idxn)
         self.k = k + 1
         return out
 
