@@ -23,10 +23,11 @@ import numpy as np
 from nfodd_common import constants as C
 from nfodd_common.constants import (AIC_UNIT_NM, MODEL_COPY_PERIOD_SAMPLES, MODEL_TAPS,
                                     NLMS_ALPHA, NLMS_GAMMA)
+from nfodd_common.kernels import dot, njit
 from nfodd_common.params import param
 
 from . import guard as G
-from .nlms import NlmsFilter, TapDelayLine
+from .nlms import NlmsFilter, TapDelayLine, nlms_apply, tdl_push
 
 
 @dataclass
@@ -73,23 +74,63 @@ class ModelerConfig:
         1, 10000000)
 
 
+@njit
+def dc_block(hp, x):
+    """y(k) = x(k) - x(k-1) + r y(k-1); ``hp`` = (r, x1, y1) in place; r < 0: off (y = x)."""
+    if hp[0] < 0.0:
+        return x
+    y = x - hp[1] + hp[0] * hp[2]
+    hp[1] = x
+    hp[2] = y
+    return y
+
+
+@njit
+def modeler_step(hp, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den):
+    """
+    One sample of P_hat (:meth:`AdaptiveModeler.step` before its guard); returns e(k) in um.
+
+    ``hp`` rows: the DC blockers of u and d (:func:`dc_block`); ``buf``/``st``: the drive's
+    tap-delay line (:func:`tdl_push`); ``w``: the weights, adapted in place if ``adapt``.
+    An invalid sample bridges d by the prediction (e = 0, no adaptation).
+    """
+    p = tdl_push(buf, st, dc_block(hp[0], u_um))
+    X = buf[p:p + w.size]
+    if not valid:
+        hp[1, 2] = dot(X, w)
+        return 0.0
+    d = dc_block(hp[1], d_um)
+    e = d - dot(X, w)
+    if adapt:
+        nlms_apply(w, X, e, st[1], alpha, gamma, min_den)
+    return e
+
+
 class _DcBlocker:
     """y(k) = x(k) - x(k-1) + r y(k-1), a first-order high-pass with its zero at DC."""
 
-    __slots__ = ("r", "x1", "y1")
+    __slots__ = ("hp",)
 
-    def __init__(self, corner_hz: float, ts: float):
-        self.r = float(np.exp(-2.0 * np.pi * corner_hz * ts)) if corner_hz > 0 else None
-        self.x1 = 0.0
-        self.y1 = 0.0
+    def __init__(self, corner_hz: float, ts: float, hp: Optional[np.ndarray] = None):
+        #: packed (r, x1, y1) of :func:`dc_block` (r = -1: off)
+        self.hp = np.zeros(3) if hp is None else hp
+        self.hp[:] = (float(np.exp(-2.0 * np.pi * corner_hz * ts)) if corner_hz > 0 else -1.0,
+                      0.0, 0.0)
+
+    @property
+    def r(self) -> Optional[float]:
+        return float(self.hp[0]) if self.hp[0] >= 0.0 else None
+
+    @property
+    def y1(self) -> float:
+        return float(self.hp[2])
+
+    @y1.setter
+    def y1(self, value: float) -> None:
+        self.hp[2] = value
 
     def __call__(self, x: float) -> float:
-        if self.r is None:
-            return x
-        y = x - self.x1 + self.r * self.y1
-        self.x1 = x
-        self.y1 = y
-        return y
+        return dc_block(self.hp, float(x))
 
 
 class AdaptiveModeler:
@@ -105,8 +146,10 @@ class AdaptiveModeler:
         c = self.config
         self.filter = NlmsFilter(c.model_taps, c.model_alpha, c.model_gamma)
         self._tdl = TapDelayLine(c.model_taps)
-        self._hp_u = _DcBlocker(c.dc_block_hz, self._ts)
-        self._hp_d = _DcBlocker(c.dc_block_hz, self._ts)
+        self._hp = np.zeros((2, 3))
+        self._hp_u = _DcBlocker(c.dc_block_hz, self._ts, self._hp[0])
+        self._hp_d = _DcBlocker(c.dc_block_hz, self._ts, self._hp[1])
+        self._kargs = (self._hp, self._tdl.buf, self._tdl.st, self.filter.w)
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
@@ -143,22 +186,19 @@ class AdaptiveModeler:
         from y_hat instead of the bad value).
         """
         self.k += 1
-        u = self._hp_u(drive_nm / AIC_UNIT_NM)
-        X = self._tdl.push(u)
+        guard = self.guard
+        valid = bool(valid)
+        f = self.filter
+        e = modeler_step(*self._kargs, drive_nm / AIC_UNIT_NM, slider_meas_nm / AIC_UNIT_NM,
+                         valid, valid and self.adapting and guard.state == G.OK,
+                         f.alpha, f.gamma, f.min_denominator)
         if not valid:
             self.invalid_samples += 1
-            self._hp_d.y1 = self.filter.predict(X)
-            e = 0.0
         else:
-            d = self._hp_d(slider_meas_nm / AIC_UNIT_NM)
-            if self.adapting and self.guard.state == G.OK:
-                _, e = self.filter.update(d, X, self._tdl.energy)
-            else:
-                e = d - self.filter.predict(X)
-            ev = self.guard.step(self.k, G.weight_norm(self.filter.w), e, False,
-                                 self._weights_copy)
+            ev = guard.step(self.k, G.weight_norm(self.filter.w), e, False,
+                            self._weights_copy)
             if ev is not None and ev.action == G.FREEZE:
-                good = self.guard.last_good()
+                good = guard.last_good()
                 self.filter.w[:] = 0.0 if good is None else good
         if (self.k + 1) % self.config.copy_period_samples == 0:
             self._snapshot = (self.k, self.filter.w.copy())

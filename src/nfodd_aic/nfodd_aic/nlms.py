@@ -38,9 +38,9 @@ from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
-from scipy.linalg import blas
 
 from nfodd_common.constants import MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA
+from nfodd_common.kernels import axpy, dot, njit
 from nfodd_common.params import param
 
 
@@ -65,6 +65,33 @@ class LmsConfig:
         0.0, 1.0e12)
 
 
+@njit
+def tdl_push(buf, st, x):
+    """
+    Shift x(k) into the doubled circular buffer ``buf`` (2N); returns the write position p.
+
+    ``st`` = (p, energy, count, recompute_every), updated in place; the regressor X(k) is
+    ``buf[p:p + N]``. See :class:`TapDelayLine`.
+    """
+    n = buf.size // 2
+    p = int(st[0]) - 1
+    if p < 0:
+        p = n - 1
+    dropped = buf[p]  # x(k-N) lives where x(k) goes
+    buf[p] = x
+    buf[p + n] = x
+    st[0] = p
+    count = st[2] + 1.0
+    st[2] = count
+    if count % st[3] == 0.0:
+        view = buf[p:p + n]
+        st[1] = dot(view, view)
+    else:
+        e = st[1] + (x * x - dropped * dropped)
+        st[1] = e if e > 0.0 else 0.0
+    return p
+
+
 class TapDelayLine:
     """
     Regressor X(k) = [x(k), ..., x(k-N+1)] (eq. 13) with O(1) push and running energy X^T X.
@@ -74,63 +101,50 @@ class TapDelayLine:
     contiguous view - no copy, no shift. The energy is maintained incrementally (add the new
     sample's square, subtract the dropped one's) and recomputed exactly every
     ``recompute_every`` pushes (default 64 N) so rounding errors cannot accumulate; the
-    schedule depends only on the push count, so results are deterministic.
+    schedule depends only on the push count, so results are deterministic. Kernel
+    :func:`tdl_push`; ``buf`` and ``st`` are the packed state a compiled caller steps itself.
     """
 
-    __slots__ = ("n_taps", "_buf", "_p", "_energy", "_count", "_recompute_every", "_views")
+    __slots__ = ("n_taps", "buf", "st", "_views")
 
     def __init__(self, n_taps: int, recompute_every: Optional[int] = None):
         if n_taps < 1:
             raise ValueError("n_taps must be >= 1")
         self.n_taps = int(n_taps)
-        self._recompute_every = int(recompute_every) if recompute_every else 64 * self.n_taps
-        self._buf = np.zeros(2 * self.n_taps)
+        self.buf = np.zeros(2 * self.n_taps)
+        self.st = np.zeros(4)
+        self.st[3] = int(recompute_every) if recompute_every else 64 * self.n_taps
         # Precomputed views (one per write position) so regressor access allocates nothing.
-        self._views = [self._buf[p:p + self.n_taps] for p in range(self.n_taps)]
+        self._views = [self.buf[p:p + self.n_taps] for p in range(self.n_taps)]
         self.reset()
 
     def reset(self) -> None:
         """All past samples zero (the filter's initial state, x(k<0) = 0)."""
-        self._buf[:] = 0.0
-        self._p = 0
-        self._energy = 0.0
-        self._count = 0
+        self.buf[:] = 0.0
+        self.st[:3] = 0.0
 
     def push(self, x: float) -> np.ndarray:
         """Shift in x(k); returns the regressor X(k) (a view, valid until the next push)."""
-        n = self.n_taps
-        p = self._p - 1
-        if p < 0:
-            p = n - 1
-        buf = self._buf
-        dropped = buf[p]  # x(k-N) lives where x(k) goes
-        x = float(x)
-        buf[p] = x
-        buf[p + n] = x
-        self._p = p
-        self._count += 1
-        view = self._views[p]
-        if self._count % self._recompute_every == 0:
-            self._energy = float(np.dot(view, view))
-        else:
-            e = self._energy + (x * x - dropped * dropped)
-            self._energy = e if e > 0.0 else 0.0
-        return view
+        return self._views[tdl_push(self.buf, self.st, float(x))]
 
     @property
     def regressor(self) -> np.ndarray:
         """X(k), newest sample first (a view into the buffer; copy it to keep it)."""
-        return self._views[self._p]
+        return self._views[int(self.st[0])]
 
     @property
     def energy(self) -> float:
         """X(k)^T X(k), maintained incrementally."""
-        return self._energy
+        return float(self.st[1])
 
     @property
     def count(self) -> int:
         """Return the number of samples pushed since the last reset."""
-        return self._count
+        return int(self.st[2])
+
+    @property
+    def _recompute_every(self) -> int:
+        return int(self.st[3])
 
 
 def regressor_matrix(x, n_taps: int) -> np.ndarray:
@@ -156,13 +170,8 @@ class FirFilter:
         self._w = np.zeros(self.n_taps)
         if w is not None:
             self.set_weights(w)
-        # BLAS level 1 straight from scipy: ddot / daxpy cost ~0.2 us at N = 100, a third of
-        # np.dot + np.multiply/np.add, and daxpy updates W in place (no allocation).
-        self._dot = blas.ddot
-        self._axpy = blas.daxpy
-        probe = np.zeros(self.n_taps)
-        if self._axpy(np.ones(self.n_taps), probe, a=1.0) is not probe or probe[0] != 1.0:
-            raise RuntimeError("scipy BLAS daxpy does not update in place on this platform")
+        # BLAS-order kernels (nfodd_common.kernels): ddot's summation, daxpy's fused updates
+        self._dot = dot
 
     # ---------------------------------------------------------------- weights
     @property
@@ -216,7 +225,7 @@ class FirFilter:
         if energy is None:
             energy = self._dot(X, X)
         # W += (mu e) X in place (eq. 40).
-        self._axpy(X, self._w, a=self.step_size(energy) * e)
+        axpy(self.step_size(energy) * e, X, self._w)
 
     # ---------------------------------------------------------------- whole record
     def run(self, d, x, keep_history: bool = True):
@@ -264,6 +273,21 @@ class FirFilter:
 MIN_DENOMINATOR = 1.0e-6
 
 
+@njit
+def nlms_apply(w, X, e, energy, alpha, gamma, min_den):
+    """
+    NLMS update W += alpha / max(gamma + X^T X, min_den) e X in place (eq. 40-41).
+
+    ``energy`` = X^T X if known (e.g. the tap-delay line's), or negative to compute it.
+    """
+    if energy < 0.0:
+        energy = dot(X, X)
+    den = gamma + energy
+    if den < min_den:  # gamma = 0 and X = 0 (a filter's first samples)
+        den = min_den
+    axpy(alpha / den * e, X, w)
+
+
 class NlmsFilter(FirFilter):
     """
     Normalised LMS (eq. 40-41): mu(k) = alpha / (gamma + X^T X).
@@ -295,13 +319,8 @@ class NlmsFilter(FirFilter):
 
     def apply_error(self, e: float, X: np.ndarray, energy: Optional[float] = None) -> None:
         """Update the weights with an error ``e`` computed elsewhere (filtered-x LMS, eq. 40)."""
-        # eq. 40 with eq. 41 inlined (saves a method call per sample).
-        if energy is None:
-            energy = self._dot(X, X)
-        den = self.gamma + energy
-        if den < self.min_denominator:  # gamma = 0 and X = 0 (a filter's first samples)
-            den = self.min_denominator
-        self._axpy(X, self._w, a=self.alpha / den * e)
+        nlms_apply(self._w, X, float(e), -1.0 if energy is None else float(energy),
+                   self.alpha, self.gamma, self.min_denominator)
 
 
 class LmsFilter(FirFilter):
@@ -322,7 +341,7 @@ class LmsFilter(FirFilter):
     def apply_error(self, e: float, X: np.ndarray, energy: Optional[float] = None) -> None:
         """Update the weights with an error ``e`` computed elsewhere (filtered-x LMS, eq. 40)."""
         # Constant mu: no need for X^T X.
-        self._axpy(X, self._w, a=self.mu * e)
+        axpy(self.mu * e, X, self._w)
 
 
 def autocorrelation_matrix(x, n_taps: int) -> np.ndarray:
