@@ -34,10 +34,11 @@ import numpy as np
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
+from nfodd_common.kernels import dot, njit
 from nfodd_common.params import param
 
 from . import guard as G
-from .nlms import NlmsFilter, TapDelayLine
+from .nlms import NlmsFilter, TapDelayLine, nlms_apply, tdl_push
 from .training import TrainingConfig, TrainingSignal
 
 MODES = ("flying_height", "tracking", "hysteresis")
@@ -161,6 +162,74 @@ class ControllerConfig:
         "fault: AIC off, drive ramped to 0", 1, 1000000)
 
 
+#: Layout of the preview's packed scalars (:func:`pv_push`).
+PV_MARKS, PV_PERIOD, PV_ORIGIN, PV_BETA, PV_LEAD = range(5)
+
+
+@njit
+def pv_at(buf, t):
+    """Return the buffer at the fractional sample t (linear interpolation)."""
+    i0 = math.floor(t)
+    f = t - i0
+    n = buf.size
+    return (1.0 - f) * buf[i0 % n] + f * buf[(i0 + 1) % n]
+
+
+@njit
+def pv_push(pv, marks, buf, k, value, index_pulse):
+    """Push sample k of the signal (:meth:`RevolutionPreview.push`); state in place."""
+    beta = pv[PV_BETA]
+    m = int(pv[PV_MARKS])
+    if beta < 1.0 and m >= 2:
+        value = beta * value + (1.0 - beta) * pv_at(buf, k - pv[PV_PERIOD])
+    buf[k % buf.size] = value
+    if index_pulse:
+        if m == marks.size:
+            for i in range(m - 1):
+                marks[i] = marks[i + 1]
+            m -= 1
+        marks[m] = k
+        m += 1
+        pv[PV_MARKS] = m
+        if m >= 2:
+            # least-squares m_i = a + p i, i = 0 .. m-1 (once per revolution, a few points)
+            i_mean = 0.5 * (m - 1)
+            tot = 0.0
+            for i in range(m):
+                tot += marks[i]
+            m_mean = tot / m
+            sxy = 0.0
+            for i in range(m):
+                sxy += (i - i_mean) * (marks[i] - m_mean)
+            sxx = m * (m * m - 1) / 12.0
+            period = sxy / sxx
+            pv[PV_PERIOD] = period
+            pv[PV_ORIGIN] = m_mean + period * (m - 1 - i_mean)
+
+
+@njit
+def pv_ahead(pv, buf, k):
+    """Estimate of the signal at sample k + lead from the latest whole revolutions."""
+    p = pv[PV_PERIOD]
+    lead = int(pv[PV_LEAD])
+    revs = max(1, math.ceil((lead + 1) / p))
+    return pv_at(buf, k + lead - revs * p)
+
+
+@njit
+def pv_predict(pv, buf, k):
+    """Return the signal expected at sample k from the latest whole revolution."""
+    p = pv[PV_PERIOD]
+    revs = max(1, math.ceil(1.0 / p))
+    return pv_at(buf, k - revs * p)
+
+
+@njit
+def pv_angle(pv, k):
+    """Return the spindle's angle in rad (not wrapped) at sample k from the fit."""
+    return 2.0 * math.pi * (k - pv[PV_ORIGIN]) / pv[PV_PERIOD]
+
+
 class RevolutionPreview:
     """
     Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
@@ -186,64 +255,145 @@ class RevolutionPreview:
                  smoothing_revs: float = 1.0):
         self.lead = lead_samples
         self.average_revs = average_revs
-        self._beta = 1.0 / max(1.0, float(smoothing_revs))
-        self._n = history
-        self._buf = np.zeros(history)
-        self._marks: list[int] = []
-        self.period_samples = float("nan")
-        self.origin = float("nan")
+        #: packed state of the kernels: scalars (PV_*), the marks, the signal history
+        self.pv = np.array([0.0, math.nan, math.nan, 1.0 / max(1.0, float(smoothing_revs)),
+                            float(lead_samples)])
+        self.marks = np.zeros(average_revs + 1)
+        self.buf = np.zeros(history)
 
     def push(self, k: int, value: float, index_pulse: bool) -> None:
-        beta = self._beta
-        if beta < 1.0 and len(self._marks) >= 2:
-            value = beta * value + (1.0 - beta) * self._at(k - self.period_samples)
-        self._buf[k % self._n] = value
-        if index_pulse:
-            self._marks.append(k)
-            if len(self._marks) > self.average_revs + 1:
-                del self._marks[0]
-            m = len(self._marks)
-            if m >= 2:
-                # least-squares m_i = a + p i, i = 0 .. m-1 (once per revolution, a few points)
-                i_mean = 0.5 * (m - 1)
-                m_mean = sum(self._marks) / m
-                sxy = sum((i - i_mean) * (v - m_mean) for i, v in enumerate(self._marks))
-                sxx = m * (m * m - 1) / 12.0
-                self.period_samples = sxy / sxx
-                self.origin = m_mean + self.period_samples * (m - 1 - i_mean)
+        pv_push(self.pv, self.marks, self.buf, int(k), float(value), bool(index_pulse))
+
+    @property
+    def period_samples(self) -> float:
+        return float(self.pv[PV_PERIOD])
+
+    @property
+    def origin(self) -> float:
+        return float(self.pv[PV_ORIGIN])
 
     @property
     def ready(self) -> bool:
-        return len(self._marks) >= 2
+        return bool(self.pv[PV_MARKS] >= 2)
 
     @property
     def last_mark(self) -> int:
         """Sample of the latest spindle index pulse."""
-        return self._marks[-1]
+        return int(self.marks[int(self.pv[PV_MARKS]) - 1])
 
     def predict(self, k: int) -> float:
         """Return the signal expected at sample k from the latest whole revolution."""
-        p = self.period_samples
-        revs = max(1, math.ceil(1.0 / p))
-        return self._at(k - revs * p)
+        return pv_predict(self.pv, self.buf, int(k))
 
     def angle(self, k: float) -> float:
         """Return the spindle's angle in rad (not wrapped) at sample k from the fit."""
-        return 2.0 * math.pi * (k - self.origin) / self.period_samples
+        return pv_angle(self.pv, float(k))
 
     def ahead(self, k: int) -> float:
         """Estimate of the signal at sample k + lead from the latest whole revolutions."""
-        p = self.period_samples
-        revs = max(1, math.ceil((self.lead + 1) / p))
-        return self._at(k + self.lead - revs * p)
+        return pv_ahead(self.pv, self.buf, int(k))
 
-    def _at(self, t: float) -> float:
-        """Return the buffer at the fractional sample t (linear interpolation)."""
-        i0 = math.floor(t)
-        f = t - i0
-        n = self._n
-        b = self._buf
-        return (1.0 - f) * b[i0 % n] + f * b[(i0 + 1) % n]
+
+#: Layout of the controller's packed scalars (:func:`controller_step`).
+(F_DISK_AVG, F_DC_WEIGHT, F_E_S, F_XF_DC, F_FIFO_POS, F_X, F_MODEL_SUM, F_READY) = range(8)
+#: Stages of :func:`controller_step`: the command and filtered-x part, the adaptive drive.
+STAGE_COMMAND, STAGE_DRIVE = 1, 2
+
+
+@njit
+def controller_step(F, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo, mc, w, harm,
+                    stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in, gap_nm,
+                    use_pv, preview, split, bias, ref_delay, latency, unit, dc_ref, adapt,
+                    alpha, gamma, min_den, harmonics):
+    """
+    The per-sample arithmetic of :meth:`InverseController.step` (one call per sample).
+
+    ``stage`` & STAGE_COMMAND: command x(k) (``use_pv``: from the revolution preview, disk
+    measurement and ``gap_nm``, else ``x_ac_in``), the tap-delay lines, the filtered-x
+    regressor (P_hat copy ``mc``, delayed by the latency through ``fifo``) and e_s(k).
+    ``stage`` & STAGE_DRIVE: the adaptive drive (um) with C_hat (``w``), the bias channel and
+    the harmonic channels (``harm`` rows: w_cos, w_sin, |G_h|, arg G_h, mu_h), each adapted on
+    e_s if ``adapt``. Returns (drive_um, x_um, e_s_um); drive is 0 without STAGE_DRIVE.
+    """
+    n_c = w.size
+    if stage & STAGE_COMMAND:
+        if use_pv:
+            pv_push(pv, marks, pvbuf, k, disk_meas_nm, index_pulse)
+            if preview and pv[PV_MARKS] >= 2:
+                disk_ahead = pv_ahead(pv, pvbuf, k)
+            else:
+                disk_ahead = disk_meas_nm
+            # ~0.1 s mean disk position
+            F[F_DISK_AVG] += (disk_meas_nm - F[F_DISK_AVG]) * 1.0e-3
+            x_ac = (disk_ahead - F[F_DISK_AVG]) / unit
+            x_dc = (F[F_DISK_AVG] + gap_nm) / unit
+        else:
+            x_ac = x_ac_in
+            x_dc = 0.0
+        x = x_ac + x_dc
+        F[F_X] = x
+        p = tdl_push(xbuf, xst, x)
+        e_s = xbuf[p + ref_delay] - slider_meas_nm / unit  # M x(k) = x(k - 20)
+        F[F_E_S] = e_s
+        if split:
+            p = tdl_push(abuf, ast, x_ac)
+            xa = abuf[p:p + mc.size]
+        else:
+            xa = xbuf[p:p + mc.size]
+        # filtered-x regressor: P_hat copy on the FIR's input, delayed by the latency
+        i = int(F[F_FIFO_POS])
+        xf = fifo[0, i]
+        fifo[0, i] = dot(mc, xa)
+        tdl_push(fbuf, fst, xf)
+        if bias:
+            # the bias channel's constant reference r: P_hat r = P_hat(1) r (model DC gain)
+            F[F_XF_DC] = fifo[1, i]
+            fifo[1, i] = F[F_MODEL_SUM] * dc_ref
+        F[F_FIFO_POS] = (i + 1) % latency
+        F[F_READY] = pv[PV_MARKS] >= 2
+    e_s = F[F_E_S]
+    drive = 0.0
+    if stage & STAGE_DRIVE:
+        p = int(fst[0])
+        if adapt:
+            nlms_apply(w, fbuf[p:p + n_c], e_s, fst[1], alpha, gamma, min_den)
+        p = int(ast[0]) if split else int(xst[0])
+        drive = dot(abuf[p:p + n_c] if split else xbuf[p:p + n_c], w)
+        if bias:
+            xf_dc = F[F_XF_DC]
+            if adapt:
+                den = gamma + xf_dc * xf_dc
+                if den > 0.0:
+                    F[F_DC_WEIGHT] += alpha * e_s * xf_dc / den
+            drive += F[F_DC_WEIGHT] * dc_ref
+        if harmonics and F[F_READY] != 0.0:
+            drive += harmonic_step(harm, pv, k, e_s if adapt else 0.0, latency)
+    return drive, F[F_X], e_s
+
+
+@njit
+def harmonic_step(harm, pv, k, e_s, latency):
+    """
+    Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
+
+    Each order h drives a_h cos(h theta) + b_h sin(h theta) at the spindle angle theta of the
+    sample the drive is applied at; its filtered reference is the same pair shifted by the
+    model copy's response G_h at that frequency (the plant seen by the drive), and the NLMS
+    step is normalised by |G_h|^2, so every order converges at about the same rate - unlike
+    one FIR over the whole command, whose normalisation the once-around dominates.
+    """
+    theta_k = pv_angle(pv, k)
+    theta_j = theta_k + 2.0 * math.pi * latency / pv[PV_PERIOD]
+    drive = 0.0
+    for i in range(harm.shape[0]):
+        h = i + 1
+        # filtered references: the response at sample k to unit cos / sin channels
+        step = harm[i, 4] * e_s * harm[i, 2]
+        ph = h * theta_k + harm[i, 3]
+        harm[i, 0] += step * math.cos(ph)
+        harm[i, 1] += step * math.sin(ph)
+        drive += harm[i, 0] * math.cos(h * theta_j) + harm[i, 1] * math.sin(h * theta_j)
+    return drive
 
 
 class InverseController:
@@ -259,6 +409,7 @@ class InverseController:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         c = self.config
+        self._F = np.zeros(8)  # packed scalars of controller_step (F_*)
         self.reset_controller()
         self.model_copy = np.zeros(C.MODEL_TAPS)
         self._pending: list[tuple[int, np.ndarray]] = []
@@ -276,8 +427,10 @@ class InverseController:
         self.identification_forced: Optional[bool] = None  # None: follow the schedule
         self._tracking_gap_nm: Optional[float] = None
         self._fh_avg = 0.0
-        self._disk_avg = 0.0
+        self._F[F_DISK_AVG] = 0.0
+        self._F[F_MODEL_SUM] = 0.0
         self._xac_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS))
+        self._kargs = None
         self.k = -1
         self.drive_limited_samples = 0
         self._last_disk_nm = 0.0
@@ -290,12 +443,16 @@ class InverseController:
         c = self.config
         self.filter = NlmsFilter(c.controller_taps, c.controller_alpha, c.controller_gamma)
         self._xf_tdl = TapDelayLine(c.controller_taps)
-        self._xf_fifo = [0.0] * c.drive_latency_samples
+        # the filtered-x and bias references delayed by the latency (a ring, F_FIFO_POS)
+        self._fifo = np.zeros((2, c.drive_latency_samples))
+        self._F[F_FIFO_POS] = 0.0
         self.dc_weight = 0.0
-        self._xdc_fifo = [0.0] * c.drive_latency_samples
         n = c.harmonic_orders
-        self.harmonic_weights = [[0.0, 0.0] for _ in range(n)]  # (cos, sin) weights per order, um
+        # per order: (cos, sin) weights (um), |G_h|, arg G_h and the NLMS step (harmonic_step)
+        self._harm = np.zeros((n, 5))
+        self.harmonic_weights = self._harm[:, 0:2]
         self._harm_orders = np.arange(1, n + 1, dtype=float)
+        self._kargs = None
         self._harm_stale = True  # recompute P_hat's gain at the harmonics before the next use
         self.last_system_error_nm = 0.0
         # the divergence guard starts over (its event list is kept across resets)
@@ -324,6 +481,25 @@ class InverseController:
         """Numeric guard state of the control loop: 0 ok, 1 frozen, 2 off."""
         return self.guard.code
 
+    @property
+    def dc_weight(self) -> float:
+        """Weight of the bias channel (um of drive per um of its reference)."""
+        return float(self._F[F_DC_WEIGHT])
+
+    @dc_weight.setter
+    def dc_weight(self, value: float) -> None:
+        self._F[F_DC_WEIGHT] = value
+
+    @property
+    def _disk_avg(self) -> float:
+        return float(self._F[F_DISK_AVG])
+
+    def _kernel_args(self) -> tuple:
+        pv = self._preview
+        return (self._F, pv.pv, pv.marks, pv.buf, self._x_tdl.buf, self._x_tdl.st,
+                self._xac_tdl.buf, self._xac_tdl.st, self._xf_tdl.buf, self._xf_tdl.st,
+                self._fifo, self.model_copy, self.filter.w, self._harm)
+
     def _snapshot(self):
         return (self.filter.w.copy(), self.dc_weight, [list(w) for w in self.harmonic_weights])
 
@@ -331,8 +507,7 @@ class InverseController:
         if good is None:
             self.filter.w[:] = 0.0
             self.dc_weight = 0.0
-            for w in self.harmonic_weights:
-                w[0] = w[1] = 0.0
+            self.harmonic_weights[:] = 0.0
             return
         w, dc, harm = good
         self.filter.w[:] = w
@@ -372,7 +547,8 @@ class InverseController:
                 self.freeze(f"model copy norm fell from {old:.4g} to {new:.4g} (model reset?): "
                             "old copy kept, adaptation frozen")
                 return
-        self.model_copy = w
+        self.model_copy[:] = w  # in place: the kernel's argument
+        self._F[F_MODEL_SUM] = float(self.model_copy.sum())  # once per copy, not per sample
         self._harm_stale = True
 
     def set_setpoint(self, height_nm: float) -> tuple[bool, str]:
@@ -445,73 +621,49 @@ class InverseController:
             self._take_model_copy(k, self._pending.pop(0)[1])
 
         # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
-        if c.mode == "hysteresis":
+        hyst = c.mode == "hysteresis"
+        x_ac = gap = 0.0
+        if hyst:
             x_ac = c.hysteresis_amplitude_nm * math.sin(
                 2.0 * math.pi * c.hysteresis_frequency_hz
                 * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
-            x_dc = 0.0
+        elif c.mode == "tracking":
+            if self._tracking_gap_nm is None and k * C.SAMPLE_PERIOD_S >= c.control_start_s:
+                self._tracking_gap_nm = self._fh_avg
+            gap = self._tracking_gap_nm if self._tracking_gap_nm is not None else self._fh_avg
         else:
-            self._preview.push(k, disk_meas_nm, spindle_index > 0.5)
-            if c.preview and self._preview.ready:
-                disk_ahead = self._preview.ahead(k)
-            else:
-                disk_ahead = disk_meas_nm
-            self._disk_avg += (disk_meas_nm - self._disk_avg) * 1.0e-3  # ~0.1 s mean disk position
-            if c.mode == "tracking":
-                if self._tracking_gap_nm is None and k * C.SAMPLE_PERIOD_S >= c.control_start_s:
-                    self._tracking_gap_nm = self._fh_avg
-                gap = self._tracking_gap_nm if self._tracking_gap_nm is not None else self._fh_avg
-            else:
-                gap = self.setpoint_nm
-            x_ac = (disk_ahead - self._disk_avg) / unit
-            x_dc = (self._disk_avg + gap) / unit
-        x = x_ac + x_dc
-        X = self._x_tdl.push(x)
-        x_ref = X[c.reference_delay_samples]  # M x(k) = x(k - 20)
-        e_s = x_ref - slider_meas_nm / unit
+            gap = self.setpoint_nm
         split = c.split_dc
-        # The FIR's regressor: the variation only (split_dc) or the whole command (paper).
-        Xa = self._xac_tdl.push(x_ac) if split else X
-
-        # 2. filtered-x regressor: P_hat copy applied to the FIR's input, delayed by the latency
-        self._xf_fifo.append(float(np.dot(self.model_copy, Xa[:C.MODEL_TAPS])))
-        Xf = self._xf_tdl.push(self._xf_fifo.pop(0))
         # hysteresis mode: a command without a constant part (the bench sine), no bias channel
-        bias = split and c.mode != "hysteresis"
-        if bias:
-            # The bias channel's reference r is constant: P_hat r = P_hat(1) r (model DC gain).
-            # (Its regressor used to be x_dc itself: the mean disk position in the LDV's frame plus
-            # the setpoint, which can sit anywhere, even near 0 um, where the step ~ alpha x_dc^2
-            # all but vanished and the flying height stalled far from the setpoint.)
-            self._xdc_fifo.append(float(self.model_copy.sum()) * c.dc_reference_um)
-            xf_dc = self._xdc_fifo.pop(0)
-
+        bias = split and not hyst
         j = k + c.drive_latency_samples
         phase = self.phase(j)
+        guard = self.guard
+        drives = phase == "control" and guard.state != G.OFF
+        # 3. (control) train C_hat on the system error (fig. 4), then drive with it
+        adapt = drives and valid and guard.state == G.OK
+        # the fallback copy is taken before this sample's update
+        pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
+        if self._kargs is None:
+            self._kargs = self._kernel_args()
+        f = self.filter
+        tail = (float(disk_meas_nm), float(slider_meas_nm), spindle_index > 0.5, x_ac,
+                float(gap), not hyst, c.preview, split, bias, c.reference_delay_samples,
+                c.drive_latency_samples, unit, c.dc_reference_um, adapt, f.alpha, f.gamma,
+                f.min_denominator, c.harmonic_orders > 0)
+        if drives and c.harmonic_orders and self._harm_stale:
+            # a new model copy: its response at the harmonics, at the period of this sample
+            controller_step(*self._kargs, STAGE_COMMAND, k, *tail)
+            if self._preview.ready:
+                self._harmonic_gains()
+            drive, x, e_s = controller_step(*self._kargs, STAGE_DRIVE, k, *tail)
+        else:
+            drive, x, e_s = controller_step(
+                *self._kargs, STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND, k, *tail)
         # one draw per sample, whatever the phase: the same sequence in every run
         training = self._training.step()
-        Xc = Xa[:c.controller_taps]
-        guard = self.guard
-        pre = None
-        if phase == "control" and guard.state == G.OFF:
-            drive = 0.0  # AIC off: the head is left to the compensator loop (ramped below)
-        elif phase == "control":
-            # 3. train C_hat on the system error (fig. 4), then drive with it
-            adapt = valid and guard.state == G.OK
-            # the fallback copy is taken before this sample's update
-            pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
-            if adapt:
-                self.filter.apply_error(e_s, Xf, self._xf_tdl.energy)
-            drive = self.filter.predict(Xc)
-            if bias:
-                if adapt:
-                    den = c.controller_gamma + xf_dc * xf_dc
-                    if den > 0.0:
-                        self.dc_weight += c.controller_alpha * e_s * xf_dc / den
-                drive += self.dc_weight * c.dc_reference_um
-            if c.harmonic_orders and self._preview.ready:
-                drive += self._harmonic_step(k, e_s if adapt else 0.0)
-            drive *= unit
+        if phase == "control":
+            drive = drive * unit if drives else 0.0  # AIC off: left to the compensator loop
         elif phase == "identify":
             drive = training
         elif phase == "open_loop":
@@ -550,44 +702,18 @@ class InverseController:
         self.last_system_error_nm = e_s * unit
         return drive, x * unit, e_s * unit, phase
 
-    def _harmonic_step(self, k: int, e_s: float) -> float:
-        """
-        Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
-
-        Each order h drives a_h cos(h theta) + b_h sin(h theta) at the spindle angle theta of the
-        sample the drive is applied at; its filtered reference is the same pair shifted by the
-        model copy's response G_h at that frequency (the plant seen by the drive), and the NLMS
-        step is normalised by |G_h|^2, so every order converges at about the same rate - unlike
-        one FIR over the whole command, whose normalisation the once-around dominates.
-        """
+    def _harmonic_gains(self) -> None:
+        """P_hat copy's response G_h at the harmonics and the channels' NLMS steps."""
         c = self.config
-        pv = self._preview
-        orders = self._harm_orders
-        if self._harm_stale:  # a new model copy: its response at the harmonics, and the steps
-            w = self.model_copy
-            g = np.exp(-1j * np.outer(2.0 * math.pi * orders / pv.period_samples,
-                                      np.arange(w.size))) @ w
-            mag = np.abs(g)
-            floor = c.harmonic_gain_floor * mag.max()
-            mu = c.harmonic_alpha / (1e-12 + np.maximum(mag, floor) ** 2)
-            self._harm_mag_l = mag.tolist()
-            self._harm_phase_l = np.angle(g).tolist()
-            self._harm_mu_l = mu.tolist()
-            self._harm_stale = False
-        theta_k = pv.angle(k)
-        theta_j = theta_k + 2.0 * math.pi * c.drive_latency_samples / pv.period_samples
-        # A handful of orders: plain floats beat numpy's per-call overhead on the per-sample path.
-        cos, sin = math.cos, math.sin
-        drive = 0.0
-        chans = zip(self.harmonic_weights, self._harm_mag_l, self._harm_phase_l, self._harm_mu_l)
-        for h, (w, mag, phase, mu) in enumerate(chans, start=1):
-            # filtered references: the response at sample k to unit cos / sin channels
-            step = mu * e_s * mag
-            ph = h * theta_k + phase
-            w[0] += step * cos(ph)
-            w[1] += step * sin(ph)
-            drive += w[0] * cos(h * theta_j) + w[1] * sin(h * theta_j)
-        return drive
+        w = self.model_copy
+        g = np.exp(-1j * np.outer(2.0 * math.pi * self._harm_orders
+                                  / self._preview.period_samples, np.arange(w.size))) @ w
+        mag = np.abs(g)
+        floor = c.harmonic_gain_floor * mag.max()
+        self._harm[:, 2] = mag
+        self._harm[:, 3] = np.angle(g)
+        self._harm[:, 4] = c.harmonic_alpha / (1e-12 + np.maximum(mag, floor) ** 2)
+        self._harm_stale = False
 
     @property
     def weights(self) -> np.ndarray:
