@@ -121,11 +121,12 @@ from typing import Any, Mapping, Optional, Union
 import numpy as np
 from scipy import signal
 
-from nfodd_common.biquad import SosFilter
+from nfodd_common.biquad import SosFilter, sos_step
 from nfodd_common import topics as T
 from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
+from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, check_value, describe, param
-from nfodd_common.random_stream import BlockStream
+from nfodd_common.random_stream import BLOCK
 
 SeedLike = Union[int, np.random.SeedSequence, None]
 
@@ -278,6 +279,122 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
     return np.array([[a, 1.0, 0.0, 1.0, a, 0.0]])
 
 
+#: Packed per-beam parameters (:func:`ldv_step`).
+(P_DX_MAX, P_VN_SIGMA, P_LEAK, P_DN_SIGMA, P_RANGE, P_Q, P_CODE_MIN, P_CODE_MAX, P_P_DROP,
+ P_DROP_MAX, P_LOSES_MOTION, P_DROPOUT_BIT, P_CLIPPED_BIT) = range(13)
+#: Packed per-beam state and counters (:func:`ldv_step`); S_POS + i: position in noise row i.
+(S_PREV_TRUE, S_X_INT, S_OFFSET, S_DROP_LEFT, S_LAST_OUT, S_DROPOUT, S_SATURATED, S_VALIDITY,
+ S_DROPOUT_COUNT, S_DROPOUT_SAMPLES, S_VEL_SAT, S_RANGE_SAT, S_ADC_OVER, S_SAMPLES, S_SAT_SAMPLES,
+ S_POS) = range(16)
+_N_STATE = S_POS + 4
+#: Rows of the noise blocks: velocity noise, displacement noise, dropout onset, dropout length.
+R_VN, R_DN, R_DU, R_DL = range(4)
+
+
+@njit
+def _draw(st, noise, row):
+    i = int(st[S_POS + row])
+    st[S_POS + row] = i + 1
+    return noise[row, i]
+
+
+@njit
+def ldv_step(prm, st, noise, dec, aa, true_nm, first):
+    """
+    One sample of one beam (:meth:`Ldv.step`): measured displacement (nm); state in place.
+
+    ``dec``/``aa``: packed sections of the decoder and anti-alias filters (0 rows: none);
+    ``noise``: the beam's blocks of random numbers, one row per stream, each with room for
+    this sample's draw (the caller refills an exhausted row first); ``first``: the first
+    sample (the caller calibrated the start, :meth:`Ldv._start`).
+    """
+    if first:
+        dx = 0.0  # at rest before the first sample
+    else:
+        dx = true_nm - st[S_PREV_TRUE]
+    st[S_PREV_TRUE] = true_nm
+    sat = False
+    # (2) Doppler frequency beyond the decoder's tracking range is lost.
+    m = prm[P_DX_MAX]
+    if m > 0.0 and (dx > m or dx < -m):
+        dx = m if dx > 0.0 else -m
+        sat = True
+        st[S_VEL_SAT] += 1
+    # (3) decoder output low-pass.
+    if dec.shape[0] > 0:
+        dx = sos_step(dec, dx)
+    # (4) velocity noise floor at the decoder output.
+    if prm[P_VN_SIGMA] > 0.0:
+        dx = dx + prm[P_VN_SIGMA] * _draw(st, noise, R_VN)
+    # (11) speckle dropout: one onset draw per sample; length drawn at onset.
+    drop = False
+    if prm[P_P_DROP] > 0.0:
+        u = _draw(st, noise, R_DU)
+        if st[S_DROP_LEFT] > 0:
+            st[S_DROP_LEFT] -= 1
+            drop = True
+        elif u < prm[P_P_DROP] and not first:
+            st[S_DROP_LEFT] = int(_draw(st, noise, R_DL) * prm[P_DROP_MAX])  # length - 1
+            drop = True
+            st[S_DROPOUT_COUNT] += 1
+        if drop:
+            st[S_DROPOUT_SAMPLES] += 1
+            if prm[P_LOSES_MOTION] != 0.0:
+                dx = 0.0
+    # (5) displacement decoder: (leaky) integration of the increments.
+    x = st[S_X_INT] * prm[P_LEAK] + dx
+    st[S_X_INT] = x
+    x = x + st[S_OFFSET]
+    # (7) displacement noise floor.
+    if prm[P_DN_SIGMA] > 0.0:
+        x = x + prm[P_DN_SIGMA] * _draw(st, noise, R_DN)
+    # (8) output range.
+    r = prm[P_RANGE]
+    if r > 0.0 and (x > r or x < -r):
+        x = r if x > 0.0 else -r
+        sat = True
+        st[S_RANGE_SAT] += 1
+    # (9) anti-alias filter.
+    if aa.shape[0] > 0:
+        x = sos_step(aa, x)
+    # (10) sample-and-hold + quantiser (round half to even, as Python's round).
+    q = prm[P_Q]
+    if q > 0.0:
+        code = np.rint(x / q)
+        if code > prm[P_CODE_MAX] or code < prm[P_CODE_MIN]:
+            code = prm[P_CODE_MAX] if code > 0 else prm[P_CODE_MIN]
+            sat = True
+            st[S_ADC_OVER] += 1
+        x = code * q
+    if drop:
+        x = st[S_LAST_OUT]
+    st[S_LAST_OUT] = x
+    st[S_DROPOUT] = drop
+    st[S_SATURATED] = sat
+    dbit = int(prm[P_DROPOUT_BIT])
+    cbit = int(prm[P_CLIPPED_BIT])
+    if sat:
+        st[S_SAT_SAMPLES] += 1
+        st[S_VALIDITY] = (cbit | dbit) if drop else cbit
+    else:
+        st[S_VALIDITY] = dbit if drop else 0
+    st[S_SAMPLES] += 1
+    return x
+
+
+@njit
+def dual_ldv_step(dprm, dst, dnoise, ddec, daa, dtrue, dfirst,
+                  sprm, sst, snoise, sdec, saa, strue, sfirst):
+    """Both beams of one sample (:meth:`DualLdv.step`): (disk, slider, validity mask)."""
+    d = ldv_step(dprm, dst, dnoise, ddec, daa, dtrue, dfirst)
+    s = ldv_step(sprm, sst, snoise, sdec, saa, strue, sfirst)
+    return d, s, int(dst[S_VALIDITY]) | int(sst[S_VALIDITY])
+
+
+def _counter(index: int, kind=int, doc: str = ""):
+    return property(lambda self: kind(self.st[index]), doc=doc)
+
+
 class Ldv:
     """
     One LDV beam + A/D channel. ``step(true_nm) -> measured_nm`` once per 100 us sample.
@@ -311,9 +428,9 @@ class Ldv:
         self._aa_sos = _sos_or_none(c.antialias_cutoff_hz, c.antialias_order)
         self._dec = SosFilter(dec_sos) if dec_sos is not None else None
         self._aa = SosFilter(self._aa_sos) if self._aa_sos is not None else None
-        # bound once: the per-sample path calls them without an attribute lookup
-        self._dec_step = self._dec.step if self._dec is not None else None
-        self._aa_step = self._aa.step if self._aa is not None else None
+        none = np.zeros((0, 7))
+        self._dec_sec = self._dec.sec if self._dec is not None else none
+        self._aa_sec = self._aa.sec if self._aa is not None else none
         if c.adc_bits > 0:
             self.quantisation_step_nm = 2.0 * c.adc_full_scale_nm / (2 ** c.adc_bits)
             self._code_min = -(2 ** (c.adc_bits - 1))
@@ -323,129 +440,77 @@ class Ldv:
             self._code_min = self._code_max = 0
         self._p_drop = c.dropout_probability
         self._drop_max = c.dropout_max_samples
+        #: packed parameters (P_*), state (S_*) and noise blocks (R_*) of :func:`ldv_step`
+        self.prm = np.array([self._dx_max, self._vn_sigma, self._leak, self._dn_sigma,
+                             self._range, self.quantisation_step_nm, self._code_min,
+                             self._code_max, self._p_drop, self._drop_max,
+                             float(c.dropout_loses_motion), dropout_bit, clipped_bit], dtype=float)
+        self.st = np.zeros(_N_STATE)
+        self.noise = np.zeros((4, BLOCK))
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Back to power-on: streams restart from the seed, decoder not yet zeroed."""
         gens = [np.random.Generator(np.random.PCG64(s)) for s in self._stream_seqs]
-        self._vn = BlockStream(gens[0].standard_normal)
-        self._dn = BlockStream(gens[1].standard_normal)
-        self._du = BlockStream(gens[2].random)  # dropout onset test, one per sample
-        self._dl = BlockStream(gens[3].random)  # dropout length, one per onset
+        # velocity noise, displacement noise, dropout onset (one per sample), dropout length
+        self._draws = (gens[0].standard_normal, gens[1].standard_normal, gens[2].random,
+                       gens[3].random)
         self._started = False
-        self._prev_true = 0.0
-        self._x_int = 0.0
-        self._offset = 0.0
+        self.st[:] = 0.0
+        self.st[S_POS:] = BLOCK  # every block exhausted: drawn before its first use
         for f in (self._dec, self._aa):
             if f is not None:
                 f.reset()
-        self._drop_left = 0
-        self._last_out = 0.0
-        self.dropout = False
-        self.saturated = False
-        self.validity = 0
-        self.dropout_count = 0
-        self.dropout_samples = 0
-        self.velocity_saturation_count = 0
-        self.range_saturation_count = 0
-        self.adc_overrange_count = 0
-        self.samples = 0
-        self._saturated_samples = 0
 
     def _start(self, true0: float) -> None:
         # Calibration (stage 6): the decoder is zeroed at the first sample.
         c = self.config
-        self._offset = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
-        self._prev_true = true0
+        self.st[S_OFFSET] = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
+        self.st[S_PREV_TRUE] = true0
         if self._aa is not None:
             # Steady state at the start level: the anti-alias filter adds no start transient.
-            self._aa.zi = signal.sosfilt_zi(self._aa_sos) * self._offset
+            self._aa.zi = signal.sosfilt_zi(self._aa_sos) * self.st[S_OFFSET]
         self._started = True
+
+    def _prepare(self, true_nm: float) -> bool:
+        """Before a kernel step: calibrate on the first sample, refill exhausted noise blocks."""
+        first = not self._started
+        if first:
+            self._start(true_nm)
+        st = self.st
+        for row in range(4):
+            if st[S_POS + row] >= BLOCK:
+                # blocks of BLOCK draws, as nfodd_common.random_stream.BlockStream draws them
+                self.noise[row] = self._draws[row](BLOCK)
+                st[S_POS + row] = 0
+        return first
+
+    dropout = _counter(S_DROPOUT, bool, "the last sample is a held (dropout) sample")
+    saturated = _counter(S_SATURATED, bool, "a stage saturated on the last sample")
+    validity = _counter(S_VALIDITY, int, "validity bit mask of the last sample")
+    dropout_count = _counter(S_DROPOUT_COUNT)
+    dropout_samples = _counter(S_DROPOUT_SAMPLES)
+    velocity_saturation_count = _counter(S_VEL_SAT)
+    range_saturation_count = _counter(S_RANGE_SAT)
+    adc_overrange_count = _counter(S_ADC_OVER)
+    samples = _counter(S_SAMPLES)
 
     @property
     def saturation_count(self) -> int:
         """Count the samples on which any stage saturated (velocity, range or A/D)."""
-        return self._saturated_samples
+        return int(self.st[S_SAT_SAMPLES])
+
+    def kernel_args(self, true_nm: float) -> tuple:
+        """Arguments of :func:`ldv_step` for the next sample (calibrates, refills)."""
+        first = self._prepare(true_nm)
+        return (self.prm, self.st, self.noise, self._dec_sec, self._aa_sec, float(true_nm),
+                first)
 
     # ------------------------------------------------------------------ per sample
     def step(self, true_nm: float) -> float:
         """Measured displacement (nm) of one sample, given the true displacement (nm) at t_k."""
-        if self._started:
-            dx = true_nm - self._prev_true
-            first = False
-        else:
-            self._start(true_nm)
-            dx = 0.0  # at rest before the first sample
-            first = True
-        self._prev_true = true_nm
-        sat = False
-        # (2) Doppler frequency beyond the decoder's tracking range is lost.
-        m = self._dx_max
-        if m > 0.0 and (dx > m or dx < -m):
-            dx = m if dx > 0.0 else -m
-            sat = True
-            self.velocity_saturation_count += 1
-        # (3) decoder output low-pass.
-        f = self._dec_step
-        if f is not None:
-            dx = f(dx)
-        # (4) velocity noise floor at the decoder output.
-        if self._vn_sigma > 0.0:
-            dx = dx + self._vn_sigma * self._vn.next()
-        # (11) speckle dropout: one onset draw per sample; length drawn at onset.
-        drop = False
-        if self._p_drop > 0.0:
-            u = self._du.next()
-            if self._drop_left > 0:
-                self._drop_left -= 1
-                drop = True
-            elif u < self._p_drop and not first:
-                self._drop_left = int(self._dl.next() * self._drop_max)  # length - 1
-                drop = True
-                self.dropout_count += 1
-            if drop:
-                self.dropout_samples += 1
-                if self.config.dropout_loses_motion:
-                    dx = 0.0
-        # (5) displacement decoder: (leaky) integration of the increments.
-        x = self._x_int * self._leak + dx
-        self._x_int = x
-        x = x + self._offset
-        # (7) displacement noise floor.
-        if self._dn_sigma > 0.0:
-            x = x + self._dn_sigma * self._dn.next()
-        # (8) output range.
-        r = self._range
-        if r > 0.0 and (x > r or x < -r):
-            x = r if x > 0.0 else -r
-            sat = True
-            self.range_saturation_count += 1
-        # (9) anti-alias filter.
-        f = self._aa_step
-        if f is not None:
-            x = f(x)
-        # (10) sample-and-hold + quantiser.
-        q = self.quantisation_step_nm
-        if q > 0.0:
-            code = round(x / q)
-            if code > self._code_max or code < self._code_min:
-                code = self._code_max if code > 0 else self._code_min
-                sat = True
-                self.adc_overrange_count += 1
-            x = code * q
-        if drop:
-            x = self._last_out
-        self._last_out = x
-        self.dropout = drop
-        self.saturated = sat
-        if sat:
-            self._saturated_samples += 1
-            self.validity = (self.clipped_bit | self.dropout_bit) if drop else self.clipped_bit
-        else:
-            self.validity = self.dropout_bit if drop else 0
-        self.samples += 1
-        return x
+        return ldv_step(*self.kernel_args(true_nm))
 
 
 class DualLdv:
@@ -466,9 +531,6 @@ class DualLdv:
                           dropout_bit=T.LDV_SLIDER_DROPOUT, clipped_bit=T.LDV_SLIDER_CLIPPED)
         self.disk = Ldv(self.config.disk, disk_seq,
                         dropout_bit=T.LDV_DISK_DROPOUT, clipped_bit=T.LDV_DISK_CLIPPED)
-        # bound once: step is on the per-sample path
-        self._disk_step = self.disk.step
-        self._slider_step = self.slider.step
         self.last_validity = 0
 
     def reset(self) -> None:
@@ -483,9 +545,8 @@ class DualLdv:
 
         Sets :attr:`last_validity` to the sample's validity bit mask.
         """
-        d = self._disk_step(disk_true_nm)
-        s = self._slider_step(slider_true_nm)
-        self.last_validity = self.disk.validity | self.slider.validity
+        d, s, self.last_validity = dual_ldv_step(*self.disk.kernel_args(disk_true_nm),
+                                                 *self.slider.kernel_args(slider_true_nm))
         return d, s, s - d
 
     @property
