@@ -73,7 +73,23 @@ fi
 # shellcheck disable=SC1091
 source "$root/scripts/env.sh" --no-workspace
 src_stamp="$req_stamp-$(cd "$root" && find src -type f -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16)"
+# --- 3. numba kernels: compiled into their cache next to the installed modules ----------------
+# (after every build: the build copies the sources, which makes cached code stale), so neither a
+# node start, a run nor a test compiles.
+warm_kernels() {
+  local stamp
+  stamp="$src_stamp-$(hash_files "$root/scripts/warm_kernels.py")"
+  [[ "$(cat "$root/install/.nfodd-warm-stamp" 2>/dev/null)" == "$stamp" ]] && return 0
+  say "compiling the numba kernels (once per build) ..."
+  # shellcheck disable=SC1091
+  (set +u; source "$root/install/local_setup.bash"; python3 "$root/scripts/warm_kernels.py") \
+    >"$root/log/nfodd-warm.log" 2>&1 < /dev/null \
+    || { tail -n 20 "$root/log/nfodd-warm.log" >&2; die "numba warm-up failed; log in log/nfodd-warm.log"; }
+  echo "$stamp" > "$root/install/.nfodd-warm-stamp"
+}
 if [[ $force == 0 && -f "$root/install/.nfodd-src-stamp" && "$(cat "$root/install/.nfodd-src-stamp")" == "$src_stamp" ]]; then
+  mkdir -p "$root/log"
+  warm_kernels
   say "workspace up to date ($root/install)"
   exit 0
 fi
@@ -87,3 +103,4 @@ if ! colcon build --event-handlers console_stderr- summary- status- \
 fi
 echo "$src_stamp" > "$root/install/.nfodd-src-stamp"
 say "built $(ls "$root/install" | grep -c '^nfodd_') packages into $root/install"
+warm_kernels

@@ -281,3 +281,17 @@ def test_nlms_identifies_a_plant_from_the_training_signal():
     _, e, _ = f.run(d, u_um, keep_history=False)
     assert np.sqrt(np.mean(e[-2000:] ** 2)) < 1e-3 * np.std(d)
     np.testing.assert_allclose(f.w, h_true, atol=2e-3)
+
+
+def test_kernels_sum_in_blas_order():
+    """The compiled dot / axpy are scipy's BLAS ddot / daxpy bit for bit (nfodd_common.kernels)."""
+    from scipy.linalg import blas
+    from nfodd_common.kernels import axpy, dot
+    rng = np.random.default_rng(7)
+    for n in list(range(1, 40)) + [64, 99, 100, 101, 128, 255, 399]:
+        x, y, a = rng.standard_normal(n), rng.standard_normal(n), float(rng.standard_normal())
+        assert dot(x, y) == blas.ddot(x, y) == float(np.dot(x, y)), n
+        y1, y2 = y.copy(), y.copy()
+        blas.daxpy(x, y1, a=a)
+        axpy(a, x, y2)
+        np.testing.assert_array_equal(y2, y1)

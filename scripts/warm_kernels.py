@@ -1,0 +1,61 @@
+"""
+Compile every numba kernel of the cores once, into its cache next to the installed module.
+
+Run by scripts/setup.sh after each colcon build (the build copies the sources, which makes the
+cached code stale), so neither a node start, a run nor a test compiles. Each kernel is called
+with the argument types the cores pass at run time; a kernel's whole body compiles on its first
+call, so one short run of each core plus one call of each per-sample wrapper covers them.
+
+    python scripts/warm_kernels.py        (with the environment of scripts/env.sh)
+"""
+
+import sys
+import time
+
+import numpy as np
+
+
+def main() -> int:
+    t0 = time.perf_counter()
+    from nfodd_aic.controller import RevolutionPreview
+    from nfodd_aic.modeler import _DcBlocker
+    from nfodd_aic.nlms import LmsFilter, NlmsFilter, TapDelayLine
+    from nfodd_bringup.inprocess import run_inprocess
+    from nfodd_bringup.scenarios import SCENARIOS, load_scenario
+    from nfodd_common.biquad import SosFilter
+    from nfodd_plant_sim.air_bearing import AirBearingConfig, AirBearingSlider
+    from nfodd_plant_sim.disk import Disk, DiskConfig
+    from nfodd_plant_sim.head import DirectFormFilter, HeadConfig, HeadLoop
+    from nfodd_plant_sim.hysteresis import PrandtlIshlinskii
+    from nfodd_sensors.ldv import Ldv
+
+    # the four cores as both backends run them (plant, sensors, modeler, controller kernels)
+    for name in SCENARIOS:
+        run_inprocess(load_scenario(name, duration_s=0.01))
+    # the per-sample wrappers the cores' own tests and tools call
+    SosFilter([[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]]).step(1.0)
+    PrandtlIshlinskii(1.0, [0.1], [0.5]).step(1.0)
+    DirectFormFilter([0.0, 1.0], [1.0, -0.5]).step(1.0)
+    HeadLoop(HeadConfig(), PrandtlIshlinskii(1.0, [0.1], [0.5])).step(0.1)
+    slider = AirBearingSlider(AirBearingConfig(), 565.0)
+    slider.advance(0.0, 0.1, 0.0, 0.1, slider.speed_factor(100.0), 0.2)
+    disk = Disk(DiskConfig(), np.random.default_rng(0))
+    disk.step()
+    disk.omega_at(0.1), disk.theta_at(0.1), disk.runout_um(0.1)
+    Ldv().step(1.0)
+    tdl = TapDelayLine(4)
+    X = tdl.push(1.0)
+    for f in (NlmsFilter(4), LmsFilter(4)):
+        f.predict(X), f.adapt(1.0, X), f.adapt(1.0, X, tdl.energy), f.update(1.0, X)
+    _DcBlocker(1.0, 1e-4)(1.0)
+    pv = RevolutionPreview(2)
+    for k in range(30):
+        pv.push(k, 1.0, k % 10 == 0)
+    pv.ahead(30), pv.predict(30), pv.angle(30)
+    print(f"nfodd setup: numba kernels compiled/cached in {time.perf_counter() - t0:.0f} s",
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
