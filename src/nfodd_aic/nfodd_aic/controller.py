@@ -298,13 +298,15 @@ class RevolutionPreview:
 (F_DISK_AVG, F_DC_WEIGHT, F_E_S, F_XF_DC, F_FIFO_POS, F_X, F_MODEL_SUM, F_READY) = range(8)
 #: Stages of :func:`controller_step`: the command and filtered-x part, the adaptive drive.
 STAGE_COMMAND, STAGE_DRIVE = 1, 2
+#: Layout of the controller's packed constants (:func:`controller_step`).
+(K_USE_PV, K_PREVIEW, K_SPLIT, K_BIAS, K_REF_DELAY, K_LATENCY, K_UNIT, K_DC_REF, K_ALPHA,
+ K_GAMMA, K_MIN_DEN, K_HARMONICS) = range(12)
 
 
 @njit
 def controller_step(F, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo, mc, w, harm,
-                    stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in, gap_nm,
-                    use_pv, preview, split, bias, ref_delay, latency, unit, dc_ref, adapt,
-                    alpha, gamma, min_den, harmonics):
+                    kc, stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in, gap_nm,
+                    adapt):
     """
     The per-sample arithmetic of :meth:`InverseController.step` (one call per sample).
 
@@ -313,9 +315,15 @@ def controller_step(F, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo, 
     regressor (P_hat copy ``mc``, delayed by the latency through ``fifo``) and e_s(k).
     ``stage`` & STAGE_DRIVE: the adaptive drive (um) with C_hat (``w``), the bias channel and
     the harmonic channels (``harm`` rows: w_cos, w_sin, |G_h|, arg G_h, mu_h), each adapted on
-    e_s if ``adapt``. Returns (drive_um, x_um, e_s_um); drive is 0 without STAGE_DRIVE.
+    e_s if ``adapt``. ``kc``: the packed constants (K_*). Returns (drive_um, x_um, e_s_um);
+    drive is 0 without STAGE_DRIVE.
     """
     n_c = w.size
+    use_pv, preview, split = kc[K_USE_PV] != 0.0, kc[K_PREVIEW] != 0.0, kc[K_SPLIT] != 0.0
+    bias, harmonics = kc[K_BIAS] != 0.0, kc[K_HARMONICS] != 0.0
+    ref_delay, latency = int(kc[K_REF_DELAY]), int(kc[K_LATENCY])
+    unit, dc_ref = kc[K_UNIT], kc[K_DC_REF]
+    alpha, gamma, min_den = kc[K_ALPHA], kc[K_GAMMA], kc[K_MIN_DEN]
     if stage & STAGE_COMMAND:
         if use_pv:
             pv_push(pv, marks, pvbuf, k, disk_meas_nm, index_pulse)
@@ -496,9 +504,16 @@ class InverseController:
 
     def _kernel_args(self) -> tuple:
         pv = self._preview
+        c = self.config
+        f = self.filter
+        hyst = c.mode == "hysteresis"
+        kc = np.array([not hyst, c.preview, c.split_dc, c.split_dc and not hyst,
+                       c.reference_delay_samples, c.drive_latency_samples, C.AIC_UNIT_NM,
+                       c.dc_reference_um, f.alpha, f.gamma, f.min_denominator,
+                       c.harmonic_orders > 0], dtype=float)
         return (self._F, pv.pv, pv.marks, pv.buf, self._x_tdl.buf, self._x_tdl.st,
                 self._xac_tdl.buf, self._xac_tdl.st, self._xf_tdl.buf, self._xf_tdl.st,
-                self._fifo, self.model_copy, self.filter.w, self._harm)
+                self._fifo, self.model_copy, f.w, self._harm, kc)
 
     def _snapshot(self):
         return (self.filter.w.copy(), self.dc_weight, [list(w) for w in self.harmonic_weights])
@@ -633,9 +648,6 @@ class InverseController:
             gap = self._tracking_gap_nm if self._tracking_gap_nm is not None else self._fh_avg
         else:
             gap = self.setpoint_nm
-        split = c.split_dc
-        # hysteresis mode: a command without a constant part (the bench sine), no bias channel
-        bias = split and not hyst
         j = k + c.drive_latency_samples
         phase = self.phase(j)
         guard = self.guard
@@ -646,11 +658,9 @@ class InverseController:
         pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
         if self._kargs is None:
             self._kargs = self._kernel_args()
-        f = self.filter
+        # (hysteresis mode: a command without a constant part, the bench sine: no bias channel)
         tail = (float(disk_meas_nm), float(slider_meas_nm), spindle_index > 0.5, x_ac,
-                float(gap), not hyst, c.preview, split, bias, c.reference_delay_samples,
-                c.drive_latency_samples, unit, c.dc_reference_um, adapt, f.alpha, f.gamma,
-                f.min_denominator, c.harmonic_orders > 0)
+                float(gap), adapt)
         if drives and c.harmonic_orders and self._harm_stale:
             # a new model copy: its response at the harmonics, at the period of this sample
             controller_step(*self._kargs, STAGE_COMMAND, k, *tail)
