@@ -57,6 +57,9 @@ from nfodd_common.params import ConfigError, param
 from nfodd_common.random_stream import BlockStream
 
 _WARMUP_SAMPLES = 4096  # settles the shaping filter before sample 0 (>= 0.4 s of its dynamics)
+#: step() hands noise out of blocks filtered by sosfilt (bit-identical to per-sample filtering,
+#: nfodd_common.biquad) of this many samples
+_STEP_BLOCK = 1024
 
 KINDS = ("noise", "prbs")
 
@@ -117,6 +120,8 @@ class TrainingSignal:
                 _, zf = signal.sosfilt(self._sos, self._noise.take(_WARMUP_SAMPLES),
                                        zi=np.zeros((self._sos.shape[0], 2)))
                 self._filter = SosFilter(self._sos, zi=zf)
+            self._blk: list = []  # samples filtered ahead for step()
+            self._pos = 0
         else:
             state = gen.integers(0, 2, size=c.prbs_bits).astype(np.int8)
             if not state.any():
@@ -139,9 +144,18 @@ class TrainingSignal:
         if self.config.kind == "prbs":
             p = self._period_list
             return p[k % len(p)]
-        x = self._noise.next()
+        i = self._pos
+        if i >= len(self._blk):
+            self._blk = self._filtered(_STEP_BLOCK).tolist()
+            i = 0
+        self._pos = i + 1
+        return self._blk[i]
+
+    def _filtered(self, n: int) -> np.ndarray:
+        """Return the next n noise samples, scaled and filtered (whole-record sosfilt)."""
+        x = self._noise.take(n)
         if self._sos is not None:
-            x = self._filter.step(x)
+            x, self._filter.zi = signal.sosfilt(self._sos, x, zi=self._filter.zi)
         return self._scale * x
 
     def generate(self, n: Optional[int] = None) -> np.ndarray:
@@ -151,10 +165,11 @@ class TrainingSignal:
         self.samples = k + n
         if self.config.kind == "prbs":
             return self._period[np.arange(k, k + n) % self._period.size]
-        x = self._noise.take(n)
-        if self._sos is not None:
-            x, self._filter.zi = signal.sosfilt(self._sos, x, zi=self._filter.zi)
-        return self._scale * x
+        ahead = self._blk[self._pos:self._pos + n]  # filtered ahead by step()
+        self._pos += len(ahead)
+        if len(ahead) == n:
+            return np.array(ahead, dtype=float)
+        return np.concatenate((np.array(ahead, dtype=float), self._filtered(n - len(ahead))))
 
 
 def _band_filter(low_hz: float, high_hz: float, order: int) -> Optional[np.ndarray]:

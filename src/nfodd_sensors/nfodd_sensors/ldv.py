@@ -459,6 +459,7 @@ class Ldv:
         self._started = False
         self.st[:] = 0.0
         self.st[S_POS:] = BLOCK  # every block exhausted: drawn before its first use
+        self._safe = 0  # samples the blocks surely last (each takes at most one per row)
         for f in (self._dec, self._aa):
             if f is not None:
                 f.reset()
@@ -478,12 +479,15 @@ class Ldv:
         first = not self._started
         if first:
             self._start(true_nm)
-        st = self.st
-        for row in range(4):
-            if st[S_POS + row] >= BLOCK:
-                # blocks of BLOCK draws, as nfodd_common.random_stream.BlockStream draws them
-                self.noise[row] = self._draws[row](BLOCK)
-                st[S_POS + row] = 0
+        if self._safe <= 0:
+            st = self.st
+            for row in range(4):
+                if st[S_POS + row] >= BLOCK:
+                    # blocks of BLOCK draws, as nfodd_common.random_stream.BlockStream draws them
+                    self.noise[row] = self._draws[row](BLOCK)
+                    st[S_POS + row] = 0
+            self._safe = BLOCK - int(st[S_POS:].max())
+        self._safe -= 1
         return first
 
     dropout = _counter(S_DROPOUT, bool, "the last sample is a held (dropout) sample")
