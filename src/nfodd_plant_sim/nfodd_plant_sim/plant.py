@@ -112,7 +112,8 @@ def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm
     Head loop (:func:`head_step`), slider (:func:`slider_advance`) and the disk sample
     ``k_disk`` two samples ahead (:func:`disk_step`). ``pst`` holds the disk samples k and
     k+1 as (disk_um, omega, theta, index, speed factor) x 2; on return they are k+1 and k+2.
-    Returns (v(k), touched, disk_um, omega, theta, index) with the last four of sample k+1.
+    Returns (v(k), touched, disk_um, omega, theta, index, slider_m, head_um), the last six
+    of sample k+1.
     """
     y_um = gs[0]
     v = head_step(closed, olg, csec, gba, gs, hw0, hrw, hz, drive_um)
@@ -125,7 +126,7 @@ def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm
     pst[7] = thn
     pst[8] = idxn
     pst[9] = speed_factor(sp, wn)
-    return v, touched, pst[0], pst[1], pst[2], pst[3]
+    return v, touched, pst[0], pst[1], pst[2], pst[3], sst[0], gs[0]
 
 
 class PlantSim:
@@ -155,8 +156,9 @@ class PlantSim:
         d1, w1, th1, idx1 = self.disk.step()
         self._pst = np.array([d, w, th, idx, self.slider.speed_factor(w),
                               d1, w1, th1, idx1, self.slider.speed_factor(w1)])
-        self._cur = (d, w, th, idx)
         self.slider.rest_on(d, 0.0)
+        # disk sample, slider position (m) and head displacement (um) of the next step
+        self._cur = (d, w, th, idx, self.slider.z, self.head.displacement_um())
         self._args = self.head.kernel_args() + (
             self.slider.params, self.slider.state, self.disk.prm, self.disk.harm,
             self.disk.buf, self.disk.st, self._pst)
@@ -180,11 +182,10 @@ class PlantSim:
         self._drive_loss_k = loss if loss is not None else -1
 
     def step(self, drive_nm: Optional[float]) -> PlantSample:
-        d, w, th, idx = self._cur
-        z_nm = self.slider.state[0].item() * 1e9
+        d, w, th, idx, z, y_um = self._cur
+        z_nm = z * 1e9
         d_nm = d * 1e3
         h_nm = z_nm - d_nm
-        y_um = self.head._g.s[0].item()
         contact = self._bearing and (self._touched or h_nm <= 0.0)
         k = self.k
         if contact:
@@ -220,9 +221,9 @@ class PlantSim:
             disk.refill()
         kd = disk._k
         disk._k = kd + 1
-        v, self._touched, dn, wn, thn, idxn = plant_advance(*self._args, kd, drive_nm * 1e-3)
+        v, self._touched, *cur = plant_advance(*self._args, kd, drive_nm * 1e-3)
         self.head.voltage_v = v
-        self._cur = (dn, wn, thn, idxn)
+        self._cur = cur
         self.k = k + 1
         return out
 
