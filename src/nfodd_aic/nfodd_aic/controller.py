@@ -308,7 +308,7 @@ def controller_step(F, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo, 
                     kc, stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in, gap_nm,
                     adapt):
     """
-    The per-sample arithmetic of :meth:`InverseController.step` (one call per sample).
+    Compute the per-sample arithmetic of :meth:`InverseController.step` (one call per sample).
 
     ``stage`` & STAGE_COMMAND: command x(k) (``use_pv``: from the revolution preview, disk
     measurement and ``gap_nm``, else ``x_ac_in``), the tap-delay lines, the filtered-x

@@ -54,12 +54,12 @@ def fma(typingctx, a, b, c):
 
 @njit
 def dot(x, y):
-    """Return x^T y with scipy's BLAS ddot (its summation order)."""
+    """Return the inner product of x and y with scipy's BLAS ddot, in its summation order."""
     return np.dot(x, y)
 
 
 @njit
 def axpy(a, x, y):
-    """Y += a X in place, element by element as BLAS daxpy (one fused multiply-add each)."""
+    """Add a times x to y in place, as BLAS daxpy does (one fused multiply-add per element)."""
     for i in range(y.size):
         y[i] = fma(a, x[i], y[i])

@@ -328,7 +328,7 @@ class HeadLoop:
         self.voltage_v = 0.0
 
     def kernel_args(self) -> tuple:
-        """The packed arguments of :func:`head_step` before ``r_um`` (arrays are the state)."""
+        """Return the packed arguments of :func:`head_step` before ``r_um`` (arrays: state)."""
         h = self._h
         return (self._closed, self._olg, self._c.sec, self._g.ba, self._g.s, h.w0, h.rw, h.z)
 
