@@ -6,7 +6,10 @@ find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/ControlEnabled.msg"
   "msg/FilterWeights.msg"
+  "msg/Setpoint.msg"
+  "msg/Status.msg"
   "srv/SetFlyingHeight.srv"
   DEPENDENCIES std_msgs
 )

@@ -14,6 +14,13 @@ identification (std_srvs/Trigger), enable control (std_srvs/SetBool), reset cont
 actions are logged with their reasons, its state is in the diagnostics. Bad setpoints (NaN,
 inf, out of range) are refused with a warning and the
 previous setpoint stays.
+
+Outputs besides the per-sample ones: the accepted setpoint (/nfodd/aic/setpoint,
+nfodd_interfaces/Setpoint) and the control_enabled state (/nfodd/aic/control_enabled,
+nfodd_interfaces/ControlEnabled), each once at the start and once per accepted change with the
+first sample it applies to (latched: a late recorder gets them); and the live status
+(/nfodd/status, nfodd_interfaces/Status) at ~10 Hz wall clock from a timer, its per-sample part
+four stores in :class:`~nfodd_aic.status.LiveStatus`.
 """
 
 from __future__ import annotations
@@ -28,15 +35,18 @@ from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.cdr import encode_float64
 from nfodd_common.params import ConfigError, describe, from_mapping
-from nfodd_interfaces.msg import FilterWeights
+from nfodd_interfaces.msg import ControlEnabled, FilterWeights, Setpoint, Status
 from nfodd_interfaces.srv import SetFlyingHeight
 from nfodd_ros.parameters import declare_params, read_params
-from nfodd_ros.qos import SETPOINT_QOS, WEIGHTS_QOS
+from nfodd_ros.qos import LATCHED_EVENT_QOS, SETPOINT_QOS, STATUS_QOS, WEIGHTS_QOS
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
+from nfodd_ros.watch import steady_timer
 
 from .adaptive_modeler_node import log_guard_events, weights_msg
+from . import guard as G
 from .controller import ControllerConfig, InverseController
+from .status import LiveStatus, status_phase
 
 PERIOD = C.MODEL_COPY_PERIOD_SAMPLES
 LATENCY = C.MODEL_COPY_LATENCY_SAMPLES
@@ -78,6 +88,15 @@ class InverseControllerNode(SampleNode):
         self.create_service(SetBool, T.ENABLE_CONTROL, self._on_enable)
         self.create_service(Trigger, T.RESET_CONTROLLER, self._on_reset)
         self.add_on_set_parameters_callback(self._on_params)
+        # accepted setpoint and control_enabled: their state at sample 0, then every change
+        self._sp_pub = self.create_publisher(Setpoint, T.ACCEPTED_SETPOINT, LATCHED_EVENT_QOS)
+        self._ce_pub = self.create_publisher(ControlEnabled, T.CONTROL_ENABLED, LATCHED_EVENT_QOS)
+        self._publish_setpoint("initial")
+        self._publish_control_enabled("initial")
+        self.live = LiveStatus(model_taps=C.MODEL_TAPS,
+                               drive_latency_samples=cfg.drive_latency_samples)
+        self._status_pub = self.create_publisher(Status, T.STATUS, STATUS_QOS)
+        self._status_timer = steady_timer(self, 1.0 / T.STATUS_RATE_HZ, self._publish_status)
 
     # ------------------------------------------------------------------ dataflow
     def on_start(self) -> None:
@@ -92,6 +111,7 @@ class InverseControllerNode(SampleNode):
             self._w_pub.publish(weights_msg(k, self.ctrl.weights))
         # (drive, command, system error, phase): the first three are the outputs
         out = self.ctrl.step(k, disk_nm, slider_nm, index, int(validity))
+        self.live.push(k, disk_nm, slider_nm, not validity, out[0])
         if len(self.ctrl.guard_events) > self._events_logged:
             self._events_logged = log_guard_events(self, self.ctrl.guard_events,
                                                    self._events_logged)
@@ -125,11 +145,50 @@ class InverseControllerNode(SampleNode):
                 "guard_last": (f"{c.guard_events[-1].action} at {c.guard_events[-1].sample}"
                                if c.guard_events else "")}
 
+    def _publish_status(self) -> None:
+        """Publish /nfodd/status (timer, ~10 Hz): the last revolution's numbers, the phase."""
+        if not self.started:
+            return
+        c = self.ctrl
+        s = self.live.summary(c.model_copy)
+        m = Status()
+        m.sample_index = int(s["sample_index"])
+        m.time_s = m.sample_index * C.SAMPLE_PERIOD_S
+        m.flying_height_mean_nm = s["flying_height_mean_nm"]
+        m.flying_height_pp_nm = s["flying_height_pp_nm"]
+        m.setpoint_nm = float(c.setpoint_nm)
+        phase = c.phase(self.k + c.config.drive_latency_samples) if self.k else "start"
+        m.phase = status_phase(phase, c.guard.state == G.OFF)
+        m.control_enabled = bool(c.control_enabled)
+        m.guard_state = str(c.guard.state)
+        m.model_error_rms_nm = s["model_error_rms_nm"]
+        self._status_pub.publish(m)
+
     # ------------------------------------------------------------------ setpoints and services
-    def _apply_setpoint(self, value, source: str) -> tuple[bool, str]:
+    def _publish_setpoint(self, source: str) -> None:
+        m = Setpoint()
+        m.sample_index = int(self.k)
+        m.setpoint_nm = float(self.ctrl.setpoint_nm)
+        m.source = source
+        self._sp_pub.publish(m)
+
+    def _publish_control_enabled(self, source: str) -> None:
+        m = ControlEnabled()
+        m.sample_index = int(self.k)
+        m.enabled = bool(self.ctrl.control_enabled)
+        m.source = source
+        self._ce_pub.publish(m)
+
+    def _set_control_enabled(self, enabled: bool, source: str) -> None:
+        if bool(enabled) != bool(self.ctrl.control_enabled):
+            self.ctrl.control_enabled = bool(enabled)
+            self._publish_control_enabled(source)
+
+    def _apply_setpoint(self, value, source: str, kind: str) -> tuple[bool, str]:
         ok, msg = self.ctrl.set_setpoint(value)
         if ok:
             self.get_logger().info(f"{source}: {msg} (from sample {self.k})")
+            self._publish_setpoint(kind)
         else:
             self.get_logger().warning(f"{source}: refused: {msg}; setpoint stays "
                                       f"{self.ctrl.setpoint_nm:g} nm")
@@ -145,13 +204,15 @@ class InverseControllerNode(SampleNode):
                 self._syncing = False
 
     def _on_setpoint_topic(self, msg) -> None:
-        ok, _ = self._apply_setpoint(msg.data, f"setpoint on {T.FLYING_HEIGHT_SETPOINT}")
+        ok, _ = self._apply_setpoint(msg.data, f"setpoint on {T.FLYING_HEIGHT_SETPOINT}",
+                                    "topic")
         if ok:
             self._sync_param()
 
     def _on_set_srv(self, request, response):
         try:
-            ok, msg = self._apply_setpoint(request.height_nm, f"service {T.SET_FLYING_HEIGHT}")
+            ok, msg = self._apply_setpoint(request.height_nm, f"service {T.SET_FLYING_HEIGHT}",
+                                         "service")
         except Exception as exc:  # noqa: BLE001  never crash on a request
             ok, msg = False, f"error: {exc}"
         if ok:
@@ -171,11 +232,11 @@ class InverseControllerNode(SampleNode):
                     msg = f"setpoint {v!r} is not a number"
                     self.get_logger().warning(f"parameter setpoint_nm: refused: {msg}")
                     return SetParametersResult(successful=False, reason=msg)
-                ok, msg = self._apply_setpoint(v, "parameter setpoint_nm")
+                ok, msg = self._apply_setpoint(v, "parameter setpoint_nm", "parameter")
                 if not ok:
                     return SetParametersResult(successful=False, reason=msg)
             elif p.name == "control_enabled" and isinstance(p.value, bool):
-                self.ctrl.control_enabled = p.value
+                self._set_control_enabled(p.value, "parameter")
         return SetParametersResult(successful=True)
 
     def _on_start_ident(self, request, response):
@@ -192,7 +253,7 @@ class InverseControllerNode(SampleNode):
         return response
 
     def _on_enable(self, request, response):
-        self.ctrl.control_enabled = bool(request.data)
+        self._set_control_enabled(bool(request.data), "service")
         what = f"control {'enabled' if request.data else 'disabled'} at sample {self.k}"
         self.get_logger().info(what)
         response.success = True

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -43,11 +43,20 @@ def build_stages(scn: Scenario):
     return plant, ldv, modeler, ctrl
 
 
+#: A run-time command of an in-process run: (sample, name, value) with name ``setpoint_nm``
+#: or ``control_enabled``; applied before sample ``sample`` is processed, as the graph's node
+#: applies a setpoint topic, service call or parameter between two samples.
+Command = Tuple[int, str, object]
+
+
 @dataclass
 class RunResult:
     scenario: Scenario
     signals: dict  # topic -> np.ndarray (per sample)
     weights: dict = field(default_factory=dict)  # topic -> (sample indices, 2-D weights)
+    #: T.ACCEPTED_SETPOINT / T.CONTROL_ENABLED -> [(sample, value, source)], as the graph's
+    #: controller publishes them (the state at sample 0, then each accepted change)
+    events: dict = field(default_factory=dict)
     wall_s: float = 0.0
     stats: dict = field(default_factory=dict)
 
@@ -61,11 +70,34 @@ class RunResult:
                 else float("nan"))
 
 
+def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict) -> None:
+    """Apply one command as the controller node does: refused setpoints leave no event."""
+    if name == "setpoint_nm":
+        if ctrl.set_setpoint(value)[0]:
+            events[T.ACCEPTED_SETPOINT].append((k, float(ctrl.setpoint_nm), "schedule"))
+    elif name == "control_enabled":
+        if bool(value) != bool(ctrl.control_enabled):
+            ctrl.control_enabled = bool(value)
+            events[T.CONTROL_ENABLED].append((k, bool(value), "schedule"))
+    else:
+        raise ValueError(f"unknown run-time command '{name}' (setpoint_nm, control_enabled)")
+
+
 def run_inprocess(scn: Scenario,
-                  progress: Optional[Callable[[int, int], None]] = None) -> RunResult:
-    """Play a scenario without ROS; deterministic for the scenario's seed."""
+                  progress: Optional[Callable[[int, int], None]] = None,
+                  commands: Sequence[Command] = ()) -> RunResult:
+    """
+    Play a scenario without ROS; deterministic for the scenario's seed.
+
+    ``commands``: run-time changes (:data:`Command`), e.g. ``[(12000, "setpoint_nm", 1200.0)]``.
+    """
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
+    events = {T.ACCEPTED_SETPOINT: [(0, float(ctrl.setpoint_nm), "initial")],
+              T.CONTROL_ENABLED: [(0, bool(ctrl.control_enabled), "initial")]}
+    todo = sorted(((int(k), i, name, v) for i, (k, name, v) in enumerate(commands)),
+                  key=lambda c: (c[0], c[1]))
+    next_cmd = todo[0][0] if todo else n
     cols = np.empty((len(COLUMNS), n))
     model_w: list = []
     ctrl_w: list = []
@@ -74,6 +106,11 @@ def run_inprocess(scn: Scenario,
     plant_step, ldv_step, model_step, ctrl_step = plant.step, ldv.step, modeler.step, ctrl.step
     t0 = time.perf_counter()
     for k in range(n):
+        if k >= next_cmd:
+            while todo and todo[0][0] <= k:
+                _, _, name, v = todo.pop(0)
+                _apply_command(ctrl, k, name, v, events)
+            next_cmd = todo[0][0] if todo else n
         u = drives.popleft()
         s = plant_step(u)
         dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
@@ -100,4 +137,5 @@ def run_inprocess(scn: Scenario,
             weights[topic] = (np.array([s[0] for s in snaps]), np.array([s[1] for s in snaps]))
     stats = {"plant": plant.stats(), "drive_limited_samples": ctrl.drive_limited_samples,
              "supervisor": plant.supervisor.stats()}
-    return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats)
+    return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats,
+                     events=events)

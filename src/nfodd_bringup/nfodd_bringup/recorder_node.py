@@ -2,7 +2,8 @@
 ``recorder``: writes every per-sample topic of the graph into a rosbag2 MCAP bag.
 
 Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots
-and to the setpoint input; the log time of the n-th message on a per-sample topic is n x 100 us,
+to the setpoint input, and to the accepted setpoint and control_enabled (latched
+nfodd_interfaces Setpoint / ControlEnabled, logged at the sample they apply to); the log time of the n-th message on a per-sample topic is n x 100 us,
 other topics are logged at the sample time recorded so far. Publishes its progress (complete
 samples written, std_msgs/UInt64) on /nfodd/flow/recorder_progress every ~100 samples: the
 plant's flow control. Once every per-sample topic holds samples(duration_s) messages the bag is
@@ -32,18 +33,20 @@ import time
 from pathlib import Path
 
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64, UInt64
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.cdr import decode_float64
 from nfodd_common.params import ConfigError
-from nfodd_interfaces.msg import FilterWeights
+from nfodd_interfaces.msg import ControlEnabled, FilterWeights, Setpoint
 from nfodd_ros.diagnostics import Diagnostics
 from nfodd_ros.membership import RunMembership
 from nfodd_ros.node import Node
 from nfodd_ros.parameters import declare_params, declare_run_params, read_params
-from nfodd_ros.qos import CREDIT_QOS, SAMPLE_QOS, SETPOINT_QOS, WEIGHTS_QOS
+from nfodd_ros.qos import (CREDIT_QOS, LATCHED_EVENT_QOS, SAMPLE_QOS, SETPOINT_QOS,
+                           WEIGHTS_QOS)
 from nfodd_ros.runner import main_for
 from nfodd_ros.watch import RateLimitedLog, WaitingLogger, steady_timer
 
@@ -115,6 +118,8 @@ class RecorderNode(Node):
         self.bag_dir = Path(p["bag_dir"])
         for t in self.topics:  # channels in the table's order
             self.bag.add_topic(t, T.FLOAT64_TYPE, "sensor_reliable")
+        for t, typ in T.EVENT_TOPICS.items():  # accepted setpoint, control_enabled
+            self.bag.add_topic(t, typ, "latched_history")
         self.status_file = Path(p["status_file"]) if p["status_file"] else None
         self._status_written = ("", -1, 0)  # (state, recorded, gaps) in the file
         self._status_t = 0.0
@@ -178,6 +183,9 @@ class RecorderNode(Node):
                                      WEIGHTS_QOS)
         self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint,
                                  SETPOINT_QOS)
+        for t, cls in ((T.ACCEPTED_SETPOINT, Setpoint), (T.CONTROL_ENABLED, ControlEnabled)):
+            self.create_subscription(cls, t, lambda m, t=t: self._on_event(t, m),
+                                     LATCHED_EVENT_QOS)
 
     def _join(self) -> bool:
         """Subscribe once the run is joined; refuse (one line, exit code 1) a run in progress."""
@@ -276,6 +284,12 @@ class RecorderNode(Node):
     def _on_setpoint(self, msg) -> None:
         if self._t_end is None:
             self.bag.write_float64(T.FLYING_HEIGHT_SETPOINT, self.recorded, float(msg.data))
+
+    def _on_event(self, topic: str, msg) -> None:
+        """An accepted setpoint or control_enabled change: logged at the sample it applies to."""
+        k = int(msg.sample_index)
+        if self._t_end is None and k < self.n_total:
+            self.bag.write_cdr(topic, k * C.SAMPLE_PERIOD_NS, serialize_message(msg))
 
     def _check(self) -> None:
         if self._t_first is None:

@@ -52,6 +52,16 @@ def run_custom_data(scn: Scenario, backend: str, wall_s: Optional[float] = None,
     return d
 
 
+def write_events(w, events: dict) -> None:
+    """Write the accepted setpoints and control_enabled states as the graph's recorder does."""
+    for k, value, source in events.get(T.ACCEPTED_SETPOINT, ()):
+        w.write_event(T.ACCEPTED_SETPOINT, T.SETPOINT_TYPE, k, setpoint_nm=float(value),
+                      source=str(source))
+    for k, value, source in events.get(T.CONTROL_ENABLED, ()):
+        w.write_event(T.CONTROL_ENABLED, T.CONTROL_ENABLED_TYPE, k, enabled=bool(value),
+                      source=str(source))
+
+
 def write_inprocess_bag(result, bag_dir: Path) -> Path:
     """Write the in-process run as a bag with the same topics the graph's recorder writes."""
     custom = run_custom_data(result.scenario, "inprocess", result.wall_s, result.real_time_factor)
@@ -62,4 +72,5 @@ def write_inprocess_bag(result, bag_dir: Path) -> Path:
                 idx, ws = result.weights[topic]
                 for k, row in zip(idx.tolist(), ws):
                     w.write_filter_weights(topic, int(k), row)
+        write_events(w, getattr(result, "events", {}))
     return Path(bag_dir)

@@ -68,6 +68,20 @@ PER_SAMPLE_TOPICS = {
 MODEL_WEIGHTS = "/nfodd/aic/model_weights"  # nfodd_interfaces/msg/FilterWeights
 CONTROLLER_WEIGHTS = "/nfodd/aic/controller_weights"  # nfodd_interfaces/msg/FilterWeights
 FLYING_HEIGHT_SETPOINT = "/nfodd/flying_height_setpoint"  # std_msgs/msg/Float64, nm (input)
+#: The setpoint the controller accepted (topic, service or parameter; refused ones are not
+#: here), nfodd_interfaces/msg/Setpoint: once at the start and once per accepted change, with
+#: the first sample it applies to. Latched (transient local, the last SETPOINT_HISTORY kept), so
+#: a recorder that joins late knows the setpoint in force. Published by inverse_controller.
+ACCEPTED_SETPOINT = "/nfodd/aic/setpoint"
+#: The controller's control_enabled state, nfodd_interfaces/msg/ControlEnabled: once at the
+#: start and once per change (service or parameter), with its sample; latched like the above.
+CONTROL_ENABLED = "/nfodd/aic/control_enabled"
+#: Live status for a person watching, nfodd_interfaces/msg/Status, ~STATUS_RATE_HZ (wall clock):
+#: flying height mean and peak-to-peak over the last revolution, setpoint, phase, model error.
+STATUS = "/nfodd/status"
+STATUS_RATE_HZ = 10.0
+#: Latched history depth of ACCEPTED_SETPOINT and CONTROL_ENABLED (bounded in a long live run).
+SETPOINT_HISTORY = 100
 FLOW_CREDIT = "/nfodd/flow/recorder_progress"  # std_msgs/msg/UInt64, samples recorded
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
@@ -82,6 +96,11 @@ RESET_CONTROLLER = "/nfodd/aic/reset_controller"  # std_srvs/srv/Trigger
 
 FLOAT64_TYPE = "std_msgs/msg/Float64"
 FILTER_WEIGHTS_TYPE = "nfodd_interfaces/msg/FilterWeights"
+SETPOINT_TYPE = "nfodd_interfaces/msg/Setpoint"
+CONTROL_ENABLED_TYPE = "nfodd_interfaces/msg/ControlEnabled"
+STATUS_TYPE = "nfodd_interfaces/msg/Status"
+#: The event topics a run's bag holds besides the per-sample ones: topic -> message type.
+EVENT_TOPICS = {ACCEPTED_SETPOINT: SETPOINT_TYPE, CONTROL_ENABLED: CONTROL_ENABLED_TYPE}
 
 # --- who subscribes to what (the graph's nodes wait for these before publishing) ---------
 RECORDER = "recorder"
@@ -102,6 +121,7 @@ EXPECTED_SUBSCRIBERS = {
     PLANT_SUPERVISOR_STATE: (RECORDER,),
     MODEL_WEIGHTS: ("inverse_controller", RECORDER),
     CONTROLLER_WEIGHTS: (RECORDER,),
+    # ACCEPTED_SETPOINT, CONTROL_ENABLED: latched, nobody need be waited for
 }
 
 

@@ -5,6 +5,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 from rclpy.qos import ReliabilityPolicy
 
 from nfodd_common.constants import SAMPLE_LIVELINESS_LEASE_S
+from nfodd_common.topics import SETPOINT_HISTORY
 
 #: Depth of the per-sample topics' history: several times the plant's flow window.
 SAMPLE_QOS_DEPTH = 10000
@@ -28,4 +29,12 @@ WEIGHTS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=History
                          depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Flow credit (recorder -> plant): only the latest matters.
 CREDIT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                        depth=10, durability=DurabilityPolicy.VOLATILE)
+#: Accepted setpoint and control_enabled (publishers and the recorder): reliable and latched
+#: (transient local), the last SETPOINT_HISTORY changes kept for late joiners (ros2 bag record).
+LATCHED_EVENT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                               history=HistoryPolicy.KEEP_LAST, depth=SETPOINT_HISTORY,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Live status (/nfodd/status): default QoS, only the latest matters.
+STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                         depth=10, durability=DurabilityPolicy.VOLATILE)

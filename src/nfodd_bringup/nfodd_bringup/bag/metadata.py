@@ -17,6 +17,7 @@ from typing import Dict, Iterable, List, Mapping, Optional, Tuple, Union
 import yaml
 
 from nfodd_common.constants import SAMPLE_LIVELINESS_LEASE_S
+from nfodd_common.topics import SETPOINT_HISTORY
 
 from .records import BagError
 
@@ -47,6 +48,9 @@ QOS_PRESETS: Dict[str, dict] = {
                         "liveliness_lease_s": SAMPLE_LIVELINESS_LEASE_S},
     "sensor_data": {"history": 1, "depth": 5, "reliability": 2, "durability": 2},
     "latched": {"history": 1, "depth": 1, "reliability": 1, "durability": 1},
+    # the accepted setpoint and control_enabled (nfodd_ros.qos.LATCHED_EVENT_QOS)
+    "latched_history": {"history": 1, "depth": SETPOINT_HISTORY, "reliability": 1,
+                        "durability": 1},
     "clock": {"history": 1, "depth": 1, "reliability": 2, "durability": 2},
 }
 

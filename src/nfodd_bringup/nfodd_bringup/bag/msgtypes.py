@@ -199,3 +199,17 @@ def decode_filter_weights(data: bytes) -> Tuple[int, int, str, np.ndarray]:
     stamp = m.header.stamp
     return (stamp.sec * 1_000_000_000 + stamp.nanosec, int(m.sample_index), m.header.frame_id,
             np.array(m.weights, dtype=np.float64))
+
+
+def encode_message(type_name: str, **fields) -> bytes:
+    """Serialize a flat message of an installed type (primitive fields only; CDR, LE)."""
+    full = _full_name(type_name)
+    ts = typestore_with(full)
+    return bytes(ts.serialize_cdr(ts.types[full](**fields), full, little_endian=True))
+
+
+def decode_message(type_name: str, data: bytes) -> dict:
+    """Return the fields of a flat message of an installed type as a dict."""
+    full = _full_name(type_name)
+    m = typestore_with(full).deserialize_cdr(bytes(data), full)
+    return {k: getattr(m, k) for k in m.__dataclass_fields__ if k != "__msgtype__"}

@@ -215,6 +215,13 @@ class BagWriter:
         ts = int(sample_index) * SAMPLE_PERIOD_NS
         self._add_extra(t, ts, msgtypes.encode_filter_weights(sample_index, weights, ts))
 
+    def write_event(self, topic: str, msg_type: str, sample_index: int, **fields) -> None:
+        """One flat event message (e.g. nfodd_interfaces/Setpoint) logged at sample_index."""
+        t = self._topic_of_type(topic, msg_type, "latched_history")
+        self._add_extra(t, int(sample_index) * SAMPLE_PERIOD_NS,
+                        msgtypes.encode_message(msg_type, sample_index=int(sample_index),
+                                                **fields))
+
     def write_uint64(self, topic: str, log_time_ns: int, value: int) -> None:
         """One std_msgs/UInt64 message (e.g. the recorder's flow credit)."""
         t = self._topic_of_type(topic, msgtypes.UINT64, "default")
