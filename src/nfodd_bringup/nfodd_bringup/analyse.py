@@ -4,9 +4,14 @@
 Optionally also figures and an HTML report.
 
 Exit codes: 0 success (warnings possible), 2 the bag cannot be analysed (missing, empty,
-corrupt, not an MCAP bag, or lacking the scenario's topics) or bad arguments. Errors are one
-line, ``error: ...``, on stderr; a truncated bag is analysed up to its last complete chunk
-with a ``warning: ...`` line.
+corrupt, not an MCAP bag, or without any of the graph's per-sample topics) or bad arguments.
+Errors are one line, ``error: ...``, on stderr; a truncated bag is analysed up to its last
+complete chunk with a ``warning: ...`` line.
+
+Partial and late bags (``ros2 bag record`` of some topics, started mid-run): each per-sample
+topic is placed at the samples its log times give (:func:`place_samples`: log time k x 100 us is
+sample k), what can be computed is, and every metric that cannot is one ``not computed: why``
+line in the table, in the JSON (``not_computed``: key -> why) and in the report.
 """
 
 from __future__ import annotations
@@ -16,8 +21,11 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
+import numpy as np
+
+from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.params import ConfigError
 
@@ -25,7 +33,7 @@ from . import bag as bagmod
 from .analysis_spec import (AFTER_WINDOW_FROM_CONTROL_S, BEFORE_WINDOW_FROM_CONTROL_S,
                             TAKEOFF_ZOOM_S, TRACKING_WINDOW_FROM_CONTROL_S, AnalysisSpec,
                             MetricsError, analysis_spec)
-from .bag import BagError, read_bag
+from .bag import BagError, msgtypes, read_bag
 from .metrics import compute_metrics, json_safe
 from .progress import Progress
 from .recording import KEY_SCENARIO_FULL
@@ -65,7 +73,11 @@ def build_parser(prog: str = "nfodd analyse") -> argparse.ArgumentParser:
                    help=f"the run's scenario ({', '.join(SCENARIOS)}, or its parameter .yaml "
                         f"file); default: the one recorded in the bag")
     p.add_argument("--json", metavar="FILE", help='write {"scenario": NAME, "metrics": {...}}')
-    p.add_argument("--report", metavar="DIR", help="write PNG figures and index.html to DIR")
+    rep = p.add_mutually_exclusive_group()
+    rep.add_argument("--report", metavar="DIR", help="write PNG figures and index.html to DIR")
+    rep.add_argument("--no-report", action="store_true",
+                     help="no figures or HTML, the table (and --json) only: the default "
+                          "without --report, as 'nfodd run --no-report'")
     w = p.add_argument_group("windows and timing (override the bag's scenario parameters)")
     w.add_argument("--before", nargs=2, type=float, metavar=("A", "B"),
                    help=f"flying height 'before' window (default: control start "
@@ -158,6 +170,75 @@ def spec_for_bag(custom: dict, scenario_arg: Optional[str]) -> AnalysisSpec:
                        "NAME or --scenario FILE.yaml")
 
 
+#: log times beyond this are no simulated time of a run (the bag was recorded on wall clock)
+_MAX_SIM_TIME_NS = 10 ** 6 * 10 ** 9  # 10^6 s
+
+
+def place_samples(data) -> Tuple[Dict[str, np.ndarray], Dict[str, int], List[str]]:
+    """
+    Place each per-sample topic's messages at their samples, from their log times.
+
+    Returns (signals, first_samples, notes): ``signals[topic][i]`` is sample
+    ``first_samples[topic] + i``. Log times on the 100 us grid (both nfodd backends, and a
+    ``ros2 bag record --use-sim-time`` of a graph whose /clock steps per sample) give the sample
+    exactly, a hole inside a topic is NaN; log times off the grid (a recorder's receive times
+    in simulated time) are taken as consecutive samples from the first one's, with a note.
+    Raises :class:`AnalyseError` for wall-clock log times (no sample can be known from them)
+    or two messages at one sample.
+    """
+    P = C.SAMPLE_PERIOD_NS
+    signals: Dict[str, np.ndarray] = {}
+    first: Dict[str, int] = {}
+    notes: List[str] = []
+    for topic in T.PER_SAMPLE_TOPICS:
+        v = data.float64.get(topic)
+        if v is None or not len(v):
+            continue
+        lt = np.asarray(data.log_time_ns.get(topic, np.arange(len(v)) * P), dtype=np.int64)
+        if lt.size != len(v):
+            lt = np.arange(len(v), dtype=np.int64) * P
+        if int(lt[-1]) > _MAX_SIM_TIME_NS:
+            raise AnalyseError(f"{topic}: log times are wall-clock time, not the run's "
+                               "simulated time, so no sample can be placed (record with "
+                               "'ros2 bag record --use-sim-time', or the nfodd recorder)")
+        if np.all(lt % P == 0):
+            k = lt // P
+            k0 = int(k[0])
+            d = np.diff(k)
+            if d.size and np.any(d <= 0):
+                raise AnalyseError(f"{topic}: {int(np.count_nonzero(d <= 0))} message(s) at a "
+                                   "sample already taken: not one message per sample")
+            if d.size and np.any(d > 1):
+                x = np.full(int(k[-1]) - k0 + 1, np.nan)
+                x[k - k0] = v
+                notes.append(f"{topic}: {x.size - len(v)} sample(s) missing inside the "
+                             f"recording (samples {k0}-{int(k[-1])}): NaN there")
+                v = x
+        else:
+            k0 = int(np.rint(lt[0] / P))
+            notes.append(f"{topic}: log times are not on the 100 us sample grid (receive "
+                         f"times?): samples taken as consecutive from sample {k0} "
+                         f"(t = {k0 * C.SAMPLE_PERIOD_S:g} s)")
+        signals[topic] = np.asarray(v, dtype=float)
+        first[topic] = k0
+    return signals, first, notes
+
+
+def _events(data, topic: str) -> Optional[List[dict]]:
+    """Decode an event topic (accepted setpoint, control_enabled); None if not recorded."""
+    if topic not in data.topics:
+        return None
+    out, bad = [], 0
+    for _, payload in data.other.get(topic, []):
+        try:
+            out.append(msgtypes.decode_message(T.EVENT_TOPICS[topic], payload))
+        except Exception:  # noqa: BLE001 - a damaged message is skipped with a warning
+            bad += 1
+    if bad:
+        data.warnings.append(f"{topic}: {bad} undecodable message(s) skipped")
+    return sorted(out, key=lambda m: int(m["sample_index"]))
+
+
 def analyse(args: argparse.Namespace, out=None, err=None) -> int:
     """Run the analysis for parsed arguments; raises BagError/AnalyseError for user errors."""
     out = sys.stdout if out is None else out
@@ -180,13 +261,37 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
             free_zoom_s=args.free_zoom)
     except MetricsError as e:
         raise AnalyseError(str(e)) from None
-    have = {t for t, v in data.float64.items() if len(v)}
-    missing = [t for t in REQUIRED_TOPICS[spec.kind] if t not in have]
-    if missing:
-        what = "has no messages on" if data.topics else "has no topics, needs"
-        raise AnalyseError(f"{args.bag}: bag {what} {', '.join(missing)} "
-                           f"(needed for scenario '{spec.name}'; recorded by another program?)")
-    metrics = compute_metrics(spec, data.float64)
+    signals, first, notes = place_samples(data)
+    if not signals:
+        need = ", ".join(REQUIRED_TOPICS[spec.kind])
+        what = "has no messages on any per-sample topic" if data.topics else "has no topics"
+        raise AnalyseError(f"{args.bag}: bag {what} (scenario '{spec.name}' needs {need}; "
+                           f"recorded by another program?)")
+    late = {t: k for t, k in first.items() if k > 0}
+    if late:
+        k0 = min(late.values())
+        notes.append(f"the recording starts late: first sample {k0} (t = "
+                     f"{k0 * C.SAMPLE_PERIOD_S:g} s) on {len(late)} of {len(first)} topic(s)")
+    for note in notes:
+        print(f"warning: {note}", file=err)
+    setpoints = _events(data, T.ACCEPTED_SETPOINT)
+    enabled = _events(data, T.CONTROL_ENABLED)
+    metrics = compute_metrics(
+        spec, signals, first_samples=first,
+        setpoints=None if setpoints is None else [(int(m["sample_index"]), m["setpoint_nm"])
+                                                  for m in setpoints])
+    if setpoints is None and spec.kind == "flying_height":
+        metrics["_missing"].append(f"setpoint_steps, setpoint_changes: {T.ACCEPTED_SETPOINT} "
+                                   "is not in the bag (recorded before it existed, or not "
+                                   "recorded)")
+    if setpoints is not None:
+        metrics["accepted_setpoints"] = [
+            {"t_s": round(int(m["sample_index"]) * C.SAMPLE_PERIOD_S, 10),
+             "setpoint_nm": float(m["setpoint_nm"]), "source": m["source"]} for m in setpoints]
+    if enabled is not None:
+        metrics["control_enabled_changes"] = [
+            {"t_s": round(int(m["sample_index"]) * C.SAMPLE_PERIOD_S, 10),
+             "enabled": bool(m["enabled"]), "source": m["source"]} for m in enabled]
     for m in metrics.get("_missing", []):
         print(f"warning: not computed: {m}", file=err)
 
@@ -202,13 +307,14 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
         print(report.format_table(rows), file=out)
 
     if args.json:
-        payload = {"scenario": spec.name, "metrics": json_safe(metrics)}
+        payload = {"scenario": spec.name, "metrics": json_safe(metrics),
+                   "not_computed": report.not_computed(metrics), "notes": notes}
         try:
             Path(args.json).write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
         except OSError as e:
             raise AnalyseError(f"cannot write {args.json}: {e.strerror or e}") from None
 
-    if args.report:
+    if args.report and not args.no_report:
         from .figures import make_figures
         out_dir = Path(args.report)
         try:
@@ -217,10 +323,11 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
             raise AnalyseError(f"cannot create {out_dir}: {e.strerror or e}") from None
         bar = Progress("figures", err, plain=False, keep=False)
         try:
-            figs, notes = make_figures(data, spec, metrics, out_dir, progress=bar.step)
+            figs, fig_notes = make_figures(data, spec, metrics, out_dir, progress=bar.step,
+                                           signals=signals, first_samples=first)
         finally:
             bar.close()
-        notes = list(metrics.get("_missing", [])) + notes
+        fig_notes = list(metrics.get("_missing", [])) + fig_notes
         bag_info = {"path": args.bag, "files": ", ".join(data.files),
                     "size (bytes)": data.file_size, "chunks": data.chunks,
                     "simulated duration (s)": f"{data.duration_s:.4f}",
@@ -230,7 +337,7 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
                   for t, typ in sorted(data.topics.items())]
         index = report.write_html(out_dir, title=f"nfodd run: {spec.name}", rows=rows,
                                   figures=figs, spec=spec, bag_info=bag_info, topics=topics,
-                                  warnings=data.warnings, notes=notes,
+                                  warnings=data.warnings + notes, notes=fig_notes,
                                   custom_data=data.custom_data)
         if not args.quiet:
             print(f"report: {index} ({len(figs)} figures)", file=out)

@@ -29,6 +29,11 @@ Files, each with the paper's figure number and content:
     controller weights over time (heat map and a few taps)
 ``fig_supervisor.png`` (not in the paper)
     the plant-side safety supervisor's state over the run, with the true flying height
+``fig_setpoint_steps.png`` (not in the paper)
+    every accepted setpoint change: the LDV flying height, its one-revolution mean, the
+    accepted setpoint and the settling band, one panel per step (the first six)
+
+A recording that starts late is drawn at its samples' times (NaN, not drawn, before).
 
 A hysteresis or flying-height run with other parameters than the paper's (stroke, setpoint)
 gets an unnumbered file, e.g. ``fig_flying_height_1200.png``.
@@ -36,6 +41,7 @@ gets an unnumbered file, e.g. ``fig_flying_height_1200.png``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -50,6 +56,7 @@ from nfodd_common import topics as T
 from .analysis_spec import AnalysisSpec, Window
 from .metrics import reference_output
 from .report import fmt
+from .steps import SETTLING_BAND_FRACTION, format_step, revolution_mean
 
 TS = C.SAMPLE_PERIOD_S
 
@@ -449,13 +456,58 @@ def supervisor(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
                  "the true flying height.")
 
 
+def setpoint_steps(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
+    """One panel per accepted setpoint step: fh, its revolution mean, setpoint, band."""
+    steps = metrics.get("setpoint_steps")
+    if steps is None:
+        return Drawn(note="setpoint steps: no accepted setpoints in the bag")
+    if not steps:
+        return Drawn(note="setpoint steps: the setpoint did not change during the recording")
+    topic = T.LDV_FLYING_HEIGHT_NM
+    if not _has(data, topic):
+        return Drawn(note=f"setpoint steps: no {topic} topic")
+    fh = data.float64[topic]
+    mean = revolution_mean(fh)
+    shown = steps[:6]
+    plt = pyplot()
+    fig, axes = plt.subplots(len(shown), 1, figsize=(9, 2.6 * len(shown)), squeeze=False)
+    ends = [s["t_s"] for s in steps[1:]] + [len(fh) * TS]
+    for ax, st, t_next in zip(axes[:, 0], shown, ends):
+        settle = st.get("settling_time_s")
+        settled = isinstance(settle, float) and math.isfinite(settle)
+        a = max(0.0, st["t_s"] - 0.05)
+        b = min(t_next, st["t_s"] + max(0.1, 2.0 * settle)) if settled else t_next
+        t, y = _zoom(fh, a, b)
+        ax.plot(t, y, lw=0.5, color="0.6", label="LDV flying height")
+        t, m = _zoom(mean, a, b)
+        ax.plot(t, m, lw=1.2, label="one-revolution mean")
+        ax.step([a, st["t_s"], b], [st["from_nm"], st["to_nm"], st["to_nm"]], where="post",
+                color="k", lw=0.9, label="accepted setpoint")
+        band = SETTLING_BAND_FRACTION * abs(st["step_nm"])
+        ax.axhspan(st["to_nm"] - band, st["to_nm"] + band, color="g", alpha=0.12,
+                   label=f"+-{100 * SETTLING_BAND_FRACTION:g} % of the step")
+        if settled:
+            ax.axvline(st["t_s"] + settle, color="g", lw=0.8, ls="--")
+        ax.set_title(format_step(st), fontsize=9)
+        ax.set_ylabel("nm")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=2)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    more = f" (the first {len(shown)} of {len(steps)})" if len(steps) > len(shown) else ""
+    return _save(fig, out_dir, "fig_setpoint_steps.png",
+                 f"Accepted setpoint steps{more}: LDV flying height, its one-revolution mean, "
+                 f"the setpoint and the settling band; dashed: settled.")
+
+
 FigureFn = Callable[..., Drawn]
 
 _BY_KIND = {
     "hysteresis": [("hysteresis loops", hysteresis_loops)],
     "tracking": [("tracking", tracking_run), ("tracking zoom", tracking_zoom)],
     "flying_height": [("free flying height", free_flight), ("free flying zoom", free_flight_zoom),
-                      ("flying-height control", flying_height_control)],
+                      ("flying-height control", flying_height_control),
+                      ("setpoint steps", setpoint_steps)],
 }
 _ALWAYS = [("Bode plot", bode_model), ("modelling error", model_error),
            ("controller weights", controller_weights), ("supervisor", supervisor)]
@@ -467,9 +519,20 @@ def figures_for(spec: AnalysisSpec) -> List[Tuple[str, FigureFn]]:
 
 
 def make_figures(data, spec: AnalysisSpec, metrics, out_dir: Path,
-                 progress: Optional[Callable[[int, int, str], None]] = None
-                 ) -> Tuple[List[Tuple[str, str]], List[str]]:
-    """Write the PNGs of a run into out_dir; returns ([(file, caption)], [notes])."""
+                 progress: Optional[Callable[[int, int, str], None]] = None,
+                 signals=None, first_samples=None) -> Tuple[List[Tuple[str, str]], List[str]]:
+    """
+    Write the PNGs of a run into out_dir; returns ([(file, caption)], [notes]).
+
+    ``signals`` / ``first_samples``: the per-sample topics placed at their samples
+    (``analyse.place_samples``); a topic that starts late is drawn from its first sample.
+    """
+    if signals is not None:
+        placed = {}
+        for t, v in signals.items():
+            k0 = int((first_samples or {}).get(t, 0))
+            placed[t] = np.concatenate([np.full(k0, np.nan), v]) if k0 > 0 else v
+        data = dataclasses.replace(data, float64=dict(data.float64, **placed))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = figures_for(spec)

@@ -80,6 +80,15 @@ Keys, each with its run kind and definition:
     samples with true flying height <= 0 after the take-off: the start of the first flight
     (h > 0) lasting 10 ms (the plant's definition; sampled at t_k, the plant's own count also
     has the integration sub-steps)
+``setpoint_steps`` (flying_height, when the caller has the accepted setpoints)
+    every accepted setpoint change: a list of {t_s, from_nm, to_nm, step_nm, settling_time_s,
+    overshoot_pct, overshoot_nm, peak_time_s} (:mod:`nfodd_bringup.steps`); ``setpoint_changes``
+    their count
+
+A recording that starts late (``first_samples``: topic -> the sample of its first element, e.g.
+a ``ros2 bag record`` started mid-run) is analysed over what it holds: a window that begins
+before a topic's first sample is not computed (named in ``_missing`` with the reason); counts
+(contact, LDV validity) and the supervisor's transitions are over the recorded samples.
 
 Loop width (:func:`loop_width_pct`): the input's samples are split into monotonic runs (rising:
 input increasing, falling: decreasing); on a grid of 201 input levels spanning the central 90 %
@@ -103,6 +112,7 @@ from nfodd_plant_sim.plant import TAKEOFF_MIN_FLIGHT_S
 from nfodd_plant_sim.supervisor import STATE_NAMES
 
 from .analysis_spec import AnalysisSpec, MetricsError, default_aic_window
+from .steps import step_metrics
 
 __all__ = ["MetricsError", "compute_metrics", "convergence_time_s", "default_aic_window",
            "loop_width_pct", "model_error_db", "as_spec", "json_safe", "supervisor_fault",
@@ -257,11 +267,29 @@ def convergence_time_s(fh: np.ndarray, setpoint_nm: float, control_start_s: floa
 class _Results:
     """The metrics of one run as they are computed, and what could not be, with why."""
 
-    def __init__(self, signals: Mapping[str, np.ndarray]):
-        self.sig = {k: np.asarray(v, dtype=float).ravel() for k, v in signals.items()
-                    if v is not None}
+    def __init__(self, signals: Mapping[str, np.ndarray],
+                 first_samples: Optional[Mapping[str, int]] = None):
+        #: topic -> sample of the first recorded element (0 unless the recording started late)
+        self.first = {k: int(v) for k, v in (first_samples or {}).items() if int(v) > 0}
+        self.sig = {}
+        for k, v in signals.items():
+            if v is None:
+                continue
+            x = np.asarray(v, dtype=float).ravel()
+            k0 = self.first.get(k, 0)
+            if k0 and x.size:  # element i is sample i: NaN before the first recorded sample
+                x = np.concatenate([np.full(k0, np.nan), x])
+            self.sig[k] = x
         self.out: Dict[str, object] = {}
         self.missing: List[str] = []
+
+    def recorded(self, topic: str) -> np.ndarray:
+        """Return the recorded samples of a topic (without the late start's NaN prefix)."""
+        return self.sig[topic][self.first.get(topic, 0):]
+
+    def start(self, topics: Sequence[str]) -> int:
+        """Return the first sample every one of ``topics`` has."""
+        return max((self.first.get(t, 0) for t in topics), default=0)
 
     def need(self, keys: Sequence[str], topics: Sequence[str]) -> bool:
         absent = [t for t in topics if t not in self.sig or len(self.sig[t]) == 0]
@@ -276,6 +304,11 @@ class _Results:
         if _idx(w[0]) < 0 or _idx(w[1]) > n:
             self.missing.append(f"{', '.join(keys)}: {label} [{w[0]:g}, {w[1]:g}] s is outside "
                                 f"the recorded {n * TS:g} s")
+            return False
+        k0 = self.start(topics)
+        if _idx(w[0]) < k0:
+            self.missing.append(f"{', '.join(keys)}: {label} [{w[0]:g}, {w[1]:g}] s begins "
+                                f"before the recording (it starts at {k0 * TS:g} s)")
             return False
         return True
 
@@ -380,6 +413,10 @@ def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
         r.missing.append("fh_mean_error_after_nm: needs fh_mean_after_nm")
     if r.need(["convergence_time_s"], [fh]):
         why = convergence_unavailable(len(sig[fh]), spec.control_start_s)
+        free_from = max(0.0, spec.control_start_s - CONVERGENCE_FREE_SPAN_S)
+        if not why and _idx(free_from) < r.start([fh]):
+            why = (f"the recording starts at {r.start([fh]) * TS:g} s, after the free flight "
+                   f"it compares with ({free_from:g} s)")
         if why:
             r.missing.append(f"convergence_time_s: {why}")
         else:
@@ -400,11 +437,11 @@ def _model_error(spec: AnalysisSpec, r: _Results) -> None:
     if r.inside(keys[:1], w, pair, "identification window"):
         r.out["model_error_db"] = model_error_db(_window(me[:n], *w), _window(sl[:n], *w))
     w_end = (n * TS - MODEL_ERROR_END_SPAN_S, n * TS)
-    if w_end[0] >= 0:
+    if w_end[0] >= r.start(pair) * TS:
         r.out["model_error_db_end"] = model_error_db(_window(me[:n], *w_end),
                                                      _window(sl[:n], *w_end))
     else:
-        r.missing.append("model_error_db_end: run shorter than 0.5 s")
+        r.missing.append("model_error_db_end: recording shorter than 0.5 s")
 
 
 #: metrics key -> bit of the LDV validity mask it counts
@@ -421,6 +458,7 @@ def _ldv_validity(r: _Results) -> None:
     v = r.sig.get(T.LDV_VALIDITY)
     if v is None or v.size == 0:
         return  # a bag from before the validity topic: nothing to say, nothing missing
+    v = r.recorded(T.LDV_VALIDITY)
     r.out["ldv_invalid_samples"] = float(np.count_nonzero(v != 0.0))
     is_mask = np.isfinite(v) & (v >= 0.0) & (v < 16.0) & (v == np.floor(v))
     bits = np.where(is_mask, v, 0.0).astype(np.int64)
@@ -439,15 +477,18 @@ def takeoff_sample(fh: np.ndarray) -> Optional[int]:
 
 
 def supervisor_metrics(codes: np.ndarray, fh: Optional[np.ndarray] = None,
-                       transitions: Optional[Sequence[Mapping]] = None) -> Dict[str, object]:
+                       transitions: Optional[Sequence[Mapping]] = None,
+                       first_sample: int = 0) -> Dict[str, object]:
     """
     Return the supervisor keys of the module docstring from the per-sample state codes.
 
     ``fh``: the true flying height (for ``contact_samples_after_takeoff``); ``transitions``:
     the supervisor's own record (``Supervisor.stats()["transitions"]``), whose reasons are
-    attached to the changes of the codes at the same samples.
+    attached to the changes of the codes at the same samples. ``first_sample``: the sample of
+    ``codes[0]`` (a recording that started late); ``fh`` starts there too.
     """
     codes = np.asarray(codes, dtype=float)
+    k_first = int(first_sample)
     out: Dict[str, object] = {}
     if codes.size == 0:
         return out
@@ -462,9 +503,9 @@ def supervisor_metrics(codes: np.ndarray, fh: Optional[np.ndarray] = None,
     trs = []
     for k in change.tolist():
         st = name(codes[k])
-        tr = {"t_s": round(k * TS, 10), "state": st}
-        if (k, st) in reasons:
-            tr["reason"] = reasons[(k, st)]
+        tr = {"t_s": round((k + k_first) * TS, 10), "state": st}
+        if (k + k_first, st) in reasons:
+            tr["reason"] = reasons[(k + k_first, st)]
         trs.append(tr)
     out["supervisor_final_state"] = name(codes[-1])
     out["supervisor_transitions"] = trs
@@ -515,8 +556,30 @@ def _supervisor(r: _Results) -> None:
     keys = ["supervisor_final_state", "supervisor_transitions", "time_to_safe_state_s",
             "contact_samples_after_takeoff"]
     if r.need(keys, [T.PLANT_SUPERVISOR_STATE]):
-        r.out.update(supervisor_metrics(r.sig[T.PLANT_SUPERVISOR_STATE],
-                                        r.sig.get(T.PLANT_FLYING_HEIGHT_NM)))
+        r.out.update(_supervisor_recorded(r))
+
+
+def _supervisor_recorded(r: _Results, transitions=None) -> Dict[str, object]:
+    """supervisor_metrics over the recorded supervisor codes (and true flying height)."""
+    k0 = r.first.get(T.PLANT_SUPERVISOR_STATE, 0)
+    fh = r.sig.get(T.PLANT_FLYING_HEIGHT_NM)
+    if fh is not None:
+        fh = fh[k0:]  # NaN where it was not recorded: neither flight nor contact
+    return supervisor_metrics(r.recorded(T.PLANT_SUPERVISOR_STATE), fh, transitions, k0)
+
+
+def _steps(spec: AnalysisSpec, r: _Results, setpoints) -> None:
+    """The accepted setpoint changes and each step's settling time and overshoot."""
+    keys = ["setpoint_steps", "setpoint_changes"]
+    if setpoints is None:
+        return  # the caller did not say (a bag without the topic says so itself)
+    fh = T.LDV_FLYING_HEIGHT_NM if T.LDV_FLYING_HEIGHT_NM in r.sig else T.PLANT_FLYING_HEIGHT_NM
+    if not r.need(keys, [fh]):
+        return
+    k0 = r.first.get(fh, 0)
+    steps = step_metrics(r.recorded(fh), setpoints, k0)
+    r.out["setpoint_changes"] = float(len(steps))
+    r.out["setpoint_steps"] = steps
 
 
 _BY_KIND: Dict[str, Callable[[AnalysisSpec, _Results], None]] = {
@@ -537,20 +600,26 @@ def json_safe(obj):
 
 
 def compute_metrics(spec: Union[AnalysisSpec, Mapping], signals: Mapping[str, np.ndarray],
-                    transitions: Optional[Sequence[Mapping]] = None) -> Dict[str, object]:
+                    transitions: Optional[Sequence[Mapping]] = None,
+                    setpoints: Optional[Sequence[Tuple[int, float]]] = None,
+                    first_samples: Optional[Mapping[str, int]] = None) -> Dict[str, object]:
     """
     Compute the figures of merit of one run (see the module docstring for every key).
 
     ``transitions``: the supervisor's own record with reasons (in-process runs), if any.
+    ``setpoints``: the accepted setpoints as (sample, nm), for ``setpoint_steps``; None: not
+    known (no ``setpoint_steps`` key, nothing in ``_missing``). ``first_samples``: topic -> the
+    sample of its first element (a late recording; default 0).
     """
     spec = as_spec(spec)
-    r = _Results(signals)
+    r = _Results(signals, first_samples)
     _BY_KIND[spec.kind](spec, r)
+    if spec.kind == "flying_height":
+        _steps(spec, r, setpoints)
     _model_error(spec, r)
     _ldv_validity(r)
     _supervisor(r)
     if transitions and "supervisor_transitions" in r.out:
-        r.out.update(supervisor_metrics(r.sig[T.PLANT_SUPERVISOR_STATE],
-                                        r.sig.get(T.PLANT_FLYING_HEIGHT_NM), transitions))
+        r.out.update(_supervisor_recorded(r, transitions))
     r.out["_missing"] = r.missing
     return r.out

@@ -86,6 +86,10 @@ LABELS = {
     "supervisor_transitions": "safety supervisor transitions (time of the new state)",
     "time_to_safe_state_s": "time from fault detection to parked head (s)",
     "contact_samples_after_takeoff": "samples in contact after take-off",
+    "setpoint_changes": "accepted setpoint changes (steps)",
+    "setpoint_steps": "setpoint step",
+    "accepted_setpoints": "accepted setpoints (t s: nm, source)",
+    "control_enabled_changes": "control_enabled (t s: state, source)",
 }
 
 
@@ -124,6 +128,14 @@ def fmt_metric(key: str, v) -> str:
         return "not parked"
     if key == "time_to_safe_state_s":
         return f"{v:.4f}"
+    if key == "accepted_setpoints":
+        return "; ".join(f"{e['t_s']:.4f} s: {e['setpoint_nm']:g} nm ({e['source']})"
+                         for e in v) if v else "none"
+    if key == "control_enabled_changes":
+        return "; ".join(f"{e['t_s']:.4f} s: {'on' if e['enabled'] else 'off'} ({e['source']})"
+                         for e in v) if v else "none"
+    if key == "setpoint_changes" and isinstance(v, float) and math.isfinite(v):
+        return f"{v:.0f}"
     if key in ("contact_samples", "contact_samples_after_takeoff") and isinstance(v, float) \
             and math.isfinite(v):
         return f"{v:.0f}"
@@ -132,17 +144,45 @@ def fmt_metric(key: str, v) -> str:
 
 def metrics_rows(spec: AnalysisSpec, metrics: Mapping, extra: Optional[Mapping] = None
                  ) -> List[Tuple[str, str, str, str]]:
-    """Rows (key, label, paper, this run): the paper's metrics first, then the rest."""
+    """
+    Rows (key, label, paper, this run): the paper's metrics first, then the rest.
+
+    Each setpoint step is a row of its own; every metric that was not computed is a row
+    "not computed: why" (from ``_missing``).
+    """
+    from .steps import format_step
     paper = PAPER.get(spec.paper_experiment or "", {})
+    why = not_computed(metrics)
     rows = []
     keys = [k for k in paper] + [k for k in metrics if not k.startswith("_") and k not in paper]
     for k in keys:
         pv = paper.get(k)
-        rows.append((k, LABELS.get(k, k), pv[1] if pv else "",
-                     fmt_metric(k, metrics[k]) if k in metrics else "not computed"))
+        if k == "setpoint_steps" and k in metrics:
+            for i, st in enumerate(metrics[k], start=1):
+                rows.append((k, f"setpoint step {i}", "", format_step(st)))
+            continue
+        if k in metrics:
+            run = fmt_metric(k, metrics[k])
+        else:
+            run = f"not computed: {why[k]}" if k in why else "not computed"
+        rows.append((k, LABELS.get(k, k), pv[1] if pv else "", run))
+    shown = {r[0] for r in rows}
+    for k, reason in why.items():
+        if k not in shown and k not in metrics:
+            rows.append((k, LABELS.get(k, k), "", f"not computed: {reason}"))
     for k, (label, ptxt, run) in (extra or {}).items():
         rows.append((k, label, ptxt, run))
     return rows
+
+
+def not_computed(metrics: Mapping) -> dict:
+    """``_missing`` lines ("key, key: why") as key -> why."""
+    out: dict = {}
+    for line in metrics.get("_missing", []) or []:
+        keys, _, reason = str(line).partition(": ")
+        for k in keys.split(", "):
+            out.setdefault(k.strip(), reason)
+    return out
 
 
 def format_table(rows: Sequence[Tuple[str, str, str, str]]) -> str:
