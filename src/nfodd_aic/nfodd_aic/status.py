@@ -9,10 +9,10 @@ assignment is ~30 ns, a numpy scalar store ~100 ns); :meth:`LiveStatus.summary` 
 peak-to-peak without a monotonic deque.
 
 The model error is the prediction error of the controller's model copy over the last
-revolution, e(k) = (d(k) - mean d) - sum_i w_i (u(k-i) - mean u), with d the measured slider,
+revolution, e(k) = d(k) - sum_i w_i u(k-i) with its mean removed, d the measured slider,
 u the drive applied at k and w the copy in use: the modeler's own e(k) travels on a 10 kHz topic
 the controller does not subscribe to (a subscription costs a callback per sample), and the
-window means stand in for the modeler's DC blockers (whose corner is below 1 Hz, far below one
+window mean stands in for the modeler's DC blockers (whose corner is below 1 Hz, far below one
 revolution's 90 Hz).
 """
 
@@ -92,9 +92,9 @@ class LiveStatus:
             # drives of samples k-n-taps+2 .. k: the regressors of the window's n samples
             u = self._last(self._u, n + taps - 1, self.k)
             d = self._last(self._d, n, self.k)
-            y = np.convolve(u - u.mean(), w, mode="valid")  # y[j] = sum_i w_i u(k_j - i)
-            e = (d - d.mean()) - y
-            e = e[ok]
+            y = np.convolve(u, w, mode="valid")  # y[j] = sum_i w_i u(k_j - i)
+            e = (d - y)[ok]
             if e.size:
+                e = e - e.mean()  # the modeler's DC blockers: offsets are not model error
                 out["model_error_rms_nm"] = float(math.sqrt(float(np.mean(e * e))))
         return out

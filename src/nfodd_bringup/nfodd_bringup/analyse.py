@@ -224,7 +224,7 @@ def place_samples(data) -> Tuple[Dict[str, np.ndarray], Dict[str, int], List[str
     return signals, first, notes
 
 
-def _events(data, topic: str) -> Optional[List[dict]]:
+def events_in_bag(data, topic: str) -> Optional[List[dict]]:
     """Decode an event topic (accepted setpoint, control_enabled); None if not recorded."""
     if topic not in data.topics:
         return None
@@ -274,8 +274,8 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
                      f"{k0 * C.SAMPLE_PERIOD_S:g} s) on {len(late)} of {len(first)} topic(s)")
     for note in notes:
         print(f"warning: {note}", file=err)
-    setpoints = _events(data, T.ACCEPTED_SETPOINT)
-    enabled = _events(data, T.CONTROL_ENABLED)
+    setpoints = events_in_bag(data, T.ACCEPTED_SETPOINT)
+    enabled = events_in_bag(data, T.CONTROL_ENABLED)
     metrics = compute_metrics(
         spec, signals, first_samples=first,
         setpoints=None if setpoints is None else [(int(m["sample_index"]), m["setpoint_nm"])

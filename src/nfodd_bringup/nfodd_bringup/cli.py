@@ -3,7 +3,7 @@
 
     nfodd run <scenario> [--backend inprocess|graph] [--seed N] [--duration S]
                          [--json FILE] [--out DIR] [--no-report] [--composed]
-    nfodd analyse <bag> [--json FILE] [--report DIR] ...
+    nfodd analyse <bag> [--json FILE] [--report DIR | --no-report] ...
     nfodd sweep <scenario> --seeds 1-50 [--set key=v1,v2 ...] --out DIR   (see sweep/)
     nfodd scenarios
 """
@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
+from nfodd_common import topics as T
 from nfodd_common.params import ConfigError
 
 from .analysis_spec import MetricsError, analysis_spec
@@ -113,7 +114,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
             raise CliError(str(e)) from None
         metrics = compute_metrics(spec, result.signals,
-                                  result.stats["supervisor"]["transitions"])
+                                  result.stats["supervisor"]["transitions"],
+                                  setpoints=[(k, v) for k, v, _ in
+                                             result.events.get(T.ACCEPTED_SETPOINT, ())])
         rtf, wall = result.real_time_factor, result.wall_s
     else:
         from .graph import GraphError, run_graph
@@ -127,7 +130,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         data = read_bag(g.bag_dir)
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
-        metrics = compute_metrics(spec, data.float64)
+        sps = analysemod.events_in_bag(data, T.ACCEPTED_SETPOINT)
+        metrics = compute_metrics(spec, data.float64, setpoints=None if sps is None else [
+            (int(m["sample_index"]), m["setpoint_nm"]) for m in sps])
         wall = g.wall_s
         rtf = scn.duration_s / wall if wall > 0 else float("nan")
 
@@ -142,8 +147,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                            f"(the bag {bag_dir} is kept)") from None
     # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
     argv = [str(bag_dir)]
-    if not args.no_report:
-        argv += ["--report", str(out / "report")]
+    argv += ["--no-report"] if args.no_report else ["--report", str(out / "report")]
     rc = analysemod.main(argv)
     if rc == 0 and not args.no_report:
         print(f"nfodd: open {(out / 'report' / 'index.html').resolve()}", file=sys.stderr)

@@ -23,7 +23,8 @@ the raw samples. With Delta = new - old setpoint:
     when that largest excursion (towards and beyond the new setpoint) happened, from the step
 
 Samples the moving mean cannot be formed at (the first and last half revolution of the
-recording) are not used. Pure numpy: no ROS, no bag.
+recording, a hole) or that already see the next step (an interval's last half revolution) are
+not used. Pure numpy: no ROS, no bag.
 """
 
 from __future__ import annotations
@@ -48,8 +49,11 @@ def revolution_mean(x: np.ndarray, span: int = REV_SAMPLES) -> np.ndarray:
     out = np.full(x.size, np.nan)
     if x.size < span or span < 1:
         return out
-    c = np.concatenate([[0.0], np.cumsum(x)])
-    m = (c[span:] - c[:-span]) / span  # m[i]: mean of x[i .. i+span-1]
+    good = np.isfinite(x)
+    c = np.concatenate([[0.0], np.cumsum(np.where(good, x, 0.0))])
+    cnt = np.concatenate([[0], np.cumsum(good)])
+    full = (cnt[span:] - cnt[:-span]) == span  # a window with a NaN (a hole) is no mean
+    m = np.where(full, (c[span:] - c[:-span]) / span, np.nan)  # m[i]: mean of x[i .. i+span-1]
     lo = (span - 1) // 2
     out[lo:lo + m.size] = m
     return out
@@ -96,7 +100,8 @@ def step_response(fh: np.ndarray, k_step: int, k_end: int, old_nm: float, new_nm
     nan = float("nan")
     mean = revolution_mean(fh)
     i0 = max(0, k_step - first_sample)
-    i1 = min(len(fh), k_end - first_sample)
+    # the mean of the interval's last half revolution already sees the next step: not used
+    i1 = min(len(fh), k_end - first_sample) - (REV_SAMPLES - 1 - (REV_SAMPLES - 1) // 2)
     seg = mean[i0:i1] if i1 > i0 else mean[0:0]
     ok = np.isfinite(seg)
     if not ok.any() or delta == 0.0:
@@ -105,6 +110,9 @@ def step_response(fh: np.ndarray, k_step: int, k_end: int, old_nm: float, new_nm
         return out
     sign = 1.0 if delta > 0 else -1.0
     band = SETTLING_BAND_FRACTION * abs(delta)
+    # the recording's last half revolution has no mean: the interval ends before it
+    last = int(np.flatnonzero(ok)[-1])
+    seg, ok = seg[:last + 1], ok[:last + 1]
     inside = ok & (np.abs(seg - new_nm) <= band)
     # the last sample outside the band (or not evaluable) ends the search
     outside = np.flatnonzero(~inside)

@@ -417,7 +417,8 @@ def _align(bag, out: BagData) -> None:
     :class:`BagError`; a gap is a warning. Per-sample topics of different lengths (a run that
     ended in a fault: the plant goes on until the head is parked after the controller stopped)
     keep every sample, with a warning: the n-th message is sample n on every topic, so they
-    stay aligned from sample 0 and an analysis uses the samples it has.
+    stay aligned from sample 0 and an analysis uses the samples it has. A recording that starts
+    late (its first log time is not 0) is placed by its log times (``analyse.place_samples``).
     """
     try:
         gaps = [str(g) for g in json.loads(out.custom_data.get("sample_gaps", "[]") or "[]")]
@@ -433,9 +434,13 @@ def _align(bag, out: BagData) -> None:
     if len(set(lengths.values())) > 1:
         short = min(lengths, key=lengths.get)
         long_ = max(lengths, key=lengths.get)
+        starts = {t: int(out.log_time_ns[t][0]) for t in lengths
+                  if lengths[t] and t in out.log_time_ns}
+        where = ("aligned from sample 0" if not any(starts.values()) else
+                 "placed by their log times (the analysis does, nfodd analyse)")
         out.warnings.append(f"per-sample topics of different lengths ({short}: "
                             f"{lengths[short]}, {long_}: {lengths[long_]}): each keeps its "
-                            f"samples, aligned from sample 0")
+                            f"samples, {where}")
 
 
 def bag_summary(data: BagData) -> str:
