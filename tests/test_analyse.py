@@ -90,7 +90,18 @@ def tracking_bag(tmp_path_factory):
 
 
 def _expect(spec, cols):
-    return json_safe(compute_metrics(spec, cols))
+    m = json_safe(compute_metrics(spec, cols))
+    if spec.get("kind") == "flying_height":  # these bags have no accepted-setpoint topic
+        m["_missing"].append(f"setpoint_steps, setpoint_changes: {T.ACCEPTED_SETPOINT} is not "
+                             "in the bag (recorded before it existed, or not recorded)")
+    return m
+
+
+def _doc(scenario, metrics):
+    """The JSON nfodd analyse writes: metrics, each not-computed key with why, notes."""
+    from nfodd_bringup.report import not_computed
+    return {"scenario": scenario, "metrics": metrics, "not_computed": not_computed(metrics),
+            "notes": []}
 
 
 def _pngs_ok(d: Path, names):
@@ -129,7 +140,7 @@ def test_tracking_bag_and_window_options(tracking_bag, tmp_path, capsys):
     got = json.loads(jf.read_text())
     sc = {"name": "tracking", "kind": "tracking", "identification_end_s": 2.0,
           "control_start_s": 2.0}
-    assert got == {"scenario": "tracking", "metrics": _expect(sc, cols)}
+    assert got == _doc("tracking", _expect(sc, cols))
     assert got["metrics"]["tracking_error_peak_nm"] == pytest.approx(30, rel=1e-3)
     assert got["metrics"]["tracking_error_pct"] == pytest.approx(1.5, rel=1e-3)
     html = _pngs_ok(rd, ["fig09_tracking.png", "fig10_tracking_zoom.png", "fig_bode_model.png",
@@ -254,7 +265,7 @@ def test_bag_with_unknown_name_and_no_parameters(tmp_path, capsys):
                weights=False)
     jf = tmp_path / "a.json"
     assert analyse.main([str(q), "--json", str(jf), "--quiet"]) == 0
-    assert json.loads(jf.read_text()) == {"scenario": "my-run", "metrics": _expect(spec, cols)}
+    assert json.loads(jf.read_text()) == _doc("my-run", _expect(spec, cols))
 
 
 def test_help(capsys):

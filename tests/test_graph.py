@@ -30,6 +30,8 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from nfodd_bringup import graph as G  # noqa: E402
+from nfodd_bringup.analyse import events_in_bag  # noqa: E402
+from nfodd_bringup.recording import write_inprocess_bag  # noqa: E402
 from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
 from nfodd_bringup.run_status import RunStatus, read_status, write_status  # noqa: E402
@@ -110,6 +112,16 @@ def test_graph_equals_inprocess(tmp_path, composed):
         gidx, gw = data.weights[topic]
         assert np.array_equal(gidx, idx), topic
         assert np.array_equal(gw, w), topic
+    # the accepted setpoint and control_enabled: the same events, at the same samples, as the
+    # in-process bag writes them
+    inproc = tmp_path / "inprocess-bag"
+    write_inprocess_bag(ref, inproc)
+    ref_data = read_bag(inproc)
+    for topic in T.EVENT_TOPICS:
+        assert events_in_bag(data, topic) == events_in_bag(ref_data, topic), topic
+        assert np.array_equal(data.log_time_ns[topic], ref_data.log_time_ns[topic]), topic
+        assert data.topics[topic] == ref_data.topics[topic] == T.EVENT_TOPICS[topic]
+    assert [m["setpoint_nm"] for m in events_in_bag(data, T.ACCEPTED_SETPOINT)] == [1650.0]
     assert data.custom_data["backend"] == "graph"
     # every node got the run's id; the recorder wrote it, and found no gap
     assert res.run_id.startswith("run-") and data.custom_data["run_id"] == res.run_id
@@ -139,6 +151,7 @@ def test_graph_equals_inprocess(tmp_path, composed):
 # ------------------------------------------------------------------------------ 2
 @pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
 def test_setpoint_changes_mid_run(tmp_path, composed):
+    from nfodd_interfaces.msg import Status
     from nfodd_interfaces.srv import SetFlyingHeight
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
@@ -169,6 +182,8 @@ def test_setpoint_changes_mid_run(tmp_path, composed):
     try:
         credit = {"n": 0}
         node.create_subscription(UInt64, T.FLOW_CREDIT, lambda m: credit.__setitem__("n", m.data), 10)
+        statuses: list = []
+        node.create_subscription(Status, T.STATUS, statuses.append, 10)
         pub = node.create_publisher(Float64, T.FLYING_HEIGHT_SETPOINT, 10)
         cli = node.create_client(SetFlyingHeight, T.SET_FLYING_HEIGHT)
         pcli = node.create_client(SetParameters, "/nfodd/inverse_controller/set_parameters")
@@ -204,6 +219,16 @@ def test_setpoint_changes_mid_run(tmp_path, composed):
             assert not pr.results[0].successful, bad
         r = call(cli, SetFlyingHeight.Request(height_nm=float("nan")))
         assert r.setpoint_nm == 1200.0
+        # the live status (~10 Hz) shows the new setpoint and the last revolution's numbers
+        deadline = time.monotonic() + 60
+        while (not any(m.setpoint_nm == 1200.0 for m in statuses) and th.is_alive()
+               and time.monotonic() < deadline):
+            ex.spin_once(timeout_sec=0.05)
+        late = [m for m in statuses if m.setpoint_nm == 1200.0]
+        assert late, f"no /nfodd/status with the new setpoint ({len(statuses)} received)"
+        assert late[-1].phase == "controlling" and late[-1].control_enabled
+        assert 0 < late[-1].flying_height_mean_nm < 5000 and late[-1].flying_height_pp_nm > 0
+        assert late[-1].model_error_rms_nm >= 0 and late[-1].sample_index >= 11500
         assert th.is_alive() and credit["n"] < C.samples(scn.duration_s), \
             "the service calls were only answered once the run was over"
         th.join(timeout=120)
@@ -218,6 +243,12 @@ def test_setpoint_changes_mid_run(tmp_path, composed):
     assert changed_at <= len(fh) - 8000, f"setpoint changed too late to settle (sample {changed_at})"
     tail_mean = float(np.mean(fh[-3000:]))
     assert abs(tail_mean - 1200.0) < 0.2 * 1200.0, tail_mean
+    # the accepted change is recorded at the sample it applied to; refused ones are not
+    sps = events_in_bag(data, T.ACCEPTED_SETPOINT)
+    assert [(m["setpoint_nm"], m["source"]) for m in sps] == [(1650.0, "initial"),
+                                                              (1200.0, "service")]
+    assert sps[0]["sample_index"] == 0 and 11500 <= sps[1]["sample_index"] < len(fh)
+    assert data.log_time_ns[T.ACCEPTED_SETPOINT][1] == sps[1]["sample_index"] * C.SAMPLE_PERIOD_NS
     log = (tmp_path / "logs" / ("composed.log" if composed else "inverse_controller.log")).read_text()
     assert "refused" in log and "Traceback" not in log
 

@@ -205,14 +205,14 @@ class InverseControllerNode(SampleNode):
 
     def _on_setpoint_topic(self, msg) -> None:
         ok, _ = self._apply_setpoint(msg.data, f"setpoint on {T.FLYING_HEIGHT_SETPOINT}",
-                                    "topic")
+                                     "topic")
         if ok:
             self._sync_param()
 
     def _on_set_srv(self, request, response):
         try:
             ok, msg = self._apply_setpoint(request.height_nm, f"service {T.SET_FLYING_HEIGHT}",
-                                         "service")
+                                           "service")
         except Exception as exc:  # noqa: BLE001  never crash on a request
             ok, msg = False, f"error: {exc}"
         if ok:

@@ -569,7 +569,7 @@ def _supervisor_recorded(r: _Results, transitions=None) -> Dict[str, object]:
 
 
 def _steps(spec: AnalysisSpec, r: _Results, setpoints) -> None:
-    """The accepted setpoint changes and each step's settling time and overshoot."""
+    """Add the accepted setpoint changes and each step's settling time and overshoot."""
     keys = ["setpoint_steps", "setpoint_changes"]
     if setpoints is None:
         return  # the caller did not say (a bag without the topic says so itself)

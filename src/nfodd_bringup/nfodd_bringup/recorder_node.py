@@ -286,7 +286,7 @@ class RecorderNode(Node):
             self.bag.write_float64(T.FLYING_HEIGHT_SETPOINT, self.recorded, float(msg.data))
 
     def _on_event(self, topic: str, msg) -> None:
-        """An accepted setpoint or control_enabled change: logged at the sample it applies to."""
+        """Write an accepted setpoint or control_enabled change at the sample it applies to."""
         k = int(msg.sample_index)
         if self._t_end is None and k < self.n_total:
             self.bag.write_cdr(topic, k * C.SAMPLE_PERIOD_NS, serialize_message(msg))

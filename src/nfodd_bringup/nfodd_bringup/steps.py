@@ -59,8 +59,11 @@ def revolution_mean(x: np.ndarray, span: int = REV_SAMPLES) -> np.ndarray:
     return out
 
 
+Step = Tuple[int, float, float]
+
+
 def setpoint_steps(changes: Sequence[Tuple[int, float]],
-                   first_sample: int = 0) -> Tuple[Optional[float], List[Tuple[int, float, float]]]:
+                   first_sample: int = 0) -> Tuple[Optional[float], List[Step]]:
     """
     Return the setpoint in force at ``first_sample`` and the steps from there.
 
@@ -69,7 +72,7 @@ def setpoint_steps(changes: Sequence[Tuple[int, float]],
     """
     entries = sorted((int(k), float(v)) for k, v in changes)
     current: Optional[float] = None
-    steps: List[Tuple[int, float, float]] = []
+    steps: List[Step] = []
     for k, v in entries:
         if current is None or k <= first_sample:
             current = v
