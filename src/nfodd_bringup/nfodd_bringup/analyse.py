@@ -239,6 +239,45 @@ def events_in_bag(data, topic: str) -> Optional[List[dict]]:
     return sorted(out, key=lambda m: int(m["sample_index"]))
 
 
+def setpoint_pairs(setpoints: Optional[List[dict]]) -> Optional[List[Tuple[int, float]]]:
+    """(sample, nm) of decoded Setpoint messages, for compute_metrics; None stays None."""
+    if setpoints is None:
+        return None
+    return [(int(m["sample_index"]), float(m["setpoint_nm"])) for m in setpoints]
+
+
+def add_event_metrics(metrics: dict, spec: AnalysisSpec, setpoints: Optional[List[dict]],
+                      enabled: Optional[List[dict]]) -> None:
+    """
+    Add the accepted setpoints and control_enabled changes (decoded messages) to the metrics.
+
+    A flying-height run without the setpoint topic says, in ``_missing``, that its steps
+    cannot be found.
+    """
+    def t(m) -> float:
+        return round(int(m["sample_index"]) * C.SAMPLE_PERIOD_S, 10)
+
+    if setpoints is None and spec.kind == "flying_height":
+        metrics["_missing"].append(f"setpoint_steps, setpoint_changes: {T.ACCEPTED_SETPOINT} "
+                                   "is not in the bag (recorded before it existed, or not "
+                                   "recorded)")
+    if setpoints is not None:
+        metrics["accepted_setpoints"] = [
+            {"t_s": t(m), "setpoint_nm": float(m["setpoint_nm"]), "source": str(m["source"])}
+            for m in setpoints]
+    if enabled is not None:
+        metrics["control_enabled_changes"] = [
+            {"t_s": t(m), "enabled": bool(m["enabled"]), "source": str(m["source"])}
+            for m in enabled]
+
+
+def json_doc(scenario: str, metrics: dict, notes: Sequence[str] = ()) -> dict:
+    """The --json document: metrics, every metric not computed with why, the notes."""
+    from .report import not_computed
+    return {"scenario": scenario, "metrics": json_safe(metrics),
+            "not_computed": not_computed(metrics), "notes": list(notes)}
+
+
 def analyse(args: argparse.Namespace, out=None, err=None) -> int:
     """Run the analysis for parsed arguments; raises BagError/AnalyseError for user errors."""
     out = sys.stdout if out is None else out
@@ -275,23 +314,9 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
     for note in notes:
         print(f"warning: {note}", file=err)
     setpoints = events_in_bag(data, T.ACCEPTED_SETPOINT)
-    enabled = events_in_bag(data, T.CONTROL_ENABLED)
-    metrics = compute_metrics(
-        spec, signals, first_samples=first,
-        setpoints=None if setpoints is None else [(int(m["sample_index"]), m["setpoint_nm"])
-                                                  for m in setpoints])
-    if setpoints is None and spec.kind == "flying_height":
-        metrics["_missing"].append(f"setpoint_steps, setpoint_changes: {T.ACCEPTED_SETPOINT} "
-                                   "is not in the bag (recorded before it existed, or not "
-                                   "recorded)")
-    if setpoints is not None:
-        metrics["accepted_setpoints"] = [
-            {"t_s": round(int(m["sample_index"]) * C.SAMPLE_PERIOD_S, 10),
-             "setpoint_nm": float(m["setpoint_nm"]), "source": m["source"]} for m in setpoints]
-    if enabled is not None:
-        metrics["control_enabled_changes"] = [
-            {"t_s": round(int(m["sample_index"]) * C.SAMPLE_PERIOD_S, 10),
-             "enabled": bool(m["enabled"]), "source": m["source"]} for m in enabled]
+    metrics = compute_metrics(spec, signals, first_samples=first,
+                              setpoints=setpoint_pairs(setpoints))
+    add_event_metrics(metrics, spec, setpoints, events_in_bag(data, T.CONTROL_ENABLED))
     for m in metrics.get("_missing", []):
         print(f"warning: not computed: {m}", file=err)
 
@@ -307,8 +332,7 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
         print(report.format_table(rows), file=out)
 
     if args.json:
-        payload = {"scenario": spec.name, "metrics": json_safe(metrics),
-                   "not_computed": report.not_computed(metrics), "notes": notes}
+        payload = json_doc(spec.name, metrics, notes)
         try:
             Path(args.json).write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
         except OSError as e:

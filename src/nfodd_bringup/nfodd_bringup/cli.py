@@ -77,7 +77,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
     from .bag import BagError, read_bag
     from .inprocess import build_stages
-    from .metrics import compute_metrics, json_safe, supervisor_fault
+    from .metrics import compute_metrics, supervisor_fault
 
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
@@ -113,10 +113,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             write_inprocess_bag(result, bag_dir)
         except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
             raise CliError(str(e)) from None
+        sps = [{"sample_index": k, "setpoint_nm": v, "source": src}
+               for k, v, src in result.events[T.ACCEPTED_SETPOINT]]
+        ens = [{"sample_index": k, "enabled": v, "source": src}
+               for k, v, src in result.events[T.CONTROL_ENABLED]]
         metrics = compute_metrics(spec, result.signals,
                                   result.stats["supervisor"]["transitions"],
-                                  setpoints=[(k, v) for k, v, _ in
-                                             result.events.get(T.ACCEPTED_SETPOINT, ())])
+                                  setpoints=analysemod.setpoint_pairs(sps))
+        notes: list = []
         rtf, wall = result.real_time_factor, result.wall_s
     else:
         from .graph import GraphError, run_graph
@@ -130,16 +134,22 @@ def cmd_run(args: argparse.Namespace) -> int:
         data = read_bag(g.bag_dir)
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
+        try:
+            signals, first, notes = analysemod.place_samples(data)
+        except analysemod.AnalyseError as e:
+            raise CliError(f"{g.bag_dir}: {e}") from None
         sps = analysemod.events_in_bag(data, T.ACCEPTED_SETPOINT)
-        metrics = compute_metrics(spec, data.float64, setpoints=None if sps is None else [
-            (int(m["sample_index"]), m["setpoint_nm"]) for m in sps])
+        ens = analysemod.events_in_bag(data, T.CONTROL_ENABLED)
+        metrics = compute_metrics(spec, signals, first_samples=first,
+                                  setpoints=analysemod.setpoint_pairs(sps))
         wall = g.wall_s
         rtf = scn.duration_s / wall if wall > 0 else float("nan")
 
+    analysemod.add_event_metrics(metrics, spec, sps, ens)
     print(f"nfodd: {scn.duration_s:g} s simulated in {wall:.1f} s wall clock "
           f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
     if args.json:
-        doc = {"scenario": scn.name, "metrics": json_safe(metrics)}
+        doc = analysemod.json_doc(scn.name, metrics, notes)
         try:
             Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
         except OSError as exc:  # checked before the run; the disk may have filled since
