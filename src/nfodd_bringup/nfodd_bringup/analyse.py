@@ -67,6 +67,10 @@ def build_parser(prog: str = "nfodd analyse") -> argparse.ArgumentParser:
         epilog="Windows are in seconds of simulated time; the defaults follow from the "
                "scenario's phase times as the paper's do from its (fig. 10: 2.45-2.5 s; fig. "
                "14/15: 5-5.1 s and 9-9.1 s; fig. 13: 0.25-0.35 s and 2-2.1 s). "
+               "Every accepted setpoint change (/nfodd/aic/setpoint) is a step with its settling "
+               "time (one-revolution mean within 5 % of the step) and overshoot. A bag that "
+               "starts late or holds only some topics (ros2 bag record --use-sim-time) is "
+               "analysed over what it holds; each metric it cannot give is listed with why. "
                "Exit status: 0 ok, 2 error.")
     p.add_argument("bag", help="bag directory (with metadata.yaml) or .mcap file")
     p.add_argument("--scenario", metavar="NAME|FILE",
