@@ -276,7 +276,7 @@ def add_event_metrics(metrics: dict, spec: AnalysisSpec, setpoints: Optional[Lis
 
 
 def json_doc(scenario: str, metrics: dict, notes: Sequence[str] = ()) -> dict:
-    """The --json document: metrics, every metric not computed with why, the notes."""
+    """Return the --json document: metrics, each metric not computed with why, the notes."""
     from .report import not_computed
     return {"scenario": scenario, "metrics": json_safe(metrics),
             "not_computed": not_computed(metrics), "notes": list(notes)}
