@@ -1,10 +1,11 @@
 """
 ``recorder``: writes every per-sample topic of the graph into a rosbag2 MCAP bag.
 
-Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots
+Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots,
 to the setpoint input, and to the accepted setpoint and control_enabled (latched
-nfodd_interfaces Setpoint / ControlEnabled, logged at the sample they apply to); the log time of the n-th message on a per-sample topic is n x 100 us,
-other topics are logged at the sample time recorded so far. Publishes its progress (complete
+nfodd_interfaces Setpoint / ControlEnabled, logged at the sample they apply to); the log time
+of the n-th message on a per-sample topic is n x 100 us, the setpoint input is logged at the
+sample time recorded so far. Publishes its progress (complete
 samples written, std_msgs/UInt64) on /nfodd/flow/recorder_progress every ~100 samples: the
 plant's flow control. Once every per-sample topic holds samples(duration_s) messages the bag is
 closed and the node exits 0; on Ctrl-C the bag is closed too.
