@@ -3,7 +3,7 @@
 
     nfodd run <scenario> [--backend inprocess|graph] [--seed N] [--duration S]
                          [--json FILE] [--out DIR] [--no-report] [--composed]
-    nfodd analyse <bag> [--json FILE] [--report DIR] ...
+    nfodd analyse <bag> [--json FILE] [--report DIR | --no-report] ...
     nfodd sweep <scenario> --seeds 1-50 [--set key=v1,v2 ...] --out DIR   (see sweep/)
     nfodd scenarios
 """
@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from nfodd_common import constants as C
+from nfodd_common import topics as T
 from nfodd_common.params import ConfigError
 
 from .analysis_spec import MetricsError, analysis_spec
@@ -148,11 +149,13 @@ def _graph_aic_events(log_dir: Optional[Path]) -> list:
     return events
 
 
-def _write_json(path: Optional[str], scenario: str, metrics, bag_dir: Path) -> None:
-    from .metrics import json_safe
+def _write_json(path: Optional[str], scenario: str, metrics, bag_dir: Path,
+                notes: Sequence[str] = ()) -> None:
+    """Write the document `nfodd analyse --json` writes (metrics, not computed, notes)."""
+    from .analyse import json_doc
     if not path:
         return
-    doc = {"scenario": scenario, "metrics": json_safe(metrics)}
+    doc = json_doc(scenario, metrics, notes)
     try:
         Path(path).write_text(json.dumps(doc, indent=2) + "\n")
     except OSError as exc:  # checked before the run; the disk may have filled since
@@ -173,15 +176,15 @@ def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> int:
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
         try:
-            metrics = compute_metrics(spec, data.float64)
+            signals, first, notes = analysemod.place_samples(data)
+            metrics = compute_metrics(spec, signals, first_samples=first)
         except Exception as e:  # noqa: BLE001  a partial bag: say why, keep the error line
             print(f"nfodd: no metrics from the partial bag: {' '.join(str(e).split())}",
                   file=sys.stderr)
         else:
-            _write_json(args.json, scn.name, metrics, bag_dir)
+            _write_json(args.json, scn.name, metrics, bag_dir, notes)
             argv = [str(bag_dir)]
-            if not args.no_report:
-                argv += ["--report", str(out / "report")]
+            argv += ["--no-report"] if args.no_report else ["--report", str(out / "report")]
             analysemod.main(argv)  # its own one-line errors for what it cannot compute
     raise CliError(f"{err} (partial bag kept at {bag_dir})")
 
@@ -229,10 +232,17 @@ def cmd_run(args: argparse.Namespace) -> int:
                 write_inprocess_bag(result, bag_dir)
             except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
                 raise CliError(str(e)) from None
+            sps = [{"sample_index": k, "setpoint_nm": v, "source": src}
+                   for k, v, src in result.events[T.ACCEPTED_SETPOINT]]
+            ens = [{"sample_index": k, "enabled": v, "source": src}
+                   for k, v, src in result.events[T.CONTROL_ENABLED]]
             metrics = compute_metrics(spec, result.signals,
-                                      result.stats["supervisor"]["transitions"])
+                                      result.stats["supervisor"]["transitions"],
+                                      setpoints=analysemod.setpoint_pairs(sps))
+            notes: list = []
             if result.interrupted is not None:
-                _write_json(args.json, scn.name, metrics, bag_dir)
+                analysemod.add_event_metrics(metrics, spec, sps, ens)
+                _write_json(args.json, scn.name, metrics, bag_dir, notes)
                 signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
                 n = result.n_samples
                 print(f"nfodd: {_signal_name(signum)}: run stopped at sample {n}/"
@@ -240,7 +250,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                       file=sys.stderr)
                 return 128 + signum
         if stop.pending is not None:  # a signal while the bag was written: it is closed now
-            _write_json(args.json, scn.name, metrics, bag_dir)
+            analysemod.add_event_metrics(metrics, spec, sps, ens)
+            _write_json(args.json, scn.name, metrics, bag_dir, notes)
             print(f"nfodd: {_signal_name(stop.pending)}: stopped after the run, bag closed: "
                   f"{bag_dir}", file=sys.stderr)
             return 128 + stop.pending
@@ -262,18 +273,25 @@ def cmd_run(args: argparse.Namespace) -> int:
         data = read_bag(g.bag_dir)
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
-        metrics = compute_metrics(spec, data.float64)
+        try:
+            signals, first, notes = analysemod.place_samples(data)
+        except analysemod.AnalyseError as e:
+            raise CliError(f"{g.bag_dir}: {e}") from None
+        sps = analysemod.events_in_bag(data, T.ACCEPTED_SETPOINT)
+        ens = analysemod.events_in_bag(data, T.CONTROL_ENABLED)
+        metrics = compute_metrics(spec, signals, first_samples=first,
+                                  setpoints=analysemod.setpoint_pairs(sps))
         aic_off = aic_switched_off(_graph_aic_events(g.log_dir))
         wall = g.wall_s
         rtf = scn.duration_s / wall if wall > 0 else float("nan")
 
+    analysemod.add_event_metrics(metrics, spec, sps, ens)
     print(f"nfodd: {scn.duration_s:g} s simulated in {wall:.1f} s wall clock "
           f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
-    _write_json(args.json, scn.name, metrics, bag_dir)
+    _write_json(args.json, scn.name, metrics, bag_dir, notes)
     # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
     argv = [str(bag_dir)]
-    if not args.no_report:
-        argv += ["--report", str(out / "report")]
+    argv += ["--no-report"] if args.no_report else ["--report", str(out / "report")]
     rc = analysemod.main(argv)
     if rc == 0 and not args.no_report:
         print(f"nfodd: open {(out / 'report' / 'index.html').resolve()}", file=sys.stderr)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -43,11 +43,20 @@ def build_stages(scn: Scenario):
     return plant, ldv, modeler, ctrl
 
 
+#: A run-time command of an in-process run: (sample, name, value) with name ``setpoint_nm``
+#: or ``control_enabled``; applied before sample ``sample`` is processed, as the graph's node
+#: applies a setpoint topic, service call or parameter between two samples.
+Command = Tuple[int, str, object]
+
+
 @dataclass
 class RunResult:
     scenario: Scenario
     signals: dict  # topic -> np.ndarray (per sample)
     weights: dict = field(default_factory=dict)  # topic -> (sample indices, 2-D weights)
+    #: T.ACCEPTED_SETPOINT / T.CONTROL_ENABLED -> [(sample, value, source)], as the graph's
+    #: controller publishes them (the state at sample 0, then each accepted change)
+    events: dict = field(default_factory=dict)
     wall_s: float = 0.0
     stats: dict = field(default_factory=dict)
     #: the KeyboardInterrupt (e.g. graph.RunStopped of a SIGTERM) that stopped the run early;
@@ -64,11 +73,26 @@ class RunResult:
                 else float("nan"))
 
 
-def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] = None,
-                  keep_on_interrupt: bool = False) -> RunResult:
+def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict) -> None:
+    """Apply one command as the controller node does: refused setpoints leave no event."""
+    if name == "setpoint_nm":
+        if ctrl.set_setpoint(value)[0]:
+            events[T.ACCEPTED_SETPOINT].append((k, float(ctrl.setpoint_nm), "schedule"))
+    elif name == "control_enabled":
+        if bool(value) != bool(ctrl.control_enabled):
+            ctrl.control_enabled = bool(value)
+            events[T.CONTROL_ENABLED].append((k, bool(value), "schedule"))
+    else:
+        raise ValueError(f"unknown run-time command '{name}' (setpoint_nm, control_enabled)")
+
+
+def run_inprocess(scn: Scenario,
+                  progress: Optional[Callable[[int, int], None]] = None,
+                  commands: Sequence[Command] = (), keep_on_interrupt: bool = False) -> RunResult:
     """
     Play a scenario without ROS; deterministic for the scenario's seed.
 
+    ``commands``: run-time changes (:data:`Command`), e.g. ``[(12000, "setpoint_nm", 1200.0)]``.
     ``keep_on_interrupt``: a KeyboardInterrupt (SIGINT, or the CLI's SIGTERM / SIGHUP handler
     raising ``graph.RunStopped``) stops the loop and the result holds the samples completed so
     far and the exception in ``interrupted``, so the caller can still write the bag (otherwise
@@ -76,6 +100,11 @@ def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] 
     """
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
+    events = {T.ACCEPTED_SETPOINT: [(0, float(ctrl.setpoint_nm), "initial")],
+              T.CONTROL_ENABLED: [(0, bool(ctrl.control_enabled), "initial")]}
+    todo = sorted(((int(k), i, name, v) for i, (k, name, v) in enumerate(commands)),
+                  key=lambda c: (c[0], c[1]))
+    next_cmd = todo[0][0] if todo else n
     cols = np.empty((len(COLUMNS), n))
     model_w: list = []
     ctrl_w: list = []
@@ -87,6 +116,11 @@ def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] 
     interrupted = None
     try:
         for k in range(n):
+            if k >= next_cmd:
+                while todo and todo[0][0] <= k:
+                    _, _, name, v = todo.pop(0)
+                    _apply_command(ctrl, k, name, v, events)
+                next_cmd = todo[0][0] if todo else n
             u = drives.popleft()
             s = plant_step(u)
             dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
@@ -114,6 +148,7 @@ def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] 
         cols = cols[:, :done]
         model_w = [s for s in model_w if s[0] < done]
         ctrl_w = ctrl_w[:len(model_w)]
+        events = {t: [ev for ev in evs if ev[0] < max(done, 1)] for t, evs in events.items()}
     elif progress is not None:
         progress(n, n)
     signals = {name: cols[i] for i, name in enumerate(COLUMNS)}
@@ -127,4 +162,4 @@ def run_inprocess(scn: Scenario, progress: Optional[Callable[[int, int], None]] 
              "controller_guard_events": [tuple(ev) for ev in ctrl.guard_events],
              "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events]}
     return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats,
-                     interrupted=interrupted)
+                     events=events, interrupted=interrupted)
