@@ -231,7 +231,8 @@ def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
     p = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params),
                           "-p", "use_sim_time:=true"],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
-    expected = f"waiting for subscribers on {T.PLANT_DISK_NM}: ldv_sensors, recorder"
+    # a node started by hand does not wait for a recorder (require_recorder false by default)
+    expected = f"waiting for subscribers on {T.PLANT_DISK_NM}: ldv_sensors"
     lines: list = []
     reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, b"")),
                               daemon=True)
@@ -250,7 +251,7 @@ def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
     text = b"".join(lines).decode(errors="replace")
     assert p.returncode == 0, text
     assert "Traceback" not in text, text
-    assert expected in text, text
+    assert expected in text and f"{expected}, recorder" not in text, text
 
 
 def test_config_error_is_one_line(tmp_path):
@@ -351,7 +352,8 @@ def test_launch_file_compiles_and_references_existing_things(tmp_path):
             made.append(self)
 
     class _LC:
-        values = {"scenario": "flying-height-1650", "bag_dir": "", "record": "true", "composed": "false"}
+        values = {"scenario": "flying-height-1650", "bag_dir": "", "record": "true", "composed": "false",
+                  "real_time_factor": "0.0"}
 
         def __init__(self, name):
             self.name = name
@@ -388,6 +390,10 @@ def test_launch_file_compiles_and_references_existing_things(tmp_path):
         cfg = n.kw["parameters"][0]
         assert Path(cfg).is_file() and Path(cfg).name == "flying-height-1650.yaml"
         assert {"use_sim_time": True} in n.kw["parameters"]
+        # the experiment's settings, explicit (a node's defaults are those of a live node)
+        assert {"require_recorder": True} in n.kw["parameters"]
+    plant = next(n for n in nodes if n.kw["name"] == "plant_sim")
+    assert {"real_time_factor": 0.0} in plant.kw["parameters"]
 
 
 # ------------------------------------------------------------------------------ 6

@@ -2,12 +2,15 @@
 Start the nfodd node graph on a ROS 2 install.
 
     ros2 launch nfodd_bringup nfodd.launch.py scenario:=flying-height-1650 [bag_dir:=DIR]
-        [composed:=false] [record:=true]
+        [composed:=false] [record:=true] [real_time_factor:=0.0]
 
 The same processes and the same YAML (share/nfodd_bringup/config/<scenario>.yaml, or a .yaml
-path) as ``nfodd run --backend graph``: namespace /nfodd, use_sim_time true. When the recorder has
-finalised the bag it exits and the launch shuts the other nodes down. Every node gets the
-launch's ``run_id`` (see docs/architecture.md, run identity).
+path) as ``nfodd run --backend graph``: namespace /nfodd, use_sim_time true, the experiment's
+settings given explicitly (a node's defaults are those of a node started by hand):
+``require_recorder`` true (no sample lost from sample 0; false with ``record:=false``) and the
+plant's ``real_time_factor`` 0.0 (as fast as the graph can; 1.0 paces to the wall clock). When
+the recorder has finalised the bag it exits and the launch shuts the other nodes down. Every
+node gets the launch's ``run_id`` (see docs/architecture.md, run identity).
 """
 
 import os
@@ -53,15 +56,23 @@ def _nodes(context, *args, **kwargs):
     composed = _truthy(LaunchConfiguration("composed").perform(context))
     # one run id for every node of this launch (a node of another run refuses to join it);
     # no NFODD_PARENT_PID: launch's own shutdown stops these nodes, not the nfodd launcher
-    common = [params_file, {"use_sim_time": True}, {"run_id": f"launch-{uuid.uuid4().hex}"}]
-    if not record:
-        common.append({"require_recorder": False})
+    rtf_text = LaunchConfiguration("real_time_factor").perform(context)
+    try:
+        rtf = float(rtf_text)
+    except ValueError:
+        raise RuntimeError(f"real_time_factor:={rtf_text} is not a number") from None
+    # the nodes' own defaults are those of a node started by hand (live, paced): an
+    # experiment sets its settings explicitly
+    common = [params_file, {"use_sim_time": True}, {"run_id": f"launch-{uuid.uuid4().hex}"},
+              {"require_recorder": record}]
+    pacing = [{"real_time_factor": rtf}]
     recorder_params = [{"bag_dir": bag_dir, "scenario_path": params_file}]
     if composed:
         # no name=: a __node remap would rename all five nodes of the process and their
         # parameter-file sections would no longer match
         return [Node(package="nfodd_bringup", executable="composed", namespace=NAMESPACE,
-                     parameters=common + recorder_params, output="screen", on_exit=Shutdown())]
+                     parameters=common + recorder_params + pacing, output="screen",
+                     on_exit=Shutdown())]
     actions = []
     for name, package, executable in NODES:
         if name == "recorder" and not record:
@@ -71,6 +82,8 @@ def _nodes(context, *args, **kwargs):
         if name == "recorder":
             params += recorder_params
             kw["on_exit"] = Shutdown(reason="recorder finished the bag")
+        if name == "plant_sim":
+            params += pacing
         actions.append(Node(package=package, executable=executable, name=name, namespace=NAMESPACE,
                             parameters=params, output="screen", emulate_tty=True, **kw))
     return actions
@@ -87,5 +100,8 @@ def generate_launch_description():
         DeclareLaunchArgument("record", default_value="true", description="start the recorder"),
         DeclareLaunchArgument("composed", default_value="false",
                               description="all nodes in one process (the composed executable)"),
+        DeclareLaunchArgument("real_time_factor", default_value="0.0",
+                              description="plant pacing: 0 as fast as possible (experiments), "
+                                          "1.0 real time"),
         OpaqueFunction(function=_nodes),
     ])

@@ -4,8 +4,11 @@ The node-graph backend: start the nfodd nodes as processes, wait for the bag, te
 :func:`run_graph` writes ``out_dir/params.yaml`` (the scenario as a ROS 2 parameter file), starts
 ``recorder``, ``inverse_controller``, ``adaptive_modeler``, ``ldv_sensors`` and ``plant_sim`` (the
 installed console scripts, found through the ament index) in namespace /nfodd with
-``use_sim_time:=true``, logs each to ``out_dir/logs/<node>.log`` and follows the recorder's
-progress in its status file ``out_dir/recorder_status.json`` (:mod:`.run_status`). When the
+``use_sim_time:=true``, ``require_recorder:=true`` (an experiment loses no sample from sample
+0; a node started by hand does not wait for a recorder) and ``real_time_factor:=0.0`` (as fast
+as the graph can; a hand-started plant paces to the wall clock; ``real_time_factor`` of
+:func:`run_graph` sets another), logs each to ``out_dir/logs/<node>.log`` and follows the
+recorder's progress in its status file ``out_dir/recorder_status.json`` (:mod:`.run_status`). When the
 recorder has finalised the bag (exit 0) the other nodes are stopped with SIGINT (then SIGTERM,
 then SIGKILL). A node that dies early, a stalled run or a failed start
 raises :class:`GraphError` (one line, naming the node, plus the tail of its log); Ctrl-C stops
@@ -217,7 +220,7 @@ def stop_all(procs: List[_Proc], int_timeout: float = 5.0, term_timeout: float =
 def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
               composed: bool = False, progress: Optional[Callable[[int, int], None]] = None,
               node_log_dir: Optional[Path] = None,
-              require_recorder: bool = True, stall_timeout_s: float = 60.0,
+              real_time_factor: float = 0.0, stall_timeout_s: float = 60.0,
               extra_args: Optional[Dict[str, List[str]]] = None,
               check_domain: bool = True, run_id: Optional[str] = None) -> GraphResult:
     """
@@ -225,6 +228,7 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
 
     ``check_domain``: refuse (GraphError) when the domain already has nodes in /nfodd.
     ``run_id``: the run's id given to every node (default: a new ``run-<uuid4 hex>``).
+    ``real_time_factor``: the plant's pacing (0: as fast as possible; 1.0: real time).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -237,6 +241,9 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
     params.write_text(scn.to_params_yaml())
     status_path = out_dir / STATUS_FILE
     status_path.unlink(missing_ok=True)  # a previous run's
+    if scn.duration_s <= 0:
+        raise GraphError(f"scenario {scn.name}: duration_s {scn.duration_s:g} (0: unbounded, for "
+                         "nodes started by hand): a graph run needs a duration")
     n_total = C.samples(scn.duration_s)
 
     env = dict(os.environ)
@@ -255,10 +262,10 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
                              f"({shown}): stop them or pick another domain (ROS_DOMAIN_ID)")
     run_id = run_id or f"run-{uuid.uuid4().hex}"
 
+    # the experiment's settings, explicit: a node's defaults are those of a node started by hand
     common = ["--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true",
-              "-p", f"run_id:={run_id}"]
-    if not require_recorder:
-        common += ["-p", "require_recorder:=false"]
+              "-p", f"run_id:={run_id}", "-p", "require_recorder:=true"]
+    pacing = ["-p", f"real_time_factor:={float(real_time_factor)!r}"]
     rec_args = ["-p", f"bag_dir:={bag_dir}", "-p", f"scenario_path:={params}",
                 "-p", f"status_file:={status_path}"]
     specs = [COMPOSED] if composed else list(NODES)
@@ -267,6 +274,8 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
         cmd = [str(executable(pkg, exe))] + common
         if name in ("recorder", "composed"):
             cmd += rec_args
+        if name in ("plant_sim", "composed"):
+            cmd += pacing
         cmd += list((extra_args or {}).get(name, []))
         cmds.append((name, cmd))
 

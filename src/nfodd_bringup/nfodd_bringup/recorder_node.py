@@ -6,7 +6,17 @@ and to the setpoint input; the log time of the n-th message on a per-sample topi
 other topics are logged at the sample time recorded so far. Publishes its progress (complete
 samples written, std_msgs/UInt64) on /nfodd/flow/recorder_progress every ~100 samples: the
 plant's flow control. Once every per-sample topic holds samples(duration_s) messages the bag is
-closed and the node exits 0; on Ctrl-C the bag is closed too.
+closed and the node exits 0; on Ctrl-C the bag is closed too. ``duration_s`` 0 (a recording
+started by hand) records until Ctrl-C (SIGINT): the bag is finalised then (summary, footer,
+metadata.yaml), its custom data giving the duration recorded. The recorder keeps no
+per-sample history (the writer flushes a chunk at a time), so an unbounded recording grows the
+bag on disk, not the process.
+
+The bag starts at sample 0 on every topic only if the nodes wait for the recorder
+(``require_recorder`` true: ``nfodd run`` and the launch file set it): a per-sample message
+carries no sample index, the recorder counts them. So the recorder refuses, in one line and with
+exit code 1, a run whose nodes announce that they do not wait for it (started by hand with the
+live default) or that is past sample 0; ``ros2 bag record`` records such a run from any time.
 
 Parameters: bag_dir (required), scenario_path (the params file, for the bag's scenario
 description), compression (zstd | lz4 | none), credit_period_samples, status_file (a JSON
@@ -26,6 +36,7 @@ Each is logged (one line), listed in the status file's ``gaps`` and in the bag's
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -36,7 +47,7 @@ from std_msgs.msg import Float64, UInt64
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.cdr import decode_float64
-from nfodd_common.params import ConfigError
+from nfodd_common.params import UNBOUNDED_SAMPLES, ConfigError, run_samples, samples_text
 from nfodd_interfaces.msg import FilterWeights
 from nfodd_ros.diagnostics import Diagnostics
 from nfodd_ros.membership import RunMembership
@@ -100,11 +111,14 @@ class RecorderNode(Node):
             raise ConfigError("recorder: parameter 'bag_dir' is required (-p bag_dir:=DIR)")
         if p["scenario_path"]:
             self.scenario = load_scenario(p["scenario_path"], seed=int(run["seed"]),
-                                          duration_s=float(run["duration_s"]))
+                                          duration_s=float(run["duration_s"]),
+                                          unbounded_ok=True)
         else:
             self.scenario = Scenario(name=run["scenario"] or "unknown", seed=int(run["seed"]),
                                      duration_s=float(run["duration_s"]))
-        self.n_total = C.samples(run["duration_s"])
+        self.n_total = run_samples(run["duration_s"])
+        #: duration_s 0: record until Ctrl-C
+        self.unbounded = self.n_total >= UNBOUNDED_SAMPLES
         self.topics = list(T.PER_SAMPLE_TOPICS)
         try:
             self.bag = bagmod.BagWriter(p["bag_dir"], custom_data=custom_data_for(self.scenario),
@@ -157,7 +171,8 @@ class RecorderNode(Node):
         self.waiting = WaitingLogger(self)
         self.diag = Diagnostics(self, lambda: self.recorded, self.state,
                                 lambda: {"bag": str(self.bag_dir), "messages": self._total})
-        self.get_logger().info(f"recording {self.n_total} samples into {self.bag_dir}")
+        what = "until Ctrl-C" if self.unbounded else f"{self.n_total} samples"
+        self.get_logger().info(f"recording {what} into {self.bag_dir}")
         self._write_status()
 
     @property
@@ -186,12 +201,27 @@ class RecorderNode(Node):
         if verdict is None:
             return False
         if verdict:
-            self.get_logger().error(verdict)
-            self.exit_code = 1
-            if not self.done.done():
-                self.done.set_result(False)
+            self._refuse(verdict)
             return False
         self._subscribe()
+        return True
+
+    def _refuse(self, line: str) -> None:
+        self.get_logger().error(line)
+        self.exit_code = 1
+        if not self.done.done():
+            self.done.set_result(False)
+
+    def _nodes_not_waiting(self) -> bool:
+        """Refuse (one line, exit code 1) a run whose nodes do not wait for the recorder."""
+        names = self.membership.not_waiting_for_recorder() if self.membership else []
+        if not names:
+            return False
+        self._refuse(f"refusing to record: {', '.join(names)} do not wait for a recorder "
+                     "(require_recorder false, the default of a node started by hand), so "
+                     "the topics could not start at the same sample: start the nodes with "
+                     "-p require_recorder:=true (they wait for the recorder), or record a live "
+                     "run with ros2 bag record")
         return True
 
     def _liveliness_callback(self, i: int):
@@ -295,7 +325,8 @@ class RecorderNode(Node):
                 self.done.set_result(True)
 
     def _on_tick(self) -> None:
-        if self._t_end is not None or self.done.done() or not self._join():
+        if self._t_end is not None or self.done.done() or self._nodes_not_waiting() \
+                or not self._join():
             return
         if self.membership is not None:
             self.membership.announce(self.recorded)
@@ -306,7 +337,8 @@ class RecorderNode(Node):
         if self._t_end is None:
             if self._total == 0:
                 self.waiting(f"samples on {len(self.topics)} per-sample topics")
-            self._progress_log(f"recorded {self.recorded}/{self.n_total} samples")
+            self._progress_log(f"recorded {self.recorded}/{samples_text(self.n_total)} "
+                               "samples")
             self._write_status()
 
     def _write_status(self, wall_s=None, rtf=None) -> None:
@@ -321,7 +353,9 @@ class RecorderNode(Node):
             state = "done" if self._t_end is not None else "closed"
         else:
             state = "recording" if self._total else "waiting"
-        status = RunStatus(state=state, recorded=self.recorded, total=self.n_total,
+        # total 0: unbounded (the launcher never runs one)
+        status = RunStatus(state=state, recorded=self.recorded,
+                           total=0 if self.unbounded else self.n_total,
                            wall_s=wall_s, real_time_factor=rtf, run_id=self.run_id,
                            gaps=tuple(self.gaps))
         now = time.monotonic()
@@ -348,14 +382,17 @@ class RecorderNode(Node):
         rtf = self.recorded * C.SAMPLE_PERIOD_S / wall if wall > 0 else None
         if self._total:
             self._check_extra()
+        scn = self.scenario
+        if self.unbounded:  # the bag says how long it is
+            scn = dataclasses.replace(scn, duration_s=self.recorded * C.SAMPLE_PERIOD_S)
         try:
-            self.bag.update_custom_data(custom_data_for(self.scenario, wall, rtf, self.run_id,
+            self.bag.update_custom_data(custom_data_for(scn, wall, rtf, self.run_id,
                                                         self.gaps))
         except Exception as exc:  # noqa: BLE001
             self.get_logger().warning(f"custom data: {exc}")
         self.bag.close()
         self._write_status(wall, rtf)
-        self.get_logger().info(f"recorded {self.recorded}/{self.n_total} samples; "
+        self.get_logger().info(f"recorded {self.recorded}/{samples_text(self.n_total)} samples; "
                                f"bag closed: {self.bag_dir} (wall {wall:.2f} s, "
                                f"real-time factor {rtf if rtf is not None else float('nan'):.3f})")
 

@@ -22,7 +22,8 @@ from typing import Any, Optional
 
 import yaml
 
-from nfodd_common.params import ConfigError, check_entry, coerce_entry, describe, run_entry
+from nfodd_common.params import (UNBOUNDED_DURATION_S, ConfigError, check_entry, coerce_entry,
+                                 describe, run_entry)
 
 SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
              "flying-height-800")
@@ -171,7 +172,13 @@ class Scenario:
 
 
 def load_scenario(name_or_path: str, seed: Optional[int] = None,
-                  duration_s: Optional[float] = None) -> Scenario:
+                  duration_s: Optional[float] = None, unbounded_ok: bool = False) -> Scenario:
+    """
+    Load a scenario file; ``seed`` and ``duration_s`` override the file's.
+
+    A duration of 0 (unbounded, until Ctrl-C: nodes started by hand) is refused unless
+    ``unbounded_ok`` (the graph's recorder): an experiment needs a duration.
+    """
     path = scenario_path(name_or_path)
     try:
         doc = yaml.safe_load(path.read_text()) or {}
@@ -202,5 +209,9 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
     seed = run.get("seed", 1) if seed is None else check_run_value("seed", seed, "--seed: ")
     dur = (run.get("duration_s", 10.0) if duration_s is None
            else check_run_value("duration_s", duration_s, "--duration: "))
+    if dur == UNBOUNDED_DURATION_S and not unbounded_ok:
+        where = where if duration_s is None else "--duration: "
+        raise ConfigError(f"{where}duration_s = 0 (unbounded, until Ctrl-C) is for nodes "
+                          "started by hand; a run needs a duration in the range (0, 600] s")
     return Scenario(name=name, seed=seed, duration_s=float(dur), params=params,
                     path=os.fspath(path))

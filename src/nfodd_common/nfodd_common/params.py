@@ -22,6 +22,8 @@ import dataclasses
 import math
 from typing import Any, Mapping, Optional, TypeVar
 
+from .constants import SAMPLE_PERIOD_S, samples
+
 T = TypeVar("T")
 
 
@@ -127,9 +129,18 @@ def to_mapping(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
+#: ``duration_s`` of an unbounded run: the nodes run until Ctrl-C (SIGINT), the recorder
+#: records until then and closes the bag. What a node started by hand does; an experiment
+#: (a scenario file, ``nfodd run``, the launch file) has a duration.
+UNBOUNDED_DURATION_S = 0.0
+#: the sample count of an unbounded run: no run reaches it (4.6e14 s at 10 kHz), so the
+#: nodes' ``k < n_total`` tests need no special case
+UNBOUNDED_SAMPLES = 1 << 62
+
 #: Run-level parameters every node of a run reads (the ``/**`` section of a scenario file).
 #: The duration's upper bound keeps a run within memory (the in-process runner holds every
-#: sample: 10 minutes = 6e6 samples x 12 signals x 8 bytes = 0.6 GB).
+#: sample: 10 minutes = 6e6 samples x 12 signals x 8 bytes = 0.6 GB); 0 is unbounded (the
+#: graph's nodes only: they keep no per-sample history).
 RUN_PARAMS = (
     {"name": "scenario", "default": "", "type": str,
      "description": "scenario name (from the params file)", "lo": None, "hi": None,
@@ -137,10 +148,13 @@ RUN_PARAMS = (
     {"name": "seed", "default": 1, "type": int,
      "description": "run seed; each core adds its SEED_OFFSET_*", "lo": 0, "hi": 2**31 - 1,
      "read_only": True},
-    {"name": "duration_s", "default": 10.0, "type": float,
-     "description": "simulated duration (s)", "lo": 1e-4, "hi": 600.0, "read_only": True},
-    {"name": "require_recorder", "default": True, "type": bool,
-     "description": "wait for the recorder's subscriptions before publishing", "lo": None,
+    {"name": "duration_s", "default": UNBOUNDED_DURATION_S, "type": float,
+     "description": "simulated duration (s); 0: unbounded, until Ctrl-C (a node started by "
+                    "hand; experiments set theirs)", "lo": 0.0, "hi": 600.0, "read_only": True},
+    {"name": "require_recorder", "default": False, "type": bool,
+     "description": "wait for the recorder's subscriptions before publishing (no sample lost "
+                    "from sample 0: nfodd run and the launch file set it); false: publish as "
+                    "soon as the inputs flow, a recorder may join later", "lo": None,
      "hi": None, "read_only": True},
     {"name": "run_id", "default": "", "type": str,
      "description": "the run this node belongs to (the nfodd launcher sets it; empty: adopt "
@@ -157,3 +171,23 @@ def run_entry(name: str) -> dict:
         if d["name"] == name:
             return dict(d)
     raise KeyError(name)
+
+
+def run_samples(duration_s: float) -> int:
+    """
+    Return the sample count of a run of ``duration_s``; :data:`UNBOUNDED_SAMPLES` for 0.
+
+    A duration shorter than one sample (but not 0) is a :class:`ConfigError`.
+    """
+    if duration_s == UNBOUNDED_DURATION_S:
+        return UNBOUNDED_SAMPLES
+    n = samples(duration_s)
+    if n < 1:
+        raise ConfigError(f"parameter 'duration_s' = {duration_s!r} is shorter than one sample "
+                          f"({SAMPLE_PERIOD_S:g} s); 0 runs unbounded")
+    return n
+
+
+def samples_text(n: int) -> str:
+    """``n`` for a log line, ``unbounded`` for :data:`UNBOUNDED_SAMPLES`."""
+    return "unbounded" if n >= UNBOUNDED_SAMPLES else str(n)

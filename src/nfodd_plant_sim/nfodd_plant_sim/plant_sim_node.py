@@ -2,11 +2,23 @@
 ``plant_sim``: the rig's plant (PlantSim) as a ROS 2 node.
 
 Sample k is computed as soon as drive(k) arrived on /nfodd/pzt/drive (the n-th drive message is
-the drive of sample n) and the recorder's flow credit allows it: the plant never runs more than
-``flow_window_samples`` ahead of the samples the recorder wrote. Publishes the per-sample
-disk / slider / flying height / spindle index and the safety supervisor's state code
-(std_msgs/Float64, one message per sample) and /clock every ``clock_period_samples`` samples.
-Stops after ``duration_s``.
+the drive of sample n), the recorder's flow credit allows it (``require_recorder``: the plant
+never runs more than ``flow_window_samples`` ahead of the samples the recorder wrote; without
+it there is no flow control and a recorder's progress is ignored) and the pacing allows it.
+Publishes the per-sample disk / slider / flying height / spindle index and the safety
+supervisor's state code (std_msgs/Float64, one message per sample) and /clock every
+``clock_period_samples`` samples. Stops after ``duration_s`` (0: runs until Ctrl-C).
+
+Pacing (the plant is the graph's clock master, like a simulator's real-time update rate):
+``real_time_factor`` 1.0 (the default) keeps simulated time from running ahead of the wall
+clock: at wall time t after the first sample the plant may have computed at most
+``real_time_factor x t / 100 us`` samples, granted on a steady timer every
+:data:`PACE_PERIOD_S`; a graph that falls behind is not let to catch up in a burst (the grant
+never runs more than :data:`PACE_MAX_LEAD_S` of wall time ahead of the plant). 0 runs as fast
+as the graph can (the experiments: ``nfodd run`` and the launch file set it). Like the flow
+window, pacing only decides *when* a sample is computed, never its value (bit-exact). The
+achieved factor (simulated time over wall time since the first sample, on the pacing clock:
+never above the target) is in /diagnostics (``real_time_factor_achieved``).
 
 Drive watchdog (the graph's side of the supervisor's missing-drive input, docs/plant.md
 section 9): once the whole loop runs (:data:`WATCHDOG_ARM_SAMPLES` processed: the controller
@@ -19,7 +31,8 @@ node still waiting for its subscribers holds the drives back), a *lost* drive is
   while the plant waits);
 - its publisher disappeared (its count drops to zero after it had matched: a clean exit);
 - or the plant waited for the drive of one sample longer than ``drive_timeout_s`` (wall clock;
-  not while the flow window holds it): the backstop for a process that is alive but hung.
+  not while the flow window or the pacing holds it: a paced plant waits for its grant, not for
+  the drive): the backstop for a process that is alive but hung.
 
 After a fault the plant stops taking drives for good: every later drive is ignored (the retract
 is latched), it steps with no drive (``PlantSim.step(None)``: the supervisor holds, then
@@ -43,7 +56,7 @@ from std_msgs.msg import UInt64
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.cdr import encode_float64
-from nfodd_common.params import describe
+from nfodd_common.params import describe, samples_text
 from nfodd_ros.parameters import declare_params, read_params
 from nfodd_ros.qos import CREDIT_QOS, SAMPLE_QOS_DEPTH
 from nfodd_ros.runner import main_for
@@ -67,6 +80,12 @@ FAULT_MAX_SAMPLES = SAMPLE_QOS_DEPTH // 4
 #: longest wait (s, wall clock) for the subscribers to acknowledge the samples after a fault
 FAULT_ACK_TIMEOUT_S = 3.0
 
+#: period (s, wall clock) of the pacing timer: at real_time_factor 1 it grants 100 samples
+PACE_PERIOD_S = 0.01
+#: most wall time (s) the pacing grant runs ahead of the plant: a graph that fell behind
+#: (a loaded machine) goes on at the target rate instead of catching up in a burst
+PACE_MAX_LEAD_S = 0.05
+
 NODE_EXTRA_PARAMS = (
     {"name": "flow_window_samples", "default": 2000, "type": int, "lo": 1,
      "hi": SAMPLE_QOS_DEPTH // 2,
@@ -82,6 +101,12 @@ NODE_EXTRA_PARAMS = (
                     "loaded 2-core machine runs the graph at 0.01-0.1x real time and a healthy "
                     "process was seen silent for 2-30 s there; a real drive checks every "
                     "100 us sample (drive_hold_s)",
+     "read_only": True},
+    {"name": "real_time_factor", "default": 1.0, "type": float, "lo": 0.0, "hi": 100.0,
+     "description": "pacing: simulated time runs at most this many times the wall clock "
+                    "(1.0: real time, when the graph is fast enough); 0: as fast as possible "
+                    "(the experiments: nfodd run and the launch file set 0). Only delays "
+                    "samples, never changes them",
      "read_only": True},
 )
 
@@ -121,15 +146,65 @@ class PlantSimNode(SampleNode):
         self._drive_pub_names: list = []
         self._drive_queue = self.inputs[T.PZT_DRIVE]
         self._watchdog = steady_timer(self, min(0.05, self.drive_timeout_s / 10), self._watch)
-        #: samples the recorder wrote (None: no recorder, no flow control)
+        #: samples the recorder wrote (None: no recorder required, no flow control)
         self.credit = 0 if self.require_recorder else None
-        if self.credit is not None:
-            self.limit = min(self.n_total, self.credit + self.window)
+        #: pacing: target real-time factor (0: none), the samples granted so far (float) and
+        #: the pacing clock's start and last tick (monotonic s; None before the first sample)
+        self.rtf_target = float(extra["real_time_factor"])
+        self._pace_granted = 0.0
+        self._pace_t0 = None
+        self._pace_t = 0.0
+        self._pace_timer = None
+        self._update_limit()
         self._clock_pub = self.create_publisher(Clock, T.CLOCK, 10)
         self._clock_msg = Clock()
-        self.create_subscription(UInt64, T.FLOW_CREDIT, self._on_credit, CREDIT_QOS)
-        self.get_logger().info(f"plant_sim: {self.n_total} samples, flow window {self.window}, "
-                               f"seed {self.seed}")
+        if self.require_recorder:
+            self.create_subscription(UInt64, T.FLOW_CREDIT, self._on_credit, CREDIT_QOS)
+        pacing = (f"paced at {self.rtf_target:g}x real time" if self.rtf_target > 0
+                  else "not paced")
+        flow = f"flow window {self.window}" if self.require_recorder else "no recorder required"
+        self.get_logger().info(f"plant_sim: {samples_text(self.n_total)} samples, {flow}, "
+                               f"{pacing}, seed {self.seed}")
+
+    # ------------------------------------------------------------------ flow and pacing
+    def _update_limit(self) -> None:
+        """Samples below :attr:`limit` may be computed: the run, the flow window, the pacing."""
+        limit = self.n_total
+        if self.credit is not None:
+            limit = min(limit, self.credit + self.window)
+        if self.rtf_target > 0:
+            limit = min(limit, int(self._pace_granted))
+        self.limit = limit
+
+    def on_start(self) -> None:
+        if self.rtf_target > 0:
+            # the pacing clock starts with the first sample: nothing granted yet
+            self._pace_t0 = self._pace_t = time.monotonic()
+            self._pace_granted = float(self.k)
+            self._update_limit()
+            self._pace_timer = steady_timer(self, PACE_PERIOD_S, self._pace)
+
+    def _pace(self) -> None:
+        """Pacing tick: grant the samples of the wall time since the last tick."""
+        if self.fault_cause is not None or self.k >= self.n_total:
+            return
+        now = time.monotonic()
+        rate = self.rtf_target / C.SAMPLE_PERIOD_S  # samples per wall-clock second
+        granted = self._pace_granted + (now - self._pace_t) * rate
+        self._pace_t = now
+        # no catch-up burst: the grant stays within PACE_MAX_LEAD_S of the plant
+        self._pace_granted = min(granted, self.k + max(1.0, PACE_MAX_LEAD_S * rate))
+        before = self.limit
+        self._update_limit()
+        if self.limit > before:
+            self.process_ready()
+
+    def achieved_rtf(self) -> float:
+        """Simulated time over wall time since the first sample, on the pacing clock (or nan)."""
+        if self._pace_t0 is None:
+            return float("nan")
+        wall = time.monotonic() - self._pace_t0
+        return self.k * C.SAMPLE_PERIOD_S / wall if wall > 0 else float("nan")
 
     def step(self, drive_nm):
         # the outputs: disk, slider, flying height, spindle index, supervisor state
@@ -254,6 +329,8 @@ class PlantSimNode(SampleNode):
     def diag_values(self) -> dict:
         st = self.supervisor.stats()
         return {"credit": self.credit, "drive_backlog": len(self.inputs[T.PZT_DRIVE]),
+                "real_time_factor_target": f"{self.rtf_target:g}",
+                "real_time_factor_achieved": f"{self.achieved_rtf():.4f}",
                 **self.plant.stats(),
                 "supervisor_transitions": len(st["transitions"]),
                 "supervisor_last_transition": (
@@ -268,9 +345,9 @@ class PlantSimNode(SampleNode):
     def _on_credit(self, msg) -> None:
         if self.fault_cause is not None:
             return
-        if self.credit is None or msg.data > self.credit:
+        if msg.data > self.credit:
             self.credit = int(msg.data)
-            self.limit = min(self.n_total, self.credit + self.window)
+            self._update_limit()
             self.process_ready()
 
     def _publish_clock(self, k: int) -> None:

@@ -2,8 +2,9 @@
 Run identity: which run a node belongs to, and whether it may join the graph it finds.
 
 Every node of the graph announces itself on :data:`RUN_TOPIC` (std_msgs/String, JSON
-``{"run_id": str, "node": str, "sample": int}``; RELIABLE, TRANSIENT_LOCAL, depth 1: a late
-subscriber gets each live node's latest announcement at once). ``sample`` is how far the node
+``{"run_id": str, "node": str, "sample": int}``, a per-sample node adds
+``"waits_for_recorder": bool``, its ``require_recorder``; RELIABLE, TRANSIENT_LOCAL, depth 1: a
+late subscriber gets each live node's latest announcement at once). ``sample`` is how far the node
 got (samples processed, for the recorder samples recorded); it is re-announced at most every
 tick (0.25 s) when it changed, never per sample.
 
@@ -54,8 +55,10 @@ class RunMembership:
     (join) or the refusal line.
     """
 
-    def __init__(self, node, run_id: str, inputs: Iterable[str] = ()):
+    def __init__(self, node, run_id: str, inputs: Iterable[str] = (),
+                 waits_for_recorder: Optional[bool] = None):
         self.node = node
+        self.waits_for_recorder = waits_for_recorder
         self.name = node.get_name()
         self.run_id = str(run_id)
         self.given = bool(self.run_id)
@@ -76,7 +79,8 @@ class RunMembership:
         except (ValueError, KeyError, TypeError):
             return  # not ours
         if name != self.name:
-            self.peers[name] = {"run_id": run_id, "sample": sample}
+            self.peers[name] = {"run_id": run_id, "sample": sample,
+                                "waits_for_recorder": d.get("waits_for_recorder")}
 
     def _visible(self) -> set:
         """Names of the nodes the ROS graph shows publishing one of the inputs."""
@@ -90,8 +94,14 @@ class RunMembership:
         if sample == self._sample:
             return
         self._sample = sample
-        self._pub.publish(String(data=json.dumps(
-            {"run_id": self.run_id, "node": self.name, "sample": int(sample)})))
+        d = {"run_id": self.run_id, "node": self.name, "sample": int(sample)}
+        if self.waits_for_recorder is not None:
+            d["waits_for_recorder"] = bool(self.waits_for_recorder)
+        self._pub.publish(String(data=json.dumps(d)))
+
+    def not_waiting_for_recorder(self) -> list:
+        """Names of the peers heard that do not wait for a recorder (require_recorder false)."""
+        return sorted(n for n, p in self.peers.items() if p.get("waits_for_recorder") is False)
 
     def verdict(self) -> Optional[str]:
         """None: still listening; "": join; else the one-line reason to refuse."""

@@ -8,6 +8,12 @@ besides). :class:`SampleNode` holds the rest: one FIFO per input, the subscriber
 is published before every expected subscriber matched), the loop over complete samples, the
 0.25 s tick (gate log, stall log), the node's state and its diagnostics.
 
+Live by default: a node started by hand (no parameters) publishes as soon as its peers
+subscribed, whether or not a recorder does (``require_recorder`` false; ``nfodd run`` and the
+launch file set it true: no sample lost from sample 0), and runs until Ctrl-C (``duration_s``
+0). It keeps no per-sample history: the input FIFOs hold what the loop has not consumed yet
+(bounded by the pipeline: the drive latency, the flow window, the model snapshot period).
+
 Run identity and lost peers (separate processes; the composed process has no outside peers):
 the node first joins the run (:class:`~nfodd_ros.membership.RunMembership`: it refuses, in one
 line and with exit code 1, a graph that is past sample 0 or runs another ``run_id``) and only
@@ -28,9 +34,9 @@ from typing import Optional, Sequence
 from rclpy.event_handler import SubscriptionEventCallbacks
 from std_msgs.msg import Float64
 
-from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.cdr import decode_float64, encode_float64
+from nfodd_common.params import run_samples
 
 from .diagnostics import Diagnostics
 from .membership import RunMembership
@@ -63,7 +69,8 @@ class SampleNode(Node):
         super().__init__(node_name, namespace=T.NAMESPACE, **kwargs)
         run = declare_run_params(self)
         self.seed = int(run["seed"])
-        self.n_total = C.samples(run["duration_s"])
+        #: samples of the run (UNBOUNDED_SAMPLES for duration_s 0: until Ctrl-C)
+        self.n_total = run_samples(run["duration_s"])
         self.require_recorder = bool(run["require_recorder"])
         self.input_lost_grace_s = float(run["input_lost_grace_s"])
         #: samples processed (and published) so far; during :meth:`step`, the sample's index
@@ -93,7 +100,8 @@ class SampleNode(Node):
         #: the run this node belongs to (None in the composed process: joined at once)
         self.membership = None
         if self.bus is None:
-            self.membership = RunMembership(self, run["run_id"], inputs)
+            self.membership = RunMembership(self, run["run_id"], inputs,
+                                            waits_for_recorder=self.require_recorder)
         else:
             self._subscribe_inputs()
         self.stall = StallWatch(self, self.inputs)
