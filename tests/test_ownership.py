@@ -231,8 +231,11 @@ def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
 
     def start(name: str, tag: str = "") -> subprocess.Popen:
         pkg, exe = NODE_EXES[name]
+        # recorded from sample 0: the nodes wait for the recorder (a hand-started node does not
+        # by default, and the recorder refuses such a run)
         cmd = [str(G.executable(pkg, exe)), "--ros-args", "--params-file", str(params),
-               "-p", "use_sim_time:=true", "-p", "input_lost_grace_s:=600.0"]
+               "-p", "use_sim_time:=true", "-p", "input_lost_grace_s:=600.0",
+               "-p", "require_recorder:=true"]
         if name == "recorder":
             cmd += ["-p", f"bag_dir:={tmp_path / 'bag'}", "-p", f"status_file:={status_file}"]
         logs[name + tag] = tmp_path / f"{name}{tag}.log"

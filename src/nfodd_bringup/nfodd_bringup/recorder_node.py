@@ -217,7 +217,8 @@ class RecorderNode(Node):
         names = self.membership.not_waiting_for_recorder() if self.membership else []
         if not names:
             return False
-        self._refuse(f"refusing to record: {', '.join(names)} do not wait for a recorder "
+        who = f"{', '.join(names)} {'does' if len(names) == 1 else 'do'} not"
+        self._refuse(f"refusing to record: {who} wait for a recorder "
                      "(require_recorder false, the default of a node started by hand), so "
                      "the topics could not start at the same sample: start the nodes with "
                      "-p require_recorder:=true (they wait for the recorder), or record a live "

@@ -56,7 +56,7 @@ from std_msgs.msg import UInt64
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.cdr import encode_float64
-from nfodd_common.params import describe, samples_text
+from nfodd_common.params import UNBOUNDED_SAMPLES, describe
 from nfodd_ros.parameters import declare_params, read_params
 from nfodd_ros.qos import CREDIT_QOS, SAMPLE_QOS_DEPTH
 from nfodd_ros.runner import main_for
@@ -163,8 +163,9 @@ class PlantSimNode(SampleNode):
         pacing = (f"paced at {self.rtf_target:g}x real time" if self.rtf_target > 0
                   else "not paced")
         flow = f"flow window {self.window}" if self.require_recorder else "no recorder required"
-        self.get_logger().info(f"plant_sim: {samples_text(self.n_total)} samples, {flow}, "
-                               f"{pacing}, seed {self.seed}")
+        run = ("until Ctrl-C" if self.n_total >= UNBOUNDED_SAMPLES
+               else f"{self.n_total} samples")
+        self.get_logger().info(f"plant_sim: {run}, {flow}, {pacing}, seed {self.seed}")
 
     # ------------------------------------------------------------------ flow and pacing
     def _update_limit(self) -> None:
