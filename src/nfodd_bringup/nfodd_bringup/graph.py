@@ -8,11 +8,11 @@ installed console scripts, found through the ament index) in namespace /nfodd wi
 0; a node started by hand does not wait for a recorder) and ``real_time_factor:=0.0`` (as fast
 as the graph can; a hand-started plant paces to the wall clock; ``real_time_factor`` of
 :func:`run_graph` sets another), logs each to ``out_dir/logs/<node>.log`` and follows the
-recorder's progress in its status file ``out_dir/recorder_status.json`` (:mod:`.run_status`). When the
-recorder has finalised the bag (exit 0) the other nodes are stopped with SIGINT (then SIGTERM,
-then SIGKILL). A node that dies early, a stalled run or a failed start
-raises :class:`GraphError` (one line, naming the node, plus the tail of its log); Ctrl-C stops
-the recorder first (so the bag is closed), then the rest, and re-raises KeyboardInterrupt.
+recorder's progress in its status file ``out_dir/recorder_status.json`` (:mod:`.run_status`).
+When the recorder has finalised the bag (exit 0) the other nodes are stopped with SIGINT (then
+SIGTERM, then SIGKILL). A node that dies early, a stalled run or a failed start raises
+:class:`GraphError` (one line, naming the node, plus the tail of its log); Ctrl-C stops the
+recorder first (so the bag is closed), then the rest, and re-raises KeyboardInterrupt.
 With ``composed=True`` one ``composed`` process runs all five nodes on one executor.
 
 The launcher owns its children. SIGTERM and SIGHUP of the launcher (when it runs in the main

@@ -28,10 +28,10 @@ Run identity and alignment: the recorder joins the run like every node
 progress or of another run id) and records the run id. A per-sample topic that stops for
 ``gap_timeout_s`` while another goes on, and whose publisher is dead or stopped (it lost its
 liveliness, :data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S`, or disappeared: a
-publisher that is only slow on a loaded machine is not a gap), is a *gap*; messages beyond a topic's expected count
-(samples(duration_s), plus the L initial drives on the drive topic) are a *misalignment*.
-Each is logged (one line), listed in the status file's ``gaps`` and in the bag's custom data
-(``sample_gaps``, a JSON list), so the analysis can refuse to line the topics up.
+publisher that is only slow on a loaded machine is not a gap), is a *gap*; messages beyond a
+topic's expected count (samples(duration_s), plus the L initial drives on the drive topic) are
+a *misalignment*. Each is logged (one line), listed in the status file's ``gaps`` and in the
+bag's custom data (``sample_gaps``, a JSON list), so the analysis can refuse to line the topics up.
 """
 
 from __future__ import annotations

@@ -38,10 +38,11 @@ After a fault the plant stops taking drives for good: every later drive is ignor
 is latched), it steps with no drive (``PlantSim.step(None)``: the supervisor holds, then
 retracts on its deterministic ramp), publishes until the head is parked plus
 ``FAULT_RUN_ON_SAMPLES``, waits (bounded) until the subscribers acknowledged those samples,
-logs one ``fault:`` line with the cause and exits with :data:`FAULT_EXIT_CODE`. The wall clock only decides at which sample the drive stops; what
-follows is the same for every run. It cannot finish the scenario: the controller's topics stop,
-so the recorder's bag can never be complete; exiting at once with the cause lets ``nfodd run``
-fail fast with a bag that ends with the head parked.
+logs one ``fault:`` line with the cause and exits with :data:`FAULT_EXIT_CODE`. The wall clock
+only decides at which sample the drive stops; what follows is the same for every run. It cannot
+finish the scenario: the controller's topics stop, so the recorder's bag can never be complete;
+exiting at once with the cause lets ``nfodd run`` fail fast with a bag that ends with the head
+parked.
 """
 
 from __future__ import annotations
@@ -169,7 +170,7 @@ class PlantSimNode(SampleNode):
 
     # ------------------------------------------------------------------ flow and pacing
     def _update_limit(self) -> None:
-        """Samples below :attr:`limit` may be computed: the run, the flow window, the pacing."""
+        """Set :attr:`limit` (samples below it may be computed): run, flow window, pacing."""
         limit = self.n_total
         if self.credit is not None:
             limit = min(limit, self.credit + self.window)
@@ -201,7 +202,7 @@ class PlantSimNode(SampleNode):
             self.process_ready()
 
     def achieved_rtf(self) -> float:
-        """Simulated time over wall time since the first sample, on the pacing clock (or nan)."""
+        """Return simulated over wall time since the first sample, on the pacing clock (or nan)."""
         if self._pace_t0 is None:
             return float("nan")
         wall = time.monotonic() - self._pace_t0
@@ -238,7 +239,7 @@ class PlantSimNode(SampleNode):
             self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
 
     def on_input_not_alive(self, topic: str) -> None:
-        """A drive publisher that lost its liveliness is the watchdog's (:meth:`_watch`)."""
+        """Leave a drive publisher that lost its liveliness to the watchdog (:meth:`_watch`)."""
         if topic != T.PZT_DRIVE:
             SampleNode.on_input_not_alive(self, topic)
 
