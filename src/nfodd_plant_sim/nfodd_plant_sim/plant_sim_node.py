@@ -13,8 +13,8 @@ Pacing (the plant is the graph's clock master, like a simulator's real-time upda
 ``real_time_factor`` 1.0 (the default) keeps simulated time from running ahead of the wall
 clock: at wall time t after the first sample the plant may have computed at most
 ``real_time_factor x t / 100 us`` samples, granted on a steady timer every
-:data:`PACE_PERIOD_S`; a graph that falls behind is not let to catch up in a burst (the grant
-never runs more than :data:`PACE_MAX_LEAD_S` of wall time ahead of the plant). 0 runs as fast
+:data:`PACE_PERIOD_S`; a graph that falls behind makes up at most :data:`PACE_MAX_LEAD_S` of
+its lag (the grant never runs further ahead of the plant), a longer stall is not made up. 0 runs as fast
 as the graph can (the experiments: ``nfodd run`` and the launch file set it). Like the flow
 window, pacing only decides *when* a sample is computed, never its value (bit-exact). The
 achieved factor (simulated time over wall time since the first sample, on the pacing clock:
@@ -84,8 +84,10 @@ FAULT_ACK_TIMEOUT_S = 3.0
 #: period (s, wall clock) of the pacing timer: at real_time_factor 1 it grants 100 samples
 PACE_PERIOD_S = 0.01
 #: most wall time (s) the pacing grant runs ahead of the plant: a graph that fell behind
-#: (a loaded machine) goes on at the target rate instead of catching up in a burst
-PACE_MAX_LEAD_S = 0.05
+#: (a loaded machine) makes up at most this much of its lag (as fast as it can), then goes on
+#: at the target rate. 0.05 s and 0.25 s measured alike on the loaded 2-core machine (-2 to -5 %
+#: over 10 s at 1.0, benchmarks/bench_graph.py); the longer lead rides out short stalls
+PACE_MAX_LEAD_S = 0.25
 
 NODE_EXTRA_PARAMS = (
     {"name": "flow_window_samples", "default": 2000, "type": int, "lo": 1,
@@ -194,7 +196,7 @@ class PlantSimNode(SampleNode):
         rate = self.rtf_target / C.SAMPLE_PERIOD_S  # samples per wall-clock second
         granted = self._pace_granted + (now - self._pace_t) * rate
         self._pace_t = now
-        # no catch-up burst: the grant stays within PACE_MAX_LEAD_S of the plant
+        # a bounded catch-up: the grant stays within PACE_MAX_LEAD_S of the plant
         self._pace_granted = min(granted, self.k + max(1.0, PACE_MAX_LEAD_S * rate))
         before = self.limit
         self._update_limit()
