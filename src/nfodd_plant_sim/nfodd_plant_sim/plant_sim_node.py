@@ -14,9 +14,9 @@ Pacing (the plant is the graph's clock master, like a simulator's real-time upda
 clock: at wall time t after the first sample the plant may have computed at most
 ``real_time_factor x t / 100 us`` samples, granted on a steady timer every
 :data:`PACE_PERIOD_S`; a graph that falls behind makes up at most :data:`PACE_MAX_LEAD_S` of
-its lag (the grant never runs further ahead of the plant), a longer stall is not made up. 0 runs as fast
-as the graph can (the experiments: ``nfodd run`` and the launch file set it). Like the flow
-window, pacing only decides *when* a sample is computed, never its value (bit-exact). The
+its lag (the grant never runs further ahead of the plant), a longer stall is not made up. 0
+runs as fast as the graph can (the experiments: ``nfodd run`` and the launch file set it). Like
+the flow window, pacing only decides *when* a sample is computed, never its value (bit-exact). The
 achieved factor (simulated time over wall time since the first sample, on the pacing clock:
 never above the target) is in /diagnostics (``real_time_factor_achieved``).
 
