@@ -17,7 +17,7 @@ import numpy as np
 
 def main() -> int:
     t0 = time.perf_counter()
-    from nfodd_aic.controller import RevolutionPreview
+    from nfodd_aic.preview import RevolutionPreview
     from nfodd_aic.modeler import _DcBlocker
     from nfodd_aic.nlms import LmsFilter, NlmsFilter, TapDelayLine
     from nfodd_bringup.inprocess import run_inprocess

@@ -168,6 +168,8 @@ def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> int:
     from . import analyse as analysemod
     from .bag import BagError, read_bag
     from .metrics import compute_metrics
+    if not bag_dir.is_dir() or not any(bag_dir.iterdir()):
+        raise CliError(str(err))  # refused before anything was recorded: no bag to speak of
     try:
         data = read_bag(bag_dir)
     except BagError as e:

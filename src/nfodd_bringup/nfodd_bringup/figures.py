@@ -37,6 +37,9 @@ A recording that starts late is drawn at its samples' times (NaN, not drawn, bef
 
 A hysteresis or flying-height run with other parameters than the paper's (stroke, setpoint)
 gets an unnumbered file, e.g. ``fig_flying_height_1200.png``.
+
+Size (over 500 lines, on purpose): one short function per figure of the report (about 25), with
+the shared axes helpers; splitting them by kind would spread one report over several files.
 """
 
 from __future__ import annotations

@@ -98,6 +98,10 @@ of the input range, each run that covers a level gives the output there by linea
 interpolation; the rising (falling) branch at a level is the mean over the rising (falling)
 runs. The width is the maximum over levels of abs(rising - falling), divided by the output's
 peak-to-peak (max - min) over the window, times 100.
+
+Size (over 500 lines, on purpose): the table above is the one definition of every metric (the
+README's metrics table is taken from it), and the per-kind functions below share its window and
+"not computed: why" helpers; one module keeps each definition next to its code.
 """
 
 from __future__ import annotations

@@ -109,6 +109,10 @@ Every noise source of every beam has its own ``numpy.random.Generator`` spawned 
 ``SeedSequence(seed)``; numbers are drawn in blocks and consumed one per sample (or, for
 the dropout length, one per onset), so a stream's values do not depend on how the run is
 cut into blocks. Disabled sources draw nothing. ``step`` works on Python floats only.
+
+Size (over 500 lines, on purpose): the stages above are one beam's signal chain, documented here
+with their theory and run by one numba kernel per sample on packed state; splitting the chain
+would separate each stage's description from the code that implements it.
 """
 
 from __future__ import annotations

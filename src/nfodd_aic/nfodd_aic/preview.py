@@ -1,0 +1,149 @@
+"""
+The revolution preview: a once-per-revolution signal read one revolution back (section 3.2).
+
+The disk's runout repeats once per revolution, so the controller's command "20 samples ahead"
+is read from the previous revolution(s), aligned by the spindle index (a least-squares period
+of ~111.11 samples, not an integer). :class:`RevolutionPreview` is the Python face; the
+``pv_*`` numba kernels are what :func:`nfodd_aic.controller.controller_step` calls per sample,
+on the packed state (``pv``: the PV_* scalars, ``marks``: the index marks, ``buf``: the signal).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from nfodd_common.kernels import njit
+
+
+#: Layout of the preview's packed scalars (:func:`pv_push`).
+PV_MARKS, PV_PERIOD, PV_ORIGIN, PV_BETA, PV_LEAD = range(5)
+
+
+@njit
+def pv_at(buf, t):
+    """Return the buffer at the fractional sample t (linear interpolation)."""
+    i0 = math.floor(t)
+    f = t - i0
+    n = buf.size
+    return (1.0 - f) * buf[i0 % n] + f * buf[(i0 + 1) % n]
+
+
+@njit
+def pv_push(pv, marks, buf, k, value, index_pulse):
+    """Push sample k of the signal (:meth:`RevolutionPreview.push`); state in place."""
+    beta = pv[PV_BETA]
+    m = int(pv[PV_MARKS])
+    if beta < 1.0 and m >= 2:
+        value = beta * value + (1.0 - beta) * pv_at(buf, k - pv[PV_PERIOD])
+    buf[k % buf.size] = value
+    if index_pulse:
+        if m == marks.size:
+            for i in range(m - 1):
+                marks[i] = marks[i + 1]
+            m -= 1
+        marks[m] = k
+        m += 1
+        pv[PV_MARKS] = m
+        if m >= 2:
+            # least-squares m_i = a + p i, i = 0 .. m-1 (once per revolution, a few points)
+            i_mean = 0.5 * (m - 1)
+            tot = 0.0
+            for i in range(m):
+                tot += marks[i]
+            m_mean = tot / m
+            sxy = 0.0
+            for i in range(m):
+                sxy += (i - i_mean) * (marks[i] - m_mean)
+            sxx = m * (m * m - 1) / 12.0
+            period = sxy / sxx
+            pv[PV_PERIOD] = period
+            pv[PV_ORIGIN] = m_mean + period * (m - 1 - i_mean)
+
+
+@njit
+def pv_ahead(pv, buf, k):
+    """Estimate of the signal at sample k + lead from the latest whole revolutions."""
+    p = pv[PV_PERIOD]
+    lead = int(pv[PV_LEAD])
+    revs = max(1, math.ceil((lead + 1) / p))
+    return pv_at(buf, k + lead - revs * p)
+
+
+@njit
+def pv_predict(pv, buf, k):
+    """Return the signal expected at sample k from the latest whole revolution."""
+    p = pv[PV_PERIOD]
+    revs = max(1, math.ceil(1.0 / p))
+    return pv_at(buf, k - revs * p)
+
+
+@njit
+def pv_angle(pv, k):
+    """Return the spindle's angle in rad (not wrapped) at sample k from the fit."""
+    return 2.0 * math.pi * (k - pv[PV_ORIGIN]) / pv[PV_PERIOD]
+
+
+class RevolutionPreview:
+    """
+    Reads a once-per-revolution signal one revolution back, to look ahead by ``lead`` samples.
+
+    The spindle index marks revolutions on integer samples (the first sample at or after the
+    true crossing, so each mark is up to one sample late); the period (~111.11 samples, not an
+    integer) and the fractional sample of the latest revolution start (``origin``) are a
+    least-squares line through the last ``average_revs`` + 1 marks, and the previous
+    revolution is read with linear interpolation between samples. (Taken from the latest mark
+    alone, the revolution start jumps by up to a sample from one revolution to the next - a
+    10 Hz sawtooth for 111.11 samples per revolution - which phase-modulates everything
+    locked to the spindle angle.)
+
+    With ``smoothing_revs`` s > 1 the buffer holds a per-angle exponential average over
+    revolutions instead of the raw signal: y(k) = v(k)/s + (1 - 1/s) y(k - period), a comb
+    filter with unit gain at the spindle harmonics. Only the repeatable part of a signal can be
+    predicted a revolution ahead; a non-repeatable part (disk flutter, a held sensor sample)
+    read back from the previous revolution is pure prediction error, and the average divides
+    its variance by 2s - 1.
+    """
+
+    def __init__(self, lead_samples: int, average_revs: int = 16, history: int = 4096,
+                 smoothing_revs: float = 1.0):
+        self.lead = lead_samples
+        self.average_revs = average_revs
+        #: packed state of the kernels: scalars (PV_*), the marks, the signal history
+        self.pv = np.array([0.0, math.nan, math.nan, 1.0 / max(1.0, float(smoothing_revs)),
+                            float(lead_samples)])
+        self.marks = np.zeros(average_revs + 1)
+        self.buf = np.zeros(history)
+
+    def push(self, k: int, value: float, index_pulse: bool) -> None:
+        pv_push(self.pv, self.marks, self.buf, int(k), float(value), bool(index_pulse))
+
+    @property
+    def period_samples(self) -> float:
+        return float(self.pv[PV_PERIOD])
+
+    @property
+    def origin(self) -> float:
+        return float(self.pv[PV_ORIGIN])
+
+    @property
+    def ready(self) -> bool:
+        return bool(self.pv[PV_MARKS] >= 2)
+
+    @property
+    def last_mark(self) -> int:
+        """Sample of the latest spindle index pulse."""
+        return int(self.marks[int(self.pv[PV_MARKS]) - 1])
+
+    def predict(self, k: int) -> float:
+        """Return the signal expected at sample k from the latest whole revolution."""
+        return pv_predict(self.pv, self.buf, int(k))
+
+    def angle(self, k: float) -> float:
+        """Return the spindle's angle in rad (not wrapped) at sample k from the fit."""
+        return pv_angle(self.pv, float(k))
+
+    def ahead(self, k: int) -> float:
+        """Estimate of the signal at sample k + lead from the latest whole revolutions."""
+        return pv_ahead(self.pv, self.buf, int(k))
