@@ -15,6 +15,7 @@ started here is killed in a finally.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -211,10 +212,18 @@ def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
         kill_all(node_pids(str(out)))
     assert p.returncode == 2, err
     assert "Traceback" not in err
-    assert err.strip().splitlines()[-1] == (
-        f"nfodd: error: ROS_DOMAIN_ID {dom} already has nfodd nodes (/nfodd/ldv_sensors): "
-        f"stop them or pick another domain (ROS_DOMAIN_ID)")
-    assert not (out / "logs").exists() or not list((out / "logs").iterdir())
+    last = err.strip().splitlines()[-1]
+    before = (f"nfodd: error: ROS_DOMAIN_ID {dom} already has nfodd nodes (/nfodd/ldv_sensors): "
+              f"stop them or pick another domain (ROS_DOMAIN_ID)")
+    # The check before the run believes an empty answer after a bounded wait (3 s of DDS
+    # discovery); on a loaded machine the stale node may be discovered only later, and then the
+    # first node that sees it refuses to join at sample 0 and names it (never a run that mixes
+    # with it): either way one line naming the stale node, exit 2.
+    at_join = re.fullmatch(r"nfodd: error: node \w+ died \(exit code 1\) at sample 0/\d+: "
+                           r"refusing to join: .*ldv_sensors on this domain .*", last)
+    assert last == before or at_join, last
+    if last == before:  # refused before any node started
+        assert not (out / "logs").exists() or not list((out / "logs").iterdir())
 
 
 # ------------------------------------------------------------------------------ d

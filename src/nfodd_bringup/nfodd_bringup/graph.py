@@ -377,7 +377,7 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
                 if p is not rec and p.poll() is not None:
                     fault = _plant_fault(by_name)
                     raise GraphError(f"node {p.name} died (exit code {p.poll()}) at sample "
-                                     f"{max(last_n, 0)}/{n_total} (log: {p.log})"
+                                     f"{max(last_n, 0)}/{n_total}{_refusal(p)} (log: {p.log})"
                                      + (f"; plant_sim {fault}" if fault else ""), tail(p.log),
                                      node=p.name)
             if time.monotonic() - last_progress_t > stall_timeout_s:
@@ -430,6 +430,12 @@ def _plant_fault(by_name: Dict[str, _Proc]) -> str:
     plant.wait(PLANT_FAULT_GRACE_S)
     lines = [ln for ln in tail(plant.log, 40).splitlines() if "fault: " in ln]
     return lines[-1][lines[-1].index("fault: "):] if lines else ""
+
+
+def _refusal(p: _Proc) -> str:
+    """Return ``": refusing to join: ..."`` if the node refused the run (membership), or ""."""
+    lines = [ln for ln in tail(p.log, 40).splitlines() if "refusing to join: " in ln]
+    return ": " + lines[-1][lines[-1].index("refusing to join: "):] if lines else ""
 
 
 def _stop_recorder_first(procs: List[_Proc], rec_name: str) -> None:
