@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -376,6 +377,7 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
             for p in procs:
                 if p is not rec and p.poll() is not None:
                     fault = _plant_fault(by_name)
+                    _drain_recorder(rec, status_path, _published(fault))
                     raise GraphError(f"node {p.name} died (exit code {p.poll()}) at sample "
                                      f"{max(last_n, 0)}/{n_total}{_refusal(p)} (log: {p.log})"
                                      + (f"; plant_sim {fault}" if fault else ""), tail(p.log),
@@ -430,6 +432,40 @@ def _plant_fault(by_name: Dict[str, _Proc]) -> str:
     plant.wait(PLANT_FAULT_GRACE_S)
     lines = [ln for ln in tail(plant.log, 40).splitlines() if "fault: " in ln]
     return lines[-1][lines[-1].index("fault: "):] if lines else ""
+
+
+#: a recorder whose per-topic counts stood still this long (s) has everything still coming
+DRAIN_QUIET_S = 2.0
+#: the longest (s) the launcher waits for the recorder to write the survivors' last samples
+DRAIN_LIMIT_S = 30.0
+
+
+def _published(fault: str) -> int:
+    """Return N from plant_sim's ``...; N samples published`` fault line, 0 if it has none."""
+    m = re.search(r"(\d+) samples published", fault)
+    return int(m.group(1)) if m else 0
+
+
+def _drain_recorder(rec: _Proc, status_path: Path, published: int) -> None:
+    """
+    Wait until the recorder has written what the surviving nodes published, before it stops.
+
+    A node died: its topics stop, the others' last samples (up to plant_sim's ``published``)
+    may still be in the recorder's queues. Done when a topic reached ``published`` and no
+    count moved for DRAIN_QUIET_S, or after DRAIN_LIMIT_S; a recorder slow on a loaded
+    machine keeps moving its counts and is waited for.
+    """
+    deadline = time.monotonic() + DRAIN_LIMIT_S
+    last, still_since = None, time.monotonic()
+    while rec.poll() is None and time.monotonic() < deadline:
+        st = read_status(status_path)
+        counts = st.counts if st is not None else {}
+        if counts != last:
+            last, still_since = counts, time.monotonic()
+        elif (time.monotonic() - still_since >= DRAIN_QUIET_S
+              and max(counts.values(), default=0) >= published):
+            return
+        time.sleep(0.1)
 
 
 def _refusal(p: _Proc) -> str:

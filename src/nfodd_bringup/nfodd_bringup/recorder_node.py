@@ -135,7 +135,7 @@ class RecorderNode(Node):
         for t, typ in T.EVENT_TOPICS.items():  # accepted setpoint, control_enabled
             self.bag.add_topic(t, typ, "latched_history")
         self.status_file = Path(p["status_file"]) if p["status_file"] else None
-        self._status_written = ("", -1, 0)  # (state, recorded, gaps) in the file
+        self._status_written = ("", -1, 0, -1)  # (state, recorded, gaps, messages) in the file
         self._status_t = 0.0
         self._finished = False
         #: why the bag could not be written (a BagError, e.g. the disk full), "" if it could
@@ -403,17 +403,19 @@ class RecorderNode(Node):
         status = RunStatus(state=state, recorded=self.recorded,
                            total=0 if self.unbounded else self.n_total,
                            wall_s=wall_s, real_time_factor=rtf, run_id=self.run_id,
-                           gaps=tuple(self.gaps), error=self.error)
+                           gaps=tuple(self.gaps), error=self.error,
+                           counts=dict(zip(self.topics, self.counts)))
         now = time.monotonic()
-        last_state, last_recorded, last_gaps = self._status_written
-        progressed = (self.recorded != last_recorded
+        last_state, last_recorded, last_gaps, last_messages = self._status_written
+        messages = sum(self.counts)  # moves on while a dead node's topic holds `recorded` back
+        progressed = ((self.recorded != last_recorded or messages != last_messages)
                       and now - self._status_t >= self.STATUS_PERIOD_S)
         if not (self._finished or state != last_state or progressed
                 or len(self.gaps) != last_gaps):
             return
         try:
             write_status(self.status_file, status)
-            self._status_written = (state, self.recorded, len(self.gaps))
+            self._status_written = (state, self.recorded, len(self.gaps), messages)
             self._status_t = now
         except OSError as exc:
             self.get_logger().warning(f"status file {self.status_file}: {exc}")

@@ -7,23 +7,25 @@ status, never half of one:
 
 ``{"state": "waiting" | "recording" | "done" | "closed", "recorded": int, "total": int,
 "wall_s": float | null, "real_time_factor": float | null, "run_id": str, "gaps": [str],
-"error": str}``
+"error": str, "counts": {topic: int}}``
 
 ``recorded``: complete samples written (every per-sample topic holds them); ``done``: the bag
 is complete and closed; ``closed``: the bag was closed before it was complete (Ctrl-C);
 ``wall_s``: first sample to the end of the recording (set with ``done`` / ``closed``);
 ``run_id``: the run the recorder joined; ``gaps``: one line per per-sample topic gap or
 misalignment the recorder found (empty: the topics advanced together); ``error``: why the
-recorder gave up (e.g. the disk full: the path and the bytes written), empty if it did not.
+recorder gave up (e.g. the disk full: the path and the bytes written), empty if it did not;
+``counts``: messages written per per-sample topic (they differ when a node stopped publishing:
+the launcher waits for the survivors' last samples before it stops the recorder).
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Optional, Tuple
+from typing import Dict, Optional, Tuple
 
 #: states of a recording; the last two mean the bag is closed
 STATES = ("waiting", "recording", "done", "closed")
@@ -39,6 +41,7 @@ class RunStatus:
     run_id: str = ""
     gaps: Tuple[str, ...] = ()
     error: str = ""
+    counts: Dict[str, int] = field(default_factory=dict)
 
     @property
     def closed(self) -> bool:
@@ -65,6 +68,7 @@ def read_status(path: Path) -> Optional[RunStatus]:
                          real_time_factor=d.get("real_time_factor"),
                          run_id=str(d.get("run_id", "")),
                          gaps=tuple(str(g) for g in d.get("gaps", ())),
-                         error=str(d.get("error", "")))
+                         error=str(d.get("error", "")),
+                         counts={str(k): int(v) for k, v in d.get("counts", {}).items()})
     except (OSError, ValueError, KeyError, TypeError):
         return None
