@@ -11,7 +11,10 @@ as the graph can; a hand-started plant paces to the wall clock; ``real_time_fact
 recorder's progress in its status file ``out_dir/recorder_status.json`` (:mod:`.run_status`).
 When the recorder has finalised the bag (exit 0) the other nodes are stopped with SIGINT (then
 SIGTERM, then SIGKILL). A node that dies early, a stalled run or a failed start raises
-:class:`GraphError` (one line, naming the node, plus the tail of its log); Ctrl-C stops the
+:class:`GraphError` (one line, naming the node, plus the tail of its log). When a node died,
+plant_sim is first given time to park the head on its drive fault, and the recorder to write
+what the surviving nodes published (its per-topic counts standing still), so the bag keeps
+the retract and the park before the recorder is stopped. Ctrl-C stops the
 recorder first (so the bag is closed), then the rest, and re-raises KeyboardInterrupt.
 With ``composed=True`` one ``composed`` process runs all five nodes on one executor.
 
