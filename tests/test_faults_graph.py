@@ -129,10 +129,11 @@ def _check_bag_parked(tmp_path, fault_after: int):
     assert not data.truncated
     codes = data.float64[T.PLANT_SUPERVISOR_STATE]
     fh = data.float64[T.PLANT_FLYING_HEIGHT_NM]
-    # the plant's topics may end a few hundred samples apart: the launcher stops the recorder
-    # once the plant has exited, and the last messages in flight on each subscription are not
-    # waited for (noted in the README's Faults section)
+    # every sample the plant published is in the bag: the plant waits (bounded) for the
+    # recorder's acknowledgements before it exits, the launcher for the recorder's counts to
+    # stand still before it stops it
     assert min(len(codes), len(fh)) > fault_after
+    assert len(codes) == len(fh)  # neither topic lost its last samples
     assert _runs(codes) == [OK, DEGRADED, RETRACTING, PARKED]
     first_bad = int(np.argmax(codes != OK))
     assert first_bad >= fault_after  # the watchdog's retract, after the controller went

@@ -424,7 +424,7 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
 
 #: how long (s) a node's death leaves plant_sim to park the head (its drive watchdog, then
 #: its samples acknowledged) before the recorder is stopped
-PLANT_FAULT_GRACE_S = 20.0
+PLANT_FAULT_GRACE_S = 45.0  # > plant_sim_node.FAULT_ACK_TIMEOUT_S (15 s) + a slow park
 
 
 def _plant_fault(by_name: Dict[str, _Proc]) -> str:

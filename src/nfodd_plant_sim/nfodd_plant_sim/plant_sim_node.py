@@ -78,8 +78,11 @@ FAULT_EXIT_CODE = 3
 FAULT_RUN_ON_SAMPLES = 500
 #: most samples published after a drive fault, flow window or not (the queues hold 10 000)
 FAULT_MAX_SAMPLES = SAMPLE_QOS_DEPTH // 4
-#: longest wait (s, wall clock) for the subscribers to acknowledge the samples after a fault
-FAULT_ACK_TIMEOUT_S = 3.0
+#: longest wait (s, wall clock) for the subscribers to acknowledge the samples after a fault.
+#: A dead or stopped subscriber (the node whose loss caused the fault) never acknowledges, so
+#: this always runs out then; it must outlast a recorder slow on a loaded machine, because the
+#: samples it has not received when the plant exits are gone (3 s lost 600 here under load)
+FAULT_ACK_TIMEOUT_S = 15.0
 
 #: period (s, wall clock) of the pacing timer: at real_time_factor 1 it grants 100 samples
 PACE_PERIOD_S = 0.01
