@@ -1,7 +1,24 @@
-"""Condition waits and the isolated ROS domain shared by the graph tests (not a test module)."""
+"""Condition waits and the ROS domains of the graph tests (not a test module).
 
+Every test that talks DDS takes its ``ROS_DOMAIN_ID`` from :func:`ros_domain`, which hands out
+one domain per key (a module or a test) from one pool. Within a pytest process a key keeps its
+domain; two keys never share one; two pytest processes on one machine never share one either:
+each domain is claimed with an ``fcntl`` lock on a file in a directory all runs share, held for
+the life of the process (the kernel releases it when the process ends, however it ends).
+
+The pool: with the default port mapping a participant ``p`` on domain ``d`` listens on
+``7400 + 250 d + {0, 1}`` (multicast) and ``7400 + 250 d + {10, 11} + 2 p`` (unicast), so the
+ports of two domains never overlap while a domain has fewer than 120 participants. Domains
+1..101 and 215..232 keep the first ``PARTICIPANTS_PER_DOMAIN`` participants' ports outside
+Linux's ephemeral range (32768..60999), where a port any program asks the kernel for could
+take one; domain 0 is left to whatever runs on the machine by hand.
+"""
+
+import fcntl
 import os
+import tempfile
 import time
+from pathlib import Path
 
 
 def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
@@ -10,6 +27,88 @@ def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> Non
     while not condition():
         assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
         time.sleep(0.05)
+
+
+#: the domains handed out, in the order a process tries them from its start
+POOL = tuple(range(1, 102)) + tuple(range(215, 233))
+#: participants a domain of the pool has room for below/above the ephemeral ports (the
+#: graph is six processes and the test's own context; the launcher's check adds one)
+PARTICIPANTS_PER_DOMAIN = 32
+#: the environment variable naming the pool domain a process starts from (else its pid does)
+BASE_ENV = "NFODD_TEST_DOMAIN_BASE"
+#: where the claims of all pytest processes on this machine are
+LOCK_DIR = Path(tempfile.gettempdir()) / "nfodd-test-domains"
+
+
+def dds_ports(domain: int, participants: int = PARTICIPANTS_PER_DOMAIN) -> set:
+    """UDP ports the default RTPS port mapping gives ``participants`` participants of ``domain``."""
+    base = 7400 + 250 * domain
+    ports = {base, base + 1}
+    for p in range(participants):
+        ports.update((base + 10 + 2 * p, base + 11 + 2 * p))
+    return ports
+
+
+class DomainPool:
+    """Domains of :data:`POOL`, one per key, claimed against other processes in ``lock_dir``."""
+
+    def __init__(self, lock_dir: Path = LOCK_DIR, base=None):
+        self.lock_dir = Path(lock_dir)
+        if base is None:
+            base = os.environ.get(BASE_ENV)
+        if base is None:
+            self.start = os.getpid() % len(POOL)
+        else:
+            try:
+                self.start = POOL.index(int(base))
+            except ValueError:
+                raise ValueError(f"{BASE_ENV}={base!r}: not a domain of the test pool "
+                                 f"(1..101 or 215..232)") from None
+        self.domains: dict = {}  # key -> domain
+        self._locks: dict = {}  # domain -> open file descriptor holding the claim
+
+    def domain(self, key: str) -> int:
+        """The domain of ``key``: the same for every call in this process, no other key's."""
+        if key not in self.domains:
+            self.domains[key] = self._claim()
+        return self.domains[key]
+
+    def _claim(self) -> int:
+        self.lock_dir.mkdir(parents=True, exist_ok=True)
+        for i in range(len(POOL)):
+            d = POOL[(self.start + i) % len(POOL)]
+            if d in self._locks:
+                continue
+            fd = os.open(self.lock_dir / f"{d}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+            self._locks[d] = fd
+            return d
+        raise RuntimeError(f"every test ROS domain is claimed by another process ({self.lock_dir})")
+
+    def release(self) -> None:
+        """Give every claimed domain back (a process's claims also end with it)."""
+        for fd in self._locks.values():
+            os.close(fd)
+        self._locks.clear()
+        self.domains.clear()
+
+
+_POOL = None
+
+
+def ros_domain(key: str) -> int:
+    """This pytest process's own ROS_DOMAIN_ID for ``key`` (a module, or a test that needs one
+    of its own), from the pool the whole machine's test runs share."""
+    global _POOL
+    if _POOL is None:
+        _POOL = DomainPool()
+    return _POOL.domain(key)
 
 
 def domain_env(domain: int):

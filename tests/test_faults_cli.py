@@ -13,7 +13,6 @@ No fixed sleeps: the signal test waits for the run's 25 % progress line.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -26,12 +25,12 @@ from nfodd_bringup import cli
 from nfodd_bringup.bag import read_bag
 from nfodd_common import constants as C
 from nfodd_common import topics as T
-from conditions import domain_env  # tests/conditions.py
+from conditions import domain_env, ros_domain  # tests/conditions.py
 
 ROOT = Path(__file__).resolve().parent.parent
 FAULTS = ROOT / "src" / "nfodd_bringup" / "config" / "faults"
 NFODD = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
-DOMAIN = 110 + ((os.getpid() + 29) % 30)  # isolated from other runs on this machine
+DOMAIN = ros_domain("test_faults_cli")  # this module's own, isolated from other runs on this machine
 
 
 @pytest.fixture(scope="module", autouse=True)

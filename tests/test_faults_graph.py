@@ -33,9 +33,9 @@ from nfodd_bringup.run_status import read_status  # noqa: E402
 from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import domain_env, ros_domain, wait_for as _wait_for  # noqa: E402  tests/conditions.py
 
-DOMAIN = 150 + ((os.getpid() + 17) % 40)  # isolated from other runs on this machine
+DOMAIN = ros_domain("test_faults_graph")  # this module's own, isolated from other runs
 ROOT = Path(__file__).resolve().parent.parent
 FAULTS = ROOT / "src" / "nfodd_bringup" / "config" / "faults"
 CONTROL_START_S = 0.4

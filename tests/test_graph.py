@@ -38,9 +38,11 @@ from nfodd_bringup.run_status import RunStatus, read_status, write_status  # noq
 from nfodd_bringup.scenarios import SCENARIOS, Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import domain_env, ros_domain, wait_for as _wait_for  # noqa: E402  tests/conditions.py
 
-DOMAIN = 150 + (os.getpid() % 40)  # isolated from other runs on this machine
+DOMAIN = ros_domain("test_graph")  # this module's own, isolated from other runs on this machine
+#: nodes started alone (no graph to wait for) get a domain no graph of this module is on
+LONE_DOMAIN = ros_domain("test_graph.lone_nodes")
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -258,7 +260,7 @@ def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text(short_scenario().to_params_yaml())
     exe = G.executable("nfodd_plant_sim", "plant_sim")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 40), PYTHONUNBUFFERED="1")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(LONE_DOMAIN), PYTHONUNBUFFERED="1")
     p = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params),
                           "-p", "use_sim_time:=true"],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
@@ -287,7 +289,7 @@ def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
 
 def test_config_error_is_one_line(tmp_path):
     exe = G.executable("nfodd_aic", "adaptive_modeler")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 40))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(LONE_DOMAIN))
     p = subprocess.run([str(exe), "--ros-args", "-p", "model_alpha:=5.0"], capture_output=True, text=True,
                        env=env, timeout=30)
     assert p.returncode == 2, p.stdout + p.stderr

@@ -35,9 +35,9 @@ from nfodd_bringup.inprocess import COLUMNS, run_inprocess  # noqa: E402
 from nfodd_bringup.scenarios import Scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, wait_for  # noqa: E402  tests/conditions.py
+from conditions import domain_env, ros_domain, wait_for  # noqa: E402  tests/conditions.py
 
-DOMAIN = 100 + (os.getpid() % 40)  # isolated from other runs on this machine
+DOMAIN = ros_domain("test_live")  # this module's own, isolated from other runs on this machine
 #: the four nodes a user starts by hand, in the README's order
 NODES = (("nfodd_plant_sim", "plant_sim"), ("nfodd_sensors", "ldv_sensors"),
          ("nfodd_aic", "adaptive_modeler"), ("nfodd_aic", "inverse_controller"))

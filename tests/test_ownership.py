@@ -33,16 +33,12 @@ from nfodd_bringup.run_status import read_status  # noqa: E402
 from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import ros_domain, wait_for as _wait_for  # noqa: E402  tests/conditions.py
 
 
 
-def domain(offset: int = 0) -> int:
-    """An isolated ROS_DOMAIN_ID in 150..189 (test_graph's range), one per test."""
-    return 150 + (os.getpid() + offset) % 40
-
-
-BASE = domain(0)
+#: the module's ROS_DOMAIN_ID; a test that leaves nodes behind or needs an empty domain has its own
+BASE = ros_domain("test_ownership")
 ROOT = Path(__file__).resolve().parent.parent
 CLI = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
 NODE_EXES = {name: (pkg, exe) for name, pkg, exe in G.NODES}
@@ -173,7 +169,8 @@ def test_sigkill_of_the_launcher_the_nodes_exit_on_their_own(tmp_path):
 
 def test_a_node_whose_launcher_is_already_gone_does_not_start(tmp_path):
     """The runner's parent-pid check: NFODD_PARENT_PID names a process that is not its parent."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain(3)), NFODD_PARENT_PID=str(os.getpid()))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain("test_ownership.launcher_gone")),
+               NFODD_PARENT_PID=str(os.getpid()))
     wrapper = [sys.executable, "-c", "import subprocess, sys; "
                "sys.exit(subprocess.call(sys.argv[1:]))",
                str(G.executable("nfodd_sensors", "ldv_sensors"))]
@@ -185,7 +182,7 @@ def test_a_node_whose_launcher_is_already_gone_does_not_start(tmp_path):
 
 # ------------------------------------------------------------------------------ c
 def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
-    dom = domain(1)
+    dom = ros_domain("test_ownership.stale_node")
     params = tmp_path / "params.yaml"
     params.write_text(short_scenario(1.0).to_params_yaml())
     stale_log = tmp_path / "stale.log"
@@ -228,7 +225,7 @@ def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
 
 # ------------------------------------------------------------------------------ d
 def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
-    dom = domain(2)
+    dom = ros_domain("test_ownership.hand_started")
     params = tmp_path / "params.yaml"
     params.write_text(short_scenario(30.0).to_params_yaml())
     status_file = tmp_path / "status.json"

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import math
-import os
 
 import pytest
 
@@ -26,8 +25,9 @@ from nfodd_bringup.scenarios import Scenario, check_node_params  # noqa: E402
 from nfodd_common.params import ConfigError  # noqa: E402
 from nfodd_plant_sim.plant_sim_node import PlantSimNode  # noqa: E402
 from nfodd_sensors.ldv_sensors_node import LdvSensorsNode  # noqa: E402
+from conditions import ros_domain  # noqa: E402  tests/conditions.py
 
-DOMAIN = 190 + (os.getpid() % 40)  # nothing is spun or published to; isolated all the same
+DOMAIN = ros_domain("test_params")  # nothing is spun or published to; isolated all the same
 
 #: (node, parameter) the nodes apply at run time; everything else must be read-only
 RUNTIME = {("inverse_controller", "setpoint_nm"), ("inverse_controller", "control_enabled")}

@@ -31,11 +31,11 @@ from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, wait_for  # noqa: E402  tests/conditions.py
+from conditions import domain_env, ros_domain, wait_for  # noqa: E402  tests/conditions.py
 from netns_pair import NetnsPair, cannot_make  # noqa: E402  tests/netns_pair.py
 from test_graph import short_scenario  # noqa: E402
 
-DOMAIN = 60 + (os.getpid() % 40)  # a range no other test module uses (the host-side check sees it)
+DOMAIN = ros_domain("test_two_hosts")  # no other test's, on any run (the host-side check sees it)
 #: the nodes of each "host"
 HOST_A = ("plant_sim", "ldv_sensors")
 HOST_B = ("adaptive_modeler", "inverse_controller", "recorder")
