@@ -1,4 +1,4 @@
-"""Condition waits and the ROS domains of the graph tests (not a test module).
+"""Condition waits, the ROS domains of the graph tests and checks they share (not a test module).
 
 Every test that talks DDS takes its ``ROS_DOMAIN_ID`` from :func:`ros_domain`, which hands out
 one domain per key (a module or a test) from one pool. Within a pytest process a key keeps its
@@ -16,9 +16,16 @@ take one; domain 0 is left to whatever runs on the machine by hand.
 
 import fcntl
 import os
+import subprocess
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nfodd_common import constants as C
+from nfodd_common import topics as T
 
 
 def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
@@ -120,3 +127,27 @@ def domain_env(domain: int):
         os.environ.pop("ROS_DOMAIN_ID", None)
     else:
         os.environ["ROS_DOMAIN_ID"] = old
+
+
+def assert_bag_equals_run(data, ref, n: int) -> None:
+    """A graph run's bag (``read_bag``) holds exactly the in-process run ``ref``: every per-sample
+    topic ``n`` samples long, bit for bit, stamped on the sample grid; the same weight copies."""
+    for topic in T.PER_SAMPLE_TOPICS:
+        got, want = data.float64[topic], ref.signals[topic]
+        assert len(got) == n, topic
+        assert np.array_equal(got, want), \
+            f"{topic}: first difference at sample {int(np.argmax(got != want))}"
+        assert np.array_equal(data.log_time_ns[topic], np.arange(n) * C.SAMPLE_PERIOD_NS)
+    for topic, (idx, w) in ref.weights.items():
+        gidx, gw = data.weights[topic]
+        assert np.array_equal(gidx, idx), topic
+        assert np.array_equal(gw, w), topic
+
+
+def mount_tmpfs(path: Path, size: str) -> None:
+    """Make ``path`` a tmpfs of ``size`` (e.g. "1m", a disk that fills); skip without root."""
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a {size} tmpfs (needs root): {r.stderr.strip()}")

@@ -25,7 +25,7 @@ from nfodd_bringup import cli
 from nfodd_bringup.bag import read_bag
 from nfodd_common import constants as C
 from nfodd_common import topics as T
-from conditions import domain_env, ros_domain  # tests/conditions.py
+from conditions import domain_env, mount_tmpfs, ros_domain  # tests/conditions.py
 
 ROOT = Path(__file__).resolve().parent.parent
 FAULTS = ROOT / "src" / "nfodd_bringup" / "config" / "faults"
@@ -111,18 +111,10 @@ def test_inprocess_run_stopped_by_a_signal_closes_the_bag(tmp_path, sig):
 
 
 # ------------------------------------------------------------------------------ disk full
-def _tmpfs(path: Path, size: str):
-    path.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a {size} tmpfs (needs root): {r.stderr.strip()}")
-
-
 def test_graph_recorder_on_a_full_disk_is_one_line_and_the_bag_stays_readable(tmp_path):
     pytest.importorskip("rclpy")
     disk = tmp_path / "disk"
-    _tmpfs(disk, "1m")
+    mount_tmpfs(disk, "1m")
     try:
         out, js = disk / "o", tmp_path / "m.json"
         p = _nfodd("run", "flying-height-1650", "--duration", "5", "--backend", "graph",

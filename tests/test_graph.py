@@ -38,7 +38,8 @@ from nfodd_bringup.run_status import RunStatus, read_status, write_status  # noq
 from nfodd_bringup.scenarios import SCENARIOS, Scenario, load_scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, ros_domain, wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import assert_bag_equals_run, domain_env  # noqa: E402  tests/conditions.py
+from conditions import ros_domain, wait_for as _wait_for  # noqa: E402
 
 DOMAIN = ros_domain("test_graph")  # this module's own, isolated from other runs on this machine
 #: nodes started alone (no graph to wait for) get a domain no graph of this module is on
@@ -103,17 +104,7 @@ def test_graph_equals_inprocess(tmp_path, composed):
     n = C.samples(scn.duration_s)
     # every topic the graph publishes, the plant-side supervisor state included (all ok in this
     # run; tests/test_faults_graph.py has graph runs that retract)
-    for topic in T.PER_SAMPLE_TOPICS:
-        ref_values = ref.signals[topic]
-        got = data.float64[topic]
-        assert len(got) == n, topic
-        assert np.array_equal(got, ref_values), f"{topic}: first difference at sample " \
-            f"{int(np.argmax(got != ref_values))}"
-        assert np.array_equal(data.log_time_ns[topic], np.arange(n) * C.SAMPLE_PERIOD_NS)
-    for topic, (idx, w) in ref.weights.items():
-        gidx, gw = data.weights[topic]
-        assert np.array_equal(gidx, idx), topic
-        assert np.array_equal(gw, w), topic
+    assert_bag_equals_run(data, ref, n)
     # the accepted setpoint and control_enabled: the same events, at the same samples, as the
     # in-process bag writes them
     inproc = tmp_path / "inprocess-bag"

@@ -22,6 +22,7 @@ import math
 import os
 import signal
 import subprocess
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +122,19 @@ class Listener:
         rclpy.shutdown(context=self.ctx)
 
 
+@contextmanager
+def started(log_dir: Path, listener_name: str):
+    """Processes to start and a listener node; on the way out the listener closes and every
+    process still running is killed."""
+    procs = Procs(log_dir)
+    listener = Listener(listener_name)
+    try:
+        yield procs, listener
+    finally:
+        listener.close()
+        procs.kill_all()
+
+
 def diag_values(msgs: list, node: str) -> list:
     """The key values of each /diagnostics status of ``node`` (e.g. "/nfodd/plant_sim")."""
     out = []
@@ -159,9 +173,7 @@ def assert_finalised(bag_dir: Path, n_min: int):
 # ------------------------------------------------------------------------------ 1
 def test_hand_started_nodes_stream_to_any_subscriber(tmp_path):
     from std_msgs.msg import Float64
-    procs = Procs(tmp_path)
-    listener = Listener("live_listener")
-    try:
+    with started(tmp_path, "live_listener") as (procs, listener):
         for pkg, exe in NODES:
             procs.start(pkg, exe)  # no arguments at all
         early = listener.subscribe(Float64, T.LDV_FLYING_HEIGHT_NM)
@@ -184,19 +196,14 @@ def test_hand_started_nodes_stream_to_any_subscriber(tmp_path):
         n_before = len(late)
         listener.until(lambda: len(late) > n_before + 100, what="the graph going on")
         codes = procs.sigint(*(exe for _, exe in NODES))
-    finally:
-        listener.close()
-        procs.kill_all()
     assert_clean(procs, codes)
 
 
 # ------------------------------------------------------------------------------ 2
 def test_composed_unbounded_paced_run_is_bit_exact_and_stops_on_sigint(tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
-    procs = Procs(tmp_path)
     bag = tmp_path / "bag"
-    listener = Listener("live_diag")
-    try:
+    with started(tmp_path, "live_diag") as (procs, listener):
         diags = listener.subscribe(DiagnosticArray, T.DIAGNOSTICS)
         # no duration: unbounded; no real_time_factor: 1.0 (paced to the wall clock)
         p = procs.start("nfodd_bringup", "composed", "--ros-args", "-p", f"bag_dir:={bag}")
@@ -216,9 +223,6 @@ def test_composed_unbounded_paced_run_is_bit_exact_and_stops_on_sigint(tmp_path)
         # pacing never runs faster than asked (deterministic: the grant follows the wall clock)
         assert all(0.0 < a <= 1.05 for a in achieved), achieved
         codes = procs.sigint("composed")
-    finally:
-        listener.close()
-        procs.kill_all()
     assert_clean(procs, codes)
     data = assert_finalised(bag, 10000)
     # pacing only delays: the samples are those of the in-process run on the same defaults
@@ -234,10 +238,8 @@ def test_composed_unbounded_paced_run_is_bit_exact_and_stops_on_sigint(tmp_path)
 # ------------------------------------------------------------------------------ 3
 def test_unbounded_process_graph_recorded_by_hand_stops_on_sigint(tmp_path):
     from std_msgs.msg import UInt64
-    procs = Procs(tmp_path)
     bag = tmp_path / "bag"
-    listener = Listener("live_progress")
-    try:
+    with started(tmp_path, "live_progress") as (procs, listener):
         progress = listener.subscribe(UInt64, T.FLOW_CREDIT)
         procs.start("nfodd_bringup", "recorder", "--ros-args", "-p", f"bag_dir:={bag}")
         for pkg, exe in NODES:  # they wait for the recorder: the bag starts at sample 0
@@ -249,9 +251,6 @@ def test_unbounded_process_graph_recorded_by_hand_stops_on_sigint(tmp_path):
             {n: p.poll() for n, p in procs.procs.items()}
         codes = procs.sigint("recorder")  # the recorder first: it closes the bag
         codes.update(procs.sigint(*(exe for _, exe in NODES)))
-    finally:
-        listener.close()
-        procs.kill_all()
     assert_clean(procs, codes)
     assert "bag closed" in procs.log("recorder")
     assert_finalised(bag, 2000)

@@ -21,6 +21,7 @@ from nfodd_bringup.scenarios import NODES, SCENARIOS, config_dir, load_scenario
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.params import ConfigError
+from conditions import mount_tmpfs  # tests/conditions.py
 
 TS = C.SAMPLE_PERIOD_S
 IDENT_END_S, CTRL_START_S = 0.2, 0.3
@@ -475,19 +476,10 @@ def test_cli_subprocess_one_line_no_traceback(tmp_path):
     assert "Traceback" not in p.stderr + p.stdout
 
 
-def _tmpfs(path: Path, size: str):
-    import subprocess
-    path.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a {size} tmpfs (needs root): {r.stderr.strip()}")
-
-
 def test_cli_disk_full_is_one_line_and_the_bag_stays_readable(tmp_path, capsys):
     import subprocess
     disk = tmp_path / "disk"
-    _tmpfs(disk, "2m")
+    mount_tmpfs(disk, "2m")
     try:
         out = disk / "o"
         rc = cli.main(["run", "flying-height-1650", "--duration", "5", "--out", str(out),

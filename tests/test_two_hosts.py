@@ -21,7 +21,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
@@ -31,7 +30,8 @@ from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, ros_domain, wait_for  # noqa: E402  tests/conditions.py
+from conditions import assert_bag_equals_run, domain_env  # noqa: E402  tests/conditions.py
+from conditions import ros_domain, wait_for  # noqa: E402
 from netns_pair import NetnsPair, cannot_make  # noqa: E402  tests/netns_pair.py
 from test_graph import short_scenario  # noqa: E402
 
@@ -92,16 +92,7 @@ def test_two_hosts_equals_inprocess(tmp_path, pair, capsys, record_property):
     sent = pair.link_bytes() - sent0
 
     data = read_bag(res.bag_dir)
-    for topic in T.PER_SAMPLE_TOPICS:
-        got, want = data.float64[topic], ref.signals[topic]
-        assert len(got) == n, topic
-        assert np.array_equal(got, want), \
-            f"{topic}: first difference at sample {int(np.argmax(got != want))}"
-        assert np.array_equal(data.log_time_ns[topic], np.arange(n) * C.SAMPLE_PERIOD_NS)
-    for topic, (idx, w) in ref.weights.items():
-        gidx, gw = data.weights[topic]
-        assert np.array_equal(gidx, idx), topic
-        assert np.array_equal(gw, w), topic
+    assert_bag_equals_run(data, ref, n)
     assert data.custom_data["run_id"] == res.run_id
     assert data.custom_data["sample_gaps"] == "[]"
     assert not data.truncated
