@@ -1,4 +1,5 @@
-"""Condition waits, the ROS domains of the graph tests and checks they share (not a test module).
+"""What the tests share: condition waits, the ROS domains of the graph tests, a short scenario
+and checks (not a test module).
 
 Every test that talks DDS takes its ``ROS_DOMAIN_ID`` from :func:`ros_domain`, which hands out
 one domain per key (a module or a test) from one pool. Within a pytest process a key keeps its
@@ -14,16 +15,19 @@ Linux's ephemeral range (32768..60999), where a port any program asks the kernel
 take one; domain 0 is left to whatever runs on the machine by hand.
 """
 
+import dataclasses
 import fcntl
 import os
 import subprocess
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import pytest
 
+from nfodd_bringup.scenarios import Scenario, load_scenario
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 
@@ -127,6 +131,19 @@ def domain_env(domain: int):
         os.environ.pop("ROS_DOMAIN_ID", None)
     else:
         os.environ["ROS_DOMAIN_ID"] = old
+
+
+def short_scenario(duration_s: float = 0.8, seed: Optional[int] = 3,
+                   identification_end_s: float = 0.3, control_start_s: float = 0.4) -> Scenario:
+    """flying-height-1650, ``duration_s`` long, the AIC's phases moved early (``seed`` None: the
+    scenario file's seed)."""
+    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
+    params = {k: dict(v) for k, v in scn.params.items()}
+    # control from 0.4 s: switched on at 0.3 s, 50 ms after take-off, the loop pulls the head to
+    # 180 nm at 0.313 s (seed 3) and the plant's supervisor retracts it for the rest of the run
+    params.setdefault("inverse_controller", {}).update(identification_end_s=identification_end_s,
+                                                       control_start_s=control_start_s)
+    return dataclasses.replace(scn, params=params)
 
 
 def assert_bag_equals_run(data, ref, n: int) -> None:

@@ -30,10 +30,11 @@ rclpy = pytest.importorskip("rclpy")
 from nfodd_bringup import graph as G  # noqa: E402
 from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.run_status import read_status  # noqa: E402
-from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
+from nfodd_bringup.scenarios import Scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, ros_domain, wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import domain_env, ros_domain, short_scenario  # noqa: E402  tests/conditions.py
+from conditions import wait_for as _wait_for  # noqa: E402
 
 DOMAIN = ros_domain("test_faults_graph")  # this module's own, isolated from other runs
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,11 +47,8 @@ OK, DEGRADED, RETRACTING, PARKED, RELOADING = 0.0, 1.0, 2.0, 3.0, 5.0  # contact
 def fault_scenario(duration_s: float = 2.0) -> Scenario:
     """Flying height with control on at 0.4 s; seed 3 flies without a supervisor event to 0.8 s
     (in-process), so any retract in these tests is the fault's."""
-    scn = load_scenario("flying-height-1650", seed=3, duration_s=duration_s)
-    params = {k: dict(v) for k, v in scn.params.items()}
-    params["inverse_controller"].update(identification_end_s=0.3,
-                                        control_start_s=CONTROL_START_S)
-    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
+    return short_scenario(duration_s, seed=3, identification_end_s=0.3,
+                          control_start_s=CONTROL_START_S)
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -35,27 +35,16 @@ from nfodd_bringup.recording import write_inprocess_bag  # noqa: E402
 from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
 from nfodd_bringup.run_status import RunStatus, read_status, write_status  # noqa: E402
-from nfodd_bringup.scenarios import SCENARIOS, Scenario, load_scenario  # noqa: E402
+from nfodd_bringup.scenarios import SCENARIOS  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
 from conditions import assert_bag_equals_run, domain_env  # noqa: E402  tests/conditions.py
-from conditions import ros_domain, wait_for as _wait_for  # noqa: E402
+from conditions import ros_domain, short_scenario, wait_for as _wait_for  # noqa: E402
 
 DOMAIN = ros_domain("test_graph")  # this module's own, isolated from other runs on this machine
 #: nodes started alone (no graph to wait for) get a domain no graph of this module is on
 LONE_DOMAIN = ros_domain("test_graph.lone_nodes")
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def short_scenario(duration_s: float = 0.8, seed: int = 3, identification_end_s: float = 0.3,
-                   control_start_s: float = 0.4) -> Scenario:
-    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
-    params = {k: dict(v) for k, v in scn.params.items()}
-    # control from 0.4 s: switched on at 0.3 s, 50 ms after take-off, the loop pulls the head to
-    # 180 nm at 0.313 s (seed 3) and the plant's supervisor retracts it for the rest of the run
-    params.setdefault("inverse_controller", {}).update(identification_end_s=identification_end_s,
-                                                       control_start_s=control_start_s)
-    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -30,10 +30,11 @@ pytest.importorskip("rclpy")
 from nfodd_bringup import graph as G  # noqa: E402
 from nfodd_bringup.bag import BagError, read_bag  # noqa: E402
 from nfodd_bringup.run_status import read_status  # noqa: E402
-from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
+from nfodd_bringup.scenarios import Scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import ros_domain, wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import ros_domain, short_scenario  # noqa: E402  tests/conditions.py
+from conditions import wait_for as _wait_for  # noqa: E402
 
 
 
@@ -86,12 +87,9 @@ def kill_all(pids) -> None:
             pass
 
 
-def short_scenario(duration_s: float, seed: int = 3) -> Scenario:
-    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
-    params = {k: dict(v) for k, v in scn.params.items()}
-    params.setdefault("inverse_controller", {}).update(identification_end_s=0.2,
-                                                       control_start_s=0.3)
-    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
+def early_scenario(duration_s: float) -> Scenario:
+    """The short flying-height run with control from 0.3 s."""
+    return short_scenario(duration_s, identification_end_s=0.2, control_start_s=0.3)
 
 
 def start_cli(out: Path, domain: int) -> subprocess.Popen:
@@ -184,7 +182,7 @@ def test_a_node_whose_launcher_is_already_gone_does_not_start(tmp_path):
 def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
     dom = ros_domain("test_ownership.stale_node")
     params = tmp_path / "params.yaml"
-    params.write_text(short_scenario(1.0).to_params_yaml())
+    params.write_text(early_scenario(1.0).to_params_yaml())
     stale_log = tmp_path / "stale.log"
     env = {k: v for k, v in os.environ.items() if k != "NFODD_PARENT_PID"}
     env.update(ROS_DOMAIN_ID=str(dom), PYTHONUNBUFFERED="1")
@@ -227,7 +225,7 @@ def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
 def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
     dom = ros_domain("test_ownership.hand_started")
     params = tmp_path / "params.yaml"
-    params.write_text(short_scenario(30.0).to_params_yaml())
+    params.write_text(early_scenario(30.0).to_params_yaml())
     status_file = tmp_path / "status.json"
     env = {k: v for k, v in os.environ.items() if k != "NFODD_PARENT_PID"}
     env.update(ROS_DOMAIN_ID=str(dom), PYTHONUNBUFFERED="1",
@@ -291,7 +289,7 @@ def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
 
 # ------------------------------------------------------------------------------ e
 def test_the_recorder_reports_a_topic_that_stops_while_others_go_on(tmp_path):
-    scn = short_scenario(20.0)
+    scn = early_scenario(20.0)
     box: dict = {}
     progress = {"n": 0}
 

@@ -21,26 +21,26 @@ from nfodd_bringup.scenarios import NODES, SCENARIOS, config_dir, load_scenario
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.params import ConfigError
-from conditions import mount_tmpfs  # tests/conditions.py
+from conditions import mount_tmpfs, short_scenario  # tests/conditions.py
 
 TS = C.SAMPLE_PERIOD_S
 IDENT_END_S, CTRL_START_S = 0.2, 0.3
 
 
-def short_scenario(seed=None, duration_s=0.6):
-    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
-    scn.params["inverse_controller"].update(identification_end_s=IDENT_END_S, control_start_s=CTRL_START_S)
-    return scn
+def short_run(seed=None):
+    """0.6 s of flying-height-1650, control from CTRL_START_S (``seed`` None: the file's)."""
+    return short_scenario(0.6, seed=seed, identification_end_s=IDENT_END_S,
+                          control_start_s=CTRL_START_S)
 
 
 @pytest.fixture(scope="module")
 def run_a():
-    return run_inprocess(short_scenario())
+    return run_inprocess(short_run())
 
 
 # ------------------------------------------------------------------------------- runner
 def test_run_inprocess_deterministic(run_a):
-    b = run_inprocess(short_scenario())
+    b = run_inprocess(short_run())
     n = C.samples(0.6)
     assert set(run_a.signals) == set(COLUMNS) == set(b.signals)
     for t in COLUMNS:
@@ -49,7 +49,7 @@ def test_run_inprocess_deterministic(run_a):
     for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
         assert np.array_equal(run_a.weights[t][0], b.weights[t][0])
         assert np.array_equal(run_a.weights[t][1], b.weights[t][1])
-    other = run_inprocess(short_scenario(seed=2))
+    other = run_inprocess(short_run(seed=2))
     assert other.scenario.seed == 2 and run_a.scenario.seed == 1
     for t in (T.LDV_SLIDER_NM, T.PZT_DRIVE, T.AIC_MODEL_ERROR_NM):
         assert not np.array_equal(run_a.signals[t], other.signals[t]), t

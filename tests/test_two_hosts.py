@@ -31,9 +31,8 @@ from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
 from conditions import assert_bag_equals_run, domain_env  # noqa: E402  tests/conditions.py
-from conditions import ros_domain, wait_for  # noqa: E402
+from conditions import ros_domain, short_scenario, wait_for  # noqa: E402
 from netns_pair import NetnsPair, cannot_make  # noqa: E402  tests/netns_pair.py
-from test_graph import short_scenario  # noqa: E402
 
 DOMAIN = ros_domain("test_two_hosts")  # no other test's, on any run (the host-side check sees it)
 #: the nodes of each "host"
