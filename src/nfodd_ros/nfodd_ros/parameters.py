@@ -15,6 +15,7 @@ the in-process runner takes it (:func:`nfodd_common.params.coerce_entry`).
 from __future__ import annotations
 
 from typing import Iterable
+import weakref
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
@@ -59,6 +60,11 @@ def _declare_double_from_int(node: Node, d: dict):
     return node.declare_parameter(name, float(value), descriptor(d), ignore_override=True)
 
 
+#: node -> the names of its double parameters declared by :func:`declare_params` (one pre-set
+#: callback per node reads it)
+_DOUBLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
     """
     Declare each ``describe()`` entry as a parameter; returns the names.
@@ -68,7 +74,7 @@ def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
     a double parameter is taken as a double, at declaration and at run time.
     """
     names = []
-    doubles = set(getattr(node, "_nfodd_doubles", ()))
+    doubles = set(_DOUBLES.get(node, ()))
     for d in entries:
         kind = d.get("type", type(d["default"]))
         try:
@@ -82,14 +88,15 @@ def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
         if kind is float:
             doubles.add(d["name"])
         names.append(d["name"])
-    if not hasattr(node, "_nfodd_doubles"):
-        def int_to_double(params, node=node):
+    if node not in _DOUBLES:
+        def int_to_double(params, node=weakref.ref(node)):
             """Pre-set callback: an integer for a declared double parameter becomes a double."""
+            now = _DOUBLES.get(node(), ())
             return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
-                    if p.name in node._nfodd_doubles and p.type_ == Parameter.Type.INTEGER
+                    if p.name in now and p.type_ == Parameter.Type.INTEGER
                     else p for p in params]
         node.add_pre_set_parameters_callback(int_to_double)
-    node._nfodd_doubles = doubles
+    _DOUBLES[node] = doubles
     return names
 
 
