@@ -106,19 +106,24 @@ def recorded(status_file: Path) -> int:
     return st.recorded if st is not None else 0
 
 
+def wait_recording(p: subprocess.Popen, out: Path) -> list:
+    """Wait until the run ``p`` (start_cli) recorded 1000 samples; the pids of its nodes."""
+    wait_for(lambda: recorded(out / G.STATUS_FILE) >= 1000 or p.poll() is not None,
+             what="1000 samples recorded")
+    assert p.poll() is None, p.communicate()[1]
+    nodes = node_pids(str(out))
+    assert len(nodes) == len(G.NODES), nodes
+    return nodes
+
+
 # ------------------------------------------------------------------------------ a
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
 def test_sigterm_and_sighup_stop_every_node_and_finalise_the_bag(tmp_path, sig):
     out = tmp_path / "run"
     status_file = out / G.STATUS_FILE
     p = start_cli(out, BASE)
-    nodes: list = []
     try:
-        wait_for(lambda: recorded(status_file) >= 1000 or p.poll() is not None,
-                 what="1000 samples recorded")
-        assert p.poll() is None, p.communicate()[1]
-        nodes = node_pids(str(out))
-        assert len(nodes) == len(G.NODES), nodes
+        nodes = wait_recording(p, out)
         p.send_signal(sig)  # what `timeout` or a closing terminal does: the launcher only
         _, err = p.communicate(timeout=120)
     finally:
@@ -143,11 +148,7 @@ def test_sigkill_of_the_launcher_the_nodes_exit_on_their_own(tmp_path):
     status_file = out / G.STATUS_FILE
     p = start_cli(out, BASE)
     try:
-        wait_for(lambda: recorded(status_file) >= 1000 or p.poll() is not None,
-                 what="1000 samples recorded")
-        assert p.poll() is None, p.communicate()[1]
-        nodes = node_pids(str(out))
-        assert len(nodes) == len(G.NODES), nodes
+        nodes = wait_recording(p, out)
         p.kill()
         p.wait(timeout=30)
         wait_for(lambda: not any(alive(pid) for pid in nodes), timeout_s=60,
