@@ -12,7 +12,6 @@ No fixed sleeps: every wait polls for its condition with a generous deadline.
 
 from __future__ import annotations
 
-import ast
 import os
 import py_compile
 import re
@@ -344,11 +343,7 @@ LAUNCH = ROOT / "src" / "nfodd_bringup" / "launch" / "nfodd.launch.py"
 
 def test_launch_file_compiles_and_references_existing_things(tmp_path):
     py_compile.compile(str(LAUNCH), doraise=True, cfile=str(tmp_path / "launch.pyc"))
-    tree = ast.parse(LAUNCH.read_text())
-    nodes = next(n for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "NODES")
-    triples = ast.literal_eval(nodes.value)
-    assert {t[0] for t in triples} == {name for name, _, _ in G.NODES}
-    for _, pkg, exe in triples:
+    for _, pkg, exe in G.NODES:  # the launch file starts the launcher's nodes (its import)
         assert G.executable(pkg, exe).is_file()
     from ament_index_python.packages import get_package_share_directory
     share = Path(get_package_share_directory("nfodd_bringup"))
@@ -397,7 +392,7 @@ def test_launch_file_compiles_and_references_existing_things(tmp_path):
                 sys.modules.pop(k, None)
             else:
                 sys.modules[k] = v
-    assert [n.kw["name"] for n in nodes] == [t[0] for t in triples]
+    assert [(n.kw["name"], n.kw["package"], n.kw["executable"]) for n in nodes] == list(G.NODES)
     for n in nodes:
         assert n.kw["namespace"] == "nfodd"
         cfg = n.kw["parameters"][0]

@@ -21,16 +21,10 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from ament_index_python.packages import get_package_share_directory
+from nfodd_bringup.graph import NODES  # (node name, package, executable), as nfodd run starts them
+from nfodd_common.topics import NAMESPACE as _TOPIC_NAMESPACE
 
-NAMESPACE = "nfodd"
-# (node name, package, executable): the console scripts the packages install
-NODES = (
-    ("recorder", "nfodd_bringup", "recorder"),
-    ("inverse_controller", "nfodd_aic", "inverse_controller"),
-    ("adaptive_modeler", "nfodd_aic", "adaptive_modeler"),
-    ("ldv_sensors", "nfodd_sensors", "ldv_sensors"),
-    ("plant_sim", "nfodd_plant_sim", "plant_sim"),
-)
+NAMESPACE = _TOPIC_NAMESPACE.lstrip("/")
 
 
 def _config_file(scenario: str) -> str:
