@@ -51,8 +51,9 @@ def _domain():
     yield from domain_env(DOMAIN)
 
 
-def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
-    """Poll ``condition()`` until true; fail after ``timeout_s``."""
+def wait_for(condition, timeout_s: float = 120.0, what: str = "condition") -> None:
+    """Poll ``condition()`` until true; fail after ``timeout_s`` (a graph of five processes
+    starting on two loaded cores took over 60 s to record its first 1000 samples)."""
     _wait_for(condition, timeout_s, what)
 
 
