@@ -12,7 +12,6 @@ No fixed sleeps: every wait polls for its condition with a generous deadline.
 
 from __future__ import annotations
 
-import ast
 import os
 import py_compile
 import re
@@ -35,24 +34,16 @@ from nfodd_bringup.recording import write_inprocess_bag  # noqa: E402
 from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
 from nfodd_bringup.run_status import RunStatus, read_status, write_status  # noqa: E402
-from nfodd_bringup.scenarios import SCENARIOS, Scenario, load_scenario  # noqa: E402
+from nfodd_bringup.scenarios import SCENARIOS  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import domain_env, wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import assert_bag_equals_run, domain_env  # noqa: E402  tests/conditions.py
+from conditions import ros_domain, short_scenario, wait_for as _wait_for  # noqa: E402
 
-DOMAIN = 150 + (os.getpid() % 40)  # isolated from other runs on this machine
+DOMAIN = ros_domain("test_graph")  # this module's own, isolated from other runs on this machine
+#: nodes started alone (no graph to wait for) get a domain no graph of this module is on
+LONE_DOMAIN = ros_domain("test_graph.lone_nodes")
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def short_scenario(duration_s: float = 0.8, seed: int = 3, identification_end_s: float = 0.3,
-                   control_start_s: float = 0.4) -> Scenario:
-    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
-    params = {k: dict(v) for k, v in scn.params.items()}
-    # control from 0.4 s: switched on at 0.3 s, 50 ms after take-off, the loop pulls the head to
-    # 180 nm at 0.313 s (seed 3) and the plant's supervisor retracts it for the rest of the run
-    params.setdefault("inverse_controller", {}).update(identification_end_s=identification_end_s,
-                                                       control_start_s=control_start_s)
-    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -60,8 +51,9 @@ def _domain():
     yield from domain_env(DOMAIN)
 
 
-def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
-    """Poll ``condition()`` until true; fail after ``timeout_s``."""
+def wait_for(condition, timeout_s: float = 120.0, what: str = "condition") -> None:
+    """Poll ``condition()`` until true; fail after ``timeout_s`` (a graph of five processes
+    starting on two loaded cores took over 60 s to record its first 1000 samples)."""
     _wait_for(condition, timeout_s, what)
 
 
@@ -101,17 +93,7 @@ def test_graph_equals_inprocess(tmp_path, composed):
     n = C.samples(scn.duration_s)
     # every topic the graph publishes, the plant-side supervisor state included (all ok in this
     # run; tests/test_faults_graph.py has graph runs that retract)
-    for topic in T.PER_SAMPLE_TOPICS:
-        ref_values = ref.signals[topic]
-        got = data.float64[topic]
-        assert len(got) == n, topic
-        assert np.array_equal(got, ref_values), f"{topic}: first difference at sample " \
-            f"{int(np.argmax(got != ref_values))}"
-        assert np.array_equal(data.log_time_ns[topic], np.arange(n) * C.SAMPLE_PERIOD_NS)
-    for topic, (idx, w) in ref.weights.items():
-        gidx, gw = data.weights[topic]
-        assert np.array_equal(gidx, idx), topic
-        assert np.array_equal(gw, w), topic
+    assert_bag_equals_run(data, ref, n)
     # the accepted setpoint and control_enabled: the same events, at the same samples, as the
     # in-process bag writes them
     inproc = tmp_path / "inprocess-bag"
@@ -258,7 +240,7 @@ def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text(short_scenario().to_params_yaml())
     exe = G.executable("nfodd_plant_sim", "plant_sim")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 40), PYTHONUNBUFFERED="1")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(LONE_DOMAIN), PYTHONUNBUFFERED="1")
     p = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params),
                           "-p", "use_sim_time:=true"],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
@@ -287,7 +269,7 @@ def test_node_alone_waits_and_exits_cleanly_on_sigint(tmp_path):
 
 def test_config_error_is_one_line(tmp_path):
     exe = G.executable("nfodd_aic", "adaptive_modeler")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 40))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(LONE_DOMAIN))
     p = subprocess.run([str(exe), "--ros-args", "-p", "model_alpha:=5.0"], capture_output=True, text=True,
                        env=env, timeout=30)
     assert p.returncode == 2, p.stdout + p.stderr
@@ -362,11 +344,7 @@ LAUNCH = ROOT / "src" / "nfodd_bringup" / "launch" / "nfodd.launch.py"
 
 def test_launch_file_compiles_and_references_existing_things(tmp_path):
     py_compile.compile(str(LAUNCH), doraise=True, cfile=str(tmp_path / "launch.pyc"))
-    tree = ast.parse(LAUNCH.read_text())
-    nodes = next(n for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "NODES")
-    triples = ast.literal_eval(nodes.value)
-    assert {t[0] for t in triples} == {name for name, _, _ in G.NODES}
-    for _, pkg, exe in triples:
+    for _, pkg, exe in G.NODES:  # the launch file starts the launcher's nodes (its import)
         assert G.executable(pkg, exe).is_file()
     from ament_index_python.packages import get_package_share_directory
     share = Path(get_package_share_directory("nfodd_bringup"))
@@ -415,7 +393,7 @@ def test_launch_file_compiles_and_references_existing_things(tmp_path):
                 sys.modules.pop(k, None)
             else:
                 sys.modules[k] = v
-    assert [n.kw["name"] for n in nodes] == [t[0] for t in triples]
+    assert [(n.kw["name"], n.kw["package"], n.kw["executable"]) for n in nodes] == list(G.NODES)
     for n in nodes:
         assert n.kw["namespace"] == "nfodd"
         cfg = n.kw["parameters"][0]

@@ -30,19 +30,16 @@ pytest.importorskip("rclpy")
 from nfodd_bringup import graph as G  # noqa: E402
 from nfodd_bringup.bag import BagError, read_bag  # noqa: E402
 from nfodd_bringup.run_status import read_status  # noqa: E402
-from nfodd_bringup.scenarios import Scenario, load_scenario  # noqa: E402
+from nfodd_bringup.scenarios import Scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
-from conditions import wait_for as _wait_for  # noqa: E402  tests/conditions.py
+from conditions import ros_domain, short_scenario  # noqa: E402  tests/conditions.py
+from conditions import wait_for as _wait_for  # noqa: E402
 
 
 
-def domain(offset: int = 0) -> int:
-    """An isolated ROS_DOMAIN_ID in 150..189 (test_graph's range), one per test."""
-    return 150 + (os.getpid() + offset) % 40
-
-
-BASE = domain(0)
+#: the module's ROS_DOMAIN_ID; a test that leaves nodes behind or needs an empty domain has its own
+BASE = ros_domain("test_ownership")
 ROOT = Path(__file__).resolve().parent.parent
 CLI = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
 NODE_EXES = {name: (pkg, exe) for name, pkg, exe in G.NODES}
@@ -90,12 +87,9 @@ def kill_all(pids) -> None:
             pass
 
 
-def short_scenario(duration_s: float, seed: int = 3) -> Scenario:
-    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
-    params = {k: dict(v) for k, v in scn.params.items()}
-    params.setdefault("inverse_controller", {}).update(identification_end_s=0.2,
-                                                       control_start_s=0.3)
-    return Scenario(name=scn.name, seed=scn.seed, duration_s=duration_s, params=params)
+def early_scenario(duration_s: float) -> Scenario:
+    """The short flying-height run with control from 0.3 s."""
+    return short_scenario(duration_s, identification_end_s=0.2, control_start_s=0.3)
 
 
 def start_cli(out: Path, domain: int) -> subprocess.Popen:
@@ -112,19 +106,24 @@ def recorded(status_file: Path) -> int:
     return st.recorded if st is not None else 0
 
 
+def wait_recording(p: subprocess.Popen, out: Path) -> list:
+    """Wait until the run ``p`` (start_cli) recorded 1000 samples; the pids of its nodes."""
+    wait_for(lambda: recorded(out / G.STATUS_FILE) >= 1000 or p.poll() is not None,
+             what="1000 samples recorded")
+    assert p.poll() is None, p.communicate()[1]
+    nodes = node_pids(str(out))
+    assert len(nodes) == len(G.NODES), nodes
+    return nodes
+
+
 # ------------------------------------------------------------------------------ a
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
 def test_sigterm_and_sighup_stop_every_node_and_finalise_the_bag(tmp_path, sig):
     out = tmp_path / "run"
     status_file = out / G.STATUS_FILE
     p = start_cli(out, BASE)
-    nodes: list = []
     try:
-        wait_for(lambda: recorded(status_file) >= 1000 or p.poll() is not None,
-                 what="1000 samples recorded")
-        assert p.poll() is None, p.communicate()[1]
-        nodes = node_pids(str(out))
-        assert len(nodes) == len(G.NODES), nodes
+        nodes = wait_recording(p, out)
         p.send_signal(sig)  # what `timeout` or a closing terminal does: the launcher only
         _, err = p.communicate(timeout=120)
     finally:
@@ -149,11 +148,7 @@ def test_sigkill_of_the_launcher_the_nodes_exit_on_their_own(tmp_path):
     status_file = out / G.STATUS_FILE
     p = start_cli(out, BASE)
     try:
-        wait_for(lambda: recorded(status_file) >= 1000 or p.poll() is not None,
-                 what="1000 samples recorded")
-        assert p.poll() is None, p.communicate()[1]
-        nodes = node_pids(str(out))
-        assert len(nodes) == len(G.NODES), nodes
+        nodes = wait_recording(p, out)
         p.kill()
         p.wait(timeout=30)
         wait_for(lambda: not any(alive(pid) for pid in nodes), timeout_s=60,
@@ -173,7 +168,8 @@ def test_sigkill_of_the_launcher_the_nodes_exit_on_their_own(tmp_path):
 
 def test_a_node_whose_launcher_is_already_gone_does_not_start(tmp_path):
     """The runner's parent-pid check: NFODD_PARENT_PID names a process that is not its parent."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain(3)), NFODD_PARENT_PID=str(os.getpid()))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain("test_ownership.launcher_gone")),
+               NFODD_PARENT_PID=str(os.getpid()))
     wrapper = [sys.executable, "-c", "import subprocess, sys; "
                "sys.exit(subprocess.call(sys.argv[1:]))",
                str(G.executable("nfodd_sensors", "ldv_sensors"))]
@@ -185,9 +181,9 @@ def test_a_node_whose_launcher_is_already_gone_does_not_start(tmp_path):
 
 # ------------------------------------------------------------------------------ c
 def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
-    dom = domain(1)
+    dom = ros_domain("test_ownership.stale_node")
     params = tmp_path / "params.yaml"
-    params.write_text(short_scenario(1.0).to_params_yaml())
+    params.write_text(early_scenario(1.0).to_params_yaml())
     stale_log = tmp_path / "stale.log"
     env = {k: v for k, v in os.environ.items() if k != "NFODD_PARENT_PID"}
     env.update(ROS_DOMAIN_ID=str(dom), PYTHONUNBUFFERED="1")
@@ -228,9 +224,9 @@ def test_a_stale_node_on_the_domain_is_refused_before_the_run(tmp_path):
 
 # ------------------------------------------------------------------------------ d
 def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
-    dom = domain(2)
+    dom = ros_domain("test_ownership.hand_started")
     params = tmp_path / "params.yaml"
-    params.write_text(short_scenario(30.0).to_params_yaml())
+    params.write_text(early_scenario(30.0).to_params_yaml())
     status_file = tmp_path / "status.json"
     env = {k: v for k, v in os.environ.items() if k != "NFODD_PARENT_PID"}
     env.update(ROS_DOMAIN_ID=str(dom), PYTHONUNBUFFERED="1",
@@ -294,7 +290,7 @@ def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
 
 # ------------------------------------------------------------------------------ e
 def test_the_recorder_reports_a_topic_that_stops_while_others_go_on(tmp_path):
-    scn = short_scenario(20.0)
+    scn = early_scenario(20.0)
     box: dict = {}
     progress = {"n": 0}
 
