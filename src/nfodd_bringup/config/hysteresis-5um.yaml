@@ -26,6 +26,13 @@
     # the inverse of the open head loop converges to |W_c| ~ 1.0 (50 um) and 0.74 (5 um),
     # measured with the guard off: the guard's settling floor sits above that
     guard_weight_floor: 2.0
+    # NLMS regulariser scaled with the stroke squared: (5/50)^2 x the paper's gamma = 1 um^2.
+    # gamma = 1 is not small against the filtered regressor's energy near the sine's zero
+    # crossings (median 2 um^2 here, 1500 um^2 at 50 um), where the update trains the loop's
+    # quadrature (phase-lead) mode: that mode's time constant is 6.0 s with gamma = 1 and
+    # 1.9 s with 0.01 (50 um loop: 1.5 s), and the loop was still closing at 14 s (1.8 %).
+    # docs/tracking-floor.md, part 2; controller_gamma: 1.0 is the paper's variant.
+    controller_gamma: 0.01
     hysteresis_amplitude_nm: 2500.0
     hysteresis_frequency_hz: 1.0
     training_rms_nm: 500.0
