@@ -9,7 +9,6 @@ scenario's gamma = 0.01 um^2 closes it.
 
 import numpy as np
 import pytest
-from scipy import signal
 
 from nfodd_bringup.inprocess import run_inprocess
 from nfodd_bringup.metrics import compute_metrics
@@ -41,16 +40,32 @@ def test_slider_response_to_flutter_alone_exceeds_20nm(seed):
     assert np.array_equal(_slider_nm(seed, 0.0, 1000), _slider_nm(seed, 0.0, 1000))
 
 
+def _predictor_leaves(f, h, lags=64):
+    """Std of the least-squares h-step linear predictor's error / std of f (fit 1st half)."""
+    k = np.arange(lags - 1, f.size - h)
+    past = np.array([f[k - j] for j in range(lags)]).T
+    future = f[k + h]
+    half = k.size // 2
+    coef, *_ = np.linalg.lstsq(past[:half], future[:half], rcond=None)
+    return np.std(future[half:] - past[half:] @ coef) / np.std(future[half:])
+
+
 def test_flutter_cannot_be_predicted_across_the_loop_latency():
-    # the simulator's flutter is white noise through this band-pass; the optimal linear
-    # h-step predictor leaves sum_{j<h} psi_j^2 of its variance (psi: the impulse response)
-    sos = Disk(DiskConfig(), np.random.default_rng(0))._sos
-    psi = signal.sosfilt(sos, np.r_[1.0, np.zeros(1 << 16)])
-    h = C.DRIVE_LATENCY_SAMPLES + 1  # the drive acts at k + L, then one sample of ZOH
-    left = np.sqrt(np.sum(psi[:h] ** 2) / np.sum(psi ** 2))
-    assert left > 0.95
-    # a predictor that could act at once would help: the bound is the latency's, not a flaw
-    assert np.sqrt(np.sum(psi[:2] ** 2) / np.sum(psi ** 2)) < 0.7
+    # the disk's non-repeatable part, as the plant makes it (at full speed from the start)
+    disk = Disk(DiskConfig(spinup_profile="none"), np.random.default_rng(1))
+    flutter = []
+    for _ in range(4 * ONE_S):
+        d_um, _, theta, _ = disk.step()
+        flutter.append(d_um - disk.runout_um(theta))
+    flutter = np.array(flutter) * 1e3
+    assert 8.0 < flutter.std() < 12.0  # 3 % of 2 um as ~6 sigma p-p: 10 nm rms
+    # the drive computed from sample k acts at k + L, then one sample of ZOH: whatever a
+    # controller knows at k (the flutter's whole past here), what it can cancel is the
+    # (L + 1)-step prediction. For white noise through the 150-1500 Hz band-pass the optimal
+    # predictor leaves sqrt(sum_{j<h} psi_j^2 / sum psi_j^2) = 0.974 at h = 11
+    assert _predictor_leaves(flutter, C.DRIVE_LATENCY_SAMPLES + 1) > 0.95
+    # the same predictor one step ahead works (theory 0.21): the bound is the latency's
+    assert _predictor_leaves(flutter, 1) < 0.4
 
 
 def test_tracking_late_error_is_flutter_not_repeatable():
