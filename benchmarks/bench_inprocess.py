@@ -9,6 +9,8 @@ The default run (flying-height-1650, 10 s) has 6 s before control and 4 s under 
 the harmonic assist on. The split comes from the runner's progress callback (every 1 % of the
 samples), so the script runs unchanged on older checkouts. A 0.01 s run first loads the compiled
 kernels (numba cache) so the timed runs measure the loop alone. Figures are medians of --repeat.
+``--cpu`` times with the process's CPU clock instead of the wall clock: on a shared, loaded
+machine the wall clock also counts the time other processes held the core.
 """
 
 import argparse
@@ -21,10 +23,10 @@ from nfodd_bringup.scenarios import load_scenario
 from nfodd_common import constants as C
 
 
-def timed_run(scn, k_split: int):
-    """Wall time of one run, split at sample ``k_split`` (progress callback timestamps)."""
+def timed_run(scn, k_split: int, cpu: bool = False):
+    """Wall (or CPU) time of one run, split at sample ``k_split`` (progress timestamps)."""
     marks = []
-    pc = time.perf_counter
+    pc = time.process_time if cpu else time.perf_counter
 
     def progress(k, n):
         marks.append((k, pc()))
@@ -46,17 +48,20 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--stages", action="store_true", help="also time each stage (one pass)")
+    ap.add_argument("--cpu", action="store_true",
+                    help="time with the process CPU clock (a loaded machine) instead of wall")
     args = ap.parse_args()
     scn = load_scenario(args.scenario, duration_s=args.duration)
     run_inprocess(load_scenario(args.scenario, duration_s=0.01))  # load the compiled kernels
     ctrl_params = scn.node_params("inverse_controller")
     k_ctrl = C.samples(float(ctrl_params.get("control_start_s", 6.0)))
-    runs = [timed_run(scn, k_ctrl) for _ in range(args.repeat)]
+    runs = [timed_run(scn, k_ctrl, args.cpu) for _ in range(args.repeat)]
     n = runs[0]["n"]
     wall = statistics.median(r["wall"] for r in runs)
     before = statistics.median(r["before"] for r in runs)
     under = statistics.median(r["under"] for r in runs)
-    print(f"full loop ({args.scenario}, {args.duration:g} s, median of {args.repeat}): "
+    clock = "CPU" if args.cpu else "wall"
+    print(f"full loop ({args.scenario}, {args.duration:g} s, median of {args.repeat}, {clock}): "
           f"{n / wall:,.0f} samples/s = {wall / n * 1e6:.1f} us/sample, "
           f"real-time factor {n / wall / C.SAMPLE_RATE_HZ:.2f}")
     print(f"  before control (samples 0-{runs[0]['k_split']}): {before * 1e6:.1f} us/sample, "
@@ -72,7 +77,7 @@ def main() -> None:
     plant, ldv, modeler, ctrl = build_stages(scn)
     drives = deque(ctrl.initial_drives())
     cost = dict.fromkeys(("plant", "sensors", "modeler", "controller"), 0.0)
-    pc = time.perf_counter
+    pc = time.process_time if args.cpu else time.perf_counter
     for k in range(n):
         u = drives.popleft()
         t0 = pc(); s = plant.step(u)

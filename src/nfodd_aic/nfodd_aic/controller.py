@@ -39,7 +39,7 @@ import numpy as np
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
-from nfodd_common.kernels import dot, njit
+from nfodd_common.kernels import dot, njit, pack_arrays, view1, view2
 from nfodd_common.params import param
 
 from . import guard as G
@@ -253,6 +253,30 @@ def controller_step(F, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo, 
     return drive, F[F_X], e_s
 
 
+#: Index of each array in the controller's packed buffer (:meth:`InverseController._pack`).
+(A_F, A_PV, A_MARKS, A_PVBUF, A_XBUF, A_XST, A_ABUF, A_AST, A_FBUF, A_FST, A_FIFO, A_MC, A_W,
+ A_HARM, A_KC, A_GS, A_GP) = range(17)
+
+
+@njit
+def controller_step_packed(A, stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in,
+                           gap_nm, adapt):
+    """:func:`controller_step` on the arrays packed in ``A`` (the controller's _kernel_args)."""
+    return controller_step(
+        view1(A, A_F), view1(A, A_PV), view1(A, A_MARKS), view1(A, A_PVBUF), view1(A, A_XBUF),
+        view1(A, A_XST), view1(A, A_ABUF), view1(A, A_AST), view1(A, A_FBUF), view1(A, A_FST),
+        view2(A, A_FIFO), view1(A, A_MC), view1(A, A_W), view2(A, A_HARM), view1(A, A_KC),
+        stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in, gap_nm, adapt)
+
+
+@njit
+def controller_guard_packed(A, k, e_s, saturated):
+    """The guard's step on C_hat (:func:`guard.guard_step`); returns (R_* code, weight norm)."""
+    w = view1(A, A_W)
+    wn = math.sqrt(dot(w, w))
+    return G.guard_step(view1(A, A_GS), view1(A, A_GP), k, wn, e_s, saturated), wn
+
+
 @njit
 def harmonic_step(harm, pv, k, e_s, latency):
     """
@@ -387,9 +411,19 @@ class InverseController:
                        c.reference_delay_samples, c.drive_latency_samples, C.AIC_UNIT_NM,
                        c.dc_reference_um, f.alpha, f.gamma, f.min_denominator,
                        c.harmonic_orders > 0], dtype=float)
-        return (self._F, pv.pv, pv.marks, pv.buf, self._x_tdl.buf, self._x_tdl.st,
-                self._xac_tdl.buf, self._xac_tdl.st, self._xf_tdl.buf, self._xf_tdl.st,
-                self._fifo, self.model_copy, f.w, self._harm, kc)
+        g = self.guard
+        xt, xa, xf = self._x_tdl, self._xac_tdl, self._xf_tdl
+        A, v = pack_arrays([self._F, pv.pv, pv.marks, pv.buf, xt.buf, xt.st, xa.buf, xa.st,
+                            xf.buf, xf.st, self._fifo, self.model_copy, f.w, self._harm, kc,
+                            g.gs, g.gp])
+        # from here on every part of the state is a view of A (the kernel's one argument)
+        (self._F, pv.pv, pv.marks, pv.buf, xtb, xts, xab, xas, xfb, xfs, self._fifo,
+         self.model_copy, f._w, self._harm, _, g.gs, g.gp) = v
+        xt.rebind(xtb, xts)
+        xa.rebind(xab, xas)
+        xf.rebind(xfb, xfs)
+        self.harmonic_weights = self._harm[:, 0:2]
+        return (A,)
 
     def _snapshot(self):
         return (self.filter.w.copy(), self.dc_weight, [list(w) for w in self.harmonic_weights])
@@ -555,12 +589,12 @@ class InverseController:
                 float(gap), adapt)
         if drives and c.harmonic_orders and self._harm_stale:
             # a new model copy: its response at the harmonics, at the period of this sample
-            controller_step(*self._kargs, STAGE_COMMAND, k, *tail)
+            controller_step_packed(*self._kargs, STAGE_COMMAND, k, *tail)
             if self._preview.ready:
                 self._harmonic_gains()
-            drive, x, e_s = controller_step(*self._kargs, STAGE_DRIVE, k, *tail)
+            drive, x, e_s = controller_step_packed(*self._kargs, STAGE_DRIVE, k, *tail)
         else:
-            drive, x, e_s = controller_step(
+            drive, x, e_s = controller_step_packed(
                 *self._kargs, STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND, k, *tail)
         # one draw per sample, whatever the phase: the same sequence in every run
         training = self._training.step()
@@ -591,8 +625,9 @@ class InverseController:
                 self._ramping = False
         if phase == "control" and watch:
             slewed = drive - prev >= c.guard_slew_nm or prev - drive >= c.guard_slew_nm
-            ev = guard.step(k, G.weight_norm(self.filter.w), e_s, limited or slewed,
-                            None if pre is None else (lambda: pre))
+            code, wn = controller_guard_packed(self._kargs[0], k, e_s, limited or slewed)
+            ev = guard.handle(code, k, wn, None if pre is None else (lambda: pre)) if code \
+                else None
             if ev is not None and ev.action == G.FREEZE:
                 self._restore(guard.last_good())
                 self._ramping = True

@@ -38,6 +38,8 @@ from typing import NamedTuple, Optional
 import numpy as np
 from scipy.linalg import blas
 
+from nfodd_common.kernels import njit
+
 _ddot = blas.ddot
 
 #: Guard states and their numeric codes (for a per-sample or diagnostics output).
@@ -56,8 +58,130 @@ class GuardEvent(NamedTuple):
     reason: str
 
 
+#: Layout of a guard's packed state (:func:`guard_step`): state code, first watched sample
+#: (-1: none yet), weight-norm baseline, error-energy baseline and whether it is set, fast
+#: error energy, consecutive saturated samples, trip sample (-1: none), peak ratios and the
+#: value the last action's reason quotes.
+(S_STATE, S_START, S_W_BASE, S_E_BASE, S_E_BASE_SET, S_E_FAST, S_SAT_RUN, S_TRIP, S_PEAK_W,
+ S_PEAK_E, S_PAY) = range(11)
+#: Layout of a guard's packed parameters.
+(P_ENABLED, P_SETTLE, P_A_SLOW, P_A_FAST, P_W_RATIO, P_W_FLOOR, P_E_RATIO, P_E_FLOOR, P_SAT,
+ P_RECOVER, P_SNAP) = range(11)
+#: What :func:`guard_step` found: nothing, a snapshot due, or the action and its reason.
+(R_NONE, R_SNAP, R_TRIP_NONFINITE, R_TRIP_SAT, R_TRIP_WEIGHT, R_TRIP_ERROR, R_TRIP_FLOOR,
+ R_DIS_NONFINITE, R_DIS_SAT, R_DIS_NORECOVER, R_RECOVERED) = range(11)
+_STATE_OF_CODE = {0.0: OK, 1.0: FROZEN, 2.0: OFF}
+
+
+@njit
+def _max(a, b):
+    """Return Python's ``max(a, b)``: a unless b is larger."""
+    return b if b > a else a
+
+
+@njit
+def guard_error_threshold(gs, gp):
+    """Return the error-energy threshold: error_ratio x max(baseline, error_floor^2)."""
+    base = gs[S_E_BASE] if gs[S_E_BASE_SET] != 0.0 else 0.0
+    return gp[P_E_RATIO] * _max(base, gp[P_E_FLOOR] * gp[P_E_FLOOR])
+
+
+@njit
+def guard_observe(gs, gp, error):
+    """Feed the error of an unguarded sample to the baselines (while ok)."""
+    if gs[S_STATE] == 0.0 and math.isfinite(error):
+        e2 = error * error
+        gs[S_E_FAST] += (e2 - gs[S_E_FAST]) * gp[P_A_FAST]
+        if gs[S_E_BASE_SET] == 0.0:
+            gs[S_E_BASE] = e2
+            gs[S_E_BASE_SET] = 1.0
+        else:
+            gs[S_E_BASE] += (e2 - gs[S_E_BASE]) * gp[P_A_SLOW]
+
+
+@njit
+def _guard_trip(gs, k, code):
+    gs[S_TRIP] = k
+    gs[S_SAT_RUN] = 0.0  # saturation on the last good weights counts afresh
+    gs[S_STATE] = 1.0
+    return code
+
+
+@njit
+def guard_step(gs, gp, k, weight_norm, error, saturated):
+    """
+    Watch sample k (the arithmetic of :meth:`DivergenceGuard.step`); return an R_* code.
+
+    The state changes are made here (the state code included); the owner records the event
+    (its reason quotes ``gs[S_PAY]``) or, on R_SNAP, keeps a fallback snapshot.
+    """
+    if gp[P_ENABLED] == 0.0 or gs[S_STATE] == 2.0:
+        return R_NONE
+    if gs[S_START] < 0.0:
+        gs[S_START] = k
+    gs[S_SAT_RUN] = gs[S_SAT_RUN] + 1.0 if saturated else 0.0
+    finite = math.isfinite(weight_norm) and math.isfinite(error)
+    e2 = error * error if finite else math.inf
+    if gs[S_STATE] == 1.0:
+        e2c = 1e300 if 1e300 < e2 else e2
+        gs[S_E_FAST] += (e2c - gs[S_E_FAST]) * gp[P_A_FAST]
+        if not finite:
+            gs[S_STATE] = 2.0
+            return R_DIS_NONFINITE
+        if gs[S_SAT_RUN] >= gp[P_SAT]:
+            gs[S_PAY] = gs[S_SAT_RUN]
+            gs[S_STATE] = 2.0
+            return R_DIS_SAT
+        if gs[S_TRIP] >= 0.0 and k - int(gs[S_TRIP]) >= gp[P_RECOVER]:
+            thr = guard_error_threshold(gs, gp)
+            gs[S_PAY] = thr
+            if gs[S_E_FAST] > thr:
+                gs[S_STATE] = 2.0
+                return R_DIS_NORECOVER
+            gs[S_TRIP] = -1.0
+            return R_RECOVERED
+        return R_NONE
+    if not finite:
+        return _guard_trip(gs, k, R_TRIP_NONFINITE)
+    if gs[S_SAT_RUN] >= gp[P_SAT]:
+        gs[S_PAY] = gs[S_SAT_RUN]
+        return _guard_trip(gs, k, R_TRIP_SAT)
+    gs[S_E_FAST] += (e2 - gs[S_E_FAST]) * gp[P_A_FAST]
+    start = int(gs[S_START])
+    if k - start >= gp[P_SETTLE]:
+        w_thr = _max(gp[P_W_RATIO] * gs[S_W_BASE], gp[P_W_FLOOR])
+        e_thr = guard_error_threshold(gs, gp)
+        gs[S_PEAK_W] = _max(gs[S_PEAK_W], weight_norm / w_thr)
+        gs[S_PEAK_E] = _max(gs[S_PEAK_E], gs[S_E_FAST] / e_thr)
+        if weight_norm > w_thr:
+            gs[S_PAY] = w_thr
+            return _guard_trip(gs, k, R_TRIP_WEIGHT)
+        if gs[S_E_FAST] > e_thr:
+            gs[S_PAY] = e_thr
+            return _guard_trip(gs, k, R_TRIP_ERROR)
+    elif weight_norm > gp[P_W_FLOOR]:
+        # not armed yet (no baseline): the floor alone
+        return _guard_trip(gs, k, R_TRIP_FLOOR)
+    # healthy: update the baselines; the owner keeps the fallback snapshots
+    gs[S_W_BASE] += (weight_norm - gs[S_W_BASE]) * gp[P_A_SLOW]
+    if gs[S_E_BASE_SET] == 0.0:
+        gs[S_E_BASE] = e2
+        gs[S_E_BASE_SET] = 1.0
+    else:
+        gs[S_E_BASE] += (e2 - gs[S_E_BASE]) * gp[P_A_SLOW]
+    if (k - start) % int(gp[P_SNAP]) == 0:
+        return R_SNAP
+    return R_NONE
+
+
 class DivergenceGuard:
-    """Weight-norm, error-energy and saturation watchdogs of one adaptive loop."""
+    """
+    Weight-norm, error-energy and saturation watchdogs of one adaptive loop.
+
+    The per-sample arithmetic is :func:`guard_step` on the packed state ``gs`` and parameters
+    ``gp`` (the owner's compiled kernel may call it directly); this class keeps the events,
+    their reasons and the fallback snapshots.
+    """
 
     def __init__(self, *, settle_samples: int, baseline_samples: int, fast_samples: int,
                  weight_ratio: float, weight_floor: float, error_ratio: float,
@@ -74,41 +198,61 @@ class DivergenceGuard:
         self.saturation_samples = int(saturation_samples)
         self.recover_samples = int(recover_samples)
         self.snapshot_samples = max(1, int(snapshot_samples))
+        self.gp = np.array([self.enabled, self.settle_samples, self._a_slow, self._a_fast,
+                            self.weight_ratio, self.weight_floor, self.error_ratio,
+                            self.error_floor, float(self.saturation_samples),
+                            self.recover_samples, self.snapshot_samples], dtype=float)
+        self.gs = np.zeros(11)
         self.events: list[GuardEvent] = []
         self.reset()
 
     def reset(self) -> None:
         """Back to ok and unarmed, baselines and snapshots forgotten (events are kept)."""
-        self.state = OK
-        self._start: Optional[int] = None
-        self._w_base = 0.0
-        self._e_base: Optional[float] = None
-        self._e_fast = 0.0
-        self._sat_run = 0
-        self._trip_sample: Optional[int] = None
+        self.gs[:] = 0.0
+        self.gs[S_START] = -1.0
+        self.gs[S_TRIP] = -1.0
         self._good: list = []  # up to two (sample, payload) snapshots, oldest first
-        self.peak_weight_ratio = 0.0
-        self.peak_error_ratio = 0.0
 
     # ------------------------------------------------------------------ queries
     @property
+    def state(self) -> str:
+        """Return the state name (OK, FROZEN, OFF)."""
+        return _STATE_OF_CODE[self.gs[S_STATE]]
+
+    @state.setter
+    def state(self, value: str) -> None:
+        self.gs[S_STATE] = GUARD_CODES[value]
+
+    @property
     def code(self) -> float:
         """Return the numeric state (0 ok, 1 frozen, 2 off)."""
-        return GUARD_CODES[self.state]
+        return float(self.gs[S_STATE])
+
+    @property
+    def peak_weight_ratio(self) -> float:
+        """Return the largest weight norm / threshold seen while armed."""
+        return float(self.gs[S_PEAK_W])
+
+    @property
+    def peak_error_ratio(self) -> float:
+        """Return the largest error energy / threshold seen while armed."""
+        return float(self.gs[S_PEAK_E])
 
     @property
     def adapting_allowed(self) -> bool:
         """Return False once the guard froze the loop."""
-        return self.state == OK
+        return self.gs[S_STATE] == 0.0
 
     def armed(self, k: int) -> bool:
         """Return True once ``settle_samples`` passed since the guard started watching."""
-        return self._start is not None and k - self._start >= self.settle_samples
+        start = self.gs[S_START]
+        return start >= 0.0 and k - int(start) >= self.settle_samples
 
     def snapshot_due(self, k: int) -> bool:
         """Return True if :meth:`step` of sample k keeps a fallback snapshot (while ok)."""
-        return self.enabled and self.state == OK and (
-            self._start is None or (k - self._start) % self.snapshot_samples == 0)
+        start = self.gs[S_START]
+        return self.enabled and self.gs[S_STATE] == 0.0 and (
+            start < 0.0 or (k - int(start)) % self.snapshot_samples == 0)
 
     def last_good(self):
         """Return the payload to fall back to (the older snapshot), or None."""
@@ -117,19 +261,10 @@ class DivergenceGuard:
     # ------------------------------------------------------------------ per sample
     def observe_error(self, error: float) -> None:
         """Feed the error of a sample the loop is not guarded at (baseline only, while ok)."""
-        if self.state == OK and math.isfinite(error):
-            self._track_error(error * error)
-
-    def _track_error(self, e2: float) -> None:
-        self._e_fast += (e2 - self._e_fast) * self._a_fast
-        if self._e_base is None:
-            self._e_base = e2
-        else:
-            self._e_base += (e2 - self._e_base) * self._a_slow
+        guard_observe(self.gs, self.gp, float(error))
 
     def _error_threshold(self) -> float:
-        base = self._e_base if self._e_base is not None else 0.0
-        return self.error_ratio * max(base, self.error_floor * self.error_floor)
+        return guard_error_threshold(self.gs, self.gp)
 
     def step(self, k: int, weight_norm: float, error: float, saturated: bool,
              snapshot=None) -> Optional[GuardEvent]:
@@ -139,74 +274,57 @@ class DivergenceGuard:
         ``snapshot`` is a zero-argument callable returning a copy of the weights to keep as
         a fallback; it is called every ``snapshot_samples`` samples while the loop is healthy.
         """
-        if not self.enabled or self.state == OFF:
-            return None
-        if self._start is None:
-            self._start = k
-        self._sat_run = self._sat_run + 1 if saturated else 0
-        finite = math.isfinite(weight_norm) and math.isfinite(error)
-        e2 = error * error if finite else math.inf
-        if self.state == FROZEN:
-            self._e_fast += (min(e2, 1e300) - self._e_fast) * self._a_fast
-            if not finite:
-                return self._act(k, DISABLE, "non-finite weights or error while frozen")
-            if self._sat_run >= self.saturation_samples:
-                return self._act(k, DISABLE, f"drive saturated for {self._sat_run} samples "
-                                 "on the last good weights")
-            if self._trip_sample is not None and k - self._trip_sample >= self.recover_samples:
-                thr = self._error_threshold()
-                if self._e_fast > thr:
-                    return self._act(k, DISABLE, (
-                        f"no recovery within {self.recover_samples} samples: error energy "
-                        f"{self._e_fast:.4g} > {thr:.4g}"))
-                self._trip_sample = None
-                return self._act(k, RECOVERED, (
-                    f"error energy {self._e_fast:.4g} <= {thr:.4g} on the last good "
-                    "weights; adaptation stays frozen"))
-            return None
-        if not finite:
-            return self._trip(k, "non-finite weights or error")
-        if self._sat_run >= self.saturation_samples:
-            return self._trip(k, f"drive saturated for {self._sat_run} consecutive samples")
-        self._e_fast += (e2 - self._e_fast) * self._a_fast
-        if self.armed(k):
-            w_thr = max(self.weight_ratio * self._w_base, self.weight_floor)
-            e_thr = self._error_threshold()
-            self.peak_weight_ratio = max(self.peak_weight_ratio, weight_norm / w_thr)
-            self.peak_error_ratio = max(self.peak_error_ratio, self._e_fast / e_thr)
-            if weight_norm > w_thr:
-                return self._trip(k, f"weight norm {weight_norm:.4g} > {w_thr:.4g} "
-                                  f"({self.weight_ratio:g} x baseline {self._w_base:.4g})")
-            if self._e_fast > e_thr:
-                return self._trip(k, f"error energy {self._e_fast:.4g} > {e_thr:.4g} "
-                                  f"({self.error_ratio:g} x baseline)")
-        elif weight_norm > self.weight_floor:
-            # not armed yet (no baseline): the floor alone
-            return self._trip(k, f"weight norm {weight_norm:.4g} > floor "
-                              f"{self.weight_floor:.4g} while settling")
-        # healthy: update the baselines, keep the fallback snapshots
-        self._w_base += (weight_norm - self._w_base) * self._a_slow
-        if self._e_base is None:
-            self._e_base = e2
-        else:
-            self._e_base += (e2 - self._e_base) * self._a_slow
-        if snapshot is not None and (k - self._start) % self.snapshot_samples == 0:
-            self._good.append((k, snapshot()))
-            if len(self._good) > 2:
-                del self._good[0]
-        return None
+        code = guard_step(self.gs, self.gp, int(k), float(weight_norm), float(error),
+                          bool(saturated))
+        return self.handle(code, k, weight_norm, snapshot)
 
-    def _trip(self, k: int, reason: str) -> GuardEvent:
-        self._trip_sample = k
-        self._sat_run = 0  # saturation on the last good weights counts afresh
-        self.state = FROZEN
+    def handle(self, code: int, k: int, weight_norm: float, snapshot=None
+               ) -> Optional[GuardEvent]:
+        """Record the outcome ``code`` of :func:`guard_step` for sample k (event or snapshot)."""
+        if code == R_NONE:
+            return None
+        if code == R_SNAP:
+            if snapshot is not None:
+                self._good.append((k, snapshot()))
+                if len(self._good) > 2:
+                    del self._good[0]
+            return None
+        gs = self.gs
+        pay = float(gs[S_PAY])
+        e_fast = float(gs[S_E_FAST])
+        if code == R_DIS_NONFINITE:
+            return self._act(k, DISABLE, "non-finite weights or error while frozen")
+        if code == R_DIS_SAT:
+            return self._act(k, DISABLE, f"drive saturated for {int(pay)} samples "
+                             "on the last good weights")
+        if code == R_DIS_NORECOVER:
+            return self._act(k, DISABLE, (
+                f"no recovery within {self.recover_samples} samples: error energy "
+                f"{e_fast:.4g} > {pay:.4g}"))
+        if code == R_RECOVERED:
+            return self._act(k, RECOVERED, (
+                f"error energy {e_fast:.4g} <= {pay:.4g} on the last good "
+                "weights; adaptation stays frozen"))
+        if code == R_TRIP_NONFINITE:
+            reason = "non-finite weights or error"
+        elif code == R_TRIP_SAT:
+            reason = f"drive saturated for {int(pay)} consecutive samples"
+        elif code == R_TRIP_WEIGHT:
+            reason = (f"weight norm {weight_norm:.4g} > {pay:.4g} "
+                      f"({self.weight_ratio:g} x baseline {float(gs[S_W_BASE]):.4g})")
+        elif code == R_TRIP_ERROR:
+            reason = (f"error energy {e_fast:.4g} > {pay:.4g} "
+                      f"({self.error_ratio:g} x baseline)")
+        else:
+            reason = (f"weight norm {weight_norm:.4g} > floor "
+                      f"{self.weight_floor:.4g} while settling")
         good = f"last good weights of sample {self._good[0][0]}" if self._good else \
             "no good weights yet: zero weights"
         return self._act(k, FREEZE, f"{reason}; adaptation frozen, {good}")
 
     def _act(self, k: int, action: str, reason: str) -> GuardEvent:
         if action == DISABLE:
-            self.state = OFF
+            self.gs[S_STATE] = 2.0
         ev = GuardEvent(int(k), action, reason)
         self.events.append(ev)
         return ev
@@ -214,8 +332,8 @@ class DivergenceGuard:
     def force(self, k: int, action: str, reason: str) -> GuardEvent:
         """Record an action the owner took itself (a reset or a sensor fault), with its reason."""
         if action == FREEZE:
-            self._trip_sample = k
-            self.state = FROZEN
+            self.gs[S_TRIP] = k
+            self.gs[S_STATE] = 1.0
         return self._act(k, action, reason)
 
 

@@ -15,6 +15,7 @@ offset that is a disturbance, not plant dynamics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
@@ -106,6 +107,23 @@ def modeler_step(hp, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den
     return e
 
 
+@njit
+def modeler_guarded(hp, buf, st, w, gs, gp, k, u_um, d_um, valid, adapting, alpha, gamma,
+                    min_den):
+    """
+    One sample of P_hat with its guard (:func:`modeler_step`, then :func:`guard.guard_step`).
+
+    Adapts only while ``adapting`` and the guard is ok; a valid sample is watched by the guard.
+    Returns (e(k) in um, the guard's R_* code, the weight norm it saw).
+    """
+    e = modeler_step(hp, buf, st, w, u_um, d_um, valid,
+                     valid and adapting and gs[G.S_STATE] == 0.0, alpha, gamma, min_den)
+    if not valid:
+        return e, G.R_NONE, 0.0
+    wn = math.sqrt(dot(w, w))
+    return e, G.guard_step(gs, gp, k, wn, e, False), wn
+
+
 class _DcBlocker:
     """y(k) = x(k) - x(k-1) + r y(k-1), a first-order high-pass with its zero at DC."""
 
@@ -149,7 +167,7 @@ class AdaptiveModeler:
         self._hp = np.zeros((2, 3))
         self._hp_u = _DcBlocker(c.dc_block_hz, self._ts, self._hp[0])
         self._hp_d = _DcBlocker(c.dc_block_hz, self._ts, self._hp[1])
-        self._kargs = (self._hp, self._tdl.buf, self._tdl.st, self.filter.w)
+        self._kargs = None  # set below, with the guard's packed arrays
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
@@ -168,6 +186,8 @@ class AdaptiveModeler:
             enabled=c.guard_enabled)
         if old is not None:
             self.guard.events = old.events
+        self._kargs = (self._hp, self._tdl.buf, self._tdl.st, self.filter.w, self.guard.gs,
+                       self.guard.gp)
 
     @property
     def guard_events(self) -> list:
@@ -201,14 +221,12 @@ class AdaptiveModeler:
         elif not valid:
             self.invalid_samples += 1
         guard = self.guard
-        valid = bool(valid)
         f = self.filter
-        e = modeler_step(*self._kargs, drive_nm / AIC_UNIT_NM, slider_meas_nm / AIC_UNIT_NM,
-                         valid, valid and self.adapting and guard.state == G.OK,
-                         f.alpha, f.gamma, f.min_denominator)
-        if valid:
-            ev = guard.step(self.k, G.weight_norm(self.filter.w), e, False,
-                            self._weights_copy)
+        e, code, wn = modeler_guarded(*self._kargs, self.k, drive_nm / AIC_UNIT_NM,
+                                      slider_meas_nm / AIC_UNIT_NM, bool(valid),
+                                      self.adapting, f.alpha, f.gamma, f.min_denominator)
+        if code:
+            ev = guard.handle(code, self.k, wn, self._weights_copy)
             if ev is not None and ev.action == G.FREEZE:
                 good = guard.last_good()
                 self.filter.w[:] = 0.0 if good is None else good

@@ -118,6 +118,11 @@ class TapDelayLine:
         self._views = [self.buf[p:p + self.n_taps] for p in range(self.n_taps)]
         self.reset()
 
+    def rebind(self, buf: np.ndarray, st: np.ndarray) -> None:
+        """Use ``buf`` and ``st`` (copies of the state, e.g. views of a packed buffer)."""
+        self.buf, self.st = buf, st
+        self._views = [buf[p:p + self.n_taps] for p in range(self.n_taps)]
+
     def reset(self) -> None:
         """All past samples zero (the filter's initial state, x(k<0) = 0)."""
         self.buf[:] = 0.0

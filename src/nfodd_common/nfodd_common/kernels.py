@@ -63,3 +63,51 @@ def axpy(a, x, y):
     """Add a times x to y in place, as BLAS daxpy does (one fused multiply-add per element)."""
     for i in range(y.size):
         y[i] = fma(a, x[i], y[i])
+
+
+# --- one packed buffer per core ---------------------------------------------------------------
+# A compiled call costs ~80 ns per array argument on top of ~0.3 us (numba's dispatcher types
+# and unboxes each one), so a core's kernel takes one buffer holding all its arrays: a header
+# of three numbers per array (offset, rows, columns; 0 columns = 1-D), then the data. The
+# core's components keep working on views of that buffer (:func:`pack_arrays`), so Python
+# code and the kernel see the same state.
+
+def pack_arrays(arrays):
+    """
+    Copy float64 arrays (1-D or 2-D) into one buffer; return (buffer, views).
+
+    The views have the arrays' shapes and contents; the owner rebinds its attributes to them.
+    A kernel gets array ``i`` back with :func:`view1` / :func:`view2`.
+    """
+    arrays = [np.asarray(a, dtype=np.float64) for a in arrays]
+    head = 3 * len(arrays)
+    size = head + sum(a.size for a in arrays)
+    buf = np.zeros(size)
+    views = []
+    off = head
+    for i, a in enumerate(arrays):
+        if a.ndim not in (1, 2):
+            raise ValueError("pack_arrays: 1-D or 2-D arrays only")
+        rows, cols = (a.shape[0], 0) if a.ndim == 1 else a.shape
+        buf[3 * i:3 * i + 3] = (off, rows, cols)
+        v = buf[off:off + a.size].reshape(a.shape)
+        v[...] = a
+        views.append(v)
+        off += a.size
+    return buf, views
+
+
+@njit
+def view1(buf, i):
+    """Return the 1-D array ``i`` of a :func:`pack_arrays` buffer (a view)."""
+    o = int(buf[3 * i])
+    return buf[o:o + int(buf[3 * i + 1])]
+
+
+@njit
+def view2(buf, i):
+    """Return the 2-D array ``i`` of a :func:`pack_arrays` buffer (a view)."""
+    o = int(buf[3 * i])
+    r = int(buf[3 * i + 1])
+    c = int(buf[3 * i + 2])
+    return buf[o:o + r * c].reshape((r, c))

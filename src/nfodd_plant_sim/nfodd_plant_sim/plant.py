@@ -18,7 +18,7 @@ from typing import Any, Mapping, NamedTuple, Optional, Sequence
 import numpy as np
 
 from nfodd_common.constants import SAMPLE_PERIOD_S
-from nfodd_common.kernels import njit
+from nfodd_common.kernels import njit, pack_arrays, view1, view2
 from nfodd_common.params import ConfigError, from_mapping, to_mapping
 
 from .air_bearing import AirBearingConfig, AirBearingSlider, slider_advance, speed_factor
@@ -129,6 +129,14 @@ def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm
     return v, touched, pst[0], pst[1], pst[2], pst[3], sst[0], gs[0]
 
 
+@njit
+def plant_advance_packed(A, closed, olg, hw0, k_disk, drive_um):
+    """:func:`plant_advance` on the arrays packed in ``A`` (:meth:`PlantSim._pack`)."""
+    return plant_advance(closed, olg, view2(A, 0), view2(A, 1), view1(A, 2), hw0, view2(A, 3),
+                         view1(A, 4), view1(A, 5), view1(A, 6), view1(A, 7), view2(A, 8),
+                         view1(A, 9), view1(A, 10), view1(A, 11), k_disk, drive_um)
+
+
 class PlantSim:
     """
     Per-sample plant. Deterministic for a given (config, seed).
@@ -159,9 +167,7 @@ class PlantSim:
         self.slider.rest_on(d, 0.0)
         # disk sample, slider position (m) and head displacement (um) of the next step
         self._cur = (d, w, th, idx, self.slider.z, self.head.displacement_um())
-        self._args = self.head.kernel_args() + (
-            self.slider.params, self.slider.state, self.disk.prm, self.disk.harm,
-            self.disk.buf, self.disk.st, self._pst)
+        self._args = self._pack()
         self._touched = False
         self.k = 0
         self.omega_rad_s = w
@@ -180,6 +186,18 @@ class PlantSim:
         self.supervisor = Supervisor(cfg.supervisor, ts, gap_guard=self._bearing)
         loss = cfg.faults.drive_loss_sample(ts)
         self._drive_loss_k = loss if loss is not None else -1
+
+    def _pack(self) -> tuple:
+        """Move the components' arrays into one buffer; return the kernel's leading arguments."""
+        closed, olg, csec, gba, gs, hw0, hrw, hz = self.head.kernel_args()
+        sl, dk = self.slider, self.disk
+        A, v = pack_arrays([csec, gba, gs, hrw, hz, sl.params, sl.state, dk.prm, dk.harm,
+                            dk.buf, dk.st, self._pst])
+        head, hyst = self.head, self.head._h
+        head._c.sec, head._g.ba, head._g.s, hyst.rw, hyst.z = v[:5]
+        sl.params, sl.state, dk.prm, dk.harm, dk.buf, dk.st, self._pst = v[5:]
+        self._A = A
+        return (A, closed, olg, hw0)
 
     def step(self, drive_nm: Optional[float]) -> PlantSample:
         d, w, th, idx, z, y_um = self._cur
@@ -221,7 +239,7 @@ class PlantSim:
             disk.refill()
         kd = disk._k
         disk._k = kd + 1
-        v, self._touched, *cur = plant_advance(*self._args, kd, drive_nm * 1e-3)
+        v, self._touched, *cur = plant_advance_packed(*self._args, kd, drive_nm * 1e-3)
         self.head.voltage_v = v
         self._cur = cur
         self.k = k + 1

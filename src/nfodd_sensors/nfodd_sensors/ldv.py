@@ -128,7 +128,7 @@ from scipy import signal
 from nfodd_common.biquad import SosFilter, sos_step
 from nfodd_common import topics as T
 from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
-from nfodd_common.kernels import njit
+from nfodd_common.kernels import njit, pack_arrays, view1, view2
 from nfodd_common.params import ConfigError, check_value, describe, param
 from nfodd_common.random_stream import BLOCK
 
@@ -395,6 +395,14 @@ def dual_ldv_step(dprm, dst, dnoise, ddec, daa, dtrue, dfirst,
     return d, s, int(dst[S_VALIDITY]) | int(sst[S_VALIDITY])
 
 
+@njit
+def dual_ldv_step_packed(dA, dtrue, dfirst, sA, strue, sfirst):
+    """:func:`dual_ldv_step` on the beams' packed buffers (:attr:`Ldv.packed`)."""
+    return dual_ldv_step(view1(dA, 0), view1(dA, 1), view2(dA, 2), view2(dA, 3), view2(dA, 4),
+                         dtrue, dfirst, view1(sA, 0), view1(sA, 1), view2(sA, 2), view2(sA, 3),
+                         view2(sA, 4), strue, sfirst)
+
+
 def _counter(index: int, kind=int, doc: str = ""):
     return property(lambda self: kind(self.st[index]), doc=doc)
 
@@ -451,6 +459,14 @@ class Ldv:
                              float(c.dropout_loses_motion), dropout_bit, clipped_bit], dtype=float)
         self.st = np.zeros(_N_STATE)
         self.noise = np.zeros((4, BLOCK))
+        #: the kernel's arrays in one buffer (kernels.pack_arrays); the attributes are views
+        self.packed, v = pack_arrays([self.prm, self.st, self.noise, self._dec_sec,
+                                      self._aa_sec])
+        self.prm, self.st, self.noise, self._dec_sec, self._aa_sec = v
+        if self._dec is not None:
+            self._dec.sec = self._dec_sec
+        if self._aa is not None:
+            self._aa.sec = self._aa_sec
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -553,8 +569,10 @@ class DualLdv:
 
         Sets :attr:`last_validity` to the sample's validity bit mask.
         """
-        d, s, self.last_validity = dual_ldv_step(*self.disk.kernel_args(disk_true_nm),
-                                                 *self.slider.kernel_args(slider_true_nm))
+        dk, sl = self.disk, self.slider
+        d, s, self.last_validity = dual_ldv_step_packed(
+            dk.packed, float(disk_true_nm), dk._prepare(disk_true_nm),
+            sl.packed, float(slider_true_nm), sl._prepare(slider_true_nm))
         return d, s, s - d
 
     @property
