@@ -39,6 +39,7 @@ import numpy as np
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
+from nfodd_common.constants import AIC_UNIT_NM
 from nfodd_common.kernels import dot, njit, pack_arrays, view1, view2
 from nfodd_common.params import param
 
@@ -270,11 +271,60 @@ def controller_step_packed(A, stage, k, disk_meas_nm, slider_meas_nm, index_puls
 
 
 @njit
-def controller_guard_packed(A, k, e_s, saturated):
-    """The guard's step on C_hat (:func:`guard.guard_step`); returns (R_* code, weight norm)."""
-    w = view1(A, A_W)
-    wn = math.sqrt(dot(w, w))
-    return G.guard_step(view1(A, A_GS), view1(A, A_GP), k, wn, e_s, saturated), wn
+def controller_sample_packed(A, stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in,
+                             gap_nm, adapt, control, drives, other_nm, prev_nm, ramping, watch,
+                             limit_nm, ramp_nm, slew_nm):
+    """
+    One sample of the controller: :func:`controller_step_packed`, then the drive and guard.
+
+    (:func:`controller_finish_packed`). Returns (drive_nm, x_um, e_s_um, limited, ramping,
+    the guard's R_* code, the weight norm it saw).
+    """
+    drive_um, x, e_s = controller_step_packed(A, stage, k, disk_meas_nm, slider_meas_nm,
+                                              index_pulse, x_ac_in, gap_nm, adapt)
+    drive, limited, ramping, code, wn = controller_finish_packed(
+        A, k, drive_um, e_s, control, drives, other_nm, prev_nm, ramping, watch, limit_nm,
+        ramp_nm, slew_nm)
+    return drive, x, e_s, limited, ramping, code, wn
+
+
+@njit
+def controller_finish_packed(A, k, drive_um, e_s, control, drives, other_nm, prev_nm, ramping,
+                             watch, limit_nm, ramp_nm, slew_nm):
+    """
+    The drive of :meth:`InverseController.step` after the kernel, and its guard.
+
+    ``control``: the control phase (the drive is C_hat's, 0 if not ``drives``), else the
+    phase's own drive ``other_nm`` (training, open-loop sine or 0). Limits the drive to
+    ``limit_nm``, ramps it from ``prev_nm`` (at most ``ramp_nm`` per sample) while
+    ``ramping`` or the guard is off, then on a ``watch`` sample steps the guard (control) or
+    feeds it the error (otherwise). Returns (drive_nm, limited, ramping, R_* code, weight norm).
+    """
+    drive = drive_um * AIC_UNIT_NM if control and drives else (0.0 if control else other_nm)
+    limited = False
+    if drive > limit_nm or drive < -limit_nm:
+        drive = limit_nm if drive > 0 else -limit_nm
+        limited = True
+    gs = view1(A, A_GS)
+    gp = view1(A, A_GP)
+    if ramping or gs[G.S_STATE] == 2.0:
+        # a ramp from the last drive, never a step (after a reset or a guard action)
+        if drive > prev_nm + ramp_nm:
+            drive = prev_nm + ramp_nm
+        elif drive < prev_nm - ramp_nm:
+            drive = prev_nm - ramp_nm
+        else:
+            ramping = False
+    code = G.R_NONE
+    wn = 0.0
+    if control and watch:
+        slewed = drive - prev_nm >= slew_nm or prev_nm - drive >= slew_nm
+        w = view1(A, A_W)
+        wn = math.sqrt(dot(w, w))
+        code = G.guard_step(gs, gp, k, wn, e_s, limited or slewed)
+    elif watch:
+        G.guard_observe(gs, gp, e_s)
+    return drive, limited, ramping, code, wn
 
 
 @njit
@@ -577,9 +627,10 @@ class InverseController:
         j = k + c.drive_latency_samples
         phase = self.phase(j)
         guard = self.guard
-        drives = phase == "control" and guard.state != G.OFF
+        g_state = guard.gs[G.S_STATE]  # 0 ok, 1 frozen, 2 off
+        drives = phase == "control" and g_state != 2.0
         # 3. (control) train C_hat on the system error (fig. 4), then drive with it
-        adapt = drives and watch and guard.state == G.OK
+        adapt = drives and watch and g_state == 0.0
         # the fallback copy is taken before this sample's update
         pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
         if self._kargs is None:
@@ -587,54 +638,36 @@ class InverseController:
         # (hysteresis mode: a command without a constant part, the bench sine: no bias channel)
         tail = (float(disk_meas_nm), float(slider_meas_nm), spindle_index > 0.5, x_ac,
                 float(gap), adapt)
-        if drives and c.harmonic_orders and self._harm_stale:
-            # a new model copy: its response at the harmonics, at the period of this sample
-            controller_step_packed(*self._kargs, STAGE_COMMAND, k, *tail)
-            if self._preview.ready:
-                self._harmonic_gains()
-            drive, x, e_s = controller_step_packed(*self._kargs, STAGE_DRIVE, k, *tail)
-        else:
-            drive, x, e_s = controller_step_packed(
-                *self._kargs, STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND, k, *tail)
         # one draw per sample, whatever the phase: the same sequence in every run
         training = self._training.step()
-        if phase == "control":
-            drive = drive * unit if drives else 0.0  # AIC off: left to the compensator loop
-        elif phase == "identify":
-            drive = training
+        if phase == "identify":
+            other = training
         elif phase == "open_loop":
-            drive = c.hysteresis_amplitude_nm * math.sin(
+            other = c.hysteresis_amplitude_nm * math.sin(
                 2.0 * math.pi * c.hysteresis_frequency_hz * j * C.SAMPLE_PERIOD_S)
         else:
-            drive = 0.0
-        lim = c.drive_limit_nm
-        limited = False
-        if drive > lim or drive < -lim:
-            drive = lim if drive > 0 else -lim
+            other = 0.0
+        A = self._kargs[0]
+        stage = STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND
+        if drives and c.harmonic_orders and self._harm_stale:
+            # a new model copy: its response at the harmonics, at the period of this sample
+            controller_step_packed(A, STAGE_COMMAND, k, *tail)
+            if self._preview.ready:
+                self._harmonic_gains()
+            stage = STAGE_DRIVE
+        drive, x, e_s, limited, self._ramping, code, wn = controller_sample_packed(
+            A, stage, k, *tail, phase == "control", drives, other, self.last_drive_nm,
+            self._ramping, watch, c.drive_limit_nm, c.guard_ramp_nm_per_sample,
+            c.guard_slew_nm)
+        if limited:
             self.drive_limited_samples += 1
-            limited = True
-        prev = self.last_drive_nm
-        if self._ramping or guard.state == G.OFF:
-            # a ramp from the last drive, never a step (after a reset or a guard action)
-            r = c.guard_ramp_nm_per_sample
-            if drive > prev + r:
-                drive = prev + r
-            elif drive < prev - r:
-                drive = prev - r
-            else:
-                self._ramping = False
-        if phase == "control" and watch:
-            slewed = drive - prev >= c.guard_slew_nm or prev - drive >= c.guard_slew_nm
-            code, wn = controller_guard_packed(self._kargs[0], k, e_s, limited or slewed)
-            ev = guard.handle(code, k, wn, None if pre is None else (lambda: pre)) if code \
-                else None
+        if code:
+            ev = guard.handle(code, k, wn, None if pre is None else (lambda: pre))
             if ev is not None and ev.action == G.FREEZE:
                 self._restore(guard.last_good())
                 self._ramping = True
             elif ev is not None and ev.action == G.DISABLE:
                 self._ramping = True
-        elif watch:
-            guard.observe_error(e_s)
         self.last_drive_nm = drive
         self.last_system_error_nm = e_s * unit
         return drive, x * unit, e_s * unit, phase
