@@ -111,3 +111,24 @@ def view2(buf, i):
     r = int(buf[3 * i + 1])
     c = int(buf[3 * i + 2])
     return buf[o:o + r * c].reshape((r, c))
+
+
+def packed_field(array: str, index: int, kind=float, none=None, doc: str = ""):
+    """
+    Return a property over element ``index`` of the packed state array attribute ``array``.
+
+    Reads convert with ``kind``; ``none`` is the stored value that stands for None (e.g. -1.0,
+    or NaN), so the Python code keeps its Optional attributes while a kernel steps the array.
+    """
+    nan_none = none is not None and none != none
+
+    def get(self):
+        v = getattr(self, array)[index]
+        if none is not None and (v != v if nan_none else v == none):
+            return None
+        return kind(v)
+
+    def set_(self, value):
+        getattr(self, array)[index] = none if value is None else value
+
+    return property(get, set_, doc=doc)

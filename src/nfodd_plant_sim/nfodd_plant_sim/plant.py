@@ -12,20 +12,21 @@ quoted in docs/plant.md.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, NamedTuple, Optional, Sequence
 
 import numpy as np
 
 from nfodd_common.constants import SAMPLE_PERIOD_S
-from nfodd_common.kernels import njit, pack_arrays, view1, view2
+from nfodd_common.kernels import njit, pack_arrays, packed_field, view1, view2
 from nfodd_common.params import ConfigError, from_mapping, to_mapping
 
 from .air_bearing import AirBearingConfig, AirBearingSlider, slider_advance, speed_factor
 from .disk import Disk, DiskConfig, disk_step
 from .head import HeadConfig, HeadLoop, head_dc_gain_um_per_v, head_step
 from .hysteresis import HysteresisConfig, PrandtlIshlinskii
-from .supervisor import FaultConfig, Supervisor, SupervisorConfig
+from .supervisor import FaultConfig, Supervisor, SupervisorConfig, supervisor_quiet_step
 
 
 #: A flight must last this long to count as the take-off (one revolution at ~100 rad/s).
@@ -129,21 +130,108 @@ def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm
     return v, touched, pst[0], pst[1], pst[2], pst[3], sst[0], gs[0]
 
 
+#: Index of each array in the plant's packed buffer (:meth:`PlantSim._pack`).
+(A_CSEC, A_GBA, A_GS, A_HRW, A_HZ, A_SLP, A_SLS, A_DPRM, A_DHARM, A_DBUF, A_DST, A_PST,
+ A_SUP, A_SUPP, A_BOOK) = range(15)
+#: Layout of the plant's own packed state: the disk sample, slider position (m) and head
+#: displacement (um) of the next step, whether the last step touched, and the contact
+#: bookkeeping (NaN: a time not reached yet; -1: no flight started).
+(B_D, B_W, B_TH, B_IDX, B_Z, B_Y, B_TOUCHED, B_CONTACT_SAMPLES, B_CONTACT_EVENTS,
+ B_FIRST_CONTACT, B_TAKEOFF, B_FIRST_TOUCHDOWN, B_WAS_CONTACT, B_FLIGHT_START,
+ B_AFTER_TAKEOFF) = range(15)
+
+
 @njit
 def plant_advance_packed(A, closed, olg, hw0, k_disk, drive_um):
-    """:func:`plant_advance` on the arrays packed in ``A`` (:meth:`PlantSim._pack`)."""
-    return plant_advance(closed, olg, view2(A, 0), view2(A, 1), view1(A, 2), hw0, view2(A, 3),
-                         view1(A, 4), view1(A, 5), view1(A, 6), view1(A, 7), view2(A, 8),
-                         view1(A, 9), view1(A, 10), view1(A, 11), k_disk, drive_um)
+    """
+    :func:`plant_advance` on the arrays packed in ``A`` (:meth:`PlantSim._pack`).
+
+    Keeps the next sample's disk, slider and head values in the bookkeeping array; returns
+    the voltage v(k).
+    """
+    B = view1(A, A_BOOK)
+    v, touched, d, w, th, idx, z, y = plant_advance(
+        closed, olg, view2(A, A_CSEC), view2(A, A_GBA), view1(A, A_GS), hw0, view2(A, A_HRW),
+        view1(A, A_HZ), view1(A, A_SLP), view1(A, A_SLS), view1(A, A_DPRM),
+        view2(A, A_DHARM), view1(A, A_DBUF), view1(A, A_DST), view1(A, A_PST), k_disk,
+        drive_um)
+    B[B_D] = d
+    B[B_W] = w
+    B[B_TH] = th
+    B[B_IDX] = idx
+    B[B_Z] = z
+    B[B_Y] = y
+    B[B_TOUCHED] = 1.0 if touched else 0.0
+    return v
+
+
+@njit
+def plant_sample_packed(A, closed, olg, hw0, k, k_disk, drive_nm, quiet_ok, bearing, sup_code,
+                        ts, takeoff_n):
+    """
+    Sample k of :meth:`PlantSim.step`: its values at t_k, the contact bookkeeping, and, if
+    the supervisor's sample is a quiet one (:func:`supervisor_quiet_step`, tried if
+    ``quiet_ok``), the advance over [t_k, t_k+1).
+
+    Returns (advanced, v(k) or NaN, disk_nm, slider_nm, flying_height_nm, spindle_index,
+    contact, head_nm, omega, theta). Not advanced: the caller runs the supervisor in Python,
+    then :func:`plant_advance_packed`.
+    """
+    B = view1(A, A_BOOK)
+    z_nm = B[B_Z] * 1e9
+    d_nm = B[B_D] * 1e3
+    h_nm = z_nm - d_nm
+    contact = bearing and (B[B_TOUCHED] != 0.0 or h_nm <= 0.0)
+    if contact:
+        B[B_CONTACT_SAMPLES] += 1.0
+        t = k * ts
+        if B[B_WAS_CONTACT] == 0.0:
+            B[B_CONTACT_EVENTS] += 1.0
+            if not math.isnan(B[B_TAKEOFF]) and math.isnan(B[B_FIRST_TOUCHDOWN]):
+                B[B_FIRST_TOUCHDOWN] = t
+        if math.isnan(B[B_FIRST_CONTACT]):
+            B[B_FIRST_CONTACT] = t
+        if not math.isnan(B[B_TAKEOFF]):
+            B[B_AFTER_TAKEOFF] += 1.0
+    else:
+        if B[B_WAS_CONTACT] != 0.0:
+            B[B_FLIGHT_START] = k
+        # take-off = start of the first flight that lasts TAKEOFF_MIN_FLIGHT_S (a lift-off
+        # recaptured by the meniscus within a few samples is a skid, not a take-off)
+        if math.isnan(B[B_TAKEOFF]) and B[B_FLIGHT_START] >= 0.0 and \
+                k - int(B[B_FLIGHT_START]) + 1 >= takeoff_n:
+            B[B_TAKEOFF] = int(B[B_FLIGHT_START]) * ts
+    B[B_WAS_CONTACT] = 1.0 if contact else 0.0
+    idx, w, th, y_nm = B[B_IDX], B[B_W], B[B_TH], B[B_Y] * 1e3
+    u = math.nan
+    if quiet_ok:
+        u = supervisor_quiet_step(view1(A, A_SUP), view1(A, A_SUPP), k, drive_nm, h_nm, bearing,
+                                  contact, sup_code)
+    v = math.nan
+    if u == u:
+        v = plant_advance_packed(A, closed, olg, hw0, k_disk, u * 1e-3)
+    return u == u, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th
 
 
 class PlantSim:
     """
     Per-sample plant. Deterministic for a given (config, seed).
 
-    The per-sample arithmetic is one compiled call (:func:`plant_advance`) on the components'
-    packed arrays; contact bookkeeping and the supervisor stay in Python.
+    A sample is one compiled call (:func:`plant_sample_packed`) on one buffer holding the
+    components' arrays, the supervisor's state and the contact bookkeeping; a sample on which
+    the supervisor acts (a transition, a limit, a missing drive) runs the supervisor's Python
+    step between the kernel's two halves.
     """
+
+    contact_samples = packed_field("_B", B_CONTACT_SAMPLES, int)
+    contact_events = packed_field("_B", B_CONTACT_EVENTS, int)
+    first_contact_time_s = packed_field("_B", B_FIRST_CONTACT, float, math.nan)
+    takeoff_time_s = packed_field("_B", B_TAKEOFF, float, math.nan)
+    first_touchdown_time_s = packed_field("_B", B_FIRST_TOUCHDOWN, float, math.nan)
+    contact_samples_after_takeoff = packed_field("_B", B_AFTER_TAKEOFF, int)
+    _was_contact = packed_field("_B", B_WAS_CONTACT, bool)
+    _flight_start = packed_field("_B", B_FLIGHT_START, int, -1.0)
+    _touched = packed_field("_B", B_TOUCHED, bool)
 
     def __init__(self, config: Optional[PlantConfig] = None, seed: int = 0,
                  ts: float = SAMPLE_PERIOD_S):
@@ -165,9 +253,9 @@ class PlantSim:
         self._pst = np.array([d, w, th, idx, self.slider.speed_factor(w),
                               d1, w1, th1, idx1, self.slider.speed_factor(w1)])
         self.slider.rest_on(d, 0.0)
+        self._B = np.zeros(15)
         # disk sample, slider position (m) and head displacement (um) of the next step
-        self._cur = (d, w, th, idx, self.slider.z, self.head.displacement_um())
-        self._args = self._pack()
+        self._B[B_D:B_Y + 1] = (d, w, th, idx, self.slider.z, self.head.displacement_um())
         self._touched = False
         self.k = 0
         self.omega_rad_s = w
@@ -186,62 +274,45 @@ class PlantSim:
         self.supervisor = Supervisor(cfg.supervisor, ts, gap_guard=self._bearing)
         loss = cfg.faults.drive_loss_sample(ts)
         self._drive_loss_k = loss if loss is not None else -1
+        self._args = self._pack()
 
     def _pack(self) -> tuple:
         """Move the components' arrays into one buffer; return the kernel's leading arguments."""
         closed, olg, csec, gba, gs, hw0, hrw, hz = self.head.kernel_args()
         sl, dk = self.slider, self.disk
+        sup = self.supervisor
         A, v = pack_arrays([csec, gba, gs, hrw, hz, sl.params, sl.state, dk.prm, dk.harm,
-                            dk.buf, dk.st, self._pst])
+                            dk.buf, dk.st, self._pst, sup.S, sup.SP, self._B])
         head, hyst = self.head, self.head._h
         head._c.sec, head._g.ba, head._g.s, hyst.rw, hyst.z = v[:5]
-        sl.params, sl.state, dk.prm, dk.harm, dk.buf, dk.st, self._pst = v[5:]
+        sl.params, sl.state, dk.prm, dk.harm, dk.buf, dk.st, self._pst = v[5:12]
+        sup.S, sup.SP, self._B = v[12:]
         self._A = A
         return (A, closed, olg, hw0)
 
     def step(self, drive_nm: Optional[float]) -> PlantSample:
-        d, w, th, idx, z, y_um = self._cur
-        z_nm = z * 1e9
-        d_nm = d * 1e3
-        h_nm = z_nm - d_nm
-        contact = self._bearing and (self._touched or h_nm <= 0.0)
         k = self.k
-        if contact:
-            self.contact_samples += 1
-            t = k * self.ts
-            if not self._was_contact:
-                self.contact_events += 1
-                if self.takeoff_time_s is not None and self.first_touchdown_time_s is None:
-                    self.first_touchdown_time_s = t
-            if self.first_contact_time_s is None:
-                self.first_contact_time_s = t
-            if self.takeoff_time_s is not None:
-                self.contact_samples_after_takeoff += 1
-        else:
-            if self._was_contact:
-                self._flight_start = k
-            # take-off = start of the first flight that lasts TAKEOFF_MIN_FLIGHT_S (a lift-off
-            # recaptured by the meniscus within a few samples is a skid, not a take-off)
-            if self.takeoff_time_s is None and self._flight_start is not None and \
-                    k - self._flight_start + 1 >= self._takeoff_min_samples:
-                self.takeoff_time_s = self._flight_start * self.ts
-        self._was_contact = contact
         if 0 <= self._drive_loss_k <= k:
             drive_nm = None  # injected fault: no valid drive from here on
         sup = self.supervisor
-        drive_nm = sup.step(k, drive_nm, h_nm if self._bearing else None, contact)
-        out = PlantSample(d_nm, z_nm, h_nm, idx, contact, y_um * 1e3, self.head.voltage_v,
-                          sup.code)
-        self.omega_rad_s, self.theta_rad = w, th
-        # drive(k) acts over [t_k, t_k+1)
+        # the flutter block drawn before the step that needs it (as Disk.step does)
         disk = self.disk
         if disk.refill_due():
             disk.refill()
         kd = disk._k
         disk._k = kd + 1
-        v, self._touched, *cur = plant_advance_packed(*self._args, kd, drive_nm * 1e-3)
+        A, closed, olg, hw0 = self._args
+        quiet = sup.enabled and not sup._latched and drive_nm is not None
+        adv, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_packed(
+            A, closed, olg, hw0, k, kd, float(drive_nm) if quiet else 0.0, quiet,
+            self._bearing, sup.code, self.ts, self._takeoff_min_samples)
+        if not adv:
+            u = sup._step(k, drive_nm, h_nm if self._bearing else None, contact)
+            # drive(k) acts over [t_k, t_k+1)
+            v = plant_advance_packed(A, closed, olg, hw0, kd, u * 1e-3)
+        out = PlantSample(d_nm, z_nm, h_nm, idx, contact, y_nm, self.head.voltage_v, sup.code)
+        self.omega_rad_s, self.theta_rad = w, th
         self.head.voltage_v = v
-        self._cur = cur
         self.k = k + 1
         return out
 

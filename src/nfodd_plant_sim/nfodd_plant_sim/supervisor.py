@@ -45,8 +45,11 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
+import numpy as np
+
 from nfodd_common import topics as T
 from nfodd_common.constants import SAMPLE_PERIOD_S
+from nfodd_common.kernels import njit, packed_field
 from nfodd_common.params import ConfigError, param
 
 OK, DEGRADED, RETRACTING, PARKED, CONTACT = "ok", "degraded", "retracting", "parked", "contact"
@@ -146,8 +149,98 @@ class Transition(NamedTuple):
     reason: str
 
 
+#: Layout of the supervisor's packed state (:func:`supervisor_quiet_step`): applied drive,
+#: armed sample (-1: not armed), smallest armed gap (NaN: none), the arming, guard-band,
+#: time-to-contact, missing-drive, limited and quiet counters, the previous gap (NaN: none).
+(S_APPLIED, S_ARMED, S_MIN_GAP, S_ABOVE, S_BELOW, S_FAST, S_MISSING, S_LIMITED, S_QUIET,
+ S_H_PREV) = range(10)
+#: Layout of its packed parameters.
+(P_GAP_GUARD, P_GUARD, P_FLOOR, P_ARM_N, P_TTC_N, P_DEBOUNCE, P_HI, P_LO, P_SLEW,
+ P_RECOVER_N) = range(10)
+
+
+@njit
+def supervisor_quiet_step(S, SP, k, drive_nm, gap_nm, has_gap, contact, code):
+    """
+    Sample k of :meth:`Supervisor.step` if it is a quiet one; else NaN and nothing changed.
+
+    Quiet: state ok or degraded, not latched (the caller checks), a finite drive within the
+    range and slew limits, no transition, no dip and no retract. Then the state is updated as
+    the Python step updates it and the applied drive returned. Any other sample returns NaN
+    before changing anything, and the caller runs :meth:`Supervisor._step` (the reference).
+    """
+    if code > 1.0 or not math.isfinite(drive_nm):
+        return math.nan
+    event = False
+    above = S[S_ABOVE]
+    below = S[S_BELOW]
+    fast = S[S_FAST]
+    armed = S[S_ARMED]
+    min_gap = S[S_MIN_GAP]
+    watch = SP[P_GAP_GUARD] != 0.0 and has_gap
+    if watch:
+        h = gap_nm
+        if armed < 0.0:
+            above = above + 1.0 if (h > SP[P_GUARD] and not contact) else 0.0
+            if above >= SP[P_ARM_N]:
+                armed = k
+        else:
+            if math.isnan(min_gap) or h < min_gap:
+                min_gap = h
+            if contact or h <= SP[P_FLOOR]:
+                return math.nan
+            fall = S[S_H_PREV] - h
+            if fall > 0.0 and h < SP[P_TTC_N] * fall:
+                fast += 1.0
+                if fast >= SP[P_DEBOUNCE]:
+                    return math.nan
+            else:
+                fast = 0.0
+            if h < SP[P_GUARD]:
+                below += 1.0
+                if below >= SP[P_DEBOUNCE] or below == 1.0:
+                    return math.nan
+                event = True
+            else:
+                below = 0.0
+    u = drive_nm
+    if u >= SP[P_HI] or u <= SP[P_LO]:
+        return math.nan
+    du = u - S[S_APPLIED]
+    if du > SP[P_SLEW] or du < -SP[P_SLEW]:
+        return math.nan
+    quiet = S[S_QUIET]
+    if code == 1.0:
+        quiet = 0.0 if event else quiet + 1.0
+        if quiet >= SP[P_RECOVER_N]:
+            return math.nan
+    if watch:
+        S[S_H_PREV] = gap_nm
+        S[S_ABOVE] = above
+        S[S_BELOW] = below
+        S[S_FAST] = fast
+        S[S_ARMED] = armed
+        S[S_MIN_GAP] = min_gap
+    S[S_MISSING] = 0.0
+    S[S_LIMITED] = 0.0
+    S[S_QUIET] = quiet
+    S[S_APPLIED] = u
+    return u
+
+
 class Supervisor:
     """Per-sample supervisor; :meth:`step` returns the drive the head loop gets."""
+
+    applied_nm = packed_field("S", S_APPLIED, float)
+    armed_sample = packed_field("S", S_ARMED, int, -1.0)
+    min_gap_armed_nm = packed_field("S", S_MIN_GAP, float, math.nan)
+    _above = packed_field("S", S_ABOVE, int)
+    _below = packed_field("S", S_BELOW, int)
+    _fast = packed_field("S", S_FAST, int)
+    _missing = packed_field("S", S_MISSING, int)
+    _limited = packed_field("S", S_LIMITED, int)
+    _quiet = packed_field("S", S_QUIET, int)
+    _h_prev = packed_field("S", S_H_PREV, float, math.nan)
 
     def __init__(self, config: Optional[SupervisorConfig] = None, ts: float = SAMPLE_PERIOD_S,
                  gap_guard: bool = True):
@@ -167,12 +260,19 @@ class Supervisor:
         self._recover_n = int(round(c.recover_s / ts))
         self._reload_hold_n = int(round(c.reload_hold_s / ts))
         self._reload_n = max(1, int(round(c.reload_s / ts)))
+        #: packed state and parameters of :func:`supervisor_quiet_step` (the plant's kernel
+        #: steps them on its quiet samples; views of the plant's buffer there)
+        self.S = np.zeros(10)
+        self.SP = np.array([self.gap_guard, self._guard, self._floor, self._arm_n, self._ttc_n,
+                            c.guard_debounce_samples, self._hi, self._lo, self._slew,
+                            self._recover_n], dtype=float)
         self.reset()
 
     def reset(self, applied_nm: float = 0.0) -> None:
         """Back to ok, unarmed, counters cleared; ``applied_nm`` is the drive now held."""
         self.state = OK
         self.code = STATE_CODES[OK]
+        self.S[:] = 0.0
         self.applied_nm = applied_nm
         self.transitions: list[Transition] = []
         self.armed_sample: Optional[int] = None
@@ -243,8 +343,20 @@ class Supervisor:
 
         ``drive_nm`` is the drive input (None or non-finite = missing), ``gap_nm`` the gap at
         t_k (None: no gap signal, e.g. the head on the bench), ``contact`` whether the plant
-        touched on [t_k-1, t_k].
+        touched on [t_k-1, t_k]. A quiet sample is one compiled call
+        (:func:`supervisor_quiet_step`), any other runs :meth:`_step`.
         """
+        if self.enabled and not self._latched and drive_nm is not None:
+            u = supervisor_quiet_step(self.S, self.SP, int(k), float(drive_nm),
+                                      0.0 if gap_nm is None else float(gap_nm),
+                                      gap_nm is not None, bool(contact), self.code)
+            if u == u:
+                return u
+        return self._step(k, drive_nm, gap_nm, contact)
+
+    def _step(self, k: int, drive_nm: Optional[float], gap_nm: Optional[float] = None,
+              contact: bool = False) -> float:
+        """:meth:`step` in Python: every sample (the reference of the quiet kernel)."""
         if not self.enabled:
             if drive_nm is None or not math.isfinite(drive_nm):
                 return self.applied_nm  # no supervisor: the D/A keeps its last value
