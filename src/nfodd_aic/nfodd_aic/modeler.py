@@ -24,7 +24,7 @@ import numpy as np
 from nfodd_common import constants as C
 from nfodd_common.constants import (AIC_UNIT_NM, MODEL_COPY_PERIOD_SAMPLES, MODEL_TAPS,
                                     NLMS_ALPHA, NLMS_GAMMA)
-from nfodd_common.kernels import dot, njit
+from nfodd_common.kernels import dot, njit, pack_arrays, view1, view2
 from nfodd_common.params import param
 
 from . import guard as G
@@ -108,14 +108,16 @@ def modeler_step(hp, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den
 
 
 @njit
-def modeler_guarded(hp, buf, st, w, gs, gp, k, u_um, d_um, valid, adapting, alpha, gamma,
-                    min_den):
+def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
     """
     One sample of P_hat with its guard (:func:`modeler_step`, then :func:`guard.guard_step`).
 
-    Adapts only while ``adapting`` and the guard is ok; a valid sample is watched by the guard.
-    Returns (e(k) in um, the guard's R_* code, the weight norm it saw).
+    ``A``: the modeler's packed buffer (DC blockers, tap-delay line, weights, the guard's
+    state and parameters). Adapts only while ``adapting`` and the guard is ok; a valid sample
+    is watched by the guard. Returns (e(k) in um, the guard's R_* code, the weight norm).
     """
+    hp, buf, st, w = view2(A, 0), view1(A, 1), view1(A, 2), view1(A, 3)
+    gs, gp = view1(A, 4), view1(A, 5)
     e = modeler_step(hp, buf, st, w, u_um, d_um, valid,
                      valid and adapting and gs[G.S_STATE] == 0.0, alpha, gamma, min_den)
     if not valid:
@@ -186,8 +188,13 @@ class AdaptiveModeler:
             enabled=c.guard_enabled)
         if old is not None:
             self.guard.events = old.events
-        self._kargs = (self._hp, self._tdl.buf, self._tdl.st, self.filter.w, self.guard.gs,
-                       self.guard.gp)
+        # the kernel's arrays in one buffer (kernels.pack_arrays); the attributes are views
+        g = self.guard
+        A, v = pack_arrays([self._hp, self._tdl.buf, self._tdl.st, self.filter.w, g.gs, g.gp])
+        self._hp, tb, ts_, self.filter._w, g.gs, g.gp = v
+        self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
+        self._tdl.rebind(tb, ts_)
+        self._kargs = (A,)
 
     @property
     def guard_events(self) -> list:

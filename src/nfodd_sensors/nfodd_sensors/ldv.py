@@ -570,9 +570,16 @@ class DualLdv:
         Sets :attr:`last_validity` to the sample's validity bit mask.
         """
         dk, sl = self.disk, self.slider
-        d, s, self.last_validity = dual_ldv_step_packed(
-            dk.packed, float(disk_true_nm), dk._prepare(disk_true_nm),
-            sl.packed, float(slider_true_nm), sl._prepare(slider_true_nm))
+        if dk._safe > 0 and sl._safe > 0 and dk._started and sl._started:
+            # both noise blocks last this sample, both beams calibrated (Ldv._prepare)
+            dk._safe -= 1
+            sl._safe -= 1
+            d, s, self.last_validity = dual_ldv_step_packed(
+                dk.packed, float(disk_true_nm), False, sl.packed, float(slider_true_nm), False)
+        else:
+            d, s, self.last_validity = dual_ldv_step_packed(
+                dk.packed, float(disk_true_nm), dk._prepare(disk_true_nm),
+                sl.packed, float(slider_true_nm), sl._prepare(slider_true_nm))
         return d, s, s - d
 
     @property
