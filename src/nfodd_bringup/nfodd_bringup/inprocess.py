@@ -105,12 +105,14 @@ def run_inprocess(scn: Scenario,
     todo = sorted(((int(k), i, name, v) for i, (k, name, v) in enumerate(commands)),
                   key=lambda c: (c[0], c[1]))
     next_cmd = todo[0][0] if todo else n
-    cols = np.empty((len(COLUMNS), n))
+    rows = np.empty((n, len(COLUMNS)))  # one row per sample (a contiguous write)
     model_w: list = []
     ctrl_w: list = []
     drives = deque(ctrl.initial_drives())
     every = max(1, n // 100)
     plant_step, ldv_step, model_step, ctrl_step = plant.step, ldv.step, modeler.step, ctrl.step
+    pop_snapshot = modeler.pop_snapshot
+    slider_invalid, overridden = T.LDV_SLIDER_INVALID, T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
     t0 = time.perf_counter()
     k = 0
     interrupted = None
@@ -125,17 +127,17 @@ def run_inprocess(scn: Scenario,
             s = plant_step(u)
             dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
             v = ldv.last_validity
-            over = s.supervisor_state >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
-            e = model_step(u, sm, not v & T.LDV_SLIDER_INVALID, over)
-            snap = modeler.pop_snapshot()
+            over = s.supervisor_state >= overridden
+            e = model_step(u, sm, not v & slider_invalid, over)
+            snap = pop_snapshot()
             if snap is not None:
                 ctrl.queue_model_weights(*snap)
                 model_w.append(snap)
                 ctrl_w.append((k, ctrl.weights.copy()))
             drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index, v, over)
             drives.append(drive)
-            cols[:, k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
-                          dm, sm, fhm, u, cmd, es, e, s.supervisor_state, v)
+            rows[k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
+                       dm, sm, fhm, u, cmd, es, e, s.supervisor_state, v)
             if progress is not None and k % every == 0:
                 progress(k, n)
     except KeyboardInterrupt as exc:
@@ -144,8 +146,8 @@ def run_inprocess(scn: Scenario,
         interrupted = exc
     done = k if interrupted is not None else n  # sample k was under way: not kept
     wall = time.perf_counter() - t0
+    cols = rows[:done].T.copy()
     if interrupted is not None:
-        cols = cols[:, :done]
         model_w = [s for s in model_w if s[0] < done]
         ctrl_w = ctrl_w[:len(model_w)]
         events = {t: [ev for ev in evs if ev[0] < max(done, 1)] for t, evs in events.items()}
