@@ -17,6 +17,7 @@ import numpy as np
 
 def main() -> int:
     t0 = time.perf_counter()
+    from nfodd_aic.guard import DivergenceGuard
     from nfodd_aic.preview import RevolutionPreview
     from nfodd_aic.modeler import _DcBlocker
     from nfodd_aic.nlms import LmsFilter, NlmsFilter, TapDelayLine
@@ -27,6 +28,7 @@ def main() -> int:
     from nfodd_plant_sim.disk import Disk, DiskConfig
     from nfodd_plant_sim.head import DirectFormFilter, HeadConfig, HeadLoop
     from nfodd_plant_sim.hysteresis import PrandtlIshlinskii
+    from nfodd_plant_sim.supervisor import Supervisor
     from nfodd_sensors.ldv import Ldv
 
     # the four cores as both backends run them (plant, sensors, modeler, controller kernels)
@@ -48,6 +50,13 @@ def main() -> int:
     for f in (NlmsFilter(4), LmsFilter(4)):
         f.predict(X), f.adapt(1.0, X), f.adapt(1.0, X, tdl.energy), f.update(1.0, X)
     _DcBlocker(1.0, 1e-4)(1.0)
+    # the guard and the supervisor on their own (the cores call their kernels inside theirs)
+    g = DivergenceGuard(settle_samples=1, baseline_samples=10, fast_samples=2, weight_ratio=10.0,
+                        weight_floor=1.0, error_ratio=100.0, error_floor=1.0,
+                        saturation_samples=5, recover_samples=10)
+    g.observe_error(0.1)
+    g.step(0, 0.5, 0.1, False)
+    Supervisor().step(0, 0.0, 1000.0, False)
     pv = RevolutionPreview(2)
     for k in range(30):
         pv.push(k, 1.0, k % 10 == 0)

@@ -275,10 +275,10 @@ def controller_sample_packed(A, stage, k, disk_meas_nm, slider_meas_nm, index_pu
                              gap_nm, adapt, control, drives, other_nm, prev_nm, ramping, watch,
                              limit_nm, ramp_nm, slew_nm):
     """
-    One sample of the controller: :func:`controller_step_packed`, then the drive and guard.
+    Run one sample of the controller: the kernel, then the drive and the guard.
 
-    (:func:`controller_finish_packed`). Returns (drive_nm, x_um, e_s_um, limited, ramping,
-    the guard's R_* code, the weight norm it saw).
+    (:func:`controller_step_packed`, :func:`controller_finish_packed`.) Returns (drive_nm,
+    x_um, e_s_um, limited, ramping, the guard's R_* code, the weight norm it saw).
     """
     drive_um, x, e_s = controller_step_packed(A, stage, k, disk_meas_nm, slider_meas_nm,
                                               index_pulse, x_ac_in, gap_nm, adapt)
@@ -292,7 +292,7 @@ def controller_sample_packed(A, stage, k, disk_meas_nm, slider_meas_nm, index_pu
 def controller_finish_packed(A, k, drive_um, e_s, control, drives, other_nm, prev_nm, ramping,
                              watch, limit_nm, ramp_nm, slew_nm):
     """
-    The drive of :meth:`InverseController.step` after the kernel, and its guard.
+    Finish the drive of :meth:`InverseController.step` after the kernel, and step its guard.
 
     ``control``: the control phase (the drive is C_hat's, 0 if not ``drives``), else the
     phase's own drive ``other_nm`` (training, open-loop sine or 0). Limits the drive to

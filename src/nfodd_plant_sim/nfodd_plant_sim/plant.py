@@ -169,9 +169,11 @@ def plant_advance_packed(A, closed, olg, hw0, k_disk, drive_um):
 def plant_sample_packed(A, closed, olg, hw0, k, k_disk, drive_nm, quiet_ok, bearing, sup_code,
                         ts, takeoff_n):
     """
-    Sample k of :meth:`PlantSim.step`: its values at t_k, the contact bookkeeping, and, if
-    the supervisor's sample is a quiet one (:func:`supervisor_quiet_step`, tried if
-    ``quiet_ok``), the advance over [t_k, t_k+1).
+    Run sample k of :meth:`PlantSim.step` as far as it can without Python.
+
+    Its values at t_k, the contact bookkeeping and, if the supervisor's sample is a quiet
+    one (:func:`supervisor_quiet_step`, tried if ``quiet_ok``), the advance over
+    [t_k, t_k+1).
 
     Returns (advanced, v(k) or NaN, disk_nm, slider_nm, flying_height_nm, spindle_index,
     contact, head_nm, omega, theta). Not advanced: the caller runs the supervisor in Python,
