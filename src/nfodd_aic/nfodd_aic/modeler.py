@@ -24,7 +24,7 @@ import numpy as np
 from nfodd_common import constants as C
 from nfodd_common.constants import (AIC_UNIT_NM, MODEL_COPY_PERIOD_SAMPLES, MODEL_TAPS,
                                     NLMS_ALPHA, NLMS_GAMMA)
-from nfodd_common.kernels import dot, njit, pack_arrays, view1, view2
+from nfodd_common.kernels import dot, njit, pack_arrays, packed_field, view1, view2
 from nfodd_common.params import param
 
 from . import guard as G
@@ -126,6 +126,36 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
     return e, G.guard_step(gs, gp, k, wn, e, False), wn
 
 
+#: Layout of the modeler's packed counters: the last sample, the held samples still to come
+#: after a supervisor override, the held and the invalid samples so far.
+(M_K, M_HOLD_LEFT, M_HELD, M_INVALID) = range(4)
+
+
+@njit
+def modeler_sample(A, u_um, d_um, valid, overridden, adapting, alpha, gamma, min_den, taps,
+                   copy_period):
+    """
+    Run one sample of :meth:`AdaptiveModeler.step` (``A``: its packed buffer).
+
+    The bridging of supervisor-held samples (``overridden``: this sample and the ``taps``
+    after the override ends) and the counters, then :func:`modeler_guarded`. Returns (e(k) in
+    um, the guard's R_* code, the weight norm, k, whether a weight snapshot is due after k).
+    """
+    M = view1(A, 6)
+    k = int(M[M_K]) + 1
+    M[M_K] = k
+    if overridden:
+        M[M_HOLD_LEFT] = taps + 1
+    if M[M_HOLD_LEFT] != 0.0:
+        M[M_HOLD_LEFT] -= 1.0
+        M[M_HELD] += 1.0
+        valid = False
+    elif not valid:
+        M[M_INVALID] += 1.0
+    e, code, wn = modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den)
+    return e, code, wn, k, (k + 1) % copy_period == 0
+
+
 class _DcBlocker:
     """y(k) = x(k) - x(k-1) + r y(k-1), a first-order high-pass with its zero at DC."""
 
@@ -156,6 +186,11 @@ class _DcBlocker:
 class AdaptiveModeler:
     """P_hat(z): ``step(drive_nm, slider_meas_nm) -> model_error_nm`` once per sample."""
 
+    k = packed_field("_M", M_K, int, doc="index of the last sample processed")
+    _hold_left = packed_field("_M", M_HOLD_LEFT, int)
+    held_samples = packed_field("_M", M_HELD, int)
+    invalid_samples = packed_field("_M", M_INVALID, int)
+
     def __init__(self, config: Optional[ModelerConfig] = None, ts: float = 1.0e-4):
         self.config = config or ModelerConfig()
         self._ts = ts
@@ -170,6 +205,7 @@ class AdaptiveModeler:
         self._hp_u = _DcBlocker(c.dc_block_hz, self._ts, self._hp[0])
         self._hp_d = _DcBlocker(c.dc_block_hz, self._ts, self._hp[1])
         self._kargs = None  # set below, with the guard's packed arrays
+        self._M = np.zeros(4)  # packed counters (M_*), a view of the kernel's buffer below
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
@@ -190,8 +226,9 @@ class AdaptiveModeler:
             self.guard.events = old.events
         # the kernel's arrays in one buffer (kernels.pack_arrays); the attributes are views
         g = self.guard
-        A, v = pack_arrays([self._hp, self._tdl.buf, self._tdl.st, self.filter.w, g.gs, g.gp])
-        self._hp, tb, ts_, self.filter._w, g.gs, g.gp = v
+        A, v = pack_arrays([self._hp, self._tdl.buf, self._tdl.st, self.filter.w, g.gs, g.gp,
+                            self._M])
+        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M = v
         self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
         self._tdl.rebind(tb, ts_)
         self._kargs = (A,)
@@ -218,27 +255,20 @@ class AdaptiveModeler:
         sample and the ``model_taps`` after the override ends (their regressor still holds
         drives that were not applied) are bridged the same way.
         """
-        self.k += 1
-        if drive_overridden:
-            self._hold_left = self.config.model_taps + 1
-        if self._hold_left:
-            self._hold_left -= 1
-            self.held_samples += 1
-            valid = False
-        elif not valid:
-            self.invalid_samples += 1
-        guard = self.guard
+        c = self.config
         f = self.filter
-        e, code, wn = modeler_guarded(*self._kargs, self.k, drive_nm / AIC_UNIT_NM,
-                                      slider_meas_nm / AIC_UNIT_NM, bool(valid),
-                                      self.adapting, f.alpha, f.gamma, f.min_denominator)
+        e, code, wn, k, snap = modeler_sample(
+            self._kargs[0], drive_nm / AIC_UNIT_NM, slider_meas_nm / AIC_UNIT_NM, bool(valid),
+            bool(drive_overridden), self.adapting, f.alpha, f.gamma, f.min_denominator,
+            c.model_taps, c.copy_period_samples)
         if code:
-            ev = guard.handle(code, self.k, wn, self._weights_copy)
+            guard = self.guard
+            ev = guard.handle(code, k, wn, self._weights_copy)
             if ev is not None and ev.action == G.FREEZE:
                 good = guard.last_good()
                 self.filter.w[:] = 0.0 if good is None else good
-        if (self.k + 1) % self.config.copy_period_samples == 0:
-            self._snapshot = (self.k, self.filter.w.copy())
+        if snap:
+            self._snapshot = (k, self.filter.w.copy())
         self.last_error_nm = e * AIC_UNIT_NM
         return self.last_error_nm
 
