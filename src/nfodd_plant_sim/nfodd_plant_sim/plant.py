@@ -29,6 +29,8 @@ from .hysteresis import HysteresisConfig, PrandtlIshlinskii
 from .supervisor import FaultConfig, Supervisor, SupervisorConfig, supervisor_quiet_step
 
 
+_new_tuple = tuple.__new__
+
 #: A flight must last this long to count as the take-off (one revolution at ~100 rad/s).
 TAKEOFF_MIN_FLIGHT_S = 0.01
 
@@ -312,7 +314,9 @@ class PlantSim:
             u = sup._step(k, drive_nm, h_nm if self._bearing else None, contact)
             # drive(k) acts over [t_k, t_k+1)
             v = plant_advance_packed(A, closed, olg, hw0, kd, u * 1e-3)
-        out = PlantSample(d_nm, z_nm, h_nm, idx, contact, y_nm, self.head.voltage_v, sup.code)
+        # (tuple.__new__: the NamedTuple without its Python-level constructor)
+        out = _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm,
+                                       self.head.voltage_v, sup.code))
         self.omega_rad_s, self.theta_rad = w, th
         self.head.voltage_v = v
         self.k = k + 1
