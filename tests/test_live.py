@@ -2,11 +2,14 @@
 
 1. the four nodes started as processes with no arguments (``ros2 run`` style) stream: a
    subscriber gets flying-height samples, so does a subscriber that comes late; a hand-started
-   nfodd recorder that comes late refuses in one line (it could not line the topics up);
+   nfodd recorder that comes late joins the running graph and records from then on: SIGINT, a
+   finalised bag whose samples (placed by the publishers' sequence numbers) are the in-process
+   run's at the same samples, and ``nfodd analyse`` reads it (late start said, no traceback);
 2. the composed graph with no duration (``duration_s`` 0: unbounded) paced at the default
    real-time factor 1.0: the plant's /diagnostics report the target and an achieved factor that
    never exceeds it, the samples equal the in-process run's bit for bit (pacing only delays),
-   and SIGINT stops it cleanly with a finalised bag (read_bag; rosbags if installed);
+   and SIGINT stops it cleanly with a finalised bag (read_bag; rosbags if installed); a late
+   nfodd recorder refuses it in one line (its topics' message numbers are not its samples);
 3. an unbounded run of separate processes recorded by the nfodd recorder (the nodes started
    with ``require_recorder:=true``, the README recipe): SIGINT, a finalised bag from sample 0.
 
@@ -29,9 +32,11 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from nfodd_bringup import analyse  # noqa: E402
 from nfodd_bringup import graph as G  # noqa: E402
 from nfodd_bringup.bag import read_bag  # noqa: E402
 from nfodd_bringup.inprocess import COLUMNS, run_inprocess  # noqa: E402
+from nfodd_bringup.run_status import read_status  # noqa: E402
 from nfodd_bringup.scenarios import Scenario  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
@@ -173,21 +178,62 @@ def test_hand_started_nodes_stream_to_any_subscriber(tmp_path):
         # a subscriber that comes once the run is going gets the samples from then on
         late = listener.subscribe(Float64, T.PLANT_FLYING_HEIGHT_NM)
         listener.until(lambda: len(late) >= 200, what="200 samples on a late subscription")
-        # a late nfodd recorder cannot give the topics a common sample 0: one line, exit 1
-        rec = procs.start("nfodd_bringup", "recorder", "--ros-args",
-                          "-p", f"bag_dir:={tmp_path / 'late-bag'}")
-        listener.until(lambda: rec.poll() is not None, what="the late recorder to refuse")
-        text = procs.log("recorder")
-        assert rec.returncode == 1 and "refusing" in text and "Traceback" not in text, text
-        assert all(p.poll() is None for n, p in procs.procs.items() if n != "recorder"), \
-            "a refused recorder must not stop the graph"
+        # a late nfodd recorder joins the running graph and records from then on
+        bag, status = tmp_path / "late-bag", tmp_path / "late-status.json"
+        rec = procs.start("nfodd_bringup", "recorder", "--ros-args", "-p", f"bag_dir:={bag}",
+                          "-p", f"status_file:={status}")
+
+        def recorded() -> int:  # the sample every topic has reached (0: not on every topic)
+            st = read_status(status)
+            counts = st.counts if st is not None else {}
+            return min(counts.values()) if len(counts) == len(T.PER_SAMPLE_TOPICS) else 0
+
+        listener.until(lambda: recorded() > 0 or rec.poll() is not None,
+                       what="the late recorder writing every per-sample topic")
+        assert rec.poll() is None, procs.log("recorder")
+        r0 = recorded()
+        listener.until(lambda: recorded() >= r0 + 2000 or rec.poll() is not None,
+                       what="2000 more samples recorded by the late recorder")
+        assert all(p.poll() is None for p in procs.procs.values()), \
+            {n: p.poll() for n, p in procs.procs.items()}
+        codes = procs.sigint("recorder")  # it closes its bag; the graph goes on
         n_before = len(late)
         listener.until(lambda: len(late) > n_before + 100, what="the graph going on")
-        codes = procs.sigint(*(exe for _, exe in NODES))
+        codes.update(procs.sigint(*(exe for _, exe in NODES)))
     finally:
         listener.close()
         procs.kill_all()
     assert_clean(procs, codes)
+    log = procs.log("recorder")
+    assert "joined a running graph" in log and "bag closed" in log, log
+    assert_late_bag(bag, tmp_path, n_min=2000)
+
+
+def assert_late_bag(bag: Path, tmp_path: Path, n_min: int) -> None:
+    """A late recording: finalised, each topic's samples the in-process run's, analysable."""
+    assert (bag / "metadata.yaml").is_file()
+    data = read_bag(bag)
+    assert not data.truncated
+    assert all("different lengths" in w for w in data.warnings), data.warnings
+    signals, first, notes = analyse.place_samples(data)
+    assert set(signals) == set(T.PER_SAMPLE_TOPICS), sorted(signals)
+    assert min(first.values()) > 0, first  # it did start late
+    assert not notes, notes  # on the sample grid, no hole
+    assert min(len(v) for v in signals.values()) >= n_min
+    end = max(first[t] + len(v) for t, v in signals.items())
+    # the graph started by hand runs the defaults: the in-process run on them gives each sample
+    ref = run_inprocess(Scenario(name="live", seed=1, duration_s=end * C.SAMPLE_PERIOD_S))
+    for topic, v in signals.items():
+        k0 = first[topic]
+        assert np.array_equal(v, ref.signals[topic][k0:k0 + len(v)]), \
+            f"{topic}: the late recording is not the run's samples {k0}.."
+    jf = tmp_path / "late.json"
+    out = subprocess.run([str(Path(__file__).resolve().parents[1] / "nfodd"), "analyse",
+                          str(bag), "--scenario", "flying-height-1650", "--no-report",
+                          "--json", str(jf)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "Traceback" not in out.stdout + out.stderr, out.stderr
+    assert "the recording starts late" in out.stderr, out.stderr
+    assert "not_computed" in jf.read_text()
 
 
 # ------------------------------------------------------------------------------ 2
@@ -215,6 +261,16 @@ def test_composed_unbounded_paced_run_is_bit_exact_and_stops_on_sigint(tmp_path)
         achieved = [float(v["real_time_factor_achieved"]) for v in reports]
         # pacing never runs faster than asked (deterministic: the grant follows the wall clock)
         assert all(0.0 < a <= 1.05 for a in achieved), achieved
+        # a late nfodd recorder cannot place the composed process's samples (its topics leave
+        # it only while an outside subscriber is matched): one line, exit 1, the graph goes on
+        rec = procs.start("nfodd_bringup", "recorder", "--ros-args",
+                          "-p", f"bag_dir:={tmp_path / 'late-bag'}")
+        listener.until(lambda: rec.poll() is not None or p.poll() is not None,
+                       what="the late recorder to refuse the composed process")
+        text = procs.log("recorder")
+        assert rec.returncode == 1 and "never announced" in text, text
+        assert "Traceback" not in text, text
+        assert p.poll() is None, procs.log("composed")[-3000:]
         codes = procs.sigint("composed")
     finally:
         listener.close()

@@ -1,24 +1,32 @@
 """
 ``recorder``: writes every per-sample topic of the graph into a rosbag2 MCAP bag.
 
-Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots,
-to the setpoint input, and to the accepted setpoint and control_enabled (latched
-nfodd_interfaces Setpoint / ControlEnabled, logged at the sample they apply to); the log time
-of the n-th message on a per-sample topic is n x 100 us, the setpoint input is logged at the
-sample time recorded so far. Publishes its progress (complete
-samples written, std_msgs/UInt64) on /nfodd/flow/recorder_progress every ~100 samples: the
-plant's flow control. Once every per-sample topic holds samples(duration_s) messages the bag is
-closed and the node exits 0; on Ctrl-C the bag is closed too. ``duration_s`` 0 (a recording
-started by hand) records until Ctrl-C (SIGINT): the bag is finalised then (summary, footer,
-metadata.yaml), its custom data giving the duration recorded. The recorder keeps no
-per-sample history (the writer flushes a chunk at a time), so an unbounded recording grows the
-bag on disk, not the process.
+Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots, to
+the setpoint input, and to the accepted setpoint and control_enabled (latched nfodd_interfaces
+Setpoint / ControlEnabled, logged at the sample they apply to); a message of sample k on a
+per-sample topic is logged at k x 100 us, the setpoint input at the sample time recorded so far. A
+per-sample message carries no sample index: its publisher's sequence number (the message info, 1
+for the first message a node publishes: sample 0) gives it, so a recording may start at any sample
+and a lost message is a hole, not a shift; in the composed process (the intra-process bus, no DDS)
+the n-th message is sample n. Publishes its progress (complete samples written, std_msgs/UInt64) on
+/nfodd/flow/recorder_progress every ~100 samples: the plant's flow control. Once every per-sample
+topic holds samples(duration_s) messages the bag is closed and the node exits 0; on Ctrl-C the bag
+is closed too. ``duration_s`` 0 (a recording started by hand) records until Ctrl-C (SIGINT): the
+bag is finalised then (summary, footer, metadata.yaml), its custom data giving the duration
+recorded. The recorder keeps no per-sample history (the writer flushes a chunk at a time), so an
+unbounded recording grows the bag on disk, not the process.
 
 The bag starts at sample 0 on every topic only if the nodes wait for the recorder
-(``require_recorder`` true: ``nfodd run`` and the launch file set it): a per-sample message
-carries no sample index, the recorder counts them. So the recorder refuses, in one line and with
-exit code 1, a run whose nodes announce that they do not wait for it (started by hand with the
-live default) or that is past sample 0; ``ros2 bag record`` records such a run from any time.
+(``require_recorder`` true: ``nfodd run`` and the launch file set it). A recorder started by
+hand after the nodes (``require_recorder`` false, the live default, or a run in progress) joins
+the running graph and records from then on: each topic from the first sample it gets (one log
+line), the latched setpoint and control_enabled history and the weight snapshots kept for late
+joiners included; ``nfodd analyse`` places such a bag by its log times and says what it could
+not compute. A recording that started late publishes no flow credit (it is not the run's
+recorder). It refuses, in one line and with exit code 1, publishers of the graph's topics that
+never announced themselves (the composed process: its topics leave it only while a subscriber
+outside is matched, so their sequence numbers are not its samples) and an RMW without
+publication sequence numbers (the message info) when the run is past sample 0.
 
 Parameters: bag_dir (required), scenario_path (the params file, for the bag's scenario
 description), compression (zstd | lz4 | none), credit_period_samples, status_file (a JSON
@@ -26,8 +34,8 @@ status the launcher follows, see :mod:`nfodd_bringup.run_status`; none by defaul
 gap_timeout_s.
 
 Run identity and alignment: the recorder joins the run like every node
-(:class:`~nfodd_ros.membership.RunMembership`, before it subscribes; it refuses a run in
-progress or of another run id) and records the run id. A per-sample topic that stops for
+(:class:`~nfodd_ros.membership.RunMembership`, before it subscribes; it refuses a run of
+another run id) and records the run id. A per-sample topic that stops for
 ``gap_timeout_s`` while another goes on, and whose publisher is dead or stopped (it lost its
 liveliness, :data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S`, or disappeared: a
 publisher that is only slow on a loaded machine is not a gap), is a *gap*; messages beyond a
@@ -54,7 +62,7 @@ from nfodd_common.params import UNBOUNDED_SAMPLES, ConfigError, run_samples, sam
 from nfodd_interfaces.msg import ControlEnabled, FilterWeights, Setpoint
 from nfodd_ros.diagnostics import Diagnostics
 from nfodd_ros.membership import RunMembership
-from nfodd_ros.node import Node
+from nfodd_ros.node import Node, with_message_info
 from nfodd_ros.parameters import declare_params, declare_run_params, read_params
 from nfodd_ros.qos import (CREDIT_QOS, LATCHED_EVENT_QOS, SAMPLE_QOS, SETPOINT_QOS,
                            WEIGHTS_QOS)
@@ -140,7 +148,11 @@ class RecorderNode(Node):
         self._finished = False
         #: why the bag could not be written (a BagError, e.g. the disk full), "" if it could
         self.error = ""
+        #: per topic: the next sample expected (1 + the last sample written), and the first
         self.counts = [0] * len(self.topics)
+        self.first: list = [None] * len(self.topics)
+        #: the recording started past sample 0 on some topic (no flow credit then)
+        self.late = False
         #: messages beyond a topic's expected count; (count, time) of each topic's last change
         self.extra = [0] * len(self.topics)
         self._allowed_extra = [C.DRIVE_LATENCY_SAMPLES if t == T.PZT_DRIVE else 0
@@ -167,11 +179,15 @@ class RecorderNode(Node):
         # one snapshot per weights topic at every sample s < n with (s + 1) % period == 0
         self._weights_expected = self.n_total // C.MODEL_COPY_PERIOD_SAMPLES
         self._weights_count = {T.MODEL_WEIGHTS: 0, T.CONTROLLER_WEIGHTS: 0}
+        #: the last snapshot's sample index; the highest one seen on each weights topic
+        self._weights_last = self._weights_expected * C.MODEL_COPY_PERIOD_SAMPLES - 1
+        self._weights_top = {T.MODEL_WEIGHTS: -1, T.CONTROLLER_WEIGHTS: -1}
         self._subscribed = False
+        self._next_unannounced_check = 0.0
         self._given_run_id = str(run["run_id"])
         self.membership = None
         if self.bus is None:
-            self.membership = RunMembership(self, run["run_id"], self.topics)
+            self.membership = RunMembership(self, run["run_id"], self.topics, late_ok=True)
         else:
             self._subscribe()
         self._tick = steady_timer(self, 0.1, self._on_tick)
@@ -191,8 +207,11 @@ class RecorderNode(Node):
     def _subscribe(self) -> None:
         self._subscribed = True
         for i, t in enumerate(self.topics):
+            cb = self._make_cb(i, t)
+            if self.bus is None:  # DDS: the publisher's sequence number gives the sample
+                cb = with_message_info(cb)
             self._subs.append(self.create_subscription(
-                Float64, t, self._make_cb(i, t), SAMPLE_QOS, raw=True,
+                Float64, t, cb, SAMPLE_QOS, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(
                     liveliness=self._liveliness_callback(i))))
         for t in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
@@ -223,17 +242,25 @@ class RecorderNode(Node):
         if not self.done.done():
             self.done.set_result(False)
 
-    def _nodes_not_waiting(self) -> bool:
-        """Refuse (one line, exit code 1) a run whose nodes do not wait for the recorder."""
-        names = self.membership.not_waiting_for_recorder() if self.membership else []
+    def _check_unannounced(self) -> bool:
+        """
+        Refuse (every ~1 s) publishers of the topics that never announced themselves.
+
+        A composed process matched after it started: its sequence numbers count only what it
+        sent out since, not samples. The bag is closed, marked misaligned (the reader refuses
+        to line it up), exit code 1.
+        """
+        now = time.monotonic()
+        if now < self._next_unannounced_check:
+            return False
+        self._next_unannounced_check = now + 1.0
+        names = self.membership.unannounced()
         if not names:
             return False
-        who = f"{', '.join(names)} {'does' if len(names) == 1 else 'do'} not"
-        self._refuse(f"refusing to record: {who} wait for a recorder "
-                     "(require_recorder false, the default of a node started by hand), so "
-                     "the topics could not start at the same sample: start the nodes with "
-                     "-p require_recorder:=true (they wait for the recorder), or record a live "
-                     "run with ros2 bag record")
+        line = RunMembership.unannounced_line(names)
+        if self._total:
+            self.gaps.append(f"sample misalignment: {line}")
+        self._refuse(line)
         return True
 
     def _liveliness_callback(self, i: int):
@@ -288,6 +315,7 @@ class RecorderNode(Node):
         return "recording" if self._total else "waiting for data"
 
     def _make_cb(self, i: int, topic: str):
+        """The callback of per-sample topic i: ``cb(data)`` (the bus) or ``cb(data, info)``."""
         counts = self.counts
         write = self.bag.write_float64
         value = decode_float64
@@ -295,8 +323,25 @@ class RecorderNode(Node):
 
         extra = self.extra
 
-        def cb(data) -> None:
+        def cb(data, info=None) -> None:
             k = counts[i]
+            if info is not None:
+                seq = info.get("publication_sequence_number")
+                if seq is None:
+                    if self.membership is not None and self.membership.joined_at:
+                        if not self.done.done():
+                            self._refuse("refusing to record: this RMW gives no "
+                                         "publication sequence numbers, so the samples of a "
+                                         "run in progress cannot be known: start the "
+                                         "recorder before the nodes")
+                        return
+                else:
+                    k = int(seq) - 1
+                    if k < counts[i]:
+                        self._misplaced(i, k)
+                        return
+            if self.first[i] is None:
+                self._first_sample(i, k)
             if k >= n:
                 extra[i] += 1  # e.g. the drives of samples n .. n+L-1: not part of the run
                 return
@@ -311,6 +356,22 @@ class RecorderNode(Node):
                 self._check()
         return cb
 
+    def _first_sample(self, i: int, k: int) -> None:
+        self.first[i] = k
+        if k > 0 and not self.late:
+            self.late = True
+            self.get_logger().info(
+                f"joined a running graph: {self.topics[i]} from sample {k} "
+                f"(t = {k * C.SAMPLE_PERIOD_S:.4f} s); every topic is recorded from the first "
+                "sample it gets (no flow credit: this is not the run's recorder)")
+
+    def _misplaced(self, i: int, k: int) -> None:
+        """A sample that came again or out of order (two publishers on one topic)."""
+        if ("again", i) not in self._gapped:
+            self._gapped.add(("again", i))
+            self._report_gap(f"sample misalignment: {self.topics[i]} carried sample {k} after "
+                             f"sample {self.counts[i] - 1} (two publishers on one topic?)")
+
     def _on_weights(self, topic: str, msg) -> None:
         if self._t_end is None and not self.error:
             try:
@@ -319,6 +380,7 @@ class RecorderNode(Node):
                 self._bag_failed(exc)
                 return
             self._weights_count[topic] += 1
+            self._weights_top[topic] = max(self._weights_top[topic], int(msg.sample_index))
             if self.recorded >= self.n_total:
                 self._check()  # the per-sample topics are complete: this may be the last message
 
@@ -358,12 +420,17 @@ class RecorderNode(Node):
         self._next_check = self._total + self._check_every
         rec = min(self.counts)
         self.recorded = rec
-        if rec - self._last_credit >= self._credit_period or rec >= self.n_total:
+        if not self.late and (rec - self._last_credit >= self._credit_period
+                              or rec >= self.n_total):
             self._last_credit = rec
             self._credit_msg.data = rec
             self._credit_pub.publish(self._credit_msg)
         # Weight snapshots travel on their own topics and may arrive after the last sample.
-        weights_done = all(c >= self._weights_expected for c in self._weights_count.values())
+        # (a late recording got the latched ones kept for late joiners, not all: the last
+        # snapshot's sample index says it is complete)
+        last = self._weights_last
+        weights_done = all(c >= self._weights_expected or self._weights_top[t] >= last
+                           for t, c in self._weights_count.items())
         if rec >= self.n_total and weights_done and self._t_end is None:
             self._t_end = time.monotonic()
             self.finish()
@@ -371,11 +438,12 @@ class RecorderNode(Node):
                 self.done.set_result(True)
 
     def _on_tick(self) -> None:
-        if self._t_end is not None or self.done.done() or self._nodes_not_waiting() \
-                or not self._join():
+        if self._t_end is not None or self.done.done() or not self._join():
             return
         if self.membership is not None:
             self.membership.announce(self.recorded)
+            if self._check_unannounced():
+                return
         if self._total:
             self._check()
             self._check_gaps()

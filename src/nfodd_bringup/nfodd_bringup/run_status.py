@@ -15,8 +15,9 @@ is complete and closed; ``closed``: the bag was closed before it was complete (C
 ``run_id``: the run the recorder joined; ``gaps``: one line per per-sample topic gap or
 misalignment the recorder found (empty: the topics advanced together); ``error``: why the
 recorder gave up (e.g. the disk full: the path and the bytes written), empty if it did not;
-``counts``: messages written per per-sample topic (they differ when a node stopped publishing:
-the launcher waits for the survivors' last samples before it stops the recorder).
+``counts``: per per-sample topic, the next sample to write (1 + the last sample written: the
+messages written in a recording from sample 0; they differ when a node stopped publishing: the
+launcher waits for the survivors' last samples before it stops the recorder).
 """
 
 from __future__ import annotations

@@ -11,10 +11,12 @@ tick (0.25 s) when it changed, never per sample.
 A node joins before it subscribes to its per-sample inputs. Nothing in the graph advances past
 sample 0 before every node subscribed (the subscriber gates), so a node that finds a peer past
 sample 0 came late (a restart, a stale node): its sample 0 would be the run's sample N, and it
-refuses in one line instead of joining shifted. A node whose ``run_id`` parameter is set (the
-nfodd launcher sets it) also refuses any peer of another run (or of none: a stale node started
-by hand); a node started by hand (``run_id`` empty) adopts the id of the first peer that has
-one.
+refuses in one line instead of joining shifted. The recorder may join a run in progress
+(``late_ok``): it places each message by its publisher's sequence number, not by counting, so it
+needs every publisher of its inputs to be a node that announces itself here (a separate process,
+whose n-th message over DDS is its sample n). A node whose ``run_id`` parameter is set (the nfodd
+launcher sets it) also refuses any peer of another run (or of none: a stale node started by hand);
+a node started by hand (``run_id`` empty) adopts the id of the first peer that has one.
 """
 
 from __future__ import annotations
@@ -56,8 +58,11 @@ class RunMembership:
     """
 
     def __init__(self, node, run_id: str, inputs: Iterable[str] = (),
-                 waits_for_recorder: Optional[bool] = None):
+                 waits_for_recorder: Optional[bool] = None, late_ok: bool = False):
         self.node = node
+        self.late_ok = late_ok
+        #: the furthest peer's sample when a ``late_ok`` node joined a run in progress, else 0
+        self.joined_at = 0
         self.waits_for_recorder = waits_for_recorder
         self.name = node.get_name()
         self.run_id = str(run_id)
@@ -67,6 +72,8 @@ class RunMembership:
         #: {node name: its latest announcement}
         self.peers: dict = {}
         self._t0 = time.monotonic()
+        #: {node name: when it was first seen publishing an input, not heard on RUN_TOPIC}
+        self._unheard_since: dict = {}
         self._sample = None
         self._pub = node.create_publisher(String, RUN_TOPIC, RUN_QOS)
         node.create_subscription(String, RUN_TOPIC, self._on_announcement, RUN_QOS)
@@ -99,6 +106,25 @@ class RunMembership:
             d["waits_for_recorder"] = bool(self.waits_for_recorder)
         self._pub.publish(String(data=json.dumps(d)))
 
+    def unannounced(self) -> list:
+        """Publishers of the inputs in the ROS graph for JOIN_MAX_WAIT_S, never heard here."""
+        now = time.monotonic()
+        names = self._visible() - set(self.peers)
+        for gone in set(self._unheard_since) - names:
+            del self._unheard_since[gone]
+        for n in names:
+            self._unheard_since.setdefault(n, now)
+        return sorted(n for n in names if now - self._unheard_since[n] >= JOIN_MAX_WAIT_S)
+
+    @staticmethod
+    def unannounced_line(names) -> str:
+        """The recorder's refusal of publishers that never announced themselves."""
+        return (f"refusing to record: {', '.join(names)} publish(es) the graph's topics but "
+                f"never announced on {RUN_TOPIC} (the composed process, whose topics leave it "
+                "only while a subscriber outside is matched, so their message numbers are not "
+                "its samples): record it with its own bag_dir, or with ros2 bag record "
+                "--use-sim-time")
+
     def not_waiting_for_recorder(self) -> list:
         """Names of the peers heard that do not wait for a recorder (require_recorder false)."""
         return sorted(n for n, p in self.peers.items() if p.get("waits_for_recorder") is False)
@@ -119,7 +145,12 @@ class RunMembership:
                 return (f"refusing to join: this node belongs to run {self.run_id} but {name} "
                         f"on this domain has {other}")
         ahead = [(p["sample"], name) for name, p in self.peers.items() if p["sample"] > 0]
-        if ahead:
+        unheard = sorted(self._visible() - heard)
+        if self.late_ok and unheard:
+            return self.unannounced_line(unheard)
+        if ahead and self.late_ok:
+            self.joined_at = max(ahead)[0]
+        elif ahead:
             sample, name = max(ahead)
             run = self.run_id or next((p["run_id"] for p in self.peers.values() if p["run_id"]),
                                       "")

@@ -2,12 +2,35 @@
 
 from __future__ import annotations
 
+import inspect
 from typing import Optional
 
 from rclpy.node import Node as RclpyNode
 from rclpy.task import Future
 
 from .bus import IntraProcessBus
+
+
+def _message_and_info(msg, info):  # the signature rclpy inspects (message and message info)
+    pass
+
+
+def with_message_info(callback):
+    """
+    Wrap ``callback(msg, info)`` for a subscription that wants the message info, on any executor.
+
+    rclpy decides from the callback's signature whether it wants the message info (a callable
+    with two parameters), and its executors then call ``callback(msg, info)``; but rclpy
+    Jazzy's EventsExecutor (7.1.x, ``EventsExecutor::HandleSubscriptionReady``) calls it with
+    one argument, the ``(msg, info)`` tuple ``take_message`` returns, and the TypeError comes
+    out of the C++ spin as ``SystemError: null argument to internal routine``. The wrapper
+    takes both forms; its signature says two parameters, so rclpy hands it the info.
+    """
+    def cb(*args):
+        msg, info = args[0] if len(args) == 1 else args
+        return callback(msg, info)
+    cb.__signature__ = inspect.signature(_message_and_info)
+    return cb
 
 
 class Node(RclpyNode):
