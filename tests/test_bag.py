@@ -235,6 +235,13 @@ def test_rosbags_reader_opens_bag(bag):
         for t in FLOAT_TOPICS:
             assert conns[t].msgtype == FLOAT64
             assert conns[t].msgcount == N
+            # the offered QoS parsed from the version 9 metadata (no UNKNOWN policy)
+            (q,) = conns[t].ext.offered_qos_profiles
+            assert (q.history.name, q.reliability.name, q.durability.name,
+                    q.liveliness.name, q.depth) == ("KEEP_LAST", "RELIABLE", "VOLATILE",
+                                                    "AUTOMATIC", 10000), q
+        weights_qos = conns[T.MODEL_WEIGHTS].ext.offered_qos_profiles[0]
+        assert weights_qos.durability.name == "TRANSIENT_LOCAL"
         assert conns[T.MODEL_WEIGHTS].msgtype == FILTER_WEIGHTS
         assert conns[T.MODEL_WEIGHTS].msgcount == N // 100
         assert conns[T.FLOW_CREDIT].msgcount == N // 1000
@@ -271,7 +278,8 @@ def test_mcap_reader_sees_ros2_profile_and_channel_metadata(bag):
             assert ch.message_encoding == "cdr"
             assert set(ch.metadata) >= {"offered_qos_profiles", "topic_type_hash"}
             qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
-            assert isinstance(qos, list) and qos[0]["reliability"] in (1, 2)
+            # rosbag2 Jazzy (metadata version 9): the policies by name
+            assert isinstance(qos, list) and qos[0]["reliability"] in ("reliable", "best_effort")
             schema_name = s.schemas[ch.schema_id].name
             assert ch.metadata["topic_type_hash"] == JAZZY_TYPE_HASHES[schema_name]
         per = {}
@@ -290,7 +298,8 @@ def test_mcap_reader_sees_ros2_profile_and_channel_metadata(bag):
 def test_metadata_yaml(bag):
     path, _ = bag
     info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert info["version"] == 8 and info["storage_identifier"] == "mcap"
+    # what rosbag2 Jazzy writes (bag_metadata.hpp: version 9; yaml.hpp: the field names)
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
     assert info["relative_file_paths"] == ["run1_0.mcap"]
     assert info["custom_data"] == CUSTOM
     assert info["ros_distro"] == "jazzy"
@@ -306,7 +315,19 @@ def test_metadata_yaml(bag):
         md = t["topic_metadata"]
         assert md["serialization_format"] == "cdr"
         assert md["type_description_hash"].startswith("RIHS01_")
-        assert isinstance(yaml.safe_load(md["offered_qos_profiles"]), list)
+        qos = md["offered_qos_profiles"]  # version 9: a YAML list, not a string
+        assert isinstance(qos, list) and len(qos) == 1, qos
+        assert set(qos[0]) == {"history", "depth", "reliability", "durability", "deadline",
+                               "lifespan", "liveliness", "liveliness_lease_duration",
+                               "avoid_ros_namespace_conventions"}
+        assert qos[0]["history"] == "keep_last" and qos[0]["liveliness"] == "automatic"
+        if md["name"] in FLOAT_TOPICS:  # as the publishers offer them (SAMPLE_QOS)
+            assert qos[0]["reliability"] == "reliable" and qos[0]["durability"] == "volatile"
+            assert qos[0]["liveliness_lease_duration"] == {"sec": 1, "nsec": 0}
+    assert set(info) == {"version", "storage_identifier", "duration", "starting_time",
+                         "message_count", "topics_with_message_count", "compression_format",
+                         "compression_mode", "relative_file_paths", "files", "custom_data",
+                         "ros_distro"}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,10 +1,13 @@
 """
 What a bag says about itself: rosbag2 ``metadata.yaml``, QoS profiles and custom data.
 
-``metadata.yaml`` is rosbag2 metadata version 8, as ``ros2 bag`` of Jazzy writes and reads it;
-the writer keeps it current while recording (atomically replaced) so a killed recorder leaves
-one. custom_data (str -> str) goes to its ``custom_data`` and to an MCAP Metadata record named
-``nfodd``; the keys the nfodd tools use are the ``KEY_*`` names below.
+``metadata.yaml`` is rosbag2 metadata version 9, as ``ros2 bag`` of Jazzy writes it (rosbag2 0.26,
+``rosbag2_storage/bag_metadata.hpp``: ``version = 9``; ``yaml.hpp``: the field names, each topic's
+``offered_qos_profiles`` a YAML list with the policies by name, ``qos.cpp``); the reader reads any
+version with a ``rosbag2_bagfile_information`` mapping. The writer keeps it current while recording
+(atomically replaced) so a killed recorder leaves one. custom_data (str -> str) goes to its
+``custom_data`` and to an MCAP Metadata record named ``nfodd``; the keys the nfodd tools use are
+the ``KEY_*`` names below.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from nfodd_common.topics import SETPOINT_HISTORY
 
 from .records import BagError
 
-METADATA_VERSION = 8  # rosbag2 Jazzy (version 9, with QoS as YAML lists, is Kilted's)
+METADATA_VERSION = 9  # rosbag2 Jazzy (0.26) writes 9; 8 had the QoS as integers in a string
 ROS_DISTRO = "jazzy"
 METADATA_FILE = "metadata.yaml"
 
@@ -36,27 +39,45 @@ KEY_REAL_TIME_FACTOR = "real_time_factor"
 KEY_TRUE_PLANT_FRD = "true_plant_frd"
 
 # --------------------------------------------------------------------------------------------
-# QoS profiles (rosbag2 metadata version 8 encoding: policies as integers)
+# QoS profiles (rosbag2 metadata version 9 encoding: policies by name, rmw's *_to_str)
 
 _INF = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
+# the presets' integer codes (rmw enums) -> the names version 9 writes
+_POLICY_NAMES = {
+    "history": {0: "system_default", 1: "keep_last", 2: "keep_all"},
+    "reliability": {0: "system_default", 1: "reliable", 2: "best_effort"},
+    "durability": {0: "system_default", 1: "transient_local", 2: "volatile"},
+    "liveliness": {0: "system_default", 1: "automatic", 3: "manual_by_topic"},
+}
 # history: 1 keep_last, 2 keep_all; reliability: 1 reliable, 2 best_effort;
-# durability: 1 transient_local, 2 volatile; liveliness: 1 automatic
+# durability: 1 transient_local, 2 volatile; liveliness: 1 automatic. What the graph's publishers
+# offer (nfodd_ros.qos), so that ``ros2 bag play`` publishes as they did.
 QOS_PRESETS: Dict[str, dict] = {
     "default": {"history": 1, "depth": 10, "reliability": 1, "durability": 2},
-    # the per-sample topics as the graph's publishers offer them (nfodd_ros.qos.SAMPLE_QOS)
+    # the per-sample topics (SAMPLE_QOS)
     "sensor_reliable": {"history": 1, "depth": 10000, "reliability": 1, "durability": 2,
                         "liveliness_lease_s": SAMPLE_LIVELINESS_LEASE_S},
     "sensor_data": {"history": 1, "depth": 5, "reliability": 2, "durability": 2},
     "latched": {"history": 1, "depth": 1, "reliability": 1, "durability": 1},
-    # the accepted setpoint and control_enabled (nfodd_ros.qos.LATCHED_EVENT_QOS)
+    # the accepted setpoint and control_enabled (LATCHED_EVENT_QOS)
     "latched_history": {"history": 1, "depth": SETPOINT_HISTORY, "reliability": 1,
                         "durability": 1},
-    "clock": {"history": 1, "depth": 1, "reliability": 2, "durability": 2},
+    # the weight snapshots (WEIGHTS_QOS): the last 100 kept for late joiners
+    "weights": {"history": 1, "depth": 100, "reliability": 1, "durability": 1},
+    # /clock as plant_sim publishes it (depth 10, reliable)
+    "clock": {"history": 1, "depth": 10, "reliability": 1, "durability": 2},
 }
 
 
-def qos_yaml(qos: Union[str, Mapping, None]) -> str:
-    """Return the ``offered_qos_profiles`` text rosbag2 (metadata v8) writes for a publisher."""
+def _duration(seconds) -> dict:
+    if seconds is None:
+        return dict(_INF)
+    ns = int(round(float(seconds) * 1e9))
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def qos_profiles(qos: Union[str, Mapping, None]) -> List[dict]:
+    """Return a publisher's ``offered_qos_profiles`` list, as rosbag2 (metadata v9) writes it."""
     if qos is None or qos == "":
         qos = "default"
     if isinstance(qos, str):
@@ -65,25 +86,32 @@ def qos_yaml(qos: Union[str, Mapping, None]) -> str:
         p = dict(QOS_PRESETS[qos])
     else:
         p = dict(QOS_PRESETS["default"], **dict(qos))
-    lines = [
-        f"- history: {int(p['history'])}",
-        f"  depth: {int(p['depth'])}",
-        f"  reliability: {int(p['reliability'])}",
-        f"  durability: {int(p['durability'])}",
-    ]
-    for key in ("deadline", "lifespan"):
-        lines += [f"  {key}:", f"    sec: {_INF['sec']}", f"    nsec: {_INF['nsec']}"]
-    lines.append(f"  liveliness: {int(p.get('liveliness', 1))}")
-    lease_s = p.get("liveliness_lease_s")
-    if lease_s is None:
-        lease = _INF
-    else:
-        ns = int(round(float(lease_s) * 1e9))
-        lease = {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-    lines += ["  liveliness_lease_duration:", f"    sec: {lease['sec']}",
-              f"    nsec: {lease['nsec']}"]
-    lines.append("  avoid_ros_namespace_conventions: false")
-    return "\n".join(lines)
+
+    def name(policy: str, value) -> str:
+        if isinstance(value, str):
+            return value
+        return _POLICY_NAMES[policy].get(int(value), "unknown")
+    return [{
+        "history": name("history", p["history"]),
+        "depth": int(p["depth"]),
+        "reliability": name("reliability", p["reliability"]),
+        "durability": name("durability", p["durability"]),
+        "deadline": dict(_INF),
+        "lifespan": dict(_INF),
+        "liveliness": name("liveliness", p.get("liveliness", 1)),
+        "liveliness_lease_duration": _duration(p.get("liveliness_lease_s")),
+        "avoid_ros_namespace_conventions": False,
+    }]
+
+
+def qos_yaml(qos: Union[str, Mapping, None]) -> str:
+    """
+    Return the MCAP channel's ``offered_qos_profiles`` text.
+
+    rosbag2_storage_mcap: ``serialize_rclcpp_qos_vector`` (version 9), the YAML of
+    :func:`qos_profiles`.
+    """
+    return yaml.safe_dump(qos_profiles(qos), sort_keys=False, default_flow_style=False).rstrip()
 
 
 # --------------------------------------------------------------------------------------------
@@ -95,7 +123,7 @@ class TopicEntry:
 
     name: str
     msg_type: str
-    qos: str        # offered_qos_profiles text (:func:`qos_yaml`)
+    qos: str        # offered_qos_profiles text (:func:`qos_yaml`; a list in metadata.yaml)
     type_hash: str  # RIHS01_..., or "" for a custom type given without one
     count: int = 0
 
@@ -117,7 +145,7 @@ def bagfile_information(file_name: str, topics: Iterable[TopicEntry], message_co
                 "name": t.name,
                 "type": t.msg_type,
                 "serialization_format": "cdr",
-                "offered_qos_profiles": t.qos,
+                "offered_qos_profiles": yaml.safe_load(t.qos) if t.qos else [],
                 "type_description_hash": t.type_hash,
             },
             "message_count": t.count,

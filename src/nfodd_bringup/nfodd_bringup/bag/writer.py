@@ -211,7 +211,7 @@ class BagWriter:
     def write_filter_weights(self, topic: str, sample_index: int,
                              weights: Sequence[float]) -> None:
         """One nfodd_interfaces/FilterWeights snapshot, stamped with sample_index's time."""
-        t = self._topic_of_type(topic, msgtypes.FILTER_WEIGHTS, "default")
+        t = self._topic_of_type(topic, msgtypes.FILTER_WEIGHTS, "weights")
         ts = int(sample_index) * SAMPLE_PERIOD_NS
         self._add_extra(t, ts, msgtypes.encode_filter_weights(sample_index, weights, ts))
 
