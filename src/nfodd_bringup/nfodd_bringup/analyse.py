@@ -183,12 +183,15 @@ def place_samples(data) -> Tuple[Dict[str, np.ndarray], Dict[str, int], List[str
     Place each per-sample topic's messages at their samples, from their log times.
 
     Returns (signals, first_samples, notes): ``signals[topic][i]`` is sample
-    ``first_samples[topic] + i``. Log times on the 100 us grid (both nfodd backends, and a
-    ``ros2 bag record --use-sim-time`` of a graph whose /clock steps per sample) give the sample
-    exactly, a hole inside a topic is NaN; log times off the grid (a recorder's receive times
-    in simulated time) are taken as consecutive samples from the first one's, with a note.
-    Raises :class:`AnalyseError` for wall-clock log times (no sample can be known from them)
-    or two messages at one sample.
+    ``first_samples[topic] + i``. Log times on the 100 us grid, one sample each (both nfodd
+    backends, the nfodd recorder joining late included) give the sample exactly, a hole inside a
+    topic is NaN. Receive times (``ros2 bag record --use-sim-time``: rosbag2 logs each message
+    at the recorder's ROS time when it came, the latest /clock, so many messages share a log
+    time, and it is 0 until the first /clock came; or log times off the grid) are taken as
+    consecutive samples from an estimated first sample (the median of log time / 100 us minus
+    the message's index, over the messages logged after the first /clock: right to within the
+    /clock period and the graph's lag), with a note. Raises :class:`AnalyseError` for
+    wall-clock log times (no sample can be known from them).
     """
     P = C.SAMPLE_PERIOD_NS
     signals: Dict[str, np.ndarray] = {}
@@ -205,24 +208,28 @@ def place_samples(data) -> Tuple[Dict[str, np.ndarray], Dict[str, int], List[str
             raise AnalyseError(f"{topic}: log times are wall-clock time, not the run's "
                                "simulated time, so no sample can be placed (record with "
                                "'ros2 bag record --use-sim-time', or the nfodd recorder)")
-        if np.all(lt % P == 0):
+        d = np.diff(lt)
+        if np.all(lt % P == 0) and not np.any(d <= 0):
             k = lt // P
             k0 = int(k[0])
-            d = np.diff(k)
-            if d.size and np.any(d <= 0):
-                raise AnalyseError(f"{topic}: {int(np.count_nonzero(d <= 0))} message(s) at a "
-                                   "sample already taken: not one message per sample")
-            if d.size and np.any(d > 1):
+            if d.size and np.any(d > P):
                 x = np.full(int(k[-1]) - k0 + 1, np.nan)
                 x[k - k0] = v
                 notes.append(f"{topic}: {x.size - len(v)} sample(s) missing inside the "
                              f"recording (samples {k0}-{int(k[-1])}): NaN there")
                 v = x
         else:
-            k0 = int(np.rint(lt[0] / P))
-            notes.append(f"{topic}: log times are not on the 100 us sample grid (receive "
-                         f"times?): samples taken as consecutive from sample {k0} "
-                         f"(t = {k0 * C.SAMPLE_PERIOD_S:g} s)")
+            timed = lt > 0  # 0: logged before the recorder had a /clock
+            i = np.arange(lt.size)
+            est = (lt[timed] / P - i[timed]) if np.any(timed) else lt / P - i
+            k0 = max(0, int(np.rint(np.median(est))))
+            shared = lt.size - np.unique(lt).size
+            why = (f"{shared} message(s) share a log time" if shared else
+                   "not on the 100 us sample grid")
+            notes.append(f"{topic}: log times are receive times ({why}): samples taken as "
+                         f"consecutive from sample {k0} (t = {k0 * C.SAMPLE_PERIOD_S:g} s), "
+                         "estimated from the log times (to within the /clock period; a "
+                         "message the recorder lost shifts the rest)")
         signals[topic] = np.asarray(v, dtype=float)
         first[topic] = k0
     return signals, first, notes
