@@ -21,8 +21,8 @@ the way rosbag2 does it, following (github.com/ros2/rosbag2, branch jazzy):
   ``bag_metadata.hpp``), ``ros_distro`` from ROS_DISTRO, no custom data;
 - ``rosbag2_transport/src/rosbag2_transport/recorder.cpp``: the receive time is
   ``node->now()``: with ``--use-sim-time`` the latest /clock the recorder got (plant_sim
-  publishes it every 100 samples), 0 until the first one came; latched history (the accepted
-  setpoints) comes when the recorder subscribes.
+  publishes it every 100 samples); it subscribes only once the first /clock came
+  (``wait_until_started``); latched history (the accepted setpoints) comes when it subscribes.
 
 The recording starts late (sample 30000, 3 s) and holds only some topics: the analysis places
 the receive-timed samples (consecutive, from an estimated first sample), computes what it can
@@ -85,9 +85,9 @@ def _flying_height(n_total: int) -> np.ndarray:
 
 
 def _receive_time(k: int, lag: int, first_clock: int) -> int:
-    """The recorder's ROS time when it got sample k's message: the latest /clock, or 0."""
+    """The recorder's ROS time when it got sample k's message: the latest /clock."""
     c = ((k - lag) // CLOCK_PERIOD) * CLOCK_PERIOD
-    return c * P if c >= first_clock else 0
+    return max(c, first_clock) * P
 
 
 def write_rosbag2_bag(bag_dir, sim_time: bool = True) -> np.ndarray:
@@ -97,7 +97,7 @@ def write_rosbag2_bag(bag_dir, sim_time: bool = True) -> np.ndarray:
     fh = _flying_height(K0 + N)
     bag_dir.mkdir()
     name = f"{bag_dir.name}_0.mcap"
-    first_clock = K0 + CLOCK_PERIOD  # the first /clock the recorder got after subscribing
+    first_clock = K0  # the /clock the recorder waited for before it subscribed
     wall0 = 1_797_000_000_000_000_000  # the publishers' source timestamps (0.1x real time)
 
     def wall(k: int) -> int:

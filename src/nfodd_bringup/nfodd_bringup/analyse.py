@@ -187,10 +187,10 @@ def place_samples(data) -> Tuple[Dict[str, np.ndarray], Dict[str, int], List[str
     backends, the nfodd recorder joining late included) give the sample exactly, a hole inside a
     topic is NaN. Receive times (``ros2 bag record --use-sim-time``: rosbag2 logs each message
     at the recorder's ROS time when it came, the latest /clock, so many messages share a log
-    time, and it is 0 until the first /clock came; or log times off the grid) are taken as
-    consecutive samples from an estimated first sample (the median of log time / 100 us minus
-    the message's index, over the messages logged after the first /clock: right to within the
-    /clock period and the graph's lag), with a note. Raises :class:`AnalyseError` for
+    time; or log times off the grid) are taken as consecutive samples from an estimated first
+    sample (the median of log time / 100 us minus the message's index, leaving out messages
+    logged at 0, before a recorder had a /clock: right to within the /clock period and the
+    graph's lag), with a note. Raises :class:`AnalyseError` for
     wall-clock log times (no sample can be known from them).
     """
     P = C.SAMPLE_PERIOD_NS
