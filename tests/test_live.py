@@ -74,8 +74,25 @@ class Procs:
     def log(self, exe: str) -> str:
         return (self.log_dir / f"{exe}.log").read_text(errors="replace")
 
-    def sigint(self, *names: str, timeout_s: float = 60.0) -> dict:
-        """SIGINT ``names`` (all if none), wait for each; returns {name: exit code}."""
+    def ended(self, *names: str) -> str:
+        """
+        Return each of ``names`` (all if none) that ended: exit code and its log's tail.
+
+        "" while they all run; the assertion message when one died (the whole failure in a
+        few lines: which process, how, its last words).
+        """
+        names = names or tuple(self.procs)
+        return "\n".join(f"{n} ended (exit code {self.procs[n].returncode}):\n"
+                         f"{self.log(n)[-1500:]}" for n in names
+                         if self.procs[n].poll() is not None)
+
+    def sigint(self, *names: str, timeout_s: float = 300.0) -> dict:
+        """
+        SIGINT ``names`` (all if none), wait for each; returns {name: exit code}.
+
+        ``timeout_s`` is a deadline for a process that hangs, not a speed requirement: a
+        healthy process shutting down on a loaded machine may be slow.
+        """
         names = names or tuple(self.procs)
         for n in names:
             if self.procs[n].poll() is None:
@@ -166,46 +183,50 @@ def test_hand_started_nodes_stream_to_any_subscriber(tmp_path):
     from std_msgs.msg import Float64
     procs = Procs(tmp_path)
     listener = Listener("live_listener")
+    graph = tuple(exe for _, exe in NODES)
     try:
         for pkg, exe in NODES:
             procs.start(pkg, exe)  # no arguments at all
         early = listener.subscribe(Float64, T.LDV_FLYING_HEIGHT_NM)
-        listener.until(lambda: len(early) >= 200 or any(
-            p.poll() is not None for p in procs.procs.values()),
-            what="200 flying-height samples from nodes started with no arguments")
-        assert len(early) >= 200, {n: p.poll() for n, p in procs.procs.items()}
+        listener.until(lambda: len(early) >= 200 or procs.ended(),
+                       what="200 flying-height samples from nodes started with no arguments")
+        assert len(early) >= 200, procs.ended()
         assert all(math.isfinite(m.data) for m in early)
         # a subscriber that comes once the run is going gets the samples from then on
         late = listener.subscribe(Float64, T.PLANT_FLYING_HEIGHT_NM)
-        listener.until(lambda: len(late) >= 200, what="200 samples on a late subscription")
+        listener.until(lambda: len(late) >= 200 or procs.ended(),
+                       what="200 samples on a late subscription")
+        assert not procs.ended(), procs.ended()
         # a late nfodd recorder joins the running graph and records from then on
         bag, status = tmp_path / "late-bag", tmp_path / "late-status.json"
-        rec = procs.start("nfodd_bringup", "recorder", "--ros-args", "-p", f"bag_dir:={bag}",
-                          "-p", f"status_file:={status}")
+        procs.start("nfodd_bringup", "recorder", "--ros-args", "-p", f"bag_dir:={bag}",
+                    "-p", f"status_file:={status}")
 
         def recorded() -> int:  # the sample every topic has reached (0: not on every topic)
             st = read_status(status)
             counts = st.counts if st is not None else {}
             return min(counts.values()) if len(counts) == len(T.PER_SAMPLE_TOPICS) else 0
 
-        listener.until(lambda: recorded() > 0 or rec.poll() is not None,
+        listener.until(lambda: recorded() > 0 or procs.ended(),
                        what="the late recorder writing every per-sample topic")
-        assert rec.poll() is None, procs.log("recorder")
+        assert not procs.ended(), procs.ended()
         r0 = recorded()
-        listener.until(lambda: recorded() >= r0 + 2000 or rec.poll() is not None,
+        listener.until(lambda: recorded() >= r0 + 2000 or procs.ended(),
                        what="2000 more samples recorded by the late recorder")
-        assert all(p.poll() is None for p in procs.procs.values()), \
-            {n: p.poll() for n, p in procs.procs.items()}
+        assert not procs.ended(), procs.ended()
         codes = procs.sigint("recorder")  # it closes its bag; the graph goes on
         n_before = len(late)
-        listener.until(lambda: len(late) > n_before + 100, what="the graph going on")
-        codes.update(procs.sigint(*(exe for _, exe in NODES)))
+        listener.until(lambda: len(late) > n_before + 100 or procs.ended(*graph),
+                       what="the graph going on")
+        assert not procs.ended(*graph), procs.ended(*graph)
+        codes.update(procs.sigint(*graph))
     finally:
         listener.close()
         procs.kill_all()
     assert_clean(procs, codes)
     log = procs.log("recorder")
-    assert "joined a running graph" in log and "bag closed" in log, log
+    assert "joined a running graph" in log, log[-3000:]
+    assert "bag closed" in log, log[-3000:]
     assert_late_bag(bag, tmp_path, n_min=2000)
 
 

@@ -365,6 +365,11 @@ class RecorderNode(Node):
                 f"(t = {k * C.SAMPLE_PERIOD_S:.4f} s); every topic is recorded from the first "
                 "sample it gets (no flow credit: this is not the run's recorder)")
 
+    def _start_sample(self) -> int:
+        """The first sample of the recording (0 unless it joined late; the earliest topic's)."""
+        firsts = [f for f in self.first if f is not None]
+        return min(firsts) if self.late and firsts else 0
+
     def _misplaced(self, i: int, k: int) -> None:
         """A sample that came again or out of order (two publishers on one topic)."""
         if ("again", i) not in self._gapped:
@@ -495,7 +500,8 @@ class RecorderNode(Node):
         self._finished = True
         end = self._t_end or time.monotonic()
         wall = (end - self._t_first) if self._t_first is not None else 0.0
-        rtf = self.recorded * C.SAMPLE_PERIOD_S / wall if wall > 0 else None
+        start = self._start_sample()
+        rtf = (self.recorded - start) * C.SAMPLE_PERIOD_S / wall if wall > 0 else None
         if self._total:
             self._check_extra()
         scn = self.scenario
@@ -514,7 +520,9 @@ class RecorderNode(Node):
                 self.get_logger().error(f"recording stopped: {self.error}")
                 self.exit_code = 1
         self._write_status(wall, rtf)
-        self.get_logger().info(f"recorded {self.recorded}/{samples_text(self.n_total)} samples; "
+        what = (f"samples {start}-{max(start, self.recorded - 1)} (joined late)" if self.late
+                else f"{self.recorded}/{samples_text(self.n_total)} samples")
+        self.get_logger().info(f"recorded {what}; "
                                f"bag closed: {self.bag_dir} (wall {wall:.2f} s, "
                                f"real-time factor {rtf if rtf is not None else float('nan'):.3f})")
 
