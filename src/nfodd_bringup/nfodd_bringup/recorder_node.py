@@ -315,7 +315,7 @@ class RecorderNode(Node):
         return "recording" if self._total else "waiting for data"
 
     def _make_cb(self, i: int, topic: str):
-        """The callback of per-sample topic i: ``cb(data)`` (the bus) or ``cb(data, info)``."""
+        """Return the callback of per-sample topic i: ``cb(data)`` (bus) or ``cb(data, info)``."""
         counts = self.counts
         write = self.bag.write_float64
         value = decode_float64
@@ -366,12 +366,12 @@ class RecorderNode(Node):
                 "sample it gets (no flow credit: this is not the run's recorder)")
 
     def _start_sample(self) -> int:
-        """The first sample of the recording (0 unless it joined late; the earliest topic's)."""
+        """Return the recording's first sample (0 unless it joined late; the earliest topic's)."""
         firsts = [f for f in self.first if f is not None]
         return min(firsts) if self.late and firsts else 0
 
     def _misplaced(self, i: int, k: int) -> None:
-        """A sample that came again or out of order (two publishers on one topic)."""
+        """Report a sample that came again or out of order (two publishers on one topic)."""
         if ("again", i) not in self._gapped:
             self._gapped.add(("again", i))
             self._report_gap(f"sample misalignment: {self.topics[i]} carried sample {k} after "

@@ -107,7 +107,7 @@ class RunMembership:
         self._pub.publish(String(data=json.dumps(d)))
 
     def unannounced(self) -> list:
-        """Publishers of the inputs in the ROS graph for JOIN_MAX_WAIT_S, never heard here."""
+        """Return the publishers of the inputs seen for JOIN_MAX_WAIT_S and never heard here."""
         now = time.monotonic()
         names = self._visible() - set(self.peers)
         for gone in set(self._unheard_since) - names:
@@ -118,7 +118,7 @@ class RunMembership:
 
     @staticmethod
     def unannounced_line(names) -> str:
-        """The recorder's refusal of publishers that never announced themselves."""
+        """Return the recorder's refusal of publishers that never announced themselves."""
         return (f"refusing to record: {', '.join(names)} publish(es) the graph's topics but "
                 f"never announced on {RUN_TOPIC} (the composed process, whose topics leave it "
                 "only while a subscriber outside is matched, so their message numbers are not "
