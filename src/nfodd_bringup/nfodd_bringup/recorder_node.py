@@ -248,10 +248,12 @@ class RecorderNode(Node):
 
         A composed process matched after it started: its sequence numbers count only what it
         sent out since, not samples. The bag is closed, marked misaligned (the reader refuses
-        to line it up), exit code 1.
+        to line it up), exit code 1. Only for a recorder started by hand: one the nfodd
+        launcher started (its run_id given) records nodes the launcher started, every one of
+        which announces itself, so a late announcement there is a loaded machine, not a fault.
         """
         now = time.monotonic()
-        if now < self._next_unannounced_check:
+        if self._given_run_id or now < self._next_unannounced_check:
             return False
         self._next_unannounced_check = now + 1.0
         names = self.membership.unannounced()
