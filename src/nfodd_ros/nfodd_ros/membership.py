@@ -146,7 +146,7 @@ class RunMembership:
                         f"on this domain has {other}")
         ahead = [(p["sample"], name) for name, p in self.peers.items() if p["sample"] > 0]
         unheard = sorted(self._visible() - heard)
-        if self.late_ok and unheard:
+        if self.late_ok and unheard and not self.given:  # (the launcher's nodes all announce)
             return self.unannounced_line(unheard)
         if ahead and self.late_ok:
             self.joined_at = max(ahead)[0]
