@@ -32,9 +32,17 @@ from nfodd_common import topics as T
 
 #: the run announcement topic (belongs in nfodd_common.topics; kept here until it moves there)
 RUN_TOPIC = T.NAMESPACE + "/run"
-#: latched: a node joining later gets every live peer's last announcement
+#: latched: a node joining later gets every live peer's last announcement (each writer keeps
+#: its latest one)
 RUN_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                      depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: the subscription's side: the topic has no key, so a reader's KEEP_LAST history is one queue
+#: for all the writers; depth 1 kept only the last of a burst (the peers' latched announcements
+#: come together when a node matches them, and a peer at sample 0 does not announce again), so a
+#: node heard one peer of several and waited JOIN_MAX_WAIT_S for the rest
+RUN_SUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, depth=100,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: how long (s, wall clock) a joining node waits for the publishers of its inputs to show.
 #: DDS discovery has no "complete" event; a live peer shows within a few hundred ms on an idle
 #: machine (first announcements at 100 ms intervals), but 2 s missed one on a loaded 2-core
@@ -76,7 +84,7 @@ class RunMembership:
         self._unheard_since: dict = {}
         self._sample = None
         self._pub = node.create_publisher(String, RUN_TOPIC, RUN_QOS)
-        node.create_subscription(String, RUN_TOPIC, self._on_announcement, RUN_QOS)
+        node.create_subscription(String, RUN_TOPIC, self._on_announcement, RUN_SUB_QOS)
         self.announce(0)
 
     def _on_announcement(self, msg) -> None:
