@@ -17,16 +17,16 @@ recorded. The recorder keeps no per-sample history (the writer flushes a chunk a
 unbounded recording grows the bag on disk, not the process.
 
 The bag starts at sample 0 on every topic only if the nodes wait for the recorder
-(``require_recorder`` true: ``nfodd run`` and the launch file set it). A recorder started by
-hand after the nodes (``require_recorder`` false, the live default, or a run in progress) joins
-the running graph and records from then on: each topic from the first sample it gets (one log
-line), the latched setpoint and control_enabled history and the weight snapshots kept for late
-joiners included; ``nfodd analyse`` places such a bag by its log times and says what it could
-not compute. A recording that started late publishes no flow credit (it is not the run's
-recorder). It refuses, in one line and with exit code 1, publishers of the graph's topics that
-never announced themselves (the composed process: its topics leave it only while a subscriber
-outside is matched, so their sequence numbers are not its samples) and an RMW without
-publication sequence numbers (the message info) when the run is past sample 0.
+(``require_recorder`` true: ``nfodd run`` and the launch file set it). A recorder started by hand
+after the nodes (``require_recorder`` false, the live default, or a run in progress) joins the
+running graph and records from then on: each topic from the first sample it gets (one log line),
+the latched setpoint and control_enabled history and the weight snapshots kept for late joiners
+included; ``nfodd analyse`` places such a bag by its log times and says what it could not compute.
+A recording that started late publishes no flow credit (it is not the run's recorder). Started by
+hand (no ``run_id``) it refuses, in one line and with exit code 1, publishers of the graph's topics
+that never announced themselves (the composed process: its topics leave it only while a subscriber
+outside is matched, so their sequence numbers are not its samples) and an RMW without publication
+sequence numbers (the message info) when the run is past sample 0.
 
 Parameters: bag_dir (required), scenario_path (the params file, for the bag's scenario
 description), compression (zstd | lz4 | none), credit_period_samples, status_file (a JSON
