@@ -237,7 +237,7 @@ def test_hand_started_controller_killed_peers_say_so_restart_refused(tmp_path):
     def start(name: str, tag: str = "") -> subprocess.Popen:
         pkg, exe = NODE_EXES[name]
         # recorded from sample 0: the nodes wait for the recorder (a hand-started node does not
-        # by default, and the recorder refuses such a run)
+        # by default; a recorder joining it then records from the sample it joins at)
         cmd = [str(G.executable(pkg, exe)), "--ros-args", "--params-file", str(params),
                "-p", "use_sim_time:=true", "-p", "input_lost_grace_s:=600.0",
                "-p", "require_recorder:=true"]
