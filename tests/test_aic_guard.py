@@ -226,6 +226,66 @@ def test_reset_model_during_control_freezes_the_controller():
     assert 30000 <= ev[0].sample <= 30000 + 200
 
 
+# the runner's reset_model command (the adaptive_modeler's service, between two samples)
+def _first_copy_due(k: int) -> int:
+    """The sample at which the controller takes the first model snapshot made from k on."""
+    P = C.MODEL_COPY_PERIOD_SAMPLES
+    s = k + (-(k + 1)) % P  # the first snapshot sample s >= k: (s + 1) % P == 0
+    return s + C.MODEL_COPY_LATENCY_SAMPLES
+
+
+def _supervisor_guard_nm() -> float:
+    """The flying height below which the plant's supervisor retracts (its guard)."""
+    from nfodd_plant_sim.plant import plant_config_from_mapping
+    sup = plant_config_from_mapping({}).supervisor
+    return sup.min_flying_height_nm + sup.guard_margin_nm
+
+
+def _reset_model_run(seed, reset_k, duration_s=4.5, ctrl=None, plant=None):
+    from nfodd_bringup.inprocess import run_inprocess
+    from nfodd_bringup.scenarios import load_scenario
+    scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
+    scn.params["inverse_controller"].update(control_start_s=2.5, **(ctrl or {}))
+    scn.params.setdefault("plant_sim", {}).update(plant or {})
+    cmds = [] if reset_k is None else [(reset_k, "reset_model", None)]
+    return run_inprocess(scn, commands=cmds)
+
+
+def test_reset_model_command_during_control_dives_without_the_guard():
+    """The issue's row reproduced: unguarded, seed 2 reset 0.1 s into control dives (230 nm)."""
+    r = _reset_model_run(2, 26000, ctrl={"guard_enabled": False},
+                         plant={"supervisor_enabled": False})
+    assert r.signals[T.PLANT_FLYING_HEIGHT_NM][26000:].min() < 500.0  # (measured: 230 nm)
+    assert r.events[T.AIC_CONTROLLER_GUARD][1:] == []
+
+
+@pytest.mark.parametrize("seed,reset_k", [(2, 26000), (3, 35000)])
+def test_reset_model_command_during_control_freezes_first_and_the_head_flies(seed, reset_k):
+    """
+    The reset freezes the controller at the sample it would take the reset model, no dive.
+
+    Before the freeze stopped ramping the drive (a 50 nm/sample ramp against a drive that
+    follows the runout at several hundred nm/sample) seed 3 dived from 1611 to 777 nm here.
+    """
+    r = _reset_model_run(seed, reset_k)
+    ref = _reset_model_run(seed, None)
+    fh = r.signals[T.PLANT_FLYING_HEIGHT_NM]
+    fh_ref = ref.signals[T.PLANT_FLYING_HEIGHT_NM]
+    assert fh[C.samples(0.3):].min() > _supervisor_guard_nm()  # never near the guard
+    assert not r.signals[T.PLANT_SUPERVISOR_STATE].any()  # the supervisor never had to act
+    # no dive: from the reset on as high as the run without it, within 100 nm
+    assert fh[reset_k:].min() > fh_ref[reset_k:].min() - 100.0
+    ev = r.events[T.AIC_CONTROLLER_GUARD]
+    due = _first_copy_due(reset_k)
+    assert ev[0][1] == G.INITIAL and ev[1][:3] == (due, G.FREEZE, G.FROZEN)
+    assert "model copy norm fell" in ev[1][3] and "old copy kept" in ev[1][3]
+    # the modeler did reset: its snapshot that the controller refused had collapsed
+    idx, w = r.weights[T.MODEL_WEIGHTS]
+    i = int(np.flatnonzero(idx == due - C.MODEL_COPY_LATENCY_SAMPLES)[0])
+    assert np.linalg.norm(w[i]) < 0.5 * np.linalg.norm(w[i - 1])
+    assert r.events[T.AIC_MODEL_GUARD][1:] == []
+
+
 def test_reset_controller_during_control_ramps_the_drive():
     r = run(3.5, events={30000: lambda m, c: c.reset_controller()})
     assert_flying(r, floor_nm=700.0)  # (measured: ~790 nm while it re-converges)

@@ -1,6 +1,7 @@
 """How `nfodd run` ends when something goes wrong (issue 9): exit status, one line, data kept.
 
-1. an AIC that switched itself off exits 4 (degraded) with one line, after bag and JSON;
+1. an AIC that switched itself off exits 4 (degraded) with one line, after bag and JSON, in
+   both backends, taken from the recorded guard topic (/nfodd/aic/controller_guard);
 2. SIGTERM / SIGHUP of an in-process run close the bag (readable, metadata written, the
    samples so far) and exit 128 + signal with one line;
 3. the graph recorder on a full disk (a small tmpfs): one line naming the bag file and the
@@ -23,6 +24,7 @@ import numpy as np
 import pytest
 
 from nfodd_bringup import cli
+from nfodd_bringup.analyse import events_in_bag
 from nfodd_bringup.bag import read_bag
 from nfodd_common import constants as C
 from nfodd_common import topics as T
@@ -58,7 +60,48 @@ def test_aic_switched_off_exits_4_with_one_line(tmp_path):
     assert [ln for ln in p.stderr.splitlines() if "degraded:" in ln] == [last]
     m = json.loads(js.read_text())["metrics"]
     assert m["supervisor_final_state"] == "ok" and m["contact_samples_after_takeoff"] == 0.0
-    assert len(read_bag(out / "bag").float64[T.PZT_DRIVE]) == C.samples(3.0)
+    data = read_bag(out / "bag")
+    assert len(data.float64[T.PZT_DRIVE]) == C.samples(3.0)
+    # degraded is what the bag's guard topic says (graph and in-process record the same)
+    assert m["aic_final_state"] == "off"
+    assert [(a["loop"], a["action"]) for a in m["aic_guard_actions"]] == [
+        ("controller", "disable")]
+    ev = events_in_bag(data, T.AIC_CONTROLLER_GUARD)
+    assert [(e["action"], e["state"]) for e in ev] == [("initial", "ok"), ("disable", "off")]
+    assert last.split("switched itself off at ")[1].startswith(
+        f"{ev[1]['sample_index'] * C.SAMPLE_PERIOD_S:.4f} s ({ev[1]['reason']})")
+
+
+def test_graph_aic_switched_off_exits_4_from_the_recorded_guard_topic(tmp_path):
+    """
+    The graph's degraded exit comes from the bag's /nfodd/aic/controller_guard, not a log line.
+
+    The clipping slider LDV switches the AIC off at 0.064 s (51 invalid samples in a row). The
+    bag holds the action with its reason, and `nfodd analyse` of the bag alone (the node logs
+    emptied) finds the same actions the run's JSON has.
+    """
+    pytest.importorskip("rclpy")
+    out, js = tmp_path / "run", tmp_path / "m.json"
+    p = _nfodd("run", FAULTS / "fault-ldv-saturation.yaml", "--duration", "0.2", "--backend",
+               "graph", "--out", out, "--json", js, "--no-report")
+    assert p.returncode == cli.DEGRADED_EXIT_CODE, p.stderr
+    assert "Traceback" not in p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("nfodd: degraded: AIC switched itself off at 0.0640 s (LDV invalid "
+                           "for 51 samples"), last
+    data = read_bag(out / "bag")
+    ev = events_in_bag(data, T.AIC_CONTROLLER_GUARD)
+    assert [(e["sample_index"], e["action"]) for e in ev] == [(0, "initial"), (640, "disable")]
+    assert [e["action"] for e in events_in_bag(data, T.AIC_MODEL_GUARD)] == ["initial"]
+    m = json.loads(js.read_text())["metrics"]
+    assert m["aic_final_state"] == "off" and m["aic_guard_actions"][0]["t_s"] == 0.064
+    # `nfodd analyse` of the bag alone finds the same (no log needed)
+    for log in (out / "logs").glob("*.log"):
+        log.write_text("")
+    a = _nfodd("analyse", out / "bag", "--json", tmp_path / "a.json", "--no-report")
+    assert a.returncode == 0, a.stderr
+    assert json.loads((tmp_path / "a.json").read_text())["metrics"]["aic_guard_actions"] == \
+        m["aic_guard_actions"]
 
 
 def test_run_help_documents_the_exit_status():

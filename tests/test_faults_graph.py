@@ -6,7 +6,9 @@
    run's error names the node that died and the plant's fault;
 2. SIGSTOP of the controller: its liveliness lease runs out (a stopped process asserts
    nothing), the same retract; the plant ends the run with its fault line;
-3. ``nfodd run`` of each shipped fault scenario (in-process) exits 3 with one ``nfodd: fault:``
+3. a ``reset_model`` service call during control: the controller freezes first (a recorded
+   guard event), no dive, the bag equal to the in-process run with the reset at that sample;
+4. ``nfodd run`` of each shipped fault scenario (in-process) exits 3 with one ``nfodd: fault:``
    line after writing the bag and the JSON.
 
 No fixed sleeps: every wait polls for its condition with a generous deadline.
@@ -82,9 +84,12 @@ def _runs(codes: np.ndarray) -> list[float]:
     return codes[keep].tolist()
 
 
-def _graph_with_fault(tmp_path, sig):
-    """Run the graph, send ``sig`` to the controller once control is on; returns what happened."""
-    scn = fault_scenario()
+def _graph_in_control(tmp_path, scn: Scenario):
+    """
+    Start ``run_graph(scn)`` in a thread; return once 50 ms of control are recorded.
+
+    Returns (thread, box: "res" or "err" once it ended, recorded(): samples recorded so far).
+    """
     box: dict = {}
 
     def run():
@@ -104,6 +109,12 @@ def _graph_with_fault(tmp_path, sig):
 
     wait_for(lambda: recorded() >= on or not th.is_alive(), what=f"{on} samples recorded")
     assert th.is_alive(), f"the run ended before the fault: {box}"
+    return th, box, recorded
+
+
+def _graph_with_fault(tmp_path, sig):
+    """Run the graph, send ``sig`` to the controller once control is on; returns what happened."""
+    th, box, recorded = _graph_in_control(tmp_path, fault_scenario())
     victims = [pid for pid in _procs_mentioning(str(tmp_path))
                if "nfodd_aic/inverse_controller" in _cmdline(pid)]
     assert len(victims) == 1, "inverse_controller process not found"
@@ -178,6 +189,69 @@ def test_controller_stopped_times_out_and_parks_the_head(tmp_path):
             in msg)
     assert "supervisor retracted at" in msg and "head parked at" in msg
     _check_bag_parked(tmp_path, at)
+
+
+# ------------------------------------------------------------------------------ reset_model
+def _call_once(srv_type, name: str):
+    """Call service ``name`` once from a client of its own on DOMAIN; return the response."""
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    try:
+        ex = SingleThreadedExecutor(context=ctx)
+        client_node = rclpy.create_node("nfodd_test_client", context=ctx)
+        ex.add_node(client_node)
+        client = client_node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=60.0), f"{name} is not offered"
+        fut = client.call_async(srv_type.Request())
+        ex.spin_until_future_complete(fut, timeout_sec=120.0)
+        assert fut.done(), f"{name} did not answer"
+        return fut.result()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_reset_model_service_during_control_freezes_first_and_equals_inprocess(tmp_path):
+    """
+    A real service call to /nfodd/aic/reset_model while the loop controls (issue 9's 'head
+    dives to 42 nm'): the controller freezes at the sample it would take the reset model (a
+    guard event in the bag), the head flies on, and the bag equals the in-process run given
+    the reset at the sample the service answered with.
+    """
+    from std_srvs.srv import Trigger
+    from nfodd_bringup.analyse import events_in_bag
+    from nfodd_bringup.inprocess import run_inprocess
+    from nfodd_plant_sim.plant import plant_config_from_mapping
+
+    scn = fault_scenario(duration_s=1.2)
+    th, box, _ = _graph_in_control(tmp_path, scn)
+    resp = _call_once(Trigger, T.RESET_MODEL)  # as `ros2 service call` does
+    assert resp.success, resp.message
+    k = int(resp.message.split("at sample ")[1].split()[0])
+    th.join(timeout=900)
+    assert not th.is_alive(), "run_graph did not return"
+    assert "err" not in box, box.get("err")
+    n = C.samples(scn.duration_s)
+    assert C.samples(CONTROL_START_S) < k < n - 300  # during control, the freeze inside the run
+    data = read_bag(tmp_path / "bag")
+    fh = data.float64[T.PLANT_FLYING_HEIGHT_NM]
+    sup = plant_config_from_mapping({}).supervisor
+    assert fh[C.samples(0.3):].min() > sup.min_flying_height_nm + sup.guard_margin_nm
+    assert np.all(data.float64[T.PLANT_SUPERVISOR_STATE] < RETRACTING)  # never had to act
+    # frozen first: at the sample the first snapshot made after the reset would be taken
+    P = C.MODEL_COPY_PERIOD_SAMPLES
+    due = k + (-(k + 1)) % P + C.MODEL_COPY_LATENCY_SAMPLES
+    ev = events_in_bag(data, T.AIC_CONTROLLER_GUARD)
+    assert [(m["sample_index"], m["action"]) for m in ev[:2]] == [(0, "initial"),
+                                                                  (due, "freeze")]
+    assert "model copy norm fell" in ev[1]["reason"] and ev[1]["state"] == "frozen"
+    # the same run in-process, the reset given at the sample the node answered with
+    ref = run_inprocess(scn, commands=[(k, "reset_model", None)])
+    for topic in T.PER_SAMPLE_TOPICS:
+        assert np.array_equal(data.float64[topic], ref.signals[topic]), topic
+    for topic in (T.AIC_CONTROLLER_GUARD, T.AIC_MODEL_GUARD):
+        assert [(m["sample_index"], m["action"], m["state"], m["reason"])
+                for m in events_in_bag(data, topic)] == ref.events[topic], topic
 
 
 # ------------------------------------------------------------------------------ in-process CLI

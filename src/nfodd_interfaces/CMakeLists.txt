@@ -8,6 +8,7 @@ find_package(std_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ControlEnabled.msg"
   "msg/FilterWeights.msg"
+  "msg/GuardEvent.msg"
   "msg/Setpoint.msg"
   "msg/Status.msg"
   "srv/SetFlyingHeight.srv"

@@ -10,7 +10,8 @@ simulated time).
 Service /nfodd/aic/reset_model (std_srvs/Trigger) forgets the model; during control the
 inverse controller does not take the collapsed model copy and freezes on its old one (see
 ``InverseController``), so a reset does not drop the head. The divergence guard's actions are
-logged with their reasons and its state is in the diagnostics.
+logged with their reasons, published on /nfodd/aic/model_guard (nfodd_interfaces/GuardEvent,
+latched, recorded) and its state is in the diagnostics.
 """
 
 from __future__ import annotations
@@ -20,20 +21,46 @@ from std_srvs.srv import Trigger
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.params import describe, from_mapping
-from nfodd_interfaces.msg import FilterWeights
+from nfodd_interfaces.msg import FilterWeights, GuardEvent
 from nfodd_ros.parameters import declare_params, read_params
-from nfodd_ros.qos import WEIGHTS_QOS
+from nfodd_ros.qos import LATCHED_EVENT_QOS, WEIGHTS_QOS
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 
+from . import guard as G
 from .modeler import AdaptiveModeler, ModelerConfig
 
 
-def log_guard_events(node, events, logged: int) -> int:
-    """Log the guard events from index ``logged`` on as warnings; return the new count."""
-    for ev in events[logged:]:
-        node.get_logger().warning(f"guard: {ev.action} at sample {ev.sample}: {ev.reason}")
-    return len(events)
+def guard_event_msg(record) -> GuardEvent:
+    """Make the GuardEvent of a record (sample, action, state, reason) of nfodd_aic.guard."""
+    m = GuardEvent()
+    k, m.action, m.state, m.reason = record
+    m.sample_index = int(k)
+    return m
+
+
+class GuardEvents:
+    """
+    One adaptive loop's guard actions, each logged as a warning and published on ``topic``.
+
+    The topic is latched (a late recorder gets the history); its first message is the guard's
+    state at the start (:func:`nfodd_aic.guard.initial_record`), published at construction.
+    """
+
+    def __init__(self, node, topic: str, guard_enabled: bool):
+        self._node = node
+        self._pub = node.create_publisher(GuardEvent, topic, LATCHED_EVENT_QOS)
+        self._pub.publish(guard_event_msg(G.initial_record(guard_enabled)))
+        #: the guard events logged and published so far
+        self.count = 0
+
+    def update(self, events) -> None:
+        """Log and publish the events from ``self.count`` on."""
+        for ev in events[self.count:]:
+            self._node.get_logger().warning(
+                f"guard: {ev.action} at sample {ev.sample}: {ev.reason}")
+            self._pub.publish(guard_event_msg(G.action_record(ev)))
+        self.count = len(events)
 
 
 def weights_msg(sample_index: int, weights) -> FilterWeights:
@@ -57,7 +84,8 @@ class AdaptiveModelerNode(SampleNode):
         names = declare_params(self, describe(ModelerConfig))
         self.modeler = AdaptiveModeler(from_mapping(ModelerConfig, read_params(self, names)))
         self.snapshots = 0
-        self._events_logged = 0
+        self.guard_events = GuardEvents(self, T.AIC_MODEL_GUARD,
+                                        self.modeler.config.guard_enabled)
         self._w_pub = self.create_publisher(FilterWeights, T.MODEL_WEIGHTS, WEIGHTS_QOS)
         self.gate.add(T.MODEL_WEIGHTS, self._w_pub)
         self.create_service(Trigger, T.RESET_MODEL, self._on_reset)
@@ -70,8 +98,8 @@ class AdaptiveModelerNode(SampleNode):
         if snap is not None:
             self._w_pub.publish(weights_msg(*snap))
             self.snapshots += 1
-        self._events_logged = log_guard_events(self, self.modeler.guard_events,
-                                               self._events_logged)
+        if len(self.modeler.guard_events) > self.guard_events.count:
+            self.guard_events.update(self.modeler.guard_events)
         return (e,)
 
     def diag_values(self) -> dict:
@@ -82,9 +110,7 @@ class AdaptiveModelerNode(SampleNode):
                 "guard_state": g.state, "guard_events": len(g.events)}
 
     def _on_reset(self, request, response):
-        self.modeler.reset()
-        # keep counting samples: the snapshot schedule follows the sample index
-        self.modeler.k = self.k - 1
+        self.modeler.reset_model()  # between samples self.k - 1 and self.k
         self.get_logger().info(f"model reset at sample {self.k} (during control the inverse "
                                "controller keeps its model copy and freezes)")
         response.success = True

@@ -407,10 +407,17 @@ class InverseController:
             dst[0], dst[1] = src
 
     def freeze(self, reason: str) -> None:
-        """Stop adapting C_hat (weights kept), recorded as a guard event with ``reason``."""
+        """
+        Stop adapting C_hat (weights kept), recorded as a guard event with ``reason``.
+
+        The weights do not change, so the drive goes on without a step and is not ramped: the
+        ramp limits the drive itself (``guard_ramp_nm_per_sample``, 50 nm), while the drive
+        follows the runout at several hundred nm per sample, so a ramp here held it back
+        and dropped the head (flying-height-1650 seed 3, model reset at 3.5 s: 1617 nm -> 777
+        nm; at 2.6 s: 1400 -> 550 nm).
+        """
         if self.guard.state == G.OK:
             self.guard.force(self.k, G.FREEZE, reason)
-            self._ramping = True
 
     def initial_drives(self) -> list[float]:
         """Drives of samples 0 .. L-1, before any measurement exists (the pipeline's fill)."""

@@ -46,6 +46,10 @@ GUARD_CODES = {OK: 0.0, FROZEN: 1.0, OFF: 2.0}
 
 #: Actions the owner of a guard takes.
 FREEZE, RECOVERED, DISABLE = "freeze", "recovered", "disable"
+#: The first record of a guard's event topic: its state at the start (not an action).
+INITIAL = "initial"
+#: The guard's state after each action (the ``state`` of a recorded nfodd_interfaces/GuardEvent).
+STATE_AFTER = {INITIAL: OK, FREEZE: FROZEN, RECOVERED: FROZEN, DISABLE: OFF}
 
 
 class GuardEvent(NamedTuple):
@@ -217,6 +221,22 @@ class DivergenceGuard:
             self._trip_sample = k
             self.state = FROZEN
         return self._act(k, action, reason)
+
+
+def initial_record(enabled: bool) -> tuple:
+    """
+    Return the first record of a guard's event topic: (0, INITIAL, OK, whether it watches).
+
+    A record is (sample, action, state after the action, reason): what the nodes publish as
+    nfodd_interfaces/GuardEvent and the in-process runner keeps, so both backends' bags agree.
+    """
+    why = "divergence guard on" if enabled else "divergence guard off (guard_enabled false)"
+    return (0, INITIAL, OK, why)
+
+
+def action_record(ev: GuardEvent) -> tuple:
+    """Return the record of one action: (sample, action, state after it, reason)."""
+    return (int(ev.sample), ev.action, STATE_AFTER[ev.action], ev.reason)
 
 
 def weight_norm(w: np.ndarray) -> float:

@@ -12,7 +12,9 @@ Inputs: /nfodd/flying_height_setpoint (std_msgs/Float64, nm), service /nfodd/set
 (nfodd_interfaces/SetFlyingHeight), parameter ``setpoint_nm`` at run time; start/stop
 identification (std_srvs/Trigger), enable control (std_srvs/SetBool), reset controller
 (std_srvs/Trigger: the drive ramps from where it is, never steps). The divergence guard's
-actions are logged with their reasons, its state is in the diagnostics. Bad setpoints (NaN,
+actions are logged with their reasons and published on /nfodd/aic/controller_guard
+(nfodd_interfaces/GuardEvent, latched, recorded: a ``disable`` is what makes a run degraded);
+its state is in the diagnostics. Bad setpoints (NaN,
 inf, out of range) are refused with a warning and the
 previous setpoint stays.
 
@@ -44,7 +46,7 @@ from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 from nfodd_ros.watch import steady_timer
 
-from .adaptive_modeler_node import log_guard_events, weights_msg
+from .adaptive_modeler_node import GuardEvents, weights_msg
 from . import guard as G
 from .controller import ControllerConfig, InverseController
 from .status import LiveStatus, status_phase
@@ -74,7 +76,8 @@ class InverseControllerNode(SampleNode):
             raise ConfigError(f"inverse_controller: {exc}") from None
         #: model snapshots received
         self.snapshots = 0
-        self._events_logged = 0
+        #: the guard's actions: logged, and published on /nfodd/aic/controller_guard
+        self.guard_events = GuardEvents(self, T.AIC_CONTROLLER_GUARD, cfg.guard_enabled)
         self.limit = self.samples_allowed()
         #: True while the node itself writes ``setpoint_nm`` (not a user request)
         self._syncing = False
@@ -115,9 +118,8 @@ class InverseControllerNode(SampleNode):
         out = self.ctrl.step(k, disk_nm, slider_nm, index, int(validity),
                              supervisor >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE)
         self.live.push(k, disk_nm, slider_nm, not validity, out[0])
-        if len(self.ctrl.guard_events) > self._events_logged:
-            self._events_logged = log_guard_events(self, self.ctrl.guard_events,
-                                                   self._events_logged)
+        if len(self.ctrl.guard_events) > self.guard_events.count:
+            self.guard_events.update(self.ctrl.guard_events)
         return out
 
     def samples_allowed(self) -> int:

@@ -169,6 +169,18 @@ class AdaptiveModeler:
         if old is not None:
             self.guard.events = old.events
 
+    def reset_model(self) -> None:
+        """
+        Forget the model between two samples, as the ``reset_model`` service does.
+
+        :meth:`reset`, but the sample count goes on: the snapshot schedule follows the sample
+        index. During control the inverse controller does not take the collapsed copy and
+        freezes on its old one (``InverseController``).
+        """
+        k = self.k
+        self.reset()
+        self.k = k
+
     @property
     def guard_events(self) -> list:
         """Every guard action so far: (sample, action, reason)."""

@@ -21,7 +21,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -229,7 +229,7 @@ def place_samples(data) -> Tuple[Dict[str, np.ndarray], Dict[str, int], List[str
 
 
 def events_in_bag(data, topic: str) -> Optional[List[dict]]:
-    """Decode an event topic (accepted setpoint, control_enabled); None if not recorded."""
+    """Decode an event topic (setpoint, control_enabled, guard actions); None: not recorded."""
     if topic not in data.topics:
         return None
     out, bad = [], 0
@@ -273,6 +273,47 @@ def add_event_metrics(metrics: dict, spec: AnalysisSpec, setpoints: Optional[Lis
         metrics["control_enabled_changes"] = [
             {"t_s": t(m), "enabled": bool(m["enabled"]), "source": str(m["source"])}
             for m in enabled]
+
+
+#: the guard topics and the name of their loop in ``aic_guard_actions``
+GUARD_LOOPS = ((T.AIC_CONTROLLER_GUARD, "controller"), (T.AIC_MODEL_GUARD, "model"))
+
+
+def guard_messages(records) -> List[dict]:
+    """Decoded-message form of an in-process run's guard records (sample, action, state, why)."""
+    return [{"sample_index": int(k), "action": a, "state": st, "reason": why}
+            for k, a, st, why in records]
+
+
+def add_guard_metrics(metrics: dict, guards: Mapping[str, Optional[List[dict]]]) -> None:
+    """
+    Add the divergence guards' actions (decoded GuardEvent messages per topic) to the metrics.
+
+    ``aic_guard_actions``: every action but the initial record, in sample order, with its loop
+    (controller, model); ``aic_final_state``: the controller guard's state at the end (ok,
+    frozen, off: the AIC switched itself off, a degraded run). A bag without the controller's
+    guard topic (recorded before it existed) says so in ``_missing``.
+    """
+    acts = []
+    for topic, loop in GUARD_LOOPS:
+        for m in guards.get(topic) or []:
+            if m["action"] != "initial":
+                acts.append({"t_s": round(int(m["sample_index"]) * C.SAMPLE_PERIOD_S, 10),
+                             "loop": loop, "action": str(m["action"]),
+                             "state": str(m["state"]), "reason": str(m["reason"])})
+    ctrl = guards.get(T.AIC_CONTROLLER_GUARD)
+    if ctrl is None:
+        metrics.setdefault("_missing", []).append(
+            f"aic_guard_actions, aic_final_state: {T.AIC_CONTROLLER_GUARD} is not in the bag "
+            "(recorded before it existed, or not recorded)")
+        return
+    metrics["aic_guard_actions"] = sorted(acts, key=lambda a: a["t_s"])
+    metrics["aic_final_state"] = str(ctrl[-1]["state"]) if ctrl else "ok"
+
+
+def guards_in_bag(data) -> dict:
+    """Decode the two guard topics of a bag: topic -> messages (None: not recorded)."""
+    return {topic: events_in_bag(data, topic) for topic, _ in GUARD_LOOPS}
 
 
 def json_doc(scenario: str, metrics: dict, notes: Sequence[str] = ()) -> dict:
@@ -321,6 +362,7 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
     metrics = compute_metrics(spec, signals, first_samples=first,
                               setpoints=setpoint_pairs(setpoints))
     add_event_metrics(metrics, spec, setpoints, events_in_bag(data, T.CONTROL_ENABLED))
+    add_guard_metrics(metrics, guards_in_bag(data))
     for m in metrics.get("_missing", []):
         print(f"warning: not computed: {m}", file=err)
 

@@ -130,25 +130,6 @@ def _signal_name(signum: int) -> str:
     return signal.Signals(signum).name
 
 
-def _graph_aic_events(log_dir: Optional[Path]) -> list:
-    """Return the inverse controller's guard 'disable' actions from its log (graph runs)."""
-    import re
-    if log_dir is None:
-        return []
-    pat = re.compile(r"guard: (disable) at sample (\d+): (.*)$")
-    events = []
-    for name in ("inverse_controller.log", "composed.log"):
-        try:
-            lines = (log_dir / name).read_text(errors="replace").splitlines()
-        except OSError:
-            continue
-        for ln in lines:
-            m = pat.search(ln)
-            if m and "inverse_controller" in ln:
-                events.append((int(m.group(2)), m.group(1), m.group(3)))
-    return events
-
-
 def _write_json(path: Optional[str], scenario: str, metrics, bag_dir: Path,
                 notes: Sequence[str] = ()) -> None:
     """Write the document `nfodd analyse --json` writes (metrics, not computed, notes)."""
@@ -180,6 +161,7 @@ def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> int:
         try:
             signals, first, notes = analysemod.place_samples(data)
             metrics = compute_metrics(spec, signals, first_samples=first)
+            analysemod.add_guard_metrics(metrics, analysemod.guards_in_bag(data))
         except Exception as e:  # noqa: BLE001  a partial bag: say why, keep the error line
             print(f"nfodd: no metrics from the partial bag: {' '.join(str(e).split())}",
                   file=sys.stderr)
@@ -195,7 +177,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
     from .bag import BagError, read_bag
     from .inprocess import build_stages
-    from .metrics import aic_switched_off, compute_metrics, supervisor_fault, supervisor_note
+    from .metrics import aic_degraded, compute_metrics, supervisor_fault, supervisor_note
 
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
@@ -238,12 +220,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                    for k, v, src in result.events[T.ACCEPTED_SETPOINT]]
             ens = [{"sample_index": k, "enabled": v, "source": src}
                    for k, v, src in result.events[T.CONTROL_ENABLED]]
+            guards = {t: analysemod.guard_messages(result.events[t])
+                      for t, _ in analysemod.GUARD_LOOPS}
             metrics = compute_metrics(spec, result.signals,
                                       result.stats["supervisor"]["transitions"],
                                       setpoints=analysemod.setpoint_pairs(sps))
             notes: list = []
             if result.interrupted is not None:
                 analysemod.add_event_metrics(metrics, spec, sps, ens)
+                analysemod.add_guard_metrics(metrics, guards)
                 _write_json(args.json, scn.name, metrics, bag_dir, notes)
                 signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
                 n = result.n_samples
@@ -253,11 +238,11 @@ def cmd_run(args: argparse.Namespace) -> int:
                 return 128 + signum
         if stop.pending is not None:  # a signal while the bag was written: it is closed now
             analysemod.add_event_metrics(metrics, spec, sps, ens)
+            analysemod.add_guard_metrics(metrics, guards)
             _write_json(args.json, scn.name, metrics, bag_dir, notes)
             print(f"nfodd: {_signal_name(stop.pending)}: stopped after the run, bag closed: "
                   f"{bag_dir}", file=sys.stderr)
             return 128 + stop.pending
-        aic_off = aic_switched_off(result.stats.get("controller_guard_events", ()))
         rtf, wall = result.real_time_factor, result.wall_s
     else:
         from .graph import GraphError, run_graph
@@ -281,13 +266,16 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise CliError(f"{g.bag_dir}: {e}") from None
         sps = analysemod.events_in_bag(data, T.ACCEPTED_SETPOINT)
         ens = analysemod.events_in_bag(data, T.CONTROL_ENABLED)
+        guards = analysemod.guards_in_bag(data)  # the guards' actions, as recorded
         metrics = compute_metrics(spec, signals, first_samples=first,
                                   setpoints=analysemod.setpoint_pairs(sps))
-        aic_off = aic_switched_off(_graph_aic_events(g.log_dir))
         wall = g.wall_s
         rtf = scn.duration_s / wall if wall > 0 else float("nan")
 
     analysemod.add_event_metrics(metrics, spec, sps, ens)
+    analysemod.add_guard_metrics(metrics, guards)
+    # degraded from the recorded guard actions (the same records in both backends)
+    aic_off = aic_degraded(metrics)
     print(f"nfodd: {scn.duration_s:g} s simulated in {wall:.1f} s wall clock "
           f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
     _write_json(args.json, scn.name, metrics, bag_dir, notes)

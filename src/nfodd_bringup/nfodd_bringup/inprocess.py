@@ -14,6 +14,7 @@ from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
+from nfodd_aic import guard as G
 from nfodd_aic.controller import ControllerConfig, InverseController
 from nfodd_aic.modeler import AdaptiveModeler, ModelerConfig
 from nfodd_common import constants as C
@@ -43,9 +44,10 @@ def build_stages(scn: Scenario):
     return plant, ldv, modeler, ctrl
 
 
-#: A run-time command of an in-process run: (sample, name, value) with name ``setpoint_nm``
-#: or ``control_enabled``; applied before sample ``sample`` is processed, as the graph's node
-#: applies a setpoint topic, service call or parameter between two samples.
+#: A run-time command of an in-process run: (sample, name, value) with name ``setpoint_nm``,
+#: ``control_enabled``, ``reset_model`` or ``reset_controller`` (value ignored); applied before
+#: sample ``sample`` is processed, as the graph's node applies a setpoint topic, service call or
+#: parameter between two samples.
 Command = Tuple[int, str, object]
 
 
@@ -73,8 +75,9 @@ class RunResult:
                 else float("nan"))
 
 
-def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict) -> None:
-    """Apply one command as the controller node does: refused setpoints leave no event."""
+def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict,
+                   modeler: Optional[AdaptiveModeler] = None) -> None:
+    """Apply one command as the nodes do: refused setpoints leave no event."""
     if name == "setpoint_nm":
         if ctrl.set_setpoint(value)[0]:
             events[T.ACCEPTED_SETPOINT].append((k, float(ctrl.setpoint_nm), "schedule"))
@@ -82,8 +85,13 @@ def _apply_command(ctrl: InverseController, k: int, name: str, value, events: di
         if bool(value) != bool(ctrl.control_enabled):
             ctrl.control_enabled = bool(value)
             events[T.CONTROL_ENABLED].append((k, bool(value), "schedule"))
+    elif name == "reset_model" and modeler is not None:
+        modeler.reset_model()  # the adaptive_modeler's service
+    elif name == "reset_controller":
+        ctrl.reset_controller()  # the inverse_controller's service
     else:
-        raise ValueError(f"unknown run-time command '{name}' (setpoint_nm, control_enabled)")
+        raise ValueError(f"unknown run-time command '{name}' (setpoint_nm, control_enabled, "
+                         "reset_model, reset_controller)")
 
 
 def run_inprocess(scn: Scenario,
@@ -119,7 +127,7 @@ def run_inprocess(scn: Scenario,
             if k >= next_cmd:
                 while todo and todo[0][0] <= k:
                     _, _, name, v = todo.pop(0)
-                    _apply_command(ctrl, k, name, v, events)
+                    _apply_command(ctrl, k, name, v, events, modeler)
                 next_cmd = todo[0][0] if todo else n
             u = drives.popleft()
             s = plant_step(u)
@@ -143,6 +151,11 @@ def run_inprocess(scn: Scenario,
             raise
         interrupted = exc
     done = k if interrupted is not None else n  # sample k was under way: not kept
+    # the guards' actions as the nodes publish them (nfodd_aic.guard records)
+    events[T.AIC_CONTROLLER_GUARD] = [G.initial_record(ctrl.config.guard_enabled)] + [
+        G.action_record(ev) for ev in ctrl.guard_events]
+    events[T.AIC_MODEL_GUARD] = [G.initial_record(modeler.config.guard_enabled)] + [
+        G.action_record(ev) for ev in modeler.guard_events]
     wall = time.perf_counter() - t0
     if interrupted is not None:
         cols = cols[:, :done]

@@ -576,6 +576,20 @@ def aic_switched_off(controller_events: Sequence) -> Optional[str]:
     return f"AIC switched itself off at {int(k) * TS:.4f} s ({reason})"
 
 
+def aic_degraded(metrics: Mapping) -> Optional[str]:
+    """
+    One line saying the AIC switched itself off, from the recorded guard actions, or None.
+
+    ``metrics["aic_guard_actions"]`` (analyse.add_guard_metrics: the controller guard's topic
+    of the bag, or the in-process run's same records): its first controller ``disable``.
+    """
+    off = [a for a in metrics.get("aic_guard_actions") or []
+           if a["loop"] == "controller" and a["action"] == "disable"]
+    if not off:
+        return None
+    return f"AIC switched itself off at {off[0]['t_s']:.4f} s ({off[0]['reason']})"
+
+
 def supervisor_note(metrics: Mapping) -> Optional[str]:
     """One line on the reloads of a run that is no fault (None if it never reloaded)."""
     trs = metrics.get("supervisor_transitions") or []

@@ -2,8 +2,9 @@
 ``recorder``: writes every per-sample topic of the graph into a rosbag2 MCAP bag.
 
 Subscribes (raw, no deserialisation) to the per-sample Float64 topics, to the weight snapshots,
-to the setpoint input, and to the accepted setpoint and control_enabled (latched
-nfodd_interfaces Setpoint / ControlEnabled, logged at the sample they apply to); the log time
+to the setpoint input, and to the event topics: the accepted setpoint, control_enabled and the
+two divergence guards' actions (latched nfodd_interfaces Setpoint / ControlEnabled /
+GuardEvent, logged at the sample they apply to); the log time
 of the n-th message on a per-sample topic is n x 100 us, the setpoint input is logged at the
 sample time recorded so far. Publishes its progress (complete
 samples written, std_msgs/UInt64) on /nfodd/flow/recorder_progress every ~100 samples: the
@@ -51,7 +52,7 @@ from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.cdr import decode_float64
 from nfodd_common.params import UNBOUNDED_SAMPLES, ConfigError, run_samples, samples_text
-from nfodd_interfaces.msg import ControlEnabled, FilterWeights, Setpoint
+from nfodd_interfaces.msg import ControlEnabled, FilterWeights, GuardEvent, Setpoint
 from nfodd_ros.diagnostics import Diagnostics
 from nfodd_ros.membership import RunMembership
 from nfodd_ros.node import Node
@@ -86,6 +87,9 @@ RECORDER_PARAMS = (
                     "on, its publisher dead or stopped (liveliness lost or gone), is reported "
                     "as a sample gap", "read_only": True},
 )
+#: message class of each event topic's type (T.EVENT_TOPICS)
+EVENT_CLASSES = {T.SETPOINT_TYPE: Setpoint, T.CONTROL_ENABLED_TYPE: ControlEnabled,
+                 T.GUARD_EVENT_TYPE: GuardEvent}
 #: custom_data keys of the run identity and the alignment report
 KEY_RUN_ID = "run_id"
 KEY_SAMPLE_GAPS = "sample_gaps"
@@ -132,7 +136,7 @@ class RecorderNode(Node):
         self.bag_dir = Path(p["bag_dir"])
         for t in self.topics:  # channels in the table's order
             self.bag.add_topic(t, T.FLOAT64_TYPE, "sensor_reliable")
-        for t, typ in T.EVENT_TOPICS.items():  # accepted setpoint, control_enabled
+        for t, typ in T.EVENT_TOPICS.items():  # setpoint, control_enabled, guard actions
             self.bag.add_topic(t, typ, "latched_history")
         self.status_file = Path(p["status_file"]) if p["status_file"] else None
         self._status_written = ("", -1, 0, -1)  # (state, recorded, gaps, messages) in the file
@@ -200,8 +204,8 @@ class RecorderNode(Node):
                                      WEIGHTS_QOS)
         self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint,
                                  SETPOINT_QOS)
-        for t, cls in ((T.ACCEPTED_SETPOINT, Setpoint), (T.CONTROL_ENABLED, ControlEnabled)):
-            self.create_subscription(cls, t, lambda m, t=t: self._on_event(t, m),
+        for t, typ in T.EVENT_TOPICS.items():
+            self.create_subscription(EVENT_CLASSES[typ], t, lambda m, t=t: self._on_event(t, m),
                                      LATCHED_EVENT_QOS)
 
     def _join(self) -> bool:
@@ -347,7 +351,7 @@ class RecorderNode(Node):
             self.done.set_result(True)
 
     def _on_event(self, topic: str, msg) -> None:
-        """Write an accepted setpoint or control_enabled change at the sample it applies to."""
+        """Write an event (setpoint, control_enabled, guard action) at the sample of it."""
         k = int(msg.sample_index)
         if self._t_end is None and k < self.n_total:
             self.bag.write_cdr(topic, k * C.SAMPLE_PERIOD_NS, serialize_message(msg))

@@ -53,13 +53,17 @@ def run_custom_data(scn: Scenario, backend: str, wall_s: Optional[float] = None,
 
 
 def write_events(w, events: dict) -> None:
-    """Write the accepted setpoints and control_enabled states as the graph's recorder does."""
+    """Write the setpoints, control_enabled states and guard actions as the recorder does."""
     for k, value, source in events.get(T.ACCEPTED_SETPOINT, ()):
         w.write_event(T.ACCEPTED_SETPOINT, T.SETPOINT_TYPE, k, setpoint_nm=float(value),
                       source=str(source))
     for k, value, source in events.get(T.CONTROL_ENABLED, ()):
         w.write_event(T.CONTROL_ENABLED, T.CONTROL_ENABLED_TYPE, k, enabled=bool(value),
                       source=str(source))
+    for topic in (T.AIC_CONTROLLER_GUARD, T.AIC_MODEL_GUARD):
+        for k, action, state, reason in events.get(topic, ()):
+            w.write_event(topic, T.GUARD_EVENT_TYPE, k, action=str(action), state=str(state),
+                          reason=str(reason))
 
 
 def write_inprocess_bag(result, bag_dir: Path) -> Path:

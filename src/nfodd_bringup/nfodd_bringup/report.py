@@ -91,6 +91,8 @@ LABELS = {
     "setpoint_steps": "setpoint step",
     "accepted_setpoints": "accepted setpoints (t s: nm, source)",
     "control_enabled_changes": "control_enabled (t s: state, source)",
+    "aic_guard_actions": "AIC divergence guard actions (t s: loop action)",
+    "aic_final_state": "AIC controller guard at the end (off: degraded)",
 }
 
 
@@ -135,6 +137,9 @@ def fmt_metric(key: str, v) -> str:
     if key == "control_enabled_changes":
         return "; ".join(f"{e['t_s']:.4f} s: {'on' if e['enabled'] else 'off'} ({e['source']})"
                          for e in v) if v else "none"
+    if key == "aic_guard_actions":
+        return "; ".join(f"{a['t_s']:.4f} s: {a['loop']} {a['action']}" for a in v) \
+            if v else "none"
     if key == "setpoint_changes" and isinstance(v, float) and math.isfinite(v):
         return f"{v:.0f}"
     if key in ("contact_samples", "contact_samples_after_takeoff") and isinstance(v, float) \

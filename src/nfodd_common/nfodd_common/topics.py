@@ -80,11 +80,18 @@ ACCEPTED_SETPOINT = "/nfodd/aic/setpoint"
 #: The controller's control_enabled state, nfodd_interfaces/msg/ControlEnabled: once at the
 #: start and once per change (service or parameter), with its sample; latched like the above.
 CONTROL_ENABLED = "/nfodd/aic/control_enabled"
+#: The divergence guards' actions (nfodd_aic.guard: freeze and fall back to the last good
+#: weights, recovered, disable = the adaptive loop off), nfodd_interfaces/msg/GuardEvent: once
+#: at the start (action "initial") and once per action, with its sample and reason; latched like
+#: the above. AIC_CONTROLLER_GUARD is the inverse controller's (a disable there leaves the head
+#: to the compensator loop: a degraded run), AIC_MODEL_GUARD the adaptive modeler's.
+AIC_CONTROLLER_GUARD = "/nfodd/aic/controller_guard"
+AIC_MODEL_GUARD = "/nfodd/aic/model_guard"
 #: Live status for a person watching, nfodd_interfaces/msg/Status, ~STATUS_RATE_HZ (wall clock):
 #: flying height mean and peak-to-peak over the last revolution, setpoint, phase, model error.
 STATUS = "/nfodd/status"
 STATUS_RATE_HZ = 10.0
-#: Latched history depth of ACCEPTED_SETPOINT and CONTROL_ENABLED (bounded in a long live run).
+#: Latched history depth of the event topics above (bounded in a long live run).
 SETPOINT_HISTORY = 100
 FLOW_CREDIT = "/nfodd/flow/recorder_progress"  # std_msgs/msg/UInt64, samples recorded
 CLOCK = "/clock"
@@ -103,8 +110,10 @@ FILTER_WEIGHTS_TYPE = "nfodd_interfaces/msg/FilterWeights"
 SETPOINT_TYPE = "nfodd_interfaces/msg/Setpoint"
 CONTROL_ENABLED_TYPE = "nfodd_interfaces/msg/ControlEnabled"
 STATUS_TYPE = "nfodd_interfaces/msg/Status"
+GUARD_EVENT_TYPE = "nfodd_interfaces/msg/GuardEvent"
 #: The event topics a run's bag holds besides the per-sample ones: topic -> message type.
-EVENT_TOPICS = {ACCEPTED_SETPOINT: SETPOINT_TYPE, CONTROL_ENABLED: CONTROL_ENABLED_TYPE}
+EVENT_TOPICS = {ACCEPTED_SETPOINT: SETPOINT_TYPE, CONTROL_ENABLED: CONTROL_ENABLED_TYPE,
+                AIC_CONTROLLER_GUARD: GUARD_EVENT_TYPE, AIC_MODEL_GUARD: GUARD_EVENT_TYPE}
 
 # --- who subscribes to what (the graph's nodes wait for these before publishing) ---------
 RECORDER = "recorder"
@@ -125,7 +134,7 @@ EXPECTED_SUBSCRIBERS = {
     PLANT_SUPERVISOR_STATE: ("adaptive_modeler", "inverse_controller", RECORDER),
     MODEL_WEIGHTS: ("inverse_controller", RECORDER),
     CONTROLLER_WEIGHTS: (RECORDER,),
-    # ACCEPTED_SETPOINT, CONTROL_ENABLED: latched, nobody need be waited for
+    # ACCEPTED_SETPOINT, CONTROL_ENABLED, AIC_*_GUARD: latched, nobody need be waited for
 }
 
 

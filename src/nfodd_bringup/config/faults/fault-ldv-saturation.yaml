@@ -1,6 +1,8 @@
 # Fault: the slider LDV's displacement output clips at 1000 nm (saturation).
-# Without the plant-side supervisor: 17 508 contact samples after take-off. With it: retract on
-# the limited drive, no contact.
+# Before sensor validity: 17 508 contact samples after take-off. Now the LDV flags the clipped
+# slider samples (/nfodd/ldv/validity), the AIC does not adapt on them and, past
+# dropout_limit_samples in a row (0.064 s), switches itself off (a disable on
+# /nfodd/aic/controller_guard): the head flies on the compensator loop, no contact, exit 4.
 # Scenario names start with "flying-height-" so that `nfodd run <file>` computes the
 # flying-height metrics; files live in config/faults/ (not a shipped paper experiment).
 /**:
@@ -18,8 +20,8 @@
 /nfodd/inverse_controller:
   ros__parameters:
     harmonic_orders: 6
-    # The AIC divergence guard off: this file shows the plant-side supervisor as the last line
-    # of defence (with the guard on, the default, the guard catches the divergence first).
+    # The AIC divergence guard off: the LDV validity limit switches the AIC off all the same
+    # (it does not depend on the divergence guard).
     guard_enabled: false
     mode: flying_height
     setpoint_nm: 1650.0
