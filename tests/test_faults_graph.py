@@ -192,7 +192,7 @@ def test_controller_stopped_times_out_and_parks_the_head(tmp_path):
 
 
 # ------------------------------------------------------------------------------ reset_model
-def _call_once(srv_type, name: str):
+def _call_once(srv_type, name: str, request=None):
     """Call service ``name`` once from a client of its own on DOMAIN; return the response."""
     from rclpy.executors import SingleThreadedExecutor
     ctx = rclpy.Context()
@@ -203,7 +203,7 @@ def _call_once(srv_type, name: str):
         ex.add_node(client_node)
         client = client_node.create_client(srv_type, name)
         assert client.wait_for_service(timeout_sec=60.0), f"{name} is not offered"
-        fut = client.call_async(srv_type.Request())
+        fut = client.call_async(srv_type.Request() if request is None else request)
         ex.spin_until_future_complete(fut, timeout_sec=120.0)
         assert fut.done(), f"{name} did not answer"
         return fut.result()
@@ -216,15 +216,29 @@ def test_reset_model_service_during_control_freezes_first_and_equals_inprocess(t
     A real service call to /nfodd/aic/reset_model while the loop controls (issue 9's 'head
     dives to 42 nm'): the controller freezes at the sample it would take the reset model (a
     guard event in the bag), the head flies on, and the bag equals the in-process run given
-    the reset at the sample the service answered with.
+    the reset at the sample the service answered with. On the same running graph, `ros2 param
+    set` of drive_limit_nm, controller_alpha and model_gamma is refused (read-only).
     """
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
     from std_srvs.srv import Trigger
     from nfodd_bringup.analyse import events_in_bag
     from nfodd_bringup.inprocess import run_inprocess
     from nfodd_plant_sim.plant import plant_config_from_mapping
 
-    scn = fault_scenario(duration_s=1.2)
+    scn = fault_scenario(duration_s=1.5)
     th, box, _ = _graph_in_control(tmp_path, scn)
+    # `ros2 param set` of the table's parameters on the running graph: refused, nothing changes
+    # (the bag below equals the in-process run that never had them)
+    for node_name, name, value in (("inverse_controller", "drive_limit_nm", 1.0),
+                                   ("inverse_controller", "controller_alpha", 2.0),
+                                   ("adaptive_modeler", "model_gamma", 0.0)):
+        req = SetParameters.Request()
+        req.parameters = [Parameter(name=name, value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=value))]
+        (res,) = _call_once(SetParameters, f"{T.NAMESPACE}/{node_name}/set_parameters",
+                            req).results
+        assert not res.successful and "read-only" in res.reason, (name, res.reason)
     resp = _call_once(Trigger, T.RESET_MODEL)  # as `ros2 service call` does
     assert resp.success, resp.message
     k = int(resp.message.split("at sample ")[1].split()[0])

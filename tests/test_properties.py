@@ -3,8 +3,9 @@
 1. setpoint validation: any value is accepted iff it is a finite number in [100, 3000] nm;
 2. parameter validation: ``from_mapping`` accepts a value iff it has the field's type and lies
    in its declared range (the oracle below is written from the rules, not from the code);
-3. the bag reader on random truncations and bit flips of a small bag: a one-line BagError or a
-   result (with warnings), never another exception, and never a wrong number.
+3. the bag reader on random truncations and bit flips of a small bag (Float64 topics, weight
+   snapshots, guard events): a one-line BagError or a result (with warnings), never another
+   exception, and never a wrong number, snapshot or event.
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ from hypothesis import strategies as st
 
 from nfodd_aic.controller import ControllerConfig, InverseController
 from nfodd_aic.modeler import ModelerConfig
+from nfodd_bringup.analyse import events_in_bag
 from nfodd_bringup.bag import BagError, BagWriter, read_bag
 from nfodd_common import constants as C
+from nfodd_common import topics as T
 from nfodd_common.params import RUN_PARAMS, ConfigError, check_entry, describe, from_mapping
 from nfodd_sensors.ldv import LdvConfig
 
@@ -144,6 +147,16 @@ def _values():
     return {t: rng.normal(0.0, 1000.0, N) for t in TOPICS}
 
 
+#: a weights topic (a snapshot every 100 samples) and a guard event topic beside the Float64s
+W_TOPIC = T.MODEL_WEIGHTS
+E_TOPIC = T.AIC_CONTROLLER_GUARD
+EVENTS = [(k, "freeze", "frozen", f"weight norm {k} > floor") for k in (50, 150, 250)]
+
+
+def _snapshot(k: int) -> np.ndarray:
+    return np.sin(np.arange(8) + 0.1 * k)
+
+
 def _small_bag(compression: str) -> bytes:
     path = _DIR / f"src-{compression}"
     vals = _values()
@@ -151,6 +164,12 @@ def _small_bag(compression: str) -> bytes:
         for k in range(N):
             for t in TOPICS:
                 w.write_float64(t, k, float(vals[t][k]))
+            if k % 100 == 0:
+                w.write_filter_weights(W_TOPIC, k, _snapshot(k))
+            for ev in EVENTS:
+                if ev[0] == k:
+                    w.write_event(E_TOPIC, T.GUARD_EVENT_TYPE, k, action=ev[1], state=ev[2],
+                                  reason=ev[3])
     return (path / f"{path.name}_0.mcap").read_bytes()
 
 
@@ -197,6 +216,16 @@ def test_read_bag_on_a_damaged_file_is_one_line_or_right_numbers(case):
             k = out.log_time_ns[t] // 100_000  # log time = sample index x 100 us
             assert np.all((k >= 0) & (k < N)), t
             assert np.array_equal(got, VALUES[t][k]), (t, comp)
+        if W_TOPIC in out.weights:  # every snapshot read is one written, at its sample
+            idx, ws = out.weights[W_TOPIC]
+            for k, row in zip(np.asarray(idx).tolist(), ws):
+                assert k % 100 == 0 and np.array_equal(row, _snapshot(k)), (k, comp)
+        if E_TOPIC in out.topics:  # every event decoded is one written (else a warning)
+            for m in events_in_bag(out, E_TOPIC):
+                got = (m["sample_index"], m["action"], m["state"], m["reason"])
+                assert got in EVENTS, (got, comp)
+            for w in out.warnings:
+                assert "\n" not in w
     finally:
         f.unlink(missing_ok=True)
 
@@ -211,4 +240,7 @@ def test_the_damage_strategy_can_produce_an_intact_prefix():
     f.write_bytes(BAGS["zstd"])
     out = read_bag(f)
     assert all(np.array_equal(out.float64[t], VALUES[t]) for t in TOPICS)
+    assert np.array_equal(out.weights[W_TOPIC][0], np.arange(0, N, 100))
+    assert [(m["sample_index"], m["action"], m["state"], m["reason"])
+            for m in events_in_bag(out, E_TOPIC)] == EVENTS
     assert pytest.approx(out.log_time_ns[TOPICS[0]][-1]) == (N - 1) * 100_000
