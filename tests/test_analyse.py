@@ -94,6 +94,9 @@ def _expect(spec, cols):
     if spec.get("kind") == "flying_height":  # these bags have no accepted-setpoint topic
         m["_missing"].append(f"setpoint_steps, setpoint_changes: {T.ACCEPTED_SETPOINT} is not "
                              "in the bag (recorded before it existed, or not recorded)")
+    # nor the guards' topics (nfodd_interfaces/GuardEvent)
+    m["_missing"].append(f"aic_guard_actions, aic_final_state: {T.AIC_CONTROLLER_GUARD} is not "
+                         "in the bag (recorded before it existed, or not recorded)")
     return m
 
 
