@@ -114,7 +114,8 @@ class AdaptiveModelerNode(SampleNode):
         self.get_logger().info(f"model reset at sample {self.k} (during control the inverse "
                                "controller keeps its model copy and freezes)")
         response.success = True
-        response.message = f"model weights reset at sample {self.k}"
+        response.message = (f"model weights reset at sample {self.k} (during control the "
+                            "inverse controller keeps its model copy and freezes)")
         return response
 
 

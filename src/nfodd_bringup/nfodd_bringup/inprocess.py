@@ -76,7 +76,7 @@ class RunResult:
 
 
 def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict,
-                   modeler: Optional[AdaptiveModeler] = None) -> None:
+                   modeler: AdaptiveModeler) -> None:
     """Apply one command as the nodes do: refused setpoints leave no event."""
     if name == "setpoint_nm":
         if ctrl.set_setpoint(value)[0]:
@@ -85,7 +85,7 @@ def _apply_command(ctrl: InverseController, k: int, name: str, value, events: di
         if bool(value) != bool(ctrl.control_enabled):
             ctrl.control_enabled = bool(value)
             events[T.CONTROL_ENABLED].append((k, bool(value), "schedule"))
-    elif name == "reset_model" and modeler is not None:
+    elif name == "reset_model":
         modeler.reset_model()  # the adaptive_modeler's service
     elif name == "reset_controller":
         ctrl.reset_controller()  # the inverse_controller's service
