@@ -233,6 +233,18 @@ class AdaptiveModeler:
         self._tdl.rebind(tb, ts_)
         self._kargs = (A,)
 
+    def reset_model(self) -> None:
+        """
+        Forget the model between two samples, as the ``reset_model`` service does.
+
+        :meth:`reset`, but the sample count goes on: the snapshot schedule follows the sample
+        index. During control the inverse controller does not take the collapsed copy and
+        freezes on its old one (``InverseController``).
+        """
+        k = self.k
+        self.reset()
+        self.k = k
+
     @property
     def guard_events(self) -> list:
         """Every guard action so far: (sample, action, reason)."""
