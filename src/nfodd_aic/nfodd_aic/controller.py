@@ -175,7 +175,7 @@ class ControllerConfig:
 STAGE_COMMAND, STAGE_DRIVE = 1, 2
 #: Layout of the controller's packed constants (:func:`controller_step`).
 (K_USE_PV, K_PREVIEW, K_SPLIT, K_BIAS, K_REF_DELAY, K_LATENCY, K_UNIT, K_DC_REF, K_ALPHA,
- K_GAMMA, K_MIN_DEN, K_HARMONICS) = range(12)
+ K_GAMMA, K_MIN_DEN, K_HARMONICS, K_LIMIT, K_RAMP, K_SLEW) = range(15)
 
 
 @njit
@@ -270,21 +270,29 @@ def controller_step_packed(A, stage, k, disk_meas_nm, slider_meas_nm, index_puls
         stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in, gap_nm, adapt)
 
 
+#: Bits of the ``flags`` argument of :func:`controller_sample_packed` (besides the STAGE_* bits).
+(FL_ADAPT, FL_CONTROL, FL_DRIVES, FL_WATCH, FL_INDEX, FL_RAMPING) = (4, 8, 16, 32, 64, 128)
+
+
 @njit
-def controller_sample_packed(A, stage, k, disk_meas_nm, slider_meas_nm, index_pulse, x_ac_in,
-                             gap_nm, adapt, control, drives, other_nm, prev_nm, ramping, watch,
-                             limit_nm, ramp_nm, slew_nm):
+def controller_sample_packed(A, flags, k, disk_meas_nm, slider_meas_nm, x_ac_in, gap_nm,
+                             other_nm, prev_nm):
     """
     Run one sample of the controller: the kernel, then the drive and the guard.
 
-    (:func:`controller_step_packed`, :func:`controller_finish_packed`.) Returns (drive_nm,
+    (:func:`controller_step_packed`, :func:`controller_finish_packed`.) ``flags``: the stage
+    bits and the FL_* bits (few arguments: each costs its conversion on every call); the drive
+    limit, ramp and slew are the packed constants K_LIMIT, K_RAMP, K_SLEW. Returns (drive_nm,
     x_um, e_s_um, limited, ramping, the guard's R_* code, the weight norm it saw).
     """
-    drive_um, x, e_s = controller_step_packed(A, stage, k, disk_meas_nm, slider_meas_nm,
-                                              index_pulse, x_ac_in, gap_nm, adapt)
+    kc = view1(A, A_KC)
+    drive_um, x, e_s = controller_step_packed(
+        A, flags & (STAGE_COMMAND | STAGE_DRIVE), k, disk_meas_nm, slider_meas_nm,
+        (flags & FL_INDEX) != 0, x_ac_in, gap_nm, (flags & FL_ADAPT) != 0)
     drive, limited, ramping, code, wn = controller_finish_packed(
-        A, k, drive_um, e_s, control, drives, other_nm, prev_nm, ramping, watch, limit_nm,
-        ramp_nm, slew_nm)
+        A, k, drive_um, e_s, (flags & FL_CONTROL) != 0, (flags & FL_DRIVES) != 0, other_nm,
+        prev_nm, (flags & FL_RAMPING) != 0, (flags & FL_WATCH) != 0, kc[K_LIMIT], kc[K_RAMP],
+        kc[K_SLEW])
     return drive, x, e_s, limited, ramping, code, wn
 
 
@@ -352,6 +360,18 @@ def harmonic_step(harm, pv, k, e_s, latency):
     return drive
 
 
+def _first_sample_at(t_s: float) -> int:
+    """Return the first sample j >= 0 with j * SAMPLE_PERIOD_S >= t_s (phase's product)."""
+    if not t_s > 0.0:
+        return 0
+    j = int(math.ceil(t_s / C.SAMPLE_PERIOD_S))
+    while j > 0 and (j - 1) * C.SAMPLE_PERIOD_S >= t_s:
+        j -= 1
+    while j * C.SAMPLE_PERIOD_S < t_s:
+        j += 1
+    return j
+
+
 class InverseController:
     """C_hat(z) with its filtered-x training; ``step`` once per sample."""
 
@@ -395,6 +415,9 @@ class InverseController:
         self.invalid_samples = 0
         self.held_samples = 0
         self._hold_left = 0
+        self._ph_lo = self._ph_hi = 0  # the phase's span (_phase_span): none yet
+        self._ph_val = "idle"
+        self._ph_forced = self._ph_enabled = None
 
     def reset_controller(self) -> None:
         """Forget C_hat (weights to zero) and its filtered-x history."""
@@ -460,7 +483,8 @@ class InverseController:
         kc = np.array([not hyst, c.preview, c.split_dc, c.split_dc and not hyst,
                        c.reference_delay_samples, c.drive_latency_samples, C.AIC_UNIT_NM,
                        c.dc_reference_um, f.alpha, f.gamma, f.min_denominator,
-                       c.harmonic_orders > 0], dtype=float)
+                       c.harmonic_orders > 0, c.drive_limit_nm, c.guard_ramp_nm_per_sample,
+                       c.guard_slew_nm], dtype=float)
         g = self.guard
         xt, xa, xf = self._x_tdl, self._xac_tdl, self._xf_tdl
         A, v = pack_arrays([self._F, pv.pv, pv.marks, pv.buf, xt.buf, xt.st, xa.buf, xa.st,
@@ -563,6 +587,28 @@ class InverseController:
             return "control"
         return "idle"
 
+    def _phase_span(self, j: int) -> str:
+        """
+        Return :meth:`phase` of ``j`` and remember the samples around j that share it.
+
+        The phase changes only where j * SAMPLE_PERIOD_S crosses one of the schedule's times
+        (found with the same product and comparison as :meth:`phase`), so ``step`` looks it
+        up while j stays between two such samples and the switches are unchanged.
+        """
+        c = self.config
+        ph = self.phase(j)
+        lo, hi = -1, 1 << 62
+        for x in (c.identification_start_s, c.identification_end_s, c.open_loop_start_s,
+                  c.open_loop_end_s, c.control_start_s):
+            b = _first_sample_at(x)
+            if b <= j:
+                lo = max(lo, b)
+            else:
+                hi = min(hi, b)
+        self._ph_lo, self._ph_hi, self._ph_val = lo, hi, ph
+        self._ph_forced, self._ph_enabled = self.identification_forced, self.control_enabled
+        return ph
+
     # ------------------------------------------------------------------ per sample
     def step(self, k: int, disk_meas_nm: float, slider_meas_nm: float, spindle_index: float,
              validity: int = 0, drive_overridden: bool = False) -> tuple:
@@ -632,10 +678,15 @@ class InverseController:
         else:
             gap = self.setpoint_nm
         j = k + c.drive_latency_samples
-        phase = self.phase(j)
+        if (self._ph_lo <= j < self._ph_hi and self._ph_forced == self.identification_forced
+                and self._ph_enabled == self.control_enabled):
+            phase = self._ph_val
+        else:
+            phase = self._phase_span(j)
         guard = self.guard
         g_state = guard.gs[G.S_STATE]  # 0 ok, 1 frozen, 2 off
-        drives = phase == "control" and g_state != 2.0
+        control = phase == "control"
+        drives = control and g_state != 2.0
         # 3. (control) train C_hat on the system error (fig. 4), then drive with it
         adapt = drives and watch and g_state == 0.0
         # the fallback copy is taken before this sample's update
@@ -643,8 +694,6 @@ class InverseController:
         if self._kargs is None:
             self._kargs = self._kernel_args()
         # (hysteresis mode: a command without a constant part, the bench sine: no bias channel)
-        tail = (float(disk_meas_nm), float(slider_meas_nm), spindle_index > 0.5, x_ac,
-                float(gap), adapt)
         # one draw per sample, whatever the phase: the same sequence in every run
         training = self._training.step()
         if phase == "identify":
@@ -656,16 +705,20 @@ class InverseController:
             other = 0.0
         A = self._kargs[0]
         stage = STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND
+        index = spindle_index > 0.5
         if drives and c.harmonic_orders and self._harm_stale:
             # a new model copy: its response at the harmonics, at the period of this sample
-            controller_step_packed(A, STAGE_COMMAND, k, *tail)
+            controller_step_packed(A, STAGE_COMMAND, k, float(disk_meas_nm),
+                                   float(slider_meas_nm), index, x_ac, float(gap), adapt)
             if self._preview.ready:
                 self._harmonic_gains()
             stage = STAGE_DRIVE
+        flags = (stage | (FL_ADAPT if adapt else 0) | (FL_CONTROL if control else 0)
+                 | (FL_DRIVES if drives else 0) | (FL_WATCH if watch else 0)
+                 | (FL_INDEX if index else 0) | (FL_RAMPING if self._ramping else 0))
         drive, x, e_s, limited, self._ramping, code, wn = controller_sample_packed(
-            A, stage, k, *tail, phase == "control", drives, other, self.last_drive_nm,
-            self._ramping, watch, c.drive_limit_nm, c.guard_ramp_nm_per_sample,
-            c.guard_slew_nm)
+            A, flags, k, float(disk_meas_nm), float(slider_meas_nm), x_ac, float(gap), other,
+            self.last_drive_nm)
         if limited:
             self.drive_limited_samples += 1
         if code:
