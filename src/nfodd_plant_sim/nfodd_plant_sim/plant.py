@@ -134,7 +134,9 @@ def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm
 
 #: Index of each array in the plant's packed buffer (:meth:`PlantSim._pack`).
 (A_CSEC, A_GBA, A_GS, A_HRW, A_HZ, A_SLP, A_SLS, A_DPRM, A_DHARM, A_DBUF, A_DST, A_PST,
- A_SUP, A_SUPP, A_BOOK) = range(15)
+ A_SUP, A_SUPP, A_BOOK, A_CONST) = range(16)
+#: Layout of the plant's packed constants (A_CONST: the arguments that never change in a run).
+(P_CLOSED, P_OLG, P_HW0, P_BEARING, P_TS, P_TAKEOFF_N) = range(6)
 #: Layout of the plant's own packed state: the disk sample, slider position (m) and head
 #: displacement (um) of the next step, whether the last step touched, and the contact
 #: bookkeeping (NaN: a time not reached yet; -1: no flight started).
@@ -168,10 +170,12 @@ def plant_advance_packed(A, closed, olg, hw0, k_disk, drive_um):
 
 
 @njit
-def plant_sample_packed(A, closed, olg, hw0, k, k_disk, drive_nm, quiet_ok, bearing, sup_code,
-                        ts, takeoff_n):
+def plant_sample_packed(A, k, k_disk, drive_nm, quiet_ok, sup_code):
     """
     Run sample k of :meth:`PlantSim.step` as far as it can without Python.
+
+    The run's constants (head loop, hysteresis w0, air bearing on, sample period, take-off
+    samples) are read from A_CONST (P_*), not passed: each argument costs its conversion.
 
     Its values at t_k, the contact bookkeeping and, if the supervisor's sample is a quiet
     one (:func:`supervisor_quiet_step`, tried if ``quiet_ok``), the advance over
@@ -181,6 +185,9 @@ def plant_sample_packed(A, closed, olg, hw0, k, k_disk, drive_nm, quiet_ok, bear
     contact, head_nm, omega, theta). Not advanced: the caller runs the supervisor in Python,
     then :func:`plant_advance_packed`.
     """
+    pk = view1(A, A_CONST)
+    closed, olg, hw0 = pk[P_CLOSED] != 0.0, pk[P_OLG], pk[P_HW0]
+    bearing, ts, takeoff_n = pk[P_BEARING] != 0.0, pk[P_TS], int(pk[P_TAKEOFF_N])
     B = view1(A, A_BOOK)
     z_nm = B[B_Z] * 1e9
     d_nm = B[B_D] * 1e3
@@ -286,11 +293,13 @@ class PlantSim:
         sl, dk = self.slider, self.disk
         sup = self.supervisor
         A, v = pack_arrays([csec, gba, gs, hrw, hz, sl.params, sl.state, dk.prm, dk.harm,
-                            dk.buf, dk.st, self._pst, sup.S, sup.SP, self._B])
+                            dk.buf, dk.st, self._pst, sup.S, sup.SP, self._B,
+                            np.array([closed, olg, hw0, self._bearing, self.ts,
+                                      self._takeoff_min_samples], dtype=float)])
         head, hyst = self.head, self.head._h
         head._c.sec, head._g.ba, head._g.s, hyst.rw, hyst.z = v[:5]
         sl.params, sl.state, dk.prm, dk.harm, dk.buf, dk.st, self._pst = v[5:12]
-        sup.S, sup.SP, self._B = v[12:]
+        sup.S, sup.SP, self._B = v[12:15]
         self._A = A
         return (A, closed, olg, hw0)
 
@@ -308,8 +317,7 @@ class PlantSim:
         A, closed, olg, hw0 = self._args
         quiet = sup.enabled and not sup._latched and drive_nm is not None
         adv, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_packed(
-            A, closed, olg, hw0, k, kd, float(drive_nm) if quiet else 0.0, quiet,
-            self._bearing, sup.code, self.ts, self._takeoff_min_samples)
+            A, k, kd, float(drive_nm) if quiet else 0.0, quiet, sup.code)
         if not adv:
             u = sup._step(k, drive_nm, h_nm if self._bearing else None, contact)
             # drive(k) acts over [t_k, t_k+1)
