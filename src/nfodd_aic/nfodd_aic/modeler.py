@@ -129,18 +129,30 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
 #: Layout of the modeler's packed counters: the last sample, the held samples still to come
 #: after a supervisor override, the held and the invalid samples so far.
 (M_K, M_HOLD_LEFT, M_HELD, M_INVALID) = range(4)
+#: Layout of the modeler's packed constants (its buffer's last array).
+(MK_ALPHA, MK_GAMMA, MK_MIN_DEN, MK_TAPS, MK_COPY_PERIOD) = range(5)
+#: Bits of the ``flags`` argument of :func:`modeler_sample`.
+(MF_VALID, MF_OVERRIDDEN, MF_ADAPTING) = (1, 2, 4)
 
 
 @njit
-def modeler_sample(A, u_um, d_um, valid, overridden, adapting, alpha, gamma, min_den, taps,
-                   copy_period):
+def modeler_sample(A, u_um, d_um, flags):
     """
     Run one sample of :meth:`AdaptiveModeler.step` (``A``: its packed buffer).
+
+    ``flags``: the MF_* bits (valid, overridden, adapting); the NLMS constants, the taps and
+    the copy period are the buffer's packed constants (MK_*): few arguments, each costs its
+    conversion on every call.
 
     The bridging of supervisor-held samples (``overridden``: this sample and the ``taps``
     after the override ends) and the counters, then :func:`modeler_guarded`. Returns (e(k) in
     um, the guard's R_* code, the weight norm, k, whether a weight snapshot is due after k).
     """
+    kc = view1(A, 7)
+    alpha, gamma, min_den = kc[MK_ALPHA], kc[MK_GAMMA], kc[MK_MIN_DEN]
+    taps, copy_period = int(kc[MK_TAPS]), int(kc[MK_COPY_PERIOD])
+    valid, overridden = (flags & MF_VALID) != 0, (flags & MF_OVERRIDDEN) != 0
+    adapting = (flags & MF_ADAPTING) != 0
     M = view1(A, 6)
     k = int(M[M_K]) + 1
     M[M_K] = k
@@ -225,10 +237,11 @@ class AdaptiveModeler:
         if old is not None:
             self.guard.events = old.events
         # the kernel's arrays in one buffer (kernels.pack_arrays); the attributes are views
-        g = self.guard
+        g, f = self.guard, self.filter
         A, v = pack_arrays([self._hp, self._tdl.buf, self._tdl.st, self.filter.w, g.gs, g.gp,
-                            self._M])
-        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M = v
+                            self._M, np.array([f.alpha, f.gamma, f.min_denominator,
+                                               c.model_taps, c.copy_period_samples])])
+        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M, _ = v
         self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
         self._tdl.rebind(tb, ts_)
         self._kargs = (A,)
@@ -267,12 +280,10 @@ class AdaptiveModeler:
         sample and the ``model_taps`` after the override ends (their regressor still holds
         drives that were not applied) are bridged the same way.
         """
-        c = self.config
-        f = self.filter
         e, code, wn, k, snap = modeler_sample(
-            self._kargs[0], drive_nm / AIC_UNIT_NM, slider_meas_nm / AIC_UNIT_NM, bool(valid),
-            bool(drive_overridden), self.adapting, f.alpha, f.gamma, f.min_denominator,
-            c.model_taps, c.copy_period_samples)
+            self._kargs[0], drive_nm / AIC_UNIT_NM, slider_meas_nm / AIC_UNIT_NM,
+            (MF_VALID if valid else 0) | (MF_OVERRIDDEN if drive_overridden else 0)
+            | (MF_ADAPTING if self.adapting else 0))
         if code:
             guard = self.guard
             ev = guard.handle(code, k, wn, self._weights_copy)
