@@ -289,8 +289,11 @@ class PlantSimNode(SampleNode):
             self.supervisor
         end = min(self.n_total, self.k + FAULT_MAX_SAMPLES)
         k = self.k
+        parked_at = None  # this fault's park (an earlier park, before a reload, does not count)
         while k < end:
-            if sup.safe_sample is not None and k > sup.safe_sample + FAULT_RUN_ON_SAMPLES:
+            if parked_at is None and sup.state == PARKED:
+                parked_at = k
+            if parked_at is not None and k > parked_at + FAULT_RUN_ON_SAMPLES:
                 break
             for pub, v in zip(publish, step(None)):
                 pub(encode_float64(v))
@@ -307,11 +310,14 @@ class PlantSimNode(SampleNode):
         st = self.supervisor.stats()
         parts = [f"fault: {self.fault_cause} at sample {self.fault_sample} "
                  f"({self.fault_sample * C.SAMPLE_PERIOD_S:.4f} s)"]
-        if st["retract_time_s"] is not None:
-            why = next((t["reason"] for t in st["transitions"] if t["to"] == "retracting"), "")
-            parts.append(f"supervisor retracted at {st['retract_time_s']:.4f} s ({why})")
-        if st["state"] == PARKED:
-            parts.append(f"head parked at {st['safe_state_time_s']:.4f} s")
+        # the latest retract and park: after a reload, the first ones were another episode
+        trs = st["transitions"][::-1]
+        retract = next((t for t in trs if t["to"] == "retracting"), None)
+        park = next((t for t in trs if t["to"] == "parked"), None)
+        if retract is not None:
+            parts.append(f"supervisor retracted at {retract['t_s']:.4f} s ({retract['reason']})")
+        if st["state"] == PARKED and park is not None:
+            parts.append(f"head parked at {park['t_s']:.4f} s")
         elif st["state"] == CONTACT:
             parts.append("head touched the disk")
         elif st["state"] == OK:
