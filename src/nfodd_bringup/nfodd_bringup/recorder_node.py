@@ -478,12 +478,6 @@ class RecorderNode(Node):
             state = "done" if self._t_end is not None else "closed"
         else:
             state = "recording" if self._total else "waiting"
-        # total 0: unbounded (the launcher never runs one)
-        status = RunStatus(state=state, recorded=self.recorded,
-                           total=0 if self.unbounded else self.n_total,
-                           wall_s=wall_s, real_time_factor=rtf, run_id=self.run_id,
-                           gaps=tuple(self.gaps), error=self.error,
-                           counts=dict(zip(self.topics, self.counts)))
         now = time.monotonic()
         last_state, last_recorded, last_gaps, last_messages = self._status_written
         messages = sum(self.counts)  # moves on while a dead node's topic holds `recorded` back
@@ -492,6 +486,12 @@ class RecorderNode(Node):
         if not (self._finished or state != last_state or progressed
                 or len(self.gaps) != last_gaps):
             return
+        # total 0: unbounded (the launcher never runs one)
+        status = RunStatus(state=state, recorded=self.recorded,
+                           total=0 if self.unbounded else self.n_total,
+                           wall_s=wall_s, real_time_factor=rtf, run_id=self.run_id,
+                           gaps=tuple(self.gaps), error=self.error,
+                           counts=dict(zip(self.topics, self.counts)))
         try:
             write_status(self.status_file, status)
             self._status_written = (state, self.recorded, len(self.gaps), messages)
