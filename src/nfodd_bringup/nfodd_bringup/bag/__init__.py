@@ -1,7 +1,7 @@
 """
 rosbag2-compatible MCAP bags: a fast writer for 10 kHz Float64 topics and a fast reader.
 
-A bag is a directory ``<bag>/`` holding ``metadata.yaml`` (rosbag2 metadata version 8, as
+A bag is a directory ``<bag>/`` holding ``metadata.yaml`` (rosbag2 metadata version 9, as
 ``ros2 bag`` of Jazzy writes and reads it) and ``<bag>_0.mcap``: profile ``ros2``, schemas
 ``ros2msg`` with the full definition text, messages ``cdr``, each channel's metadata with
 ``offered_qos_profiles`` (the YAML string rosbag2 writes) and ``topic_type_hash`` (RIHS01).
