@@ -286,6 +286,43 @@ def test_reset_model_command_during_control_freezes_first_and_the_head_flies(see
     assert r.events[T.AIC_MODEL_GUARD][1:] == []
 
 
+def test_reset_controller_after_a_freeze_is_recorded_and_the_guard_starts_over():
+    """
+    A frozen controller reset by its service: a ``reset`` record (state ok), so the recorded
+    final state is the loop's (before, the topic still said ``frozen`` after the reset).
+    """
+    from nfodd_bringup.analyse import add_guard_metrics, guard_messages
+    from nfodd_bringup.inprocess import run_inprocess
+    from nfodd_bringup.scenarios import load_scenario
+    scn = load_scenario("flying-height-1650", seed=2, duration_s=3.5)
+    scn.params["inverse_controller"].update(control_start_s=2.5)
+    r = run_inprocess(scn, commands=[(26000, "reset_model", None),
+                                     (31000, "reset_controller", None)])
+    ev = r.events[T.AIC_CONTROLLER_GUARD]
+    assert [(e[1], e[2]) for e in ev] == [(G.INITIAL, G.OK), (G.FREEZE, G.FROZEN),
+                                          (G.RECOVERED, G.FROZEN), (G.RESET, G.OK)]
+    assert ev[3][0] == 31000 and "reset while the guard was frozen" in ev[3][3]
+    m = {}
+    add_guard_metrics(m, {t: guard_messages(r.events[t])
+                          for t in (T.AIC_CONTROLLER_GUARD, T.AIC_MODEL_GUARD)})
+    assert m["aic_final_state"] == G.OK
+    assert r.stats["plant"]["contact_samples_after_takeoff"] == 0
+    # a reset while the guard is ok records nothing (test_reset_controller_during_control...)
+
+
+def test_reset_model_after_a_freeze_is_recorded():
+    m = AdaptiveModeler(ModelerConfig())
+    for k in range(50):
+        m.step(100.0 * np.sin(k), 10.0 * np.sin(k - 3))
+    m.guard.force(m.k, G.FREEZE, "test")
+    m.reset_model()
+    assert [e.action for e in m.guard_events] == [G.FREEZE, G.RESET]
+    assert m.guard_events[1].sample == 50 and m.guard.state == G.OK
+    assert G.action_record(m.guard_events[1])[2] == G.OK
+    m.reset_model()  # ok now: nothing more recorded
+    assert len(m.guard_events) == 2
+
+
 def test_reset_controller_during_control_ramps_the_drive():
     r = run(3.5, events={30000: lambda m, c: c.reset_controller()})
     assert_flying(r, floor_nm=700.0)  # (measured: ~790 nm while it re-converges)

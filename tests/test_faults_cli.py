@@ -71,6 +71,38 @@ def test_aic_switched_off_exits_4_with_one_line(tmp_path):
         f"{ev[1]['sample_index'] * C.SAMPLE_PERIOD_S:.4f} s ({ev[1]['reason']})")
 
 
+def test_a_run_that_ends_frozen_exits_0_with_a_note(tmp_path):
+    """tracking with alpha 2: the guard freezes on the first control sample and stays frozen."""
+    text = (ROOT / "src" / "nfodd_bringup" / "config" / "tracking.yaml").read_text()
+    assert "    control_start_s: 2.0\n" in text
+    scn = tmp_path / "tracking-alpha-2.yaml"
+    scn.write_text(text.replace("    control_start_s: 2.0\n",
+                                "    control_start_s: 2.0\n    controller_alpha: 2.0\n"))
+    out, js = tmp_path / "run", tmp_path / "m.json"
+    p = _nfodd("run", scn, "--duration", "2.5", "--out", out, "--json", js, "--no-report")
+    assert p.returncode == 0, p.stderr
+    notes = [ln for ln in p.stderr.splitlines() if ln.startswith("nfodd: note: the AIC froze")]
+    assert len(notes) == 1, p.stderr
+    m = json.loads(js.read_text())["metrics"]
+    assert m["aic_final_state"] == "frozen"
+    frz = [a for a in m["aic_guard_actions"] if a["action"] == "freeze"]
+    assert notes[0].startswith(f"nfodd: note: the AIC froze at {frz[-1]['t_s']:.4f} s and "
+                               "stayed frozen to the end")
+    assert "degraded" not in p.stderr
+
+
+def test_aic_frozen_reads_the_final_state():
+    from nfodd_bringup.metrics import aic_frozen
+    assert aic_frozen({}) is None and aic_frozen({"aic_final_state": "ok"}) is None
+    assert aic_frozen({"aic_final_state": "off"}) is None  # degraded: aic_degraded says so
+    acts = [{"t_s": 2.5, "loop": "controller", "action": "freeze", "state": "frozen",
+             "reason": "weights"},
+            {"t_s": 2.7, "loop": "controller", "action": "recovered", "state": "frozen",
+             "reason": "ok"}]
+    line = aic_frozen({"aic_final_state": "frozen", "aic_guard_actions": acts})
+    assert line.startswith("the AIC froze at 2.5000 s and stayed frozen") and "(weights)" in line
+
+
 def test_graph_aic_switched_off_exits_4_from_the_recorded_guard_topic(tmp_path):
     """
     The graph's degraded exit comes from the bag's /nfodd/aic/controller_guard, not a log line.

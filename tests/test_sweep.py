@@ -100,6 +100,10 @@ def test_local_cluster_one_row_per_combination(local_sweep):
     ok = df[df["adaptive_modeler.model_gamma"] == 1]
     assert set(ok["status"]) <= {"ok", "diverged"}
     assert np.isfinite(ok["model_error_db_end"]).all() and (ok["wall_s"] > 0).all()
+    # the controller guard's end state and action count (from the run's guard records)
+    assert set(ok["aic_final_state"]) <= {"ok", "frozen", "off"}
+    assert (ok["aic_guard_actions"] >= 0).all()
+    assert (ok["aic_final_state"] == "ok").sum() == (ok["aic_guard_actions"] == 0).sum()
     # the two seeds are different runs
     assert ok["model_error_db_end"].iloc[0] != ok["model_error_db_end"].iloc[1]
     # the same rows in the CSV and the Parquet table

@@ -446,8 +446,7 @@ class InverseController:
             error_floor=c.guard_error_floor_nm / C.AIC_UNIT_NM,
             saturation_samples=c.guard_saturation_samples,
             recover_samples=c.guard_recover_samples, enabled=c.guard_enabled)
-        if old is not None:
-            self.guard.events = old.events
+        G.carry_over(old, self.guard, getattr(self, "k", -1) + 1, "controller")
         # ramp the drive from where it is (a reset or a guard action must not step it)
         self._ramping = getattr(self, "last_drive_nm", 0.0) != 0.0
         self.last_drive_nm = getattr(self, "last_drive_nm", 0.0)

@@ -50,8 +50,10 @@ GUARD_CODES = {OK: 0.0, FROZEN: 1.0, OFF: 2.0}
 FREEZE, RECOVERED, DISABLE = "freeze", "recovered", "disable"
 #: The first record of a guard's event topic: its state at the start (not an action).
 INITIAL = "initial"
+#: The owner's loop was reset (its service) while the guard was frozen or off: it starts over.
+RESET = "reset"
 #: The guard's state after each action (the ``state`` of a recorded nfodd_interfaces/GuardEvent).
-STATE_AFTER = {INITIAL: OK, FREEZE: FROZEN, RECOVERED: FROZEN, DISABLE: OFF}
+STATE_AFTER = {INITIAL: OK, FREEZE: FROZEN, RECOVERED: FROZEN, DISABLE: OFF, RESET: OK}
 
 
 class GuardEvent(NamedTuple):
@@ -339,6 +341,23 @@ class DivergenceGuard:
             self.gs[S_TRIP] = k
             self.gs[S_STATE] = 1.0
         return self._act(k, action, reason)
+
+
+def carry_over(old: Optional["DivergenceGuard"], new: "DivergenceGuard", k: int,
+               what: str) -> None:
+    """
+    Give a reset loop's new guard the old one's events; record the reset if it was not ok.
+
+    A reset (the ``reset_controller`` / ``reset_model`` service) starts the guard over. If the
+    old guard was frozen or off, a :data:`RESET` action at sample ``k`` (the first sample under
+    the new guard) says so, so the recorded state (``/nfodd/aic/*_guard``) follows the loop's.
+    """
+    if old is None:
+        return
+    new.events = old.events
+    if old.state != OK:
+        new._act(k, RESET, f"{what} reset while the guard was {old.state}: the guard starts "
+                 "over")
 
 
 def initial_record(enabled: bool) -> tuple:

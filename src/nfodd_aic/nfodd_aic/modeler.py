@@ -254,9 +254,10 @@ class AdaptiveModeler:
         index. During control the inverse controller does not take the collapsed copy and
         freezes on its old one (``InverseController``).
         """
-        k = self.k
+        k, old = self.k, self.guard
         self.reset()
         self.k = k
+        G.carry_over(old, self.guard, k + 1, "model")
 
     @property
     def guard_events(self) -> list:

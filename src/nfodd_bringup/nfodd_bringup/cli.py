@@ -177,7 +177,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from . import analyse as analysemod
     from .bag import BagError, read_bag
     from .inprocess import build_stages
-    from .metrics import aic_degraded, compute_metrics, supervisor_fault, supervisor_note
+    from .metrics import (aic_degraded, aic_frozen, compute_metrics, supervisor_fault,
+                          supervisor_note)
 
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
@@ -292,6 +293,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     note = supervisor_note(metrics)
     if note:
         print(f"nfodd: note: {note}", file=sys.stderr)
+    frozen = aic_frozen(metrics)
+    if frozen:
+        print(f"nfodd: note: {frozen}", file=sys.stderr)
     if aic_off:
         print(f"nfodd: degraded: {aic_off}; the head flew on the compensator loop; bag kept at "
               f"{bag_dir}", file=sys.stderr)

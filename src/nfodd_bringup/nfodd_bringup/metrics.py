@@ -122,7 +122,7 @@ from .steps import step_metrics
 
 __all__ = ["MetricsError", "compute_metrics", "convergence_time_s", "default_aic_window",
            "loop_width_pct", "model_error_db", "as_spec", "json_safe", "supervisor_fault",
-           "supervisor_metrics", "supervisor_note", "aic_switched_off"]
+           "supervisor_metrics", "supervisor_note", "aic_switched_off", "aic_frozen"]
 
 TS = C.SAMPLE_PERIOD_S
 REV_S = 1.0 / C.SPINDLE_HZ
@@ -588,6 +588,25 @@ def aic_degraded(metrics: Mapping) -> Optional[str]:
     if not off:
         return None
     return f"AIC switched itself off at {off[0]['t_s']:.4f} s ({off[0]['reason']})"
+
+
+def aic_frozen(metrics: Mapping) -> Optional[str]:
+    """
+    One line saying the AIC ended the run frozen, from the recorded guard actions, or None.
+
+    A frozen controller is not degraded (it drives on its last good weights, and a run whose
+    loop stays stable there exits 0), but it stopped adapting: a tracking or flying-height
+    figure of such a run is the last good weights', not the adaptive loop's. ``None`` unless
+    ``metrics["aic_final_state"]`` is ``frozen``; the line names the last controller freeze.
+    """
+    if metrics.get("aic_final_state") != "frozen":
+        return None
+    frz = [a for a in metrics.get("aic_guard_actions") or []
+           if a["loop"] == "controller" and a["action"] == "freeze"]
+    if not frz:
+        return "the AIC ended the run frozen (its adaptation stopped)"
+    return (f"the AIC froze at {frz[-1]['t_s']:.4f} s and stayed frozen to the end "
+            f"({frz[-1]['reason']}): the controller drove on its last good weights")
 
 
 def supervisor_note(metrics: Mapping) -> Optional[str]:

@@ -134,6 +134,11 @@ def run_one(task: Mapping[str, Any]) -> dict:
         row.update({k: float(v) for k, v in metrics.items()
                     if not k.startswith("_") and isinstance(v, (int, float))})
         row.update(extra)
+        # the controller guard at the end (ok / frozen / off) and its number of actions
+        from nfodd_common.topics import AIC_CONTROLLER_GUARD
+        ctrl_guard = result.events.get(AIC_CONTROLLER_GUARD) or []
+        row["aic_final_state"] = ctrl_guard[-1][2] if ctrl_guard else ""
+        row["aic_guard_actions"] = float(max(0, len(ctrl_guard) - 1))
         row["missing_metrics"] = ", ".join(m.split(":", 1)[0] for m in metrics.get("_missing", []))
     except Exception as exc:  # noqa: BLE001 - a failing run is a row, not the end of the sweep
         row["status"] = STATUS_FAILED
