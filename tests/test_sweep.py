@@ -324,3 +324,16 @@ def test_divergence_is_non_finite_signals_metrics_or_contact_after_takeoff():
     # convergence is undefined (not diverged) when the run ends before control starts
     assert S.divergence_reasons(scn, Result(), {"convergence_time_s": math.nan},
                                 {"touchdown_time_s": math.nan}) == []
+
+
+def test_an_aic_that_switched_itself_off_is_a_degraded_row_not_diverged():
+    """The clipping slider LDV: AIC off at 0.064 s, so no convergence: degraded, cause first."""
+    from nfodd_bringup.scenarios import load_scenario
+    scn = load_scenario(str(ROOT / "src" / "nfodd_bringup" / "config" / "faults"
+                            / "fault-ldv-saturation.yaml"), duration_s=3.0)
+    row = S.run_one({"run_id": "x", "scenario": scn.name, "seed": scn.seed, "duration_s": 3.0,
+                     "params": {}, "scenario_json": scn.to_json()})
+    assert row["status"] == S.STATUS_DEGRADED, row["error"]
+    assert row["error"].startswith("AIC switched itself off at 0.0640 s"), row["error"]
+    assert "convergence_time_s is nan" in row["error"]
+    assert row["aic_final_state"] == "off" and row["aic_guard_actions"] == 1.0

@@ -39,7 +39,13 @@ def error_text(exc: BaseException) -> str:
 
 def divergence_reasons(scn, result, metrics: Mapping[str, Any], extra: Mapping[str, Any]
                        ) -> List[str]:
-    """Why a run that finished is not a valid result (empty: it is)."""
+    """
+    Why a run that finished is not a valid result (empty: it is).
+
+    A reason starting "non-finite" (a signal) or "contact" makes the run diverged whatever its
+    AIC did; a non-finite metric (e.g. no convergence) does not when the AIC switched itself
+    off (:func:`run_one`: degraded).
+    """
     import numpy as np
 
     from nfodd_common import constants as C
@@ -129,8 +135,16 @@ def run_one(task: Mapping[str, Any]) -> dict:
             row["bag"] = task["bag_dir"]
         from ..metrics import aic_switched_off
         off = aic_switched_off(result.stats.get("controller_guard_events", ()))
-        row["status"] = STATUS_DIVERGED if reasons else (STATUS_DEGRADED if off else STATUS_OK)
-        row["error"] = "; ".join(reasons) or (off or "")
+        # an AIC that switched itself off leaves metrics such as the convergence time
+        # undefined: that run is degraded (the cause first), unless its signals went
+        # non-finite or the head touched the disk (diverged whatever the AIC did)
+        hard = [r for r in reasons if r.startswith(("non-finite", "contact"))]
+        if hard or (reasons and not off):
+            row["status"], row["error"] = STATUS_DIVERGED, "; ".join(reasons)
+        elif off:
+            row["status"], row["error"] = STATUS_DEGRADED, "; ".join([off, *reasons])
+        else:
+            row["status"], row["error"] = STATUS_OK, ""
         row.update({k: float(v) for k, v in metrics.items()
                     if not k.startswith("_") and isinstance(v, (int, float))})
         row.update(extra)
