@@ -37,9 +37,10 @@ gap_timeout_s.
 Run identity and alignment: the recorder joins the run like every node
 (:class:`~nfodd_ros.membership.RunMembership`, before it subscribes; it refuses a run of
 another run id) and records the run id. A per-sample topic that stops for
-``gap_timeout_s`` while another goes on, and whose publisher is dead or stopped (it lost its
-liveliness, :data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S`, or disappeared: a
-publisher that is only slow on a loaded machine is not a gap), is a *gap*; messages beyond a
+``gap_timeout_s`` while the run goes on without it, and whose publisher is dead or stopped (it
+lost its liveliness, :data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S`, or disappeared:
+a publisher that is only slow on a loaded machine is not a gap), is a *gap*
+(:mod:`.sample_gaps` has the rule); messages beyond a
 topic's expected count (samples(duration_s), plus the L initial drives on the drive topic) are
 a *misalignment*. Each is logged (one line), listed in the status file's ``gaps`` and in the
 bag's custom data (``sample_gaps``, a JSON list), so the analysis can refuse to line the topics up.
@@ -73,6 +74,7 @@ from nfodd_ros.watch import RateLimitedLog, WaitingLogger, steady_timer
 from . import bag as bagmod
 from .recording import run_custom_data
 from .run_status import RunStatus, write_status
+from .sample_gaps import GapWatch
 from .scenarios import Scenario, load_scenario
 
 RECORDER_PARAMS = (
@@ -161,9 +163,10 @@ class RecorderNode(Node):
         self.extra = [0] * len(self.topics)
         self._allowed_extra = [C.DRIVE_LATENCY_SAMPLES if t == T.PZT_DRIVE else 0
                                for t in self.topics]
-        self._last_change = [(0, time.monotonic())] * len(self.topics)
-        self._max_at_change = [0] * len(self.topics)
-        self._gap_timeout = float(p["gap_timeout_s"])
+        # the gap rule (sample_gaps.GapWatch): a stop of L + one credit period is no gap
+        self._gap_watch = GapWatch(self.topics, self.n_total, float(p["gap_timeout_s"]),
+                                   C.DRIVE_LATENCY_SAMPLES + int(p["credit_period_samples"]),
+                                   time.monotonic())
         #: per-sample subscriptions, and the topics whose publishers all lost liveliness
         self._subs: list = []
         self._not_alive: set = set()
@@ -289,23 +292,9 @@ class RecorderNode(Node):
         self.get_logger().warning(line)
 
     def _check_gaps(self) -> None:
-        """Report a topic still for gap_timeout_s while another went on, its publisher down."""
-        now = time.monotonic()
-        top = max(self.counts)
-        for i, c in enumerate(self.counts):
-            last, t = self._last_change[i]
-            if c != last:
-                self._last_change[i] = (c, now)
-                self._max_at_change[i] = top
-                continue
-            if (i in self._gapped or c >= self.n_total or now - t < self._gap_timeout
-                    or top <= self._max_at_change[i] or not self._publisher_down(i)):
-                continue
-            self._gapped.add(i)
-            j = self.counts.index(top)
-            self._report_gap(f"sample gap: {self.topics[i]} stopped at sample {c} for "
-                             f"{now - t:.1f} s while {self.topics[j]} went on to sample {top} "
-                             "(its publisher lost its liveliness or left)")
+        """Report a topic still for gap_timeout_s while the run went on, its publisher down."""
+        for line in self._gap_watch.check(self.counts, time.monotonic(), self._publisher_down):
+            self._report_gap(line)
 
     def _check_extra(self) -> None:
         for i, x in enumerate(self.extra):
