@@ -15,8 +15,31 @@ import time
 import numpy as np
 
 
+def clear_caches() -> int:
+    """
+    Delete the numba cache files of the installed packages; return how many.
+
+    numba checks a cached kernel against its own module's source only: a kernel whose callee in
+    another module changed (e.g. nfodd_common.kernels) would load stale code. This runs once
+    per build, so every kernel is compiled from the sources just installed.
+    """
+    import importlib.util
+    from pathlib import Path
+    n = 0
+    for pkg in ("nfodd_common", "nfodd_plant_sim", "nfodd_sensors", "nfodd_aic", "nfodd_bringup"):
+        spec = importlib.util.find_spec(pkg)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        for d in spec.submodule_search_locations:
+            for f in Path(d).rglob("__pycache__/*.nb[ic]"):
+                f.unlink()
+                n += 1
+    return n
+
+
 def main() -> int:
     t0 = time.perf_counter()
+    clear_caches()
     from nfodd_aic.guard import DivergenceGuard
     from nfodd_aic.preview import RevolutionPreview
     from nfodd_aic.modeler import _DcBlocker
@@ -28,12 +51,26 @@ def main() -> int:
     from nfodd_plant_sim.disk import Disk, DiskConfig
     from nfodd_plant_sim.head import DirectFormFilter, HeadConfig, HeadLoop
     from nfodd_plant_sim.hysteresis import PrandtlIshlinskii
+    from nfodd_plant_sim.plant import PlantSim, plant_advance_packed
     from nfodd_plant_sim.supervisor import Supervisor
     from nfodd_sensors.ldv import Ldv
 
-    # the four cores as both backends run them (plant, sensors, modeler, controller kernels)
+    # the four cores as both backends run them: the in-process runner's compiled block loop
+    # (run_block) and, per sample, the cores' step methods as the nodes call them (each tries
+    # its compiled common sample first, then its Python path)
     for name in SCENARIOS:
         run_inprocess(load_scenario(name, duration_s=0.01))
+        run_inprocess(load_scenario(name, duration_s=0.01), per_sample=True)
+    # past the first flutter / noise block refills, through control (harmonic gains, model
+    # copies, snapshots) and a controller reset: the Python paths' own kernel calls
+    scn = load_scenario("flying-height-1650", duration_s=0.9)
+    scn.params.setdefault("inverse_controller", {}).update(identification_end_s=0.2,
+                                                           control_start_s=0.3)
+    for per_sample in (False, True):
+        run_inprocess(scn, per_sample=per_sample, commands=[(6000, "reset_controller", None)])
+    plant = PlantSim()
+    A, closed, olg, hw0 = plant._args
+    plant_advance_packed(A, closed, olg, hw0, 2, 0.0)  # a supervisor sample's second half
     # the per-sample wrappers the cores' own tests and tools call
     SosFilter([[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]]).step(1.0)
     PrandtlIshlinskii(1.0, [0.1], [0.5]).step(1.0)

@@ -40,7 +40,7 @@ import numpy as np
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.constants import AIC_UNIT_NM
-from nfodd_common.kernels import dot, njit, pack_arrays, view1, view2
+from nfodd_common.kernels import dot, njit, np_sum, pack_arrays, packed_field, view1, view2
 from nfodd_common.params import param
 
 from . import guard as G
@@ -254,9 +254,39 @@ def controller_step(F, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo, 
     return drive, F[F_X], e_s
 
 
-#: Index of each array in the controller's packed buffer (:meth:`InverseController._pack`).
+#: Index of each array in the controller's packed buffer (:meth:`InverseController._pack`):
+#: ... the guard's state and parameters, the per-sample state of :meth:`InverseController.step`
+#: (Q_*) and the training signal's block and position (training.TrainingSignal).
 (A_F, A_PV, A_MARKS, A_PVBUF, A_XBUF, A_XST, A_ABUF, A_AST, A_FBUF, A_FST, A_FIFO, A_MC, A_W,
- A_HARM, A_KC, A_GS, A_GP) = range(17)
+ A_HARM, A_KC, A_GS, A_GP, A_Q, A_TBLK, A_TST, A_PEND_W, A_PEND_K, A_GOOD) = range(23)
+#: ... then the queued model copies (a ring of PENDING_MAX weight vectors and the samples they
+#: fall due) and the guard's fallback snapshots (rows 0, 1: the last two, oldest first; row 2:
+#: this sample's, taken before its update), each row C_hat's weights, the bias weight and the
+#: harmonic channels' (cos, sin) weights.
+PENDING_MAX = 16
+#: Layout of the controller's packed per-sample state (A_Q; properties of the class keep the
+#: attribute names): the last sample, the held samples to come after a supervisor override,
+#: the held and invalid samples, the current invalid run, the last valid disk and slider
+#: measurements, the gap average, the tracking gap (NaN: not taken yet), the setpoint, the
+#: phase's span [lo, hi) of drive samples and its PH_* code, the sample the first queued model
+#: copy falls due (Q_NONE: none), the harmonic gains stale, ramping, the last drive, the last
+#: system error (nm), the drive-limited samples; then the configuration the compiled sample
+#: needs: whether it may run (not hysteresis mode, noise training), tracking mode, and the
+#: first sample of control_start_s (the tracking gap is taken there); the queued model copies'
+#: ring (head, count), guard_model_ratio (0: no check), the fallback snapshots kept (0 ... 2) and
+#: the sample of each.
+(Q_K, Q_HOLD_LEFT, Q_HELD, Q_INVALID, Q_INVALID_RUN, Q_LAST_DISK, Q_LAST_SLIDER, Q_FH_AVG,
+ Q_TRACK_GAP, Q_SETPOINT, Q_PH_LO, Q_PH_HI, Q_PH_CODE, Q_NEXT_DUE, Q_HARM_STALE, Q_RAMPING,
+ Q_LAST_DRIVE, Q_LAST_ES, Q_LIMITED, Q_FAST_OK, Q_TRACKING, Q_TRACK_FROM, Q_PEND_HEAD, Q_PEND_N,
+ Q_MODEL_RATIO, Q_GOOD_N, Q_GOOD_K0, Q_GOOD_K1) = range(28)
+Q_NONE = 1.0e18
+#: Phases of :meth:`InverseController.phase` and their codes (Q_PH_CODE).
+PHASES = ("identify", "open_loop", "control", "idle")
+PH_IDENTIFY, PH_OPEN_LOOP, PH_CONTROL, PH_IDLE = 0.0, 1.0, 2.0, 3.0
+_PHASE_CODES = {p: float(i) for i, p in enumerate(PHASES)}
+#: What :func:`controller_fast` did: declined (nothing changed), the whole sample, or all but
+#: the guard's action (its R_* code is for :meth:`InverseController._guard_action`).
+CTRL_DECLINED, CTRL_DONE, CTRL_GUARD = 0, 1, 2
 
 
 @njit
@@ -336,6 +366,144 @@ def controller_finish_packed(A, k, drive_um, e_s, control, drives, other_nm, pre
 
 
 @njit
+def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity, overridden):
+    """
+    Run the common sample of :meth:`InverseController.step` compiled, or decline it untouched.
+
+    Declines (CTRL_DECLINED, nothing changed) when the sample needs the Python step: an
+    invalid LDV sample, a supervisor override or the held samples after one, a model copy
+    the guard refuses (or two falling due at once), the edge of the phase's span, the
+    tracking gap being taken, stale harmonic gains, a training block to refill, or a mode it
+    does not handle (hysteresis, PRBS training). A model copy falling due and the guard's
+    fallback snapshot are taken here as the Python step takes them. Else it runs the whole
+    sample (prologue, :func:`controller_sample_packed`, counters) and returns CTRL_DONE, or
+    CTRL_GUARD when the guard reported an action (:meth:`InverseController._guard_action`
+    records it). Returns (status, drive_nm, command_nm, system_error_nm, PH_* code, R_* code,
+    weight norm).
+    """
+    Q = view1(A, A_Q)
+    kc = view1(A, A_KC)
+    j = k + int(kc[K_LATENCY])
+    if (Q[Q_FAST_OK] == 0.0 or validity != 0 or overridden or Q[Q_HOLD_LEFT] != 0.0
+            or not (Q[Q_PH_LO] <= j < Q[Q_PH_HI])):
+        return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+    tracking = Q[Q_TRACKING] != 0.0
+    if tracking and math.isnan(Q[Q_TRACK_GAP]) and k >= Q[Q_TRACK_FROM]:
+        return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+    tst = view1(A, A_TST)
+    tblk = view1(A, A_TBLK)
+    pos = int(tst[0])
+    if pos >= tblk.size:
+        return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+    gs = view1(A, A_GS)
+    gp = view1(A, A_GP)
+    g_state = gs[G.S_STATE]
+    phase = Q[Q_PH_CODE]
+    control = phase == PH_CONTROL
+    drives = control and g_state != 2.0
+    adapt = drives and g_state == 0.0
+    snap = adapt and gp[G.P_ENABLED] != 0.0 and (
+        gs[G.S_START] < 0.0 or (k - int(gs[G.S_START])) % int(gp[G.P_SNAP]) == 0)
+    take = Q[Q_NEXT_DUE] <= k  # a model copy falls due (InverseController._take_model_copy)
+    if take:
+        pk = view1(A, A_PEND_K)
+        head = int(Q[Q_PEND_HEAD])
+        if Q[Q_PEND_N] > 1.0 and pk[(head + 1) % pk.size] <= k:
+            return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+        ratio = Q[Q_MODEL_RATIO]
+        if ratio > 0.0 and control and g_state != 2.0:
+            mc = view1(A, A_MC)
+            new_w = view1(A, A_PEND_W)[head * mc.size:(head + 1) * mc.size]
+            old = math.sqrt(dot(mc, mc))
+            new = math.sqrt(dot(new_w, new_w))
+            if old > 0.0 and not new >= ratio * old:
+                return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+    if drives and kc[K_HARMONICS] != 0.0 and (Q[Q_HARM_STALE] != 0.0 or take):
+        return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+    if take:
+        pk = view1(A, A_PEND_K)
+        head = int(Q[Q_PEND_HEAD])
+        mc = view1(A, A_MC)
+        mc[:] = view1(A, A_PEND_W)[head * mc.size:(head + 1) * mc.size]
+        view1(A, A_F)[F_MODEL_SUM] = np_sum(mc)
+        Q[Q_HARM_STALE] = 1.0
+        head = (head + 1) % pk.size
+        Q[Q_PEND_HEAD] = head
+        Q[Q_PEND_N] -= 1.0
+        Q[Q_NEXT_DUE] = pk[head] if Q[Q_PEND_N] > 0.0 else Q_NONE
+    good = view2(A, A_GOOD)
+    if snap:
+        # the fallback copy is taken before this sample's update (InverseController._snapshot)
+        _good_row(A, good[2])
+    # a valid sample, not held: what the Python step does on it
+    Q[Q_K] = k
+    Q[Q_INVALID_RUN] = 0.0
+    Q[Q_LAST_DISK] = disk_meas_nm
+    Q[Q_LAST_SLIDER] = slider_meas_nm
+    fh = slider_meas_nm - disk_meas_nm
+    Q[Q_FH_AVG] += (fh - Q[Q_FH_AVG]) * 0.01
+    if tracking:
+        gap = Q[Q_FH_AVG] if math.isnan(Q[Q_TRACK_GAP]) else Q[Q_TRACK_GAP]
+    else:
+        gap = Q[Q_SETPOINT]
+    training = tblk[pos]  # one draw per sample, whatever the phase
+    tst[0] = pos + 1
+    tst[1] += 1.0
+    other = training if phase == PH_IDENTIFY else 0.0
+    flags = STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND
+    if adapt:
+        flags |= FL_ADAPT
+    if control:
+        flags |= FL_CONTROL
+    if drives:
+        flags |= FL_DRIVES
+    flags |= FL_WATCH
+    if spindle_index > 0.5:
+        flags |= FL_INDEX
+    if Q[Q_RAMPING] != 0.0:
+        flags |= FL_RAMPING
+    drive, x, e_s, limited, ramping, code, wn = controller_sample_packed(
+        A, flags, k, disk_meas_nm, slider_meas_nm, 0.0, gap, other, Q[Q_LAST_DRIVE])
+    if code == G.R_SNAP:
+        _push_good(Q, good, k)
+        code = G.R_NONE
+    if limited:
+        Q[Q_LIMITED] += 1.0
+    Q[Q_RAMPING] = 1.0 if ramping else 0.0
+    Q[Q_LAST_DRIVE] = drive
+    es_nm = e_s * AIC_UNIT_NM
+    Q[Q_LAST_ES] = es_nm
+    return (CTRL_GUARD if code != G.R_NONE else CTRL_DONE), drive, x * AIC_UNIT_NM, es_nm, \
+        phase, code, wn
+
+
+@njit
+def _good_row(A, row):
+    """Copy C_hat's weights, the bias weight and the harmonic weights into ``row``."""
+    w = view1(A, A_W)
+    n = w.size
+    row[:n] = w
+    row[n] = view1(A, A_F)[F_DC_WEIGHT]
+    harm = view2(A, A_HARM)
+    for i in range(harm.shape[0]):
+        row[n + 1 + 2 * i] = harm[i, 0]
+        row[n + 2 + 2 * i] = harm[i, 1]
+
+
+@njit
+def _push_good(Q, good, k):
+    """Keep row 2 of ``good`` as the newest fallback snapshot, of sample k (the last two)."""
+    n = int(Q[Q_GOOD_N])
+    if n == 2:
+        good[0, :] = good[1, :]
+        Q[Q_GOOD_K0] = Q[Q_GOOD_K1]
+        n = 1
+    good[n, :] = good[2, :]
+    Q[Q_GOOD_K0 + n] = k
+    Q[Q_GOOD_N] = n + 1
+
+
+@njit
 def harmonic_step(harm, pv, k, e_s, latency):
     """
     Spindle-synchronous assist: adapt the channels on e_s(k), return their drive for k + L.
@@ -373,7 +541,60 @@ def _first_sample_at(t_s: float) -> int:
 
 
 class InverseController:
-    """C_hat(z) with its filtered-x training; ``step`` once per sample."""
+    """
+    C_hat(z) with its filtered-x training; ``step`` once per sample.
+
+    A sample is one compiled call (:func:`controller_fast`) when it is a common one; the rest
+    (invalid or held samples, model copies, phase edges, guard snapshots and actions) runs the
+    Python step below on the same packed state.
+    """
+
+    k = packed_field("_P", Q_K, int, doc="index of the last sample processed")
+    _hold_left = packed_field("_P", Q_HOLD_LEFT, int)
+    held_samples = packed_field("_P", Q_HELD, int)
+    invalid_samples = packed_field("_P", Q_INVALID, int)
+    _invalid_run = packed_field("_P", Q_INVALID_RUN, int)
+    _last_disk_nm = packed_field("_P", Q_LAST_DISK, float)
+    _last_slider_nm = packed_field("_P", Q_LAST_SLIDER, float)
+    _fh_avg = packed_field("_P", Q_FH_AVG, float)
+    _tracking_gap_nm = packed_field("_P", Q_TRACK_GAP, float, math.nan)
+    setpoint_nm = packed_field("_P", Q_SETPOINT, float, doc="flying-height setpoint (nm)")
+    _ph_lo = packed_field("_P", Q_PH_LO, int)
+    _ph_hi = packed_field("_P", Q_PH_HI, int)
+    _harm_stale = packed_field("_P", Q_HARM_STALE, bool)
+    _ramping = packed_field("_P", Q_RAMPING, bool)
+    last_drive_nm = packed_field("_P", Q_LAST_DRIVE, float, doc="the last drive (nm)")
+    last_system_error_nm = packed_field("_P", Q_LAST_ES, float,
+                                        doc="system error of the last sample (nm)")
+    drive_limited_samples = packed_field("_P", Q_LIMITED, int)
+
+    @property
+    def _ph_val(self) -> str:
+        return PHASES[int(self._P[Q_PH_CODE])]
+
+    @_ph_val.setter
+    def _ph_val(self, phase: str) -> None:
+        self._P[Q_PH_CODE] = _PHASE_CODES[phase]
+
+    @property
+    def control_enabled(self) -> bool:
+        """AIC drives the PZT once control_start_s is reached (a run-time switch)."""
+        return self._control_enabled
+
+    @control_enabled.setter
+    def control_enabled(self, value: bool) -> None:
+        self._control_enabled = bool(value)
+        self._P[Q_PH_HI] = 0.0  # the phase's span is looked up again
+
+    @property
+    def identification_forced(self) -> Optional[bool]:
+        """Force (True) or suppress (False) the identification phase; None: the schedule."""
+        return self._identification_forced
+
+    @identification_forced.setter
+    def identification_forced(self, value: Optional[bool]) -> None:
+        self._identification_forced = value
+        self._P[Q_PH_HI] = 0.0  # the phase's span is looked up again
 
     def __init__(self, config: Optional[ControllerConfig] = None, seed: int = 0):
         self.config = config or ControllerConfig()
@@ -386,9 +607,19 @@ class InverseController:
     def reset(self) -> None:
         c = self.config
         self._F = np.zeros(8)  # packed scalars of controller_step (F_*)
+        keep = getattr(self, "last_drive_nm", 0.0)  # reset_controller ramps from it
+        self._P = np.zeros(Q_GOOD_K1 + 1)  # packed per-sample state (Q_*)
+        self._P[Q_LAST_DRIVE] = keep
+        self._P[Q_NEXT_DUE] = Q_NONE
+        self._P[Q_FAST_OK] = c.mode != "hysteresis" and c.training_kind == "noise"
+        self._P[Q_TRACKING] = c.mode == "tracking"
+        self._P[Q_TRACK_FROM] = _first_sample_at(c.control_start_s)
+        self._P[Q_MODEL_RATIO] = c.guard_model_ratio if c.guard_enabled else 0.0
+        # the queued model copies (queue_model_weights): a ring, packed for controller_fast
+        self._pend_w = np.zeros(PENDING_MAX * C.MODEL_TAPS)  # slot i: [i * taps, (i + 1) * taps)
+        self._pend_k = np.zeros(PENDING_MAX)
         self.reset_controller()
         self.model_copy = np.zeros(C.MODEL_TAPS)
-        self._pending: list[tuple[int, np.ndarray]] = []
         self._x_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS,
                                        c.reference_delay_samples + 1))
         self._preview = RevolutionPreview(c.reference_delay_samples, c.preview_average_revs,
@@ -400,7 +631,7 @@ class InverseController:
             seed=self._seed)
         self.setpoint_nm = c.setpoint_nm
         self.control_enabled = c.control_enabled
-        self.identification_forced: Optional[bool] = None  # None: follow the schedule
+        self.identification_forced = None  # None: follow the schedule
         self._tracking_gap_nm: Optional[float] = None
         self._fh_avg = 0.0
         self._F[F_DISK_AVG] = 0.0
@@ -433,6 +664,9 @@ class InverseController:
         self._harm = np.zeros((n, 5))
         self.harmonic_weights = self._harm[:, 0:2]
         self._harm_orders = np.arange(1, n + 1, dtype=float)
+        # the guard's fallback snapshots (rows: the two kept, this sample's; _good_row)
+        self._good = np.zeros((3, c.controller_taps + 1 + 2 * n))
+        self._P[Q_GOOD_N] = 0.0
         self._kargs = None
         self._harm_stale = True  # recompute P_hat's gain at the harmonics before the next use
         self.last_system_error_nm = 0.0
@@ -487,12 +721,15 @@ class InverseController:
                        c.guard_slew_nm], dtype=float)
         g = self.guard
         xt, xa, xf = self._x_tdl, self._xac_tdl, self._xf_tdl
+        tr = self._training
         A, v = pack_arrays([self._F, pv.pv, pv.marks, pv.buf, xt.buf, xt.st, xa.buf, xa.st,
                             xf.buf, xf.st, self._fifo, self.model_copy, f.w, self._harm, kc,
-                            g.gs, g.gp])
+                            g.gs, g.gp, self._P, tr.blk, tr.tst, self._pend_w, self._pend_k,
+                            self._good])
         # from here on every part of the state is a view of A (the kernel's one argument)
         (self._F, pv.pv, pv.marks, pv.buf, xtb, xts, xab, xas, xfb, xfs, self._fifo,
-         self.model_copy, f._w, self._harm, _, g.gs, g.gp) = v
+         self.model_copy, f._w, self._harm, _, g.gs, g.gp, self._P, tr.blk, tr.tst,
+         self._pend_w, self._pend_k, self._good) = v
         xt.rebind(xtb, xts)
         xa.rebind(xab, xas)
         xf.rebind(xfb, xfs)
@@ -538,8 +775,17 @@ class InverseController:
         It becomes the model copy before sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES``
         (a fixed, deterministic schedule).
         """
-        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES,
-                              np.array(weights_um, dtype=float)))
+        P = self._P
+        n = int(P[Q_PEND_N])
+        if n == PENDING_MAX:
+            raise RuntimeError(f"inverse controller: more than {PENDING_MAX} model copies queued "
+                               "(the modeler's snapshots are not being taken)")
+        slot = (int(P[Q_PEND_HEAD]) + n) % PENDING_MAX
+        n_w = C.MODEL_TAPS
+        self._pend_w[slot * n_w:(slot + 1) * n_w] = np.asarray(weights_um, dtype=float)
+        self._pend_k[slot] = sample_index + C.MODEL_COPY_LATENCY_SAMPLES
+        P[Q_PEND_N] = n + 1
+        P[Q_NEXT_DUE] = self._pend_k[int(P[Q_PEND_HEAD])]
 
     def _take_model_copy(self, k: int, w: np.ndarray) -> None:
         """Use a new model copy, unless it collapsed during control (a reset model)."""
@@ -626,6 +872,20 @@ class InverseController:
         usual. Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for
         sample k + L; command and system error are the values of sample k.
         """
+        if self._kargs is not None:
+            st, drive, x_nm, es_nm, ph, code, wn = controller_fast(
+                self._kargs[0], int(k), float(disk_meas_nm), float(slider_meas_nm),
+                float(spindle_index), int(validity), bool(drive_overridden))
+            if st != CTRL_DECLINED:
+                if st == CTRL_GUARD:
+                    self._guard_action(k, code, wn, None)
+                return drive, x_nm, es_nm, PHASES[int(ph)]
+        return self._python_step(k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
+                                 drive_overridden)
+
+    def _python_step(self, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
+                     drive_overridden) -> tuple:
+        """Run a sample :func:`controller_fast` declines (the reference of its compiled path)."""
         c = self.config
         self.k = k
         unit = C.AIC_UNIT_NM
@@ -661,8 +921,14 @@ class InverseController:
             fh = slider_meas_nm - disk_meas_nm
             self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap (tracking)
         watch = valid and not held  # adapt and guard on this sample
-        while self._pending and self._pending[0][0] <= k:
-            self._take_model_copy(k, self._pending.pop(0)[1])
+        P = self._P
+        while P[Q_PEND_N] > 0 and self._pend_k[int(P[Q_PEND_HEAD])] <= k:
+            head = int(P[Q_PEND_HEAD])
+            w = self._pend_w[head * C.MODEL_TAPS:(head + 1) * C.MODEL_TAPS].copy()
+            P[Q_PEND_HEAD] = head = (head + 1) % PENDING_MAX
+            P[Q_PEND_N] -= 1
+            P[Q_NEXT_DUE] = self._pend_k[head] if P[Q_PEND_N] > 0 else Q_NONE
+            self._take_model_copy(k, w)
 
         # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
         hyst = c.mode == "hysteresis"
@@ -722,15 +988,43 @@ class InverseController:
         if limited:
             self.drive_limited_samples += 1
         if code:
-            ev = guard.handle(code, k, wn, None if pre is None else (lambda: pre))
-            if ev is not None and ev.action == G.FREEZE:
-                self._restore(guard.last_good())
-                self._ramping = True
-            elif ev is not None and ev.action == G.DISABLE:
-                self._ramping = True
+            self._guard_action(k, code, wn, pre)
         self.last_drive_nm = drive
         self.last_system_error_nm = e_s * unit
         return drive, x * unit, e_s * unit, phase
+
+    def _guard_action(self, k: int, code: int, wn: float, pre) -> None:
+        """Record the guard's R_* ``code`` of sample k and act on it (fall back, ramp)."""
+        guard = self.guard
+        P, good = self._P, self._good
+        if code == G.R_SNAP:
+            if pre is not None:  # kept in the packed rows, as controller_fast keeps it
+                w, dc, harm = pre
+                good[2, :w.size] = w
+                good[2, w.size] = dc
+                good[2, w.size + 1:] = np.asarray(harm, dtype=float).ravel()
+                n = int(P[Q_GOOD_N])
+                if n == 2:
+                    good[0] = good[1]
+                    P[Q_GOOD_K0] = P[Q_GOOD_K1]
+                    n = 1
+                good[n] = good[2]
+                P[Q_GOOD_K0 + n] = k
+                P[Q_GOOD_N] = n + 1
+            return
+        # the fallback snapshots, as the guard keeps them (oldest first; _snapshot's form)
+        nw = self.filter.w.size
+        guard._good = [(int(P[Q_GOOD_K0 + i]),
+                        (good[i, :nw].copy(), float(good[i, nw]),
+                         [list(good[i, nw + 1 + 2 * j:nw + 3 + 2 * j])
+                          for j in range(self._harm.shape[0])]))
+                       for i in range(int(P[Q_GOOD_N]))]
+        ev = guard.handle(code, k, wn, None)
+        if ev is not None and ev.action == G.FREEZE:
+            self._restore(guard.last_good())
+            self._ramping = True
+        elif ev is not None and ev.action == G.DISABLE:
+            self._ramping = True
 
     def _harmonic_gains(self) -> None:
         """P_hat copy's response G_h at the harmonics and the channels' NLMS steps."""

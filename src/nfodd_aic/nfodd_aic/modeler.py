@@ -127,8 +127,13 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
 
 
 #: Layout of the modeler's packed counters: the last sample, the held samples still to come
-#: after a supervisor override, the held and the invalid samples so far.
-(M_K, M_HOLD_LEFT, M_HELD, M_INVALID) = range(4)
+#: after a supervisor override, the held and the invalid samples so far, whether it adapts and
+#: the last modelling error (nm), and the guard's fallback snapshots kept in the buffer (A_GOOD):
+#: how many (0 ... 2) and the sample of each, oldest first.
+(M_K, M_HOLD_LEFT, M_HELD, M_INVALID, M_ADAPTING, M_LAST_E, M_GOOD_N, M_GOOD_K0,
+ M_GOOD_K1) = range(9)
+#: Index of the guard's two fallback snapshots (rows, oldest first) in the modeler's buffer.
+A_GOOD = 8
 #: Layout of the modeler's packed constants (its buffer's last array).
 (MK_ALPHA, MK_GAMMA, MK_MIN_DEN, MK_TAPS, MK_COPY_PERIOD) = range(5)
 #: Bits of the ``flags`` argument of :func:`modeler_sample`.
@@ -168,6 +173,39 @@ def modeler_sample(A, u_um, d_um, flags):
     return e, code, wn, k, (k + 1) % copy_period == 0
 
 
+@njit
+def modeler_fast(A, drive_nm, slider_meas_nm, flags):
+    """
+    Compute sample k of :meth:`AdaptiveModeler.step` (all of it but the guard's Python part).
+
+    ``flags``: MF_VALID / MF_OVERRIDDEN (the adapting bit is the buffer's, M_ADAPTING).
+    The guard's fallback snapshot (R_SNAP) is kept here, in the buffer (A_GOOD, as
+    :meth:`DivergenceGuard.handle` keeps it: the last two, oldest first). Returns (e(k) in nm,
+    the guard's R_* code, the weight norm, k, whether a weight snapshot is due after k); a
+    code (a guard action) or a snapshot is the owner's to handle (:meth:`_after`).
+    """
+    M = view1(A, 6)
+    if M[M_ADAPTING] != 0.0:
+        flags |= MF_ADAPTING
+    e, code, wn, k, snap = modeler_sample(A, drive_nm / AIC_UNIT_NM,
+                                          slider_meas_nm / AIC_UNIT_NM, flags)
+    if code == G.R_SNAP:
+        good = view2(A, A_GOOD)
+        w = view1(A, 3)
+        n = int(M[M_GOOD_N])
+        if n == 2:
+            good[0, :] = good[1, :]
+            M[M_GOOD_K0] = M[M_GOOD_K1]
+            n = 1
+        good[n, :] = w
+        M[M_GOOD_K0 + n] = k
+        M[M_GOOD_N] = n + 1
+        code = G.R_NONE
+    e_nm = e * AIC_UNIT_NM
+    M[M_LAST_E] = e_nm
+    return e_nm, code, wn, k, snap
+
+
 class _DcBlocker:
     """y(k) = x(k) - x(k-1) + r y(k-1), a first-order high-pass with its zero at DC."""
 
@@ -202,6 +240,8 @@ class AdaptiveModeler:
     _hold_left = packed_field("_M", M_HOLD_LEFT, int)
     held_samples = packed_field("_M", M_HELD, int)
     invalid_samples = packed_field("_M", M_INVALID, int)
+    adapting = packed_field("_M", M_ADAPTING, bool, doc="P_hat adapts (while its guard is ok)")
+    last_error_nm = packed_field("_M", M_LAST_E, float, doc="e(k) of the last sample (nm)")
 
     def __init__(self, config: Optional[ModelerConfig] = None, ts: float = 1.0e-4):
         self.config = config or ModelerConfig()
@@ -217,7 +257,7 @@ class AdaptiveModeler:
         self._hp_u = _DcBlocker(c.dc_block_hz, self._ts, self._hp[0])
         self._hp_d = _DcBlocker(c.dc_block_hz, self._ts, self._hp[1])
         self._kargs = None  # set below, with the guard's packed arrays
-        self._M = np.zeros(4)  # packed counters (M_*), a view of the kernel's buffer below
+        self._M = np.zeros(M_GOOD_K1 + 1)  # packed counters (M_*), a view of the buffer below
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
@@ -240,8 +280,9 @@ class AdaptiveModeler:
         g, f = self.guard, self.filter
         A, v = pack_arrays([self._hp, self._tdl.buf, self._tdl.st, self.filter.w, g.gs, g.gp,
                             self._M, np.array([f.alpha, f.gamma, f.min_denominator,
-                                               c.model_taps, c.copy_period_samples])])
-        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M, _ = v
+                                               c.model_taps, c.copy_period_samples]),
+                            np.zeros((2, c.model_taps))])
+        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M, _, self._good = v
         self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
         self._tdl.rebind(tb, ts_)
         self._kargs = (A,)
@@ -280,20 +321,26 @@ class AdaptiveModeler:
         sample and the ``model_taps`` after the override ends (their regressor still holds
         drives that were not applied) are bridged the same way.
         """
-        e, code, wn, k, snap = modeler_sample(
-            self._kargs[0], drive_nm / AIC_UNIT_NM, slider_meas_nm / AIC_UNIT_NM,
-            (MF_VALID if valid else 0) | (MF_OVERRIDDEN if drive_overridden else 0)
-            | (MF_ADAPTING if self.adapting else 0))
+        e_nm, code, wn, k, snap = modeler_fast(
+            self._kargs[0], float(drive_nm), float(slider_meas_nm),
+            (MF_VALID if valid else 0) | (MF_OVERRIDDEN if drive_overridden else 0))
+        if code or snap:
+            self._after(code, k, wn, snap)
+        return e_nm
+
+    def _after(self, code: int, k: int, wn: float, snap: bool) -> None:
+        """Run the Python part of sample k after :func:`modeler_fast` (guard action, snapshot)."""
         if code:
             guard = self.guard
+            # the fallback snapshots modeler_fast kept, as the guard keeps them (oldest first)
+            guard._good = [(int(self._M[M_GOOD_K0 + i]), self._good[i].copy())
+                           for i in range(int(self._M[M_GOOD_N]))]
             ev = guard.handle(code, k, wn, self._weights_copy)
             if ev is not None and ev.action == G.FREEZE:
                 good = guard.last_good()
                 self.filter.w[:] = 0.0 if good is None else good
         if snap:
             self._snapshot = (k, self.filter.w.copy())
-        self.last_error_nm = e * AIC_UNIT_NM
-        return self.last_error_nm
 
     def _weights_copy(self) -> np.ndarray:
         return self.filter.w.copy()

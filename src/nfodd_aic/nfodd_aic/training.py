@@ -53,6 +53,7 @@ from scipy import signal
 
 from nfodd_common.biquad import SosFilter
 from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_RATE_HZ
+from nfodd_common.kernels import packed_field
 from nfodd_common.params import ConfigError, param
 from nfodd_common.random_stream import BlockStream
 
@@ -84,8 +85,20 @@ class TrainingConfig:
         2.0, "length of the identification phase (s); paper: 0-2 s", 0.0, 3600.0)
 
 
+#: Layout of the packed position ``TrainingSignal.tst``: next sample of ``blk``, samples so far.
+(TS_POS, TS_SAMPLES) = range(2)
+
+
 class TrainingSignal:
-    """Per-sample or block generator of a training signal (nm); deterministic for a seed."""
+    """
+    Per-sample or block generator of a training signal (nm); deterministic for a seed.
+
+    ``step`` (noise) hands out the float64 block ``blk`` at ``tst[TS_POS]``: arrays a compiled
+    caller (the controller's kernel) can read and step too, refilled here when exhausted.
+    """
+
+    samples = packed_field("tst", TS_SAMPLES, int, doc="samples handed out so far")
+    _pos = packed_field("tst", TS_POS, int)
 
     def __init__(self, config: Optional[TrainingConfig] = None,
                  seed: Union[int, np.random.SeedSequence, None] = 0):
@@ -112,6 +125,9 @@ class TrainingSignal:
     def reset(self) -> None:
         """Restart the sequence from the seed."""
         c = self.config
+        self.tst = np.zeros(2)
+        self.blk = np.zeros(_STEP_BLOCK)  # samples filtered ahead for step()
+        self._pos = _STEP_BLOCK  # exhausted: filtered before its first use
         self.samples = 0
         gen = np.random.Generator(np.random.PCG64(self._seed_seq))
         if c.kind == "noise":
@@ -120,8 +136,6 @@ class TrainingSignal:
                 _, zf = signal.sosfilt(self._sos, self._noise.take(_WARMUP_SAMPLES),
                                        zi=np.zeros((self._sos.shape[0], 2)))
                 self._filter = SosFilter(self._sos, zi=zf)
-            self._blk: list = []  # samples filtered ahead for step()
-            self._pos = 0
         else:
             state = gen.integers(0, 2, size=c.prbs_bits).astype(np.int8)
             if not state.any():
@@ -145,11 +159,11 @@ class TrainingSignal:
             p = self._period_list
             return p[k % len(p)]
         i = self._pos
-        if i >= len(self._blk):
-            self._blk = self._filtered(_STEP_BLOCK).tolist()
+        if i >= _STEP_BLOCK:
+            self.blk[:] = self._filtered(_STEP_BLOCK)
             i = 0
         self._pos = i + 1
-        return self._blk[i]
+        return float(self.blk[i])
 
     def _filtered(self, n: int) -> np.ndarray:
         """Return the next n noise samples, scaled and filtered (whole-record sosfilt)."""
@@ -165,11 +179,12 @@ class TrainingSignal:
         self.samples = k + n
         if self.config.kind == "prbs":
             return self._period[np.arange(k, k + n) % self._period.size]
-        ahead = self._blk[self._pos:self._pos + n]  # filtered ahead by step()
-        self._pos += len(ahead)
+        i = self._pos
+        ahead = self.blk[i:i + n].copy()  # filtered ahead by step()
+        self._pos = i + len(ahead)
         if len(ahead) == n:
-            return np.array(ahead, dtype=float)
-        return np.concatenate((np.array(ahead, dtype=float), self._filtered(n - len(ahead))))
+            return ahead
+        return np.concatenate((ahead, self._filtered(n - len(ahead))))
 
 
 def _band_filter(low_hz: float, high_hz: float, order: int) -> Optional[np.ndarray]:

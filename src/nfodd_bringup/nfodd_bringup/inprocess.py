@@ -3,25 +3,36 @@ In-process runner: the four cores wired by function calls.
 
 They run in the dataflow order of docs/architecture.md. The node graph runs the same objects in
 separate processes and must give the same samples; this is the reference it is tested against.
+
+The loop is compiled (:func:`run_block`): blocks of samples run the cores' compiled common
+samples (``plant_fast``, ``dual_ldv_fast``, ``modeler_fast``, ``controller_fast``, the same
+functions the cores' ``step`` methods try first) and write the rows directly; a sample a core
+declines or leaves to Python (a supervisor transition, a noise block refill, an LDV-invalid
+sample, a weight snapshot or model copy, a guard action, a phase edge) is finished in Python
+from that stage on with the cores' normal methods, and the next block starts after it. Blocks
+also end at a command and at a progress mark.
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
 from nfodd_aic import guard as G
-from nfodd_aic.controller import ControllerConfig, InverseController
-from nfodd_aic.modeler import AdaptiveModeler, ModelerConfig
+from nfodd_aic.controller import (CTRL_DECLINED, CTRL_GUARD, ControllerConfig,
+                                  InverseController, controller_fast)
+from nfodd_aic.modeler import (MF_OVERRIDDEN, MF_VALID, AdaptiveModeler, ModelerConfig,
+                               modeler_fast)
 from nfodd_common import constants as C
 from nfodd_common import topics as T
+from nfodd_common.kernels import njit
 from nfodd_common.params import from_mapping
-from nfodd_plant_sim.plant import PlantSim, plant_config_from_mapping
-from nfodd_sensors.ldv import DualLdv, dual_ldv_config_from_mapping
+from nfodd_plant_sim.plant import (PLANT_DECLINED, PLANT_HALF, PlantSim, plant_config_from_mapping,
+                                   plant_fast)
+from nfodd_sensors.ldv import DualLdv, dual_ldv_config_from_mapping, dual_ldv_fast
 
 from .scenarios import Scenario
 
@@ -75,6 +86,109 @@ class RunResult:
                 else float("nan"))
 
 
+#: Where :func:`run_block` stopped in sample k: the stage Python finishes it from. The whole
+#: sample; the plant's supervisor half (:meth:`PlantSim.finish_step`); the sensors on; the
+#: modeler's guard / snapshot part (``AdaptiveModeler._after``) on; the controller; the
+#: controller's guard action; or no sample (the block's end).
+(AT_PLANT, AT_PLANT_HALF, AT_LDV, AT_MODELER_AFTER, AT_CTRL, AT_CTRL_GUARD,
+ AT_END) = range(7)
+#: Layout of the values :func:`run_block` leaves for the stage Python finishes.
+(X_D, X_Z, X_H, X_IDX, X_CONTACT, X_Y, X_VPREV, X_W, X_TH, X_DM, X_SM, X_V, X_E, X_MCODE, X_MWN,
+ X_MK, X_SNAP, X_CCODE, X_CWN) = range(19)
+#: Longest block (samples): a KeyboardInterrupt is seen between blocks.
+MAX_BLOCK = 20000
+
+_OVERRIDDEN = T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
+_SLIDER_INVALID = T.LDV_SLIDER_INVALID
+_UNIT = C.AIC_UNIT_NM
+
+
+@njit
+def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, start):
+    """
+    Run samples k0 .. k1-1 of the loop compiled, in dataflow order; return (k, AT_* stage).
+
+    Plant, sensors, modeler, controller through their compiled common samples; the drive of
+    sample k is ``ring[k % L]`` (the pipeline of L drives) and the controller's drive for k + L
+    replaces it. ``quiet_ok`` / ``sup_code``: the supervisor may take a quiet sample, its state
+    code (both constant over the block: a sample that changes them is not a quiet one). Stops
+    at the first sample a core declines or leaves to Python, with the values computed so far
+    in ``out`` (X_*), or at k1 (AT_END). ``start`` AT_CTRL: sample k0 resumes at the
+    controller, on the values in ``out`` (Python did the modeler's part of it).
+    """
+    L = ring.size
+    for k in range(k0, k1):
+        u = ring[k % L]
+        if k == k0 and start == AT_CTRL:
+            d, z, h, idx = out[X_D], out[X_Z], out[X_H], out[X_IDX]
+            dm, sm, v, e = out[X_DM], out[X_SM], int(out[X_V]), out[X_E]
+        else:
+            d, z, h, idx, dm, sm, v, e, at = _block_sample(
+                pA, quiet_ok, sup_code, dA, sA, mA, u, out)
+            if at != AT_END:
+                return k, at
+        over = sup_code >= _OVERRIDDEN
+        cst, drive, cmd, es, _, ccode, cwn = controller_fast(cA, k, dm, sm, idx, v, over)
+        if cst == CTRL_DECLINED:
+            return k, AT_CTRL
+        ring[k % L] = drive
+        r = rows[k]
+        r[0] = d
+        r[1] = z
+        r[2] = h
+        r[3] = idx
+        r[4] = dm
+        r[5] = sm
+        r[6] = sm - dm
+        r[7] = u
+        r[8] = cmd
+        r[9] = es
+        r[10] = e
+        r[11] = sup_code
+        r[12] = v
+        if cst == CTRL_GUARD:
+            out[X_CCODE] = ccode
+            out[X_CWN] = cwn
+            return k, AT_CTRL_GUARD
+    return k1, AT_END
+
+
+@njit
+def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, u, out):
+    """Plant, sensors and modeler of one sample of :func:`run_block`; AT_END: all done."""
+    st, d, z, h, idx, contact, y, vprev, w, th = plant_fast(pA, u, quiet_ok, sup_code)
+    if st == PLANT_DECLINED:
+        return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT
+    out[X_D] = d
+    out[X_Z] = z
+    out[X_H] = h
+    out[X_IDX] = idx
+    out[X_CONTACT] = 1.0 if contact else 0.0
+    out[X_Y] = y
+    out[X_VPREV] = vprev
+    out[X_W] = w
+    out[X_TH] = th
+    if st == PLANT_HALF:
+        return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT_HALF
+    ok, dm, sm, v = dual_ldv_fast(dA, sA, d, z)
+    if not ok:
+        return d, z, h, idx, dm, sm, v, 0.0, AT_LDV
+    out[X_DM] = dm
+    out[X_SM] = sm
+    out[X_V] = v
+    over = sup_code >= _OVERRIDDEN
+    flags = (0 if v & _SLIDER_INVALID else MF_VALID) | (MF_OVERRIDDEN if over else 0)
+    e, mcode, mwn, mk, snap = modeler_fast(mA, u, sm, flags)
+    out[X_E] = e
+    if mcode != 0 or snap:
+        out[X_MCODE] = mcode
+        out[X_MWN] = mwn
+        out[X_MK] = mk
+        out[X_SNAP] = 1.0 if snap else 0.0
+        return d, z, h, idx, dm, sm, v, e, AT_MODELER_AFTER
+    return d, z, h, idx, dm, sm, v, e, AT_END
+
+
 def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict,
                    modeler: AdaptiveModeler) -> None:
     """Apply one command as the nodes do: refused setpoints leave no event."""
@@ -96,7 +210,8 @@ def _apply_command(ctrl: InverseController, k: int, name: str, value, events: di
 
 def run_inprocess(scn: Scenario,
                   progress: Optional[Callable[[int, int], None]] = None,
-                  commands: Sequence[Command] = (), keep_on_interrupt: bool = False) -> RunResult:
+                  commands: Sequence[Command] = (), keep_on_interrupt: bool = False,
+                  per_sample: bool = False) -> RunResult:
     """
     Play a scenario without ROS; deterministic for the scenario's seed.
 
@@ -104,7 +219,8 @@ def run_inprocess(scn: Scenario,
     ``keep_on_interrupt``: a KeyboardInterrupt (SIGINT, or the CLI's SIGTERM / SIGHUP handler
     raising ``graph.RunStopped``) stops the loop and the result holds the samples completed so
     far and the exception in ``interrupted``, so the caller can still write the bag (otherwise
-    it propagates).
+    it propagates). ``per_sample``: every sample through the cores' ``step`` methods, as the
+    nodes run them, instead of the compiled block loop (the same numbers; tests compare them).
     """
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
@@ -116,38 +232,97 @@ def run_inprocess(scn: Scenario,
     rows = np.empty((n, len(COLUMNS)))  # one row per sample (a contiguous write)
     model_w: list = []
     ctrl_w: list = []
-    drives = deque(ctrl.initial_drives())
+    ring = np.array(ctrl.initial_drives(), dtype=float)  # drive of sample k at k % L
+    L = ring.size
+    out = np.zeros(X_CWN + 1)
     every = max(1, n // 100)
     plant_step, ldv_step, model_step, ctrl_step = plant.step, ldv.step, modeler.step, ctrl.step
     pop_snapshot = modeler.pop_snapshot
     slider_invalid, overridden = T.LDV_SLIDER_INVALID, T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
+    sup = plant.supervisor
+    pA, dA, sA = plant._A, ldv.disk.packed, ldv.slider.packed
+
+    def snapshot(k: int) -> None:
+        """Hand the modeler's weight snapshot of sample k, if one is due, to the controller."""
+        snap = pop_snapshot()
+        if snap is not None:
+            ctrl.queue_model_weights(*snap)
+            model_w.append(snap)
+            ctrl_w.append((k, ctrl.weights.copy()))
+
+    def modeler_after(k: int) -> None:
+        """Run the modeler's Python part of sample k (run_block stopped at AT_MODELER_AFTER)."""
+        modeler._after(int(out[X_MCODE]), int(out[X_MK]), float(out[X_MWN]), bool(out[X_SNAP]))
+        snapshot(k)
+
+    def finish(k: int, at: int) -> None:
+        """Sample k in Python from stage ``at`` on (the cores' methods), as the nodes run it."""
+        u = float(ring[k % L])
+        if at == AT_PLANT:
+            s = plant_step(u)
+            d, z, h, idx, code = s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index, \
+                s.supervisor_state
+        elif at == AT_PLANT_HALF:
+            s = plant.finish_step(u, *(float(x) for x in out[X_D:X_CONTACT]),
+                                  bool(out[X_CONTACT]), *(float(x) for x in out[X_Y:X_TH + 1]))
+            d, z, h, idx, code = s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index, \
+                s.supervisor_state
+        else:
+            d, z, h, idx = (float(x) for x in out[X_D:X_IDX + 1])
+            code = sup.code
+        if at <= AT_LDV:
+            dm, sm, _ = ldv_step(d, z)
+            v = ldv.last_validity
+        else:
+            dm, sm, v = float(out[X_DM]), float(out[X_SM]), int(out[X_V])
+        over = code >= overridden
+        if at <= AT_LDV:
+            e = model_step(u, sm, not v & slider_invalid, over)
+        elif at == AT_MODELER_AFTER:
+            modeler_after(k)
+            e = modeler.last_error_nm
+        else:
+            e = float(out[X_E])
+        if at <= AT_LDV:
+            snapshot(k)
+        if at == AT_CTRL_GUARD:
+            ctrl._guard_action(k, int(out[X_CCODE]), float(out[X_CWN]), None)
+            return
+        drive, cmd, es, _ = ctrl_step(k, dm, sm, idx, v, over)
+        ring[k % L] = drive
+        rows[k] = (d, z, h, idx, dm, sm, sm - dm, u, cmd, es, e, code, v)
+
     t0 = time.perf_counter()
     k = 0
     interrupted = None
     try:
-        for k in range(n):
+        while k < n:
             if k >= next_cmd:
                 while todo and todo[0][0] <= k:
                     _, _, name, v = todo.pop(0)
                     _apply_command(ctrl, k, name, v, events, modeler)
                 next_cmd = todo[0][0] if todo else n
-            u = drives.popleft()
-            s = plant_step(u)
-            dm, sm, fhm = ldv_step(s.disk_nm, s.slider_nm)
-            v = ldv.last_validity
-            over = s.supervisor_state >= overridden
-            e = model_step(u, sm, not v & slider_invalid, over)
-            snap = pop_snapshot()
-            if snap is not None:
-                ctrl.queue_model_weights(*snap)
-                model_w.append(snap)
-                ctrl_w.append((k, ctrl.weights.copy()))
-            drive, cmd, es, _ = ctrl_step(k, dm, sm, s.spindle_index, v, over)
-            drives.append(drive)
-            rows[k] = (s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index,
-                       dm, sm, fhm, u, cmd, es, e, s.supervisor_state, v)
-            if progress is not None and k % every == 0:
-                progress(k, n)
+            if per_sample or ctrl._kargs is None:
+                at = AT_PLANT
+            else:
+                # up to the next command, progress mark (sample k1 - 1) or MAX_BLOCK samples
+                k1 = min(next_cmd, n, k + MAX_BLOCK)
+                if progress is not None:
+                    k1 = min(k1, -(-k // every) * every + 1)
+                quiet, code, mA, cA = (sup.enabled and not sup._latched, float(sup.code),
+                                       modeler._kargs[0], ctrl._kargs[0])
+                k, at = run_block(pA, quiet, code, dA, sA, mA, cA, ring, rows, k, k1, out,
+                                  AT_PLANT)
+                while at == AT_MODELER_AFTER:
+                    # the modeler's snapshot or guard action, then sample k resumes compiled
+                    modeler_after(k)
+                    k, at = run_block(pA, quiet, code, dA, sA, mA, cA, ring, rows, k, k1, out,
+                                      AT_CTRL)
+            if at != AT_END:
+                finish(k, at)
+                k += 1
+            if progress is not None and (k - 1) % every == 0:
+                progress(k - 1, n)
     except KeyboardInterrupt as exc:
         if not keep_on_interrupt:
             raise

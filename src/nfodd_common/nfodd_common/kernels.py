@@ -65,6 +65,44 @@ def axpy(a, x, y):
         y[i] = fma(a, x[i], y[i])
 
 
+@njit
+def np_sum(a):
+    """
+    Return ``a.sum()`` of a contiguous float64 vector as numpy sums it, for up to 128 values.
+
+    numpy's pairwise summation: below 8 values one by one, up to 128 in 8 interleaved partial
+    sums combined as ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the rest (longer
+    vectors split in halves, not done here: no recursion in cached kernels).
+    """
+    n = a.size
+    if n > 128:
+        raise ValueError("np_sum: more than 128 values")
+    res = 0.0
+    if n < 8:
+        for i in range(n):
+            res += a[i]
+        return 0.0 + res
+    r0, r1, r2, r3 = a[0], a[1], a[2], a[3]
+    r4, r5, r6, r7 = a[4], a[5], a[6], a[7]
+    i = 8
+    m = n - n % 8
+    while i < m:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[i]
+        i += 1
+    return 0.0 + res
+
+
 # --- one packed buffer per core ---------------------------------------------------------------
 # A compiled call costs ~80 ns per array argument on top of ~0.3 us (numba's dispatcher types
 # and unboxes each one), so a core's kernel takes one buffer holding all its arrays: a header
@@ -106,11 +144,17 @@ def view1(buf, i):
 
 @njit
 def view2(buf, i):
-    """Return the 2-D array ``i`` of a :func:`pack_arrays` buffer (a view)."""
+    """
+    Return the 2-D array ``i`` of a :func:`pack_arrays` buffer (a view).
+
+    Built with ``as_strided`` (row-major strides over the buffer): numba's ``reshape`` costs
+    ~40 ns per call (a shape check in C), this ~1 ns, and a sample takes a dozen such views.
+    """
     o = int(buf[3 * i])
     r = int(buf[3 * i + 1])
     c = int(buf[3 * i + 2])
-    return buf[o:o + r * c].reshape((r, c))
+    return np.lib.stride_tricks.as_strided(buf[o:o + r * c], shape=(r, c),
+                                           strides=(c * 8, 8))
 
 
 def packed_field(array: str, index: int, kind=float, none=None, doc: str = ""):

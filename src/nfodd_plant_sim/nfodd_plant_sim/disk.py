@@ -53,7 +53,8 @@ def disk_step(prm, harm, buf, st, k):
     """
     Disk sample k: (disk_um, omega, theta, index); ``st[0]`` (last revolution) updated.
 
-    ``buf`` is the flutter block holding sample k at ``k % len(buf)`` (refilled by the caller).
+    ``buf`` is the flutter block holding sample k at ``k % len(buf)`` (refilled by the caller);
+    ``st[1]`` (the next sample, :attr:`Disk.next_sample`) is the caller's.
     """
     t = k * prm[3]
     omega, theta = spin(prm, t)
@@ -134,13 +135,12 @@ class Disk:
                            / float(np.sqrt(np.sum(imp ** 2))))
         self._zi = np.zeros((self._sos.shape[0], 2))
         #: packed kernel arguments (:func:`disk_step`): parameters, harmonics, flutter block
-        #: and state (last revolution); sample k of the block is at k % _BLOCK
+        #: and state (last revolution, next sample); sample k of the block is at k % _BLOCK
         self.prm = np.array([_PROFILES[config.spinup_profile], self.omega_full,
                              config.spinup_time_s, ts])
         self.harm = np.array([self._amps, self._phases], dtype=float).reshape(2, n)
         self.buf = np.zeros(_BLOCK)
-        self.st = np.zeros(1)
-        self._k = 0
+        self.st = np.zeros(2)
 
     # --- closed-form spin-up ---------------------------------------------------------------
     def omega_at(self, t: float) -> float:
@@ -153,9 +153,26 @@ class Disk:
         """Repeatable (geometric) runout at rotation angle theta."""
         return runout(self.harm, float(theta))
 
+    @property
+    def next_sample(self) -> int:
+        """Index of the next disk sample (packed in ``st[1]``, so a compiled caller steps it)."""
+        return int(self.st[1])
+
+    @next_sample.setter
+    def next_sample(self, k: int) -> None:
+        self.st[1] = k
+
     def refill_due(self) -> bool:
         """Return True if the next :meth:`step` needs a new flutter block (:meth:`refill`)."""
-        return self._k % _BLOCK == 0
+        return self.next_sample % _BLOCK == 0
+
+    def take_sample(self) -> int:
+        """Return the index of the next sample and advance it (refilling the block if due)."""
+        k = self.next_sample
+        if k % _BLOCK == 0:
+            self.refill()
+        self.st[1] = k + 1
+        return k
 
     def refill(self) -> None:
         """Draw the next flutter block (every _BLOCK samples, before the first of them)."""
@@ -164,8 +181,5 @@ class Disk:
         self.buf[:] = y * self._nrro_gain
 
     def step(self) -> tuple[float, float, float, float]:
-        if self._k % _BLOCK == 0:
-            self.refill()
-        k = self._k
-        self._k = k + 1
+        k = self.take_sample()
         return disk_step(self.prm, self.harm, self.buf, self.st, k)

@@ -135,14 +135,19 @@ def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm
 #: Index of each array in the plant's packed buffer (:meth:`PlantSim._pack`).
 (A_CSEC, A_GBA, A_GS, A_HRW, A_HZ, A_SLP, A_SLS, A_DPRM, A_DHARM, A_DBUF, A_DST, A_PST,
  A_SUP, A_SUPP, A_BOOK, A_CONST) = range(16)
-#: Layout of the plant's packed constants (A_CONST: the arguments that never change in a run).
-(P_CLOSED, P_OLG, P_HW0, P_BEARING, P_TS, P_TAKEOFF_N) = range(6)
+#: Layout of the plant's packed constants (A_CONST: the arguments that never change in a run);
+#: P_LOSS_K: the first sample of the injected drive-loss fault (-1: none).
+(P_CLOSED, P_OLG, P_HW0, P_BEARING, P_TS, P_TAKEOFF_N, P_LOSS_K) = range(7)
 #: Layout of the plant's own packed state: the disk sample, slider position (m) and head
-#: displacement (um) of the next step, whether the last step touched, and the contact
-#: bookkeeping (NaN: a time not reached yet; -1: no flight started).
+#: displacement (um) of the next step, whether the last step touched, the contact
+#: bookkeeping (NaN: a time not reached yet; -1: no flight started), the next sample k, the
+#: disk's omega and theta of the last sample and the PZT voltage held over [t_k-1, t_k).
 (B_D, B_W, B_TH, B_IDX, B_Z, B_Y, B_TOUCHED, B_CONTACT_SAMPLES, B_CONTACT_EVENTS,
  B_FIRST_CONTACT, B_TAKEOFF, B_FIRST_TOUCHDOWN, B_WAS_CONTACT, B_FLIGHT_START,
- B_AFTER_TAKEOFF) = range(15)
+ B_AFTER_TAKEOFF, B_K, B_OMEGA, B_THETA, B_V) = range(19)
+#: What :func:`plant_fast` did: declined (nothing changed), the whole sample, or its first
+#: half (the supervisor's sample is not a quiet one: :meth:`PlantSim.finish_step` ends it).
+PLANT_DECLINED, PLANT_DONE, PLANT_HALF = 0, 1, 2
 
 
 @njit
@@ -224,14 +229,49 @@ def plant_sample_packed(A, k, k_disk, drive_nm, quiet_ok, sup_code):
     return u == u, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th
 
 
+@njit
+def plant_fast(A, drive_nm, quiet_ok, sup_code):
+    """
+    Run the common sample of :meth:`PlantSim.step` compiled, or decline it with no side effect.
+
+    Declines (PLANT_DECLINED) when the sample needs Python before the kernel: the drive-loss
+    fault, a refill of the disk's flutter block, or no quiet supervisor sample possible
+    (``quiet_ok`` False: supervisor off or latched). Else runs :func:`plant_sample_packed`:
+    PLANT_DONE with the sample complete, or PLANT_HALF when the supervisor's sample was not a
+    quiet one (the contact bookkeeping is done; :meth:`PlantSim.finish_step` runs the rest).
+    Returns (status, disk_nm, slider_nm, flying_height_nm, spindle_index, contact, head_nm,
+    the voltage held over [t_k-1, t_k), omega, theta).
+    """
+    pk = view1(A, A_CONST)
+    B = view1(A, A_BOOK)
+    dst = view1(A, A_DST)
+    k = int(B[B_K])
+    kd = int(dst[1])
+    loss = pk[P_LOSS_K]
+    if not quiet_ok or (loss >= 0.0 and loss <= k) or kd % view1(A, A_DBUF).size == 0:
+        return PLANT_DECLINED, 0.0, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0
+    dst[1] = kd + 1
+    adv, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_packed(
+        A, k, kd, drive_nm, True, sup_code)
+    v_prev = B[B_V]
+    if not adv:
+        return PLANT_HALF, d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, w, th
+    B[B_OMEGA] = w
+    B[B_THETA] = th
+    B[B_V] = v
+    B[B_K] = k + 1
+    return PLANT_DONE, d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, w, th
+
+
 class PlantSim:
     """
     Per-sample plant. Deterministic for a given (config, seed).
 
-    A sample is one compiled call (:func:`plant_sample_packed`) on one buffer holding the
-    components' arrays, the supervisor's state and the contact bookkeeping; a sample on which
-    the supervisor acts (a transition, a limit, a missing drive) runs the supervisor's Python
-    step between the kernel's two halves.
+    A sample is one compiled call (:func:`plant_fast`) on one buffer holding the components'
+    arrays, the supervisor's state and the contact bookkeeping; a sample on which the
+    supervisor acts (a transition, a limit, a missing drive) runs the supervisor's Python step
+    between the kernel's two halves (:meth:`finish_step`), and a sample the compiled call
+    declines (a flutter block refill, the drive-loss fault) runs :meth:`_python_step`.
     """
 
     contact_samples = packed_field("_B", B_CONTACT_SAMPLES, int)
@@ -243,6 +283,10 @@ class PlantSim:
     _was_contact = packed_field("_B", B_WAS_CONTACT, bool)
     _flight_start = packed_field("_B", B_FLIGHT_START, int, -1.0)
     _touched = packed_field("_B", B_TOUCHED, bool)
+    k = packed_field("_B", B_K, int, doc="index of the next sample")
+    omega_rad_s = packed_field("_B", B_OMEGA, float, doc="spindle speed at the last sample")
+    theta_rad = packed_field("_B", B_THETA, float, doc="disk angle at the last sample")
+    voltage_v = packed_field("_B", B_V, float, doc="PZT voltage held over [t_k-1, t_k)")
 
     def __init__(self, config: Optional[PlantConfig] = None, seed: int = 0,
                  ts: float = SAMPLE_PERIOD_S):
@@ -264,7 +308,7 @@ class PlantSim:
         self._pst = np.array([d, w, th, idx, self.slider.speed_factor(w),
                               d1, w1, th1, idx1, self.slider.speed_factor(w1)])
         self.slider.rest_on(d, 0.0)
-        self._B = np.zeros(15)
+        self._B = np.zeros(19)
         # disk sample, slider position (m) and head displacement (um) of the next step
         self._B[B_D:B_Y + 1] = (d, w, th, idx, self.slider.z, self.head.displacement_um())
         self._touched = False
@@ -295,7 +339,8 @@ class PlantSim:
         A, v = pack_arrays([csec, gba, gs, hrw, hz, sl.params, sl.state, dk.prm, dk.harm,
                             dk.buf, dk.st, self._pst, sup.S, sup.SP, self._B,
                             np.array([closed, olg, hw0, self._bearing, self.ts,
-                                      self._takeoff_min_samples], dtype=float)])
+                                      self._takeoff_min_samples, self._drive_loss_k],
+                                     dtype=float)])
         head, hyst = self.head, self.head._h
         head._c.sec, head._g.ba, head._g.s, hyst.rw, hyst.z = v[:5]
         sl.params, sl.state, dk.prm, dk.harm, dk.buf, dk.st, self._pst = v[5:12]
@@ -304,16 +349,40 @@ class PlantSim:
         return (A, closed, olg, hw0)
 
     def step(self, drive_nm: Optional[float]) -> PlantSample:
+        sup = self.supervisor
+        if drive_nm is not None and sup.enabled and not sup._latched:
+            r = plant_fast(self._A, float(drive_nm), True, sup.code)
+            if r[0] == PLANT_DONE:
+                # (tuple.__new__: the NamedTuple without its Python-level constructor)
+                return _new_tuple(PlantSample, (r[1], r[2], r[3], r[4], r[5], r[6], r[7],
+                                                sup.code))
+            if r[0] == PLANT_HALF:
+                return self.finish_step(drive_nm, *r[1:])
+        return self._python_step(drive_nm)
+
+    def finish_step(self, drive_nm, d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, w, th
+                    ) -> PlantSample:
+        """Finish a sample :func:`plant_fast` left at PLANT_HALF: the supervisor, the advance."""
+        k = self.k
+        sup = self.supervisor
+        u = sup._step(k, drive_nm, h_nm if self._bearing else None, contact)
+        A, closed, olg, hw0 = self._args
+        # drive(k) acts over [t_k, t_k+1)
+        v = plant_advance_packed(A, closed, olg, hw0, self.disk.next_sample - 1, u * 1e-3)
+        out = _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, sup.code))
+        self.omega_rad_s, self.theta_rad = w, th
+        self.voltage_v = v
+        self.k = k + 1
+        return out
+
+    def _python_step(self, drive_nm: Optional[float]) -> PlantSample:
+        """Run a sample :func:`plant_fast` declines (the reference of its compiled path)."""
         k = self.k
         if 0 <= self._drive_loss_k <= k:
             drive_nm = None  # injected fault: no valid drive from here on
         sup = self.supervisor
         # the flutter block drawn before the step that needs it (as Disk.step does)
-        disk = self.disk
-        if disk.refill_due():
-            disk.refill()
-        kd = disk._k
-        disk._k = kd + 1
+        kd = self.disk.take_sample()
         A, closed, olg, hw0 = self._args
         quiet = sup.enabled and not sup._latched and drive_nm is not None
         adv, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_packed(
@@ -322,11 +391,10 @@ class PlantSim:
             u = sup._step(k, drive_nm, h_nm if self._bearing else None, contact)
             # drive(k) acts over [t_k, t_k+1)
             v = plant_advance_packed(A, closed, olg, hw0, kd, u * 1e-3)
-        # (tuple.__new__: the NamedTuple without its Python-level constructor)
-        out = _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm,
-                                       self.head.voltage_v, sup.code))
+        out = _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm, self.voltage_v,
+                                       sup.code))
         self.omega_rad_s, self.theta_rad = w, th
-        self.head.voltage_v = v
+        self.voltage_v = v
         self.k = k + 1
         return out
 

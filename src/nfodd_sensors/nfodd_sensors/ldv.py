@@ -128,7 +128,7 @@ from scipy import signal
 from nfodd_common.biquad import SosFilter, sos_step
 from nfodd_common import topics as T
 from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
-from nfodd_common.kernels import njit, pack_arrays, view1, view2
+from nfodd_common.kernels import njit, pack_arrays, packed_field, view1, view2
 from nfodd_common.params import ConfigError, check_value, describe, param
 from nfodd_common.random_stream import BLOCK
 
@@ -286,11 +286,14 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
 #: Packed per-beam parameters (:func:`ldv_step`).
 (P_DX_MAX, P_VN_SIGMA, P_LEAK, P_DN_SIGMA, P_RANGE, P_Q, P_CODE_MIN, P_CODE_MAX, P_P_DROP,
  P_DROP_MAX, P_LOSES_MOTION, P_DROPOUT_BIT, P_CLIPPED_BIT) = range(13)
-#: Packed per-beam state and counters (:func:`ldv_step`); S_POS + i: position in noise row i.
+#: Packed per-beam state and counters (:func:`ldv_step`); S_POS + i: position in noise row i;
+#: then the samples the noise blocks surely last and whether the beam is calibrated
+#: (:meth:`Ldv._prepare`).
 (S_PREV_TRUE, S_X_INT, S_OFFSET, S_DROP_LEFT, S_LAST_OUT, S_DROPOUT, S_SATURATED, S_VALIDITY,
  S_DROPOUT_COUNT, S_DROPOUT_SAMPLES, S_VEL_SAT, S_RANGE_SAT, S_ADC_OVER, S_SAMPLES, S_SAT_SAMPLES,
  S_POS) = range(16)
-_N_STATE = S_POS + 4
+S_SAFE, S_STARTED = S_POS + 4, S_POS + 5
+_N_STATE = S_POS + 6
 #: Rows of the noise blocks: velocity noise, displacement noise, dropout onset, dropout length.
 R_VN, R_DN, R_DU, R_DL = range(4)
 
@@ -403,6 +406,25 @@ def dual_ldv_step_packed(dA, dtrue, dfirst, sA, strue, sfirst):
                          view2(sA, 4), strue, sfirst)
 
 
+@njit
+def dual_ldv_fast(dA, sA, disk_true_nm, slider_true_nm):
+    """
+    Run the common sample of :meth:`DualLdv.step` compiled, or decline it with no side effect.
+
+    Declines (first value False) when a beam is not calibrated yet or a noise block may run
+    out (Python refills it, :meth:`Ldv._prepare`). Returns (done, disk, slider, validity).
+    """
+    dst = view1(dA, 1)
+    sst = view1(sA, 1)
+    if dst[S_SAFE] <= 0.0 or sst[S_SAFE] <= 0.0 or dst[S_STARTED] == 0.0 or \
+            sst[S_STARTED] == 0.0:
+        return False, 0.0, 0.0, 0
+    dst[S_SAFE] -= 1.0
+    sst[S_SAFE] -= 1.0
+    d, s, v = dual_ldv_step_packed(dA, disk_true_nm, False, sA, slider_true_nm, False)
+    return True, d, s, v
+
+
 def _counter(index: int, kind=int, doc: str = ""):
     return property(lambda self: kind(self.st[index]), doc=doc)
 
@@ -476,9 +498,8 @@ class Ldv:
         # velocity noise, displacement noise, dropout onset (one per sample), dropout length
         self._draws = (gens[0].standard_normal, gens[1].standard_normal, gens[2].random,
                        gens[3].random)
-        self._started = False
-        self.st[:] = 0.0
-        self.st[S_POS:] = BLOCK  # every block exhausted: drawn before its first use
+        self.st[:] = 0.0  # not calibrated yet (S_STARTED)
+        self.st[S_POS:S_POS + 4] = BLOCK  # every block exhausted: drawn before its first use
         self._safe = 0  # samples the blocks surely last (each takes at most one per row)
         for f in (self._dec, self._aa):
             if f is not None:
@@ -506,10 +527,12 @@ class Ldv:
                     # blocks of BLOCK draws, as nfodd_common.random_stream.BlockStream draws them
                     self.noise[row] = self._draws[row](BLOCK)
                     st[S_POS + row] = 0
-            self._safe = BLOCK - int(st[S_POS:].max())
+            self._safe = BLOCK - int(st[S_POS:S_POS + 4].max())
         self._safe -= 1
         return first
 
+    _started = packed_field("st", S_STARTED, bool)
+    _safe = packed_field("st", S_SAFE, int)
     dropout = _counter(S_DROPOUT, bool, "the last sample is a held (dropout) sample")
     saturated = _counter(S_SATURATED, bool, "a stage saturated on the last sample")
     validity = _counter(S_VALIDITY, int, "validity bit mask of the last sample")
@@ -555,13 +578,16 @@ class DualLdv:
                           dropout_bit=T.LDV_SLIDER_DROPOUT, clipped_bit=T.LDV_SLIDER_CLIPPED)
         self.disk = Ldv(self.config.disk, disk_seq,
                         dropout_bit=T.LDV_DISK_DROPOUT, clipped_bit=T.LDV_DISK_CLIPPED)
-        self.last_validity = 0
 
     def reset(self) -> None:
         """Reset both beams to power-on (see :meth:`Ldv.reset`)."""
         self.slider.reset()
         self.disk.reset()
-        self.last_validity = 0
+
+    @property
+    def last_validity(self) -> int:
+        """Return the validity bit mask of the last sample (both beams' bits; 0 = valid)."""
+        return int(self.disk.st[S_VALIDITY]) | int(self.slider.st[S_VALIDITY])
 
     def step(self, disk_true_nm: float, slider_true_nm: float) -> tuple[float, float, float]:
         """
@@ -570,14 +596,10 @@ class DualLdv:
         Sets :attr:`last_validity` to the sample's validity bit mask.
         """
         dk, sl = self.disk, self.slider
-        if dk._safe > 0 and sl._safe > 0 and dk._started and sl._started:
-            # both noise blocks last this sample, both beams calibrated (Ldv._prepare)
-            dk._safe -= 1
-            sl._safe -= 1
-            d, s, self.last_validity = dual_ldv_step_packed(
-                dk.packed, float(disk_true_nm), False, sl.packed, float(slider_true_nm), False)
-        else:
-            d, s, self.last_validity = dual_ldv_step_packed(
+        ok, d, s, _ = dual_ldv_fast(dk.packed, sl.packed, float(disk_true_nm),
+                                    float(slider_true_nm))
+        if not ok:
+            d, s, _ = dual_ldv_step_packed(
                 dk.packed, float(disk_true_nm), dk._prepare(disk_true_nm),
                 sl.packed, float(slider_true_nm), sl._prepare(slider_true_nm))
         return d, s, s - d
