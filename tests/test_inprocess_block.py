@@ -1,0 +1,77 @@
+"""The compiled block loop of the in-process runner gives the samples of the per-sample path.
+
+``run_inprocess`` runs blocks of samples compiled (``run_block``: each core's compiled common
+sample) and finishes in Python, with the cores' ``step`` methods, every sample a core declines
+or leaves to Python; ``per_sample=True`` runs every sample through ``step``, as the nodes do.
+Both must give the same rows, weight snapshots, events and statistics, byte for byte, also on
+the rare samples: commands, LDV dropouts, a guard trip, a supervisor retract, a reset.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nfodd_bringup.inprocess import run_inprocess
+from nfodd_bringup.scenarios import load_scenario
+from nfodd_common import topics as T
+
+COMMANDS = [(4000, "setpoint_nm", 1200.0), (4500, "setpoint_nm", 99999.0),
+            (5000, "control_enabled", False), (5500, "control_enabled", True),
+            (7000, "reset_model", None), (7500, "reset_controller", None)]
+
+
+def _scenario(guard: bool):
+    scn = load_scenario("flying-height-1650", duration_s=0.9)
+    scn.params.setdefault("inverse_controller", {}).update(
+        identification_end_s=0.2, control_start_s=0.3, controller_alpha=2.0,
+        guard_enabled=guard)
+    scn.params.setdefault("ldv_sensors", {}).update(dropout_probability=1.0e-3,
+                                                    dropout_max_samples=3)
+    return scn
+
+
+def _same(a, b):
+    assert set(a.signals) == set(b.signals)
+    for topic, x in a.signals.items():
+        assert x.tobytes() == b.signals[topic].tobytes(), topic
+    assert set(a.weights) == set(b.weights)
+    for topic, (ka, wa) in a.weights.items():
+        kb, wb = b.weights[topic]
+        assert ka.tobytes() == kb.tobytes() and wa.tobytes() == wb.tobytes(), topic
+    assert repr(a.events) == repr(b.events)
+    assert repr(a.stats) == repr(b.stats)
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_block_loop_equals_per_sample_path(guard):
+    scn = _scenario(guard)
+    block = run_inprocess(scn, commands=COMMANDS)
+    slow = run_inprocess(scn, commands=COMMANDS, per_sample=True)
+    _same(block, slow)
+    # the run went through what it is meant to cover
+    assert np.count_nonzero(block.signals[T.LDV_VALIDITY]) > 0  # LDV dropouts
+    assert [e[0] for e in block.events[T.ACCEPTED_SETPOINT]] == [0, 4000]  # 99999: refused
+    assert [e[0] for e in block.events[T.CONTROL_ENABLED]] == [0, 5000, 5500]
+    assert len(block.weights[T.MODEL_WEIGHTS][0]) == 90  # every 100 samples
+    if guard:
+        assert any(ev[1] == "freeze" for ev in block.stats["controller_guard_events"])
+    else:
+        assert block.stats["supervisor"]["transitions"]  # the run-away drive: a retract
+
+
+def test_progress_marks_and_interrupt_keep_the_completed_samples():
+    scn = _scenario(True)
+    marks = []
+
+    def progress(k, n):
+        marks.append(k)
+        if k == 4500:
+            raise KeyboardInterrupt
+
+    part = run_inprocess(scn, progress=progress, commands=COMMANDS, keep_on_interrupt=True)
+    assert marks == list(range(0, 4501, 90))  # every 1 % of the 9000 samples
+    assert part.interrupted is not None and part.n_samples == 4501
+    full = run_inprocess(scn, commands=COMMANDS, per_sample=True)
+    for topic, x in part.signals.items():
+        assert x.tobytes() == full.signals[topic][:4501].tobytes(), topic
