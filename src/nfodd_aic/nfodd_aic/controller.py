@@ -45,7 +45,8 @@ from nfodd_common.params import param
 
 from . import guard as G
 from .nlms import NlmsFilter, TapDelayLine, nlms_apply, tdl_push
-from .preview import PV_MARKS, PV_PERIOD, RevolutionPreview, pv_ahead, pv_angle, pv_push
+from .preview import (PV_MARKS, PV_PERIOD, RevolutionPreview, pv_ahead, pv_angle, pv_predict,
+                      pv_push)
 from .training import TrainingConfig, TrainingSignal
 
 MODES = ("flying_height", "tracking", "hysteresis")
@@ -274,11 +275,12 @@ PENDING_MAX = 16
 #: needs: whether it may run (not hysteresis mode, noise training), tracking mode, and the
 #: first sample of control_start_s (the tracking gap is taken there); the queued model copies'
 #: ring (head, count), guard_model_ratio (0: no check), the fallback snapshots kept (0 ... 2) and
-#: the sample of each.
+#: the sample of each; hysteresis mode, its sine's amplitude and frequency, and
+#: dropout_limit_samples.
 (Q_K, Q_HOLD_LEFT, Q_HELD, Q_INVALID, Q_INVALID_RUN, Q_LAST_DISK, Q_LAST_SLIDER, Q_FH_AVG,
  Q_TRACK_GAP, Q_SETPOINT, Q_PH_LO, Q_PH_HI, Q_PH_CODE, Q_NEXT_DUE, Q_HARM_STALE, Q_RAMPING,
  Q_LAST_DRIVE, Q_LAST_ES, Q_LIMITED, Q_FAST_OK, Q_TRACKING, Q_TRACK_FROM, Q_PEND_HEAD, Q_PEND_N,
- Q_MODEL_RATIO, Q_GOOD_N, Q_GOOD_K0, Q_GOOD_K1) = range(28)
+ Q_MODEL_RATIO, Q_GOOD_N, Q_GOOD_K0, Q_GOOD_K1, Q_HYST, Q_AMP, Q_FREQ, Q_DROP_LIMIT) = range(32)
 Q_NONE = 1.0e18
 #: Phases of :meth:`InverseController.phase` and their codes (Q_PH_CODE).
 PHASES = ("identify", "open_loop", "control", "idle")
@@ -370,11 +372,11 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     """
     Run the common sample of :meth:`InverseController.step` compiled, or decline it untouched.
 
-    Declines (CTRL_DECLINED, nothing changed) when the sample needs the Python step: an
-    invalid LDV sample, a supervisor override or the held samples after one, a model copy
-    the guard refuses (or two falling due at once), the edge of the phase's span, the
-    tracking gap being taken, stale harmonic gains, a training block to refill, or a mode it
-    does not handle (hysteresis, PRBS training). A model copy falling due and the guard's
+    Declines (CTRL_DECLINED, nothing changed) when the sample needs the Python step: a
+    supervisor override or the held samples after one, an LDV-invalid run reaching its limit,
+    a model copy the guard refuses (or two falling due at once), the edge of the phase's span,
+    the tracking gap being taken, stale harmonic gains, a training block to refill, or PRBS
+    training. A model copy falling due and the guard's
     fallback snapshot are taken here as the Python step takes them. Else it runs the whole
     sample (prologue, :func:`controller_sample_packed`, counters) and returns CTRL_DONE, or
     CTRL_GUARD when the guard reported an action (:meth:`InverseController._guard_action`
@@ -384,9 +386,13 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     Q = view1(A, A_Q)
     kc = view1(A, A_KC)
     j = k + int(kc[K_LATENCY])
-    if (Q[Q_FAST_OK] == 0.0 or validity != 0 or overridden or Q[Q_HOLD_LEFT] != 0.0
+    if (Q[Q_FAST_OK] == 0.0 or overridden or Q[Q_HOLD_LEFT] != 0.0
             or not (Q[Q_PH_LO] <= j < Q[Q_PH_HI])):
         return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+    valid = validity == 0
+    gs = view1(A, A_GS)
+    if not valid and Q[Q_INVALID_RUN] + 1.0 == Q[Q_DROP_LIMIT] + 1.0 and gs[G.S_STATE] != 2.0:
+        return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0  # the guard.force of a fault
     tracking = Q[Q_TRACKING] != 0.0
     if tracking and math.isnan(Q[Q_TRACK_GAP]) and k >= Q[Q_TRACK_FROM]:
         return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
@@ -395,13 +401,12 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     pos = int(tst[0])
     if pos >= tblk.size:
         return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
-    gs = view1(A, A_GS)
     gp = view1(A, A_GP)
     g_state = gs[G.S_STATE]
     phase = Q[Q_PH_CODE]
     control = phase == PH_CONTROL
     drives = control and g_state != 2.0
-    adapt = drives and g_state == 0.0
+    adapt = drives and valid and g_state == 0.0
     snap = adapt and gp[G.P_ENABLED] != 0.0 and (
         gs[G.S_START] < 0.0 or (k - int(gs[G.S_START])) % int(gp[G.P_SNAP]) == 0)
     take = Q[Q_NEXT_DUE] <= k  # a model copy falls due (InverseController._take_model_copy)
@@ -435,21 +440,41 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     if snap:
         # the fallback copy is taken before this sample's update (InverseController._snapshot)
         _good_row(A, good[2])
-    # a valid sample, not held: what the Python step does on it
+    # a sample not held: what the Python step does on it
     Q[Q_K] = k
-    Q[Q_INVALID_RUN] = 0.0
-    Q[Q_LAST_DISK] = disk_meas_nm
-    Q[Q_LAST_SLIDER] = slider_meas_nm
-    fh = slider_meas_nm - disk_meas_nm
-    Q[Q_FH_AVG] += (fh - Q[Q_FH_AVG]) * 0.01
-    if tracking:
+    if valid:
+        Q[Q_INVALID_RUN] = 0.0
+        Q[Q_LAST_DISK] = disk_meas_nm
+        Q[Q_LAST_SLIDER] = slider_meas_nm
+        fh = slider_meas_nm - disk_meas_nm
+        Q[Q_FH_AVG] += (fh - Q[Q_FH_AVG]) * 0.01
+    else:
+        Q[Q_INVALID_RUN] += 1.0
+        Q[Q_INVALID] += 1.0
+        if validity & DISK_BAD:
+            pv = view1(A, A_PV)
+            disk_meas_nm = (pv_predict(pv, view1(A, A_PVBUF), k) if pv[PV_MARKS] >= 2
+                            else Q[Q_LAST_DISK])
+        if validity & SLIDER_BAD:
+            slider_meas_nm = Q[Q_LAST_SLIDER]
+    x_ac = 0.0
+    if Q[Q_HYST] != 0.0:
+        x_ac = Q[Q_AMP] * math.sin(2.0 * math.pi * Q[Q_FREQ] * (k + int(kc[K_REF_DELAY]))
+                                   * C.SAMPLE_PERIOD_S) / AIC_UNIT_NM
+        gap = 0.0
+    elif tracking:
         gap = Q[Q_FH_AVG] if math.isnan(Q[Q_TRACK_GAP]) else Q[Q_TRACK_GAP]
     else:
         gap = Q[Q_SETPOINT]
     training = tblk[pos]  # one draw per sample, whatever the phase
     tst[0] = pos + 1
     tst[1] += 1.0
-    other = training if phase == PH_IDENTIFY else 0.0
+    if phase == PH_IDENTIFY:
+        other = training
+    elif phase == PH_OPEN_LOOP:
+        other = Q[Q_AMP] * math.sin(2.0 * math.pi * Q[Q_FREQ] * j * C.SAMPLE_PERIOD_S)
+    else:
+        other = 0.0
     flags = STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND
     if adapt:
         flags |= FL_ADAPT
@@ -457,13 +482,14 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
         flags |= FL_CONTROL
     if drives:
         flags |= FL_DRIVES
-    flags |= FL_WATCH
+    if valid:
+        flags |= FL_WATCH
     if spindle_index > 0.5:
         flags |= FL_INDEX
     if Q[Q_RAMPING] != 0.0:
         flags |= FL_RAMPING
     drive, x, e_s, limited, ramping, code, wn = controller_sample_packed(
-        A, flags, k, disk_meas_nm, slider_meas_nm, 0.0, gap, other, Q[Q_LAST_DRIVE])
+        A, flags, k, disk_meas_nm, slider_meas_nm, x_ac, gap, other, Q[Q_LAST_DRIVE])
     if code == G.R_SNAP:
         _push_good(Q, good, k)
         code = G.R_NONE
@@ -475,6 +501,27 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     Q[Q_LAST_ES] = es_nm
     return (CTRL_GUARD if code != G.R_NONE else CTRL_DONE), drive, x * AIC_UNIT_NM, es_nm, \
         phase, code, wn
+
+
+@njit
+def controller_queue(A, sample_index, w):
+    """
+    Queue a P_hat snapshot (:meth:`InverseController.queue_model_weights`) compiled.
+
+    Returns False, queueing nothing, when the ring is full (the Python method raises then).
+    """
+    Q = view1(A, A_Q)
+    pk = view1(A, A_PEND_K)
+    n = int(Q[Q_PEND_N])
+    if n == pk.size:
+        return False
+    slot = (int(Q[Q_PEND_HEAD]) + n) % pk.size
+    pw = view1(A, A_PEND_W)
+    pw[slot * w.size:(slot + 1) * w.size] = w
+    pk[slot] = sample_index + C.MODEL_COPY_LATENCY_SAMPLES
+    Q[Q_PEND_N] = n + 1
+    Q[Q_NEXT_DUE] = pk[int(Q[Q_PEND_HEAD])]
+    return True
 
 
 @njit
@@ -608,10 +655,14 @@ class InverseController:
         c = self.config
         self._F = np.zeros(8)  # packed scalars of controller_step (F_*)
         keep = getattr(self, "last_drive_nm", 0.0)  # reset_controller ramps from it
-        self._P = np.zeros(Q_GOOD_K1 + 1)  # packed per-sample state (Q_*)
+        self._P = np.zeros(Q_DROP_LIMIT + 1)  # packed per-sample state (Q_*)
         self._P[Q_LAST_DRIVE] = keep
         self._P[Q_NEXT_DUE] = Q_NONE
-        self._P[Q_FAST_OK] = c.mode != "hysteresis" and c.training_kind == "noise"
+        self._P[Q_FAST_OK] = c.training_kind == "noise"
+        self._P[Q_HYST] = c.mode == "hysteresis"
+        self._P[Q_AMP] = c.hysteresis_amplitude_nm
+        self._P[Q_FREQ] = c.hysteresis_frequency_hz
+        self._P[Q_DROP_LIMIT] = c.dropout_limit_samples
         self._P[Q_TRACKING] = c.mode == "tracking"
         self._P[Q_TRACK_FROM] = _first_sample_at(c.control_start_s)
         self._P[Q_MODEL_RATIO] = c.guard_model_ratio if c.guard_enabled else 0.0

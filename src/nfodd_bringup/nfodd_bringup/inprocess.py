@@ -22,13 +22,13 @@ from typing import Callable, Optional, Sequence, Tuple
 import numpy as np
 
 from nfodd_aic import guard as G
-from nfodd_aic.controller import (CTRL_DECLINED, CTRL_GUARD, ControllerConfig,
-                                  InverseController, controller_fast)
+from nfodd_aic.controller import (A_W, CTRL_DECLINED, CTRL_GUARD, ControllerConfig,
+                                  InverseController, controller_fast, controller_queue)
 from nfodd_aic.modeler import (MF_OVERRIDDEN, MF_VALID, AdaptiveModeler, ModelerConfig,
                                modeler_fast)
 from nfodd_common import constants as C
 from nfodd_common import topics as T
-from nfodd_common.kernels import njit
+from nfodd_common.kernels import njit, view1
 from nfodd_common.params import from_mapping
 from nfodd_plant_sim.plant import (PLANT_DECLINED, PLANT_HALF, PlantSim, plant_config_from_mapping,
                                    plant_fast)
@@ -104,7 +104,8 @@ _UNIT = C.AIC_UNIT_NM
 
 
 @njit
-def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, start):
+def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, start, snaps,
+              snap_mw, snap_cw):
     """
     Run samples k0 .. k1-1 of the loop compiled, in dataflow order; return (k, AT_* stage).
 
@@ -113,8 +114,11 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
     replaces it. ``quiet_ok`` / ``sup_code``: the supervisor may take a quiet sample, its state
     code (both constant over the block: a sample that changes them is not a quiet one). Stops
     at the first sample a core declines or leaves to Python, with the values computed so far
-    in ``out`` (X_*), or at k1 (AT_END). ``start`` AT_CTRL: sample k0 resumes at the
-    controller, on the values in ``out`` (Python did the modeler's part of it).
+    in ``out`` (X_*), or at k1 (AT_END). ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the
+    sensors / the controller, on the values in ``out`` (Python did the plant's / the modeler's
+    part of it). The modeler's
+    weight snapshots go to the controller's queue and to the run's snapshot arrays (``snaps``:
+    count then sample indices; ``snap_mw`` / ``snap_cw``: P_hat and C_hat weights).
     """
     L = ring.size
     for k in range(k0, k1):
@@ -124,7 +128,8 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
             dm, sm, v, e = out[X_DM], out[X_SM], int(out[X_V]), out[X_E]
         else:
             d, z, h, idx, dm, sm, v, e, at = _block_sample(
-                pA, quiet_ok, sup_code, dA, sA, mA, u, out)
+                pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw, snap_cw,
+                k == k0 and start == AT_LDV)
             if at != AT_END:
                 return k, at
         over = sup_code >= _OVERRIDDEN
@@ -154,22 +159,26 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
 
 
 @njit
-def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, u, out):
+def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw, snap_cw,
+                  plant_done):
     """Plant, sensors and modeler of one sample of :func:`run_block`; AT_END: all done."""
-    st, d, z, h, idx, contact, y, vprev, w, th = plant_fast(pA, u, quiet_ok, sup_code)
-    if st == PLANT_DECLINED:
-        return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT
-    out[X_D] = d
-    out[X_Z] = z
-    out[X_H] = h
-    out[X_IDX] = idx
-    out[X_CONTACT] = 1.0 if contact else 0.0
-    out[X_Y] = y
-    out[X_VPREV] = vprev
-    out[X_W] = w
-    out[X_TH] = th
-    if st == PLANT_HALF:
-        return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT_HALF
+    if plant_done:
+        d, z, h, idx = out[X_D], out[X_Z], out[X_H], out[X_IDX]
+    else:
+        st, d, z, h, idx, contact, y, vprev, w, th = plant_fast(pA, u, quiet_ok, sup_code)
+        if st == PLANT_DECLINED:
+            return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT
+        out[X_D] = d
+        out[X_Z] = z
+        out[X_H] = h
+        out[X_IDX] = idx
+        out[X_CONTACT] = 1.0 if contact else 0.0
+        out[X_Y] = y
+        out[X_VPREV] = vprev
+        out[X_W] = w
+        out[X_TH] = th
+        if st == PLANT_HALF:
+            return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT_HALF
     ok, dm, sm, v = dual_ldv_fast(dA, sA, d, z)
     if not ok:
         return d, z, h, idx, dm, sm, v, 0.0, AT_LDV
@@ -180,6 +189,16 @@ def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, u, out):
     flags = (0 if v & _SLIDER_INVALID else MF_VALID) | (MF_OVERRIDDEN if over else 0)
     e, mcode, mwn, mk, snap = modeler_fast(mA, u, sm, flags)
     out[X_E] = e
+    if snap and mcode == 0:
+        # the weight snapshot after sample k: to the controller's queue and the run's record
+        mw = view1(mA, 3)
+        if controller_queue(cA, mk, mw):
+            i = int(snaps[0])
+            snaps[0] = i + 1
+            snaps[1 + i] = mk
+            snap_mw[i, :] = mw
+            snap_cw[i, :] = view1(cA, A_W)
+            snap = False
     if mcode != 0 or snap:
         out[X_MCODE] = mcode
         out[X_MWN] = mwn
@@ -230,8 +249,11 @@ def run_inprocess(scn: Scenario,
                   key=lambda c: (c[0], c[1]))
     next_cmd = todo[0][0] if todo else n
     rows = np.empty((n, len(COLUMNS)))  # one row per sample (a contiguous write)
-    model_w: list = []
-    ctrl_w: list = []
+    # the modeler's weight snapshots (one every copy period) and C_hat's at the same samples
+    n_snap = n // modeler.config.copy_period_samples + 1
+    snaps = np.zeros(1 + n_snap)  # count, then the sample of each
+    snap_mw = np.zeros((n_snap, modeler.config.model_taps))
+    snap_cw = np.zeros((n_snap, ctrl.config.controller_taps))
     ring = np.array(ctrl.initial_drives(), dtype=float)  # drive of sample k at k % L
     L = ring.size
     out = np.zeros(X_CWN + 1)
@@ -247,24 +269,33 @@ def run_inprocess(scn: Scenario,
         snap = pop_snapshot()
         if snap is not None:
             ctrl.queue_model_weights(*snap)
-            model_w.append(snap)
-            ctrl_w.append((k, ctrl.weights.copy()))
+            i = int(snaps[0])
+            snaps[0] = i + 1
+            snaps[1 + i] = snap[0]
+            snap_mw[i] = snap[1]
+            snap_cw[i] = ctrl.weights
 
     def modeler_after(k: int) -> None:
         """Run the modeler's Python part of sample k (run_block stopped at AT_MODELER_AFTER)."""
         modeler._after(int(out[X_MCODE]), int(out[X_MK]), float(out[X_MWN]), bool(out[X_SNAP]))
         snapshot(k)
 
-    def finish(k: int, at: int) -> None:
-        """Sample k in Python from stage ``at`` on (the cores' methods), as the nodes run it."""
+    def plant_part(k: int, at: int):
+        """Run the plant's sample k in Python from stage ``at``; leave its values in ``out``."""
         u = float(ring[k % L])
         if at == AT_PLANT:
             s = plant_step(u)
-            d, z, h, idx, code = s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index, \
-                s.supervisor_state
-        elif at == AT_PLANT_HALF:
+        else:
             s = plant.finish_step(u, *(float(x) for x in out[X_D:X_CONTACT]),
                                   bool(out[X_CONTACT]), *(float(x) for x in out[X_Y:X_TH + 1]))
+        out[X_D:X_IDX + 1] = s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index
+        return s
+
+    def finish(k: int, at: int) -> None:
+        """Sample k in Python from stage ``at`` on (the cores' methods), as the nodes run it."""
+        u = float(ring[k % L])
+        if at <= AT_PLANT_HALF:
+            s = plant_part(k, at)
             d, z, h, idx, code = s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index, \
                 s.supervisor_state
         else:
@@ -309,15 +340,22 @@ def run_inprocess(scn: Scenario,
                 k1 = min(next_cmd, n, k + MAX_BLOCK)
                 if progress is not None:
                     k1 = min(k1, -(-k // every) * every + 1)
-                quiet, code, mA, cA = (sup.enabled and not sup._latched, float(sup.code),
-                                       modeler._kargs[0], ctrl._kargs[0])
-                k, at = run_block(pA, quiet, code, dA, sA, mA, cA, ring, rows, k, k1, out,
-                                  AT_PLANT)
-                while at == AT_MODELER_AFTER:
-                    # the modeler's snapshot or guard action, then sample k resumes compiled
-                    modeler_after(k)
-                    k, at = run_block(pA, quiet, code, dA, sA, mA, cA, ring, rows, k, k1, out,
-                                      AT_CTRL)
+                mA, cA = modeler._kargs[0], ctrl._kargs[0]
+                start = AT_PLANT
+                while True:
+                    k, at = run_block(pA, sup.enabled and not sup._latched, float(sup.code), dA,
+                                      sA, mA, cA, ring, rows, k, k1, out, start, snaps, snap_mw,
+                                      snap_cw)
+                    # Python's part of sample k (the plant's, the modeler's), then sample k
+                    # resumes compiled
+                    if at == AT_MODELER_AFTER:
+                        modeler_after(k)
+                        start = AT_CTRL
+                    elif at <= AT_PLANT_HALF:
+                        plant_part(k, at)
+                        start = AT_LDV
+                    else:
+                        break
             if at != AT_END:
                 finish(k, at)
                 k += 1
@@ -335,17 +373,17 @@ def run_inprocess(scn: Scenario,
         G.action_record(ev) for ev in modeler.guard_events]
     wall = time.perf_counter() - t0
     cols = rows[:done].T.copy()
+    snap_k = snaps[1:1 + int(snaps[0])].astype(np.int64)
     if interrupted is not None:
-        model_w = [s for s in model_w if s[0] < done]
-        ctrl_w = ctrl_w[:len(model_w)]
+        snap_k = snap_k[snap_k < done]
         events = {t: [ev for ev in evs if ev[0] < max(done, 1)] for t, evs in events.items()}
     elif progress is not None:
         progress(n, n)
     signals = {name: cols[i] for i, name in enumerate(COLUMNS)}
     weights = {}
-    for topic, snaps in ((T.MODEL_WEIGHTS, model_w), (T.CONTROLLER_WEIGHTS, ctrl_w)):
-        if snaps:
-            weights[topic] = (np.array([s[0] for s in snaps]), np.array([s[1] for s in snaps]))
+    if snap_k.size:
+        weights = {T.MODEL_WEIGHTS: (snap_k, snap_mw[:snap_k.size].copy()),
+                   T.CONTROLLER_WEIGHTS: (snap_k.copy(), snap_cw[:snap_k.size].copy())}
     stats = {"plant": plant.stats(), "drive_limited_samples": ctrl.drive_limited_samples,
              "supervisor": plant.supervisor.stats(),
              # the AIC guards' actions: (sample, action, reason) (nfodd_aic.guard)

@@ -36,6 +36,7 @@ def njit(*args, **kwargs):
     kwargs.setdefault("cache", True)
     kwargs.setdefault("fastmath", False)
     kwargs.setdefault("nogil", True)
+    kwargs.setdefault("error_model", "numpy")
     if args and callable(args[0]):
         return _njit(**kwargs)(args[0])
     return _njit(*args, **kwargs)
