@@ -26,6 +26,7 @@ Bit-exactness with the numpy/scipy code the kernels replace:
 from __future__ import annotations
 
 import numpy as np
+from numba import carray
 from numba import njit as _njit
 from numba.core import types as _types
 from numba.extending import intrinsic as _intrinsic
@@ -136,26 +137,37 @@ def pack_arrays(arrays):
     return buf, views
 
 
+@_intrinsic
+def _f64_pointer(typingctx, address):
+    """Return the integer ``address`` as a float64 pointer (for :func:`numba.carray`)."""
+    sig = _types.CPointer(_types.float64)(_types.intp)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
 @njit
 def view1(buf, i):
-    """Return the 1-D array ``i`` of a :func:`pack_arrays` buffer (a view)."""
+    """
+    Return the 1-D array ``i`` of a :func:`pack_arrays` buffer (a view, for kernels only).
+
+    The view is a :func:`numba.carray` over the buffer's memory, without a reference to the
+    buffer's owner: numba then counts no references on it (an atomic increment and decrement
+    per view and call, ~25 % of a sample's time with the ~100 views a sample takes). A kernel
+    uses its views while its caller holds the buffer and never keeps one.
+    """
     o = int(buf[3 * i])
-    return buf[o:o + int(buf[3 * i + 1])]
+    return carray(_f64_pointer(buf.ctypes.data + 8 * o), int(buf[3 * i + 1]))
 
 
 @njit
 def view2(buf, i):
-    """
-    Return the 2-D array ``i`` of a :func:`pack_arrays` buffer (a view).
-
-    Built with ``as_strided`` (row-major strides over the buffer): numba's ``reshape`` costs
-    ~40 ns per call (a shape check in C), this ~1 ns, and a sample takes a dozen such views.
-    """
+    """Return the 2-D array ``i`` of a :func:`pack_arrays` buffer (as :func:`view1`)."""
     o = int(buf[3 * i])
-    r = int(buf[3 * i + 1])
-    c = int(buf[3 * i + 2])
-    return np.lib.stride_tricks.as_strided(buf[o:o + r * c], shape=(r, c),
-                                           strides=(c * 8, 8))
+    return carray(_f64_pointer(buf.ctypes.data + 8 * o),
+                  (int(buf[3 * i + 1]), int(buf[3 * i + 2])))
 
 
 def packed_field(array: str, index: int, kind=float, none=None, doc: str = ""):
