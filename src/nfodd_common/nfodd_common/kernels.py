@@ -26,6 +26,7 @@ Bit-exactness with the numpy/scipy code the kernels replace:
 from __future__ import annotations
 
 import numpy as np
+from numba import carray
 from numba import njit as _njit
 from numba.core import types as _types
 from numba.extending import intrinsic as _intrinsic
@@ -36,6 +37,7 @@ def njit(*args, **kwargs):
     kwargs.setdefault("cache", True)
     kwargs.setdefault("fastmath", False)
     kwargs.setdefault("nogil", True)
+    kwargs.setdefault("error_model", "numpy")
     if args and callable(args[0]):
         return _njit(**kwargs)(args[0])
     return _njit(*args, **kwargs)
@@ -63,6 +65,44 @@ def axpy(a, x, y):
     """Add a times x to y in place, as BLAS daxpy does (one fused multiply-add per element)."""
     for i in range(y.size):
         y[i] = fma(a, x[i], y[i])
+
+
+@njit
+def np_sum(a):
+    """
+    Return ``a.sum()`` of a contiguous float64 vector as numpy sums it, for up to 128 values.
+
+    numpy's pairwise summation: below 8 values one by one, up to 128 in 8 interleaved partial
+    sums combined as ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the rest (longer
+    vectors split in halves, not done here: no recursion in cached kernels).
+    """
+    n = a.size
+    if n > 128:
+        raise ValueError("np_sum: more than 128 values")
+    res = 0.0
+    if n < 8:
+        for i in range(n):
+            res += a[i]
+        return 0.0 + res
+    r0, r1, r2, r3 = a[0], a[1], a[2], a[3]
+    r4, r5, r6, r7 = a[4], a[5], a[6], a[7]
+    i = 8
+    m = n - n % 8
+    while i < m:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[i]
+        i += 1
+    return 0.0 + res
 
 
 # --- one packed buffer per core ---------------------------------------------------------------
@@ -97,20 +137,37 @@ def pack_arrays(arrays):
     return buf, views
 
 
+@_intrinsic
+def _f64_pointer(typingctx, address):
+    """Return the integer ``address`` as a float64 pointer (for :func:`numba.carray`)."""
+    sig = _types.CPointer(_types.float64)(_types.intp)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
 @njit
 def view1(buf, i):
-    """Return the 1-D array ``i`` of a :func:`pack_arrays` buffer (a view)."""
+    """
+    Return the 1-D array ``i`` of a :func:`pack_arrays` buffer (a view, for kernels only).
+
+    The view is a :func:`numba.carray` over the buffer's memory, without a reference to the
+    buffer's owner: numba then counts no references on it (an atomic increment and decrement
+    per view and call, ~25 % of a sample's time with the ~100 views a sample takes). A kernel
+    uses its views while its caller holds the buffer and never keeps one.
+    """
     o = int(buf[3 * i])
-    return buf[o:o + int(buf[3 * i + 1])]
+    return carray(_f64_pointer(buf.ctypes.data + 8 * o), int(buf[3 * i + 1]))
 
 
 @njit
 def view2(buf, i):
-    """Return the 2-D array ``i`` of a :func:`pack_arrays` buffer (a view)."""
+    """Return the 2-D array ``i`` of a :func:`pack_arrays` buffer (as :func:`view1`)."""
     o = int(buf[3 * i])
-    r = int(buf[3 * i + 1])
-    c = int(buf[3 * i + 2])
-    return buf[o:o + r * c].reshape((r, c))
+    return carray(_f64_pointer(buf.ctypes.data + 8 * o),
+                  (int(buf[3 * i + 1]), int(buf[3 * i + 2])))
 
 
 def packed_field(array: str, index: int, kind=float, none=None, doc: str = ""):
