@@ -383,16 +383,22 @@ def test_drive_limit():
 
 
 # ---------------------------------------------------------------- spindle-synchronous assist
-def run_tracking_loop(b, a, n, harmonic_orders, amps_nm=(1000.0, 400.0, 150.0, 50.0)):
+def run_tracking_loop(b, a, n, harmonic_orders, amps_nm=(1000.0, 400.0, 150.0, 50.0),
+                      model_delay=0, gain_estimate="model", ctrl_out=None):
     """Tracking a multi-harmonic 'disk' (non-integer 111.11-sample revolution, index pulses on
-    the nearest sample) with the true plant's impulse response as the model copy."""
+    the nearest sample) with the true plant's impulse response as the model copy (delayed by
+    ``model_delay`` samples: a model with a phase error growing with frequency)."""
     per = C.SAMPLES_PER_REV
     k = np.arange(n + 200)
     disk = sum(A * np.sin(2 * np.pi * (h + 1) * k / per + h) for h, A in enumerate(amps_nm))
     marks = set(int(round(m * per)) for m in range(int(n / per) + 3))
     ctrl = InverseController(ControllerConfig(mode="tracking", identification_end_s=0.0, control_start_s=0.05,
-                                              harmonic_orders=harmonic_orders))
-    ctrl.queue_model_weights(-C.MODEL_COPY_LATENCY_SAMPLES, impulse_response(b, a))
+                                              harmonic_orders=harmonic_orders,
+                                              harmonic_gain_estimate=gain_estimate))
+    if ctrl_out is not None:
+        ctrl_out.append(ctrl)
+    model = np.r_[np.zeros(model_delay), impulse_response(b, a)][:C.MODEL_TAPS]
+    ctrl.queue_model_weights(-C.MODEL_COPY_LATENCY_SAMPLES, model)
     plant = DiffEqPlant(b, a)
     drives = deque(ctrl.initial_drives())
     es = np.empty(n)
@@ -413,6 +419,42 @@ def test_harmonic_assist_cancels_weak_harmonics():
     rms_fir, rms_h = es_fir[tail].std(), es_h[tail].std()
     assert rms_h < rms_fir / 5, (rms_fir, rms_h)
     assert np.abs(es_h[tail]).max() < 0.05 * pp  # the paper's band: 5 % of the deformation
+
+
+def test_harmonic_channels_with_a_model_phase_error_beyond_90_degrees():
+    """A model copy 8 samples late is 104 degrees off at the 4th harmonic (78 at the 3rd): a
+    filtered-x channel whose model is more than 90 degrees off moves its weights away from the
+    solution, and with the model's G_h (``harmonic_gain_estimate: model``) the loop diverges.
+    With ``data`` each channel's G_h is estimated from the error's response to the drive's
+    changes between revolutions, and the loop converges as with the true model."""
+    n = 12000
+    b, a = PLANT_B
+    tail = slice(n - 2000, n)
+    es_m, pp = run_tracking_loop(b, a, n, harmonic_orders=4, model_delay=8)
+    ctrls = []
+    es_d, _ = run_tracking_loop(b, a, n, harmonic_orders=4, model_delay=8, gain_estimate="data",
+                                ctrl_out=ctrls)
+    es_ok, _ = run_tracking_loop(b, a, n, harmonic_orders=4, gain_estimate="data")
+    assert np.abs(es_m[tail]).max() > 0.25 * pp, np.abs(es_m[tail]).max()  # today's variant fails
+    assert np.abs(es_d[tail]).max() < 0.05 * pp, np.abs(es_d[tail]).max()
+    assert np.abs(es_ok[tail]).max() < 0.05 * pp
+    # the estimates the channels ended on moved from the model copy's G_h towards the truth,
+    # into the channels' convergence region (phase error well within 90 degrees) at every order
+    ctrl = ctrls[0]
+    w_h = 2 * np.pi * np.arange(1, 5) / ctrl._preview.period_samples
+    _, g_true = signal.freqz(b, a, worN=w_h)
+    _, g_model = signal.freqz(ctrl.model_copy, 1.0, worN=w_h)
+    g_est = ctrl._harm[:, 2] * np.exp(1j * ctrl._harm[:, 3])
+    err_est = np.abs(np.degrees(np.angle(g_est / g_true)))
+    err_model = np.abs(np.degrees(np.angle(g_model / g_true)))
+    assert err_model[3] > 90.0, err_model
+    assert np.all(err_est < 60.0), err_est
+    assert np.all(err_est < err_model), (err_est, err_model)
+
+
+def test_harmonic_gain_estimate_is_checked():
+    with pytest.raises(ValueError, match="harmonic_gain_estimate"):
+        InverseController(ControllerConfig(harmonic_orders=2, harmonic_gain_estimate="true"))
 
 
 # ------------------------------------------------------------------- DC channel (split_dc)
