@@ -399,12 +399,13 @@ def harmonic_step(harm, pv, k, e_s, adapt, latency, base_drive):
         harm[i, H_WS] += step * math.sin(ph)
         drive += harm[i, H_WC] * math.cos(h * theta_j) + harm[i, H_WS] * math.sin(h * theta_j)
     if harm.shape[0] and harm[0, H_DATA] != 0.0:
-        harmonic_estimate(harm, theta_k, theta_j, e_s, adapt, latency, base_drive + drive)
+        harmonic_estimate(harm, theta_k, theta_j, e_s, adapt, latency, base_drive + drive,
+                          pv[PV_PERIOD])
     return drive
 
 
 @njit
-def harmonic_estimate(harm, theta_k, theta_j, e_s, adapt, latency, drive):
+def harmonic_estimate(harm, theta_k, theta_j, e_s, adapt, latency, drive, period):
     """
     Estimate each order's plant response G_h from the data, one revolution at a time.
 
@@ -417,8 +418,10 @@ def harmonic_estimate(harm, theta_k, theta_j, e_s, adapt, latency, drive):
     the model copy's G_h, :func:`harmonic_steps`). s^2 is the steady noise (H_NOISE) plus
     H_TRANSIENT^2 x the change of the error at the other orders and of its mean. A pair whose
     change |y| is within 2 x the noise is skipped, and a revolution with a sample that did not
-    adapt (invalid LDV, frozen) is not paired. After each revolution the channels' |G_h|,
-    arg G_h and steps are recomputed (the floor as in model mode, on the largest |G_h|).
+    adapt (invalid LDV, frozen) is not paired, nor one after a change of the revolution's
+    length (``period``, in samples: the spindle speeds up). After each revolution the
+    channels' |G_h|, arg G_h and steps are recomputed (the floor as in model mode, on the
+    largest |G_h|).
     """
     n = harm.shape[0]
     c1, s1 = math.cos(theta_k), math.sin(theta_k)
@@ -479,7 +482,11 @@ def harmonic_estimate(harm, theta_k, theta_j, e_s, adapt, latency, drive):
             harm[i, H_INFO] += (xr * xr + xi * xi) / noise
         harm[i, H_EP_RE], harm[i, H_EP_IM] = er, ei
         harm[i, H_UP_RE], harm[i, H_UP_IM] = ur, ui
-    harm[0, H_PAIRED] = 1.0 if ok else 0.0
+    # the next revolution's length from the spindle's period now; while it changes (spin-up)
+    # the disturbance D_h is not the same from one revolution to the next: no pair across it
+    block_next = float(math.floor(period + 0.5))
+    harm[0, H_PAIRED] = 1.0 if ok and block_next == block else 0.0
+    harm[0, H_BLOCK] = block_next
     harm[0, H_COUNT] = 0.0
     harm[0, H_E_OK] = 1.0
     harm[0, H_U_READY] = 0.0
