@@ -535,10 +535,13 @@ class InverseController:
         Queue a P_hat snapshot taken after ``sample_index``.
 
         It becomes the model copy before sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES``
-        (a fixed, deterministic schedule).
+        (a fixed, deterministic schedule). A model shorter than ``MODEL_TAPS`` (the modeler's
+        ``model_taps``) is the same FIR with zero tail taps.
         """
-        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES,
-                              np.array(weights_um, dtype=float)))
+        w = np.array(weights_um, dtype=float)
+        if w.size < C.MODEL_TAPS:
+            w = np.concatenate((w, np.zeros(C.MODEL_TAPS - w.size)))
+        self._pending.append((sample_index + C.MODEL_COPY_LATENCY_SAMPLES, w))
 
     def _take_model_copy(self, k: int, w: np.ndarray) -> None:
         """Use a new model copy, unless it collapsed during control (a reset model)."""

@@ -36,8 +36,9 @@ class ModelerConfig:
     """Adaptive modeler parameters (section 4: 100 weights, alpha 0.004, gamma 1)."""
 
     model_taps: int = param(
-        MODEL_TAPS, "FIR length of the plant model P_hat (section 4: 100)",
-        1, 2000, read_only=True)
+        MODEL_TAPS, "FIR length of the plant model P_hat (section 4: 100); at most "
+        "MODEL_TAPS (100): the controller's filtered-x path holds a 100-tap model copy (a "
+        "shorter model is that copy with zero tail taps)", 1, MODEL_TAPS, read_only=True)
     model_alpha: float = param(
         NLMS_ALPHA, "NLMS step numerator alpha of eq. 41 for P_hat", 0.0, 2.0)
     model_gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma of eq. 41 (um^2)", 0.0, 1.0e6)
