@@ -350,7 +350,8 @@ class PlantSimNode(SampleNode):
                     f"{st['transitions'][-1]['to']} at {st['transitions'][-1]['t_s']:.4f} s: "
                     f"{st['transitions'][-1]['reason']}" if st["transitions"] else "none"),
                 **{f"supervisor_{k}": st[k] for k in (
-                    "range_limited_samples", "slew_limited_samples", "drive_missing_samples",
+                    "range_limited_samples", "slew_limited_samples",
+                    "takeoff_limited_samples", "drive_missing_samples",
                     "guard_dips", "contact_samples_armed", "retract_time_s",
                     "safe_state_time_s")},
                 "drive_fault": self.fault_cause or "none"}

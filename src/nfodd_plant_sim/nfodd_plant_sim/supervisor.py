@@ -72,21 +72,28 @@ class SupervisorConfig:
         "passes unchanged and nothing is guarded)")
     drive_range_nm: float = param(
         30000.0, "bender range: |drive| is limited to this (nm); 30 um = 6.7 V through G_p's "
-        "4.453 um/V, 20 % above the 50 um p-p hysteresis experiment", 1.0, 1.0e6)
+        "4.453 um/V, 20 % above the 50 um p-p hysteresis experiment; at least 500 nm, the "
+        "smallest park drive", 500.0, 1.0e6)
     drive_slew_limit_nm_per_s: float = param(
         5.0e7, "largest drive change per second (nm/s); 5e7 = 5000 nm per sample: a full "
-        "60 um stroke takes 1.2 ms, about the compensated loop's time constant", 1.0, 1.0e12)
+        "60 um stroke takes 1.2 ms, about the compensated loop's time constant; at least 1e6 "
+        "(100 nm per sample): it caps the retract ramp too", 1.0e6, 1.0e12)
     drive_hold_s: float = param(
         0.002, "watchdog: a missing drive holds the last applied drive this long, then the "
         "head retracts (s)", 0.0, 10.0)
     min_flying_height_nm: float = param(
         100.0, "armed gap at or below this retracts at once (nm); 100 = the film's "
-        "glide height h_0", 0.0, 10000.0)
+        "glide height h_0; 50-500: a floor near 0 retracts only at touch-down, and the floor "
+        "plus guard_margin_nm must lie below the head's flight (1550 nm nominal) or the gap "
+        "guard never arms (the safety audit: touch-downs at 0.1 and at 10000 nm)", 50.0, 500.0)
     guard_margin_nm: float = param(
         100.0, "guard band above min_flying_height_nm: a gap inside it is a near-contact "
-        "(nm)", 0.0, 10000.0)
+        "(nm); at most 500: a band reaching the head's flight never arms (the safety audit: a "
+        "6.4 um band touched down)", 0.0, 500.0)
     guard_debounce_samples: int = param(
-        3, "a near-contact lasting this many samples retracts; shorter ones are dips", 1, 10000)
+        3, "a near-contact lasting this many samples retracts; shorter ones are dips; at most "
+        "20 (2 ms): a falling head crosses the band in a few samples, a longer debounce leaves "
+        "it unguarded (the safety audit: 1018 samples touched down)", 1, 20)
     guard_time_to_contact_s: float = param(
         0.001, "an armed gap falling so fast that gap / fall rate stays below this for "
         "guard_debounce_samples samples retracts (s); the shipped runs never go below 2.2 ms",
@@ -95,19 +102,32 @@ class SupervisorConfig:
         3, "near-contact dips (shorter than the debounce) while degraded that retract", 1, 10000)
     limit_retract_samples: int = param(
         10, "consecutive samples with the drive at its range end or slew-limited that retract "
-        "(a run-away loop)", 1, 1000000)
+        "(a run-away loop); at most 1000 (0.1 s): a longer count never retracts a run-away",
+        1, 1000)
+    takeoff_drive_limit_nm: float = param(
+        5000.0, "until the gap guard arms (the slider flies clear of a disk at speed) |drive| "
+        "is limited to this (nm): a larger drive lifts the slider off a slow disk and drops "
+        "it faster than a retract can catch it (a 20 um rms training signal at start-up "
+        "touched down 20 ms later); 5000 nm is above the shipped runs' largest drive before "
+        "arming (4012 nm, seeds 1-50: their numbers do not change); 0 = no drive before arming",
+        0.0, 5000.0)
     arm_s: float = param(
         0.02, "the gap guard arms once the gap stayed above the guard band this long "
-        "(after take-off) (s)", 0.0, 10.0)
+        "(after take-off) (s); at most 0.1 s: the band and time-to-contact guards are off "
+        "until then", 0.0, 0.1)
     recover_s: float = param(
         0.05, "degraded returns to ok after this long without a limit, dip or missing "
         "drive (s)", 0.0, 3600.0)
     park_drive_nm: float = param(
         10000.0, "retract target: drive of the park height (nm); +10 um lifts the mean gap by "
-        "about 6.5 um", -1.0e6, 1.0e6)
+        "about 6.5 um; not negative: a retract lifts the head (a negative park drive pushes "
+        "the slider onto the disk: -110 um parked it in contact), and at least 500 nm (a 2 nm "
+        "park drive lifted nothing)", 500.0, 1.0e6)
     retract_rate_nm_per_s: float = param(
         5.0e7, "retract ramp rate towards park_drive_nm (nm/s), capped by the slew limit; "
-        "5e7 = 5000 nm per sample (docs/plant.md section 9)", 1.0, 1.0e12)
+        "5e7 = 5000 nm per sample (docs/plant.md section 9); at least 1e6 (100 nm per sample, "
+        "a 10 um park in 10 ms): a slower retract lands first (the safety audit: 1 and 5e4 "
+        "nm/s touched down)", 1.0e6, 1.0e12)
 
     max_reloads: int = param(
         3, "reloads after near-contact retracts (gap guard); the retract after the last one "
@@ -151,12 +171,13 @@ class Transition(NamedTuple):
 
 #: Layout of the supervisor's packed state (:func:`supervisor_quiet_step`): applied drive,
 #: armed sample (-1: not armed), smallest armed gap (NaN: none), the arming, guard-band,
-#: time-to-contact, missing-drive, limited and quiet counters, the previous gap (NaN: none).
+#: time-to-contact, missing-drive, limited and quiet counters, the previous gap (NaN: none),
+#: whether the gap has been above the guard band since the start (the floor guard's pre-arm).
 (S_APPLIED, S_ARMED, S_MIN_GAP, S_ABOVE, S_BELOW, S_FAST, S_MISSING, S_LIMITED, S_QUIET,
- S_H_PREV) = range(10)
+ S_H_PREV, S_SEEN) = range(11)
 #: Layout of its packed parameters.
 (P_GAP_GUARD, P_GUARD, P_FLOOR, P_ARM_N, P_TTC_N, P_DEBOUNCE, P_HI, P_LO, P_SLEW,
- P_RECOVER_N) = range(10)
+ P_RECOVER_N, P_TAKEOFF) = range(11)
 
 
 @njit
@@ -177,11 +198,16 @@ def supervisor_quiet_step(S, SP, k, drive_nm, gap_nm, has_gap, contact, code):
     fast = S[S_FAST]
     armed = S[S_ARMED]
     min_gap = S[S_MIN_GAP]
+    seen = S[S_SEEN]
     watch = SP[P_GAP_GUARD] != 0.0 and has_gap
     if watch:
         h = gap_nm
         if armed < 0.0:
+            if seen != 0.0 and (contact or h <= SP[P_FLOOR]):
+                return math.nan  # the floor guard before arming (Python retracts)
             above = above + 1.0 if (h > SP[P_GUARD] and not contact) else 0.0
+            if above > 0.0:
+                seen = 1.0
             if above >= SP[P_ARM_N]:
                 armed = k
         else:
@@ -206,6 +232,8 @@ def supervisor_quiet_step(S, SP, k, drive_nm, gap_nm, has_gap, contact, code):
     u = drive_nm
     if u >= SP[P_HI] or u <= SP[P_LO]:
         return math.nan
+    if watch and armed < 0.0 and (u > SP[P_TAKEOFF] or u < -SP[P_TAKEOFF]):
+        return math.nan  # limited before arming (Python counts it)
     du = u - S[S_APPLIED]
     if du > SP[P_SLEW] or du < -SP[P_SLEW]:
         return math.nan
@@ -216,6 +244,7 @@ def supervisor_quiet_step(S, SP, k, drive_nm, gap_nm, has_gap, contact, code):
             return math.nan
     if watch:
         S[S_H_PREV] = gap_nm
+        S[S_SEEN] = seen
         S[S_ABOVE] = above
         S[S_BELOW] = below
         S[S_FAST] = fast
@@ -241,6 +270,7 @@ class Supervisor:
     _limited = packed_field("S", S_LIMITED, int)
     _quiet = packed_field("S", S_QUIET, int)
     _h_prev = packed_field("S", S_H_PREV, float, math.nan)
+    _seen = packed_field("S", S_SEEN, bool)
 
     def __init__(self, config: Optional[SupervisorConfig] = None, ts: float = SAMPLE_PERIOD_S,
                  gap_guard: bool = True):
@@ -262,10 +292,10 @@ class Supervisor:
         self._reload_n = max(1, int(round(c.reload_s / ts)))
         #: packed state and parameters of :func:`supervisor_quiet_step` (the plant's kernel
         #: steps them on its quiet samples; views of the plant's buffer there)
-        self.S = np.zeros(10)
+        self.S = np.zeros(11)
         self.SP = np.array([self.gap_guard, self._guard, self._floor, self._arm_n, self._ttc_n,
                             c.guard_debounce_samples, self._hi, self._lo, self._slew,
-                            self._recover_n], dtype=float)
+                            self._recover_n, c.takeoff_drive_limit_nm], dtype=float)
         self.reset()
 
     def reset(self, applied_nm: float = 0.0) -> None:
@@ -280,6 +310,7 @@ class Supervisor:
         self.safe_sample: Optional[int] = None
         self.range_limited_samples = 0
         self.slew_limited_samples = 0
+        self.takeoff_limited_samples = 0
         self.drive_missing_samples = 0
         self.guard_dips = 0
         self.contact_samples_armed = 0
@@ -288,6 +319,7 @@ class Supervisor:
         self._below = 0       # consecutive armed samples inside the guard band
         self._fast = 0        # consecutive armed samples with time-to-contact below the limit
         self._h_prev: Optional[float] = None
+        self._seen = False    # the gap has been above the guard band (pre-arm floor guard)
         self._dips = 0        # dips in the current degraded episode
         self._limited = 0     # consecutive limited samples
         self._missing = 0     # consecutive missing drives
@@ -376,7 +408,7 @@ class Supervisor:
                          f"near-contact: reload {self.reloads} of {self.config.max_reloads} "
                          f"over {self._reload_n} samples")
             if self.state == RELOADING:
-                return self._reload_step(k, drive_nm, last)
+                return self._reload_step(k, drive_nm, last, gap_nm)
             if drive_nm is None or not math.isfinite(drive_nm):
                 self.drive_missing_samples += 1
             return self._ramp_step(k, last)
@@ -390,7 +422,7 @@ class Supervisor:
             self._degrade(k, "drive missing: holding the last drive")
             return last
         self._missing = 0
-        u = drive_nm
+        u = self._takeoff_limit(drive_nm, gap_nm)
         limited = False
         if u >= self._hi or u <= self._lo:
             self.range_limited_samples += 1
@@ -416,10 +448,31 @@ class Supervisor:
         self.applied_nm = u
         return u
 
+    def _takeoff_limit(self, drive_nm: float, gap_nm: Optional[float]) -> float:
+        """The drive input limited to +-takeoff_drive_limit_nm while the gap guard is unarmed."""
+        lim = self.config.takeoff_drive_limit_nm
+        if (self.gap_guard and gap_nm is not None and self.armed_sample is None
+                and (drive_nm > lim or drive_nm < -lim)):
+            self.takeoff_limited_samples += 1
+            return lim if drive_nm > lim else -lim
+        return drive_nm
+
     def _watch_gap(self, k: int, h: float, contact: bool) -> None:
         h_prev, self._h_prev = self._h_prev, h
         if self.armed_sample is None:
-            self._above = self._above + 1 if (h > self._guard and not contact) else 0
+            if self._seen and (contact or h <= self._floor) and (
+                    not self._latched or self.state == RELOADING):
+                # the floor before arming: the slider flew above the guard band and comes
+                # back down (a hop of the take-off driven by the drive input)
+                self._retract(k, f"gap {h:.0f} nm at or below the minimum flying height "
+                                 f"{self._floor:.0f} nm before the guard armed (take-off)",
+                              near_contact=True)
+                return
+            # a gap the supervisor's park drive holds up is not a flight: it does not arm
+            self._above = (self._above + 1 if (h > self._guard and not contact
+                                               and not self._latched) else 0)
+            if self._above > 0:
+                self._seen = True
             if self._above >= self._arm_n:
                 self.armed_sample = k
             return
@@ -478,12 +531,14 @@ class Supervisor:
                 self._to(k, PARKED, f"park drive {target:.0f} nm reached")
         return u
 
-    def _reload_step(self, k: int, drive_nm: Optional[float], last: float) -> float:
+    def _reload_step(self, k: int, drive_nm: Optional[float], last: float,
+                     gap_nm: Optional[float] = None) -> float:
         """Reload: cross-fade from the park drive to the drive input, limits still on."""
         if drive_nm is None or not math.isfinite(drive_nm):
             self.drive_missing_samples += 1
             self._retract(k, "no valid drive during the reload")
             return self._ramp_step(k, last)
+        drive_nm = self._takeoff_limit(drive_nm, gap_nm)
         n = self._reload_n
         self._reload_j += 1
         j = self._reload_j
@@ -522,6 +577,7 @@ class Supervisor:
             "safe_state_time_s": t(self.safe_sample),
             "range_limited_samples": self.range_limited_samples,
             "slew_limited_samples": self.slew_limited_samples,
+            "takeoff_limited_samples": self.takeoff_limited_samples,
             "drive_missing_samples": self.drive_missing_samples,
             "guard_dips": self.guard_dips,
             "reloads": self.reloads,
