@@ -111,7 +111,11 @@ class ControllerConfig:
         "disk measurement the command is read from; 1 = the previous revolution alone; more "
         "keeps non-repeatable runout and sensor dropouts out of the command", 1.0, 1000.0)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
-    training_rms_nm: float = param(1000.0, "training signal rms (nm)", 0.0, 20000.0)
+    training_rms_nm: float = param(
+        1000.0, "training signal rms (nm); at most 5000 (the 50 um hysteresis bench run's): a "
+        "larger one spans several flying heights and, in flight, pushed the slider into the "
+        "disk faster than a retract lifts it (the safety audit: 20 um rms touched down)",
+        0.0, 5000.0)
     training_band_hz: float = param(
         500.0,
         "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so "
