@@ -184,6 +184,10 @@ def plant_sample_packed(A, k, k_disk, drive_nm, quiet_ok, sup_code):
     Returns (advanced, v(k) or NaN, disk_nm, slider_nm, flying_height_nm, spindle_index,
     contact, head_nm, omega, theta). Not advanced: the caller runs the supervisor in Python,
     then :func:`plant_advance_packed`.
+
+    numba compiles :func:`supervisor_quiet_step` into this kernel, and its cache (keyed on this
+    file) does not see a change of supervisor.py: after one, delete the install's ``*.nbi`` /
+    ``*.nbc`` (or change this file) before the warm-up, or the old supervisor runs here.
     """
     pk = view1(A, A_CONST)
     closed, olg, hw0 = pk[P_CLOSED] != 0.0, pk[P_OLG], pk[P_HW0]
