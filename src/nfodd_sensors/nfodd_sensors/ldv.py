@@ -144,7 +144,8 @@ class LdvConfig:
         "unlimited", 0.0, 100.0)
     decoder_bandwidth_hz: float = param(
         20000.0, "velocity decoder bandwidth (Hz), 2nd-order Butterworth; above 4.5 kHz realised "
-        "as its in-band group delay (Thiran all-pass), below as a digital Butterworth; 0 = ideal",
+        "as its in-band group delay (Thiran all-pass), below as a digital Butterworth; 0 = "
+        "ideal; a corner below 0.01 Hz is designed at 0.01 Hz",
         0.0, 1.0e6)
     velocity_noise_um_per_s_rms: float = param(
         0.0, "white velocity noise at the decoder output, rms over 0..5 kHz (um/s); integrated, "
@@ -163,7 +164,8 @@ class LdvConfig:
         20000.0, "displacement output range, +/- (nm); beyond it the output clips and is flagged; "
         "0 = unlimited", 0.0, 1.0e8)
     antialias_cutoff_hz: float = param(
-        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter",
+        0.0, "anti-alias Butterworth low-pass cutoff (Hz) in front of the A/D; 0 = no filter; "
+        "a corner below 0.01 Hz is designed at 0.01 Hz",
         0.0, FILTER_CORNER_MAX_HZ)
     antialias_order: int = param(2, "anti-alias filter order", 1, 8)
     adc_bits: int = param(
@@ -265,9 +267,15 @@ def describe_dual_ldv_config() -> list[dict]:
     return out
 
 
+#: Lowest corner a filter is designed for (Hz): a positive corner below it is designed at it
+#: (both pass DC only over any run; scipy cannot design 1e-300 Hz: the safety audit).
+FILTER_CORNER_MIN_HZ = 0.01
+
+
 def _sos_or_none(cutoff_hz: float, order: int) -> Optional[np.ndarray]:
     if cutoff_hz <= 0.0:
         return None
+    cutoff_hz = max(cutoff_hz, FILTER_CORNER_MIN_HZ)
     return signal.butter(order, cutoff_hz, btype="low", fs=SAMPLE_RATE_HZ, output="sos")
 
 
@@ -275,6 +283,7 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
     """Velocity decoder as one second-order section (see stage 3 of the module docstring)."""
     if cutoff_hz <= 0.0:
         return None
+    cutoff_hz = max(cutoff_hz, FILTER_CORNER_MIN_HZ)
     if cutoff_hz <= FILTER_CORNER_MAX_HZ:
         return signal.butter(2, cutoff_hz, btype="low", fs=SAMPLE_RATE_HZ, output="sos")
     # DC group delay of a 2nd-order Butterworth, sqrt(2)/omega_c, in samples (< 0.5 here).
