@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from nfodd_common import topics as T
-from nfodd_common.params import ConfigError, from_mapping
+from nfodd_common.params import ConfigError
 from nfodd_plant_sim.plant import FIELD_SECTION, PlantSim, plant_config_from_mapping
 from nfodd_plant_sim.supervisor import (STATE_CODES, STATE_NAMES, FaultConfig, Supervisor,
                                         SupervisorConfig)
@@ -25,7 +25,9 @@ def sup(**kw):
                 arm_s=0.001, recover_s=0.001, park_drive_nm=900.0,
                 retract_rate_nm_per_s=2e6)
     base.update(kw)
-    return Supervisor(from_mapping(SupervisorConfig, base), TS)
+    # the config built directly: these small, readable numbers (200 nm per sample ramps,
+    # 5-sample reloads) lie below some declared ranges, which are what a user may set
+    return Supervisor(SupervisorConfig(**base), TS)
 
 
 def seq(s, items, k0=0):

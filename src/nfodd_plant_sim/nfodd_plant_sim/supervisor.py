@@ -122,7 +122,8 @@ class SupervisorConfig:
         10000.0, "retract target: drive of the park height (nm); +10 um lifts the mean gap by "
         "about 6.5 um; not negative: a retract lifts the head (a negative park drive pushes "
         "the slider onto the disk: -110 um parked it in contact), and at least 500 nm (a 2 nm "
-        "park drive lifted nothing)", 500.0, 1.0e6)
+        "park drive lifted nothing); at most 20 um: a higher park drops the head from tens of "
+        "um at the reload (the safety audit: 47 and 146 um touched down)", 500.0, 20000.0)
     retract_rate_nm_per_s: float = param(
         5.0e7, "retract ramp rate towards park_drive_nm (nm/s), capped by the slew limit; "
         "5e7 = 5000 nm per sample (docs/plant.md section 9); at least 1e6 (100 nm per sample, "
@@ -138,7 +139,9 @@ class SupervisorConfig:
     reload_s: float = param(
         0.05, "reload: the applied drive cross-fades from park_drive_nm to the drive input over "
         "this long (s); 0.05 s: 10 um of park drive in 500 samples, the gap falls ~13 nm per "
-        "sample, a 200 nm guard band is then 15 samples to contact", 1.0e-4, 3600.0)
+        "sample, a 200 nm guard band is then 15 samples to contact; at least 0.05 s (at most "
+        "40 nm per sample from a 20 um park): a reload over one sample dropped the head from "
+        "44 um (the safety audit)", 0.05, 3600.0)
 
     def __post_init__(self):
         if abs(self.park_drive_nm) > self.drive_range_nm:
