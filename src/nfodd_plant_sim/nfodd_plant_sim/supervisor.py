@@ -76,8 +76,9 @@ class SupervisorConfig:
         "smallest park drive", 500.0, 1.0e6)
     drive_slew_limit_nm_per_s: float = param(
         5.0e7, "largest drive change per second (nm/s); 5e7 = 5000 nm per sample: a full "
-        "60 um stroke takes 1.2 ms, about the compensated loop's time constant; at least 1e6 "
-        "(100 nm per sample): it caps the retract ramp too", 1.0e6, 1.0e12)
+        "60 um stroke takes 1.2 ms, about the compensated loop's time constant; at least 2e7 "
+        "(2000 nm per sample): it caps the retract ramp too (the safety audit: 1e6 and 1e7 "
+        "retracted too slowly from a start-up hop)", 2.0e7, 1.0e12)
     drive_hold_s: float = param(
         0.002, "watchdog: a missing drive holds the last applied drive this long, then the "
         "head retracts (s)", 0.0, 10.0)
@@ -126,9 +127,9 @@ class SupervisorConfig:
         "um at the reload (the safety audit: 47 and 146 um touched down)", 500.0, 20000.0)
     retract_rate_nm_per_s: float = param(
         5.0e7, "retract ramp rate towards park_drive_nm (nm/s), capped by the slew limit; "
-        "5e7 = 5000 nm per sample (docs/plant.md section 9); at least 1e6 (100 nm per sample, "
-        "a 10 um park in 10 ms): a slower retract lands first (the safety audit: 1 and 5e4 "
-        "nm/s touched down)", 1.0e6, 1.0e12)
+        "5e7 = 5000 nm per sample (docs/plant.md section 9); at least 1e7 (1000 nm per sample, "
+        "a 10 um park in 1 ms): a slower retract lands first (the safety audit: 1, 5e4 and 1e6 "
+        "nm/s touched down)", 1.0e7, 1.0e12)
 
     max_reloads: int = param(
         3, "reloads after near-contact retracts (gap guard); the retract after the last one "
@@ -452,7 +453,7 @@ class Supervisor:
         return u
 
     def _takeoff_limit(self, drive_nm: float, gap_nm: Optional[float]) -> float:
-        """The drive input limited to +-takeoff_drive_limit_nm while the gap guard is unarmed."""
+        """Limit the drive input to +-takeoff_drive_limit_nm while the gap guard is unarmed."""
         lim = self.config.takeoff_drive_limit_nm
         if (self.gap_guard and gap_nm is not None and self.armed_sample is None
                 and (drive_nm > lim or drive_nm < -lim)):
