@@ -75,3 +75,20 @@ def test_progress_marks_and_interrupt_keep_the_completed_samples():
     full = run_inprocess(scn, commands=COMMANDS, per_sample=True)
     for topic, x in part.signals.items():
         assert x.tobytes() == full.signals[topic][:4501].tobytes(), topic
+
+
+@pytest.mark.parametrize("model_taps,copy_period", [(100, 1), (7, 3)])
+def test_a_model_copy_every_sample_and_a_short_model(model_taps, copy_period):
+    """
+    A snapshot every sample queues MODEL_COPY_LATENCY_SAMPLES copies at once (the controller's
+    ring held 16: 'more than 16 model copies queued', found by the safety property test); a
+    shorter model is padded with zero taps, in both paths alike.
+    """
+    scn = load_scenario("flying-height-1650", duration_s=0.5)
+    scn.params.setdefault("inverse_controller", {}).update(
+        identification_end_s=0.2, control_start_s=0.3)
+    scn.params.setdefault("adaptive_modeler", {}).update(model_taps=model_taps,
+                                                         copy_period_samples=copy_period)
+    block = run_inprocess(scn)
+    _same(block, run_inprocess(scn, per_sample=True))
+    assert len(block.weights[T.MODEL_WEIGHTS][0]) == 5000 // copy_period

@@ -131,7 +131,11 @@ class ControllerConfig:
         "disk measurement the command is read from; 1 = the previous revolution alone; more "
         "keeps non-repeatable runout and sensor dropouts out of the command", 1.0, 1000.0)
     training_kind: str = param("noise", "training signal: noise (band-limited) or prbs")
-    training_rms_nm: float = param(1000.0, "training signal rms (nm)", 0.0, 20000.0)
+    training_rms_nm: float = param(
+        1000.0, "training signal rms (nm); at most 5000 (the 50 um hysteresis bench run's): a "
+        "larger one spans several flying heights and, in flight, pushed the slider into the "
+        "disk faster than a retract lifts it (the safety audit: 20 um rms touched down)",
+        0.0, 5000.0)
     training_band_hz: float = param(
         500.0,
         "training noise upper band edge (Hz); the compensated head has ~120 Hz bandwidth, so "
@@ -282,8 +286,10 @@ def controller_step(F, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo, 
 #: ... then the queued model copies (a ring of PENDING_MAX weight vectors and the samples they
 #: fall due) and the guard's fallback snapshots (rows 0, 1: the last two, oldest first; row 2:
 #: this sample's, taken before its update), each row C_hat's weights, the bias weight and the
-#: harmonic channels' (cos, sin) weights.
-PENDING_MAX = 16
+#: harmonic channels' (cos, sin) weights. A copy falls due MODEL_COPY_LATENCY_SAMPLES after
+#: its snapshot and the modeler may snapshot every sample (``copy_period_samples`` 1): up to
+#: that many + 1 are queued (16 overflowed at a copy period below 7: the safety property test).
+PENDING_MAX = C.MODEL_COPY_LATENCY_SAMPLES + 1
 #: Layout of the controller's packed per-sample state (A_Q; properties of the class keep the
 #: attribute names): the last sample, the held samples to come after a supervisor override,
 #: the held and invalid samples, the current invalid run, the last valid disk and slider
@@ -554,7 +560,9 @@ def controller_queue(A, sample_index, w):
         return False
     slot = (int(Q[Q_PEND_HEAD]) + n) % pk.size
     pw = view1(A, A_PEND_W)
-    pw[slot * w.size:(slot + 1) * w.size] = w
+    n_w = view1(A, A_MC).size  # MODEL_TAPS: a shorter model is the same FIR with zero taps
+    pw[slot * n_w:slot * n_w + w.size] = w
+    pw[slot * n_w + w.size:(slot + 1) * n_w] = 0.0
     pk[slot] = sample_index + C.MODEL_COPY_LATENCY_SAMPLES
     Q[Q_PEND_N] = n + 1
     Q[Q_NEXT_DUE] = pk[int(Q[Q_PEND_HEAD])]
@@ -983,7 +991,8 @@ class InverseController:
         Queue a P_hat snapshot taken after ``sample_index``.
 
         It becomes the model copy before sample ``sample_index + MODEL_COPY_LATENCY_SAMPLES``
-        (a fixed, deterministic schedule).
+        (a fixed, deterministic schedule). A model shorter than ``MODEL_TAPS`` (the modeler's
+        ``model_taps``) is the same FIR with zero tail taps.
         """
         P = self._P
         n = int(P[Q_PEND_N])
@@ -992,7 +1001,9 @@ class InverseController:
                                "(the modeler's snapshots are not being taken)")
         slot = (int(P[Q_PEND_HEAD]) + n) % PENDING_MAX
         n_w = C.MODEL_TAPS
-        self._pend_w[slot * n_w:(slot + 1) * n_w] = np.asarray(weights_um, dtype=float)
+        w = np.asarray(weights_um, dtype=float)
+        self._pend_w[slot * n_w:slot * n_w + w.size] = w
+        self._pend_w[slot * n_w + w.size:(slot + 1) * n_w] = 0.0  # a shorter model: zero taps
         self._pend_k[slot] = sample_index + C.MODEL_COPY_LATENCY_SAMPLES
         P[Q_PEND_N] = n + 1
         P[Q_NEXT_DUE] = self._pend_k[int(P[Q_PEND_HEAD])]
