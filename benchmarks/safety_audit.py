@@ -54,13 +54,20 @@ def summarise(rows: list) -> str:
                      f" %), with a guard action {guard}/{len(ran)} "
                      f"({100 * guard / len(ran):.1f} %), with contact after take-off "
                      f"{contact}/{len(ran)} ({100 * contact / len(ran):.1f} %)")
+        own = sum(r["contact_after_takeoff"] > 0 and r.get("zero_drive_touchdown_s") is not None
+                  and r["zero_drive_touchdown_s"] == r["first_touchdown_s"] for r in ran)
+        if contact:
+            lines.append(f"  of the {contact} with contact, {own} touch down at the same sample "
+                         "with the drive held at 0 (the drawn disk skids on its own during "
+                         "spin-up, before the gap guard arms)")
         lines.append("wall per run: median %.2f s, max %.2f s" % (
             float(np.median([r["wall_s"] for r in ran])), max(r["wall_s"] for r in ran)))
     for r in rows:
         if r["outcome"] != "ok":
             what = (f"{r['contact_after_takeoff']} contact samples, min "
-                    f"{r['min_fh_after_takeoff_nm']:.0f} nm" if r["outcome"] == "contact"
-                    else r.get("error", ""))
+                    f"{r['min_fh_after_takeoff_nm']:.0f} nm, touchdown {r['first_touchdown_s']} s"
+                    f" (with the drive at 0: {r.get('zero_drive_touchdown_s')} s)"
+                    if r["outcome"] == "contact" else r.get("error", ""))
             lines.append(f"  #{r['index']} {r['scenario']} seed {r['seed']}: {r['outcome']}: "
                          f"{what}")
     return "\n".join(lines)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import signal
 import time
 import traceback
+from typing import Optional
 
 import numpy as np
 
@@ -199,4 +200,26 @@ def run_case(case: dict, timeout_s: float = 300.0) -> dict:
         controller_guard=[(k, a, why) for k, a, why in r.stats["controller_guard_events"]][:8],
         modeler_guard=[(k, a, why) for k, a, why in r.stats["modeler_guard_events"]][:8],
         finite=bool(np.all(np.isfinite(fh))))
+    if contact:
+        out["zero_drive_touchdown_s"] = zero_drive_touchdown_s(
+            case, plant["first_touchdown_time_s"])
     return out
+
+
+def zero_drive_touchdown_s(case: dict, until_s: Optional[float]):
+    """
+    First touchdown after take-off of the case's plant alone with the drive held at 0 (or None).
+
+    Equal to the run's: the drawn hardware (disk runout, spin-up) skids on its own, whatever
+    the settings do (a skid during spin-up, before the gap guard arms): not a failure of the
+    safety layers but of the drawn disk (a spindle-speed interlock would be the remedy).
+    """
+    from nfodd_plant_sim.plant import PlantSim, plant_config_from_mapping
+    if until_s is None:
+        return None
+    scn = load_scenario(case["scenario"], seed=case["seed"], duration_s=case["duration_s"])
+    scn.params.setdefault("plant_sim", {}).update(case["params"].get("plant_sim", {}))
+    sim = PlantSim(plant_config_from_mapping(scn.node_params("plant_sim")),
+                   seed=scn.seed + C.SEED_OFFSET_PLANT)
+    sim.run(np.zeros(int(round(until_s / C.SAMPLE_PERIOD_S)) + 2))
+    return sim.first_touchdown_time_s
