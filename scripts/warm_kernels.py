@@ -40,6 +40,7 @@ def clear_caches() -> int:
 def main() -> int:
     t0 = time.perf_counter()
     clear_caches()
+    from nfodd_aic.controller import model_copy_collapsed
     from nfodd_aic.guard import DivergenceGuard
     from nfodd_aic.preview import RevolutionPreview
     from nfodd_aic.modeler import _DcBlocker
@@ -94,6 +95,7 @@ def main() -> int:
     g.observe_error(0.1)
     g.step(0, 0.5, 0.1, False)
     Supervisor().step(0, 0.0, 1000.0, False)
+    model_copy_collapsed(np.ones(4), np.zeros(4), 0.5)  # the Python step's model-copy check
     pv = RevolutionPreview(2)
     for k in range(30):
         pv.push(k, 1.0, k % 10 == 0)

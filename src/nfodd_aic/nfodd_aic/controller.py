@@ -462,9 +462,7 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
         if ratio > 0.0 and control and g_state != 2.0:
             mc = view1(A, A_MC)
             new_w = view1(A, A_PEND_W)[head * mc.size:(head + 1) * mc.size]
-            old = math.sqrt(dot(mc, mc))
-            new = math.sqrt(dot(new_w, new_w))
-            if old > 0.0 and not new >= ratio * old:
+            if model_copy_collapsed(mc, new_w, ratio)[0]:
                 return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
     if drives and kc[K_HARMONICS] != 0.0 and (Q[Q_HARM_STALE] != 0.0 or take):
         return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
@@ -567,6 +565,19 @@ def controller_queue(A, sample_index, w):
     Q[Q_PEND_N] = n + 1
     Q[Q_NEXT_DUE] = pk[int(Q[Q_PEND_HEAD])]
     return True
+
+
+@njit
+def model_copy_collapsed(old_w, new_w, ratio):
+    """
+    Return (collapsed, |old|, |new|) of a new model copy against the copy in use.
+
+    Collapsed: its norm fell below ``ratio`` x the old one's (a reset model), which the
+    controller refuses during control (compiled and Python step alike).
+    """
+    old = math.sqrt(dot(old_w, old_w))
+    new = math.sqrt(dot(new_w, new_w))
+    return old > 0.0 and not new >= ratio * old, old, new
 
 
 @njit
@@ -1014,9 +1025,8 @@ class InverseController:
         if (c.guard_enabled and c.guard_model_ratio > 0.0
                 and self.phase(k + c.drive_latency_samples) == "control"
                 and self.guard.state != G.OFF):
-            old = G.weight_norm(self.model_copy)
-            new = G.weight_norm(w)
-            if old > 0.0 and not new >= c.guard_model_ratio * old:
+            collapsed, old, new = model_copy_collapsed(self.model_copy, w, c.guard_model_ratio)
+            if collapsed:
                 self.freeze(f"model copy norm fell from {old:.4g} to {new:.4g} (model reset?): "
                             "old copy kept, adaptation frozen")
                 return

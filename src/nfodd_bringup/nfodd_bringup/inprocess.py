@@ -309,13 +309,12 @@ def run_inprocess(scn: Scenario,
         over = code >= overridden
         if at <= AT_LDV:
             e = model_step(u, sm, not v & slider_invalid, over)
+            snapshot(k)
         elif at == AT_MODELER_AFTER:
             modeler_after(k)
             e = modeler.last_error_nm
         else:
             e = float(out[X_E])
-        if at <= AT_LDV:
-            snapshot(k)
         if at == AT_CTRL_GUARD:
             ctrl._guard_action(k, int(out[X_CCODE]), float(out[X_CWN]), None)
             return
