@@ -185,3 +185,35 @@ def test_a_parked_head_does_not_arm_the_guard():
     for k in range(2, 40):
         s.step(k, 0.0, 5000.0)  # held up by the park drive, far above the band
     assert s.state == "parked" and s.armed_sample is None
+
+
+#: the disk of the merged main's audit draw #2048 (tracking, seed 439): the disk alone
+SKIDDING_DISK = {"disk_deformation_pp_um": 0.7877240558088192, "runout_harmonics": 5,
+                 "harmonic_decay": 0.2067249503255399,
+                 "nonrepeatable_pp_frac": 0.045322291081658556,
+                 "nonrepeatable_low_hz": 183.3841443797665,
+                 "nonrepeatable_high_hz": 1085.0318054266131,
+                 "spindle_rpm": 4615.395072519363, "spinup_profile": "first_order",
+                 "spinup_time_s": 0.29869300701200413}
+
+
+def test_the_audit_tells_a_disk_that_skids_on_its_own():
+    """
+    ``zero_drive_touchdown_s``: the plant alone, drive 0. A shipped disk never touches down
+    after take-off; the drawn one does, which the plant's own contact count confirms.
+    """
+    from nfodd_common import constants as C
+    from nfodd_plant_sim.plant import PlantSim, plant_config_from_mapping
+    shipped = {"scenario": "tracking", "seed": 1, "duration_s": 1.0, "params": {}}
+    assert audit.zero_drive_touchdown_s(shipped, 0.6) is None
+    case = {"scenario": "tracking", "seed": 439, "duration_s": 1.0,
+            "params": {"plant_sim": SKIDDING_DISK}}
+    t = audit.zero_drive_touchdown_s(case, 0.6)
+    assert t is not None and 0.0 < t < 0.6
+    scn = load_scenario("tracking", seed=439, duration_s=1.0)
+    scn.params["plant_sim"].update(SKIDDING_DISK)
+    sim = PlantSim(plant_config_from_mapping(scn.node_params("plant_sim")),
+                   seed=439 + C.SEED_OFFSET_PLANT)
+    sim.run([0.0] * 6000)
+    assert sim.contact_samples_after_takeoff > 0 and sim.first_touchdown_time_s == t
+    assert audit.zero_drive_touchdown_s(case, None) is None  # the run never touched down
