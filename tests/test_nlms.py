@@ -1,5 +1,7 @@
 """Tests of the adaptive FIR core (nfodd_aic.nlms) and the training signals (nfodd_aic.training)."""
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from scipy import signal
@@ -284,14 +286,26 @@ def test_nlms_identifies_a_plant_from_the_training_signal():
 
 
 def test_kernels_sum_in_blas_order():
-    """The compiled dot / axpy are scipy's BLAS ddot / daxpy bit for bit (nfodd_common.kernels)."""
+    """
+    The compiled dot is BLAS ddot of this process bit for bit; the compiled axpy is daxpy within
+    one rounding per element.
+
+    ``dot`` calls the same BLAS as ``np.dot`` outside a kernel, so the two agree exactly on any
+    CPU. ``axpy`` rounds once per element (a fused multiply-add); OpenBLAS's daxpy does so on
+    kernels with FMA and rounds twice on others (e.g. OPENBLAS_CORETYPE=Haswell), so against
+    another library the bound is one rounding of each term.
+    """
     from scipy.linalg import blas
     from nfodd_common.kernels import axpy, dot
     rng = np.random.default_rng(7)
+    eps = np.finfo(float).eps
     for n in list(range(1, 40)) + [64, 99, 100, 101, 128, 255, 399]:
         x, y, a = rng.standard_normal(n), rng.standard_normal(n), float(rng.standard_normal())
-        assert dot(x, y) == blas.ddot(x, y) == float(np.dot(x, y)), n
+        assert dot(x, y) == float(np.dot(x, y)), n
         y1, y2 = y.copy(), y.copy()
         blas.daxpy(x, y1, a=a)
         axpy(a, x, y2)
-        np.testing.assert_array_equal(y2, y1)
+        # a * x + y rounded once, from exact rationals: the compiled axpy is that, exactly
+        once = np.array([float(Fraction(a) * Fraction(xi) + Fraction(yi)) for xi, yi in zip(x, y)])
+        np.testing.assert_array_equal(y2, once)
+        assert np.all(np.abs(y2 - y1) <= eps * (np.abs(a * x) + np.abs(y))), n

@@ -14,13 +14,15 @@ Bit-exactness with the numpy/scipy code the kernels replace:
 * :func:`dot` is ``np.dot`` inside numba, which calls scipy's BLAS ``ddot``
   (``scipy.linalg.cython_blas``): the same kernel, hence the same summation order, as
   ``scipy.linalg.blas.ddot`` and ``np.dot`` outside;
-* :func:`axpy` is ``y += a x`` with one fused multiply-add per element (:func:`fma`), which
-  is what OpenBLAS's ``daxpy`` computes on x86-64 with FMA (checked bit for bit against
-  ``scipy.linalg.blas.daxpy`` for n = 1 ... 399 in tests/test_nlms.py).
+* :func:`axpy` is ``y += a x`` with one fused multiply-add per element (:func:`fma`): each
+  element rounded once, on every CPU. OpenBLAS's ``daxpy`` does the same on kernels with FMA
+  and rounds twice on others (e.g. ``OPENBLAS_CORETYPE=Haswell``), so against another library
+  the two agree within one rounding per element (tests/test_nlms.py); both backends run this
+  kernel, so graph and in-process stay bit-exact whatever BLAS kernel the CPU picks.
 
 ``cache=True`` everywhere: the compiled code is written next to each module (its
 ``__pycache__`` in ./install) by the warm-up step of ``scripts/setup.sh``
-(:func:`nfodd_common.warmup`), so neither a node start nor a run compiles.
+(``scripts/warm_kernels.py``), so neither a node start nor a run compiles.
 """
 
 from __future__ import annotations
