@@ -13,8 +13,8 @@ as one). A benchmark, not a test (a few hundred runs take minutes):
     python benchmarks/safety_audit.py --runs 300 --workers 2 --out audit.json
     python benchmarks/safety_audit.py --replay audit.json --index 17     # one run again
 
-Held fixed (they describe the hardware, not a setting; README "Faults and the safety
-supervisor"): the safety layers' switches (``supervisor_enabled``, both ``guard_enabled``: on,
+Held fixed (they describe the hardware, not a setting; docs/faults.md, "Safety
+audit"): the safety layers' switches (``supervisor_enabled``, both ``guard_enabled``: on,
 as shipped), the ``faults`` injection parameters, the controller's ``mode`` (the scenario's),
 the head loop, PZT hysteresis and air-bearing parameters (calibrated against the paper and the
 head's take-off, docs/plant.md). The disk is varied only within what a real drive has (see

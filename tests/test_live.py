@@ -11,7 +11,7 @@
    and SIGINT stops it cleanly with a finalised bag (read_bag; rosbags if installed); a late
    nfodd recorder refuses it in one line (its topics' message numbers are not its samples);
 3. an unbounded run of separate processes recorded by the nfodd recorder (the nodes started
-   with ``require_recorder:=true``, the README recipe): SIGINT, a finalised bag from sample 0.
+   with ``require_recorder:=true``, the docs/live-operation.md recipe): SIGINT, a finalised bag from sample 0.
 
 No fixed sleeps and no wall-clock duration assertions: every wait polls for its condition with a
 generous deadline (a loaded 2-core machine runs the process graph at ~0.01-0.1x real time); the
@@ -44,7 +44,7 @@ from nfodd_common import topics as T  # noqa: E402
 from conditions import domain_env, ros_domain, wait_for  # noqa: E402  tests/conditions.py
 
 DOMAIN = ros_domain("test_live")  # this module's own, isolated from other runs on this machine
-#: the four nodes a user starts by hand, in the README's order
+#: the four nodes a user starts by hand, in docs/live-operation.md's order
 NODES = (("nfodd_plant_sim", "plant_sim"), ("nfodd_sensors", "ldv_sensors"),
          ("nfodd_aic", "adaptive_modeler"), ("nfodd_aic", "inverse_controller"))
 

@@ -1,4 +1,4 @@
-"""No legal combination of settings crashes the head (README, Faults and the safety supervisor).
+"""No legal combination of settings crashes the head (docs/faults.md, the safety audit).
 
 1. a property test (hypothesis, derandomized: the same examples in every CI run): every user
    setting of the four nodes drawn from its declared range, the safety layers on as shipped,

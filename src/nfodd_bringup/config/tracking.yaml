@@ -15,10 +15,10 @@
 /nfodd/inverse_controller:
   ros__parameters:
     # Beyond the paper: spindle-synchronous channels for runout harmonics 1-6 beside the FIR
-    # (README, design notes); 0 runs the paper's FIR alone.
+    # (docs/design.md, design notes); 0 runs the paper's FIR alone.
     harmonic_orders: 6
     # Each channel's plant response G_h estimated from the data (revolution pairs) with the
-    # model copy as the prior (README, design notes); model = the model copy's G_h alone.
+    # model copy as the prior (docs/design.md, design notes); model = the model copy's G_h alone.
     harmonic_gain_estimate: data
     mode: tracking
     identification_end_s: 2.0

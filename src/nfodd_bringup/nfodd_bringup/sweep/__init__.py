@@ -27,7 +27,7 @@ with the reason; one whose AIC switched itself off (the head left to the compens
 ``degraded`` row with the cause. None of them stops the sweep.
 
 The paper's acceptance bars (the numbers of ``tests/test_paper_results.py`` and the README's
-Results table) live in :data:`PAPER_BARS` (:mod:`.bars`), with the direction in which each metric
+results table) live in :data:`PAPER_BARS` (:mod:`.bars`), with the direction in which each metric
 gets worse in :data:`WORSE_WHEN`.
 
 Modules, one concern each, in import order (a module imports only those above it):

@@ -1,7 +1,7 @@
 """
 The paper's acceptance bars for sweeps, and the direction in which each metric gets worse.
 
-One place: ``tests/test_paper_results.py`` and the README's Results table quote the same
+One place: ``tests/test_paper_results.py`` and the README's results table quote the same
 numbers. The bars are keyed by the paper experiment a scenario's parameters reproduce
 (``AnalysisSpec.paper_experiment``), not by the scenario's name.
 """
