@@ -9,6 +9,16 @@ decompressed and CRC-checked with ``mcap.stream_reader.get_chunk_data_stream``. 
 runs of fixed-size 43-byte Float64/UInt64 message records are picked out with numpy views
 (:data:`.records.FIXED_REC`), the hot path; any other message record is read with one
 ``struct`` call (:func:`.records.read_message`, measured there).
+
+A damaged file never gives a wrong number. Channels and schemas are kept per file by id, as
+the MCAP spec defines them: a record that redefines an id differently, or a second channel that
+names a topic another channel of the same file already has, is refused in one line naming the
+record (the mcap TypeScript reader also refuses a changed channel id; two channels of one topic
+cannot both be returned under one topic name, and merging them would mix two signals). The
+data-end record's data-section CRC (when the writer set one, as this project's writer and the
+mcap libraries do) is checked as the ``mcap`` library's ``StreamReader`` does, which covers the
+schema and channel records outside the chunks; the chunks carry their own CRCs. A split bag's
+files each declare their channels; one topic in several files is one signal, in file order.
 """
 
 from __future__ import annotations
@@ -17,6 +27,7 @@ import json
 import mmap
 import os
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional, Tuple, Union
@@ -36,6 +47,7 @@ from .records import (ENC_LE, FIXED_LEN, FIXED_REC, MCAP_MAGIC, NFODD_METADATA_N
 _REC_HEAD = struct.Struct("<BQ")  # every record: opcode, body length
 _LEN_AT = struct.Struct("<Q").unpack_from
 _FIXED_TYPES = (msgtypes.FLOAT64, msgtypes.UINT64)
+_DECODED_TYPES = _FIXED_TYPES + (msgtypes.FILTER_WEIGHTS,)
 
 
 @dataclass
@@ -79,7 +91,13 @@ class _FileReader:
         self.want = want
         self.progress = progress
         self.out = out
-        self.s = state  # shared across files: schemas, channels, accumulators
+        self.s = state  # shared across files: topic types, accumulators
+        #: this file's schemas (id: (name, encoding, data)) and channels (id: definition)
+        self.schemas: Dict[int, tuple] = {}
+        self.channels: Dict[int, tuple] = {}
+        #: this file's channel of each topic
+        self.topic_cid: Dict[str, int] = {}
+        self.chunk_pos: Optional[int] = None  # file byte of the chunk being parsed
 
     def run(self) -> None:
         path = self.path
@@ -128,6 +146,8 @@ class _FileReader:
                     raise BagError(f"{path}: corrupt MCAP file ({problem})")
                 break
             if op in (Opcode.DATA_END, Opcode.FOOTER) and not first:
+                if op == Opcode.DATA_END and ln >= 4:
+                    self._check_data_crc(mv, pos)
                 ended = True
                 break
             try:
@@ -136,7 +156,9 @@ class _FileReader:
                     self.out.profile, self.out.library = header.profile, header.library
                     first = False
                 elif op == Opcode.CHUNK:
+                    self.chunk_pos = pos
                     self._chunk(mv[pos + 9:end])
+                    self.chunk_pos = None
                     chunks += 1
                     self.s["any_chunk"] = True
                 else:
@@ -168,6 +190,22 @@ class _FileReader:
                 f"read {chunks} complete chunk(s), {upto}")
         self._report(size)
 
+    def _check_data_crc(self, mv: memoryview, pos: int) -> None:
+        """The data-end record's CRC of every byte before it (0: the writer set none)."""
+        want = struct.unpack_from("<I", mv, pos + 9)[0]
+        if want == 0:
+            return
+        got = zlib.crc32(mv[:pos])
+        if got != want:
+            raise BagError(f"{self.path}: data section CRC mismatch (the data-end record at "
+                           f"byte {pos} says 0x{want:08x}, the bytes before it give "
+                           f"0x{got:08x}): the file is damaged; refusing to read it")
+
+    def _where(self, pos: int) -> str:
+        if self.chunk_pos is None:
+            return f"{self.path}: record at byte {pos}"
+        return f"{self.path}: record at byte {pos} of the chunk at byte {self.chunk_pos}"
+
     def _report(self, pos: int) -> None:
         if self.progress is not None:
             done = self.s["bytes_done"] + pos
@@ -184,25 +222,54 @@ class _FileReader:
             self._message(*read_message(buf, pos, end))
         elif op == Opcode.SCHEMA:
             sch = read_record(Schema, buf[pos + 9:end])
-            self.s["schemas"][sch.id] = (sch.name, sch.encoding)
+            new = (sch.name, sch.encoding, bytes(sch.data))
+            old = self.schemas.setdefault(sch.id, new)
+            if old != new:
+                raise BagError(f"{self._where(pos)}: schema {sch.id} redefined ('{old[0]}' "
+                               f"before, '{sch.name}' now): a damaged bag; refusing to read it")
         elif op == Opcode.CHANNEL:
-            ch = read_record(Channel, buf[pos + 9:end])
-            name = self.s["schemas"].get(ch.schema_id, ("", ""))[0]
-            self.s["channels"][ch.id] = (ch.topic, name, ch.message_encoding)
-            self.out.topics.setdefault(ch.topic, name)
+            self._channel(read_record(Channel, buf[pos + 9:end]), pos)
         elif op == Opcode.METADATA:
             meta = read_record(Metadata, buf[pos + 9:end])
             if meta.name == NFODD_METADATA_NAME:
                 self.s["nfodd_meta"] = meta.metadata
 
+    def _channel(self, ch: Channel, pos: int) -> None:
+        """Register a channel record: an id redefined or a topic named twice is refused."""
+        new = (ch.topic, ch.schema_id, ch.message_encoding, dict(ch.metadata))
+        old = self.channels.setdefault(ch.id, new)
+        if old != new:
+            raise BagError(f"{self._where(pos)}: channel {ch.id} redefined (topic '{old[0]}' "
+                           f"before, '{ch.topic}' now): a damaged bag; refusing to read it")
+        if old is not new:
+            return  # the same definition again (some writers repeat it)
+        other = self.topic_cid.setdefault(ch.topic, ch.id)
+        if other != ch.id:
+            raise BagError(f"{self._where(pos)}: channel {ch.id} names topic '{ch.topic}', "
+                           f"already channel {other}'s: a damaged bag (two channels of one "
+                           f"topic are never merged); refusing to read it")
+        name = self.schemas.get(ch.schema_id, ("",))[0]
+        typ = name
+        if ch.message_encoding != "cdr" and name in _DECODED_TYPES:
+            self.out.warnings.append(
+                f"{self.path.name}: channel {ch.id} ({ch.topic}) has message encoding "
+                f"'{ch.message_encoding}', not cdr: its messages are kept undecoded")
+            typ = ""
+        known = self.s["types"].setdefault(ch.topic, typ)
+        if known != typ:
+            raise BagError(f"{self._where(pos)}: topic '{ch.topic}' is [{typ}] here but "
+                           f"[{known}] in an earlier file; refusing to merge them")
+        self.out.topics.setdefault(ch.topic, name)
+
     def _message(self, cid: int, lt: int, payload: bytes) -> None:
         self._note_time(lt, lt)
-        ch = self.s["channels"].get(cid)
+        ch = self.channels.get(cid)
         if ch is None:
+            self.s["orphans"] += 1
             return
         self.s["counts"][ch[0]] = self.s["counts"].get(ch[0], 0) + 1
         if self.want is None or ch[0] in self.want:
-            self.s["var"].setdefault(cid, []).append((lt, payload))
+            self.s["var"].setdefault(ch[0], []).append((lt, payload))
 
     def _note_time(self, lo: int, hi: int) -> None:
         s = self.s
@@ -228,7 +295,7 @@ class _FileReader:
         size = FIXED_REC.itemsize
         fixed_parts = []
         pos = 0
-        chans = self.s["channels"]
+        chans = self.channels
         want = self.want
         mv = memoryview(data)
         while pos < n:
@@ -271,14 +338,15 @@ class _FileReader:
         for cid in np.unique(ch):
             cid = int(cid)
             info = chans.get(cid)
-            if info is None:
-                continue
             sel = ch == cid
+            if info is None:
+                self.s["orphans"] += int(np.count_nonzero(sel))
+                continue
             topic = info[0]
             self.s["counts"][topic] = self.s["counts"].get(topic, 0) + int(np.count_nonzero(sel))
             if want is not None and topic not in want:
                 continue
-            self.s["fixed"].setdefault(cid, []).append((lts[sel], fx["enc"][sel], fx["val"][sel]))
+            self.s["fixed"].setdefault(topic, []).append((lts[sel], fx["enc"][sel], fx["val"][sel]))
 
 
 def _fixed_topic(typ: str, parts: list, var: list, topic: str, out: BagData) -> None:
@@ -358,7 +426,7 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
     out = BagData(path=str(bag), warnings=list(warnings), metadata=meta,
                   files=[str(f) for f in files])
     want = set(topics) if topics is not None else None
-    state = {"schemas": {}, "channels": {}, "fixed": {}, "var": {}, "counts": {},
+    state = {"types": {}, "fixed": {}, "var": {}, "counts": {}, "orphans": 0,
              "t_min": None, "t_max": None, "nfodd_meta": None, "any_chunk": False,
              "bytes_done": 0, "bytes_total": sum(f.stat().st_size for f in files)}
     for fpath in files:
@@ -373,11 +441,14 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
     for t in out.topics:
         out.message_counts.setdefault(t, 0)
 
-    for cid, (topic, typ, _) in state["channels"].items():
+    if state["orphans"]:
+        out.warnings.append(f"{state['orphans']} message(s) on channel ids no channel record "
+                            f"declared: skipped")
+    for topic, typ in state["types"].items():
         if want is not None and topic not in want:
             continue
-        parts = state["fixed"].get(cid, [])
-        var = state["var"].get(cid, [])
+        parts = state["fixed"].get(topic, [])
+        var = state["var"].get(topic, [])
         if parts and typ not in _FIXED_TYPES:
             # other 12-byte messages (e.g. Clock, Time) took the fixed-record path: back to bytes
             for lt_a, enc_a, val_a in parts:

@@ -108,6 +108,8 @@ class BagWriter:
         # unbuffered: every write reaches the file, so a write error is seen where it happens
         # and the file's size is what was written
         self._f = open(self.mcap_path, "wb", buffering=0)
+        #: CRC-32 of the data section (magic to data end), for the data-end record
+        self._data_crc: Optional[int] = 0
         self._write(MCAP_MAGIC)
         self._write_record(Header(profile="ros2", library=LIBRARY))
         self._write_metadata_record(NFODD_METADATA_NAME, self._custom)
@@ -248,7 +250,8 @@ class BagWriter:
             self._write_metadata_record(
                 "rosbag2", {"serialized_metadata": md.serialized_metadata(self._information())})
             # not a place to cut: a file ending in data-end would look complete without a summary
-            self._write(record_bytes(DataEnd(data_section_crc=0)), complete=False)
+            crc, self._data_crc = self._data_crc, None
+            self._write(record_bytes(DataEnd(data_section_crc=crc)), complete=False)
             self._write_summary()
             if self._fsync:
                 try:
@@ -329,6 +332,8 @@ class BagWriter:
                 view = view[self._f.write(view):]
         except OSError as exc:
             self._fail(exc)
+        if self._data_crc is not None:
+            self._data_crc = zlib.crc32(data, self._data_crc)
         if complete:
             self._boundaries.append(self._f.tell())
 
