@@ -110,6 +110,38 @@ def test_guard_trips_on_weight_norm_then_recovers_or_disables():
     assert g.step(300, 100.0, 100.0, True) is None  # off is final
 
 
+@pytest.mark.parametrize("norm,threshold", [
+    # the ratio dominates: baseline 0.5 (1 - 0.99^200) (slow average over 100 samples, from 0)
+    (0.5, 4.0 * 0.5 * (1.0 - 0.99 ** 200)),
+    # the floor dominates: 4 x 0.1 (1 - 0.99^200) = 0.35 < 1.0
+    (0.1, 1.0),
+])
+def test_guard_weight_norm_threshold_by_hand(norm, threshold):
+    """The weight-norm trip at its threshold max(weight_ratio x baseline, weight_floor), the
+    baseline an exponential average (weight 1/baseline_samples) of the healthy norms from 0:
+    computed here in closed form, a norm 1e-9 below it does not trip, 1e-9 above it does."""
+    def primed():
+        g = guard()
+        for k in range(200):
+            assert g.step(k, norm, 0.2, False, lambda k=k: k) is None
+        return g
+
+    g = primed()
+    assert g.step(200, threshold * (1.0 - 1e-9), 0.2, False) is None and g.events == []
+    g = primed()
+    ev = g.step(200, threshold * (1.0 + 1e-9), 0.2, False)
+    assert ev is not None and ev.action == G.FREEZE and "weight norm" in ev.reason
+    assert f"> {threshold:.4g}" in ev.reason, ev.reason
+
+
+def test_guard_weight_norm_while_settling_is_the_floor_alone():
+    g = guard(settle_samples=10, weight_floor=1.0, weight_ratio=4.0)
+    for k in range(9):  # a baseline of 0: 4 x 0 would trip anything; the floor holds
+        assert g.step(k, 1.0, 0.2, False) is None
+    ev = g.step(9, 1.0 + 1e-9, 0.2, False)
+    assert ev.action == G.FREEZE and "while settling" in ev.reason
+
+
 def test_guard_saturation_acts_at_once_and_again_while_frozen():
     g = guard()
     assert g.step(0, 0.0, 0.0, True) is None and g.step(1, 0.0, 0.0, True) is None

@@ -127,6 +127,21 @@ def test_flying_height_bag(fh_bag, tmp_path, capsys):
     assert got["metrics"] == _expect(FH_SPEC, cols)
     assert got["metrics"]["fh_pp_before_nm"] == pytest.approx(1500, abs=40)
     assert got["metrics"]["convergence_time_s"] == pytest.approx(2.0, abs=0.02)
+    # independent of compute_metrics: the paper's windows (before 5.0-5.1 s, after 9.0-9.1 s
+    # for control at 6 s) over the synthetic signal, by hand
+    fh = cols[T.LDV_FLYING_HEIGHT_NM]
+    before, after = fh[50000:51000], fh[90000:91000]
+    g = got["metrics"]
+    assert g["fh_pp_before_nm"] == pytest.approx(before.max() - before.min(), rel=1e-12)
+    assert g["fh_pp_after_nm"] == pytest.approx(after.max() - after.min(), rel=1e-12)
+    assert g["fh_pp_after_nm"] == pytest.approx(500, abs=40)  # 2 x 250 nm + the 5 nm noise
+    assert g["fh_variation_reduction_pct"] == pytest.approx(
+        100 * (1 - np.ptp(after) / np.ptp(before)), rel=1e-12)
+    assert g["fh_variation_reduction_pct"] == pytest.approx(100 * (1 - 500 / 1500), abs=2.0)
+    assert g["fh_mean_after_nm"] == pytest.approx(after.mean(), rel=1e-12)
+    assert g["fh_mean_error_after_nm"] == pytest.approx(after.mean() - 1650.0, rel=1e-9)
+    assert abs(g["fh_mean_error_after_nm"]) < 1.0  # whole periods of the sine: noise only
+    assert g["fh_midrange_before_nm"] == pytest.approx((before.max() + before.min()) / 2)
     assert "2250" in out and "real-time factor" in out and "3.25" in out
     assert "Traceback" not in err
     html = _pngs_ok(rd, ["fig12_free_flying_height.png", "fig13_free_flying_zoom.png",
@@ -146,6 +161,18 @@ def test_tracking_bag_and_window_options(tracking_bag, tmp_path, capsys):
     assert got == _doc("tracking", _expect(sc, cols))
     assert got["metrics"]["tracking_error_peak_nm"] == pytest.approx(30, rel=1e-3)
     assert got["metrics"]["tracking_error_pct"] == pytest.approx(1.5, rel=1e-3)
+    # known answers of the synthetic signal, not compute_metrics: 700 Hz at 10 kHz is 0.07
+    # cycles per sample, so sample 25 + 100 n / 7 of the window (n = 5 mod 7) is a crest
+    # (peak 30 exactly); 0.5 s after convergence is 350 whole periods (rms 30 / sqrt 2);
+    # the 1 um 90 Hz disk sampled over one revolution comes within half a sample of its
+    # crests: p-p in [2000 cos(pi 0.009), 2000] nm
+    m = got["metrics"]
+    assert m["tracking_error_peak_nm"] == pytest.approx(30.0, rel=1e-9)
+    assert m["tracking_error_rms_nm"] == pytest.approx(30.0 / math.sqrt(2.0), rel=1e-9)
+    pp = m["disk_deformation_pp_nm"]
+    assert 2000.0 * math.cos(math.pi * 0.009) <= pp <= 2000.0
+    assert m["tracking_error_pct"] == pytest.approx(100.0 * 30.0 / pp, rel=1e-9)
+    assert m["tracking_error_vs_disk_peak_nm"] == pytest.approx(30.0, rel=1e-6)
     html = _pngs_ok(rd, ["fig09_tracking.png", "fig10_tracking_zoom.png", "fig_bode_model.png",
                          "fig_model_error.png", "fig_controller_weights.png"])
     assert "true plant response not in the bag" in html
