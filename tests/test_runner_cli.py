@@ -162,8 +162,13 @@ def test_cli_run_json_matches_analyse(tmp_path, capsys):
     s = sl[i0:i1] - sl[i0:i1].mean()
     want = 10 * math.log10(np.mean(me[i0:i1] ** 2) / np.mean(s ** 2))
     assert m["model_error_db"] == pytest.approx(want, rel=1e-9)
-    conv = m["convergence_time_s"]
-    assert conv is None or 0.0 <= conv <= 0.5 - CTRL_START_S
+    # the run ends 0.2 s after switch-on, the convergence metric's minimum hold: it converged
+    # only if every revolution since switch-on is in its bands; the first one is not within
+    # 5 % of the setpoint (the head took off at ~0.25 s), so the answer is "not converged"
+    fh = data.float64[T.LDV_FLYING_HEIGHT_NM]
+    first_rev = fh[C.samples(CTRL_START_S):C.samples(CTRL_START_S + 1.0 / 90.0)]
+    assert abs(first_rev.mean() - 1650.0) > 0.05 * 1650.0
+    assert m["convergence_time_s"] is None  # NaN in the JSON is null
 
     j2 = tmp_path / "analyse.json"
     capsys.readouterr()

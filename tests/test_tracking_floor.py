@@ -7,6 +7,8 @@ across the loop's latency; what the controller can act on (the repeatable part) 
 scenario's gamma = 0.01 um^2 closes it.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -75,6 +77,14 @@ def test_tracking_late_error_is_flutter_not_repeatable():
     e = s[T.AIC_SYSTEM_ERROR_NM][k1:]
     ok = s[T.LDV_VALIDITY][k1:] == 0
     assert np.max(np.abs(e[ok])) > 20.0  # the floor: the issue's ±20 nm does not hold
+    # what does hold late in the run: the paper's ±50 nm, an rms of the flutter's size (the
+    # flutter alone moves the slider by 5-10 nm rms, test above), far below the FIR alone's
+    late_rms = float(np.sqrt(np.mean(e[ok] ** 2)))
+    assert np.max(np.abs(e[ok])) < 50.0 and late_rms < 10.0
+    fir = load_scenario("tracking", seed=1, duration_s=4.0)
+    fir.params["inverse_controller"]["harmonic_orders"] = 0
+    e_fir = run_inprocess(fir).signals[T.AIC_SYSTEM_ERROR_NM][k1:]
+    assert float(np.sqrt(np.mean(e_fir[ok] ** 2))) > 5.0 * late_rms  # 128 vs 7.7 nm (seed 1)
     # the spindle-synchronous part (harmonics 1-50 on the spindle angle) is what the
     # controller can cancel: it is small
     plant = scn.node_params("plant_sim")
@@ -111,3 +121,15 @@ def test_5um_loop_with_the_papers_gamma_is_still_closing_at_14s():
     m = _hysteresis_5um(controller_gamma=1.0)
     assert m["hysteresis_width_aic_pct"] > 1.5
     assert m["hysteresis_reduction_pct"] < 90.0
+    # and it is closing: the loop narrows from window to window (8.95 / 5.98 / 3.73 / 1.80 %
+    # over 6-7, 8-9, 10-11, 13-14 s on the shipped seed) and is already well below open loop
+    assert m["hysteresis_reduction_pct"] > 60.0
+    scn = load_scenario("hysteresis-5um")
+    scn.params.setdefault("inverse_controller", {}).update(controller_gamma=1.0)
+    sig = run_inprocess(scn).signals
+    spec = scn.analysis_spec()
+    widths = [compute_metrics(dataclasses.replace(spec, hysteresis_window_aic_s=w), sig)
+              ["hysteresis_width_aic_pct"] for w in ((6.0, 7.0), (8.0, 9.0), (10.0, 11.0),
+                                                     (13.0, 14.0))]
+    assert all(a > 1.2 * b for a, b in zip(widths, widths[1:])), widths
+    assert widths[-1] == pytest.approx(m["hysteresis_width_aic_pct"], rel=1e-12)
