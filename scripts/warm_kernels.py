@@ -52,7 +52,7 @@ def main() -> int:
     from nfodd_plant_sim.disk import Disk, DiskConfig
     from nfodd_plant_sim.head import DirectFormFilter, HeadConfig, HeadLoop
     from nfodd_plant_sim.hysteresis import PrandtlIshlinskii
-    from nfodd_plant_sim.plant import PlantSim, plant_advance_packed
+    from nfodd_plant_sim.plant import PlantSim, plant_end_sample
     from nfodd_plant_sim.supervisor import Supervisor
     from nfodd_sensors.ldv import Ldv
 
@@ -70,8 +70,7 @@ def main() -> int:
     for per_sample in (False, True):
         run_inprocess(scn, per_sample=per_sample, commands=[(6000, "reset_controller", None)])
     plant = PlantSim()
-    A, closed, olg, hw0 = plant._args
-    plant_advance_packed(A, closed, olg, hw0, 2, 0.0)  # a supervisor sample's second half
+    plant_end_sample(plant.packed, 2, 0.0, 0.0, 0.0)  # a supervisor sample's second half
     # the per-sample wrappers the cores' own tests and tools call
     SosFilter([[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]]).step(1.0)
     PrandtlIshlinskii(1.0, [0.1], [0.5]).step(1.0)

@@ -262,7 +262,7 @@ def run_inprocess(scn: Scenario,
     pop_snapshot = modeler.pop_snapshot
     slider_invalid, overridden = T.LDV_SLIDER_INVALID, T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
     sup = plant.supervisor
-    pA, dA, sA = plant._A, ldv.disk.packed, ldv.slider.packed
+    pA, dA, sA = plant.packed, ldv.disk.packed, ldv.slider.packed
 
     def snapshot(k: int) -> None:
         """Hand the modeler's weight snapshot of sample k, if one is due, to the controller."""
@@ -342,7 +342,7 @@ def run_inprocess(scn: Scenario,
                 mA, cA = modeler._kargs[0], ctrl._kargs[0]
                 start = AT_PLANT
                 while True:
-                    k, at = run_block(pA, sup.enabled and not sup._latched, float(sup.code), dA,
+                    k, at = run_block(pA, sup.quiet_ok, float(sup.code), dA,
                                       sA, mA, cA, ring, rows, k, k1, out, start, snaps, snap_mw,
                                       snap_cw)
                     # Python's part of sample k (the plant's, the modeler's), then sample k

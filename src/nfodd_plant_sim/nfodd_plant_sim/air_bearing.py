@@ -37,6 +37,7 @@ import numpy as np
 from nfodd_common.constants import SAMPLE_PERIOD_S
 from nfodd_common.kernels import njit
 from nfodd_common.params import param
+from nfodd_common.state import StateLayout, as_record, state_field
 
 NM = 1e-9
 UM = 1e-6
@@ -78,18 +79,31 @@ class AirBearingConfig:
     air_bearing_substeps: int = param(4, "integration sub-steps per sample", 1, 64)
 
 
-#: Layout of the packed slider parameters (:func:`slider_advance`).
-_P_FIELDS = ("enabled", "ts", "n_sub", "dt", "m", "ks", "cs", "fp", "hn0", "h0", "n", "f0",
-             "c0", "kc", "cc", "fadh", "hm", "omega_full", "p")
+#: The slider's parameters as :func:`slider_advance` reads them (SI units, see the module doc).
+SLIDER_PARAMS = StateLayout("slider parameters", {
+    "enabled": "1: slider on the disk; 0: on the bench (the slider is the bender tip)",
+    "ts": "sample period (s)", "n_sub": "integration sub-steps per sample",
+    "dt": "sub-step (s)", "m": "mass (kg)", "ks": "suspension stiffness k_s (N/m)",
+    "cs": "suspension damping c_s (N s/m)", "fp": "preload F_p (N)",
+    "hn0": "h_n + h_0 (m)", "h0": "film offset h_0 (m)", "n": "pressure exponent",
+    "f0": "film force at h_n, full speed (N)", "c0": "squeeze damping c_0 (N s/m)",
+    "kc": "contact stiffness (N/m)", "cc": "contact damping (N s/m)",
+    "fadh": "meniscus force F_adh (N)", "hm": "meniscus range h_m (m)",
+    "omega_full": "spindle speed of the full film force (rad/s)",
+    "p": "speed exponent of s(omega)"})
+#: The slider's state.
+SLIDER_STATE = StateLayout("slider state", {"z": "position (m)", "v": "velocity (m/s)"})
+_PRM, _ST = SLIDER_PARAMS.dtype, SLIDER_STATE.dtype
 
 
 @njit
 def speed_factor(p, omega):
     """Film pressure scale s(omega) = (omega / omega_f)^p (0 at standstill)."""
-    wf = p[17]
+    prm = as_record(p, _PRM)
+    wf = prm.omega_full
     if wf <= 0.0 or omega <= 0.0:
         return 0.0
-    return (omega / wf) ** p[18]
+    return (omega / wf) ** prm.p
 
 
 @njit
@@ -97,26 +111,28 @@ def slider_advance(p, st, y0_um, y1_um, d0_um, d1_um, s0, s1):
     """
     Integrate the slider state ``st`` = (z, v) over [t_k, t_k+1) in place (see the module doc).
 
-    ``p``: packed parameters (:data:`_P_FIELDS`). Returns True if h <= 0 on any sub-step.
+    ``p``: the parameters (:data:`SLIDER_PARAMS`). Returns True if h <= 0 on any sub-step.
     """
-    z = st[0]
-    v = st[1]
-    ts = p[1]
-    n_sub = int(p[2])
-    dt = p[3]
-    m = p[4]
+    prm = as_record(p, _PRM)
+    sr = as_record(st, _ST)
+    z = sr.z
+    v = sr.v
+    ts = prm.ts
+    n_sub = int(prm.n_sub)
+    dt = prm.dt
+    m = prm.m
     y0, dy = y0_um * UM, (y1_um - y0_um) * UM
     d0, dd = d0_um * UM, (d1_um - d0_um) * UM
     yd, ddot = dy / ts, dd / ts
-    ks, cs, fp = p[5], p[6], p[7]
+    ks, cs, fp = prm.ks, prm.cs, prm.fp
     touched = False
-    if p[0] == 0.0:
+    if prm.enabled == 0.0:
         # bench: G_p was identified on the head itself, so the slider is the bender tip
-        st[0] = y0 + dy
-        st[1] = yd
+        sr.z = y0 + dy
+        sr.v = yd
         return False
-    hn0, h0, n, f0, c0 = p[8], p[9], p[10], p[11], p[12]
-    kc, cc, fadh, hm = p[13], p[14], p[15], p[16]
+    hn0, h0, n, f0, c0 = prm.hn0, prm.h0, prm.n, prm.f0, prm.c0
+    kc, cc, fadh, hm = prm.kc, prm.cc, prm.fadh, prm.hm
     ds = s1 - s0
     for j in range(n_sub):
         frac = (j + 0.5) / n_sub
@@ -148,8 +164,8 @@ def slider_advance(p, st, y0_um, y1_um, d0_um, d1_um, s0, s1):
         dv = dt * (F - K * dt * v * 0.5) / (m + dt * dt * K * 0.25 + dt * C * 0.5)
         z += dt * (v + 0.5 * dv)
         v += dv
-    st[0] = z
-    st[1] = v
+    sr.z = z
+    sr.v = v
     return touched
 
 
@@ -185,28 +201,18 @@ class AirBearingSlider:
         self.fadh = c.meniscus_force_mn * 1e-3
         self.hm = c.meniscus_range_nm * NM
         self.omega_full = omega_full_rad_s
-        #: packed parameters and state (z, v) of :func:`slider_advance`
-        self.params = np.array([float(getattr(self, f)) if f != "enabled" else float(self.enabled)
-                                for f in _P_FIELDS])
-        self.state = np.zeros(2)
+        #: parameters (:data:`SLIDER_PARAMS`) and state (:data:`SLIDER_STATE`) of
+        #: :func:`slider_advance`; :meth:`rebind` moves them into a core's packed buffer
+        self.rebind(np.array([float(getattr(self, f)) for f in SLIDER_PARAMS.fields]),
+                    SLIDER_STATE.zeros())
 
-    @property
-    def z(self) -> float:
-        """Slider position (m)."""
-        return float(self.state[0])
+    def rebind(self, params: np.ndarray, state: np.ndarray) -> None:
+        """Use ``params`` / ``state`` (same values, e.g. views of a packed buffer) from now on."""
+        self.params, self.state = params, state
+        self._rec = SLIDER_STATE.record(state)
 
-    @z.setter
-    def z(self, value: float) -> None:
-        self.state[0] = value
-
-    @property
-    def v(self) -> float:
-        """Slider velocity (m/s)."""
-        return float(self.state[1])
-
-    @v.setter
-    def v(self, value: float) -> None:
-        self.state[1] = value
+    z = state_field("_rec", "z", float, doc="slider position (m)")
+    v = state_field("_rec", "v", float, doc="slider velocity (m/s)")
 
     def speed_factor(self, omega: float) -> float:
         return speed_factor(self.params, float(omega))

@@ -19,20 +19,32 @@ from scipy import signal
 from nfodd_common.constants import SAMPLE_PERIOD_S, SPINDLE_RPM
 from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, param
+from nfodd_common.state import StateLayout, as_record
 
 TWO_PI = 2.0 * math.pi
 _BLOCK = 8192
 _PROFILES = {"none": 0.0, "ramp": 1.0, "first_order": 2.0}
 
+#: The disk's parameters as :func:`spin` / :func:`disk_step` read them.
+DISK_PARAMS = StateLayout("disk parameters", {
+    "profile": "spin-up profile code (_PROFILES)", "omega_f": "final speed (rad/s)",
+    "spinup_t": "spin-up time constant or ramp duration (s)", "ts": "sample period (s)"})
+#: The disk's state.
+DISK_STATE = StateLayout("disk state", {
+    "rev": "revolution of the last sample (the index is set when it grows)",
+    "next": "index of the next sample (:attr:`Disk.next_sample`)"})
+_PRM, _ST = DISK_PARAMS.dtype, DISK_STATE.dtype
+
 
 @njit
 def spin(prm, t):
-    """(omega, theta) at time t, closed form; ``prm`` = (profile code, omega_f, T, ts)."""
-    wf = prm[1]
-    if prm[0] == 0.0:
+    """(omega, theta) at time t, closed form; ``prm``: :data:`DISK_PARAMS`."""
+    p = as_record(prm, _PRM)
+    wf = p.omega_f
+    if p.profile == 0.0:
         return wf, wf * t
-    T = prm[2]
-    if prm[0] == 1.0:
+    T = p.spinup_t
+    if p.profile == 1.0:
         om = wf * t / T if t < T else wf
         th = 0.5 * wf * t * t / T if t < T else 0.5 * wf * T + wf * (t - T)
         return om, th
@@ -51,20 +63,22 @@ def runout(harm, theta):
 @njit
 def disk_step(prm, harm, buf, st, k):
     """
-    Disk sample k: (disk_um, omega, theta, index); ``st[0]`` (last revolution) updated.
+    Disk sample k: (disk_um, omega, theta, index); the state's ``rev`` updated.
 
     ``buf`` is the flutter block holding sample k at ``k % len(buf)`` (refilled by the caller);
-    ``st[1]`` (the next sample, :attr:`Disk.next_sample`) is the caller's.
+    the state's ``next`` (:attr:`Disk.next_sample`) is the caller's.
     """
-    t = k * prm[3]
+    p = as_record(prm, _PRM)
+    s = as_record(st, _ST)
+    t = k * p.ts
     omega, theta = spin(prm, t)
-    wf = prm[1]
+    wf = p.omega_f
     speed = omega / wf if wf > 0 else 0.0
     d = runout(harm, theta) + buf[k % buf.size] * speed
     rev = int(theta // TWO_PI)
     # index on the first sample at or after theta passes a multiple of 2 pi
-    index = 1.0 if rev > st[0] else 0.0
-    st[0] = rev
+    index = 1.0 if rev > s.rev else 0.0
+    s.rev = rev
     return d, omega, theta, index
 
 
@@ -134,13 +148,18 @@ class Disk:
         self._nrro_gain = (config.nonrepeatable_pp_frac * config.disk_deformation_pp_um / 6.0
                            / float(np.sqrt(np.sum(imp ** 2))))
         self._zi = np.zeros((self._sos.shape[0], 2))
-        #: packed kernel arguments (:func:`disk_step`): parameters, harmonics, flutter block
-        #: and state (last revolution, next sample); sample k of the block is at k % _BLOCK
-        self.prm = np.array([_PROFILES[config.spinup_profile], self.omega_full,
-                             config.spinup_time_s, ts])
-        self.harm = np.array([self._amps, self._phases], dtype=float).reshape(2, n)
-        self.buf = np.zeros(_BLOCK)
-        self.st = np.zeros(2)
+        #: kernel arguments (:func:`disk_step`): parameters (:data:`DISK_PARAMS`), harmonics,
+        #: flutter block (sample k at k % _BLOCK) and state (:data:`DISK_STATE`)
+        self.rebind(np.array([_PROFILES[config.spinup_profile], self.omega_full,
+                              config.spinup_time_s, ts]),
+                    np.array([self._amps, self._phases], dtype=float).reshape(2, n),
+                    np.zeros(_BLOCK), DISK_STATE.zeros())
+
+    def rebind(self, prm: np.ndarray, harm: np.ndarray, buf: np.ndarray,
+               st: np.ndarray) -> None:
+        """Use these arrays (same values, e.g. views of a packed buffer) from now on."""
+        self.prm, self.harm, self.buf, self.st = prm, harm, buf, st
+        self._rec = DISK_STATE.record(st)
 
     # --- closed-form spin-up ---------------------------------------------------------------
     def omega_at(self, t: float) -> float:
@@ -155,12 +174,12 @@ class Disk:
 
     @property
     def next_sample(self) -> int:
-        """Index of the next disk sample (packed in ``st[1]``, so a compiled caller steps it)."""
-        return int(self.st[1])
+        """Index of the next disk sample (in the state, so a compiled caller steps it)."""
+        return int(self._rec["next"])
 
     @next_sample.setter
     def next_sample(self, k: int) -> None:
-        self.st[1] = k
+        self._rec["next"] = k
 
     def refill_due(self) -> bool:
         """Return True if the next :meth:`step` needs a new flutter block (:meth:`refill`)."""
@@ -171,7 +190,7 @@ class Disk:
         k = self.next_sample
         if k % _BLOCK == 0:
             self.refill()
-        self.st[1] = k + 1
+        self._rec["next"] = k + 1
         return k
 
     def refill(self) -> None:

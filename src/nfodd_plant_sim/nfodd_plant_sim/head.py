@@ -319,26 +319,40 @@ class HeadLoop:
     def __init__(self, config: HeadConfig, hysteresis=None, ts: float = SAMPLE_PERIOD_S):
         self.config = config
         self.compensator = COMPENSATORS[config.compensator]
-        self._closed = config.head_loop == "closed"
-        self._olg = float(config.open_loop_gain_v_per_um)
-        self._c = SosFilter(self.compensator.sos())
-        self._g = DirectFormFilter(*head_discrete(ts))
-        # no hysteresis: a PI operator without play operators is the identity (w0 = 1)
-        self._h = hysteresis if hysteresis is not None else PrandtlIshlinskii(1.0, [], [])
+        #: closed loop (v = C_p (r - y)) or open (v = open_loop_gain r)
+        self.closed = config.head_loop == "closed"
+        self.open_loop_gain = float(config.open_loop_gain_v_per_um)
+        self.compensator_filter = SosFilter(self.compensator.sos())
+        self.plant_filter = DirectFormFilter(*head_discrete(ts))  #: G_p
+        #: the PZT hysteresis; none: a PI operator without play operators is the identity
+        self.hysteresis = (hysteresis if hysteresis is not None
+                           else PrandtlIshlinskii(1.0, [], []))
         self.voltage_v = 0.0
+
+    def state_arrays(self) -> tuple:
+        """Return the loop's arrays: compensator sections, G_p's b/a and state, PI rw and z."""
+        h = self.hysteresis
+        return (self.compensator_filter.sec, self.plant_filter.ba, self.plant_filter.s,
+                h.rw, h.z)
+
+    def rebind(self, csec, gba, gs, hrw, hz) -> None:
+        """Use these arrays (same values, e.g. views of a packed buffer) from now on."""
+        self.compensator_filter.sec = csec
+        self.plant_filter.ba, self.plant_filter.s = gba, gs
+        self.hysteresis.rw, self.hysteresis.z = hrw, hz
 
     def kernel_args(self) -> tuple:
         """Return the packed arguments of :func:`head_step` before ``r_um`` (arrays: state)."""
-        h = self._h
-        return (self._closed, self._olg, self._c.sec, self._g.ba, self._g.s, h.w0, h.rw, h.z)
+        csec, gba, gs, hrw, hz = self.state_arrays()
+        return (self.closed, self.open_loop_gain, csec, gba, gs, self.hysteresis.w0, hrw, hz)
 
     def displacement_um(self) -> float:
-        return float(self._g.s[0])
+        return float(self.plant_filter.s[0])
 
     def step(self, r_um: float) -> tuple[float, float]:
         v = head_step(*self.kernel_args(), float(r_um))
         self.voltage_v = v
-        return v, float(self._g.s[0])
+        return v, float(self.plant_filter.s[0])
 
 
 def closed_loop_block(r_um: np.ndarray, comp: Compensator = COMPENSATOR_CORRECTED,

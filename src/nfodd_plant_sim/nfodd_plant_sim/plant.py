@@ -19,11 +19,14 @@ from typing import Any, Mapping, NamedTuple, Optional, Sequence
 import numpy as np
 
 from nfodd_common.constants import SAMPLE_PERIOD_S
-from nfodd_common.kernels import njit, pack_arrays, packed_field, view1, view2
+from nfodd_common.kernels import njit, view1, view2
 from nfodd_common.params import ConfigError, from_mapping, to_mapping
+from nfodd_common.state import StateLayout, array_slots, as_record, pack_named, record_view, \
+    state_field
 
-from .air_bearing import AirBearingConfig, AirBearingSlider, slider_advance, speed_factor
-from .disk import Disk, DiskConfig, disk_step
+from .air_bearing import (SLIDER_STATE, AirBearingConfig, AirBearingSlider, slider_advance,
+                          speed_factor)
+from .disk import DISK_STATE, Disk, DiskConfig, disk_step
 from .head import HeadConfig, HeadLoop, head_dc_gain_um_per_v, head_step
 from .hysteresis import HysteresisConfig, PrandtlIshlinskii
 from .supervisor import FaultConfig, Supervisor, SupervisorConfig, supervisor_quiet_step
@@ -106,6 +109,51 @@ def plant_config_to_mapping(cfg: PlantConfig) -> dict:
     return out
 
 
+#: The arrays of the plant's packed buffer (:meth:`PlantSim._pack`), in order: the head
+#: loop's (compensator sections, G_p coefficients and state, hysteresis thresholds / weights and
+#: play states), the slider's, the disk's, the disk samples of the next step, the supervisor's
+#: state and parameters, the plant's own state and its constants.
+PLANT = array_slots("PlantArrays", "csec", "gba", "gs", "hrw", "hz", "slp", "sls", "dprm",
+                    "dharm", "dbuf", "dst", "pst", "sup", "supp", "book", "const")
+#: The disk samples k and k+1 the next step integrates between (values at t_k, t_k+1).
+DISK_PAIR = StateLayout("disk samples of the next step", {
+    "d0": "disk surface at t_k (um)", "w0": "omega at t_k (rad/s)", "th0": "theta at t_k",
+    "idx0": "spindle index at t_k", "s0": "film speed factor at t_k",
+    "d1": "disk surface at t_k+1 (um)", "w1": "omega at t_k+1 (rad/s)",
+    "th1": "theta at t_k+1", "idx1": "spindle index at t_k+1",
+    "s1": "film speed factor at t_k+1"})
+#: The plant's constants (never change in a run).
+PLANT_CONST = StateLayout("plant constants", {
+    "closed": "1: closed head loop, 0: open", "olg": "open-loop gain (V/um)",
+    "hw0": "hysteresis linear weight w0", "bearing": "1: air bearing on (slider on the disk)",
+    "ts": "sample period (s)", "takeoff_n": "samples a flight lasts to count as the take-off",
+    "loss_k": "first sample of the injected drive-loss fault (-1: none)"})
+#: The plant's own state: the next step's disk sample, slider position and head displacement,
+#: the contact bookkeeping (NaN: a time not reached yet; -1: no flight started), the next
+#: sample, the last sample's omega / theta and the PZT voltage held over [t_k-1, t_k).
+PLANT_STATE = StateLayout("plant state", {
+    "d": "disk surface at the next sample (um)", "w": "omega at the next sample (rad/s)",
+    "th": "theta at the next sample", "idx": "spindle index at the next sample",
+    "z": "slider position at the next sample (m)",
+    "y": "head displacement at the next sample (um)",
+    "touched": "1: the last step touched the disk on a sub-step",
+    "contact_samples": "samples in contact", "contact_events": "contact onsets",
+    "first_contact": "time of the first contact (s; NaN: none)",
+    "takeoff": "take-off time (s; NaN: not yet)",
+    "first_touchdown": "first contact after the take-off (s; NaN: none)",
+    "was_contact": "1: the last sample was in contact",
+    "flight_start": "first sample of the current flight (-1: none)",
+    "after_takeoff": "contact samples after the take-off",
+    "k": "index of the next sample", "omega": "spindle speed at the last sample (rad/s)",
+    "theta": "disk angle at the last sample (rad)",
+    "v": "PZT voltage held over [t_k-1, t_k) (V)"})
+_PAIR, _CONST, _STATE = DISK_PAIR.dtype, PLANT_CONST.dtype, PLANT_STATE.dtype
+_DISK_ST, _SLIDER_ST = DISK_STATE.dtype, SLIDER_STATE.dtype
+#: What :func:`plant_fast` did: declined (nothing changed), the whole sample, or its first
+#: half (the supervisor's sample is not a quiet one: :meth:`PlantSim.finish_step` ends it).
+PLANT_DECLINED, PLANT_DONE, PLANT_HALF = 0, 1, 2
+
+
 @njit
 def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm, dbuf, dst,
                   pst, k_disk, drive_um):
@@ -114,123 +162,103 @@ def plant_advance(closed, olg, csec, gba, gs, hw0, hrw, hz, sp, sst, dprm, dharm
 
     Head loop (:func:`head_step`), slider (:func:`slider_advance`) and the disk sample
     ``k_disk`` two samples ahead (:func:`disk_step`). ``pst`` holds the disk samples k and
-    k+1 as (disk_um, omega, theta, index, speed factor) x 2; on return they are k+1 and k+2.
-    Returns (v(k), touched, disk_um, omega, theta, index, slider_m, head_um), the last six
-    of sample k+1.
+    k+1 (:data:`DISK_PAIR`); on return they are k+1 and k+2. Returns (v(k), touched,
+    disk_um, omega, theta, index, slider_m, head_um), the last six of sample k+1.
     """
-    y_um = gs[0]
+    p = as_record(pst, _PAIR)
+    y_um = gs[0]  # G_p's output y(k) (its filter state's first value)
     v = head_step(closed, olg, csec, gba, gs, hw0, hrw, hz, drive_um)
-    touched = slider_advance(sp, sst, y_um, gs[0], pst[0], pst[5], pst[4], pst[9])
-    for i in range(5):
-        pst[i] = pst[i + 5]
+    touched = slider_advance(sp, sst, y_um, gs[0], p.d0, p.d1, p.s0, p.s1)
+    p.d0, p.w0, p.th0, p.idx0, p.s0 = p.d1, p.w1, p.th1, p.idx1, p.s1
     dn, wn, thn, idxn = disk_step(dprm, dharm, dbuf, dst, k_disk)
-    pst[5] = dn
-    pst[6] = wn
-    pst[7] = thn
-    pst[8] = idxn
-    pst[9] = speed_factor(sp, wn)
-    return v, touched, pst[0], pst[1], pst[2], pst[3], sst[0], gs[0]
-
-
-#: Index of each array in the plant's packed buffer (:meth:`PlantSim._pack`).
-(A_CSEC, A_GBA, A_GS, A_HRW, A_HZ, A_SLP, A_SLS, A_DPRM, A_DHARM, A_DBUF, A_DST, A_PST,
- A_SUP, A_SUPP, A_BOOK, A_CONST) = range(16)
-#: Layout of the plant's packed constants (A_CONST: the arguments that never change in a run);
-#: P_LOSS_K: the first sample of the injected drive-loss fault (-1: none).
-(P_CLOSED, P_OLG, P_HW0, P_BEARING, P_TS, P_TAKEOFF_N, P_LOSS_K) = range(7)
-#: Layout of the plant's own packed state: the disk sample, slider position (m) and head
-#: displacement (um) of the next step, whether the last step touched, the contact
-#: bookkeeping (NaN: a time not reached yet; -1: no flight started), the next sample k, the
-#: disk's omega and theta of the last sample and the PZT voltage held over [t_k-1, t_k).
-(B_D, B_W, B_TH, B_IDX, B_Z, B_Y, B_TOUCHED, B_CONTACT_SAMPLES, B_CONTACT_EVENTS,
- B_FIRST_CONTACT, B_TAKEOFF, B_FIRST_TOUCHDOWN, B_WAS_CONTACT, B_FLIGHT_START,
- B_AFTER_TAKEOFF, B_K, B_OMEGA, B_THETA, B_V) = range(19)
-#: What :func:`plant_fast` did: declined (nothing changed), the whole sample, or its first
-#: half (the supervisor's sample is not a quiet one: :meth:`PlantSim.finish_step` ends it).
-PLANT_DECLINED, PLANT_DONE, PLANT_HALF = 0, 1, 2
+    p.d1 = dn
+    p.w1 = wn
+    p.th1 = thn
+    p.idx1 = idxn
+    p.s1 = speed_factor(sp, wn)
+    return v, touched, p.d0, p.w0, p.th0, p.idx0, as_record(sst, _SLIDER_ST).z, gs[0]
 
 
 @njit
-def plant_advance_packed(A, closed, olg, hw0, k_disk, drive_um):
+def plant_end_sample(A, k_disk, u_nm, w, th):
     """
-    :func:`plant_advance` on the arrays packed in ``A`` (:meth:`PlantSim._pack`).
+    End sample k: the applied drive ``u_nm`` acts over [t_k, t_k+1) (:func:`plant_advance`).
 
-    Keeps the next sample's disk, slider and head values in the bookkeeping array; returns
-    the voltage v(k).
+    Keeps the next sample's disk, slider and head values, the last sample's omega / theta and
+    the voltage v(k) in the plant's state and moves it to sample k + 1; returns the voltage
+    held over [t_k-1, t_k) (the sample's output).
     """
-    B = view1(A, A_BOOK)
-    v, touched, d, w, th, idx, z, y = plant_advance(
-        closed, olg, view2(A, A_CSEC), view2(A, A_GBA), view1(A, A_GS), hw0, view2(A, A_HRW),
-        view1(A, A_HZ), view1(A, A_SLP), view1(A, A_SLS), view1(A, A_DPRM),
-        view2(A, A_DHARM), view1(A, A_DBUF), view1(A, A_DST), view1(A, A_PST), k_disk,
-        drive_um)
-    B[B_D] = d
-    B[B_W] = w
-    B[B_TH] = th
-    B[B_IDX] = idx
-    B[B_Z] = z
-    B[B_Y] = y
-    B[B_TOUCHED] = 1.0 if touched else 0.0
-    return v
+    c = record_view(A, PLANT.const, _CONST)
+    b = record_view(A, PLANT.book, _STATE)
+    v, touched, d, w1, th1, idx, z, y = plant_advance(
+        c.closed != 0.0, c.olg, view2(A, PLANT.csec), view2(A, PLANT.gba),
+        view1(A, PLANT.gs), c.hw0, view2(A, PLANT.hrw), view1(A, PLANT.hz),
+        view1(A, PLANT.slp), view1(A, PLANT.sls), view1(A, PLANT.dprm),
+        view2(A, PLANT.dharm), view1(A, PLANT.dbuf), view1(A, PLANT.dst),
+        view1(A, PLANT.pst), k_disk, u_nm * 1e-3)
+    b.d = d
+    b.w = w1
+    b.th = th1
+    b.idx = idx
+    b.z = z
+    b.y = y
+    b.touched = 1.0 if touched else 0.0
+    v_prev = b.v
+    b.omega = w
+    b.theta = th
+    b.v = v
+    b.k += 1.0
+    return v_prev
 
 
 @njit
-def plant_sample_packed(A, k, k_disk, drive_nm, quiet_ok, sup_code):
+def plant_sample_start(A, k, drive_nm, quiet_ok, sup_code):
     """
-    Run sample k of :meth:`PlantSim.step` as far as it can without Python.
+    Start sample k of :meth:`PlantSim.step`: its values at t_k and the contact bookkeeping.
 
-    The run's constants (head loop, hysteresis w0, air bearing on, sample period, take-off
-    samples) are read from A_CONST (P_*), not passed: each argument costs its conversion.
-
-    Its values at t_k, the contact bookkeeping and, if the supervisor's sample is a quiet
-    one (:func:`supervisor_quiet_step`, tried if ``quiet_ok``), the advance over
-    [t_k, t_k+1).
-
-    Returns (advanced, v(k) or NaN, disk_nm, slider_nm, flying_height_nm, spindle_index,
-    contact, head_nm, omega, theta). Not advanced: the caller runs the supervisor in Python,
-    then :func:`plant_advance_packed`.
+    Then, if ``quiet_ok``, the supervisor's sample if it is a quiet one
+    (:func:`supervisor_quiet_step`). Returns (applied drive, or NaN: the supervisor's sample
+    is not a quiet one and :meth:`Supervisor.step_full` decides it, disk_nm, slider_nm,
+    flying_height_nm, spindle_index, contact, head_nm, omega, theta). The caller ends the
+    sample with :func:`plant_end_sample`.
 
     numba compiles :func:`supervisor_quiet_step` into this kernel, and its cache (keyed on this
     file) does not see a change of supervisor.py: after one, delete the install's ``*.nbi`` /
     ``*.nbc`` (or change this file) before the warm-up, or the old supervisor runs here.
     """
-    pk = view1(A, A_CONST)
-    closed, olg, hw0 = pk[P_CLOSED] != 0.0, pk[P_OLG], pk[P_HW0]
-    bearing, ts, takeoff_n = pk[P_BEARING] != 0.0, pk[P_TS], int(pk[P_TAKEOFF_N])
-    B = view1(A, A_BOOK)
-    z_nm = B[B_Z] * 1e9
-    d_nm = B[B_D] * 1e3
+    c = record_view(A, PLANT.const, _CONST)
+    bearing, ts, takeoff_n = c.bearing != 0.0, c.ts, int(c.takeoff_n)
+    b = record_view(A, PLANT.book, _STATE)
+    z_nm = b.z * 1e9
+    d_nm = b.d * 1e3
     h_nm = z_nm - d_nm
-    contact = bearing and (B[B_TOUCHED] != 0.0 or h_nm <= 0.0)
+    contact = bearing and (b.touched != 0.0 or h_nm <= 0.0)
     if contact:
-        B[B_CONTACT_SAMPLES] += 1.0
+        b.contact_samples += 1.0
         t = k * ts
-        if B[B_WAS_CONTACT] == 0.0:
-            B[B_CONTACT_EVENTS] += 1.0
-            if not math.isnan(B[B_TAKEOFF]) and math.isnan(B[B_FIRST_TOUCHDOWN]):
-                B[B_FIRST_TOUCHDOWN] = t
-        if math.isnan(B[B_FIRST_CONTACT]):
-            B[B_FIRST_CONTACT] = t
-        if not math.isnan(B[B_TAKEOFF]):
-            B[B_AFTER_TAKEOFF] += 1.0
+        if b.was_contact == 0.0:
+            b.contact_events += 1.0
+            if not math.isnan(b.takeoff) and math.isnan(b.first_touchdown):
+                b.first_touchdown = t
+        if math.isnan(b.first_contact):
+            b.first_contact = t
+        if not math.isnan(b.takeoff):
+            b.after_takeoff += 1.0
     else:
-        if B[B_WAS_CONTACT] != 0.0:
-            B[B_FLIGHT_START] = k
+        if b.was_contact != 0.0:
+            b.flight_start = k
         # take-off = start of the first flight that lasts TAKEOFF_MIN_FLIGHT_S (a lift-off
         # recaptured by the meniscus within a few samples is a skid, not a take-off)
-        if math.isnan(B[B_TAKEOFF]) and B[B_FLIGHT_START] >= 0.0 and \
-                k - int(B[B_FLIGHT_START]) + 1 >= takeoff_n:
-            B[B_TAKEOFF] = int(B[B_FLIGHT_START]) * ts
-    B[B_WAS_CONTACT] = 1.0 if contact else 0.0
-    idx, w, th, y_nm = B[B_IDX], B[B_W], B[B_TH], B[B_Y] * 1e3
+        if math.isnan(b.takeoff) and b.flight_start >= 0.0 and \
+                k - int(b.flight_start) + 1 >= takeoff_n:
+            b.takeoff = int(b.flight_start) * ts
+    b.was_contact = 1.0 if contact else 0.0
+    idx, w, th, y_nm = b.idx, b.w, b.th, b.y * 1e3
     u = math.nan
     if quiet_ok:
-        u = supervisor_quiet_step(view1(A, A_SUP), view1(A, A_SUPP), k, drive_nm, h_nm, bearing,
-                                  contact, sup_code)
-    v = math.nan
-    if u == u:
-        v = plant_advance_packed(A, closed, olg, hw0, k_disk, u * 1e-3)
-    return u == u, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th
+        u = supervisor_quiet_step(view1(A, PLANT.sup), view1(A, PLANT.supp), k, drive_nm, h_nm,
+                                  bearing, contact, sup_code)
+    return u, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th
 
 
 @njit
@@ -240,30 +268,27 @@ def plant_fast(A, drive_nm, quiet_ok, sup_code):
 
     Declines (PLANT_DECLINED) when the sample needs Python before the kernel: the drive-loss
     fault, a refill of the disk's flutter block, or no quiet supervisor sample possible
-    (``quiet_ok`` False: supervisor off or latched). Else runs :func:`plant_sample_packed`:
-    PLANT_DONE with the sample complete, or PLANT_HALF when the supervisor's sample was not a
-    quiet one (the contact bookkeeping is done; :meth:`PlantSim.finish_step` runs the rest).
-    Returns (status, disk_nm, slider_nm, flying_height_nm, spindle_index, contact, head_nm,
-    the voltage held over [t_k-1, t_k), omega, theta).
+    (``quiet_ok`` False: supervisor off or latched). Else runs :func:`plant_sample_start`:
+    PLANT_DONE with the sample complete (:func:`plant_end_sample`), or PLANT_HALF when the
+    supervisor's sample was not a quiet one (the contact bookkeeping is done;
+    :meth:`PlantSim.finish_step` runs the rest). Returns (status, disk_nm, slider_nm,
+    flying_height_nm, spindle_index, contact, head_nm, the voltage held over [t_k-1, t_k),
+    omega, theta).
     """
-    pk = view1(A, A_CONST)
-    B = view1(A, A_BOOK)
-    dst = view1(A, A_DST)
-    k = int(B[B_K])
-    kd = int(dst[1])
-    loss = pk[P_LOSS_K]
-    if not quiet_ok or (loss >= 0.0 and loss <= k) or kd % view1(A, A_DBUF).size == 0:
+    c = record_view(A, PLANT.const, _CONST)
+    b = record_view(A, PLANT.book, _STATE)
+    ds = as_record(view1(A, PLANT.dst), _DISK_ST)
+    k = int(b.k)
+    kd = int(ds.next)
+    loss = c.loss_k
+    if not quiet_ok or (loss >= 0.0 and loss <= k) or kd % view1(A, PLANT.dbuf).size == 0:
         return PLANT_DECLINED, 0.0, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0
-    dst[1] = kd + 1
-    adv, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_packed(
-        A, k, kd, drive_nm, True, sup_code)
-    v_prev = B[B_V]
-    if not adv:
-        return PLANT_HALF, d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, w, th
-    B[B_OMEGA] = w
-    B[B_THETA] = th
-    B[B_V] = v
-    B[B_K] = k + 1
+    ds.next = kd + 1
+    u, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_start(
+        A, k, drive_nm, True, sup_code)
+    if u != u:
+        return PLANT_HALF, d_nm, z_nm, h_nm, idx, contact, y_nm, b.v, w, th
+    v_prev = plant_end_sample(A, kd, u, w, th)
     return PLANT_DONE, d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, w, th
 
 
@@ -272,25 +297,23 @@ class PlantSim:
     Per-sample plant. Deterministic for a given (config, seed).
 
     A sample is one compiled call (:func:`plant_fast`) on one buffer holding the components'
-    arrays, the supervisor's state and the contact bookkeeping; a sample on which the
-    supervisor acts (a transition, a limit, a missing drive) runs the supervisor's Python step
-    between the kernel's two halves (:meth:`finish_step`), and a sample the compiled call
-    declines (a flutter block refill, the drive-loss fault) runs :meth:`_python_step`.
+    arrays, the supervisor's state and the plant's state (:data:`PLANT`); the per-sample
+    physics is compiled only (:func:`plant_sample_start`, :func:`plant_end_sample`). Python
+    runs what is not per-sample: the flutter block refill, the drive-loss fault's switch, and
+    a supervisor sample that is not a quiet one (:meth:`Supervisor.step_full`, between the
+    kernel's two halves: :meth:`finish_step`).
     """
 
-    contact_samples = packed_field("_B", B_CONTACT_SAMPLES, int)
-    contact_events = packed_field("_B", B_CONTACT_EVENTS, int)
-    first_contact_time_s = packed_field("_B", B_FIRST_CONTACT, float, math.nan)
-    takeoff_time_s = packed_field("_B", B_TAKEOFF, float, math.nan)
-    first_touchdown_time_s = packed_field("_B", B_FIRST_TOUCHDOWN, float, math.nan)
-    contact_samples_after_takeoff = packed_field("_B", B_AFTER_TAKEOFF, int)
-    _was_contact = packed_field("_B", B_WAS_CONTACT, bool)
-    _flight_start = packed_field("_B", B_FLIGHT_START, int, -1.0)
-    _touched = packed_field("_B", B_TOUCHED, bool)
-    k = packed_field("_B", B_K, int, doc="index of the next sample")
-    omega_rad_s = packed_field("_B", B_OMEGA, float, doc="spindle speed at the last sample")
-    theta_rad = packed_field("_B", B_THETA, float, doc="disk angle at the last sample")
-    voltage_v = packed_field("_B", B_V, float, doc="PZT voltage held over [t_k-1, t_k)")
+    contact_samples = state_field("_rec", "contact_samples", int)
+    contact_events = state_field("_rec", "contact_events", int)
+    first_contact_time_s = state_field("_rec", "first_contact", float, math.nan)
+    takeoff_time_s = state_field("_rec", "takeoff", float, math.nan)
+    first_touchdown_time_s = state_field("_rec", "first_touchdown", float, math.nan)
+    contact_samples_after_takeoff = state_field("_rec", "after_takeoff", int)
+    k = state_field("_rec", "k", int, doc="index of the next sample")
+    omega_rad_s = state_field("_rec", "omega", float, doc="spindle speed at the last sample")
+    theta_rad = state_field("_rec", "theta", float, doc="disk angle at the last sample")
+    voltage_v = state_field("_rec", "v", float, doc="PZT voltage held over [t_k-1, t_k)")
 
     def __init__(self, config: Optional[PlantConfig] = None, seed: int = 0,
                  ts: float = SAMPLE_PERIOD_S):
@@ -309,98 +332,82 @@ class PlantSim:
         self._bearing = cfg.air_bearing.air_bearing_enabled
         d, w, th, idx = self.disk.step()
         d1, w1, th1, idx1 = self.disk.step()
-        self._pst = np.array([d, w, th, idx, self.slider.speed_factor(w),
-                              d1, w1, th1, idx1, self.slider.speed_factor(w1)])
+        pst = np.array([d, w, th, idx, self.slider.speed_factor(w),
+                        d1, w1, th1, idx1, self.slider.speed_factor(w1)])
         self.slider.rest_on(d, 0.0)
-        self._B = np.zeros(19)
+        book = PLANT_STATE.zeros()
+        rec = PLANT_STATE.record(book)
         # disk sample, slider position (m) and head displacement (um) of the next step
-        self._B[B_D:B_Y + 1] = (d, w, th, idx, self.slider.z, self.head.displacement_um())
-        self._touched = False
-        self.k = 0
-        self.omega_rad_s = w
-        self.theta_rad = th
+        for f, x in zip(("d", "w", "th", "idx", "z", "y"),
+                        (d, w, th, idx, self.slider.z, self.head.displacement_um())):
+            rec[f] = x
+        rec["omega"], rec["theta"] = w, th
         # contact bookkeeping (reported, never clipped)
-        self.contact_samples = 0
-        self.contact_events = 0
-        self.first_contact_time_s: Optional[float] = None
-        self.takeoff_time_s: Optional[float] = None
-        self.first_touchdown_time_s: Optional[float] = None
-        self._was_contact = False
-        self._flight_start: Optional[int] = None
+        for f in ("first_contact", "takeoff", "first_touchdown"):
+            rec[f] = math.nan
+        rec["flight_start"] = -1.0
         self._takeoff_min_samples = int(round(TAKEOFF_MIN_FLIGHT_S / ts))
-        self.contact_samples_after_takeoff = 0
         # drive electronics between the drive input and the head loop (supervisor.py)
         self.supervisor = Supervisor(cfg.supervisor, ts, gap_guard=self._bearing)
         loss = cfg.faults.drive_loss_sample(ts)
         self._drive_loss_k = loss if loss is not None else -1
-        self._args = self._pack()
+        const = np.array([self.head.closed, self.head.open_loop_gain,
+                          self.hysteresis.w0, self._bearing, self.ts, self._takeoff_min_samples,
+                          self._drive_loss_k], dtype=float)
+        self._pack(pst, book, const)
 
-    def _pack(self) -> tuple:
-        """Move the components' arrays into one buffer; return the kernel's leading arguments."""
-        closed, olg, csec, gba, gs, hw0, hrw, hz = self.head.kernel_args()
-        sl, dk = self.slider, self.disk
-        sup = self.supervisor
-        A, v = pack_arrays([csec, gba, gs, hrw, hz, sl.params, sl.state, dk.prm, dk.harm,
-                            dk.buf, dk.st, self._pst, sup.S, sup.SP, self._B,
-                            np.array([closed, olg, hw0, self._bearing, self.ts,
-                                      self._takeoff_min_samples, self._drive_loss_k],
-                                     dtype=float)])
-        head, hyst = self.head, self.head._h
-        head._c.sec, head._g.ba, head._g.s, hyst.rw, hyst.z = v[:5]
-        sl.params, sl.state, dk.prm, dk.harm, dk.buf, dk.st, self._pst = v[5:12]
-        sup.S, sup.SP, self._B = v[12:15]
-        self._A = A
-        return (A, closed, olg, hw0)
+    def _pack(self, pst: np.ndarray, book: np.ndarray, const: np.ndarray) -> None:
+        """Move the components' arrays into one buffer (:data:`PLANT`); they use its views."""
+        csec, gba, gs, hrw, hz = self.head.state_arrays()
+        sl, dk, sup = self.slider, self.disk, self.supervisor
+        A, v = pack_named(PLANT, {
+            "csec": csec, "gba": gba, "gs": gs, "hrw": hrw, "hz": hz, "slp": sl.params,
+            "sls": sl.state, "dprm": dk.prm, "dharm": dk.harm, "dbuf": dk.buf, "dst": dk.st,
+            "pst": pst, "sup": sup.S, "supp": sup.SP, "book": book, "const": const})
+        self.head.rebind(v["csec"], v["gba"], v["gs"], v["hrw"], v["hz"])
+        sl.rebind(v["slp"], v["sls"])
+        dk.rebind(v["dprm"], v["dharm"], v["dbuf"], v["dst"])
+        sup.rebind(v["sup"], v["supp"])
+        self._rec = PLANT_STATE.record(v["book"])
+        self.packed = A  #: the buffer :func:`plant_fast` takes
 
     def step(self, drive_nm: Optional[float]) -> PlantSample:
         sup = self.supervisor
-        if drive_nm is not None and sup.enabled and not sup._latched:
-            r = plant_fast(self._A, float(drive_nm), True, sup.code)
+        if drive_nm is not None and sup.quiet_ok:
+            r = plant_fast(self.packed, float(drive_nm), True, sup.code)
             if r[0] == PLANT_DONE:
                 # (tuple.__new__: the NamedTuple without its Python-level constructor)
                 return _new_tuple(PlantSample, (r[1], r[2], r[3], r[4], r[5], r[6], r[7],
                                                 sup.code))
             if r[0] == PLANT_HALF:
                 return self.finish_step(drive_nm, *r[1:])
-        return self._python_step(drive_nm)
+        return self._declined_step(drive_nm)
 
     def finish_step(self, drive_nm, d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, w, th
                     ) -> PlantSample:
         """Finish a sample :func:`plant_fast` left at PLANT_HALF: the supervisor, the advance."""
-        k = self.k
         sup = self.supervisor
-        u = sup._step(k, drive_nm, h_nm if self._bearing else None, contact)
-        A, closed, olg, hw0 = self._args
+        u = sup.step_full(self.k, drive_nm, h_nm if self._bearing else None, contact)
         # drive(k) acts over [t_k, t_k+1)
-        v = plant_advance_packed(A, closed, olg, hw0, self.disk.next_sample - 1, u * 1e-3)
-        out = _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, sup.code))
-        self.omega_rad_s, self.theta_rad = w, th
-        self.voltage_v = v
-        self.k = k + 1
-        return out
+        plant_end_sample(self.packed, self.disk.next_sample - 1, u, w, th)
+        return _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, sup.code))
 
-    def _python_step(self, drive_nm: Optional[float]) -> PlantSample:
-        """Run a sample :func:`plant_fast` declines (the reference of its compiled path)."""
+    def _declined_step(self, drive_nm: Optional[float]) -> PlantSample:
+        """Run a sample :func:`plant_fast` declines: its Python part first, then the kernels."""
         k = self.k
         if 0 <= self._drive_loss_k <= k:
             drive_nm = None  # injected fault: no valid drive from here on
         sup = self.supervisor
         # the flutter block drawn before the step that needs it (as Disk.step does)
         kd = self.disk.take_sample()
-        A, closed, olg, hw0 = self._args
-        quiet = sup.enabled and not sup._latched and drive_nm is not None
-        adv, v, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_packed(
-            A, k, kd, float(drive_nm) if quiet else 0.0, quiet, sup.code)
-        if not adv:
-            u = sup._step(k, drive_nm, h_nm if self._bearing else None, contact)
-            # drive(k) acts over [t_k, t_k+1)
-            v = plant_advance_packed(A, closed, olg, hw0, kd, u * 1e-3)
-        out = _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm, self.voltage_v,
-                                       sup.code))
-        self.omega_rad_s, self.theta_rad = w, th
-        self.voltage_v = v
-        self.k = k + 1
-        return out
+        quiet = sup.quiet_ok and drive_nm is not None
+        u, d_nm, z_nm, h_nm, idx, contact, y_nm, w, th = plant_sample_start(
+            self.packed, k, float(drive_nm) if quiet else 0.0, quiet, sup.code)
+        if u != u:
+            u = sup.step_full(k, drive_nm, h_nm if self._bearing else None, contact)
+        # drive(k) acts over [t_k, t_k+1)
+        v_prev = plant_end_sample(self.packed, kd, u, w, th)
+        return _new_tuple(PlantSample, (d_nm, z_nm, h_nm, idx, contact, y_nm, v_prev, sup.code))
 
     def run(self, drive_nm: Sequence[float]) -> dict:
         """Step through a whole drive sequence; dict of arrays, one entry per sample."""

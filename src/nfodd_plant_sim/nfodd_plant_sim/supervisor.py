@@ -49,8 +49,9 @@ import numpy as np
 
 from nfodd_common import topics as T
 from nfodd_common.constants import SAMPLE_PERIOD_S
-from nfodd_common.kernels import njit, packed_field
+from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, param
+from nfodd_common.state import StateLayout, as_record, state_field
 
 OK, DEGRADED, RETRACTING, PARKED, CONTACT = "ok", "degraded", "retracting", "parked", "contact"
 RELOADING = "reloading"
@@ -173,15 +174,28 @@ class Transition(NamedTuple):
     reason: str
 
 
-#: Layout of the supervisor's packed state (:func:`supervisor_quiet_step`): applied drive,
-#: armed sample (-1: not armed), smallest armed gap (NaN: none), the arming, guard-band,
-#: time-to-contact, missing-drive, limited and quiet counters, the previous gap (NaN: none),
-#: whether the gap has been above the guard band since the start (the floor guard's pre-arm).
-(S_APPLIED, S_ARMED, S_MIN_GAP, S_ABOVE, S_BELOW, S_FAST, S_MISSING, S_LIMITED, S_QUIET,
- S_H_PREV, S_SEEN) = range(11)
-#: Layout of its packed parameters.
-(P_GAP_GUARD, P_GUARD, P_FLOOR, P_ARM_N, P_TTC_N, P_DEBOUNCE, P_HI, P_LO, P_SLEW,
- P_RECOVER_N, P_TAKEOFF) = range(11)
+#: The supervisor's state that :func:`supervisor_quiet_step` steps (the rest is Python's).
+SUPERVISOR_STATE = StateLayout("supervisor state", {
+    "applied": "drive applied over the last sample (nm)",
+    "armed": "sample the gap guard armed (-1: not armed)",
+    "min_gap": "smallest gap while armed (nm; NaN: none)",
+    "above": "consecutive samples with the gap above the guard band (arming)",
+    "below": "consecutive armed samples inside the guard band",
+    "fast": "consecutive armed samples with the time to contact below the limit",
+    "missing": "consecutive missing drives", "limited": "consecutive limited samples",
+    "quiet": "samples since the last degrading event",
+    "h_prev": "gap of the previous sample (nm; NaN: none)",
+    "seen": "1: the gap has been above the guard band (the floor guard before arming)"})
+#: Its parameters (samples and nm, from :class:`SupervisorConfig`).
+SUPERVISOR_PARAMS = StateLayout("supervisor parameters", {
+    "gap_guard": "1: the gap is watched", "guard": "top of the guard band (nm)",
+    "floor": "minimum flying height (nm)", "arm_n": "samples above the band that arm",
+    "ttc_n": "time-to-contact limit (samples)", "debounce": "guard debounce (samples)",
+    "hi": "upper drive range end (nm)", "lo": "lower drive range end (nm)",
+    "slew": "largest drive change per sample (nm)",
+    "recover_n": "quiet samples from degraded back to ok",
+    "takeoff": "drive limit before arming (nm)"})
+_S, _P = SUPERVISOR_STATE.dtype, SUPERVISOR_PARAMS.dtype
 
 
 @njit
@@ -192,89 +206,92 @@ def supervisor_quiet_step(S, SP, k, drive_nm, gap_nm, has_gap, contact, code):
     Quiet: state ok or degraded, not latched (the caller checks), a finite drive within the
     range and slew limits, no transition, no dip and no retract. Then the state is updated as
     the Python step updates it and the applied drive returned. Any other sample returns NaN
-    before changing anything, and the caller runs :meth:`Supervisor._step` (the reference).
+    before changing anything, and the caller runs :meth:`Supervisor.step_full`. ``S`` / ``SP``:
+    :data:`SUPERVISOR_STATE` / :data:`SUPERVISOR_PARAMS`.
     """
+    st = as_record(S, _S)
+    pr = as_record(SP, _P)
     if code > 1.0 or not math.isfinite(drive_nm):
         return math.nan
     event = False
-    above = S[S_ABOVE]
-    below = S[S_BELOW]
-    fast = S[S_FAST]
-    armed = S[S_ARMED]
-    min_gap = S[S_MIN_GAP]
-    seen = S[S_SEEN]
-    watch = SP[P_GAP_GUARD] != 0.0 and has_gap
+    above = st.above
+    below = st.below
+    fast = st.fast
+    armed = st.armed
+    min_gap = st.min_gap
+    seen = st.seen
+    watch = pr.gap_guard != 0.0 and has_gap
     if watch:
         h = gap_nm
         if armed < 0.0:
-            if seen != 0.0 and (contact or h <= SP[P_FLOOR]):
+            if seen != 0.0 and (contact or h <= pr.floor):
                 return math.nan  # the floor guard before arming (Python retracts)
-            above = above + 1.0 if (h > SP[P_GUARD] and not contact) else 0.0
+            above = above + 1.0 if (h > pr.guard and not contact) else 0.0
             if above > 0.0:
                 seen = 1.0
-            if above >= SP[P_ARM_N]:
+            if above >= pr.arm_n:
                 armed = k
         else:
             if math.isnan(min_gap) or h < min_gap:
                 min_gap = h
-            if contact or h <= SP[P_FLOOR]:
+            if contact or h <= pr.floor:
                 return math.nan
-            fall = S[S_H_PREV] - h
-            if fall > 0.0 and h < SP[P_TTC_N] * fall:
+            fall = st.h_prev - h
+            if fall > 0.0 and h < pr.ttc_n * fall:
                 fast += 1.0
-                if fast >= SP[P_DEBOUNCE]:
+                if fast >= pr.debounce:
                     return math.nan
             else:
                 fast = 0.0
-            if h < SP[P_GUARD]:
+            if h < pr.guard:
                 below += 1.0
-                if below >= SP[P_DEBOUNCE] or below == 1.0:
+                if below >= pr.debounce or below == 1.0:
                     return math.nan
                 event = True
             else:
                 below = 0.0
     u = drive_nm
-    if u >= SP[P_HI] or u <= SP[P_LO]:
+    if u >= pr.hi or u <= pr.lo:
         return math.nan
-    if watch and armed < 0.0 and (u > SP[P_TAKEOFF] or u < -SP[P_TAKEOFF]):
+    if watch and armed < 0.0 and (u > pr.takeoff or u < -pr.takeoff):
         return math.nan  # limited before arming (Python counts it)
-    du = u - S[S_APPLIED]
-    if du > SP[P_SLEW] or du < -SP[P_SLEW]:
+    du = u - st.applied
+    if du > pr.slew or du < -pr.slew:
         return math.nan
-    quiet = S[S_QUIET]
+    quiet = st.quiet
     if code == 1.0:
         quiet = 0.0 if event else quiet + 1.0
-        if quiet >= SP[P_RECOVER_N]:
+        if quiet >= pr.recover_n:
             return math.nan
     if watch:
-        S[S_H_PREV] = gap_nm
-        S[S_SEEN] = seen
-        S[S_ABOVE] = above
-        S[S_BELOW] = below
-        S[S_FAST] = fast
-        S[S_ARMED] = armed
-        S[S_MIN_GAP] = min_gap
-    S[S_MISSING] = 0.0
-    S[S_LIMITED] = 0.0
-    S[S_QUIET] = quiet
-    S[S_APPLIED] = u
+        st.h_prev = gap_nm
+        st.seen = seen
+        st.above = above
+        st.below = below
+        st.fast = fast
+        st.armed = armed
+        st.min_gap = min_gap
+    st.missing = 0.0
+    st.limited = 0.0
+    st.quiet = quiet
+    st.applied = u
     return u
 
 
 class Supervisor:
     """Per-sample supervisor; :meth:`step` returns the drive the head loop gets."""
 
-    applied_nm = packed_field("S", S_APPLIED, float)
-    armed_sample = packed_field("S", S_ARMED, int, -1.0)
-    min_gap_armed_nm = packed_field("S", S_MIN_GAP, float, math.nan)
-    _above = packed_field("S", S_ABOVE, int)
-    _below = packed_field("S", S_BELOW, int)
-    _fast = packed_field("S", S_FAST, int)
-    _missing = packed_field("S", S_MISSING, int)
-    _limited = packed_field("S", S_LIMITED, int)
-    _quiet = packed_field("S", S_QUIET, int)
-    _h_prev = packed_field("S", S_H_PREV, float, math.nan)
-    _seen = packed_field("S", S_SEEN, bool)
+    applied_nm = state_field("_rec", "applied", float)
+    armed_sample = state_field("_rec", "armed", int, -1.0)
+    min_gap_armed_nm = state_field("_rec", "min_gap", float, math.nan)
+    _above = state_field("_rec", "above", int)
+    _below = state_field("_rec", "below", int)
+    _fast = state_field("_rec", "fast", int)
+    _missing = state_field("_rec", "missing", int)
+    _limited = state_field("_rec", "limited", int)
+    _quiet = state_field("_rec", "quiet", int)
+    _h_prev = state_field("_rec", "h_prev", float, math.nan)
+    _seen = state_field("_rec", "seen", bool)
 
     def __init__(self, config: Optional[SupervisorConfig] = None, ts: float = SAMPLE_PERIOD_S,
                  gap_guard: bool = True):
@@ -294,13 +311,23 @@ class Supervisor:
         self._recover_n = int(round(c.recover_s / ts))
         self._reload_hold_n = int(round(c.reload_hold_s / ts))
         self._reload_n = max(1, int(round(c.reload_s / ts)))
-        #: packed state and parameters of :func:`supervisor_quiet_step` (the plant's kernel
-        #: steps them on its quiet samples; views of the plant's buffer there)
-        self.S = np.zeros(11)
-        self.SP = np.array([self.gap_guard, self._guard, self._floor, self._arm_n, self._ttc_n,
-                            c.guard_debounce_samples, self._hi, self._lo, self._slew,
-                            self._recover_n, c.takeoff_drive_limit_nm], dtype=float)
+        #: state and parameters of :func:`supervisor_quiet_step` (the plant's kernel steps
+        #: them on its quiet samples; views of the plant's buffer there: :meth:`rebind`)
+        self.rebind(SUPERVISOR_STATE.zeros(), np.array(
+            [self.gap_guard, self._guard, self._floor, self._arm_n, self._ttc_n,
+             c.guard_debounce_samples, self._hi, self._lo, self._slew, self._recover_n,
+             c.takeoff_drive_limit_nm], dtype=float))
         self.reset()
+
+    def rebind(self, S: np.ndarray, SP: np.ndarray) -> None:
+        """Use ``S`` / ``SP`` (same values, e.g. views of a packed buffer) from now on."""
+        self.S, self.SP = S, SP
+        self._rec = SUPERVISOR_STATE.record(S)
+
+    @property
+    def quiet_ok(self) -> bool:
+        """Whether the next sample may be a quiet one (:func:`supervisor_quiet_step`)."""
+        return self.enabled and not self.latched
 
     def reset(self, applied_nm: float = 0.0) -> None:
         """Back to ok, unarmed, counters cleared; ``applied_nm`` is the drive now held."""
@@ -329,7 +356,8 @@ class Supervisor:
         self._missing = 0     # consecutive missing drives
         self._quiet = 0       # samples since the last degrading event
         self._event = False   # a degrading event on this sample
-        self._latched = False  # the supervisor sets the drive (retracting, parked, reloading)
+        #: the supervisor sets the drive (retracting, parked, reloading)
+        self.latched = False
         self._reloadable = False  # the current retract was a near-contact (gap guard)
         self._parked_k: Optional[int] = None  # sample the park drive was reached
         self._reload_j = 0    # reload: cross-fade step j of n
@@ -351,8 +379,8 @@ class Supervisor:
 
     def _retract(self, k: int, reason: str, near_contact: bool = False) -> None:
         """Retract (unless already retracting or parked); ``near_contact``: a reload may follow."""
-        if not self._latched or self.state == RELOADING:
-            self._latched = True
+        if not self.latched or self.state == RELOADING:
+            self.latched = True
             self._reloadable = near_contact and self.reloads < self.config.max_reloads
             if self.retract_sample is None:
                 self.retract_sample = k
@@ -380,19 +408,19 @@ class Supervisor:
         ``drive_nm`` is the drive input (None or non-finite = missing), ``gap_nm`` the gap at
         t_k (None: no gap signal, e.g. the head on the bench), ``contact`` whether the plant
         touched on [t_k-1, t_k]. A quiet sample is one compiled call
-        (:func:`supervisor_quiet_step`), any other runs :meth:`_step`.
+        (:func:`supervisor_quiet_step`), any other runs :meth:`step_full`.
         """
-        if self.enabled and not self._latched and drive_nm is not None:
+        if self.enabled and not self.latched and drive_nm is not None:
             u = supervisor_quiet_step(self.S, self.SP, int(k), float(drive_nm),
                                       0.0 if gap_nm is None else float(gap_nm),
                                       gap_nm is not None, bool(contact), self.code)
             if u == u:
                 return u
-        return self._step(k, drive_nm, gap_nm, contact)
+        return self.step_full(k, drive_nm, gap_nm, contact)
 
-    def _step(self, k: int, drive_nm: Optional[float], gap_nm: Optional[float] = None,
-              contact: bool = False) -> float:
-        """:meth:`step` in Python: every sample (the reference of the quiet kernel)."""
+    def step_full(self, k: int, drive_nm: Optional[float], gap_nm: Optional[float] = None,
+                  contact: bool = False) -> float:
+        """:meth:`step` in Python, for a sample that is not a quiet one (transitions, limits)."""
         if not self.enabled:
             if drive_nm is None or not math.isfinite(drive_nm):
                 return self.applied_nm  # no supervisor: the D/A keeps its last value
@@ -402,7 +430,7 @@ class Supervisor:
         if self.gap_guard and gap_nm is not None:
             self._watch_gap(k, gap_nm, contact)
         last = self.applied_nm
-        if self._latched:
+        if self.latched:
             if (self.state == PARKED and self._reloadable
                     and k - self._parked_k >= self._reload_hold_n):
                 self._reload_j = 0
@@ -465,7 +493,7 @@ class Supervisor:
         h_prev, self._h_prev = self._h_prev, h
         if self.armed_sample is None:
             if self._seen and (contact or h <= self._floor) and (
-                    not self._latched or self.state == RELOADING):
+                    not self.latched or self.state == RELOADING):
                 # the floor before arming: the slider flew above the guard band and comes
                 # back down (a hop of the take-off driven by the drive input)
                 self._retract(k, f"gap {h:.0f} nm at or below the minimum flying height "
@@ -474,7 +502,7 @@ class Supervisor:
                 return
             # a gap the supervisor's park drive holds up is not a flight: it does not arm
             self._above = (self._above + 1 if (h > self._guard and not contact
-                                               and not self._latched) else 0)
+                                               and not self.latched) else 0)
             if self._above > 0:
                 self._seen = True
             if self._above >= self._arm_n:
@@ -489,7 +517,7 @@ class Supervisor:
                 self._retract(k, "touch-down")
                 self._to(k, CONTACT, f"touch-down while armed (gap {h:.0f} nm)")
             return
-        if self._latched and self.state != RELOADING:
+        if self.latched and self.state != RELOADING:
             return
         if h <= self._floor:
             self._retract(k, f"gap {h:.0f} nm at or below the minimum flying height "
@@ -557,7 +585,7 @@ class Supervisor:
             u = last + (self._slew if du > 0 else -self._slew)
         self.applied_nm = u
         if j >= n:
-            self._latched = self._reloadable = False
+            self.latched = self._reloadable = False
             self._dips = self._limited = self._missing = self._quiet = 0
             self._event = True
             self._to(k, DEGRADED, f"reload {self.reloads} of {self.config.max_reloads} "

@@ -128,9 +128,11 @@ from scipy import signal
 from nfodd_common.biquad import SosFilter, sos_step
 from nfodd_common import topics as T
 from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_PERIOD_S, SAMPLE_RATE_HZ
-from nfodd_common.kernels import njit, pack_arrays, packed_field, view1, view2
+from nfodd_common.kernels import njit, view1, view2
 from nfodd_common.params import ConfigError, check_value, describe, param
 from nfodd_common.random_stream import BLOCK
+from nfodd_common.state import StateLayout, array_slots, as_record, pack_named, record_view, \
+    state_field
 
 SeedLike = Union[int, np.random.SeedSequence, None]
 
@@ -292,25 +294,44 @@ def _decoder_sos(cutoff_hz: float) -> Optional[np.ndarray]:
     return np.array([[a, 1.0, 0.0, 1.0, a, 0.0]])
 
 
-#: Packed per-beam parameters (:func:`ldv_step`).
-(P_DX_MAX, P_VN_SIGMA, P_LEAK, P_DN_SIGMA, P_RANGE, P_Q, P_CODE_MIN, P_CODE_MAX, P_P_DROP,
- P_DROP_MAX, P_LOSES_MOTION, P_DROPOUT_BIT, P_CLIPPED_BIT) = range(13)
-#: Packed per-beam state and counters (:func:`ldv_step`); S_POS + i: position in noise row i;
-#: then the samples the noise blocks surely last and whether the beam is calibrated
-#: (:meth:`Ldv._prepare`).
-(S_PREV_TRUE, S_X_INT, S_OFFSET, S_DROP_LEFT, S_LAST_OUT, S_DROPOUT, S_SATURATED, S_VALIDITY,
- S_DROPOUT_COUNT, S_DROPOUT_SAMPLES, S_VEL_SAT, S_RANGE_SAT, S_ADC_OVER, S_SAMPLES, S_SAT_SAMPLES,
- S_POS) = range(16)
-S_SAFE, S_STARTED = S_POS + 4, S_POS + 5
-_N_STATE = S_POS + 6
+#: One beam's parameters as :func:`ldv_step` reads them (nm per sample for the Doppler
+#: increments).
+LDV_PARAMS = StateLayout("LDV beam parameters", {
+    "dx_max": "velocity range as an increment (nm per sample; 0: unlimited)",
+    "vn_sigma": "velocity noise as an increment (nm per sample, rms)",
+    "leak": "integrator factor a (1: exact integration)",
+    "dn_sigma": "displacement noise (nm rms)", "range": "output range (nm; 0: unlimited)",
+    "q": "A/D step (nm; 0: ideal converter)", "code_min": "lowest A/D code",
+    "code_max": "highest A/D code", "p_drop": "dropout onset probability per sample",
+    "drop_max": "longest dropout (samples)", "loses_motion": "1: a dropout loses the motion",
+    "dropout_bit": "validity bit of a dropout", "clipped_bit": "validity bit of a clip"})
+#: One beam's state and counters (:func:`ldv_step`), the positions in its noise rows, and
+#: the samples the noise blocks surely last and whether the beam is calibrated
+#: (:meth:`Ldv.prepare_sample`).
+LDV_STATE = StateLayout("LDV beam state", {
+    "prev_true": "true displacement of the last sample (nm)",
+    "x_int": "displacement decoder's integrator (nm)", "offset": "calibration offset (nm)",
+    "drop_left": "held samples left in the current dropout",
+    "last_out": "last output (nm; a dropout holds it)",
+    "dropout": "1: the last sample is held", "saturated": "1: a stage saturated",
+    "validity": "validity bit mask of the last sample", "dropout_count": "dropout onsets",
+    "dropout_samples": "held samples", "vel_sat": "velocity range clips",
+    "range_sat": "output range clips", "adc_over": "A/D over-range samples",
+    "samples": "samples", "sat_samples": "samples with any stage saturated",
+    ("pos", 4): "next position in each noise row",
+    "safe": "samples the noise blocks surely last", "started": "1: calibrated"})
+#: The arrays of a beam's packed buffer (:attr:`Ldv.packed`): parameters, state, noise
+#: blocks, decoder and anti-alias sections.
+LDV = array_slots("LdvArrays", "prm", "st", "noise", "dec", "aa")
+_PRM, _ST = LDV_PARAMS.dtype, LDV_STATE.dtype
 #: Rows of the noise blocks: velocity noise, displacement noise, dropout onset, dropout length.
-R_VN, R_DN, R_DU, R_DL = range(4)
+R_VN, R_DN, R_DU, R_DL = 0, 1, 2, 3
 
 
 @njit
-def _draw(st, noise, row):
-    i = int(st[S_POS + row])
-    st[S_POS + row] = i + 1
+def _draw(s, noise, row):
+    i = int(s.pos[row])
+    s.pos[row] = i + 1
     return noise[row, i]
 
 
@@ -322,79 +343,82 @@ def ldv_step(prm, st, noise, dec, aa, true_nm, first):
     ``dec``/``aa``: packed sections of the decoder and anti-alias filters (0 rows: none);
     ``noise``: the beam's blocks of random numbers, one row per stream, each with room for
     this sample's draw (the caller refills an exhausted row first); ``first``: the first
-    sample (the caller calibrated the start, :meth:`Ldv._start`).
+    sample (the caller calibrated the start, :meth:`Ldv.prepare_sample`). ``prm`` / ``st``:
+    :data:`LDV_PARAMS` / :data:`LDV_STATE`.
     """
+    p = as_record(prm, _PRM)
+    s = as_record(st, _ST)
     if first:
         dx = 0.0  # at rest before the first sample
     else:
-        dx = true_nm - st[S_PREV_TRUE]
-    st[S_PREV_TRUE] = true_nm
+        dx = true_nm - s.prev_true
+    s.prev_true = true_nm
     sat = False
     # (2) Doppler frequency beyond the decoder's tracking range is lost.
-    m = prm[P_DX_MAX]
+    m = p.dx_max
     if m > 0.0 and (dx > m or dx < -m):
         dx = m if dx > 0.0 else -m
         sat = True
-        st[S_VEL_SAT] += 1
+        s.vel_sat += 1
     # (3) decoder output low-pass.
     if dec.shape[0] > 0:
         dx = sos_step(dec, dx)
     # (4) velocity noise floor at the decoder output.
-    if prm[P_VN_SIGMA] > 0.0:
-        dx = dx + prm[P_VN_SIGMA] * _draw(st, noise, R_VN)
+    if p.vn_sigma > 0.0:
+        dx = dx + p.vn_sigma * _draw(s, noise, R_VN)
     # (11) speckle dropout: one onset draw per sample; length drawn at onset.
     drop = False
-    if prm[P_P_DROP] > 0.0:
-        u = _draw(st, noise, R_DU)
-        if st[S_DROP_LEFT] > 0:
-            st[S_DROP_LEFT] -= 1
+    if p.p_drop > 0.0:
+        u = _draw(s, noise, R_DU)
+        if s.drop_left > 0:
+            s.drop_left -= 1
             drop = True
-        elif u < prm[P_P_DROP] and not first:
-            st[S_DROP_LEFT] = int(_draw(st, noise, R_DL) * prm[P_DROP_MAX])  # length - 1
+        elif u < p.p_drop and not first:
+            s.drop_left = int(_draw(s, noise, R_DL) * p.drop_max)  # length - 1
             drop = True
-            st[S_DROPOUT_COUNT] += 1
+            s.dropout_count += 1
         if drop:
-            st[S_DROPOUT_SAMPLES] += 1
-            if prm[P_LOSES_MOTION] != 0.0:
+            s.dropout_samples += 1
+            if p.loses_motion != 0.0:
                 dx = 0.0
     # (5) displacement decoder: (leaky) integration of the increments.
-    x = st[S_X_INT] * prm[P_LEAK] + dx
-    st[S_X_INT] = x
-    x = x + st[S_OFFSET]
+    x = s.x_int * p.leak + dx
+    s.x_int = x
+    x = x + s.offset
     # (7) displacement noise floor.
-    if prm[P_DN_SIGMA] > 0.0:
-        x = x + prm[P_DN_SIGMA] * _draw(st, noise, R_DN)
+    if p.dn_sigma > 0.0:
+        x = x + p.dn_sigma * _draw(s, noise, R_DN)
     # (8) output range.
-    r = prm[P_RANGE]
+    r = p.range
     if r > 0.0 and (x > r or x < -r):
         x = r if x > 0.0 else -r
         sat = True
-        st[S_RANGE_SAT] += 1
+        s.range_sat += 1
     # (9) anti-alias filter.
     if aa.shape[0] > 0:
         x = sos_step(aa, x)
     # (10) sample-and-hold + quantiser (round half to even, as Python's round).
-    q = prm[P_Q]
+    q = p.q
     if q > 0.0:
         code = np.rint(x / q)
-        if code > prm[P_CODE_MAX] or code < prm[P_CODE_MIN]:
-            code = prm[P_CODE_MAX] if code > 0 else prm[P_CODE_MIN]
+        if code > p.code_max or code < p.code_min:
+            code = p.code_max if code > 0 else p.code_min
             sat = True
-            st[S_ADC_OVER] += 1
+            s.adc_over += 1
         x = code * q
     if drop:
-        x = st[S_LAST_OUT]
-    st[S_LAST_OUT] = x
-    st[S_DROPOUT] = drop
-    st[S_SATURATED] = sat
-    dbit = int(prm[P_DROPOUT_BIT])
-    cbit = int(prm[P_CLIPPED_BIT])
+        x = s.last_out
+    s.last_out = x
+    s.dropout = drop
+    s.saturated = sat
+    dbit = int(p.dropout_bit)
+    cbit = int(p.clipped_bit)
     if sat:
-        st[S_SAT_SAMPLES] += 1
-        st[S_VALIDITY] = (cbit | dbit) if drop else cbit
+        s.sat_samples += 1
+        s.validity = (cbit | dbit) if drop else cbit
     else:
-        st[S_VALIDITY] = dbit if drop else 0
-    st[S_SAMPLES] += 1
+        s.validity = dbit if drop else 0
+    s.samples += 1
     return x
 
 
@@ -404,15 +428,16 @@ def dual_ldv_step(dprm, dst, dnoise, ddec, daa, dtrue, dfirst,
     """Both beams of one sample (:meth:`DualLdv.step`): (disk, slider, validity mask)."""
     d = ldv_step(dprm, dst, dnoise, ddec, daa, dtrue, dfirst)
     s = ldv_step(sprm, sst, snoise, sdec, saa, strue, sfirst)
-    return d, s, int(dst[S_VALIDITY]) | int(sst[S_VALIDITY])
+    return d, s, int(as_record(dst, _ST).validity) | int(as_record(sst, _ST).validity)
 
 
 @njit
 def dual_ldv_step_packed(dA, dtrue, dfirst, sA, strue, sfirst):
     """:func:`dual_ldv_step` on the beams' packed buffers (:attr:`Ldv.packed`)."""
-    return dual_ldv_step(view1(dA, 0), view1(dA, 1), view2(dA, 2), view2(dA, 3), view2(dA, 4),
-                         dtrue, dfirst, view1(sA, 0), view1(sA, 1), view2(sA, 2), view2(sA, 3),
-                         view2(sA, 4), strue, sfirst)
+    return dual_ldv_step(view1(dA, LDV.prm), view1(dA, LDV.st), view2(dA, LDV.noise),
+                         view2(dA, LDV.dec), view2(dA, LDV.aa), dtrue, dfirst,
+                         view1(sA, LDV.prm), view1(sA, LDV.st), view2(sA, LDV.noise),
+                         view2(sA, LDV.dec), view2(sA, LDV.aa), strue, sfirst)
 
 
 @njit
@@ -421,21 +446,20 @@ def dual_ldv_fast(dA, sA, disk_true_nm, slider_true_nm):
     Run the common sample of :meth:`DualLdv.step` compiled, or decline it with no side effect.
 
     Declines (first value False) when a beam is not calibrated yet or a noise block may run
-    out (Python refills it, :meth:`Ldv._prepare`). Returns (done, disk, slider, validity).
+    out (Python refills it, :meth:`Ldv.prepare_sample`). Returns (done, disk, slider, validity).
     """
-    dst = view1(dA, 1)
-    sst = view1(sA, 1)
-    if dst[S_SAFE] <= 0.0 or sst[S_SAFE] <= 0.0 or dst[S_STARTED] == 0.0 or \
-            sst[S_STARTED] == 0.0:
+    ds = record_view(dA, LDV.st, _ST)
+    ss = record_view(sA, LDV.st, _ST)
+    if ds.safe <= 0.0 or ss.safe <= 0.0 or ds.started == 0.0 or ss.started == 0.0:
         return False, 0.0, 0.0, 0
-    dst[S_SAFE] -= 1.0
-    sst[S_SAFE] -= 1.0
+    ds.safe -= 1.0
+    ss.safe -= 1.0
     d, s, v = dual_ldv_step_packed(dA, disk_true_nm, False, sA, slider_true_nm, False)
     return True, d, s, v
 
 
-def _counter(index: int, kind=int, doc: str = ""):
-    return property(lambda self: kind(self.st[index]), doc=doc)
+def _counter(name: str, kind=int, doc: str = ""):
+    return property(lambda self: kind(self._rec[name]), doc=doc)
 
 
 class Ldv:
@@ -483,17 +507,19 @@ class Ldv:
             self._code_min = self._code_max = 0
         self._p_drop = c.dropout_probability
         self._drop_max = c.dropout_max_samples
-        #: packed parameters (P_*), state (S_*) and noise blocks (R_*) of :func:`ldv_step`
+        #: parameters (:data:`LDV_PARAMS`), state (:data:`LDV_STATE`) and noise blocks (R_*)
+        #: of :func:`ldv_step`
         self.prm = np.array([self._dx_max, self._vn_sigma, self._leak, self._dn_sigma,
                              self._range, self.quantisation_step_nm, self._code_min,
                              self._code_max, self._p_drop, self._drop_max,
                              float(c.dropout_loses_motion), dropout_bit, clipped_bit], dtype=float)
-        self.st = np.zeros(_N_STATE)
-        self.noise = np.zeros((4, BLOCK))
-        #: the kernel's arrays in one buffer (kernels.pack_arrays); the attributes are views
-        self.packed, v = pack_arrays([self.prm, self.st, self.noise, self._dec_sec,
-                                      self._aa_sec])
-        self.prm, self.st, self.noise, self._dec_sec, self._aa_sec = v
+        #: the kernel's arrays in one buffer (:data:`LDV`); the attributes are views
+        self.packed, v = pack_named(LDV, {"prm": self.prm, "st": LDV_STATE.zeros(),
+                                          "noise": np.zeros((4, BLOCK)), "dec": self._dec_sec,
+                                          "aa": self._aa_sec})
+        self.prm, self.st, self.noise = v["prm"], v["st"], v["noise"]
+        self._dec_sec, self._aa_sec = v["dec"], v["aa"]
+        self._rec = LDV_STATE.record(self.st)
         if self._dec is not None:
             self._dec.sec = self._dec_sec
         if self._aa is not None:
@@ -507,8 +533,8 @@ class Ldv:
         # velocity noise, displacement noise, dropout onset (one per sample), dropout length
         self._draws = (gens[0].standard_normal, gens[1].standard_normal, gens[2].random,
                        gens[3].random)
-        self.st[:] = 0.0  # not calibrated yet (S_STARTED)
-        self.st[S_POS:S_POS + 4] = BLOCK  # every block exhausted: drawn before its first use
+        self.st[:] = 0.0  # not calibrated yet (started 0)
+        self._rec["pos"][:] = BLOCK  # every block exhausted: drawn before its first use
         self._safe = 0  # samples the blocks surely last (each takes at most one per row)
         for f in (self._dec, self._aa):
             if f is not None:
@@ -517,49 +543,50 @@ class Ldv:
     def _start(self, true0: float) -> None:
         # Calibration (stage 6): the decoder is zeroed at the first sample.
         c = self.config
-        self.st[S_OFFSET] = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
-        self.st[S_PREV_TRUE] = true0
+        rec = self._rec
+        rec["offset"] = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
+        rec["prev_true"] = true0
         if self._aa is not None:
             # Steady state at the start level: the anti-alias filter adds no start transient.
-            self._aa.zi = signal.sosfilt_zi(self._aa_sos) * self.st[S_OFFSET]
+            self._aa.zi = signal.sosfilt_zi(self._aa_sos) * rec["offset"]
         self._started = True
 
-    def _prepare(self, true_nm: float) -> bool:
+    def prepare_sample(self, true_nm: float) -> bool:
         """Before a kernel step: calibrate on the first sample, refill exhausted noise blocks."""
         first = not self._started
         if first:
             self._start(true_nm)
         if self._safe <= 0:
-            st = self.st
+            pos = self._rec["pos"]
             for row in range(4):
-                if st[S_POS + row] >= BLOCK:
+                if pos[row] >= BLOCK:
                     # blocks of BLOCK draws, as nfodd_common.random_stream.BlockStream draws them
                     self.noise[row] = self._draws[row](BLOCK)
-                    st[S_POS + row] = 0
-            self._safe = BLOCK - int(st[S_POS:S_POS + 4].max())
+                    pos[row] = 0
+            self._safe = BLOCK - int(pos.max())
         self._safe -= 1
         return first
 
-    _started = packed_field("st", S_STARTED, bool)
-    _safe = packed_field("st", S_SAFE, int)
-    dropout = _counter(S_DROPOUT, bool, "the last sample is a held (dropout) sample")
-    saturated = _counter(S_SATURATED, bool, "a stage saturated on the last sample")
-    validity = _counter(S_VALIDITY, int, "validity bit mask of the last sample")
-    dropout_count = _counter(S_DROPOUT_COUNT)
-    dropout_samples = _counter(S_DROPOUT_SAMPLES)
-    velocity_saturation_count = _counter(S_VEL_SAT)
-    range_saturation_count = _counter(S_RANGE_SAT)
-    adc_overrange_count = _counter(S_ADC_OVER)
-    samples = _counter(S_SAMPLES)
+    _started = state_field("_rec", "started", bool)
+    _safe = state_field("_rec", "safe", int)
+    dropout = _counter("dropout", bool, "the last sample is a held (dropout) sample")
+    saturated = _counter("saturated", bool, "a stage saturated on the last sample")
+    validity = _counter("validity", int, "validity bit mask of the last sample")
+    dropout_count = _counter("dropout_count")
+    dropout_samples = _counter("dropout_samples")
+    velocity_saturation_count = _counter("vel_sat")
+    range_saturation_count = _counter("range_sat")
+    adc_overrange_count = _counter("adc_over")
+    samples = _counter("samples")
 
     @property
     def saturation_count(self) -> int:
         """Count the samples on which any stage saturated (velocity, range or A/D)."""
-        return int(self.st[S_SAT_SAMPLES])
+        return int(self._rec["sat_samples"])
 
     def kernel_args(self, true_nm: float) -> tuple:
         """Arguments of :func:`ldv_step` for the next sample (calibrates, refills)."""
-        first = self._prepare(true_nm)
+        first = self.prepare_sample(true_nm)
         return (self.prm, self.st, self.noise, self._dec_sec, self._aa_sec, float(true_nm),
                 first)
 
@@ -596,7 +623,7 @@ class DualLdv:
     @property
     def last_validity(self) -> int:
         """Return the validity bit mask of the last sample (both beams' bits; 0 = valid)."""
-        return int(self.disk.st[S_VALIDITY]) | int(self.slider.st[S_VALIDITY])
+        return self.disk.validity | self.slider.validity
 
     def step(self, disk_true_nm: float, slider_true_nm: float) -> tuple[float, float, float]:
         """
@@ -609,8 +636,8 @@ class DualLdv:
                                     float(slider_true_nm))
         if not ok:
             d, s, _ = dual_ldv_step_packed(
-                dk.packed, float(disk_true_nm), dk._prepare(disk_true_nm),
-                sl.packed, float(slider_true_nm), sl._prepare(slider_true_nm))
+                dk.packed, float(disk_true_nm), dk.prepare_sample(disk_true_nm),
+                sl.packed, float(slider_true_nm), sl.prepare_sample(slider_true_nm))
         return d, s, s - d
 
     @property
