@@ -18,60 +18,17 @@ from __future__ import annotations
 
 from std_srvs.srv import Trigger
 
-from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.params import describe, from_mapping
-from nfodd_interfaces.msg import FilterWeights, GuardEvent
+from nfodd_interfaces.msg import FilterWeights
+from nfodd_ros.events import GuardEvents, weights_msg
 from nfodd_ros.parameters import declare_params, read_params
-from nfodd_ros.qos import LATCHED_EVENT_QOS, WEIGHTS_QOS
+from nfodd_ros.qos import WEIGHTS_QOS
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 
 from . import guard as G
 from .modeler import AdaptiveModeler, ModelerConfig
-
-
-def guard_event_msg(record) -> GuardEvent:
-    """Make the GuardEvent of a record (sample, action, state, reason) of nfodd_aic.guard."""
-    m = GuardEvent()
-    k, m.action, m.state, m.reason = record
-    m.sample_index = int(k)
-    return m
-
-
-class GuardEvents:
-    """
-    One adaptive loop's guard actions, each logged as a warning and published on ``topic``.
-
-    The topic is latched (a late recorder gets the history); its first message is the guard's
-    state at the start (:func:`nfodd_aic.guard.initial_record`), published at construction.
-    """
-
-    def __init__(self, node, topic: str, guard_enabled: bool):
-        self._node = node
-        self._pub = node.create_publisher(GuardEvent, topic, LATCHED_EVENT_QOS)
-        self._pub.publish(guard_event_msg(G.initial_record(guard_enabled)))
-        #: the guard events logged and published so far
-        self.count = 0
-
-    def update(self, events) -> None:
-        """Log and publish the events from ``self.count`` on."""
-        for ev in events[self.count:]:
-            self._node.get_logger().warning(
-                f"guard: {ev.action} at sample {ev.sample}: {ev.reason}")
-            self._pub.publish(guard_event_msg(G.action_record(ev)))
-        self.count = len(events)
-
-
-def weights_msg(sample_index: int, weights) -> FilterWeights:
-    """Make the FilterWeights snapshot of ``sample_index`` (stamped with its simulated time)."""
-    m = FilterWeights()
-    ns = int(sample_index) * C.SAMPLE_PERIOD_NS
-    m.header.stamp.sec = ns // 1_000_000_000
-    m.header.stamp.nanosec = ns % 1_000_000_000
-    m.sample_index = int(sample_index)
-    m.weights = [float(x) for x in weights]
-    return m
 
 
 class AdaptiveModelerNode(SampleNode):
@@ -84,8 +41,9 @@ class AdaptiveModelerNode(SampleNode):
         names = declare_params(self, describe(ModelerConfig))
         self.modeler = AdaptiveModeler(from_mapping(ModelerConfig, read_params(self, names)))
         self.snapshots = 0
-        self.guard_events = GuardEvents(self, T.AIC_MODEL_GUARD,
-                                        self.modeler.config.guard_enabled)
+        self.guard_events = GuardEvents(
+            self, T.AIC_MODEL_GUARD, G.initial_record(self.modeler.config.guard_enabled),
+            G.action_record)
         self._w_pub = self.create_publisher(FilterWeights, T.MODEL_WEIGHTS, WEIGHTS_QOS)
         self.gate.add(T.MODEL_WEIGHTS, self._w_pub)
         self.create_service(Trigger, T.RESET_MODEL, self._on_reset)

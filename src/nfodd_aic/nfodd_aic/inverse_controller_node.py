@@ -40,13 +40,13 @@ from nfodd_common.cdr import encode_float64
 from nfodd_common.params import ConfigError, describe, from_mapping
 from nfodd_interfaces.msg import ControlEnabled, FilterWeights, Setpoint, Status
 from nfodd_interfaces.srv import SetFlyingHeight
+from nfodd_ros.events import GuardEvents, weights_msg
 from nfodd_ros.parameters import declare_params, read_params
 from nfodd_ros.qos import LATCHED_EVENT_QOS, SETPOINT_QOS, STATUS_QOS, WEIGHTS_QOS
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 from nfodd_ros.watch import steady_timer
 
-from .adaptive_modeler_node import GuardEvents, weights_msg
 from . import guard as G
 from .controller import ControllerConfig, InverseController
 from .status import LiveStatus, status_phase
@@ -77,7 +77,8 @@ class InverseControllerNode(SampleNode):
         #: model snapshots received
         self.snapshots = 0
         #: the guard's actions: logged, and published on /nfodd/aic/controller_guard
-        self.guard_events = GuardEvents(self, T.AIC_CONTROLLER_GUARD, cfg.guard_enabled)
+        self.guard_events = GuardEvents(self, T.AIC_CONTROLLER_GUARD,
+                                        G.initial_record(cfg.guard_enabled), G.action_record)
         self.limit = self.samples_allowed()
         #: True while the node itself writes ``setpoint_nm`` (not a user request)
         self._syncing = False

@@ -9,12 +9,12 @@ bender displacement r = drive_nm / 1000 um.
 Loop (unity feedback on the bender displacement):
     r(k) -> e = r - y(k) -> C_p -> v(k) [V] -> H(v) hysteresis [V] -> G_p -> y(k+1) [um]
 
-Running ``python -m nfodd_plant_sim.head`` prints the analysis quoted in docs/plant.md.
+The offline analysis of the loop (margins, bandwidth, the check against eq. 2) is
+:mod:`nfodd_plant_sim.head_analysis`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -36,19 +36,8 @@ GP_DEN_S = (1.0, 1203.0, 1.047e8, 2.657e10, 4.235e14)
 GP_NUM_Z_PAPER = (0.7935, -0.7306, -0.656, 0.7557)
 GP_DEN_Z_PAPER = (1.0, -2.965, 3.877, -2.762, 0.8867)
 
-#: Significant figures the paper prints eq. 2 with (all coefficients are 4 s.f.;
-#: "-0.656" is -0.6560 with the trailing zero dropped).
-PAPER_SIG_FIGS = 4
-
 #: Resonances the compensator is meant to notch (paper section 2), rad/s.
 HEAD_RESONANCES_RAD_S = (2000.0, 10000.0)
-
-
-def round_sig(x: float, sig: int = PAPER_SIG_FIGS) -> float:
-    """Round to ``sig`` significant figures (how the paper prints its coefficients)."""
-    if x == 0.0:
-        return 0.0
-    return round(x, sig - 1 - int(math.floor(math.log10(abs(x)))))
 
 
 def head_dc_gain_um_per_v() -> float:
@@ -146,83 +135,6 @@ COMPENSATOR_CORRECTED = Compensator(
 )
 
 COMPENSATORS = {c.name: c for c in (COMPENSATOR_PAPER, COMPENSATOR_CORRECTED)}
-
-
-# --- analysis ---------------------------------------------------------------------------
-def _root_table(roots: np.ndarray, ts: float) -> list[dict]:
-    out = []
-    for r in roots:
-        if r.imag < -1e-12:
-            continue  # report each conjugate pair once
-        s = complex(np.log(r)) / ts if abs(r) > 0 else complex(-np.inf)
-        wn = abs(s)
-        out.append({
-            "z": complex(r), "abs": float(abs(r)), "wn_rad_s": float(wn),
-            "f_hz": float(wn / (2 * np.pi)),
-            "zeta": float(-s.real / wn) if wn > 0 and np.isfinite(wn) else float("nan"),
-        })
-    return out
-
-
-def analyse_compensator(comp: Compensator, ts: float = SAMPLE_PERIOD_S) -> dict:
-    """DC gain, integrator test, zeros and poles (as z, rad/s, Hz, damping)."""
-    b, a = comp.tf()
-    zeros, poles = np.roots(b), np.roots(a)
-    integ = comp.has_integrator
-    return {
-        "dc_gain": float("inf") if integ else float(np.polyval(b, 1.0) / np.polyval(a, 1.0)),
-        "has_integrator": bool(integ),
-        "pole_nearest_one": float(poles[np.argmin(np.abs(poles - 1.0))].real),
-        "zeros": _root_table(zeros, ts),
-        "poles": _root_table(poles, ts),
-    }
-
-
-def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S, n_freq: int = 200_000) -> dict:
-    """
-    Unity-feedback loop L = C_p G_p (G_p = ZOH of eq. 1, hysteresis taken as unity gain).
-
-    Margins from a dense grid of the frequency response; the bandwidth is the first
-    frequency where |T| drops 3 dB below its DC value.
-    """
-    bg, ag = head_discrete(ts)
-    bc, ac = comp.tf()
-    lb, la = np.polymul(bc, bg), np.polymul(ac, ag)
-    n = max(len(lb), len(la))
-    lb, la = np.pad(lb, (n - len(lb), 0)), np.pad(la, (n - len(la), 0))
-    cl_poles = np.roots(la + lb)
-    w = np.linspace(1e-5, np.pi, n_freq)
-    _, L = signal.freqz(lb, la, worN=w)
-    mag = np.abs(L)
-    phase_deg = np.degrees(np.unwrap(np.angle(L)))
-    gc = np.where(np.diff(np.sign(mag - 1.0)) != 0)[0]
-    pms = [(float(w[i] / ts), float((phase_deg[i] + 180.0) % 360.0)) for i in gc]
-    wrapped = (phase_deg + 180.0) % 360.0 - 180.0
-    pc = np.where(np.abs(np.diff(wrapped)) > 180.0)[0]
-    gms = [(float(w[i] / ts), float(-20 * np.log10(mag[i]))) for i in pc]
-    T = L / (1.0 + L)
-    S = 1.0 / (1.0 + L)
-    bw_i = int(np.argmax(np.abs(T) < abs(T[0]) / np.sqrt(2.0)))
-    l_dc = np.inf if comp.has_integrator else np.polyval(lb, 1.0) / np.polyval(la, 1.0)
-    t_dc = 1.0 if not np.isfinite(l_dc) else float(l_dc / (1.0 + l_dc))
-    pk = int(np.argmax(np.abs(T)))
-    return {
-        "closed_loop_poles": cl_poles,
-        "max_pole_abs": float(np.max(np.abs(cl_poles))),
-        "stable": bool(np.max(np.abs(cl_poles)) < 1.0),
-        "loop_dc_gain": float(l_dc),
-        "closed_loop_dc_gain": t_dc,
-        "steady_state_error_pct": 100.0 * (1.0 - t_dc),
-        "gain_crossovers": pms,  # (rad/s, phase margin deg)
-        "phase_crossovers": gms,  # (rad/s, gain margin dB)
-        "phase_margin_deg": min((p for _, p in pms), default=float("inf")),
-        "gain_margin_db": min((g for _, g in gms), default=float("inf")),
-        "bandwidth_rad_s": float(w[bw_i] / ts),
-        "bandwidth_hz": float(w[bw_i] / ts / (2 * np.pi)),
-        "t_peak_db": float(20 * np.log10(np.abs(T[pk]))),
-        "t_peak_hz": float(w[pk] / ts / (2 * np.pi)),
-        "s_peak_db": float(20 * np.log10(np.max(np.abs(S)))),
-    }
 
 
 # --- per-sample G_p and head loop: compiled kernels on packed float64 arrays ------------------
@@ -355,21 +267,6 @@ class HeadLoop:
         return v, float(self.plant_filter.s[0])
 
 
-def closed_loop_block(r_um: np.ndarray, comp: Compensator = COMPENSATOR_CORRECTED,
-                      ts: float = SAMPLE_PERIOD_S) -> np.ndarray:
-    """
-    Linear (no hysteresis) closed-loop bender response y(k) to r(k) via lfilter.
-
-    T = CG / (1 + CG); y(k) of the per-sample loop is T applied to r, with G's one-sample
-    delay inside T (b_T[0] == 0), so it matches HeadLoop to rounding.
-    """
-    bg, ag = head_discrete(ts)
-    bc, ac = comp.tf()
-    # np.convolve, not np.polymul: polymul strips the leading zero that is G's delay
-    lb, la = np.convolve(bc, bg), np.convolve(ac, ag)
-    return signal.lfilter(lb, la + lb, r_um)
-
-
 def head_frequency_response(config: HeadConfig, freq_hz: np.ndarray,
                             ts: float = SAMPLE_PERIOD_S) -> np.ndarray:
     """
@@ -387,41 +284,3 @@ def head_frequency_response(config: HeadConfig, freq_hz: np.ndarray,
     bc, ac = COMPENSATORS[config.compensator].tf()  # powers of z, equal degrees
     c = np.polyval(bc[::-1], zinv) / np.polyval(ac[::-1], zinv)
     return c * g / (1.0 + c * g)
-
-
-def _print_analysis() -> None:
-    np.set_printoptions(precision=6, suppress=False)
-    b, a = head_discrete()
-    print("G_p(s) DC gain %.4f um/V" % head_dc_gain_um_per_v())
-    for name, r in (("poles", np.roots(GP_DEN_S)), ("zeros", np.roots(GP_NUM_S))):
-        for x in r[r.imag >= 0]:
-            print("  G_p %s s=%s |s|=%.1f rad/s (%.1f Hz) zeta=%.4f" % (
-                name, np.round(x, 2), abs(x), abs(x) / 2 / np.pi, -x.real / abs(x)))
-    print("ZOH Ts=1e-4 num:", b[1:], "-> 4 s.f.", [round_sig(x) for x in b[1:]],
-          "paper", GP_NUM_Z_PAPER)
-    print("ZOH Ts=1e-4 den:", a, "-> 4 s.f.", [round_sig(x) for x in a], "paper", GP_DEN_Z_PAPER)
-    for comp in (COMPENSATOR_PAPER, COMPENSATOR_CORRECTED):
-        an = analyse_compensator(comp)
-        print(f"\n== C_p '{comp.name}': {comp.note}")
-        print("  DC gain %.3f, integrator: %s, pole nearest z=1: %.6f" % (
-            an["dc_gain"], an["has_integrator"], an["pole_nearest_one"]))
-        for kind in ("zeros", "poles"):
-            for r in an[kind]:
-                print("  %s z=%s |z|=%.5f wn=%.1f rad/s (%.1f Hz) zeta=%.4f" % (
-                    kind[:-1], np.round(r["z"], 5), r["abs"], r["wn_rad_s"], r["f_hz"], r["zeta"]))
-        la = loop_analysis(comp)
-        print("  loop: stable=%s max|pole|=%.6f L(1)=%.4g T(1)=%.6f ss error=%.3f%%" % (
-            la["stable"], la["max_pole_abs"], la["loop_dc_gain"], la["closed_loop_dc_gain"],
-            la["steady_state_error_pct"]))
-        print("  gain crossovers (rad/s, PM deg):",
-              [(round(w, 1), round(p, 2)) for w, p in la["gain_crossovers"]])
-        print("  phase crossovers (rad/s, GM dB):",
-              [(round(w, 1), round(g, 2)) for w, g in la["phase_crossovers"]])
-        print("  bandwidth %.1f rad/s (%.1f Hz); |T| peak %.2f dB at %.1f Hz; |S| peak %.2f dB" % (
-            la["bandwidth_rad_s"], la["bandwidth_hz"], la["t_peak_db"], la["t_peak_hz"],
-            la["s_peak_db"]))
-        print("  closed-loop poles:", ", ".join("%.5f" % abs(p) for p in la["closed_loop_poles"]))
-
-
-if __name__ == "__main__":
-    _print_analysis()
