@@ -1,5 +1,5 @@
 """
-The adaptive loop guards itself (issue 9, sections 2 and 3, AIC side).
+The adaptive loop guards itself (the AIC side).
 
 Divergence guard (nfodd_aic.guard) in the modeler and the controller, NLMS with gamma = 0,
 reset services that do not drop the head, and the LDV validity argument of the per-sample calls.

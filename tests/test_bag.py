@@ -616,7 +616,7 @@ def test_unreadable_bags_raise_bag_error(tmp_path, bag):
 
 
 # ---------------------------------------------------------------------------------------------
-# a full disk (issue 9): one BagError naming the file and its bytes, readable up to the last
+# a full disk: one BagError naming the file and its bytes, readable up to the last
 # chunk, no stray metadata.yaml.tmp
 
 class _FullDisk:

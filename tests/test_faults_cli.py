@@ -1,4 +1,4 @@
-"""How `nfodd run` ends when something goes wrong (issue 9): exit status, one line, data kept.
+"""How `nfodd run` ends when something goes wrong: exit status, one line, data kept.
 
 1. an AIC that switched itself off exits 4 (degraded) with one line, after bag and JSON, in
    both backends, taken from the recorded guard topic (/nfodd/aic/controller_guard);

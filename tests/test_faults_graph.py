@@ -212,8 +212,8 @@ def _call_once(srv_type, name: str, request=None):
 
 def test_reset_model_service_during_control_freezes_first_and_equals_inprocess(tmp_path):
     """
-    A real service call to /nfodd/aic/reset_model while the loop controls (issue 9's 'head
-    dives to 42 nm'): the controller freezes at the sample it would take the reset model (a
+    A real service call to /nfodd/aic/reset_model while the loop controls (a reset
+    without the freeze dived the head to 42 nm): the controller freezes at the sample it would take the reset model (a
     guard event in the bag), the head flies on, and the bag equals the in-process run given
     the reset at the sample the service answered with. On the same running graph, `ros2 param
     set` of drive_limit_nm, controller_alpha and model_gamma is refused (read-only).

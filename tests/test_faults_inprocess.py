@@ -1,5 +1,6 @@
 """The fault scenarios (config/faults/) in-process: no contact after take-off, the supervisor's
-state sequence, determinism.
+state sequence, determinism; the AIC cores and the recorded validity around the plant's and the
+sensors' faults.
 """
 
 from pathlib import Path
@@ -127,3 +128,62 @@ def test_state_column_gives_the_supervisor_record():
     with_reasons = supervisor_metrics(codes, None, sv["transitions"])
     assert [t["reason"] for t in with_reasons["supervisor_transitions"]] == \
         [t["reason"] for t in sv["transitions"]]
+
+
+def test_aic_cores_do_not_learn_from_overridden_drives():
+    """
+    Overridden drives train nothing.
+
+    A drive the supervisor overrode (and the model's memory after it) trains nothing; the
+    controller does not count the held samples as an LDV dropout.
+    """
+    from nfodd_aic.controller import ControllerConfig, InverseController
+    from nfodd_aic.modeler import AdaptiveModeler
+    rng = np.random.default_rng(3)
+    u, y = rng.normal(0, 500, 600), rng.normal(0, 500, 600)
+    a, b = AdaptiveModeler(), AdaptiveModeler()
+    for k in range(600):
+        over = 200 <= k < 250
+        a.step(u[k], y[k], True, over)
+        b.step(u[k], y[k], True)
+        if k == 199:
+            w = a.weights.copy()
+        if k == 249 + 100:  # 100 taps after the override ended: still frozen
+            assert np.array_equal(a.weights, w)
+    assert a.held_samples == 50 + 100 and not np.array_equal(a.weights, w)
+    assert not np.array_equal(a.weights, b.weights)
+    c = InverseController(ControllerConfig(control_start_s=0.0, identification_end_s=0.0))
+    for k in range(400):
+        c.step(k, 0.0, 1000.0, 0.0, T.LDV_SLIDER_CLIPPED if k >= 100 else 0, k >= 100)
+    assert c.guard_events == [] and c.held_samples == 300
+    c.step(400, 0.0, 1000.0, 0.0, T.LDV_SLIDER_CLIPPED, False)
+    assert c.guard_events == []  # 101 tail samples still held
+
+
+def test_inprocess_records_the_validity_of_each_sample():
+    # the runner's column is the mask of the sample in its row (no shift), for the issue's case
+    from nfodd_bringup.inprocess import build_stages, run_inprocess
+    from nfodd_bringup.scenarios import Scenario, load_scenario
+
+    base = load_scenario("flying-height-1650", seed=4, duration_s=0.3)
+    params = {k: dict(v) for k, v in base.params.items()}
+    params.setdefault("ldv_sensors", {}).update(dropout_probability=0.01,
+                                                dropout_max_samples=100,
+                                                slider_displacement_range_nm=1000.0)
+    scn = Scenario(name=base.name, seed=base.seed, duration_s=base.duration_s, params=params)
+    res = run_inprocess(scn)
+    mask = res.signals[T.LDV_VALIDITY]
+    # replay the plant's true displacements through a fresh, identically seeded DualLdv
+    ldv = build_stages(scn)[1]
+    want = []
+    for d, z in zip(res.signals[T.PLANT_DISK_NM].tolist(), res.signals[T.PLANT_SLIDER_NM].tolist()):
+        ldv.step(d, z)
+        want.append(ldv.last_validity)
+    want = np.array(want)
+    np.testing.assert_array_equal(mask, want)
+    for bit in (T.LDV_DISK_DROPOUT, T.LDV_SLIDER_DROPOUT, T.LDV_SLIDER_CLIPPED):
+        assert np.any(want & bit), bit
+    # held slider samples of the run are flagged (the reading repeats)
+    sl = res.signals[T.LDV_SLIDER_NM]
+    flagged = (want & T.LDV_SLIDER_DROPOUT) != 0
+    assert np.all(sl[1:][flagged[1:]] == sl[:-1][flagged[1:]])

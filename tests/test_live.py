@@ -1,4 +1,4 @@
-"""Live operation: nodes started by hand behave like ROS 2 nodes (issue 10, section 1).
+"""Live operation: nodes started by hand behave like ROS 2 nodes.
 
 1. the four nodes started as processes with no arguments (``ros2 run`` style) stream: a
    subscriber gets flying-height samples, so does a subscriber that comes late; a hand-started

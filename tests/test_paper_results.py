@@ -44,7 +44,7 @@ def test_tracking_error_within_paper_band():
 
 @pytest.mark.parametrize("seed", [11, 12, 13, 14, 15])
 def test_flying_height_800_reaches_setpoint_on_other_seeds(seed):
-    """Not only the shipped seed: the flying height settles at the setpoint (issue 11 bar: within
+    """Not only the shipped seed: the flying height settles at the setpoint (within
     20 nm) within 1.5 s of switch-on, without contact. Seed 13 stalled at ~1420 nm when the DC
     channel's regressor was the command's mean, which depends on where the LDV's zero puts the
     disk."""

@@ -1,4 +1,4 @@
-"""Parameters mean what they say (issue 9, section 4), with real rclpy nodes in this process.
+"""Parameters mean what they say, with real rclpy nodes in this process.
 
 1. every node parameter is read-only unless the node applies it at run time (an explicit
    per-field opt-in); ``set_parameters`` on a read-only one fails with a reason and changes

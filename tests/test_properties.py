@@ -1,4 +1,4 @@
-"""Property-based tests (hypothesis) of the user-facing validators (issue 9, section 6).
+"""Property-based tests (hypothesis) of the user-facing validators.
 
 1. setpoint validation: any value is accepted iff it is a finite number in [100, 3000] nm;
 2. parameter validation: ``from_mapping`` accepts a value iff it has the field's type and lies

@@ -379,7 +379,7 @@ def test_build_stages_rejects_bad_overrides():
             build_stages(scn)
 
 
-# ------------------------------------------------------------------------------- issue 9: user errors
+# ------------------------------------------------------------------------------- user errors
 NFODD = Path(__file__).resolve().parent.parent / "install/nfodd_bringup/lib/nfodd_bringup/nfodd"
 
 

@@ -1,4 +1,4 @@
-"""The properties docs/tracking-floor.md rests on (issue 11, section 1).
+"""The properties docs/tracking-floor.md rests on.
 
 (a) The ±20 nm late tracking target is out of reach because of the disk flutter: the slider's
 response to the flutter alone exceeds 20 nm peak over 1 s, and the flutter cannot be predicted

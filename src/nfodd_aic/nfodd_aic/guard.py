@@ -1,5 +1,5 @@
 """
-Divergence guard of an adaptive filter loop (issue 9, section 2): watch, freeze, fall back, off.
+Divergence guard of an adaptive filter loop: watch, freeze, fall back, off.
 
 The guard sees, once per sample of the guarded loop, the norm of the filter's weights, the error
 the filter adapts on and whether the drive was saturated. It keeps running baselines (exponential

@@ -33,7 +33,7 @@ PLANT_SUPERVISOR_STATE = "/nfodd/plant/supervisor_state"
 SUPERVISOR_DRIVE_OVERRIDDEN_CODE = 2.0
 #: Per-sample validity of the two LDV beams, a bit mask carried as Float64 (0.0 = both valid):
 #: bit 0 disk beam dropout (signal lost), bit 1 disk beam clipped (out of range), bit 2 slider
-#: beam dropout, bit 3 slider beam clipped. Published by ldv_sensors (issue 9, sensor validity).
+#: beam dropout, bit 3 slider beam clipped. Published by ldv_sensors (sensor validity).
 LDV_VALIDITY = "/nfodd/ldv/validity"
 LDV_DISK_DROPOUT, LDV_DISK_CLIPPED, LDV_SLIDER_DROPOUT, LDV_SLIDER_CLIPPED = 1, 2, 4, 8
 #: The bits that make a sample useless to the modeler (its measured slider is bad).

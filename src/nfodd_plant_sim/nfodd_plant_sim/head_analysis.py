@@ -73,7 +73,7 @@ def _mag(sys, w_rad_s, ts: float):
 
 
 def _peak(sys, ts: float, w: np.ndarray) -> tuple[float, float]:
-    """Largest |sys| on the unit circle: (rad/s, |sys|), the grid's best refined by bounded search."""
+    """Return the largest |sys| on the unit circle, (rad/s, |sys|): the grid's best, refined."""
     m = _mag(sys, w, ts)
     i = int(np.argmax(m))
     lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
@@ -86,7 +86,9 @@ def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S) -> dict:
     """
     Unity-feedback loop L = C_p G_p (G_p = ZOH of eq. 1, hysteresis taken as unity gain).
 
-    Margins from ``control.stability_margins`` (every crossover); the bandwidth is the first
+    Margins from ``control.stability_margins`` (every crossover; its ``frd`` method, on the
+    frequency response: the ``poly`` method finds spurious crossovers in the near-cancelled
+    notch pole / zero pairs of this loop's degree-8 polynomials); the bandwidth is the first
     frequency where |T| drops 3 dB below its DC value, bracketed on python-control's frequency
     response and solved by bisection on the unit circle (``control.bandwidth`` of python-control
     0.10.2 evaluates a discrete system at z = j w, upstream pull request 1212); the |T| and |S|
@@ -94,11 +96,11 @@ def loop_analysis(comp: Compensator, ts: float = SAMPLE_PERIOD_S) -> dict:
     """
     L, T, S = _loop_tf(comp, ts)
     cl_poles = T.poles()
-    gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=True)
-    pms = sorted((float(w), float(p % 360.0)) for w, p in zip(np.atleast_1d(wgc),
-                                                               np.atleast_1d(pm)))
-    gms = sorted((float(w), float(20.0 * np.log10(g))) for w, g in zip(np.atleast_1d(wpc),
-                                                                        np.atleast_1d(gm)))
+    gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=True, method="frd")
+    pms = sorted((float(w), float(p % 360.0))
+                 for w, p in zip(np.atleast_1d(wgc), np.atleast_1d(pm)))
+    gms = sorted((float(w), float(20.0 * np.log10(g)))
+                 for w, g in zip(np.atleast_1d(wpc), np.atleast_1d(gm)))
     l_dc = np.inf if comp.has_integrator else float(np.real(L.dcgain()))
     t_dc = 1.0 if not np.isfinite(l_dc) else float(l_dc / (1.0 + l_dc))
     w = np.geomspace(1e-3, np.pi / ts, 4000)

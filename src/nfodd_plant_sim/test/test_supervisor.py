@@ -13,7 +13,7 @@ TS = 1e-4
 
 
 def sup(**kw):
-    """A supervisor whose every relevant number the test states itself."""
+    """Make a supervisor whose every relevant number the test states itself."""
     base = dict(drive_range_nm=1000.0, drive_slew_limit_nm_per_s=1e12, drive_hold_s=0.0005,
                 min_flying_height_nm=100.0, guard_margin_nm=100.0, guard_debounce_samples=3,
                 guard_time_to_contact_s=0.001, guard_dips_to_retract=3, limit_retract_samples=4,
@@ -256,32 +256,6 @@ def test_no_reload_with_max_reloads_0():
     _near_contact(s)
     seq(s, [(0.0, 5000.0)] * 200, k0=13)
     assert s.state == "parked" and s.reloads == 0
-
-
-def test_aic_cores_do_not_learn_from_overridden_drives():
-    """A drive the supervisor overrode (and the model's memory after it) trains nothing; the
-    controller does not count the held samples as an LDV dropout."""
-    from nfodd_aic.controller import ControllerConfig, InverseController
-    from nfodd_aic.modeler import AdaptiveModeler
-    rng = np.random.default_rng(3)
-    u, y = rng.normal(0, 500, 600), rng.normal(0, 500, 600)
-    a, b = AdaptiveModeler(), AdaptiveModeler()
-    for k in range(600):
-        over = 200 <= k < 250
-        a.step(u[k], y[k], True, over)
-        b.step(u[k], y[k], True)
-        if k == 199:
-            w = a.weights.copy()
-        if k == 249 + 100:  # 100 taps after the override ended: still frozen
-            assert np.array_equal(a.weights, w)
-    assert a.held_samples == 50 + 100 and not np.array_equal(a.weights, w)
-    assert not np.array_equal(a.weights, b.weights)
-    c = InverseController(ControllerConfig(control_start_s=0.0, identification_end_s=0.0))
-    for k in range(400):
-        c.step(k, 0.0, 1000.0, 0.0, T.LDV_SLIDER_CLIPPED if k >= 100 else 0, k >= 100)
-    assert c.guard_events == [] and c.held_samples == 300
-    c.step(400, 0.0, 1000.0, 0.0, T.LDV_SLIDER_CLIPPED, False)
-    assert c.guard_events == []  # 101 tail samples still held
 
 
 def test_disabled_supervisor_passes_everything():

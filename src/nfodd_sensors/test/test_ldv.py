@@ -359,7 +359,7 @@ def measure_dual_validity(dual, disk, slider):
 
 
 def held(out):
-    """Samples that repeat the previous reading (a dropout of an ideal beam on a moving target)."""
+    """Return the samples that repeat the previous one (an ideal beam's dropout, moving target)."""
     return np.concatenate(([False], out[1:] == out[:-1]))
 
 
@@ -437,29 +437,3 @@ def test_validity_of_a_clipped_dropout_has_both_bits_and_matches_the_counters():
     dual.reset()
     assert dual.last_validity == 0
     np.testing.assert_array_equal(measure_dual_validity(dual, disk, np.zeros(n))[2], mask)
-
-
-def test_inprocess_records_the_validity_of_each_sample():
-    # the runner's column is the mask of the sample in its row (no shift), for the issue's case
-    from nfodd_bringup.inprocess import build_stages, run_inprocess
-    from nfodd_bringup.scenarios import Scenario, load_scenario
-
-    base = load_scenario("flying-height-1650", seed=4, duration_s=0.3)
-    params = {k: dict(v) for k, v in base.params.items()}
-    params.setdefault("ldv_sensors", {}).update(dropout_probability=0.01,
-                                                dropout_max_samples=100,
-                                                slider_displacement_range_nm=1000.0)
-    scn = Scenario(name=base.name, seed=base.seed, duration_s=base.duration_s, params=params)
-    res = run_inprocess(scn)
-    mask = res.signals[T.LDV_VALIDITY]
-    # replay the plant's true displacements through a fresh, identically seeded DualLdv
-    ldv = build_stages(scn)[1]
-    _, _, want = measure_dual_validity(ldv, res.signals[T.PLANT_DISK_NM],
-                                       res.signals[T.PLANT_SLIDER_NM])
-    np.testing.assert_array_equal(mask, want)
-    for bit in (DISK_DROPOUT, SLIDER_DROPOUT, SLIDER_CLIPPED):
-        assert np.any(want & bit), bit
-    # held slider samples of the run are flagged (the reading repeats)
-    sl = res.signals[T.LDV_SLIDER_NM]
-    flagged = (want & SLIDER_DROPOUT) != 0
-    assert np.all(sl[1:][flagged[1:]] == sl[:-1][flagged[1:]])

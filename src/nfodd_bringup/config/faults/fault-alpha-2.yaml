@@ -1,8 +1,8 @@
 # Fault: the inverse controller's NLMS step at the top of its declared range (alpha 2.0).
 # Without the plant-side supervisor the loop runs away at 2.5 s: 18 052 contact samples after
 # take-off, drive stuck at +-30 000 nm. With it: retract on the saturated drive, no contact.
-# Scenario names start with "flying-height-" so that `nfodd run <file>` computes the
-# flying-height metrics; files live in config/faults/ (not a shipped paper experiment).
+# The metrics follow the controller's mode (flying_height here), not the scenario's name; the
+# files live in config/faults/ (not a shipped paper experiment).
 /**:
   ros__parameters:
     scenario: flying-height-fault-alpha-2

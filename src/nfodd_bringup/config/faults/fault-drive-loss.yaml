@@ -1,7 +1,7 @@
 # Fault: from 2.8 s on no valid drive reaches the drive electronics (the controller died,
 # the bus stopped). The supervisor holds the last drive, then retracts to the park height.
-# Scenario names start with "flying-height-" so that `nfodd run <file>` computes the
-# flying-height metrics; files live in config/faults/ (not a shipped paper experiment).
+# The metrics follow the controller's mode (flying_height here), not the scenario's name; the
+# files live in config/faults/ (not a shipped paper experiment).
 /**:
   ros__parameters:
     scenario: flying-height-fault-drive-loss

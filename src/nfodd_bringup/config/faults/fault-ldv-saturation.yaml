@@ -3,8 +3,8 @@
 # slider samples (/nfodd/ldv/validity), the AIC does not adapt on them and, past
 # dropout_limit_samples in a row (0.064 s), switches itself off (a disable on
 # /nfodd/aic/controller_guard): the head flies on the compensator loop, no contact, exit 4.
-# Scenario names start with "flying-height-" so that `nfodd run <file>` computes the
-# flying-height metrics; files live in config/faults/ (not a shipped paper experiment).
+# The metrics follow the controller's mode (flying_height here), not the scenario's name; the
+# files live in config/faults/ (not a shipped paper experiment).
 /**:
   ros__parameters:
     scenario: flying-height-fault-ldv-saturation

@@ -10,16 +10,12 @@ The per-message layouts stay here, because the library's way costs a Python obje
 
 * the 43-byte Message record of a 12-byte CDR payload (std_msgs/Float64, std_msgs/UInt64),
   :data:`FIXED_REC`, written and read as numpy arrays, and the 16-byte Message Index entries,
-  :data:`IDX_REC`. ``python benchmarks/bench_bag.py`` compares (CPU per message, 220 000
-  messages, six runs on the shared 2-core machine): ``BagWriter.write_float64`` 0.83-1.17 us
-  (loop included) against 4.3-5.9 us for ``mcap``'s ``Writer.add_message`` and 3.4-5.5 us for
-  ``rosbags``' ``Writer.write``; ``read_bag`` 0.16-0.26 us against 3.5-4.7 us for ``rosbags``'
-  ``Reader.messages`` and 15-18 us for ``mcap``'s ``iter_messages`` (both with
-  ``deserialize_cdr``).
+  :data:`IDX_REC`: a Python object per message through the libraries costs several times the
+  CPU per message (``python benchmarks/bench_bag.py`` compares ``BagWriter.write_float64`` and
+  ``read_bag`` with ``mcap``'s and ``rosbags``' writers and readers).
 * the header of any other Message record (:func:`message_record`, :func:`read_message`): one
-  ``struct`` call, 0.6 us to frame and 1.7 us to parse, against 8 us and 11 us through
-  ``mcap.records.Message`` with its ``RecordBuilder`` / ``ReadDataStream`` (measured with
-  timeit on a FilterWeights message; a 60 s run has 12 000 of them).
+  ``struct`` call, against ``mcap.records.Message`` with its ``RecordBuilder`` /
+  ``ReadDataStream``.
 """
 
 from __future__ import annotations
