@@ -57,7 +57,7 @@ class StateLayout:
         self.size = self.dtype.itemsize // 8
 
     def zeros(self) -> np.ndarray:
-        """Return a float64 array of :attr:`size` values at 0 (what the owner packs in its buffer)."""
+        """Return a float64 array of :attr:`size` values at 0 (what the owner packs)."""
         return np.zeros(self.size)
 
     def record(self, array: np.ndarray):
