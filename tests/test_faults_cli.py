@@ -71,8 +71,9 @@ def test_aic_switched_off_exits_4_with_one_line(tmp_path):
         f"{ev[1]['sample_index'] * C.SAMPLE_PERIOD_S:.4f} s ({ev[1]['reason']})")
 
 
-def test_a_run_that_ends_frozen_exits_0_with_a_note(tmp_path):
-    """tracking with alpha 2: the guard freezes on the first control sample and stays frozen."""
+def test_a_run_that_ends_frozen_exits_4_degraded(tmp_path):
+    """tracking with alpha 2: the guard freezes on the first control sample and stays frozen:
+    the AIC stopped adapting, so the run is degraded (exit 4), with one line that says so."""
     text = (ROOT / "src" / "nfodd_bringup" / "config" / "tracking.yaml").read_text()
     assert "    control_start_s: 2.0\n" in text
     scn = tmp_path / "tracking-alpha-2.yaml"
@@ -80,15 +81,17 @@ def test_a_run_that_ends_frozen_exits_0_with_a_note(tmp_path):
                                 "    control_start_s: 2.0\n    controller_alpha: 2.0\n"))
     out, js = tmp_path / "run", tmp_path / "m.json"
     p = _nfodd("run", scn, "--duration", "2.5", "--out", out, "--json", js, "--no-report")
-    assert p.returncode == 0, p.stderr
-    notes = [ln for ln in p.stderr.splitlines() if ln.startswith("nfodd: note: the AIC froze")]
-    assert len(notes) == 1, p.stderr
-    m = json.loads(js.read_text())["metrics"]
+    assert p.returncode == cli.DEGRADED_EXIT_CODE == 4, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("nfodd: degraded: the AIC froze at "), p.stderr
+    assert [ln for ln in p.stderr.splitlines() if "degraded:" in ln] == [last]
+    doc = json.loads(js.read_text())
+    m = doc["metrics"]
     assert m["aic_final_state"] == "frozen"
     frz = [a for a in m["aic_guard_actions"] if a["action"] == "freeze"]
-    assert notes[0].startswith(f"nfodd: note: the AIC froze at {frz[-1]['t_s']:.4f} s and "
-                               "stayed frozen to the end")
-    assert "degraded" not in p.stderr
+    assert last.startswith(f"nfodd: degraded: the AIC froze at {frz[-1]['t_s']:.4f} s and "
+                           "stayed frozen to the end")
+    assert doc["verdict"]["status"] == "degraded" and doc["verdict"]["exit_code"] == 4
 
 
 def test_aic_frozen_reads_the_final_state():
@@ -138,7 +141,8 @@ def test_graph_aic_switched_off_exits_4_from_the_recorded_guard_topic(tmp_path):
 def test_run_help_documents_the_exit_status():
     p = _nfodd("run", "--help", timeout=120)
     text = " ".join(p.stdout.split())
-    assert "3 fault" in text and "4 degraded (the AIC switched itself off" in text
+    assert "3 fault" in text and "4 degraded (the head flew but the AIC switched itself off" \
+        in text and "ended the run frozen" in text and "away from its setpoint" in text
     assert "143 SIGTERM" in text
 
 

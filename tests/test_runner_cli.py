@@ -277,10 +277,15 @@ def test_unreachable_setpoint_is_not_converged(tmp_path, capsys):
     f = _reachable(tmp_path / "limited.yaml", drive_limit_nm=1.0)
     j = tmp_path / "m.json"
     assert cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report",
-                     "--json", str(j)]) == 0
+                     "--json", str(j)]) == cli.DEGRADED_EXIT_CODE
     m = json.loads(j.read_text())["metrics"]
     assert "convergence_time_s" in m and m["convergence_time_s"] is None
-    out = capsys.readouterr().out
+    cap = capsys.readouterr()
+    out = cap.out
+    last = cap.err.strip().splitlines()[-1]
+    assert last.startswith("nfodd: degraded: ") and \
+        "not at setpoint: the flying height ended at " in last, last
+    assert "for a 800 nm setpoint" in last
     row = next(ln for ln in out.splitlines() if ln.startswith("convergence time"))
     assert row.split("|")[-1].strip() == "not converged"
     data = read_bag(tmp_path / "o" / "bag")

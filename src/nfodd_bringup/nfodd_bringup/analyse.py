@@ -34,10 +34,11 @@ from .analysis_spec import (AFTER_WINDOW_FROM_CONTROL_S, BEFORE_WINDOW_FROM_CONT
                             TAKEOFF_ZOOM_S, TRACKING_WINDOW_FROM_CONTROL_S, AnalysisSpec,
                             MetricsError, analysis_spec)
 from .bag import BagError, msgtypes, read_bag
-from .metrics import compute_metrics, json_safe
+from .metrics import json_safe
 from .progress import Progress
 from .recording import KEY_SCENARIO_FULL
 from .scenarios import SCENARIOS, Scenario, load_scenario
+from .verdict import RunRecord, judge
 
 #: Topics without which a scenario's headline metrics cannot be computed.
 REQUIRED_TOPICS = {
@@ -323,11 +324,112 @@ def guards_in_bag(data) -> dict:
     return {topic: events_in_bag(data, topic) for topic, _ in GUARD_LOOPS}
 
 
-def json_doc(scenario: str, metrics: dict, notes: Sequence[str] = ()) -> dict:
+def json_doc(scenario: str, metrics: dict, notes: Sequence[str] = (), outcome=None) -> dict:
     """Return the --json document: metrics, each metric not computed with why, the notes."""
     from .report import not_computed
-    return {"scenario": scenario, "metrics": json_safe(metrics),
-            "not_computed": not_computed(metrics), "notes": list(notes)}
+    doc = {"scenario": scenario, "metrics": json_safe(metrics),
+           "not_computed": not_computed(metrics), "notes": list(notes)}
+    if outcome is not None:
+        doc["verdict"] = outcome.to_json()
+    return doc
+
+
+def write_json(path: str, scenario: str, outcome) -> None:
+    """Write the --json document of a run's outcome; OSError for the caller to word."""
+    doc = json_doc(scenario, outcome.metrics, outcome.notes, outcome)
+    Path(path).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+
+
+def record_from_bag(data, spec: AnalysisSpec, where: str = "") -> RunRecord:
+    """
+    The record of a bag (:class:`~nfodd_bringup.verdict.RunRecord`): its per-sample topics
+    placed at their samples, its setpoints, control_enabled changes and guard actions.
+
+    Raises :class:`AnalyseError` for a bag with no per-sample topic at all.
+    """
+    signals, first, notes = place_samples(data)
+    if not signals:
+        need = ", ".join(REQUIRED_TOPICS[spec.kind])
+        what = "has no messages on any per-sample topic" if data.topics else "has no topics"
+        raise AnalyseError(f"{where}bag {what} (scenario '{spec.name}' needs {need}; "
+                           f"recorded by another program?)")
+    late = {t: k for t, k in first.items() if k > 0}
+    if late:
+        k0 = min(late.values())
+        notes.append(f"the recording starts late: first sample {k0} (t = "
+                     f"{k0 * C.SAMPLE_PERIOD_S:g} s) on {len(late)} of {len(first)} topic(s)")
+    return RunRecord(signals=signals, first_samples=first,
+                     setpoints=events_in_bag(data, T.ACCEPTED_SETPOINT),
+                     enabled=events_in_bag(data, T.CONTROL_ENABLED),
+                     guards=guards_in_bag(data), notes=notes)
+
+
+def verdict_row(outcome) -> Tuple[str, str, str]:
+    """The table's row of the verdict (label, paper, this run)."""
+    text = outcome.status
+    if outcome.reasons:
+        text += ": " + "; ".join(outcome.reasons)
+    return ("run verdict (nfodd run exit status)", "-", f"{text} (exit {outcome.exit_code})")
+
+
+def present(spec: AnalysisSpec, rec: RunRecord, outcome, *, bag_path: str, duration_s: float,
+            truncated: bool = False, data_for_report=None, json_path: Optional[str] = None,
+            report_dir: Optional[str] = None, quiet: bool = False, custom: Mapping = (),
+            out=None, err=None) -> Optional[Path]:
+    """
+    Print a run's table, write its JSON and (with ``report_dir``) its HTML report.
+
+    ``data_for_report``: a callable returning the bag's data (read only for the report).
+    Returns the report's index.html, or None. Raises :class:`AnalyseError` (one line).
+    """
+    from . import report
+    out = sys.stdout if out is None else out
+    err = sys.stderr if err is None else err
+    metrics = outcome.metrics
+    extra = {}
+    rtf = dict(custom).get(bagmod.KEY_REAL_TIME_FACTOR)
+    if rtf:
+        extra["real_time_factor"] = ("real-time factor (simulated / wall-clock)", "-", rtf)
+    extra["verdict"] = verdict_row(outcome)
+    rows = report.metrics_rows(spec, metrics, extra)
+    if not quiet:
+        print(f"scenario: {spec.name}   bag: {bag_path}   simulated "
+              f"{duration_s:.3f} s{'   (TRUNCATED)' if truncated else ''}", file=out)
+        print(report.format_table(rows), file=out)
+    if json_path:
+        try:
+            write_json(json_path, spec.name, outcome)
+        except OSError as e:
+            raise AnalyseError(f"cannot write {json_path}: {e.strerror or e}") from None
+    if not report_dir:
+        return None
+    from .figures import make_figures
+    data = data_for_report()
+    out_dir = Path(report_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise AnalyseError(f"cannot create {out_dir}: {e.strerror or e}") from None
+    bar = Progress("figures", err, plain=False, keep=False)
+    try:
+        figs, fig_notes = make_figures(data, spec, metrics, out_dir, progress=bar.step,
+                                       signals=rec.signals, first_samples=rec.first_samples)
+    finally:
+        bar.close()
+    fig_notes = list(metrics.get("_missing", [])) + fig_notes
+    bag_info = {"path": bag_path, "files": ", ".join(data.files),
+                "size (bytes)": data.file_size, "chunks": data.chunks,
+                "simulated duration (s)": f"{data.duration_s:.4f}",
+                "truncated": data.truncated, "MCAP profile": data.profile,
+                "written by": data.library}
+    topics = [(t, typ, data.message_counts.get(t, 0)) for t, typ in sorted(data.topics.items())]
+    index = report.write_html(out_dir, title=f"nfodd run: {spec.name}", rows=rows,
+                              figures=figs, spec=spec, bag_info=bag_info, topics=topics,
+                              warnings=data.warnings + outcome.notes, notes=fig_notes,
+                              custom_data=data.custom_data)
+    if not quiet:
+        print(f"report: {index} ({len(figs)} figures)", file=out)
+    return index
 
 
 def analyse(args: argparse.Namespace, out=None, err=None) -> int:
@@ -352,72 +454,18 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
             free_zoom_s=args.free_zoom)
     except MetricsError as e:
         raise AnalyseError(str(e)) from None
-    signals, first, notes = place_samples(data)
-    if not signals:
-        need = ", ".join(REQUIRED_TOPICS[spec.kind])
-        what = "has no messages on any per-sample topic" if data.topics else "has no topics"
-        raise AnalyseError(f"{args.bag}: bag {what} (scenario '{spec.name}' needs {need}; "
-                           f"recorded by another program?)")
-    late = {t: k for t, k in first.items() if k > 0}
-    if late:
-        k0 = min(late.values())
-        notes.append(f"the recording starts late: first sample {k0} (t = "
-                     f"{k0 * C.SAMPLE_PERIOD_S:g} s) on {len(late)} of {len(first)} topic(s)")
-    for note in notes:
+    rec = record_from_bag(data, spec, f"{args.bag}: ")
+    for note in rec.notes:
         print(f"warning: {note}", file=err)
-    setpoints = events_in_bag(data, T.ACCEPTED_SETPOINT)
-    metrics = compute_metrics(spec, signals, first_samples=first,
-                              setpoints=setpoint_pairs(setpoints))
-    add_event_metrics(metrics, spec, setpoints, events_in_bag(data, T.CONTROL_ENABLED))
-    add_guard_metrics(metrics, guards_in_bag(data))
-    for m in metrics.get("_missing", []):
+    outcome = judge(spec, rec)
+    for m in outcome.metrics.get("_missing", []):
         print(f"warning: not computed: {m}", file=err)
-
-    from . import report
-    extra = {}
-    rtf = data.custom_data.get(bagmod.KEY_REAL_TIME_FACTOR)
-    if rtf:
-        extra["real_time_factor"] = ("real-time factor (simulated / wall-clock)", "-", rtf)
-    rows = report.metrics_rows(spec, metrics, extra)
-    if not args.quiet:
-        print(f"scenario: {spec.name}   bag: {args.bag}   simulated "
-              f"{data.duration_s:.3f} s{'   (TRUNCATED)' if data.truncated else ''}", file=out)
-        print(report.format_table(rows), file=out)
-
-    if args.json:
-        payload = json_doc(spec.name, metrics, notes)
-        try:
-            Path(args.json).write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
-        except OSError as e:
-            raise AnalyseError(f"cannot write {args.json}: {e.strerror or e}") from None
-
-    if args.report and not args.no_report:
-        from .figures import make_figures
-        out_dir = Path(args.report)
-        try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise AnalyseError(f"cannot create {out_dir}: {e.strerror or e}") from None
-        bar = Progress("figures", err, plain=False, keep=False)
-        try:
-            figs, fig_notes = make_figures(data, spec, metrics, out_dir, progress=bar.step,
-                                           signals=signals, first_samples=first)
-        finally:
-            bar.close()
-        fig_notes = list(metrics.get("_missing", [])) + fig_notes
-        bag_info = {"path": args.bag, "files": ", ".join(data.files),
-                    "size (bytes)": data.file_size, "chunks": data.chunks,
-                    "simulated duration (s)": f"{data.duration_s:.4f}",
-                    "truncated": data.truncated, "MCAP profile": data.profile,
-                    "written by": data.library}
-        topics = [(t, typ, data.message_counts.get(t, 0))
-                  for t, typ in sorted(data.topics.items())]
-        index = report.write_html(out_dir, title=f"nfodd run: {spec.name}", rows=rows,
-                                  figures=figs, spec=spec, bag_info=bag_info, topics=topics,
-                                  warnings=data.warnings + notes, notes=fig_notes,
-                                  custom_data=data.custom_data)
-        if not args.quiet:
-            print(f"report: {index} ({len(figs)} figures)", file=out)
+    present(spec, rec, outcome, bag_path=args.bag, duration_s=data.duration_s,
+            truncated=data.truncated, data_for_report=lambda: data, json_path=args.json,
+            report_dir=None if args.no_report else args.report, quiet=args.quiet,
+            custom=data.custom_data, out=out, err=err)
+    for kind, text in outcome.lines:
+        print(f"verdict: {kind}: {text}", file=err)
     return 0
 
 

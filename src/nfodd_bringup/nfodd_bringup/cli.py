@@ -11,12 +11,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
@@ -27,19 +27,9 @@ from .progress import Progress
 from .scenarios import SCENARIOS, load_scenario
 
 
-#: exit status of a run that ended in a fault (the safety supervisor retracted the head)
-FAULT_EXIT_CODE = 3
-#: exit status of a run that ended degraded: the AIC switched itself off (its divergence guard,
-#: or an LDV dropout past its limit) and the head flew on the compensator loop
-DEGRADED_EXIT_CODE = 4
-
-RUN_EXIT_STATUS = (
-    "Exit status: 0 ok; 2 error (bad arguments or scenario, a node of the graph died: the "
-    "metrics of the partial bag are still written); 3 fault (the safety supervisor retracted "
-    "the head and did not reload, or the head touched the disk); 4 degraded (the AIC switched "
-    "itself off, the head flew on the compensator loop); 128 + N stopped by signal N (130 "
-    "SIGINT, 143 SIGTERM, 129 SIGHUP: every node stopped, the bag closed). A fault or degraded "
-    "run prints one line naming the cause after the bag, JSON and report are written.")
+from .verdict import EXIT_DEGRADED as DEGRADED_EXIT_CODE  # noqa: F401 (the exit codes)
+from .verdict import EXIT_FAULT as FAULT_EXIT_CODE  # noqa: F401
+from .verdict import EXIT_STATUS as RUN_EXIT_STATUS
 
 
 class CliError(Exception):
@@ -130,25 +120,129 @@ def _signal_name(signum: int) -> str:
     return signal.Signals(signum).name
 
 
-def _write_json(path: Optional[str], scenario: str, metrics, bag_dir: Path,
-                notes: Sequence[str] = ()) -> None:
-    """Write the document `nfodd analyse --json` writes (metrics, not computed, notes)."""
-    from .analyse import json_doc
+def _write_json(path: Optional[str], scenario: str, outcome, bag_dir: Path) -> None:
+    """Write the document `nfodd analyse --json` writes (metrics, not computed, notes, verdict)."""
+    from .analyse import write_json
     if not path:
         return
-    doc = json_doc(scenario, metrics, notes)
     try:
-        Path(path).write_text(json.dumps(doc, indent=2) + "\n")
+        write_json(path, scenario, outcome)
     except OSError as exc:  # checked before the run; the disk may have filled since
         raise CliError(f"--json {path}: cannot write it: {_why(exc)} "
                        f"(the bag {bag_dir} is kept)") from None
 
 
-def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> int:
-    """Analyse what the bag of a failed graph run (a node died) holds, then the error line."""
-    from . import analyse as analysemod
+@dataclass
+class _Finished:
+    """What a run left for the verdict: its record and how it ended."""
+
+    record: object  # verdict.RunRecord
+    wall_s: float
+    n_samples: int
+    #: the signal that stopped the run (during it, or while its bag was written), else None
+    signum: Optional[int] = None
+    during_run: bool = True
+
+
+def _load_run(args):
+    """The scenario and its analysis, every node parameter checked before anything runs."""
+    from .inprocess import build_stages
+    from nfodd_common.params import run_samples
+    try:
+        scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+        run_samples(scn.duration_s)  # at least one sample
+        spec = analysis_spec(scn)  # the controller's mode is one the analysis knows
+        build_stages(scn)
+    except (ConfigError, MetricsError) as e:
+        text = str(e)  # a scenario file's errors name the file already
+        if args.duration is not None and "duration_s" in text and "shorter" in text:
+            text = f"--duration {args.duration:g}: {text}"
+        raise CliError(text if text.startswith(args.scenario) else f"{args.scenario}: {text}") \
+            from None
+    return scn, spec
+
+
+def _check_outputs(args, scn) -> Tuple[Path, Path]:
+    """The output directory and bag path, checked before the run (no run lost to a bad path)."""
+    out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
+    bag_dir = out / "bag"
+    if bag_dir.is_dir() and any(bag_dir.iterdir()):
+        raise CliError(f"{bag_dir} already holds a bag; choose another --out")
+    if bag_dir.exists() and not bag_dir.is_dir():
+        raise CliError(f"{bag_dir} is a file; choose another --out")
+    check_output_dir(out, "--out")
+    if args.json:
+        check_output_file(Path(args.json), "--json")
+    from .bag.writer import check_room
+    try:
+        check_room(out, scn.duration_s, option="--out")
+    except OSError as e:
+        raise CliError(str(e)) from None
+    return out, bag_dir
+
+
+def _run_inprocess(args, scn, spec, bag_dir: Path) -> _Finished:
+    """Run the cores in this process and write the bag (a signal stops the run, not the bag)."""
+    from .bag import BagError
+    from .inprocess import run_inprocess
+    from .recording import write_inprocess_bag
+    from .verdict import judge, record_from_result
+    stop = _StopSignals()
+    bar = Progress("in-process")
+    with stop:
+        try:
+            result = run_inprocess(scn, progress=bar, keep_on_interrupt=True)
+        finally:
+            stop.raising = False  # from here on a signal waits for the bag to be closed
+            bar.close()
+        rec = record_from_result(result)
+        try:
+            write_inprocess_bag(result, bag_dir)
+        except BagError as e:  # e.g. disk full: the bag closed at its last complete chunk
+            kept = "no --json: the metrics are not kept"
+            if args.json:  # the run's metrics are in memory: keep them
+                _write_json(args.json, scn.name, judge(spec, rec), bag_dir)
+                kept = f"the run's metrics are in {args.json}"
+            raise CliError(f"{e}; {kept}") from None
+    run = _Finished(rec, result.wall_s, result.n_samples)
+    if result.interrupted is not None:
+        run.signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
+    elif stop.pending is not None:
+        run.signum, run.during_run = stop.pending, False
+    return run
+
+
+def _run_graph(args, scn, spec, out: Path, bag_dir: Path) -> _Finished:
+    """Run the node graph, then read its bag (a node that died: what its bag holds, exit 2)."""
+    from .analyse import AnalyseError, record_from_bag
+    from .bag import read_bag
+    from .graph import GraphError, run_graph
+    bar = Progress("graph")
+    try:
+        g = run_graph(scn, out, composed=args.composed, progress=bar)
+    except GraphError as e:
+        err = e
+    else:
+        err = None
+    finally:
+        bar.close()
+    if err is not None:
+        _partial_graph_run(args, scn, spec, out, bag_dir, err)
+    data = read_bag(g.bag_dir)
+    for w in data.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    try:
+        rec = record_from_bag(data, spec, f"{g.bag_dir}: ")
+    except AnalyseError as e:
+        raise CliError(str(e)) from None
+    return _Finished(rec, g.wall_s, len(rec.signals.get(T.PZT_DRIVE, ())))
+
+
+def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> None:
+    """Judge what the bag of a failed graph run (a node died) holds, then raise its error."""
+    from .analyse import AnalyseError, present, record_from_bag
     from .bag import BagError, read_bag
-    from .metrics import compute_metrics
+    from .verdict import judge
     if not bag_dir.is_dir() or not any(bag_dir.iterdir()):
         raise CliError(str(err))  # refused before anything was recorded: no bag to speak of
     try:
@@ -159,148 +253,81 @@ def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> int:
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
         try:
-            signals, first, notes = analysemod.place_samples(data)
-            metrics = compute_metrics(spec, signals, first_samples=first)
-            analysemod.add_guard_metrics(metrics, analysemod.guards_in_bag(data))
+            rec = record_from_bag(data, spec)
+            outcome = judge(spec, rec)
         except Exception as e:  # noqa: BLE001  a partial bag: say why, keep the error line
             print(f"nfodd: no metrics from the partial bag: {' '.join(str(e).split())}",
                   file=sys.stderr)
         else:
-            _write_json(args.json, scn.name, metrics, bag_dir, notes)
-            argv = [str(bag_dir)]
-            argv += ["--no-report"] if args.no_report else ["--report", str(out / "report")]
-            analysemod.main(argv)  # its own one-line errors for what it cannot compute
+            _write_json(args.json, scn.name, outcome, bag_dir)
+            try:
+                present(spec, rec, outcome, bag_path=str(bag_dir), duration_s=data.duration_s,
+                        truncated=data.truncated, data_for_report=lambda: data,
+                        report_dir=None if args.no_report else str(out / "report"),
+                        custom=data.custom_data)
+            except AnalyseError as e:
+                print(f"nfodd: {e}", file=sys.stderr)
     raise CliError(f"{err} (partial bag kept at {bag_dir})")
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from . import analyse as analysemod
-    from .bag import BagError, read_bag
-    from .inprocess import build_stages
-    from .metrics import (aic_degraded, aic_frozen, compute_metrics, supervisor_fault,
-                          supervisor_note)
+def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
+    """A run stopped by a signal: its metrics as far as it got, one line, 128 + signal."""
+    from .verdict import judge
+    _write_json(args.json, scn.name, judge(spec, run.record), bag_dir)
+    name = _signal_name(run.signum)
+    if run.during_run:
+        n = run.n_samples
+        print(f"nfodd: {name}: run stopped at sample {n}/{C.samples(scn.duration_s)}, bag "
+              f"closed with {n} samples: {bag_dir}", file=sys.stderr)
+    else:
+        print(f"nfodd: {name}: stopped after the run, bag closed: {bag_dir}", file=sys.stderr)
+    return 128 + run.signum
 
+
+def _write_outputs(args, scn, spec, run: _Finished, outcome, out: Path, bag_dir: Path) -> None:
+    """The run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
+    from .analyse import AnalyseError, present
+    from .bag import read_bag
+    _write_json(args.json, scn.name, outcome, bag_dir)
     try:
-        scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
-        spec = analysis_spec(scn)  # the controller's mode is one the analysis knows
-        build_stages(scn)  # every node parameter checked before anything runs
-    except (ConfigError, MetricsError) as e:
-        text = str(e)  # a scenario file's errors name the file already
-        raise CliError(text if text.startswith(args.scenario) else f"{args.scenario}: {text}") \
-            from None
-    out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
-    bag_dir = out / "bag"
-    if bag_dir.is_dir() and any(bag_dir.iterdir()):
-        raise CliError(f"{bag_dir} already holds a bag; choose another --out")
-    # every output path is checked before the run: a bad --json must not lose a run's metrics
-    if bag_dir.exists() and not bag_dir.is_dir():
-        raise CliError(f"{bag_dir} is a file; choose another --out")
-    check_output_dir(out, "--out")
-    if args.json:
-        check_output_file(Path(args.json), "--json")
+        index = present(spec, run.record, outcome, bag_path=str(bag_dir),
+                        duration_s=run.n_samples * C.SAMPLE_PERIOD_S,
+                        data_for_report=lambda: read_bag(bag_dir),
+                        report_dir=None if args.no_report else str(out / "report"))
+    except AnalyseError as e:
+        raise CliError(f"{e} (the bag {bag_dir} is kept)") from None
+    if index is not None:
+        print(f"nfodd: open {Path(index).resolve()}", file=sys.stderr)
+
+
+def _verdict_lines(outcome, bag_dir: Path) -> int:
+    """One line per cause of a fault or degraded run (and each note); the exit code."""
+    for kind, text in outcome.lines:
+        tail = f"; bag kept at {bag_dir}" if kind != "note" else ""
+        print(f"nfodd: {kind}: {text}{tail}", file=sys.stderr)
+    return outcome.exit_code
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .verdict import judge
+    scn, spec = _load_run(args)
+    out, bag_dir = _check_outputs(args, scn)
     print(f"nfodd: scenario {scn.name}, seed {scn.seed}, {scn.duration_s:g} s simulated, "
           f"backend {args.backend}{' (composed)' if args.composed else ''}, output {out}",
           file=sys.stderr)
-
-    stop = _StopSignals()
     if args.backend == "inprocess":
-        from .inprocess import run_inprocess
-        from .recording import write_inprocess_bag
-        bar = Progress("in-process")
-        with stop:
-            try:
-                result = run_inprocess(scn, progress=bar, keep_on_interrupt=True)
-            finally:
-                stop.raising = False  # from here on a signal waits for the bag to be closed
-                bar.close()
-            try:
-                write_inprocess_bag(result, bag_dir)
-            except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
-                raise CliError(str(e)) from None
-            sps = [{"sample_index": k, "setpoint_nm": v, "source": src}
-                   for k, v, src in result.events[T.ACCEPTED_SETPOINT]]
-            ens = [{"sample_index": k, "enabled": v, "source": src}
-                   for k, v, src in result.events[T.CONTROL_ENABLED]]
-            guards = {t: analysemod.guard_messages(result.events[t])
-                      for t, _ in analysemod.GUARD_LOOPS}
-            metrics = compute_metrics(spec, result.signals,
-                                      result.stats["supervisor"]["transitions"],
-                                      setpoints=analysemod.setpoint_pairs(sps))
-            notes: list = []
-            if result.interrupted is not None:
-                analysemod.add_event_metrics(metrics, spec, sps, ens)
-                analysemod.add_guard_metrics(metrics, guards)
-                _write_json(args.json, scn.name, metrics, bag_dir, notes)
-                signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
-                n = result.n_samples
-                print(f"nfodd: {_signal_name(signum)}: run stopped at sample {n}/"
-                      f"{C.samples(scn.duration_s)}, bag closed with {n} samples: {bag_dir}",
-                      file=sys.stderr)
-                return 128 + signum
-        if stop.pending is not None:  # a signal while the bag was written: it is closed now
-            analysemod.add_event_metrics(metrics, spec, sps, ens)
-            analysemod.add_guard_metrics(metrics, guards)
-            _write_json(args.json, scn.name, metrics, bag_dir, notes)
-            print(f"nfodd: {_signal_name(stop.pending)}: stopped after the run, bag closed: "
-                  f"{bag_dir}", file=sys.stderr)
-            return 128 + stop.pending
-        rtf, wall = result.real_time_factor, result.wall_s
+        run = _run_inprocess(args, scn, spec, bag_dir)
     else:
-        from .graph import GraphError, run_graph
-        bar = Progress("graph")
-        try:
-            g = run_graph(scn, out, composed=args.composed, progress=bar)
-        except GraphError as e:
-            err = e
-        else:
-            err = None
-        finally:
-            bar.close()
-        if err is not None:
-            return _partial_graph_run(args, scn, spec, out, bag_dir, err)
-        data = read_bag(g.bag_dir)
-        for w in data.warnings:
-            print(f"warning: {w}", file=sys.stderr)
-        try:
-            signals, first, notes = analysemod.place_samples(data)
-        except analysemod.AnalyseError as e:
-            raise CliError(f"{g.bag_dir}: {e}") from None
-        sps = analysemod.events_in_bag(data, T.ACCEPTED_SETPOINT)
-        ens = analysemod.events_in_bag(data, T.CONTROL_ENABLED)
-        guards = analysemod.guards_in_bag(data)  # the guards' actions, as recorded
-        metrics = compute_metrics(spec, signals, first_samples=first,
-                                  setpoints=analysemod.setpoint_pairs(sps))
-        wall = g.wall_s
-        rtf = scn.duration_s / wall if wall > 0 else float("nan")
-
-    analysemod.add_event_metrics(metrics, spec, sps, ens)
-    analysemod.add_guard_metrics(metrics, guards)
-    # degraded from the recorded guard actions (the same records in both backends)
-    aic_off = aic_degraded(metrics)
-    print(f"nfodd: {scn.duration_s:g} s simulated in {wall:.1f} s wall clock "
-          f"(real-time factor {rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
-    _write_json(args.json, scn.name, metrics, bag_dir, notes)
-    # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
-    argv = [str(bag_dir)]
-    argv += ["--no-report"] if args.no_report else ["--report", str(out / "report")]
-    rc = analysemod.main(argv)
-    if rc == 0 and not args.no_report:
-        print(f"nfodd: open {(out / 'report' / 'index.html').resolve()}", file=sys.stderr)
-    fault = supervisor_fault(metrics)  # after the bag, metrics and report are written
-    if fault:
-        print(f"nfodd: fault: {fault}; bag kept at {bag_dir}", file=sys.stderr)
-        return rc or FAULT_EXIT_CODE
-    note = supervisor_note(metrics)
-    if note:
-        print(f"nfodd: note: {note}", file=sys.stderr)
-    frozen = aic_frozen(metrics)
-    if frozen:
-        print(f"nfodd: note: {frozen}", file=sys.stderr)
-    if aic_off:
-        print(f"nfodd: degraded: {aic_off}; the head flew on the compensator loop; bag kept at "
-              f"{bag_dir}", file=sys.stderr)
-        return rc or DEGRADED_EXIT_CODE
-    return rc
+        run = _run_graph(args, scn, spec, out, bag_dir)
+    if run.signum is not None:
+        return _stopped(args, scn, spec, run, bag_dir)
+    outcome = judge(spec, run.record)
+    sim_s = run.n_samples * C.SAMPLE_PERIOD_S
+    rtf = sim_s / run.wall_s if run.wall_s > 0 else float("nan")
+    print(f"nfodd: {sim_s:g} s simulated in {run.wall_s:.1f} s wall clock (real-time factor "
+          f"{rtf:.2f}); bag: {bag_dir}", file=sys.stderr)
+    _write_outputs(args, scn, spec, run, outcome, out, bag_dir)
+    return _verdict_lines(outcome, bag_dir)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -61,7 +61,10 @@ Keys, each with its run kind and definition:
     the same over the last 0.5 s of the run
 ``ldv_invalid_samples`` (all, if the run has ``/nfodd/ldv/validity``)
     number of samples whose LDV validity mask is not 0 (either beam in a dropout or clipped;
-    a value that is no mask, e.g. NaN, counts as invalid too)
+    a value that is no mask, e.g. NaN, counts as invalid too). Every metric skips these
+    samples of the LDV-measured topics (:data:`LDV_DERIVED_TOPICS`: LDV slider, disk and
+    flying height, the AIC's system and model error): a dropout's held sample neither restarts
+    ``convergence_time_s`` nor makes a tracking peak
 ``ldv_{disk,slider}_{dropout,clipped}_samples`` (all, if the run has ``/nfodd/ldv/validity``)
     number of samples with that bit of the mask set (``nfodd_common.topics.LDV_*``); a sample
     can have several; a value that is no mask has none. A bag recorded before the validity
@@ -152,8 +155,24 @@ def _window(sig: np.ndarray, a: float, b: float) -> np.ndarray:
     return sig[i0:i1] if i1 > i0 else sig[0:0]
 
 
+def _valid(x: np.ndarray) -> np.ndarray:
+    """The samples of ``x`` that are not NaN (LDV-invalid samples are NaN: skipped)."""
+    x = np.asarray(x, dtype=float)
+    return x[~np.isnan(x)]
+
+
+def _stat(fn, x: np.ndarray) -> float:
+    """``fn`` over the non-NaN samples of ``x``; NaN if there are none."""
+    v = _valid(x)
+    return float(fn(v)) if v.size else float("nan")
+
+
+def _pp(x: np.ndarray) -> float:
+    return _stat(lambda v: np.max(v) - np.min(v), x)
+
+
 def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")
+    return _stat(lambda v: np.sqrt(np.mean(np.square(v))), x)
 
 
 def as_spec(spec: Union[AnalysisSpec, Mapping]) -> AnalysisSpec:
@@ -190,9 +209,10 @@ def loop_width_pct(input_signal: Sequence[float], output_signal: Sequence[float]
 def model_error_db(model_error: np.ndarray, slider: np.ndarray) -> float:
     """10 log10(mean(e^2) / mean((s - mean s)^2)); NaN for empty or flat windows."""
     m = min(model_error.size, slider.size)
-    if m == 0:
+    ok = ~(np.isnan(model_error[:m]) | np.isnan(slider[:m]))
+    if not np.any(ok):
         return float("nan")
-    e, s = model_error[:m], slider[:m]
+    e, s = model_error[:m][ok], slider[:m][ok]
     den = float(np.mean(np.square(s - s.mean())))
     num = float(np.mean(np.square(e)))
     if den <= 0 or num <= 0:
@@ -249,15 +269,15 @@ def convergence_time_s(fh: np.ndarray, setpoint_nm: float, control_start_s: floa
         return float("nan")
     err = fh - setpoint_nm
     free = _window(fh, control_start_s - CONVERGENCE_FREE_SPAN_S, control_start_s)
-    variation_band = CONVERGENCE_VARIATION_FRACTION * float(np.max(free) - np.min(free))
+    variation_band = CONVERGENCE_VARIATION_FRACTION * _pp(free)
     mean_band = CONVERGENCE_MEAN_BAND_FRACTION * abs(setpoint_nm)
     settle_band = max(
         CONVERGENCE_SETTLE_FACTOR * _rms(_window(err, n * TS - CONVERGENCE_REFERENCE_S, n * TS)),
         CONVERGENCE_BEFORE_FRACTION * _rms(_window(err, control_start_s - CONVERGENCE_FREE_SPAN_S,
                                                    control_start_s)))
     revs = _revolutions(control_start_s, n)
-    in_band = np.array([abs(float(np.mean(err[s:e]))) <= mean_band
-                        and float(np.max(fh[s:e]) - np.min(fh[s:e])) <= variation_band
+    in_band = np.array([abs(_stat(np.mean, err[s:e])) <= mean_band
+                        and _pp(fh[s:e]) <= variation_band
                         and _rms(err[s:e]) < settle_band
                         for s, e in revs])
     bad = np.flatnonzero(~in_band)
@@ -288,6 +308,24 @@ class _Results:
             self.sig[k] = x
         self.out: Dict[str, object] = {}
         self.missing: List[str] = []
+        self.skipped = self._skip_ldv_invalid()
+
+    def _skip_ldv_invalid(self) -> int:
+        """NaN the LDV-derived samples the LDV flagged invalid; return how many samples."""
+        v = self.sig.get(T.LDV_VALIDITY)
+        if v is None or v.size == 0:
+            return 0
+        k0 = self.first.get(T.LDV_VALIDITY, 0)
+        bad = np.flatnonzero(v[k0:] != 0.0) + k0  # NaN (no mask) counts as invalid too
+        if bad.size == 0:
+            return 0
+        for topic in LDV_DERIVED_TOPICS:
+            x = self.sig.get(topic)
+            if x is not None and x.size:
+                x = x.copy()
+                x[bad[bad < x.size]] = np.nan
+                self.sig[topic] = x
+        return int(bad.size)
 
     def recorded(self, topic: str) -> np.ndarray:
         """Return the recorded samples of a topic (without the late start's NaN prefix)."""
@@ -326,7 +364,7 @@ def _tracking(spec: AnalysisSpec, r: _Results) -> None:
     keys = ["tracking_error_peak_nm", "tracking_error_rms_nm"]
     if r.need(keys, [se]):
         if r.inside(keys[:1], tw, [se], "tracking window"):
-            out["tracking_error_peak_nm"] = float(np.max(np.abs(_window(sig[se], *tw))))
+            out["tracking_error_peak_nm"] = _stat(np.max, np.abs(_window(sig[se], *tw)))
         rms_w = _window(sig[se], spec.control_start_s + TRACKING_SETTLE_S, len(sig[se]) * TS)
         if rms_w.size:
             out["tracking_error_rms_nm"] = _rms(rms_w)
@@ -340,13 +378,13 @@ def _tracking(spec: AnalysisSpec, r: _Results) -> None:
         dsk = _window(sig[T.LDV_DISK_NM], *tw)
         m = min(e.size, dsk.size)
         e = e[:m] - dsk[:m]
-        out["tracking_error_vs_disk_peak_nm"] = float(np.max(np.abs(e - e.mean())))
+        out["tracking_error_vs_disk_peak_nm"] = _stat(np.max, np.abs(e - _stat(np.mean, e)))
     keys = ["disk_deformation_pp_nm", "tracking_error_pct"]
     if r.need(keys, [T.LDV_DISK_NM]):
         dw = (tw[0], max(tw[1], tw[0] + REV_S))
         if r.inside(keys, dw, [T.LDV_DISK_NM], "disk window"):
             x = _window(sig[T.LDV_DISK_NM], *dw)
-            pp = float(np.max(x) - np.min(x))
+            pp = _pp(x)
             out["disk_deformation_pp_nm"] = pp
             if "tracking_error_peak_nm" in out:
                 out["tracking_error_pct"] = (out["tracking_error_peak_nm"] / pp * 100.0
@@ -404,9 +442,9 @@ def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
         keys = [f"fh_mean_{suffix}_nm", f"fh_pp_{suffix}_nm", f"fh_midrange_{suffix}_nm"]
         if r.need(keys, [fh]) and r.inside(keys, w, [fh], label):
             x = _window(sig[fh], *w)
-            out[f"fh_mean_{suffix}_nm"] = float(np.mean(x))
-            out[f"fh_pp_{suffix}_nm"] = float(np.max(x) - np.min(x))
-            out[f"fh_midrange_{suffix}_nm"] = float((np.max(x) + np.min(x)) / 2.0)
+            out[f"fh_mean_{suffix}_nm"] = _stat(np.mean, x)
+            out[f"fh_pp_{suffix}_nm"] = _pp(x)
+            out[f"fh_midrange_{suffix}_nm"] = _stat(lambda v: (np.max(v) + np.min(v)) / 2.0, x)
     if "fh_pp_before_nm" in out and "fh_pp_after_nm" in out:
         ppb = out["fh_pp_before_nm"]
         out["fh_variation_reduction_pct"] = (100.0 * (1.0 - out["fh_pp_after_nm"] / ppb)
@@ -449,6 +487,12 @@ def _model_error(spec: AnalysisSpec, r: _Results) -> None:
     else:
         r.missing.append("model_error_db_end: recording shorter than 0.5 s")
 
+
+#: the per-sample topics measured by the LDV (or computed from its reading): their samples the
+#: LDV flagged invalid (/nfodd/ldv/validity not 0: a dropout's held sample, a clipped one) are
+#: skipped by every metric
+LDV_DERIVED_TOPICS = (T.LDV_SLIDER_NM, T.LDV_DISK_NM, T.LDV_FLYING_HEIGHT_NM,
+                      T.AIC_SYSTEM_ERROR_NM, T.AIC_MODEL_ERROR_NM)
 
 #: metrics key -> bit of the LDV validity mask it counts
 LDV_VALIDITY_KEYS = {

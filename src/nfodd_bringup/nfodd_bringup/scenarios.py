@@ -6,14 +6,18 @@ One YAML per experiment, in the ``ros__parameters`` format that ``ros2 run ... -
 seed, duration_s) and one section per node. The in-process runner reads the same files, so both
 backends run the same configuration.
 
-Every value is checked at load against the parameter metadata the graph's nodes declare (type
-and range, :func:`nfodd_common.params.check_entry`), so the in-process runner refuses what the
-nodes refuse; an integer for a float parameter (``setpoint_nm: 1650``) is taken as a float on
-both backends (the graph's params file gets ``1650.0``).
+Scalars are typed as ROS 2's parameter-file parser types them (:mod:`.ros_yaml`: ``4e-3`` and
+``1.0e9`` are doubles, ``'4e-3'`` a string). Every value is checked at load against the
+parameter metadata the graph's nodes declare (type and range,
+:func:`nfodd_common.params.check_entry`), so the in-process runner refuses what the nodes
+refuse; an integer for a float parameter (``setpoint_nm: 1650``) is taken as a float on both
+backends (the graph's params file gets ``1650.0``). A run-level key the nodes do not declare
+(``duraton_s``) is refused with the nearest valid one; an empty file is refused.
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 from dataclasses import dataclass, field
@@ -22,14 +26,25 @@ from typing import Any, Optional
 
 import yaml
 
-from nfodd_common.params import (UNBOUNDED_DURATION_S, ConfigError, check_entry, coerce_entry,
-                                 describe, run_entry)
+from nfodd_common.params import (RUN_PARAMS, UNBOUNDED_DURATION_S, ConfigError, check_entry,
+                                 coerce_entry, describe, run_entry)
+
+from . import ros_yaml
 
 SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
              "flying-height-800")
 NODES = ("plant_sim", "ldv_sensors", "adaptive_modeler", "inverse_controller")
 NODE_NAMESPACE = "/nfodd"
 RUN_KEYS = ("scenario", "seed", "duration_s")
+#: the names a scenario file's ``/**`` section may hold: the run-level parameters every node
+#: declares, and rclpy's own ``use_sim_time``
+RUN_SECTION_KEYS = tuple(d["name"] for d in RUN_PARAMS) + ("use_sim_time",)
+
+
+def nearest(name: str, choices) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``choices`` (difflib), or ``''``."""
+    close = difflib.get_close_matches(name, list(choices), n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 def node_param_entries(node: str) -> dict:
@@ -71,6 +86,8 @@ def check_node_params(node: str, values: dict, where: str = "") -> dict:
     for k, v in values.items():
         d = entries.get(k)
         if d is not None:
+            if v is None:
+                raise ConfigError(f"{where}{node}: parameter '{k}' has no value")
             try:
                 check_entry(d, v)
             except ConfigError as exc:
@@ -181,18 +198,34 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
     """
     path = scenario_path(name_or_path)
     try:
-        doc = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read scenario file {path}: {exc}") from None
+        doc = ros_yaml.load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        why = " ".join(str(exc).split())
+        raise ConfigError(f"cannot read scenario file {path}: {why}") from None
+    if doc is None:
+        raise ConfigError(f"scenario file {path} is empty (a ROS 2 parameter file: a '/**' "
+                          "section with ros__parameters scenario, seed, duration_s, and one "
+                          "section per node)")
     if not isinstance(doc, dict):
-        raise ConfigError(f"scenario file {path} is not a ROS 2 parameter file")
+        raise ConfigError(f"scenario file {path} is not a ROS 2 parameter file (its document "
+                          f"is a {type(doc).__name__}, not a mapping of node sections)")
     run: dict = {}
     params: dict = {}
     for key, section in doc.items():
         values = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else None
         if values is None:
             raise ConfigError(f"{path}: section '{key}' has no ros__parameters")
+        values = values or {}
+        if not isinstance(values, dict):
+            raise ConfigError(f"{path}: section '{key}': ros__parameters is not a mapping of "
+                              "parameter names to values")
         if key in ("/**", "**"):
+            for k in values:
+                if k not in RUN_SECTION_KEYS:
+                    raise ConfigError(f"{path}: section '{key}': unknown run-level parameter "
+                                      f"'{k}'{nearest(str(k), RUN_SECTION_KEYS)} (run-level: "
+                                      f"{', '.join(RUN_SECTION_KEYS)}; a node's parameters go "
+                                      "in its own section)")
             run.update(values)
             continue
         node = key.rsplit("/", 1)[-1]
@@ -200,8 +233,10 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
             raise ConfigError(f"{path}: unknown node section '{key}' (nodes: {', '.join(NODES)})")
         params[node] = dict(values)
     where = f"{path}: "
-    for key in ("seed", "duration_s", "scenario", "require_recorder"):
-        if key in run:
+    for key in RUN_SECTION_KEYS:
+        if key in run and key != "use_sim_time":
+            if run[key] is None:
+                raise ConfigError(f"{where}parameter '{key}' has no value")
             run[key] = check_run_value(key, run[key], where)
     for node, values in params.items():
         params[node] = check_node_params(node, values, where)

@@ -13,8 +13,13 @@ message index records, and schemas and channels are written in the data section 
 first chunk, so a file cut off by a killed recorder stays readable up to its last complete chunk.
 
 A full disk (or any other write error) raises one :class:`BagError` naming the file and the
-bytes it holds; the file is cut back to its last complete record (so it stays readable up to
-its last complete chunk), no temporary file is left, and ``close()`` then adds nothing.
+bytes it holds. The writer keeps :data:`RESERVE_BYTES` of the disk allocated in a hidden file
+of the bag directory while it writes; on a write error it cuts the file back to its last
+complete chunk, frees the reserve and closes the file there (metadata, summary, footer), so the
+file left behind is a complete MCAP file that every reader opens (rosbags, the mcap library,
+Foxglove), and metadata.yaml counts exactly the messages it holds. ``close()`` then adds
+nothing. :func:`expected_bag_bytes` and :func:`check_room` refuse a run that cannot fit before
+it starts.
 """
 
 from __future__ import annotations
@@ -38,6 +43,33 @@ from . import msgtypes
 from .records import (FIXED_REC, LIBRARY, MCAP_MAGIC, MESSAGE_HEAD_SIZE, NFODD_METADATA_NAME,
                       SAMPLE_PERIOD_NS, BagError, Opcode, lz4, message_index_record,
                       record_bytes, zstd)
+
+
+#: disk space the writer keeps allocated (a hidden file in the bag directory) to close its file
+#: on a full disk: the summary (a chunk index of ~80 + 10 x channels bytes per chunk), the
+#: footer and metadata.yaml of any nfodd run fit in it
+RESERVE_BYTES = 256 * 1024
+RESERVE_NAME = ".nfodd-reserve"
+#: bytes per simulated second of an nfodd run's bag: the shipped scenarios write 3.1-3.4 MB
+#: per simulated second (docs/faults.md); :func:`expected_bag_bytes` takes 4 MB/s
+BAG_BYTES_PER_S = 4_000_000
+
+
+def expected_bag_bytes(duration_s: float) -> int:
+    """An upper estimate of the bytes an nfodd run of ``duration_s`` writes (bag + reserve)."""
+    return int(BAG_BYTES_PER_S * max(0.0, float(duration_s))) + RESERVE_BYTES + 64 * 1024
+
+
+def check_room(path: Union[str, os.PathLike], duration_s: float, option: str = "") -> None:
+    """Raise OSError (one line) if the file system of ``path`` cannot hold a run's bag."""
+    import shutil
+    need = expected_bag_bytes(duration_s)
+    free = shutil.disk_usage(path).free
+    if free < need:
+        where = f"{option} {path}" if option else str(path)
+        raise OSError(errno.ENOSPC, f"{where}: {free / 1e6:.1f} MB free, a {duration_s:g} s "
+                                    f"run's bag needs about {need / 1e6:.1f} MB; free some "
+                                    "space or choose another --out")
 
 
 @dataclass
@@ -105,9 +137,26 @@ class BagWriter:
         self._failed: Optional[BagError] = None
         #: file offsets where a complete record (a chunk: with its message indexes) ends
         self._boundaries: List[int] = []
+        #: closing the file after a write error: a second error is raised as is
+        self._salvaging = False
         # unbuffered: every write reaches the file, so a write error is seen where it happens
         # and the file's size is what was written
         self._f = open(self.mcap_path, "wb", buffering=0)
+        #: per complete chunk: (file offset where it ends, {channel id: (count, first, last)})
+        self._tally: List[Tuple[int, Dict[int, Tuple[int, int, int]]]] = []
+        self._reserve = self.bag_dir / RESERVE_NAME
+        try:
+            fd = os.open(self._reserve, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            try:
+                os.posix_fallocate(fd, 0, RESERVE_BYTES)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            self._reserve.unlink(missing_ok=True)
+            self._f.close()
+            self.mcap_path.unlink(missing_ok=True)
+            raise BagError(f"{self.bag_dir}: no room to start a bag: "
+                           f"{exc.strerror or exc}") from None
         self._write(MCAP_MAGIC)
         self._write_record(Header(profile="ros2", library=LIBRARY))
         self._write_metadata_record(NFODD_METADATA_NAME, self._custom)
@@ -262,6 +311,7 @@ class BagWriter:
             except OSError:  # unbuffered: nothing is lost here
                 pass
             self._write_metadata_yaml(force=True)
+            self._reserve.unlink(missing_ok=True)
 
     def __enter__(self) -> "BagWriter":
         return self
@@ -328,12 +378,20 @@ class BagWriter:
             while view:
                 view = view[self._f.write(view):]
         except OSError as exc:
+            if self._salvaging:
+                raise
             self._fail(exc)
         if complete:
             self._boundaries.append(self._f.tell())
 
     def _fail(self, exc: OSError):
-        """Cut the file back to its last complete record and raise one BagError (once)."""
+        """
+        Close the file at its last complete chunk and raise one BagError (once).
+
+        The file is cut back to the end of its last complete chunk, the reserve freed, and the
+        metadata, summary and footer of the chunks it holds written there (metadata.yaml
+        counts them); if even that fails, the file stays cut at that chunk.
+        """
         if self._failed is None:
             kept = 0
             try:
@@ -343,11 +401,16 @@ class BagWriter:
             except (OSError, ValueError):
                 pass
             what = "disk full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
-            chunks = sum(1 for c in self._chunk_indexes
-                         if c.chunk_start_offset + c.chunk_length <= kept)
+            self._keep_chunks_before(kept)
+            self._reserve.unlink(missing_ok=True)
+            closed = self._close_at(kept)
+            n = len(self._chunk_indexes)
+            how = ("closed there, a complete MCAP file" if closed else
+                   "cut there (no room even for its summary: readable by nfodd's reader)")
             self._failed = BagError(
                 f"{self.mcap_path}: {what} after {kept} bytes written; the bag is kept up to its "
-                f"last complete chunk ({chunks} chunk{'s' if chunks != 1 else ''})")
+                f"last complete chunk ({n} chunk{'s' if n != 1 else ''}, {self._msg_count} "
+                f"messages), {how}")
             self._closed = True
             try:
                 self._f.close()
@@ -355,6 +418,52 @@ class BagWriter:
                 pass
             self._write_metadata_yaml(force=True)
         raise self._failed from None
+
+    def _keep_chunks_before(self, kept: int) -> None:
+        """Forget the chunks (and their messages) that do not end by offset ``kept``."""
+        self._chunk_indexes = [c for c in self._chunk_indexes
+                               if c.chunk_start_offset + c.chunk_length <= kept]
+        self._tally = [(end, t) for end, t in self._tally if end <= kept]
+        self._boundaries = [b for b in self._boundaries if b <= kept]
+        self._metadata_indexes = [m for m in self._metadata_indexes
+                                  if m.offset + m.length <= kept]
+        self._pending, self._extras, self._fbuf = 0, [], {}
+        by_cid = {t.channel_id: t for t in self._topics.values()}
+        for t in by_cid.values():
+            t.count, t.first_ns, t.last_ns = 0, None, None
+        for _, chunk in self._tally:
+            for cid, (n, lo, hi) in chunk.items():
+                t = by_cid[cid]
+                t.count += n
+                t.first_ns = lo if t.first_ns is None else min(t.first_ns, lo)
+                t.last_ns = hi if t.last_ns is None else max(t.last_ns, hi)
+        self._msg_count = sum(t.count for t in by_cid.values())
+        firsts = [t.first_ns for t in by_cid.values() if t.first_ns is not None]
+        lasts = [t.last_ns for t in by_cid.values() if t.last_ns is not None]
+        self._t_min = min(firsts) if firsts else None
+        self._t_max = max(lasts) if lasts else None
+
+    def _close_at(self, kept: int) -> bool:
+        """Write metadata, data end, summary and footer at ``kept``; False if that fails."""
+        self._salvaging = True
+        try:
+            self._f.seek(kept)
+            self._write_metadata_record(NFODD_METADATA_NAME, self._custom)
+            self._write_metadata_record(
+                "rosbag2", {"serialized_metadata": md.serialized_metadata(self._information())})
+            self._write(record_bytes(DataEnd(data_section_crc=0)), complete=False)
+            self._write_summary()
+            if self._fsync:
+                os.fsync(self._f.fileno())
+            return True
+        except (OSError, BagError):
+            try:
+                os.ftruncate(self._f.fileno(), kept)
+            except (OSError, ValueError):
+                pass
+            return False
+        finally:
+            self._salvaging = False
 
     def _write_record(self, rec) -> int:
         data = record_bytes(rec)
@@ -395,12 +504,14 @@ class BagWriter:
         t_start, t_end = int(all_lt.min()), int(all_lt.max())
         by_cid = {t.channel_id: t for t in self._topics.values()}
         index_records: List[Tuple[int, bytes]] = []
+        tally: Dict[int, Tuple[int, int, int]] = {}
         for cid in np.unique(all_ch):
             sel = all_ch == cid
             t = by_cid[int(cid)]
             clt = all_lt[sel]
             t.count += int(clt.size)
             lo, hi = int(clt.min()), int(clt.max())
+            tally[int(cid)] = (int(clt.size), lo, hi)
             t.first_ns = lo if t.first_ns is None else min(t.first_ns, lo)
             t.last_ns = hi if t.last_ns is None else max(t.last_ns, hi)
             if self._message_index:
@@ -411,10 +522,11 @@ class BagWriter:
         self._pending = 0
         self._t_min = t_start if self._t_min is None else min(self._t_min, t_start)
         self._t_max = t_end if self._t_max is None else max(self._t_max, t_end)
-        self._write_chunk(data, t_start, t_end, index_records)
+        self._write_chunk(data, t_start, t_end, index_records, tally)
 
     def _write_chunk(self, data: bytes, t_start: int, t_end: int,
-                     index_records: List[Tuple[int, bytes]]) -> None:
+                     index_records: List[Tuple[int, bytes]],
+                     tally: Optional[Dict[int, Tuple[int, int, int]]] = None) -> None:
         if self.compression == "zstd":
             comp = self._cctx.compress(data)
         elif self.compression == "lz4":
@@ -439,6 +551,7 @@ class BagWriter:
             chunk_length=len(chunk), message_index_offsets=mi_offsets,
             message_index_length=pos - mi_start, compression=self.compression,
             compressed_size=len(comp), uncompressed_size=len(data)))
+        self._tally.append((self._boundaries[-1], tally or {}))
         now = time.monotonic()
         if now - self._last_meta_write >= self._metadata_interval_s:
             self._write_metadata_yaml()

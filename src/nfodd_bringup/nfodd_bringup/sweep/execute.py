@@ -172,8 +172,11 @@ def run_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str]
             old = None
         if old is not None and old != plan.scenario:
             raise SweepError(f"{out} holds a sweep of {old}; choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    prev.write_text(plan.to_json() + "\n")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        prev.write_text(plan.to_json() + "\n")
+    except OSError as exc:  # e.g. a path below a regular file, a read-only directory
+        raise SweepError(f"--out {out}: cannot write there: {exc.strerror or exc}") from None
     journal = Journal(out / JOURNAL)
     if journal.skipped_lines:
         print(f"nfodd sweep: {journal.skipped_lines} torn line(s) in {JOURNAL} skipped (a killed "

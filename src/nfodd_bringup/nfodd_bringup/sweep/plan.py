@@ -87,8 +87,16 @@ def resolve_key(key: str, known: Optional[Mapping[str, set]] = None) -> Tuple[st
 
 def parse_set(text: str, known: Optional[Mapping[str, set]] = None
               ) -> Tuple[str, List[Any]]:
-    """``key=v1,v2`` -> ("node.param", [v1, v2]); values are YAML scalars as in ``-p k:=v``."""
+    """
+    ``key=v1,v2`` -> ("node.param", [v1, v2]).
+
+    Each value is read as ``ros2 run ... -p key:=value`` reads it (rcl_yaml_param_parser:
+    :mod:`nfodd_bringup.ros_yaml`): ``4e-3`` a double, ``6`` an integer, ``true`` a bool,
+    ``prbs`` and ``'6'`` strings.
+    """
     import yaml
+
+    from ..ros_yaml import load
     key, eq, vals = text.partition("=")
     key = key.strip()
     if not eq or not key:
@@ -100,9 +108,9 @@ def parse_set(text: str, known: Optional[Mapping[str, set]] = None
         if not v:
             raise SweepError(f"--set {text}: empty value")
         try:
-            parsed = yaml.safe_load(v)
+            parsed = load(v)
         except yaml.YAMLError:
-            parsed = v
+            raise SweepError(f"--set {text}: '{v}' is not a YAML scalar") from None
         if isinstance(parsed, (dict, list)) or parsed is None:
             raise SweepError(f"--set {text}: '{v}' is not a scalar value")
         values.append(parsed)

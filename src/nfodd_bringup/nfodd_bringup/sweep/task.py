@@ -3,9 +3,12 @@ One run of a sweep, executed on a Dask worker: :func:`run_one` turns a task into
 
 A worker imports this module by its path (Dask pickles :func:`run_one` and
 :func:`check_worker` by reference), so a worker must run in the nfodd environment. A run that
-raises is a ``failed`` row with the error in one line; one whose signals or metrics are not
-finite, or whose slider touches the disk after take-off, is a ``diverged`` row with the reason
-(:func:`divergence_reasons`). Neither raises here.
+raises is a ``failed`` row with the error in one line. A run that finished is judged by the
+run verdict (:func:`nfodd_bringup.verdict.judge`, what ``nfodd run`` exits with): a fault
+(supervisor not ok at the end, contact after take-off, no take-off) is a ``diverged`` row, a
+degraded run (AIC off or frozen at the end, flying height away from its setpoint) a
+``degraded`` row, each with the verdict's lines; on top, a run whose signals or metrics are not
+finite is ``diverged`` (:func:`divergence_reasons`). Neither raises here.
 """
 
 from __future__ import annotations
@@ -67,6 +70,24 @@ def divergence_reasons(scn, result, metrics: Mapping[str, Any], extra: Mapping[s
     return out
 
 
+def _status(outcome, reasons: List[str]):
+    """
+    (status, error) of a finished run from its verdict and its divergence reasons.
+
+    Non-finite signals, contact after take-off or a fault verdict: diverged; a degraded
+    verdict (an AIC that switched itself off leaves metrics such as the convergence time
+    undefined): degraded, its causes first; a non-finite metric of an ok verdict: diverged.
+    """
+    hard = [r for r in reasons if r.startswith(("non-finite", "contact"))]
+    if hard or outcome.status == "fault":
+        return STATUS_DIVERGED, "; ".join(outcome.reasons + reasons)
+    if outcome.status == "degraded":
+        return STATUS_DEGRADED, "; ".join(outcome.reasons + reasons)
+    if reasons:
+        return STATUS_DIVERGED, "; ".join(reasons)
+    return STATUS_OK, ""
+
+
 def _run_extras(result) -> Dict[str, float]:
     import numpy as np
 
@@ -119,32 +140,23 @@ def run_one(task: Mapping[str, Any]) -> dict:
         import numpy as np
 
         from ..inprocess import run_inprocess
-        from ..metrics import compute_metrics
         from ..scenarios import Scenario
+        from ..verdict import judge, record_from_result
         scn = Scenario.from_json(task["scenario_json"])
         _inject_failure(row)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             with np.errstate(all="warn"):
                 result = run_inprocess(scn)
-                metrics = compute_metrics(scn.metrics_spec(), result.signals)
+                outcome = judge(scn.analysis_spec(), record_from_result(result))
+        metrics = outcome.metrics
         extra = _run_extras(result)
         reasons = divergence_reasons(scn, result, metrics, extra)
         if task.get("bag_dir"):
             _write_bag(result, Path(task["bag_dir"]))
             row["bag"] = task["bag_dir"]
-        from ..metrics import aic_switched_off
-        off = aic_switched_off(result.stats.get("controller_guard_events", ()))
-        # an AIC that switched itself off leaves metrics such as the convergence time
-        # undefined: that run is degraded (the cause first), unless its signals went
-        # non-finite or the head touched the disk (diverged whatever the AIC did)
-        hard = [r for r in reasons if r.startswith(("non-finite", "contact"))]
-        if hard or (reasons and not off):
-            row["status"], row["error"] = STATUS_DIVERGED, "; ".join(reasons)
-        elif off:
-            row["status"], row["error"] = STATUS_DEGRADED, "; ".join([off, *reasons])
-        else:
-            row["status"], row["error"] = STATUS_OK, ""
+        row["status"], row["error"] = _status(outcome, reasons)
+        row["verdict"] = outcome.status
         row.update({k: float(v) for k, v in metrics.items()
                     if not k.startswith("_") and isinstance(v, (int, float))})
         row.update(extra)
@@ -182,6 +194,6 @@ def _write_bag(result, bag_dir: Path) -> None:
 def check_worker() -> str:
     """Run on each worker before the sweep: the nfodd packages import there."""
     from ..inprocess import run_inprocess
-    from ..metrics import compute_metrics
-    assert callable(run_inprocess) and callable(compute_metrics)
+    from ..verdict import judge
+    assert callable(run_inprocess) and callable(judge)
     return f"{socket.gethostname()} python {sys.version.split()[0]}"
