@@ -191,25 +191,42 @@ def test_inprocess_run_stopped_by_a_signal_closes_the_bag(tmp_path, sig):
 
 # ------------------------------------------------------------------------------ disk full
 def test_graph_recorder_on_a_full_disk_is_one_line_and_the_bag_stays_readable(tmp_path):
+    """The disk fills during a graph run (another program takes the space at 25 %): the
+    recorder closes a complete bag of what fitted, the run exits 2 with one line after the JSON
+    of that bag is written."""
     pytest.importorskip("rclpy")
+    from test_verdict import _assert_complete_bag, _fill
     disk = tmp_path / "disk"
-    mount_tmpfs(disk, "1m")
+    mount_tmpfs(disk, "40m")
     try:
         out, js = disk / "o", tmp_path / "m.json"
-        p = _nfodd("run", "flying-height-1650", "--duration", "5", "--backend", "graph",
-                   "--out", out, "--json", js, "--no-report")
-        assert p.returncode == 2, p.stderr
-        assert "Traceback" not in p.stderr
-        errors = [ln for ln in p.stderr.splitlines() if ln.startswith("nfodd: error: ")]
-        assert len(errors) == 1, p.stderr
+        p = subprocess.Popen([sys.executable, str(NFODD), "run", "flying-height-1650",
+                              "--duration", "5", "--backend", "graph", "--out", str(out),
+                              "--json", str(js), "--no-report"], stdin=subprocess.DEVNULL,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            seen = []
+            for line in p.stderr:
+                seen.append(line)
+                if line.startswith("graph: 25%"):
+                    break
+            assert p.poll() is None, "".join(seen)
+            _fill(disk, 1024 * 1024)
+            _, err = p.communicate(timeout=900)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        err = "".join(seen) + err
+        assert p.returncode == 2, err
+        assert "Traceback" not in err
+        errors = [ln for ln in err.splitlines() if ln.startswith("nfodd: error: ")]
+        assert len(errors) == 1, err
         mcap = out / "bag" / "bag_0.mcap"
-        size = mcap.stat().st_size
-        assert f"recorder: {mcap}: disk full after {size} bytes written" in errors[0]
-        assert "partial bag kept at" in errors[0]
-        assert sorted(x.name for x in (out / "bag").iterdir()) == ["bag_0.mcap", "metadata.yaml"]
+        assert f"recorder: {mcap}: disk full after " in errors[0], errors[0]
+        assert "a complete MCAP file" in errors[0] and "partial bag kept at" in errors[0]
+        counts = _assert_complete_bag(out / "bag")
+        assert 0 < counts[T.PZT_DRIVE] < C.samples(5.0)
         data = read_bag(out / "bag")
-        n = len(data.float64[T.PZT_DRIVE])
-        assert 0 < n < C.samples(5.0)
         assert np.all(np.isfinite(data.float64[T.PLANT_FLYING_HEIGHT_NM]))
         # the metrics of what the bag holds were written before the exit
         m = json.loads(js.read_text())["metrics"]

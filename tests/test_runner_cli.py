@@ -481,7 +481,8 @@ def test_cli_subprocess_one_line_no_traceback(tmp_path):
     assert "Traceback" not in p.stderr + p.stdout
 
 
-def test_cli_disk_full_is_one_line_and_the_bag_stays_readable(tmp_path, capsys):
+def test_cli_refuses_a_run_whose_bag_cannot_fit(tmp_path, capsys):
+    """A 2 MB disk for a 5 s run (about 17 MB of bag): one line before anything runs."""
     import subprocess
     disk = tmp_path / "disk"
     mount_tmpfs(disk, "2m")
@@ -493,19 +494,10 @@ def test_cli_disk_full_is_one_line_and_the_bag_stays_readable(tmp_path, capsys):
         assert rc == 2
         assert "Traceback" not in cap.err + cap.out
         errors = [ln for ln in cap.err.splitlines() if "error" in ln.lower()]
-        assert len(errors) == 1 and errors[0].startswith("nfodd: error: "), cap.err
-        mcap = out / "bag" / "bag_0.mcap"
-        size = mcap.stat().st_size
-        assert str(mcap) in errors[0] and f"after {size} bytes written" in errors[0]
-        assert "disk full" in errors[0]
-        assert sorted(p.name for p in (out / "bag").iterdir()) == ["bag_0.mcap", "metadata.yaml"]
-        data = read_bag(out / "bag")
-        assert data.truncated
-        n = len(data.float64[T.PZT_DRIVE])
-        assert 0 < n < C.samples(5.0)
-        ref = run_inprocess(load_scenario("flying-height-1650", duration_s=n * TS))
-        for t in (T.PZT_DRIVE, T.PLANT_FLYING_HEIGHT_NM):
-            assert np.array_equal(data.float64[t], ref.signals[t][:n]), t
+        assert len(errors) == 1 and errors[0].startswith(f"nfodd: error: --out {out}: "), cap.err
+        assert "MB free, a 5 s run's bag needs about 20." in errors[0], errors[0]
+        assert not (out / "bag").exists()
+        assert "in-process:" not in cap.err  # refused before the run
     finally:
         subprocess.run(["umount", str(disk)], check=False)
 

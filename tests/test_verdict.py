@@ -330,6 +330,20 @@ def test_a_dropout_after_convergence_does_not_restart_it():
     assert flagged["ldv_invalid_samples"] == 4.0
 
 
+def test_real_dropouts_do_not_restart_the_convergence():
+    """flying-height-1650 seed 5, 30 s: at the setpoint 0.09 s after switch-on; counted with
+    the LDV's invalid samples (held readings) its convergence restarted at 26.9 s."""
+    from nfodd_bringup.inprocess import run_inprocess
+    from nfodd_bringup.metrics import compute_metrics
+    scn = load_scenario("flying-height-1650", seed=5, duration_s=30.0)
+    r = run_inprocess(scn)
+    spec = scn.analysis_spec()
+    m = compute_metrics(spec, r.signals)
+    blind = compute_metrics(spec, {k: v for k, v in r.signals.items() if k != T.LDV_VALIDITY})
+    assert m["convergence_time_s"] < 0.2 and blind["convergence_time_s"] > 10.0
+    assert m["ldv_invalid_samples"] > 0
+
+
 def test_a_dropout_in_the_tracking_window_is_not_its_peak():
     spec = load_scenario("tracking", duration_s=3.0).analysis_spec()
     from nfodd_bringup.metrics import compute_metrics
@@ -344,3 +358,252 @@ def test_a_dropout_in_the_tracking_window_is_not_its_peak():
     unflagged = compute_metrics(spec, {T.AIC_SYSTEM_ERROR_NM: e})
     assert flagged["tracking_error_peak_nm"] == pytest.approx(30.0, rel=1e-3)
     assert unflagged["tracking_error_peak_nm"] == 250.0
+
+
+# ------------------------------------------------------------------------------ grammar
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+RUN_KEYS = ("scenario", "seed", "duration_s", "require_recorder", "run_id",
+            "input_lost_grace_s", "use_sim_time")
+
+
+def _float_forms(x: float):
+    """Texts that ROS 2's parser reads as the double ``x`` (C strtod; a subnormal ``x`` is a
+    string to it: ERANGE)."""
+    r = repr(x)
+    forms = [r, format(x, ".17e"), format(x, ".17E"), format(x, ".17g")]
+    if not r.startswith("-"):
+        forms.append("+" + r)
+    if r.startswith("0."):
+        forms.append(r[1:])  # .004
+    return st.sampled_from(forms)
+
+
+def _int_forms(n: int):
+    """Texts that ROS 2's parser reads as the integer ``n`` (by C's strtoll, base 0)."""
+    sign = "-" if n < 0 else ""
+    m = abs(n)
+    forms = [str(n), f"{sign}{m:#x}", f"{sign}{m:#X}".replace("0X", "0x")]
+    if m:
+        forms.append(f"{sign}0{m:o}")  # C octal
+    if n >= 0:
+        forms.append(f"+{n}")
+    return st.sampled_from(forms)
+
+
+def _typo(key: str):
+    """A misspelling of ``key`` that is no valid key."""
+    def mutate(i_c):
+        i, c = i_c
+        i %= len(key)
+        return key[:i] + c + key[i + 1:], key[:i] + key[i + 1:], key[:i] + c + key[i:]
+    return (st.tuples(st.integers(0, 30), st.sampled_from("aeiorstnx_"))
+            .map(mutate).flatmap(st.sampled_from)
+            .filter(lambda k: k not in RUN_KEYS and k))
+
+
+# (key, section, valid?, value text, expected value, the words the error line must have)
+def _alpha_cases():
+    ok = st.floats(0.0, 2.0, allow_nan=False, allow_subnormal=False).flatmap(
+        lambda x: _float_forms(x).map(lambda t: ("controller_alpha", "ctrl", True, t, x)))
+    out_of_range = st.floats(2.0, 1e300, exclude_min=True, allow_subnormal=False).flatmap(
+        lambda x: _float_forms(x).map(lambda t: ("controller_alpha", "ctrl", False, t, None)))
+    wrong_type = st.sampled_from(["'0.004'", '"4e-3"', "true", "yes", "null", "~", "prbs",
+                                  "[0.1, 0.2]", "{a: 1}", "1_000.0", "1e999", ".nan", "-.inf",
+                                  "0b1", "1:30", "", "4e-320"]).map(
+        lambda t: ("controller_alpha", "ctrl", False, t, None))
+    return st.one_of(ok, out_of_range, wrong_type)
+
+
+def _orders_cases():
+    ok = st.integers(0, 40).flatmap(
+        lambda n: _int_forms(n).map(lambda t: ("harmonic_orders", "ctrl", True, t, n)))
+    bad = st.one_of(st.integers(41, 10 ** 6), st.integers(-10 ** 6, -1)).flatmap(
+        lambda n: _int_forms(n).map(lambda t: ("harmonic_orders", "ctrl", False, t, None)))
+    as_double = st.sampled_from(["6.0", "6e0", "0x6p0", "6.", "'6'", "true"]).map(
+        lambda t: ("harmonic_orders", "ctrl", False, t, None))
+    return st.one_of(ok, bad, as_double)
+
+
+def _duration_cases():
+    ok = st.floats(0.001, 600.0, allow_subnormal=False).flatmap(
+        lambda x: _float_forms(x).map(lambda t: ("duration_s", "run", True, t, x)))
+    bad = st.one_of(st.floats(600.0, 1e12, exclude_min=True), st.floats(-1e9, -1e-9),
+                    st.floats(1e-12, 4e-5)).flatmap(
+        lambda x: _float_forms(x).map(lambda t: ("duration_s", "run", False, t, None)))
+    typo = _typo("duration_s").map(lambda k: (k, "run", False, "3", None))
+    return st.one_of(ok, bad, typo)
+
+
+CASES = st.one_of(_alpha_cases(), _orders_cases(), _duration_cases())
+
+
+def _document(key, section, text):
+    run = f"    {key}: {text}\n" if section == "run" else ""
+    ctrl = f"    {key}: {text}\n" if section == "ctrl" else ""
+    return ("/**:\n  ros__parameters:\n    scenario: grammar\n    seed: 1\n" + run
+            + "/nfodd/inverse_controller:\n  ros__parameters:\n    mode: flying_height\n" + ctrl)
+
+
+@settings(derandomize=True, database=None, max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(case=CASES)
+def test_scenario_file_grammar_valid_loads_invalid_is_one_line(tmp_path, capsys, case):
+    from nfodd_bringup import cli
+    from nfodd_bringup.inprocess import build_stages
+    key, section, valid, text, value = case
+    f = tmp_path / "g.yaml"
+    f.write_text(_document(key, section, text))
+    if valid:
+        scn = load_scenario(str(f))
+        got = scn.duration_s if key == "duration_s" else scn.controller[key]
+        assert got == value and type(got) is type(value), (text, got)
+        build_stages(scn)  # every node accepts it
+        return
+    rc = cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report"])
+    err = capsys.readouterr().err
+    assert rc == 2, (text, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("nfodd: error: "), (text, err)
+    assert f"'{key}'" in lines[0], (text, lines[0])
+
+
+@settings(derandomize=True, database=None, max_examples=100, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(case=st.one_of(_alpha_cases(), _orders_cases()))
+def test_set_grammar_valid_is_the_value_invalid_is_one_line(tmp_path, capsys, case):
+    from nfodd_bringup import cli
+    from nfodd_bringup.sweep.plan import SweepError, parse_set, plan_sweep
+    key, _, valid, text, value = case
+    arg = f"inverse_controller.{key}={text}"
+    if valid and "," not in text:
+        name, (got,) = parse_set(arg)
+        assert got == value and type(got) is type(value), (text, got)
+        plan_sweep("tracking", [1], [arg], duration_s=0.01)  # every node accepts it
+        return
+    if valid:
+        return
+    try:
+        name, values = parse_set(arg)
+    except SweepError:
+        pass
+    rc = cli.main(["sweep", "tracking", "--seeds", "1", "--duration", "0.01", "--set", arg,
+                   "--out", str(tmp_path / "sw"), "--no-report"])
+    err = capsys.readouterr().err
+    assert rc == 2, (text, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("nfodd: error: "), (text, err)
+    assert key in lines[0], (text, lines[0])
+
+
+# ------------------------------------------------------------------------------ disk full
+def _fill(disk: Path, leave_bytes: int) -> None:
+    """Fill the file system of ``disk`` but ``leave_bytes`` (another program filling it)."""
+    import os
+    import shutil
+    free = shutil.disk_usage(disk).free
+    with open(disk / "filler", "wb") as f:
+        f.write(b"\0" * max(0, free - leave_bytes))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _assert_complete_bag(bag_dir: Path) -> dict:
+    """Every reader opens the bag, and metadata.yaml counts what the file holds."""
+    import yaml
+    from rosbags.rosbag2 import Reader
+    from nfodd_bringup.bag import read_bag
+    assert sorted(x.name for x in bag_dir.iterdir()) == ["bag_0.mcap", "metadata.yaml"]
+    meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    claimed = {t["topic_metadata"]["name"]: t["message_count"]
+               for t in meta["topics_with_message_count"]}
+    seen = dict.fromkeys(claimed, 0)
+    with Reader(bag_dir) as r:  # rosbags: needs the summary and footer of a complete file
+        for con, _, _ in r.messages():
+            seen[con.topic] += 1
+    assert seen == claimed and meta["message_count"] == sum(seen.values())
+    data = read_bag(bag_dir)  # the project's reader: the same, no truncation
+    assert not data.truncated and not data.warnings
+    assert {t: data.message_counts.get(t, 0) for t in claimed} == claimed
+    return claimed
+
+
+def test_disk_full_during_an_inprocess_run(tmp_path):
+    """The disk fills while the run simulates (the process stopped meanwhile, so the filling
+    happens before the bag is written): one line, exit 2, a complete bag of what fitted, the
+    run's metrics in the JSON."""
+    from conditions import mount_tmpfs
+    disk = tmp_path / "disk"
+    mount_tmpfs(disk, "30m")
+    try:
+        out, js = disk / "o", tmp_path / "m.json"
+        p = subprocess.Popen([sys.executable, str(NFODD), "run", "flying-height-1650",
+                              "--duration", "5", "--out", str(out), "--json", str(js),
+                              "--no-report"], stdin=subprocess.DEVNULL,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            seen = []
+            for line in p.stderr:
+                seen.append(line)
+                if line.startswith("in-process: 25%"):
+                    break
+            p.send_signal(signal.SIGSTOP)
+            _fill(disk, 2 * 1024 * 1024)
+            p.send_signal(signal.SIGCONT)
+            _, err = p.communicate(timeout=600)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        err = "".join(seen) + err
+        assert p.returncode == 2, err
+        assert "Traceback" not in err
+        errors = [ln for ln in err.splitlines() if "error" in ln.lower()]
+        assert len(errors) == 1, err
+        mcap = out / "bag" / "bag_0.mcap"
+        assert errors[0].startswith(f"nfodd: error: {mcap}: disk full after "), errors[0]
+        assert "closed there, a complete MCAP file" in errors[0]
+        assert f"the run's metrics are in {js}" in errors[0]
+        counts = _assert_complete_bag(out / "bag")
+        n = counts[T.PZT_DRIVE]
+        assert 0 < n < C.samples(5.0)
+        doc = json.loads(js.read_text())  # the whole run's metrics, from memory
+        assert doc["verdict"]["status"] == "ok" and "supervisor_final_state" in doc["metrics"]
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def test_writer_on_a_fake_full_disk_closes_a_complete_file(tmp_path):
+    """A file system that refuses writes past a budget, freed by the writer's reserve."""
+    import errno
+    from nfodd_bringup.bag import BagError, BagWriter
+    from nfodd_bringup.bag import writer as W
+
+    class FullDisk:
+        def __init__(self, f, budget):
+            self.f, self.budget = f, budget
+
+        def write(self, b):
+            reserve = (tmp_path / "bag" / W.RESERVE_NAME).exists()
+            room = self.budget + (0 if reserve else W.RESERVE_BYTES) - self.f.tell()
+            if room <= 0:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.f.write(bytes(b[:room]))
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+    w = BagWriter(tmp_path / "bag", chunk_size=64 * 1024)
+    w._f = FullDisk(w._f, 300_000)
+    x = np.arange(C.samples(2.0), dtype=float)
+    with pytest.raises(BagError) as e:
+        for k in range(0, x.size, 1000):
+            w.write_float64_block(k, {T.PZT_DRIVE: x[k:k + 1000], T.LDV_SLIDER_NM: -x[k:k + 1000]})
+        w.close()
+    assert "disk full after " in str(e.value) and "a complete MCAP file" in str(e.value)
+    w.close()  # adds nothing
+    counts = _assert_complete_bag(tmp_path / "bag")
+    assert 0 < counts[T.PZT_DRIVE] == counts[T.LDV_SLIDER_NM] < x.size
+    from nfodd_bringup.bag import read_bag
+    got = read_bag(tmp_path / "bag").float64[T.PZT_DRIVE]
+    np.testing.assert_array_equal(got, x[:got.size])
