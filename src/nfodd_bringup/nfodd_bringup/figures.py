@@ -103,6 +103,8 @@ def pyplot():
     import matplotlib
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
+    # tick labels say the value itself, never "+8e2" beside the axis
+    plt.rcParams["axes.formatter.useoffset"] = False
     return plt
 
 
@@ -126,6 +128,76 @@ def _plot_series(ax, y, label=None, window=None, unit_scale=1.0, **kw):
 
 def _has(data, *topics) -> bool:
     return all(t in data.float64 and len(data.float64[t]) > 0 for t in topics)
+
+
+def _runs(mask: np.ndarray) -> List[Tuple[int, int]]:
+    """[start, end) index pairs of the True runs of a boolean array."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[0::2].tolist(), d[1::2].tolist()))
+
+
+#: The LDV validity mask's bits (topics.LDV_VALIDITY), as the caption names them.
+_VALIDITY_BITS = ((1, "disk dropout"), (2, "disk clipped"), (4, "slider dropout"),
+                  (8, "slider clipped"))
+
+
+def _validity_text(mask: float) -> str:
+    m = int(mask)
+    return "+".join(name for bit, name in _VALIDITY_BITS if m & bit) or f"mask {m}"
+
+
+def mark_events(ax, data, metrics, window: Optional[Window] = None) -> List[str]:
+    """
+    Mark on ``ax`` (time axis in s) the events a reader sees in a signal and would ask about.
+
+    LDV samples flagged invalid (dropout or clipped: the AIC adapts nothing on them, the preview
+    bridges them) as grey bands, each AIC divergence-guard action as a purple line, each safety
+    supervisor retract or reload as a red line. Each kind enters the legend once. Returns the
+    kinds marked, for the caption.
+    """
+    a, b = window if window is not None else (-math.inf, math.inf)
+    kinds: List[str] = []
+    if _has(data, T.LDV_VALIDITY):
+        mask = np.nan_to_num(data.float64[T.LDV_VALIDITY], nan=0.0)
+        runs = [(i, j) for i, j in _runs(mask != 0) if a <= i * TS <= b or a <= j * TS <= b]
+        lo, hi = ax.get_xlim()
+        for n, (i, j) in enumerate(runs[:200]):
+            label = "LDV sample invalid (dropout/clipped)" if n == 0 else None
+            if (j - i) * TS < 0.003 * (hi - lo):
+                # narrower than a pixel column at this scale: a line, so it stays visible
+                ax.axvline(i * TS, color="0.4", lw=1.2, alpha=0.7, label=label)
+            else:
+                ax.axvspan(i * TS, j * TS, color="0.45", alpha=0.35, lw=0, label=label)
+        if runs:
+            kinds.append("grey: LDV samples flagged invalid ("
+                         + ", ".join(f"{i * TS:.4f} s {_validity_text(mask[i])}"
+                                     for i, _ in runs[:6])
+                         + (" ..." if len(runs) > 6 else "")
+                         + "; the AIC adapts nothing on them)")
+    acts = [x for x in (metrics.get("aic_guard_actions") or [])
+            if isinstance(x, dict) and x.get("action") != "initial" and a <= x["t_s"] <= b]
+    for n, x in enumerate(acts):
+        ax.axvline(x["t_s"], color="tab:purple", lw=0.9, ls="-.",
+                   label="AIC guard action" if n == 0 else None)
+    if acts:
+        kinds.append("purple: AIC divergence-guard actions ("
+                     + "; ".join(f"{x['t_s']:.3f} s {x['loop']} {x['action']}" for x in acts[:4])
+                     + (" ..." if len(acts) > 4 else "") + ")")
+    sup = [x for x in (metrics.get("supervisor_transitions") or [])
+           if isinstance(x, dict) and x.get("state") in ("retracting", "reloading")
+           and a <= x["t_s"] <= b]
+    for n, x in enumerate(sup):
+        ax.axvline(x["t_s"], color="tab:red", lw=0.9, ls="-",
+                   label="supervisor retract / reload" if n == 0 else None)
+    if sup:
+        kinds.append("red: safety supervisor "
+                     + "; ".join(f"{x['state']} at {x['t_s']:.4f} s" for x in sup[:4]))
+    return kinds
+
+
+def _with_events(caption: str, kinds: List[str]) -> str:
+    return caption + (" Marked: " + "; ".join(kinds) + "." if kinds else "")
 
 
 def _save(fig, out_dir: Path, fname: str, caption: str, note: Optional[str] = None) -> Drawn:
@@ -211,7 +283,7 @@ def hysteresis_loops(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
                  "against the input without compensation and with AIC.")
 
 
-def _tracking_panels(data, spec: AnalysisSpec, window: Optional[Window], fname: str,
+def _tracking_panels(data, spec: AnalysisSpec, metrics, window: Optional[Window], fname: str,
                      caption: str, title: str, out_dir: Path) -> Drawn:
     panels = [(T.LDV_SLIDER_NM, "(a) pickup head displacement (um)", 1e-3),
               (T.LDV_DISK_NM, "(b) disk deformation (um)", 1e-3),
@@ -219,6 +291,7 @@ def _tracking_panels(data, spec: AnalysisSpec, window: Optional[Window], fname: 
     panels = [p for p in panels if _has(data, p[0])]
     if not panels:
         return Drawn(note=f"{fname}: needs the LDV and system-error topics")
+    kinds: List[str] = []
     plt = pyplot()
     fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.4 * len(panels) + 0.6), sharex=True,
                              squeeze=False)
@@ -231,15 +304,18 @@ def _tracking_panels(data, spec: AnalysisSpec, window: Optional[Window], fname: 
                 ax.axhline(lvl, color="r", lw=0.6, ls="--")
         if window is None:
             ax.axvline(spec.control_start_s, color="k", lw=0.6, ls=":")
+        kinds = mark_events(ax, data, metrics, window)
+    if kinds:
+        axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, out_dir, fname, caption)
+    return _save(fig, out_dir, fname, _with_events(caption, kinds))
 
 
 def tracking_run(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
     """Fig. 9: head, disk and tracking error over the whole run."""
-    return _tracking_panels(data, spec, None, "fig09_tracking.png",
+    return _tracking_panels(data, spec, metrics, None, "fig09_tracking.png",
                             "Tracking the disk deformation over the run (dotted: control on; "
                             "dashed: the paper's ±50 nm).",
                             "Pickup head tracks disk deformation - paper fig. 9", out_dir)
@@ -248,7 +324,8 @@ def tracking_run(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
 def tracking_zoom(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
     """Fig. 10: the same over the tracking zoom (default: the tracking window)."""
     a, b = spec.tracking_zoom()
-    return _tracking_panels(data, spec, (a, b), "fig10_tracking_zoom.png", f"Zoom {a:g}-{b:g} s.",
+    return _tracking_panels(data, spec, metrics, (a, b), "fig10_tracking_zoom.png",
+                            f"Zoom {a:g}-{b:g} s.",
                             f"Enlarged view {a:g}-{b:g} s - paper fig. 10", out_dir)
 
 
@@ -309,9 +386,12 @@ def flying_height_control(data, spec: AnalysisSpec, metrics, out_dir: Path) -> D
         ax.axvline(ctrl + ct, color="g", lw=0.8, ls=":", label=f"converged {ctrl + ct:.2f} s")
     elif "convergence_time_s" in metrics:
         ax.plot([], [], " ", label="not converged")
-    for (a, b) in (bw, aw):
-        ax.axvspan(a, b, color="orange", alpha=0.25)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.set_xlim(0.0, len(y) * TS)
+    ax.axvspan(*bw, color="orange", alpha=0.35, label=f"'before' window {bw[0]:g}-{bw[1]:g} s")
+    ax.axvspan(*aw, color="tab:cyan", alpha=0.35, label=f"'after' window {aw[0]:g}-{aw[1]:g} s")
+    kinds = mark_events(ax, data, metrics)
+    # below the axes: inside, the legend covered the 'after' window
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=4, frameon=False)
     ax.set_title(f"(a) control history, setpoint {sp:g} nm")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("flying height (nm)")
@@ -327,8 +407,9 @@ def flying_height_control(data, spec: AnalysisSpec, metrics, out_dir: Path) -> D
         a2.grid(alpha=0.3)
     fig.suptitle(f"Flying-height control{_paper_suffix(spec)}")
     fig.tight_layout()
-    return _save(fig, out_dir, flying_height_file(spec),
-                 "Flying-height control history with the before/after windows enlarged.")
+    return _save(fig, out_dir, flying_height_file(spec), _with_events(
+        "Flying-height control history (LDV flying height) with the before/after windows "
+        "enlarged below.", kinds))
 
 
 def bode_model(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
@@ -356,13 +437,13 @@ def bode_model(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
             note = f"Bode plot: custom_data true_plant_frd unreadable ({type(e).__name__})"
     else:
         note = "Bode plot: true plant response not in the bag (custom_data true_plant_frd)"
-    a1.set_ylabel("magnitude (dB)")
+    a1.set_ylabel("magnitude (dB re 1 um/um)")
     a2.set_ylabel("phase (deg)")
     a2.set_xlabel("frequency (Hz)")
     a1.legend(fontsize=8)
     a1.grid(alpha=0.3, which="both")
     a2.grid(alpha=0.3, which="both")
-    a1.set_title("Identified model P^ vs true plant")
+    a1.set_title(r"Identified model $\hat{P}$ vs true plant $P$ (PZT drive to LDV slider)")
     fig.tight_layout()
     return _save(fig, out_dir, "fig_bode_model.png", "Frequency response of the last identified "
                  "model" + (" against the true plant." if frd and note is None else "."), note)
@@ -380,7 +461,12 @@ def model_error(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
     _plot_series(axes[0, 0], me)
     axes[0, 0].set_ylabel("model error e(k) (nm)")
     axes[0, 0].grid(alpha=0.3)
-    axes[0, 0].set_title("Modelling error")
+    axes[0, 0].set_title(r"Modelling error $e = d - \hat{y}$")
+    kinds = []
+    for ax in axes[:, 0]:
+        kinds = mark_events(ax, data, metrics)
+    if kinds:
+        axes[0, 0].legend(fontsize=7, loc="upper right")
     if two:
         sl = data.float64[T.LDV_SLIDER_NM]
         n = min(me.size, sl.size)
@@ -396,8 +482,9 @@ def model_error(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
         axes[1, 0].grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
-    return _save(fig, out_dir, "fig_model_error.png", "Modelling error over time (and its power "
-                 "relative to the slider's variation in 50 ms blocks).")
+    return _save(fig, out_dir, "fig_model_error.png", _with_events(
+        "Modelling error over time (and its power relative to the slider's variation in 50 ms "
+        "blocks).", kinds))
 
 
 def controller_weights(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Drawn:
@@ -415,14 +502,14 @@ def controller_weights(data, spec: AnalysisSpec, metrics, out_dir: Path) -> Draw
                    vmax=lim, extent=(tk[0], tk[-1] if tk.size > 1 else tk[0] + TS, -0.5,
                                      W.shape[1] - 0.5), interpolation="nearest")
     fig.colorbar(im, ax=[a1, a2], label="weight (um/um)", fraction=0.04, pad=0.02)
-    a1.set_ylabel("tap")
+    a1.set_ylabel("tap (delay, samples of 100 us)")
     a1.set_title("Controller weights over time")
     final = np.nan_to_num(W[-1])
     for i in sorted(np.argsort(-np.abs(final))[:5]):
         a2.plot(tk, W[:, i], lw=0.8, label=f"tap {i}")
     a2.legend(fontsize=8, ncol=5)
     a2.set_xlabel("time (s)")
-    a2.set_ylabel("weight")
+    a2.set_ylabel("weight (um/um)")
     a2.grid(alpha=0.3)
     return _save(fig, out_dir, "fig_controller_weights.png", "Controller weights (heat map; the "
                  "five largest final taps below).")

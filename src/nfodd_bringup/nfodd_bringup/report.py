@@ -140,12 +140,18 @@ def fmt_metric(key: str, v) -> str:
     if key == "aic_guard_actions":
         return "; ".join(f"{a['t_s']:.4f} s: {a['loop']} {a['action']}" for a in v) \
             if v else "none"
-    if key == "setpoint_changes" and isinstance(v, float) and math.isfinite(v):
-        return f"{v:.0f}"
-    if key in ("contact_samples", "contact_samples_after_takeoff") and isinstance(v, float) \
-            and math.isfinite(v):
+    if is_count_key(key) and isinstance(v, float) and math.isfinite(v) and v.is_integer():
         return f"{v:.0f}"
     return fmt(v)
+
+
+#: Metrics that count (samples, changes, reloads, actions): printed as integers, "7" not "7.00".
+COUNT_KEYS = ("setpoint_changes", "supervisor_reloads", "aic_guard_actions")
+
+
+def is_count_key(key: str) -> bool:
+    """Return whether a metric key names a count (``*_samples`` and :data:`COUNT_KEYS`)."""
+    return key in COUNT_KEYS or key.endswith("_samples") or key.endswith("_count")
 
 
 def metrics_rows(spec: AnalysisSpec, metrics: Mapping, extra: Optional[Mapping] = None
@@ -217,8 +223,62 @@ font-size:.92em}th{background:#f3f3f3}td.num{text-align:right;font-variant-numer
 .warn{background:#fff4e5;border-left:4px solid #f0a020;padding:.4em .8em;margin:.3em 0}
 figure{margin:1.2em 0}figure img{max-width:100%;border:1px solid #eee}\
 figcaption{color:#555;font-size:.9em}
-pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.85em}
+pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.85em;max-height:30em}
+.scroll{overflow-x:auto;max-width:100%}.scroll table{margin:0}
+details{margin:.4em 0}summary{cursor:pointer;color:#333}
+details pre{white-space:pre-wrap;overflow-wrap:anywhere}
+td.val{max-width:60em;overflow-wrap:anywhere}
+.grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(480px,1fr));gap:0 1.2em}
 """
+
+
+def scroll(table_html: str) -> str:
+    """Wrap a table so that a table wider than the page scrolls sideways instead of overflowing."""
+    return f"<div class='scroll'>{table_html}</div>"
+
+
+def _json_shape(v) -> Optional[str]:
+    """Describe a JSON object or array in one line ("keys a, b (400 values each)")."""
+    if isinstance(v, dict):
+        parts = []
+        for k, x in list(v.items())[:8]:
+            parts.append(f"{k} ({len(x)} values)" if isinstance(x, list) else str(k))
+        more = f", ... {len(v) - 8} more" if len(v) > 8 else ""
+        return f"JSON object: {', '.join(parts)}{more}"
+    if isinstance(v, list):
+        return f"JSON array of {len(v)}"
+    return None
+
+
+#: A value longer than this is folded (``<details>``): its summary says what it is.
+FOLD_CHARS = 160
+
+
+def value_html(v) -> str:
+    """
+    One value of the run information table: short values as they are, long ones folded.
+
+    A long JSON value is summarised by its shape and shown indented when unfolded; any other
+    long text by its first characters and its length.
+    """
+    e = html.escape
+    text = v if isinstance(v, str) else json.dumps(v, default=str)
+    if len(text) <= FOLD_CHARS:
+        return e(text)
+    try:
+        parsed = json.loads(text)
+    except (ValueError, TypeError):
+        parsed = None
+    shape = _json_shape(parsed) if parsed is not None else None
+    if shape is not None:
+        body = ("\n".join(f"{k}: {json.dumps(x, default=str)}" for k, x in parsed.items())
+                if isinstance(parsed, dict) else json.dumps(parsed, default=str))
+        if len(body) > 20000:
+            body = body[:20000] + f"\n... ({len(body)} characters in all)"
+        return (f"<details><summary>{e(shape)}; {len(text)} characters</summary>"
+                f"<pre>{e(body)}</pre></details>")
+    return (f"<details><summary>{e(text[:100])}... ({len(text)} characters)</summary>"
+            f"<pre>{e(text)}</pre></details>")
 
 
 def figure_html(out_dir: Path, fname: str, caption: str) -> str:
@@ -249,12 +309,12 @@ def write_html(out_dir: Path, *, title: str, rows, figures: Sequence[Tuple[str, 
     if warnings:
         parts.append("<h2>Warnings</h2>")
         parts += [f"<div class='warn'>{e(w)}</div>" for w in warnings]
-    parts.append("<h2>Metrics: paper vs this run</h2><table><tr><th>metric</th><th>key</th>"
-                 "<th>paper</th><th>this run</th></tr>")
+    parts.append("<h2>Metrics: paper vs this run</h2><div class='scroll'><table><tr>"
+                 "<th>metric</th><th>key</th><th>paper</th><th>this run</th></tr>")
     for key, label, paper, run in rows:
         parts.append(f"<tr><td>{e(label)}</td><td><code>{e(key)}</code></td><td>{e(paper or '-')}"
-                     f"</td><td class='num'>{e(run)}</td></tr>")
-    parts.append("</table>")
+                     f"</td><td class='num val'>{e(run)}</td></tr>")
+    parts.append("</table></div>")
     if notes:
         parts.append("<h2>Not computed / not plotted</h2><ul>")
         parts += [f"<li>{e(n)}</li>" for n in notes]
@@ -263,22 +323,25 @@ def write_html(out_dir: Path, *, title: str, rows, figures: Sequence[Tuple[str, 
     parts += [figure_html(out_dir, fname, caption) for fname, caption in figures]
     shown = dict(spec.to_dict(), windows=spec.resolved_windows(),
                  paper_experiment=spec.paper_experiment)
-    parts.append("<h2>Analysis parameters (from the scenario)</h2><pre>"
-                 + e(json.dumps(shown, indent=2, sort_keys=True, default=str)) + "</pre>")
+    parts.append("<h2>Analysis parameters (from the scenario)</h2><details><summary>"
+                 f"{len(shown)} parameters: the run's kind, windows and setpoint</summary><pre>"
+                 + e(json.dumps(shown, indent=2, sort_keys=True, default=str))
+                 + "</pre></details>")
     if custom_data:
-        parts.append("<h2>Run information (bag custom_data)</h2><table>")
+        parts.append("<h2>Run information</h2><details open><summary>what the bag records about "
+                     f"the run (its custom_data, {len(custom_data)} entries)</summary>"
+                     "<div class='scroll'><table><tr><th>entry</th><th>value</th></tr>")
         for k, v in sorted(custom_data.items()):
-            v = str(v)
-            if len(v) > 300:
-                v = v[:300] + f"... ({len(v)} characters)"
-            parts.append(f"<tr><td><code>{e(k)}</code></td><td>{e(v)}</td></tr>")
-        parts.append("</table>")
-    parts.append("<h2>Bag</h2><table>")
+            parts.append(f"<tr><td><code>{e(k)}</code></td><td class='val'>{value_html(v)}</td>"
+                         "</tr>")
+        parts.append("</table></div></details>")
+    parts.append("<h2>Bag</h2><div class='scroll'><table>")
     for k, v in bag_info.items():
         parts.append(f"<tr><td>{e(str(k))}</td><td>{e(str(v))}</td></tr>")
-    parts.append("</table><table><tr><th>topic</th><th>type</th><th>messages</th></tr>")
+    parts.append("</table></div><div class='scroll'><table><tr><th>topic</th><th>type</th>"
+                 "<th>messages</th></tr>")
     for name, typ, cnt in topics:
         parts.append(f"<tr><td><code>{e(name)}</code></td><td>{e(typ)}</td>"
                      f"<td class='num'>{cnt}</td></tr>")
-    parts.append("</table></body></html>")
+    parts.append("</table></div></body></html>")
     return write_page(out_dir, parts)
