@@ -50,6 +50,10 @@ def test_package_xml_format3(pkg):
             assert (pkg / "test" / f"test_{linter}.py").is_file(), f"test/test_{linter}.py"
         test_depends = {e.text for e in root.findall("test_depend")}
         assert {"ament_flake8", "ament_pep257", "python3-pytest"} <= test_depends
+        # and the license and package.xml checks a stock ROS 2 Jazzy runs in colcon test
+        for linter in ("copyright", "xmllint"):
+            assert (pkg / "test" / f"test_{linter}.py").is_file(), f"test/test_{linter}.py"
+            assert f"ament_{linter}" in test_depends, f"test_depend ament_{linter}"
         assert "tests_require=[\"pytest\"]" in (pkg / "setup.py").read_text()
     else:
         assert build_type == "ament_cmake"

@@ -22,11 +22,26 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- mcap and rosbags have no rosdep keys on every platform; scripts/setup.sh installs them with pip -->
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-pandas</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <!-- rosbags: the bag reader the tests check against; rosdep installs it with pip -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- the mcap library: rosdep has no key of its own for it; mcap-ros2-support (pip)
+       depends on it and brings it -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- No rosdep key exists for dask/distributed (sweeps), pyarrow (runs.parquet), zstandard
+       and lz4 (MCAP chunk compression): scripts/setup.sh installs them into its venv with pip
+       (requirements/python.txt pins them). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>ament_copyright</test_depend>
+  <test_depend>ament_xmllint</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
