@@ -533,5 +533,6 @@ def test_progress_line_on_a_terminal_and_in_a_log():
     b.step(2, 4, "zoom")
     b.close()
     text = tty.getvalue()
-    assert text.count("\r") == 3 and "\n" not in text  # two draws, then the line erased
+    assert "\n" not in text and text.endswith("\r")  # one line redrawn in place, then erased
+    assert text.count("1/4 tracking") == 1  # unchanged: not redrawn
     assert " 25%" in text and "1/4 tracking" in text and "2/4 zoom" in text

@@ -3,8 +3,8 @@ One progress line on stderr, for ``nfodd run`` and ``nfodd analyse``.
 
 ``nfodd run`` shows simulated samples, ``nfodd analyse`` bag bytes read and figures drawn.
 
-On a terminal it is a bar redrawn in place; otherwise it writes a plain line at every 25 % (or
-nothing, with ``plain=False``), so logs and captured output stay short.
+On a terminal it is a tqdm bar redrawn in place (one line); otherwise it writes a plain line at
+every 25 % (or nothing, with ``plain=False``), so logs and captured output stay short.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ class Progress:
         self.t0 = time.perf_counter()
         self._last = None
         self._plain_pct = None
-        self._active = False
+        self._bar = None  # the tqdm bar, made at the first draw on a terminal
 
     def update(self, done: float, total: float, detail: str = "") -> None:
         pct = int(100 * done / total) if total else 100
@@ -35,10 +35,17 @@ class Progress:
             return
         self._last = (pct, detail)
         if self.tty:
-            bar = "#" * (pct // 4)
-            self.stream.write(f"\r{self.label} [{bar:<25}] {pct:3d}%  {detail}\033[K")
-            self.stream.flush()
-            self._active = True
+            # the detail is literal text of the format (braces escaped), not tqdm's postfix
+            tail = detail.replace("{", "{{").replace("}", "}}")
+            fmt = f"{self.label} [{{bar:25}}] {{percentage:3.0f}}%  {tail}"
+            if self._bar is None:
+                from tqdm import tqdm
+                self._bar = tqdm(total=100, initial=pct, bar_format=fmt, file=self.stream,
+                                 leave=self.keep, ascii=" #", dynamic_ncols=True, mininterval=0)
+            else:
+                self._bar.bar_format = fmt
+                self._bar.n = pct
+                self._bar.refresh()
         elif self.plain and pct % 25 == 0 and pct != self._plain_pct:
             self._plain_pct = pct
             print(f"{self.label}: {pct}%{' (' + detail + ')' if detail else ''}",
@@ -64,8 +71,7 @@ class Progress:
 
     def close(self) -> None:
         """End the line on a terminal (kept or erased); idempotent."""
-        if self.tty and self._active:
-            self.stream.write("\n" if self.keep else "\r\033[K")
-            self.stream.flush()
-        self._active = False
+        if self._bar is not None:
+            self._bar.close()
+        self._bar = None
         self._last = None

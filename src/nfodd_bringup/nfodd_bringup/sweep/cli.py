@@ -67,6 +67,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="on resume, run the failed runs again (default: keep their rows)")
     s.add_argument("--no-report", action="store_true",
                    help="table and summary only, no plots/HTML")
+    s.add_argument("--dashboard", nargs="?", const=":8787", default=None, metavar="ADDRESS",
+                   help="local cluster: serve Dask's dashboard (task stream, worker load) at "
+                        "ADDRESS (default :8787) and print its link; needs the bokeh package")
     s.set_defaults(func=cmd_sweep)
     return s
 
@@ -75,12 +78,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         print("nfodd: error: --workers must be >= 1", file=sys.stderr)
         return 2
+    if args.dashboard is not None and args.scheduler:
+        print("nfodd: error: --dashboard is for the local cluster; a running scheduler serves "
+              "its own (dask scheduler --dashboard-address)", file=sys.stderr)
+        return 2
     try:
         seeds = parse_seeds(args.seeds) if args.seeds is not None else None
         res = run_sweep(args.scenario, seeds, args.sets, Path(args.out),
                         duration_s=args.duration, workers=args.workers, scheduler=args.scheduler,
                         bags=args.bags, retry_failed=args.retry_failed,
-                        report=not args.no_report)
+                        report=not args.no_report, dashboard=args.dashboard)
     except SweepError as e:
         print(f"nfodd: error: {e}", file=sys.stderr)
         return 2

@@ -3,10 +3,11 @@ Running a sweep on Dask: plan, run what the journal does not hold yet, table, su
 
 :func:`run_sweep` is the whole command without its argument parsing. The cluster is a
 ``LocalCluster`` of worker processes (one thread each) on this machine, or an existing cluster
-reached at ``--scheduler ADDRESS``. Each pending run is one task (:func:`.task.run_one`); its row
-is appended to the journal as it ends, and the table is rewritten every
-:data:`TABLE_WRITE_PERIOD_S`. Ctrl-C or SIGTERM shuts the cluster down and keeps the table; the
-same command resumes.
+reached at ``--scheduler ADDRESS``. The pending runs are mapped onto it in one call
+(``Client.map`` of :func:`.task.run_one`); each row is appended to the journal as its task
+ends, and the table is rewritten every :data:`TABLE_WRITE_PERIOD_S`. ``--dashboard`` serves
+Dask's dashboard for a local cluster. Ctrl-C or SIGTERM shuts the cluster down and keeps the
+table; the same command resumes.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ TABLE_WRITE_PERIOD_S = 2.0
 
 
 class SweepProgress:
-    """Runs done/total, failures, ETA on stderr (one rewritten line on a terminal)."""
+    """Runs done/total, failures, ETA on stderr: a tqdm line on a terminal, else a line per 2 s."""
 
     def __init__(self, total: int, skipped: int, stream=None):
         self.stream = stream or sys.stderr
@@ -43,6 +44,7 @@ class SweepProgress:
         self.done = self.failed = self.diverged = 0
         self.t0 = time.perf_counter()
         self._last = 0.0
+        self._bar = None  # the tqdm bar on a terminal
 
     def update(self, row: Mapping, running: int) -> None:
         self.done += 1
@@ -63,10 +65,22 @@ class SweepProgress:
                 f"{self.diverged} diverged, {running} running, elapsed {_hms(el)}, "
                 f"ETA {_hms(eta) if math.isfinite(eta) else '?'}")
         if self.tty:
-            self.stream.write("\r" + line.ljust(100) + ("\n" if final else ""))
+            # one tqdm line redrawn in place; the text is literal (braces escaped)
+            fmt = "{bar:20} " + line.replace("{", "{{").replace("}", "}}")
+            if self._bar is None:
+                from tqdm import tqdm
+                self._bar = tqdm(total=self.total, initial=self.skipped + self.done,
+                                 bar_format=fmt, file=self.stream, ascii=" #", mininterval=0,
+                                 dynamic_ncols=True)
+            else:
+                self._bar.bar_format = fmt
+                self._bar.n = self.skipped + self.done
+                self._bar.refresh()
+            if final:
+                self._bar.close()
         else:
             self.stream.write(line + "\n")
-        self.stream.flush()
+            self.stream.flush()
 
 
 def _hms(s: float) -> str:
@@ -90,22 +104,30 @@ def dask_setup(worker) -> None:
 class _Cluster:
     """A Dask client on a LocalCluster (N processes, one thread each) or an existing scheduler."""
 
-    def __init__(self, workers: Optional[int], scheduler: Optional[str], stream):
+    def __init__(self, workers: Optional[int], scheduler: Optional[str], stream,
+                 dashboard: Optional[str] = None):
         import logging
 
         from distributed import Client, LocalCluster
         self.cluster = None
+        if dashboard is not None:
+            import importlib.util
+            if importlib.util.find_spec("bokeh") is None:  # distributed's dashboard needs it
+                raise SweepError("--dashboard needs the bokeh package (pip install bokeh) in "
+                                 "the nfodd environment")
         try:
             if scheduler:
                 self.client = Client(scheduler, timeout="30s")
                 self.describe = f"scheduler {scheduler}"
             else:
                 self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                            processes=True, dashboard_address=None,
+                                            processes=True, dashboard_address=dashboard,
                                             host="127.0.0.1", silence_logs=logging.ERROR,
                                             preload=[__name__])
                 self.client = Client(self.cluster)
                 self.describe = f"local cluster, {workers} worker processes"
+                if dashboard is not None:
+                    self.describe += f"; dashboard {self.client.dashboard_link}"
         except Exception as e:  # noqa: BLE001 - OSError, TimeoutError, ValueError (address)
             self.close()
             if scheduler:
@@ -157,7 +179,7 @@ def _default_workers() -> int:
 def run_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str], out: Path, *,
               duration_s: Optional[float] = None, workers: Optional[int] = None,
               scheduler: Optional[str] = None, bags: bool = False, retry_failed: bool = False,
-              report: bool = True, stream=None) -> SweepResult:
+              report: bool = True, stream=None, dashboard: Optional[str] = None) -> SweepResult:
     """Plan, run what the journal in ``out`` does not hold yet, write table, summary, report."""
     stream = stream or sys.stderr
     out = Path(out)
@@ -199,7 +221,7 @@ def run_sweep(scenario: str, seeds: Optional[Sequence[int]], sets: Sequence[str]
     interrupted = False
     if pending:
         interrupted = _execute(pending, journal, out, keys, nw, scheduler,
-                               SweepProgress(len(plan.runs), skipped, stream), stream)
+                               SweepProgress(len(plan.runs), skipped, stream), stream, dashboard)
     journal.close()
     wall = time.perf_counter() - t0
     all_rows = list(journal.rows.values())
@@ -249,19 +271,21 @@ class _StopRequest:
 
 
 def _execute(pending: Sequence[RunSpec], journal: Journal, out: Path, keys: Sequence[str],
-             workers: int, scheduler: Optional[str], progress: SweepProgress, stream) -> bool:
+             workers: int, scheduler: Optional[str], progress: SweepProgress, stream,
+             dashboard: Optional[str] = None) -> bool:
     """Run the pending specs on the cluster; True if interrupted (Ctrl-C or SIGTERM)."""
     cluster = None
     futures: list = []
     interrupted = False
     last_write = 0.0
     try:
-        cluster = _Cluster(workers, scheduler, stream)
+        cluster = _Cluster(workers, scheduler, stream, dashboard)
         print(f"nfodd sweep: {len(pending)} runs to do on {cluster.describe}", file=stream)
         from distributed import as_completed
         with _StopRequest() as stop:
-            futures = [cluster.client.submit(run_one, s.to_task(), key=f"nfodd-run-{s.run_id}",
-                                             pure=False, retries=0) for s in pending]
+            futures = cluster.client.map(run_one, [s.to_task() for s in pending],
+                                         key=[f"nfodd-run-{s.run_id}" for s in pending],
+                                         pure=False, retries=0)
             by_key = {f.key: s for f, s in zip(futures, pending)}
             progress.t0 = time.perf_counter()  # the ETA counts from here, not from cluster start
             left = len(futures)

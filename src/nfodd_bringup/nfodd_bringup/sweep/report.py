@@ -152,7 +152,8 @@ def _against(plt, out: Path, rows: Sequence[Mapping], pk: str, metric_keys: Sequ
     xs_all = [r.get(pk) for r in rows]
     numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs_all)
     levels = sorted(set(xs_all), key=lambda v: (float(v) if numeric else str(v)))
-    keys = [k for k in metric_keys if _finite(rows, k)]
+    # a metric equal on every run is one line of the page, not a flat panel
+    keys = [k for k in metric_keys if _finite(rows, k) and k not in constant_metrics(rows, [k])]
     if not keys:
         return None
     ncol = 3 if len(keys) > 4 else max(1, len(keys))
@@ -181,6 +182,9 @@ def _against(plt, out: Path, rows: Sequence[Mapping], pk: str, metric_keys: Sequ
         note = _shade_bar(ax, bars[key], vertical=False) if key in bars else None
         if not numeric:
             ax.set_xticks(list(range(len(levels))), [str(v) for v in levels])
+        elif len(levels) <= 8:
+            # ticks at the swept values only: evenly spaced ticks between them overlap
+            ax.set_xticks([float(v) for v in levels], [f"{float(v):g}" for v in levels])
         ax.set_title(_label(key) + (f"\n{note}" if note else ""), fontsize=8)
         ax.tick_params(labelsize=7)
         ax.set_xlabel(pk, fontsize=7)

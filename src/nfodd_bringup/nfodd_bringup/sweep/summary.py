@@ -1,6 +1,9 @@
 """
 The summary of a sweep: p5/p50/p95/worst per metric and the share of runs meeting each bar.
 
+The percentiles are pandas' (``DataFrame.quantile``, linear interpolation, non-finite values
+left out), over a frame of the runs' metrics (:func:`metric_frame`).
+
 Overall and per parameter combination; :func:`summarise` builds it from the rows,
 :func:`format_summary` prints it, :func:`write_summary` writes ``summary.json`` and
 ``summary.txt``. "Worst" follows :data:`.bars.WORSE_WHEN` (or the bar's band); a failed run
@@ -59,16 +62,34 @@ def worst_of(metric: str, values: Sequence[float], bars: Sequence[Bar] = ()) -> 
     return None
 
 
-def _stats(metric: str, values: Sequence[float], bars: Sequence[Bar]) -> dict:
+def metric_frame(rows: Sequence[Mapping], keys: Sequence[str]):
+    """Return the runs' metrics as a float DataFrame, a column per key; non-finite ones NaN."""
     import numpy as np
-    fin = np.array([v for v in values if isinstance(v, (int, float)) and math.isfinite(v)],
-                   dtype=float)
-    d: Dict[str, Any] = {"n": int(fin.size), "non_finite": int(len(values) - fin.size)}
-    for p in PERCENTILES:
-        d[f"p{p}"] = float(np.percentile(fin, p)) if fin.size else None
-    d["worst"] = worst_of(metric, fin.tolist(), bars)
-    d["mean"] = float(fin.mean()) if fin.size else None
-    return d
+    import pandas as pd
+    df = pd.DataFrame({k: [_num(r.get(k)) for r in rows] for k in keys}, index=range(len(rows)),
+                      columns=list(keys), dtype=float)
+    return df.replace([np.inf, -np.inf], np.nan)
+
+
+def _stats_of(df, bars: Sequence[Bar]) -> Dict[str, dict]:
+    """
+    Per column: n finite, non-finite count, p5/p50/p95 (linear interpolation), worst, mean.
+
+    pandas skips the NaN (non-finite) values; a column with none finite has None statistics.
+    """
+    qs = [p / 100 for p in PERCENTILES]
+    q = df.quantile(qs)
+    n, mean = df.count(), df.mean()
+    out: Dict[str, dict] = {}
+    for k in df.columns:
+        nk = int(n[k])
+        d: Dict[str, Any] = {"n": nk, "non_finite": int(len(df) - nk)}
+        for p, qv in zip(PERCENTILES, qs):
+            d[f"p{p}"] = float(q.at[qv, k]) if nk else None
+        d["worst"] = worst_of(k, df[k].dropna().tolist(), bars)
+        d["mean"] = float(mean[k]) if nk else None
+        out[k] = d
+    return out
 
 
 def _bar_share(bar: Bar, rows: Sequence[Mapping]) -> dict:
@@ -91,9 +112,11 @@ def summarise(plan_scenario: str, rows: Sequence[Mapping], param_keys: Sequence[
     walls = [float(r["wall_s"]) for r in rows if isinstance(r.get("wall_s"), (int, float))]
     out: Dict[str, Any] = {
         "scenario": plan_scenario, "runs": len(rows), **counts,
-        "run_wall_s": {"sum": sum(walls), "p50": _stats("wall_s", walls, ())["p50"],
+        "run_wall_s": {"sum": sum(walls),
+                       "p50": _stats_of(metric_frame([{"w": w} for w in walls], ["w"]),
+                                        ())["w"]["p50"],
                        "max": max(walls) if walls else None},
-        "metrics": {k: _stats(k, [_num(r.get(k)) for r in rows], bars) for k in keys},
+        "metrics": _stats_of(metric_frame(rows, keys), bars),
         "bars": [_bar_share(b, rows) for b in bars],
         "bars_defined_in": "nfodd_bringup.sweep.PAPER_BARS",
         "failures": [{"run_id": r["run_id"], "seed": r.get("seed"),
@@ -111,7 +134,7 @@ def summarise(plan_scenario: str, rows: Sequence[Mapping], param_keys: Sequence[
                 "params": dict(zip(param_keys, json.loads(gk))), "runs": len(grows),
                 **{s: sum(1 for r in grows if r.get("status") == s)
                    for s in (STATUS_OK, STATUS_DEGRADED, STATUS_DIVERGED, STATUS_FAILED)},
-                "metrics": {k: _stats(k, [_num(r.get(k)) for r in grows], bars) for k in keys},
+                "metrics": _stats_of(metric_frame(grows, keys), bars),
                 "bars": [_bar_share(b, grows) for b in bars]})
     return out
 
