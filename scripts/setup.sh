@@ -49,7 +49,7 @@ req_stamp="$mode-$({ cat "$root/requirements/"*.txt; env_recipe; } | sha256sum |
 # --- 1. Python environment ---------------------------------------------------------------
 if [[ $force == 1 || ! -f "$venv/.nfodd-stamp" || "$(cat "$venv/.nfodd-stamp")" != "$req_stamp" ]]; then
   if [[ $mode == system ]]; then
-    step_start "[1/3] found ROS 2 at $ros_setup: a venv over the system ROS adds mcap, rosbags, numba, dask, hypothesis (pip, ~1-2 min) ..."
+    step_start "[1/3] found ROS 2 at $ros_setup: a venv over the system ROS adds mcap, rosbags, numba, dask, tqdm, control, hypothesis (pip, ~1-2 min) ..."
     # shellcheck disable=SC1090
     set +u; source "$ros_setup"; set -u
     [[ "${ROS_DISTRO:-}" == jazzy ]] || say "warning: ROS_DISTRO is '${ROS_DISTRO:-}', expected jazzy"
@@ -58,6 +58,7 @@ if [[ $force == 1 || ! -f "$venv/.nfodd-stamp" || "$(cat "$venv/.nfodd-stamp")" 
     sys_numpy=$("$venv/bin/python" -c 'import numpy; print(numpy.__version__)')
     "$venv/bin/pip" install -q --disable-pip-version-check "numpy==$sys_numpy" \
       mcap==1.6.0 rosbags==0.11.9 zstandard lz4 numba "dask[distributed]" pandas pyarrow hypothesis pytest \
+      tqdm control \
       || die "pip install of mcap/rosbags failed"
   else
     py=${NFODD_PYTHON:-}

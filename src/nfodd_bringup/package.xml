@@ -28,6 +28,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-pandas</exec_depend>
   <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- rosbags: the bag reader the tests check against; rosdep installs it with pip -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- the mcap library: rosdep has no key of its own for it; mcap-ros2-support (pip)

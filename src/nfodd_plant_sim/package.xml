@@ -9,6 +9,9 @@
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- python-control: the head loop's offline margins (head_analysis.py); the key installs
+       it with pip -->
+  <exec_depend>python-control-pip</exec_depend>
   <exec_depend>nfodd_common</exec_depend>
   <exec_depend>nfodd_ros</exec_depend>
   <exec_depend>nfodd_interfaces</exec_depend>
