@@ -203,11 +203,11 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
         why = " ".join(str(exc).split())
         raise ConfigError(f"cannot read scenario file {path}: {why}") from None
     if doc is None:
-        raise ConfigError(f"scenario file {path} is empty (a ROS 2 parameter file: a '/**' "
+        raise ConfigError(f"{path}: is empty (a scenario is a ROS 2 parameter file: a '/**' "
                           "section with ros__parameters scenario, seed, duration_s, and one "
                           "section per node)")
     if not isinstance(doc, dict):
-        raise ConfigError(f"scenario file {path} is not a ROS 2 parameter file (its document "
+        raise ConfigError(f"{path}: is not a ROS 2 parameter file (its document "
                           f"is a {type(doc).__name__}, not a mapping of node sections)")
     run: dict = {}
     params: dict = {}
