@@ -170,3 +170,15 @@ def test_rooms_sweep_and_bag_are_ros_free():
             bad = _imported_top_names(mod) & ROS
             bad |= _relative_imports(mod, 2) & BRINGUP_ROS_MODULES
             assert not bad, f"nfodd_bringup/{sub}/{mod.name} imports {sorted(bad)}"
+
+
+def test_pilot_cores_declare_named_state_not_slot_numbers():
+    """The plant and sensor cores name their state (nfodd_common.state), no `(A, B) = range(2)`."""
+    import ast
+    for pkg in ("nfodd_common", "nfodd_plant_sim", "nfodd_sensors"):
+        for mod in _modules(pkg):
+            for node in ast.walk(ast.parse(mod.read_text())):
+                if (isinstance(node, ast.Assign) and isinstance(node.value, ast.Call)
+                        and getattr(node.value.func, "id", None) == "range"
+                        and any(isinstance(t, ast.Tuple) for t in node.targets)):
+                    raise AssertionError(f"{pkg}/{mod.name}:{node.lineno}: a slot layout")
