@@ -342,8 +342,10 @@ def write_json(path: str, scenario: str, outcome) -> None:
 
 def record_from_bag(data, spec: AnalysisSpec, where: str = "") -> RunRecord:
     """
-    The record of a bag (:class:`~nfodd_bringup.verdict.RunRecord`): its per-sample topics
-    placed at their samples, its setpoints, control_enabled changes and guard actions.
+    Return the record of a bag (:class:`~nfodd_bringup.verdict.RunRecord`).
+
+    Its per-sample topics placed at their samples, its setpoints, control_enabled changes and
+    guard actions.
 
     Raises :class:`AnalyseError` for a bag with no per-sample topic at all.
     """
@@ -365,7 +367,7 @@ def record_from_bag(data, spec: AnalysisSpec, where: str = "") -> RunRecord:
 
 
 def verdict_row(outcome) -> Tuple[str, str, str]:
-    """The table's row of the verdict (label, paper, this run)."""
+    """Return the table's row of the verdict (label, paper, this run)."""
     text = outcome.status
     if outcome.reasons:
         text += ": " + "; ".join(outcome.reasons)

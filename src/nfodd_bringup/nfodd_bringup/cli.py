@@ -25,11 +25,11 @@ from nfodd_common.params import ConfigError
 from .analysis_spec import MetricsError, analysis_spec
 from .progress import Progress
 from .scenarios import SCENARIOS, load_scenario
-
-
-from .verdict import EXIT_DEGRADED as DEGRADED_EXIT_CODE  # noqa: F401 (the exit codes)
-from .verdict import EXIT_FAULT as FAULT_EXIT_CODE  # noqa: F401
+from .verdict import EXIT_DEGRADED, EXIT_FAULT
 from .verdict import EXIT_STATUS as RUN_EXIT_STATUS
+
+#: the run's exit codes, by the names callers of the CLI module use
+DEGRADED_EXIT_CODE, FAULT_EXIT_CODE = EXIT_DEGRADED, EXIT_FAULT
 
 
 class CliError(Exception):
@@ -145,7 +145,7 @@ class _Finished:
 
 
 def _load_run(args):
-    """The scenario and its analysis, every node parameter checked before anything runs."""
+    """Load the scenario and its analysis, every node parameter checked before anything runs."""
     from .inprocess import build_stages
     from nfodd_common.params import run_samples
     try:
@@ -163,7 +163,7 @@ def _load_run(args):
 
 
 def _check_outputs(args, scn) -> Tuple[Path, Path]:
-    """The output directory and bag path, checked before the run (no run lost to a bad path)."""
+    """Return the output directory and bag path, checked before the run (no run lost to them)."""
     out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
     bag_dir = out / "bag"
     if bag_dir.is_dir() and any(bag_dir.iterdir()):
@@ -271,7 +271,7 @@ def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> None:
 
 
 def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
-    """A run stopped by a signal: its metrics as far as it got, one line, 128 + signal."""
+    """Report a run stopped by a signal: its metrics as far as it got, one line, 128 + signal."""
     from .verdict import judge
     _write_json(args.json, scn.name, judge(spec, run.record), bag_dir)
     name = _signal_name(run.signum)
@@ -285,7 +285,7 @@ def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
 
 
 def _write_outputs(args, scn, spec, run: _Finished, outcome, out: Path, bag_dir: Path) -> None:
-    """The run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
+    """Write the run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
     from .analyse import AnalyseError, present
     from .bag import read_bag
     _write_json(args.json, scn.name, outcome, bag_dir)

@@ -156,7 +156,7 @@ def _window(sig: np.ndarray, a: float, b: float) -> np.ndarray:
 
 
 def _valid(x: np.ndarray) -> np.ndarray:
-    """The samples of ``x`` that are not NaN (LDV-invalid samples are NaN: skipped)."""
+    """Return the samples of ``x`` that are not NaN (LDV-invalid samples are NaN: skipped)."""
     x = np.asarray(x, dtype=float)
     return x[~np.isnan(x)]
 
@@ -311,7 +311,7 @@ class _Results:
         self.skipped = self._skip_ldv_invalid()
 
     def _skip_ldv_invalid(self) -> int:
-        """NaN the LDV-derived samples the LDV flagged invalid; return how many samples."""
+        """Set the LDV-derived samples the LDV flagged invalid to NaN; return how many."""
         v = self.sig.get(T.LDV_VALIDITY)
         if v is None or v.size == 0:
             return 0

@@ -47,7 +47,7 @@ _DBL_MIN = 2.2250738585072014e-308
 
 
 def _strtod(text: str) -> Optional[float]:
-    """The double C's strtod reads from all of ``text``; None if it does not, or ERANGE."""
+    """Return the double C's strtod reads from all of ``text``; None if it does not, or ERANGE."""
     if _C_INF_NAN.fullmatch(text):
         low = text.lower()
         v = math.nan if "nan" in low else math.inf
@@ -77,7 +77,7 @@ def _strtod(text: str) -> Optional[float]:
 
 def scalar(text: str) -> Any:
     """
-    The value rcl_yaml_param_parser gives a plain (unquoted, untagged) YAML scalar ``text``.
+    Return the value rcl_yaml_param_parser gives a plain (unquoted, untagged) YAML scalar ``text``.
 
     None for an empty one (rcl refuses it: "No value").
     """

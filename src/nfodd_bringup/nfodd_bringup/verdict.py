@@ -103,7 +103,7 @@ class Outcome:
 
     @property
     def reasons(self) -> List[str]:
-        """The fault and degraded lines (empty for an ok run)."""
+        """Return the fault and degraded lines (empty for an ok run)."""
         return [t for k, t in self.lines if k != "note"]
 
     def to_json(self) -> dict:
@@ -117,7 +117,7 @@ def _guard_messages(records) -> List[dict]:
 
 
 def record_from_result(result) -> RunRecord:
-    """The record of an in-process run (``inprocess.RunResult``)."""
+    """Return the record of an in-process run (``inprocess.RunResult``)."""
     ev = result.events
 
     def msgs(topic, key):
@@ -145,7 +145,7 @@ def run_metrics(spec: AnalysisSpec, rec: RunRecord) -> Dict[str, object]:
 
 
 def _valid_ldv(rec: RunRecord, topic: str) -> Optional[np.ndarray]:
-    """A topic's samples (from sample 0, NaN where not recorded) with LDV-invalid ones NaN."""
+    """Return a topic's samples (from sample 0, NaN where not recorded), LDV-invalid ones NaN."""
     x = rec.signals.get(topic)
     if x is None or not len(x):
         return None
@@ -162,7 +162,7 @@ def _valid_ldv(rec: RunRecord, topic: str) -> Optional[np.ndarray]:
 
 
 def end_setpoint_nm(spec: AnalysisSpec, metrics: Mapping) -> float:
-    """The setpoint in force at the end: the last accepted one, else the scenario's."""
+    """Return the setpoint in force at the end: the last accepted one, else the scenario's."""
     acc = metrics.get("accepted_setpoints") or []
     return float(acc[-1]["setpoint_nm"]) if acc else float(spec.setpoint_nm)
 
@@ -205,7 +205,7 @@ def takeoff_reason(rec: RunRecord) -> Optional[str]:
 def judge(spec: AnalysisSpec, rec: RunRecord,
           metrics: Optional[Dict[str, object]] = None) -> Outcome:
     """
-    The verdict of a run (module docstring): metrics, status, one line per reason.
+    Return the verdict of a run (module docstring): metrics, status, one line per reason.
 
     ``metrics``: already computed :func:`run_metrics` of ``rec`` (else computed here).
     """

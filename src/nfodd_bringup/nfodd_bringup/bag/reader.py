@@ -191,7 +191,7 @@ class _FileReader:
         self._report(size)
 
     def _check_data_crc(self, mv: memoryview, pos: int) -> None:
-        """The data-end record's CRC of every byte before it (0: the writer set none)."""
+        """Check the data-end record's CRC of every byte before it (0: the writer set none)."""
         want = struct.unpack_from("<I", mv, pos + 9)[0]
         if want == 0:
             return
@@ -346,7 +346,8 @@ class _FileReader:
             self.s["counts"][topic] = self.s["counts"].get(topic, 0) + int(np.count_nonzero(sel))
             if want is not None and topic not in want:
                 continue
-            self.s["fixed"].setdefault(topic, []).append((lts[sel], fx["enc"][sel], fx["val"][sel]))
+            self.s["fixed"].setdefault(topic, []).append(
+                (lts[sel], fx["enc"][sel], fx["val"][sel]))
 
 
 def _fixed_topic(typ: str, parts: list, var: list, topic: str, out: BagData) -> None:

@@ -56,7 +56,7 @@ BAG_BYTES_PER_S = 4_000_000
 
 
 def expected_bag_bytes(duration_s: float) -> int:
-    """An upper estimate of the bytes an nfodd run of ``duration_s`` writes (bag + reserve)."""
+    """Estimate from above the bytes an nfodd run of ``duration_s`` writes (bag + reserve)."""
     return int(BAG_BYTES_PER_S * max(0.0, float(duration_s))) + RESERVE_BYTES + 64 * 1024
 
 
