@@ -75,6 +75,7 @@ def test_no_offset_tick_labels():
 def test_counts_print_as_integers():
     assert R.fmt_metric("ldv_invalid_samples", 7.0) == "7"
     assert R.fmt_metric("supervisor_reloads", 0.0) == "0"
+    assert R.fmt_metric("contact_samples_after_takeoff", 0.0) == "0"
     assert R.fmt_metric("fh_pp_after_nm", 7.0) == "7.00"  # a measurement keeps its digits
     assert SR._f(1.0, integer=True) == "1" and SR._f(1) == "1"
     assert SR._is_count("seed", [1.0, 2.0]) and not SR._is_count("fh_pp_after_nm", [40.0])

@@ -164,8 +164,8 @@ COUNT_KEYS = ("setpoint_changes", "supervisor_reloads", "aic_guard_actions")
 
 
 def is_count_key(key: str) -> bool:
-    """Return whether a metric key names a count (``*_samples`` and :data:`COUNT_KEYS`)."""
-    return key in COUNT_KEYS or key.endswith("_samples") or key.endswith("_count")
+    """Return whether a metric key names a count (``*_samples*`` and :data:`COUNT_KEYS`)."""
+    return key in COUNT_KEYS or "_samples" in key or key.endswith("_count")
 
 
 def metrics_rows(spec: AnalysisSpec, metrics: Mapping, extra: Optional[Mapping] = None
