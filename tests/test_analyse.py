@@ -101,10 +101,11 @@ def _expect(spec, cols):
 
 
 def _doc(scenario, metrics):
-    """The JSON nfodd analyse writes: metrics, each not-computed key with why, notes."""
+    """The JSON nfodd analyse writes: metrics, each not-computed key with why, notes, verdict
+    (these synthetic bags: ok, nothing to say)."""
     from nfodd_bringup.report import not_computed
     return {"scenario": scenario, "metrics": metrics, "not_computed": not_computed(metrics),
-            "notes": []}
+            "notes": [], "verdict": {"status": "ok", "exit_code": 0, "lines": []}}
 
 
 def _pngs_ok(d: Path, names):

@@ -224,7 +224,7 @@ def test_graph_recorder_on_a_full_disk_is_one_line_and_the_bag_stays_readable(tm
         mcap = out / "bag" / "bag_0.mcap"
         assert f"recorder: {mcap}: disk full after " in errors[0], errors[0]
         assert "a complete MCAP file" in errors[0] and "partial bag kept at" in errors[0]
-        counts = _assert_complete_bag(out / "bag")
+        counts = _assert_complete_bag(out / "bag", aligned=False)
         assert 0 < counts[T.PZT_DRIVE] < C.samples(5.0)
         data = read_bag(out / "bag")
         assert np.all(np.isfinite(data.float64[T.PLANT_FLYING_HEIGHT_NM]))

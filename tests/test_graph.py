@@ -330,7 +330,9 @@ def test_ctrl_c_on_the_cli_closes_the_bag_and_stops_every_node(tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert "Traceback" not in err
-    assert err.strip().splitlines()[-1] == "nfodd: interrupted"
+    last = err.strip().splitlines()[-1]  # what SIGTERM says: the samples and the bag
+    assert last.startswith("nfodd: SIGINT: every node stopped, bag closed with "), last
+    assert last.endswith(f" samples: {out / 'bag'}"), last
     wait_for(lambda: _procs_mentioning(str(out)) == [], timeout_s=10, what="no process left")
     assert read_status(status_file).state == "closed"  # the recorder closed the bag early
     data = read_bag(out / "bag")  # finalised by the recorder, not cut off

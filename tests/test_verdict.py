@@ -509,8 +509,9 @@ def _fill(disk: Path, leave_bytes: int) -> None:
         os.fsync(f.fileno())
 
 
-def _assert_complete_bag(bag_dir: Path) -> dict:
-    """Every reader opens the bag, and metadata.yaml counts what the file holds."""
+def _assert_complete_bag(bag_dir: Path, aligned: bool = True) -> dict:
+    """Every reader opens the bag, and metadata.yaml counts what the file holds (``aligned``:
+    every per-sample topic as long; a graph's recorder writes each as it comes)."""
     import yaml
     from rosbags.rosbag2 import Reader
     from nfodd_bringup.bag import read_bag
@@ -524,7 +525,9 @@ def _assert_complete_bag(bag_dir: Path) -> dict:
             seen[con.topic] += 1
     assert seen == claimed and meta["message_count"] == sum(seen.values())
     data = read_bag(bag_dir)  # the project's reader: the same, no truncation
-    assert not data.truncated and not data.warnings
+    assert not data.truncated
+    assert not data.warnings if aligned else all(
+        w.startswith("per-sample topics of different lengths") for w in data.warnings)
     assert {t: data.message_counts.get(t, 0) for t in claimed} == claimed
     return claimed
 
@@ -607,3 +610,29 @@ def test_writer_on_a_fake_full_disk_closes_a_complete_file(tmp_path):
     from nfodd_bringup.bag import read_bag
     got = read_bag(tmp_path / "bag").float64[T.PZT_DRIVE]
     np.testing.assert_array_equal(got, x[:got.size])
+
+
+# ------------------------------------------------------------------------------ the CLI
+def test_run_set_applies_a_node_parameter_and_refuses_a_bad_one(tmp_path):
+    line = _one_error_line(_nfodd("run", "flying-height-800", "--duration", "0.2", "--set",
+                                  "inverse_controller.controller_alpha=3", "--out",
+                                  tmp_path / "r1", "--no-report"))
+    assert "'controller_alpha' = 3.0 is outside its range" in line, line
+    p = _nfodd("run", _fh800(tmp_path / "s.yaml", 1.5), "--set", "spindle_rpm=0",
+               "--out", tmp_path / "r2", "--no-report")
+    assert p.returncode == EXIT_FAULT, p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith("nfodd: fault: the head never took off")
+
+
+def test_help_and_scenarios_list_everything():
+    text = " ".join(_nfodd("--help", timeout=120).stdout.split())
+    for word in ("run", "analyse", "sweep", "scenarios", "setup", "test", "shell"):
+        assert word in text, word
+    p = _nfodd("scenarios", timeout=120)
+    assert p.returncode == 0, p.stderr
+    names = [ln.split()[0] for ln in p.stdout.splitlines()]
+    faults = sorted(x.stem for x in (ROOT / "src" / "nfodd_bringup" / "config" / "faults")
+                    .glob("*.yaml"))
+    assert names == ["tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
+                     "flying-height-800", *faults]
+    assert all(len(ln.split("  ")) > 2 for ln in p.stdout.splitlines())  # a description each

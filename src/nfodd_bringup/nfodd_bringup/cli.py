@@ -150,6 +150,7 @@ def _load_run(args):
     from nfodd_common.params import run_samples
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+        _apply_sets(scn, getattr(args, "sets", ()))
         run_samples(scn.duration_s)  # at least one sample
         spec = analysis_spec(scn)  # the controller's mode is one the analysis knows
         build_stages(scn)
@@ -160,6 +161,27 @@ def _load_run(args):
         raise CliError(text if text.startswith(args.scenario) else f"{args.scenario}: {text}") \
             from None
     return scn, spec
+
+
+def _apply_sets(scn, sets: Sequence[str]) -> None:
+    """Apply ``--set NODE.PARAM=V`` options to the scenario (checked by the caller's build)."""
+    from .scenarios import check_node_params
+    from .sweep.plan import SweepError, parse_set
+    seen = set()
+    for text in sets:
+        try:
+            key, values = parse_set(text)
+        except SweepError as e:
+            raise CliError(str(e)) from None
+        if len(values) != 1:
+            raise CliError(f"--set {text}: one value per parameter for a run (nfodd sweep "
+                           "sweeps several)")
+        if key in seen:
+            raise CliError(f"--set {key} is given twice")
+        seen.add(key)
+        node, name = key.split(".", 1)
+        values = check_node_params(node, {name: values[0]}, "--set: ")
+        scn.params.setdefault(node, {}).update(values)
 
 
 def _check_outputs(args, scn) -> Tuple[Path, Path]:
@@ -177,7 +199,7 @@ def _check_outputs(args, scn) -> Tuple[Path, Path]:
     try:
         check_room(out, scn.duration_s, option="--out")
     except OSError as e:
-        raise CliError(str(e)) from None
+        raise CliError(e.strerror or str(e)) from None
     return out, bag_dir
 
 
@@ -335,7 +357,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="nfodd",
         description="Adaptive inverse control of a near-field optical disk drive pickup head "
                     "(ROS 2 Jazzy): run the paper's experiments and analyse recorded bags.",
-        epilog="Scenarios: " + ", ".join(SCENARIOS) + ". Example: nfodd run flying-height-1650 "
+        epilog="Commands of the ./nfodd script beside these: setup (build the workspace into "
+               "./install and compile the kernels), test [PYTEST ARGS] (the test suite), shell (a "
+               "shell with the environment). Scenarios: " + ", ".join(SCENARIOS) + " and the "
+               "fault files (nfodd scenarios). Example: nfodd run flying-height-1650 "
                "--backend graph --out runs/fh1650")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     r = sub.add_parser("run", help="run a paper experiment and report on it",
@@ -358,6 +383,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the table only, no figures/HTML")
     r.add_argument("--composed", action="store_true",
                    help="graph backend: all nodes in one process (one executor)")
+    r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a node parameter over the scenario's (repeatable): NODE.PARAM=V "
+                        "or PARAM=V for a name one node declares, V read as ROS 2 reads "
+                        "'-p PARAM:=V' (as in nfodd sweep --set, one value)")
     r.set_defaults(func=cmd_run)
     a = sub.add_parser("analyse", help="analyse a recorded bag (see: nfodd analyse --help)",
                        add_help=False)
@@ -371,10 +400,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    from .scenarios import scenario_path
-    for name in SCENARIOS:
-        scn = load_scenario(name)
-        print(f"{name:20s} {scn.duration_s:5.1f} s  {scenario_path(name)}")
+    """Every shipped scenario and fault file, one line each: name, duration, first comment."""
+    from .scenarios import config_dir, scenario_path
+    faults = sorted((config_dir() / "faults").glob("*.yaml"))
+    paths = [scenario_path(n) for n in SCENARIOS] + faults
+    for path in paths:
+        scn = load_scenario(str(path))
+        about = next((ln.lstrip("# ").strip() for ln in path.read_text().splitlines()
+                      if ln.startswith("#")), "")
+        name = path.stem if path.parent.name == "faults" else scn.name
+        print(f"{name:22s} {scn.duration_s:5.1f} s  {about[:70]}  ({path})")
     return 0
 
 

@@ -78,7 +78,7 @@ STALE_CHECK_S = 3.0
 
 
 class RunStopped(KeyboardInterrupt):
-    """SIGTERM / SIGHUP stopped the run: every node stopped, the bag closed (one-line message)."""
+    """A signal stopped the run: every node stopped, the bag closed (one-line message)."""
 
     def __init__(self, signum: int, message: str = ""):
         super().__init__(message)
@@ -389,19 +389,15 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
                 raise GraphError(f"no progress for {stall_timeout_s:g} s at sample "
                                  f"{max(last_n, 0)}/{n_total}; see the logs in {log_dir}",
                                  tail(rec.log), node=None)
-    except RunStopped as exc:
-        stopping.append(exc.signum)
+    except KeyboardInterrupt as exc:  # RunStopped (SIGTERM, SIGHUP) or a plain ^C (SIGINT)
+        signum = getattr(exc, "signum", signal.SIGINT)
+        stopping.append(signum)
         _stop_recorder_first(procs, rec_name)
         stop_all(procs)
         st = read_status(status_path)
         got = f"{st.recorded}/{st.total} samples" if st is not None else "no samples"
-        raise RunStopped(exc.signum, f"{signal.Signals(exc.signum).name}: every node stopped, "
-                                     f"bag closed with {got}: {bag_dir}") from None
-    except KeyboardInterrupt:
-        stopping.append(signal.SIGINT)
-        _stop_recorder_first(procs, rec_name)
-        stop_all(procs)
-        raise
+        raise RunStopped(signum, f"{signal.Signals(signum).name}: every node stopped, "
+                                 f"bag closed with {got}: {bag_dir}") from None
     except GraphError:
         stopping.append(0)
         _stop_recorder_first(procs, rec_name)
