@@ -50,6 +50,10 @@ def test_package_xml_format3(pkg):
             assert (pkg / "test" / f"test_{linter}.py").is_file(), f"test/test_{linter}.py"
         test_depends = {e.text for e in root.findall("test_depend")}
         assert {"ament_flake8", "ament_pep257", "python3-pytest"} <= test_depends
+        # and the license and package.xml checks a stock ROS 2 Jazzy runs in colcon test
+        for linter in ("copyright", "xmllint"):
+            assert (pkg / "test" / f"test_{linter}.py").is_file(), f"test/test_{linter}.py"
+            assert f"ament_{linter}" in test_depends, f"test_depend ament_{linter}"
         assert "tests_require=[\"pytest\"]" in (pkg / "setup.py").read_text()
     else:
         assert build_type == "ament_cmake"
@@ -170,3 +174,15 @@ def test_rooms_sweep_and_bag_are_ros_free():
             bad = _imported_top_names(mod) & ROS
             bad |= _relative_imports(mod, 2) & BRINGUP_ROS_MODULES
             assert not bad, f"nfodd_bringup/{sub}/{mod.name} imports {sorted(bad)}"
+
+
+def test_pilot_cores_declare_named_state_not_slot_numbers():
+    """The plant and sensor cores name their state (nfodd_common.state), no `(A, B) = range(2)`."""
+    import ast
+    for pkg in ("nfodd_common", "nfodd_plant_sim", "nfodd_sensors"):
+        for mod in _modules(pkg):
+            for node in ast.walk(ast.parse(mod.read_text())):
+                if (isinstance(node, ast.Assign) and isinstance(node.value, ast.Call)
+                        and getattr(node.value.func, "id", None) == "range"
+                        and any(isinstance(t, ast.Tuple) for t in node.targets)):
+                    raise AssertionError(f"{pkg}/{mod.name}:{node.lineno}: a slot layout")

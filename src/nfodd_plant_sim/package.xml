@@ -9,6 +9,9 @@
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- python-control: the head loop's offline margins (head_analysis.py); the key installs
+       it with pip -->
+  <exec_depend>python-control-pip</exec_depend>
   <exec_depend>nfodd_common</exec_depend>
   <exec_depend>nfodd_ros</exec_depend>
   <exec_depend>nfodd_interfaces</exec_depend>
@@ -17,9 +20,12 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
 
+
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>ament_copyright</test_depend>
+  <test_depend>ament_xmllint</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

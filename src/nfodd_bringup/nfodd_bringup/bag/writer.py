@@ -142,6 +142,8 @@ class BagWriter:
         # unbuffered: every write reaches the file, so a write error is seen where it happens
         # and the file's size is what was written
         self._f = open(self.mcap_path, "wb", buffering=0)
+        #: CRC-32 of the data section (magic to data end), for the data-end record
+        self._data_crc: Optional[int] = 0
         #: per complete chunk: (file offset where it ends, {channel id: (count, first, last)})
         self._tally: List[Tuple[int, Dict[int, Tuple[int, int, int]]]] = []
         self._reserve = self.bag_dir / RESERVE_NAME
@@ -297,7 +299,8 @@ class BagWriter:
             self._write_metadata_record(
                 "rosbag2", {"serialized_metadata": md.serialized_metadata(self._information())})
             # not a place to cut: a file ending in data-end would look complete without a summary
-            self._write(record_bytes(DataEnd(data_section_crc=0)), complete=False)
+            crc, self._data_crc = self._data_crc, None
+            self._write(record_bytes(DataEnd(data_section_crc=crc)), complete=False)
             self._write_summary()
             if self._fsync:
                 try:
@@ -381,6 +384,8 @@ class BagWriter:
             if self._salvaging:
                 raise
             self._fail(exc)
+        if self._data_crc is not None:
+            self._data_crc = zlib.crc32(data, self._data_crc)
         if complete:
             self._boundaries.append(self._f.tell())
 
