@@ -288,15 +288,47 @@ def test_set_setpoint_accepts(good):
     assert ctrl.setpoint_nm == float(good)
 
 
-def test_setpoint_moves_command():
-    """Flying-height mode: the command is the disk (ahead) plus the setpoint."""
-    ctrl = InverseController(ControllerConfig(mode="flying_height", control_enabled=False, preview=False))
+def test_setpoint_moves_command_as_a_ramp():
+    """Flying-height mode: the command is the disk (ahead) plus the setpoint, reached as a ramp."""
+    rate_nm_per_s = 20000.0  # the default setpoint_rate_nm_per_s: 2 nm per sample
+    ctrl = InverseController(ControllerConfig(mode="flying_height", control_start_s=100.0,
+                                              preview=False))
+    assert ctrl.config.setpoint_rate_nm_per_s == rate_nm_per_s
     for k in range(100):
         _, cmd, _, _ = ctrl.step(k, 0.0, 0.0, 0.0)
     assert cmd == pytest.approx(1650.0)
-    ctrl.set_setpoint(800)
-    _, cmd, _, _ = ctrl.step(100, 0.0, 0.0, 0.0)
-    assert cmd == pytest.approx(800.0)
+    ok, msg = ctrl.set_setpoint(800)
+    assert ok and "ramp" in msg, msg
+    cmds = [ctrl.step(100 + i, 0.0, 0.0, 0.0)[1] for i in range(500)]
+    per_sample = rate_nm_per_s * C.SAMPLE_PERIOD_S
+    n_ramp = math.ceil((1650.0 - 800.0) / per_sample)  # 425 samples
+    assert cmds[0] == pytest.approx(1650.0 - per_sample)
+    assert np.allclose(np.diff(cmds[:n_ramp]), -per_sample)
+    assert cmds[n_ramp - 1] == pytest.approx(800.0) and min(cmds) == pytest.approx(800.0)
+    assert np.allclose(cmds[n_ramp - 1:], 800.0)
+
+
+def test_setpoint_refused_while_the_aic_cannot_act_on_it():
+    from nfodd_aic import guard as G
+    from nfodd_common import topics as T
+    ctrl = InverseController(ControllerConfig(mode="flying_height"))
+    # control switched off: the recovery is enable_control
+    ctrl.control_enabled = False
+    ok, msg = ctrl.set_setpoint(1200.0)
+    assert not ok and T.ENABLE_CONTROL in msg and ctrl.setpoint_nm == 1650.0
+    ctrl.control_enabled = True
+    # the guard switched the AIC off: the recovery is reset_controller
+    ctrl.guard.force(5, G.DISABLE, "test: no recovery")
+    ok, msg = ctrl.set_setpoint(1200.0)
+    assert not ok and T.RESET_CONTROLLER in msg and "no recovery" in msg, msg
+    ctrl.reset_controller()
+    assert ctrl.set_setpoint(1200.0)[0]
+    # into the supervisor's near-contact band (setpoint_floor_nm): refused with the reason
+    ok, msg = ctrl.set_setpoint(150.0)
+    assert not ok and "setpoint_floor_nm" in msg and ctrl.setpoint_nm == 1200.0
+    # a mode that does not use the setpoint does not accept one
+    ok, msg = InverseController(ControllerConfig(mode="tracking")).set_setpoint(1200.0)
+    assert not ok and "tracking" in msg
 
 
 # ------------------------------------------------------------------------------- phases

@@ -52,9 +52,13 @@ def test_setpoint_accepted_iff_finite_and_in_range(value):
     before = ctrl.setpoint_nm
     ok, msg = ctrl.set_setpoint(value)
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    expected = number and math.isfinite(value) and 100.0 <= value <= 3000.0
+    declared = number and math.isfinite(value) and 100.0 <= value <= 3000.0
+    # in range, and not into the supervisor's near-contact band (setpoint_floor_nm, 200 nm;
+    # a controller that has not controlled yet has no ripple to add)
+    expected = declared and value >= 200.0
     if isinstance(value, bool):  # a node refuses a bool before this validator (its callback)
         return
+    assert ControllerConfig().setpoint_floor_nm == 200.0
     assert ok is expected, (value, msg)
     assert isinstance(msg, str) and msg and "\n" not in msg
     assert ctrl.setpoint_nm == (float(value) if expected else before)
@@ -65,7 +69,7 @@ def test_setpoint_accepted_iff_finite_and_in_range(value):
         declared_ok = True
     except ConfigError:
         declared_ok = False
-    assert declared_ok is expected
+    assert declared_ok is declared
     assert (C.SETPOINT_MIN_NM, C.SETPOINT_MAX_NM) == (100.0, 3000.0)
 
 

@@ -87,14 +87,35 @@ class ControllerConfig:
         6.0, "AIC takes the PZT at (s); paper: 2 s (tracking), 6 s (flying height)", 0.0, 3600.0)
     control_enabled: bool = param(True, "AIC drives the PZT once control_start_s is reached",
                                   read_only=False)  # applied at run time (inverse_controller_node)
+    setpoint_schedule: tuple = param(
+        (), "flying_height mode: timed setpoint changes, pairs [time_s, setpoint_nm] in "
+        "increasing time (a flat list t0, sp0, t1, sp1, ... as a ROS double array; a scenario "
+        "file may write [[7.0, 3000], [9.0, 300]]); each is applied before its first sample "
+        "as a service call would be (refused ones are logged and leave no change)")
+    setpoint_rate_nm_per_s: float = param(
+        20000.0, "flying_height mode: a setpoint change reaches the command as a ramp of at "
+        "most this rate (nm/s), never a step (a step is a step of the system error: 1350 nm "
+        "tripped the guard's error watch); 20000 = 2 nm per sample, a 2850 nm step in 0.14 s, "
+        "which the bias channel follows within ~100 nm", 1.0, 1.0e9)
+    setpoint_floor_nm: float = param(
+        200.0, "flying_height mode: a setpoint change is refused when setpoint - 3 x the "
+        "rms of the system error about its mean (the ripple the loop leaves, over ~0.1 s "
+        "under control) would fall below this (nm); 200 = the "
+        "plant supervisor's default min_flying_height_nm + guard_margin_nm, its near-contact "
+        "band: keep it at least there (scenarios are checked), or an accepted setpoint is a "
+        "retract", 0.0, 3000.0)
     split_dc: bool = param(
         True, "train C_hat on the command's variation and give the drive's constant part a "
         "separate one-weight NLMS channel on a constant reference (a bias; not in hysteresis "
         "mode, whose sine has no constant part); False = the paper's single FIR on x")
     dc_reference_um: float = param(
-        1.0, "split_dc: the bias channel's constant reference (um); its weight is the bias drive "
-        "per um of reference, so its step does not depend on where the LDV's zero puts the "
-        "command's mean", 0.01, 100.0)
+        10.0, "split_dc: the bias channel's constant reference (um); its weight is the bias "
+        "drive per um of reference, so its step does not depend on where the LDV's zero puts "
+        "the command's mean; 10 um makes its filtered reference (the model's DC gain x 10 "
+        "um) large against controller_gamma, so its NLMS step is normalised: the bias follows "
+        "at the same rate whatever the plant's gain at the flying height (1 um: the rate went "
+        "with the gain squared, 10x slower near the disk, and a setpoint step was still "
+        "not settled after 1 s)", 0.01, 100.0)
     harmonic_orders: int = param(
         0, "spindle-synchronous assist beside the FIR: cancel the residual at harmonics 1..n of "
         "the spindle by a 2-weight filtered-x NLMS each, normalised by the model's gain there "
@@ -193,8 +214,41 @@ class ControllerConfig:
         "fault: AIC off, drive ramped to 0", 1, 1000000)
 
 
-#: Layout of the controller's packed scalars (:func:`controller_step`).
-(F_DISK_AVG, F_DC_WEIGHT, F_E_S, F_XF_DC, F_FIFO_POS, F_X, F_MODEL_SUM, F_READY) = range(8)
+def setpoint_schedule_samples(schedule) -> list[tuple[int, float]]:
+    """
+    Return ``setpoint_schedule`` (flat or pairs) as [(first sample, setpoint_nm)], checked.
+
+    Raises ValueError (one line) for an odd count, a time not after the one before (or not
+    above 0) and a setpoint outside the declared range.
+    """
+    from nfodd_common.params import number_list
+    flat = number_list("setpoint_schedule", schedule)
+    if len(flat) % 2:
+        raise ValueError(f"setpoint_schedule: {len(flat)} numbers, not [time_s, setpoint_nm] "
+                         "pairs")
+    out: list[tuple[int, float]] = []
+    last = 0.0
+    for i in range(0, len(flat), 2):
+        t, v = flat[i], flat[i + 1]
+        where = f"setpoint_schedule entry {i // 2 + 1} [{t:g}, {v:g}]"
+        if not t > last:
+            raise ValueError(f"{where}: time {t:g} s must be after "
+                             f"{'the previous entry' if out else '0 s'}")
+        if not (C.SETPOINT_MIN_NM <= v <= C.SETPOINT_MAX_NM):
+            raise ValueError(f"{where}: setpoint {v:g} nm is outside "
+                             f"[{C.SETPOINT_MIN_NM:g}, {C.SETPOINT_MAX_NM:g}] nm")
+        out.append((_first_sample_at(t), v))
+        last = t
+    return out
+
+
+#: Layout of the controller's packed scalars (:func:`controller_step`; the last two: the
+#: system error's running mean and mean square under control, :func:`controller_finish_packed`).
+(F_DISK_AVG, F_DC_WEIGHT, F_E_S, F_XF_DC, F_FIFO_POS, F_X, F_MODEL_SUM, F_READY, F_ES_MEAN,
+ F_ES_SQ) = range(10)
+F_SIZE = F_ES_SQ + 1
+#: time constant of that running mean and mean square (samples): 0.1 s, 9 revolutions
+RIPPLE_SAMPLES = 1000
 #: Stages of :func:`controller_step`: the command and filtered-x part, the adaptive drive.
 STAGE_COMMAND, STAGE_DRIVE = 1, 2
 #: Layout of the controller's packed constants (:func:`controller_step`).
@@ -301,11 +355,14 @@ PENDING_MAX = C.MODEL_COPY_LATENCY_SAMPLES + 1
 #: first sample of control_start_s (the tracking gap is taken there); the queued model copies'
 #: ring (head, count), guard_model_ratio (0: no check), the fallback snapshots kept (0 ... 2) and
 #: the sample of each; hysteresis mode, its sine's amplitude and frequency, and
-#: dropout_limit_samples.
+#: dropout_limit_samples; the flying-height gap the command uses now (the setpoint's ramp,
+#: :func:`setpoint_ramp`) and its rate (nm per sample).
 (Q_K, Q_HOLD_LEFT, Q_HELD, Q_INVALID, Q_INVALID_RUN, Q_LAST_DISK, Q_LAST_SLIDER, Q_FH_AVG,
  Q_TRACK_GAP, Q_SETPOINT, Q_PH_LO, Q_PH_HI, Q_PH_CODE, Q_NEXT_DUE, Q_HARM_STALE, Q_RAMPING,
  Q_LAST_DRIVE, Q_LAST_ES, Q_LIMITED, Q_FAST_OK, Q_TRACKING, Q_TRACK_FROM, Q_PEND_HEAD, Q_PEND_N,
- Q_MODEL_RATIO, Q_GOOD_N, Q_GOOD_K0, Q_GOOD_K1, Q_HYST, Q_AMP, Q_FREQ, Q_DROP_LIMIT) = range(32)
+ Q_MODEL_RATIO, Q_GOOD_N, Q_GOOD_K0, Q_GOOD_K1, Q_HYST, Q_AMP, Q_FREQ, Q_DROP_LIMIT, Q_GAP,
+ Q_SP_RATE) = range(34)
+Q_SIZE = Q_SP_RATE + 1
 Q_NONE = 1.0e18
 #: Phases of :meth:`InverseController.phase` and their codes (Q_PH_CODE).
 PHASES = ("identify", "open_loop", "control", "idle")
@@ -387,6 +444,11 @@ def controller_finish_packed(A, k, drive_um, e_s, control, drives, other_nm, pre
         w = view1(A, A_W)
         wn = math.sqrt(dot(w, w))
         code = G.guard_step(gs, gp, k, wn, e_s, limited or slewed)
+        # the ripple the loop leaves (InverseController.ripple_rms_nm): its mean is removed,
+        # so a setpoint ramp's lag is not ripple
+        F = view1(A, A_F)
+        F[F_ES_MEAN] += (e_s - F[F_ES_MEAN]) * (1.0 / RIPPLE_SAMPLES)
+        F[F_ES_SQ] += (e_s * e_s - F[F_ES_SQ]) * (1.0 / RIPPLE_SAMPLES)
     elif watch:
         G.guard_observe(gs, gp, e_s)
     return drive, limited, ramping, code, wn
@@ -506,7 +568,7 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     elif tracking:
         gap = Q[Q_FH_AVG] if math.isnan(Q[Q_TRACK_GAP]) else Q[Q_TRACK_GAP]
     else:
-        gap = Q[Q_SETPOINT]
+        gap = setpoint_ramp(Q)
     training = tblk[pos]  # one draw per sample, whatever the phase
     tst[0] = pos + 1
     tst[1] += 1.0
@@ -542,6 +604,31 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     Q[Q_LAST_ES] = es_nm
     return (CTRL_GUARD if code != G.R_NONE else CTRL_DONE), drive, x * AIC_UNIT_NM, es_nm, \
         phase, code, wn
+
+
+@njit
+def setpoint_ramp(Q):
+    """
+    Move the command's flying-height gap one sample towards the setpoint; return it (nm).
+
+    The gap (Q_GAP) follows a setpoint change as a ramp of at most Q_SP_RATE nm per sample,
+    so the reference model's output never steps: a step of the setpoint was a step of the
+    system error (1350 nm tripped the guard's error watch 28 samples later), while a ramp is
+    followed by the bias channel within its lag.
+    """
+    gap = Q[Q_GAP]
+    target = Q[Q_SETPOINT]
+    if gap == target:
+        return gap
+    rate = Q[Q_SP_RATE]
+    if target > gap + rate:
+        gap += rate
+    elif target < gap - rate:
+        gap -= rate
+    else:
+        gap = target
+    Q[Q_GAP] = gap
+    return gap
 
 
 @njit
@@ -826,15 +913,19 @@ class InverseController:
         if self.config.harmonic_gain_estimate not in HARMONIC_GAIN_ESTIMATES:
             raise ValueError(f"harmonic_gain_estimate must be one of {HARMONIC_GAIN_ESTIMATES}, "
                              f"got {self.config.harmonic_gain_estimate!r}")
+        #: the timed setpoint changes: [(first sample, setpoint_nm)] (the runners apply them)
+        self.setpoint_schedule = setpoint_schedule_samples(self.config.setpoint_schedule)
+        if self.setpoint_schedule and self.config.mode != "flying_height":
+            raise ValueError(f"setpoint_schedule is for flying_height mode, not {self.config.mode}")
         self._seed = seed
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         c = self.config
-        self._F = np.zeros(8)  # packed scalars of controller_step (F_*)
+        self._F = np.zeros(F_SIZE)  # packed scalars of controller_step (F_*)
         keep = getattr(self, "last_drive_nm", 0.0)  # reset_controller ramps from it
-        self._P = np.zeros(Q_DROP_LIMIT + 1)  # packed per-sample state (Q_*)
+        self._P = np.zeros(Q_SIZE)  # packed per-sample state (Q_*)
         self._P[Q_LAST_DRIVE] = keep
         self._P[Q_NEXT_DUE] = Q_NONE
         self._P[Q_FAST_OK] = c.training_kind == "noise"
@@ -842,6 +933,7 @@ class InverseController:
         self._P[Q_AMP] = c.hysteresis_amplitude_nm
         self._P[Q_FREQ] = c.hysteresis_frequency_hz
         self._P[Q_DROP_LIMIT] = c.dropout_limit_samples
+        self._P[Q_SP_RATE] = c.setpoint_rate_nm_per_s * C.SAMPLE_PERIOD_S
         self._P[Q_TRACKING] = c.mode == "tracking"
         self._P[Q_TRACK_FROM] = _first_sample_at(c.control_start_s)
         self._P[Q_MODEL_RATIO] = c.guard_model_ratio if c.guard_enabled else 0.0
@@ -860,6 +952,7 @@ class InverseController:
                            duration_s=max(c.identification_end_s, 1e-4)),
             seed=self._seed)
         self.setpoint_nm = c.setpoint_nm
+        self._P[Q_GAP] = c.setpoint_nm  # no ramp at the start
         self.control_enabled = c.control_enabled
         self.identification_forced = None  # None: follow the schedule
         self._tracking_gap_nm: Optional[float] = None
@@ -1045,8 +1138,60 @@ class InverseController:
         if not (C.SETPOINT_MIN_NM <= h <= C.SETPOINT_MAX_NM):
             return False, (f"setpoint {h:g} nm is outside "
                            f"[{C.SETPOINT_MIN_NM:g}, {C.SETPOINT_MAX_NM:g}] nm")
+        why = self.setpoint_refusal(h)
+        if why:
+            return False, why
+        old = float(self._P[Q_GAP])
         self.setpoint_nm = h
-        return True, f"flying-height setpoint {h:g} nm"
+        if self.config.mode != "flying_height" or old == h:
+            return True, f"flying-height setpoint {h:g} nm"
+        ramp_s = abs(h - old) / self.config.setpoint_rate_nm_per_s
+        return True, f"flying-height setpoint {h:g} nm (a {ramp_s:.3g} s ramp from {old:g} nm)"
+
+    @property
+    def ripple_rms_nm(self) -> float:
+        """
+        Return the rms of the system error about its mean under control (nm; 0 before).
+
+        The variation the loop leaves (runout residual, flutter, noise) over the last ~0.1 s
+        (``RIPPLE_SAMPLES``), without the slowly varying part (a setpoint ramp's lag).
+        """
+        F = self._F
+        var = float(F[F_ES_SQ]) - float(F[F_ES_MEAN]) ** 2
+        return math.sqrt(var) * C.AIC_UNIT_NM if var > 0.0 else 0.0
+
+    def setpoint_refusal(self, h: float) -> str:
+        """
+        Return why the AIC cannot fly setpoint ``h`` now (one line with the recovery), or "".
+
+        Refused: while the guard has frozen or switched off the AIC (it would not act on the
+        setpoint: ``reset_controller`` starts it over), while control is disabled
+        (``enable_control``), and a setpoint whose flight, less 3 x the rms of the system error
+        about its mean under control (:attr:`ripple_rms_nm`), would fall below
+        ``setpoint_floor_nm``.
+        """
+        c = self.config
+        if c.mode != "flying_height":
+            return f"mode {c.mode}: the setpoint is not used (flying_height mode only)"
+        g = self.guard
+        if g.state != G.OK:
+            last = g.events[-1] if g.events else None
+            since = f" since sample {last.sample} ({last.action}: {last.reason})" if last else ""
+            what = "switched the AIC off" if g.state == G.OFF else "frozen the AIC"
+            return (f"the divergence guard has {what}{since}; call "
+                    f"{T.RESET_CONTROLLER} to start the AIC over, then set the setpoint")
+        if not self.control_enabled:
+            return (f"control is disabled (control_enabled false): call {T.ENABLE_CONTROL} "
+                    "with data true (or set control_enabled true) first")
+        ripple = 0.0
+        if self.phase(self.k + c.drive_latency_samples) == "control":
+            ripple = 3.0 * self.ripple_rms_nm
+        if h - ripple < c.setpoint_floor_nm:
+            extra = f" - 3 x the {ripple / 3.0:.3g} nm rms ripple" if ripple else ""
+            return (f"setpoint {h:g} nm{extra} is below setpoint_floor_nm "
+                    f"{c.setpoint_floor_nm:g} nm (the plant supervisor's near-contact band): "
+                    "the runout would touch down")
+        return ""
 
     # ------------------------------------------------------------------ phases
     def phase(self, j: int) -> str:
@@ -1173,7 +1318,7 @@ class InverseController:
                 self._tracking_gap_nm = self._fh_avg
             gap = self._tracking_gap_nm if self._tracking_gap_nm is not None else self._fh_avg
         else:
-            gap = self.setpoint_nm
+            gap = None  # the setpoint's ramp, below (after the fallback snapshot)
         j = k + c.drive_latency_samples
         if (self._ph_lo <= j < self._ph_hi and self._ph_forced == self.identification_forced
                 and self._ph_enabled == self.control_enabled):
@@ -1190,6 +1335,8 @@ class InverseController:
         pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
         if self._kargs is None:
             self._kargs = self._kernel_args()
+        if gap is None:
+            gap = setpoint_ramp(self._P)
         # (hysteresis mode: a command without a constant part, the bench sine: no bias channel)
         # one draw per sample, whatever the phase: the same sequence in every run
         training = self._training.step()

@@ -79,6 +79,9 @@ class InverseControllerNode(SampleNode):
         #: the guard's actions: logged, and published on /nfodd/aic/controller_guard
         self.guard_events = GuardEvents(self, T.AIC_CONTROLLER_GUARD, cfg.guard_enabled)
         self.limit = self.samples_allowed()
+        #: setpoint_schedule: the changes still to come, and the first one's sample
+        self._schedule = list(self.ctrl.setpoint_schedule)
+        self._next_scheduled = self._schedule[0][0] if self._schedule else -1
         #: True while the node itself writes ``setpoint_nm`` (not a user request)
         self._syncing = False
         self._w_pub = self.create_publisher(FilterWeights, T.CONTROLLER_WEIGHTS, WEIGHTS_QOS)
@@ -112,6 +115,8 @@ class InverseControllerNode(SampleNode):
     def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
              supervisor: float):
         k = self.k
+        if k == self._next_scheduled:
+            self._apply_scheduled(k)
         if (k + 1) % PERIOD == 0:
             self._w_pub.publish(weights_msg(k, self.ctrl.weights))
         # (drive, command, system error, phase): the first three are the outputs
@@ -121,6 +126,14 @@ class InverseControllerNode(SampleNode):
         if len(self.ctrl.guard_events) > self.guard_events.count:
             self.guard_events.update(self.ctrl.guard_events)
         return out
+
+    def _apply_scheduled(self, k: int) -> None:
+        """Apply the setpoint_schedule entries of sample k (before the sample, as a call)."""
+        while self._schedule and self._schedule[0][0] <= k:
+            _, v = self._schedule.pop(0)
+            if self._apply_setpoint(v, "setpoint_schedule", "schedule")[0]:
+                self._sync_param()
+        self._next_scheduled = self._schedule[0][0] if self._schedule else -1
 
     def samples_allowed(self) -> int:
         """Return the index below which every sample has the model snapshots it needs."""
@@ -139,16 +152,25 @@ class InverseControllerNode(SampleNode):
         self.process_ready()
 
     # ------------------------------------------------------------------ status
+    def status_phase(self) -> str:
+        """Return the phase /nfodd/status and /diagnostics show (one mapping for both)."""
+        c = self.ctrl
+        phase = c.phase(self.k + c.config.drive_latency_samples) if self.k else "start"
+        return status_phase(phase, c.guard.state == G.OFF)
+
     def diag_values(self) -> dict:
         c = self.ctrl
-        return {"phase": c.phase(self.k + c.config.drive_latency_samples) if self.k else "start",
-                "setpoint_nm": c.setpoint_nm, "control_enabled": c.control_enabled,
-                "identification_forced": c.identification_forced, "snapshots": self.snapshots,
+        forced = c.identification_forced
+        last = c.guard_events[-1] if c.guard_events else None
+        return {"phase": self.status_phase(), "setpoint_nm": f"{c.setpoint_nm:g}",
+                "control_enabled": "true" if c.control_enabled else "false",
+                "identification_forced": ("schedule" if forced is None
+                                          else "on" if forced else "off"),
+                "snapshots": self.snapshots,
                 "system_error_nm": f"{c.last_system_error_nm:.3f}",
                 "drive_limited_samples": c.drive_limited_samples,
                 "guard_state": c.guard.state, "guard_events": len(c.guard_events),
-                "guard_last": (f"{c.guard_events[-1].action} at {c.guard_events[-1].sample}"
-                               if c.guard_events else "")}
+                "guard_last": f"{last.action} at sample {last.sample}" if last else "none"}
 
     def _publish_status(self) -> None:
         """Publish /nfodd/status (timer, ~10 Hz): the last revolution's numbers, the phase."""
@@ -162,8 +184,7 @@ class InverseControllerNode(SampleNode):
         m.flying_height_mean_nm = s["flying_height_mean_nm"]
         m.flying_height_pp_nm = s["flying_height_pp_nm"]
         m.setpoint_nm = float(c.setpoint_nm)
-        phase = c.phase(self.k + c.config.drive_latency_samples) if self.k else "start"
-        m.phase = status_phase(phase, c.guard.state == G.OFF)
+        m.phase = self.status_phase()
         m.control_enabled = bool(c.control_enabled)
         m.guard_state = str(c.guard.state)
         m.model_error_rms_nm = s["model_error_rms_nm"]
@@ -184,10 +205,27 @@ class InverseControllerNode(SampleNode):
         m.source = source
         self._ce_pub.publish(m)
 
+    def _apply_control_enabled(self, enabled: bool, source: str) -> None:
+        """Apply control_enabled from ``source``: log every change and publish it."""
+        enabled, old = bool(enabled), bool(self.ctrl.control_enabled)
+        if enabled != old:
+            self.ctrl.control_enabled = enabled
+            self._publish_control_enabled(source.split(" ", 1)[0])
+            self.get_logger().info(f"{source}: control_enabled {str(old).lower()} -> "
+                                   f"{str(enabled).lower()} from sample {self.k}")
+        else:
+            self.get_logger().info(f"{source}: control_enabled stays {str(enabled).lower()}")
+
     def _set_control_enabled(self, enabled: bool, source: str) -> None:
-        if bool(enabled) != bool(self.ctrl.control_enabled):
-            self.ctrl.control_enabled = bool(enabled)
-            self._publish_control_enabled(source)
+        """Apply control_enabled and mirror it in the parameter of the same name."""
+        self._apply_control_enabled(enabled, source)
+        if self.get_parameter("control_enabled").value != bool(enabled):
+            self._syncing = True
+            try:
+                self.set_parameters([Parameter("control_enabled", Parameter.Type.BOOL,
+                                               bool(enabled))])
+            finally:
+                self._syncing = False
 
     def _apply_setpoint(self, value, source: str, kind: str) -> tuple[bool, str]:
         ok, msg = self.ctrl.set_setpoint(value)
@@ -241,7 +279,7 @@ class InverseControllerNode(SampleNode):
                 if not ok:
                     return SetParametersResult(successful=False, reason=msg)
             elif p.name == "control_enabled" and isinstance(p.value, bool):
-                self._set_control_enabled(p.value, "parameter")
+                self._apply_control_enabled(p.value, "parameter control_enabled")
         return SetParametersResult(successful=True)
 
     def _on_start_ident(self, request, response):
@@ -258,9 +296,11 @@ class InverseControllerNode(SampleNode):
         return response
 
     def _on_enable(self, request, response):
-        self._set_control_enabled(bool(request.data), "service")
+        self._set_control_enabled(bool(request.data), f"service {T.ENABLE_CONTROL}")
         what = f"control {'enabled' if request.data else 'disabled'} at sample {self.k}"
-        self.get_logger().info(what)
+        if request.data and self.ctrl.guard.state == G.OFF:
+            what += (f"; the divergence guard keeps the AIC off: call {T.RESET_CONTROLLER} "
+                     "to start it over")
         response.success = True
         response.message = what
         return response
@@ -271,6 +311,8 @@ class InverseControllerNode(SampleNode):
                                f"{self.ctrl.last_drive_nm:g} nm, guard re-armed)")
         response.success = True
         response.message = f"controller weights reset at sample {self.k}; the drive ramps"
+        if not self.ctrl.control_enabled:
+            response.message += f"; control is disabled: call {T.ENABLE_CONTROL} to drive"
         return response
 
 

@@ -40,7 +40,7 @@ FIXED = {
                   "contact_damping_n_s_per_m", "meniscus_force_mn", "meniscus_range_nm",
                   "air_bearing_substeps"},
     "adaptive_modeler": {"guard_enabled"},
-    "inverse_controller": {"guard_enabled", "mode"},
+    "inverse_controller": {"guard_enabled", "mode", "setpoint_schedule"},
     # the unprefixed LDV keys set both beams: the slider_ / disk_ keys are drawn instead
     "ldv_sensors": set(),
 }

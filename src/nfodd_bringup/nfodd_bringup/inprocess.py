@@ -212,8 +212,11 @@ def _apply_command(ctrl: InverseController, k: int, name: str, value, events: di
                    modeler: AdaptiveModeler) -> None:
     """Apply one command as the nodes do: refused setpoints leave no event."""
     if name == "setpoint_nm":
-        if ctrl.set_setpoint(value)[0]:
+        ok, why = ctrl.set_setpoint(value)
+        if ok:
             events[T.ACCEPTED_SETPOINT].append((k, float(ctrl.setpoint_nm), "schedule"))
+        else:  # what the node logs
+            events.setdefault("refused_setpoints", []).append((k, value, why))
     elif name == "control_enabled":
         if bool(value) != bool(ctrl.control_enabled):
             ctrl.control_enabled = bool(value)
@@ -245,7 +248,10 @@ def run_inprocess(scn: Scenario,
     n = C.samples(scn.duration_s)
     events = {T.ACCEPTED_SETPOINT: [(0, float(ctrl.setpoint_nm), "initial")],
               T.CONTROL_ENABLED: [(0, bool(ctrl.control_enabled), "initial")]}
-    todo = sorted(((int(k), i, name, v) for i, (k, name, v) in enumerate(commands)),
+    # the scenario's setpoint_schedule first at a sample, as the node applies it before the
+    # sample's setpoint calls
+    sched = [(k, "setpoint_nm", v) for k, v in ctrl.setpoint_schedule]
+    todo = sorted(((int(k), i, name, v) for i, (k, name, v) in enumerate(sched + list(commands))),
                   key=lambda c: (c[0], c[1]))
     next_cmd = todo[0][0] if todo else n
     rows = np.empty((n, len(COLUMNS)))  # one row per sample (a contiguous write)
@@ -387,6 +393,8 @@ def run_inprocess(scn: Scenario,
              "supervisor": plant.supervisor.stats(),
              # the AIC guards' actions: (sample, action, reason) (nfodd_aic.guard)
              "controller_guard_events": [tuple(ev) for ev in ctrl.guard_events],
-             "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events]}
+             "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events],
+             # refused setpoint commands: (sample, value, reason), as the node logs them
+             "refused_setpoints": events.pop("refused_setpoints", [])}
     return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats,
                      events=events, interrupted=interrupted)

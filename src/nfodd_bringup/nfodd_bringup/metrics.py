@@ -48,9 +48,12 @@ Keys, each with its run kind and definition:
 ``fh_variation_reduction_pct`` (flying_height)
     100 x (1 - fh_pp_after_nm / fh_pp_before_nm)
 ``fh_mean_error_after_nm`` (flying_height)
-    fh_mean_after_nm - setpoint_nm
+    fh_mean_after_nm - the setpoint in force over the after window (the accepted setpoints
+    when the caller has them: ``setpoint_after_nm`` when that is not ``setpoint_nm``; not
+    computed when the setpoint changes inside the window)
 ``convergence_time_s`` (flying_height)
-    see :func:`convergence_time_s`; NaN (JSON null, "not converged") if the run never settles in
+    see :func:`convergence_time_s`, over the samples before the first setpoint change after
+    switch-on (if any); NaN (JSON null, "not converged") if the run never settles in
     the bands
 ``contact_samples`` (flying_height)
     number of samples with true flying height <= 0 (plant topic; count as a float)
@@ -85,7 +88,8 @@ Keys, each with its run kind and definition:
 ``setpoint_steps`` (flying_height, when the caller has the accepted setpoints)
     every accepted setpoint change: a list of {t_s, from_nm, to_nm, step_nm, settling_time_s,
     overshoot_pct, overshoot_nm, peak_time_s} (:mod:`nfodd_bringup.steps`); ``setpoint_changes``
-    their count
+    their count; with a step, ``step_settling_max_s`` (the slowest step's settling time, NaN
+    if one did not settle), ``steps_not_settled`` and ``step_overshoot_max_pct``
 
 A recording that starts late (``first_samples``: topic -> the sample of its first element, e.g.
 a ``ros2 bag record`` started mid-run) is analysed over what it holds: a window that begins
@@ -288,6 +292,8 @@ class _Results:
             self.sig[k] = x
         self.out: Dict[str, object] = {}
         self.missing: List[str] = []
+        #: the accepted setpoints (sample, nm), if the caller has them
+        self.setpoints: Optional[Sequence[Tuple[int, float]]] = None
 
     def recorded(self, topic: str) -> np.ndarray:
         """Return the recorded samples of a topic (without the late start's NaN prefix)."""
@@ -394,10 +400,45 @@ def reference_output(command: np.ndarray) -> np.ndarray:
     return mx
 
 
+def setpoint_over(setpoints: Optional[Sequence[Tuple[int, float]]], initial: float,
+                  a: int, b: int) -> Tuple[Optional[float], str]:
+    """
+    Return the setpoint in force over samples [a, b) and "", or None and why not.
+
+    ``setpoints``: the accepted (sample, nm) entries (each applies from its sample); None or
+    empty: ``initial`` throughout. None when the setpoint changes inside the window.
+    """
+    current = float(initial)
+    for k, v in sorted((int(k), float(v)) for k, v in setpoints or ()):
+        if k <= a:
+            current = v
+        elif k < b and v != current:
+            return None, (f"the setpoint changes inside the window ({current:g} -> {v:g} nm "
+                          f"at {k * TS:g} s)")
+    return current, ""
+
+
+def _first_step(setpoints: Optional[Sequence[Tuple[int, float]]], initial: float,
+                after: int) -> Optional[int]:
+    """Return the sample of the first setpoint change after sample ``after``; None if none."""
+    current = float(initial)
+    for k, v in sorted((int(k), float(v)) for k, v in setpoints or ()):
+        if k <= after:
+            current = v
+        elif v != current:
+            return k
+    return None
+
+
 def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
     sig, out = r.sig, r.out
     sp = float(spec.setpoint_nm)
     out["setpoint_nm"] = sp
+    # each part of the run against the setpoint in force there (the accepted setpoints)
+    wa = spec.after_window()
+    sp_after, why_after = setpoint_over(r.setpoints, sp, _idx(wa[0]), _idx(wa[1]))
+    if sp_after is not None and sp_after != sp:
+        out["setpoint_after_nm"] = sp_after
     fh = T.LDV_FLYING_HEIGHT_NM
     for label, w, suffix in (("before window", spec.before_window(), "before"),
                              ("after window", spec.after_window(), "after")):
@@ -413,8 +454,10 @@ def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
                                              if ppb > 0 else float("nan"))
     else:
         r.missing.append("fh_variation_reduction_pct: needs both windows")
-    if "fh_mean_after_nm" in out:
-        out["fh_mean_error_after_nm"] = out["fh_mean_after_nm"] - sp
+    if "fh_mean_after_nm" in out and sp_after is not None:
+        out["fh_mean_error_after_nm"] = out["fh_mean_after_nm"] - sp_after
+    elif sp_after is None:
+        r.missing.append(f"fh_mean_error_after_nm: {why_after}")
     else:
         r.missing.append("fh_mean_error_after_nm: needs fh_mean_after_nm")
     if r.need(["convergence_time_s"], [fh]):
@@ -423,10 +466,15 @@ def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
         if not why and _idx(free_from) < r.start([fh]):
             why = (f"the recording starts at {r.start([fh]) * TS:g} s, after the free flight "
                    f"it compares with ({free_from:g} s)")
+        # from switch-on to the first setpoint change (the steps have their own metrics)
+        k_step = _first_step(r.setpoints, sp, _idx(spec.control_start_s))
+        x = sig[fh] if k_step is None else sig[fh][:k_step]
+        if not why and k_step is not None:
+            why = convergence_unavailable(len(x), spec.control_start_s)
         if why:
             r.missing.append(f"convergence_time_s: {why}")
         else:
-            out["convergence_time_s"] = convergence_time_s(sig[fh], sp, spec.control_start_s)
+            out["convergence_time_s"] = convergence_time_s(x, sp, spec.control_start_s)
     if r.need(["contact_samples"], [T.PLANT_FLYING_HEIGHT_NM]):
         out["contact_samples"] = float(np.count_nonzero(sig[T.PLANT_FLYING_HEIGHT_NM] <= 0))
 
@@ -650,6 +698,13 @@ def _steps(spec: AnalysisSpec, r: _Results, setpoints) -> None:
     steps = step_metrics(r.recorded(fh), setpoints, k0)
     r.out["setpoint_changes"] = float(len(steps))
     r.out["setpoint_steps"] = steps
+    if steps:  # the worst step as numbers (a sweep's columns)
+        settle = [float(s["settling_time_s"]) for s in steps]
+        done = [v for v in settle if math.isfinite(v)]
+        r.out["step_settling_max_s"] = max(done) if len(done) == len(settle) else float("nan")
+        r.out["steps_not_settled"] = float(len(settle) - len(done))
+        over = [float(s["overshoot_pct"]) for s in steps if math.isfinite(s["overshoot_pct"])]
+        r.out["step_overshoot_max_pct"] = max(over) if over else float("nan")
 
 
 _BY_KIND: Dict[str, Callable[[AnalysisSpec, _Results], None]] = {
@@ -683,6 +738,7 @@ def compute_metrics(spec: Union[AnalysisSpec, Mapping], signals: Mapping[str, np
     """
     spec = as_spec(spec)
     r = _Results(signals, first_samples)
+    r.setpoints = setpoints
     _BY_KIND[spec.kind](spec, r)
     if spec.kind == "flying_height":
         _steps(spec, r, setpoints)

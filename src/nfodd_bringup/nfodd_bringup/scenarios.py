@@ -26,7 +26,7 @@ from nfodd_common.params import (UNBOUNDED_DURATION_S, ConfigError, check_entry,
                                  describe, run_entry)
 
 SCENARIOS = ("tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
-             "flying-height-800")
+             "flying-height-800", "setpoint-steps")
 NODES = ("plant_sim", "ldv_sensors", "adaptive_modeler", "inverse_controller")
 NODE_NAMESPACE = "/nfodd"
 RUN_KEYS = ("scenario", "seed", "duration_s")
@@ -78,6 +78,21 @@ def check_node_params(node: str, values: dict, where: str = "") -> dict:
             v = coerce_entry(d, v)
         out[k] = v
     return out
+
+
+def check_setpoint_schedule(ctrl: dict, where: str = "") -> None:
+    """Check the controller's setpoint_schedule as its core does (one-line ConfigError)."""
+    if not ctrl.get("setpoint_schedule"):
+        return
+    from nfodd_aic.controller import setpoint_schedule_samples
+    try:
+        setpoint_schedule_samples(ctrl["setpoint_schedule"])
+    except ValueError as exc:
+        raise ConfigError(f"{where}inverse_controller: {exc}") from None
+    mode = ctrl.get("mode", "flying_height")
+    if mode != "flying_height":
+        raise ConfigError(f"{where}inverse_controller: setpoint_schedule is for flying_height "
+                          f"mode, not {mode}")
 
 
 def check_run_value(name: str, value: Any, where: str = "") -> Any:
@@ -205,6 +220,7 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
             run[key] = check_run_value(key, run[key], where)
     for node, values in params.items():
         params[node] = check_node_params(node, values, where)
+    check_setpoint_schedule(params.get("inverse_controller", {}), where)
     name = str(run.get("scenario", path.stem))
     seed = run.get("seed", 1) if seed is None else check_run_value("seed", seed, "--seed: ")
     dur = (run.get("duration_s", 10.0) if duration_s is None

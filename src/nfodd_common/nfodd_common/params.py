@@ -97,7 +97,31 @@ def check_entry(d: Mapping[str, Any], value: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"parameter '{name}' must be a string, got {value!r}")
         return value
+    if kind is tuple:
+        return number_list(name, value)
     return value
+
+
+def number_list(name: str, value: Any) -> tuple:
+    """
+    Return a number-list parameter as a flat tuple of floats (a ROS double array).
+
+    Takes a flat list or a list of lists (pairs such as ``[[7.0, 3000], [9.0, 300]]`` are
+    flattened in order); None is the empty list. Every entry is a finite number.
+    """
+    if value is None:
+        return ()
+    if isinstance(value, (str, bytes, bool)) or not hasattr(value, "__iter__"):
+        raise ConfigError(f"parameter '{name}' must be a list of numbers, got {value!r}")
+    flat = []
+    for item in value:
+        inner = item if isinstance(item, (list, tuple)) else (item,)
+        for v in inner:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"parameter '{name}' must be a list of finite numbers, got "
+                                  f"{v!r} in {value!r}")
+            flat.append(float(v))
+    return tuple(flat)
 
 
 def coerce_entry(d: Mapping[str, Any], value: Any) -> Any:
@@ -105,6 +129,8 @@ def coerce_entry(d: Mapping[str, Any], value: Any) -> Any:
     kind = d.get("type", type(d.get("default")))
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if kind is tuple:
+        return list(number_list(d["name"], value))  # a double array in a params file
     return value
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from typing import Callable, Optional
+from typing import Callable, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
@@ -12,6 +12,35 @@ from nfodd_common import constants as C
 from nfodd_common import topics as T
 
 from .watch import steady_timer
+
+
+def value_text(value) -> str:
+    """
+    Return a diagnostics value as plain text: numbers and words, never a Python repr.
+
+    None is ``none``, a bool ``true`` / ``false``, a float ``%.6g`` (``nan``, ``inf``), a
+    list its items joined by ", ".
+    """
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, (list, tuple)):
+        return ", ".join(value_text(v) for v in value)
+    return str(value)
+
+
+def key_values(values: Mapping) -> list:
+    """Return ``values`` as (key, text) pairs; a nested mapping's keys become ``key_sub``."""
+    out = []
+    for k, v in values.items():
+        if isinstance(v, Mapping):
+            out.extend((f"{k}_{k2}", t) for k2, t in key_values(v))
+        else:
+            out.append((str(k), value_text(v)))
+    return out
 
 
 class Diagnostics:
@@ -67,7 +96,7 @@ class Diagnostics:
               "cpu_us_per_sample": f"{self.cpu_us_per_sample:.0f}"}
         if self._values is not None:
             kv.update(self._values())
-        st.values = [KeyValue(key=str(k), value=str(v)) for k, v in kv.items()]
+        st.values = [KeyValue(key=k, value=v) for k, v in key_values(kv)]
         msg = DiagnosticArray(status=[st])
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self._pub.publish(msg)

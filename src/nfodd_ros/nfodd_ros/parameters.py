@@ -17,14 +17,16 @@ from __future__ import annotations
 from typing import Iterable
 import weakref
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, ParameterValue)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from nfodd_common.params import ConfigError, RUN_PARAMS
 
 _PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
+          tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}  # a list of numbers (params.number_list)
 
 
 def descriptor(d: dict) -> ParameterDescriptor:
@@ -79,7 +81,11 @@ def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
         kind = d.get("type", type(d["default"]))
         try:
             try:
-                node.declare_parameter(d["name"], d["default"], descriptor(d))
+                default = d["default"]
+                if kind is tuple:  # an empty list has no type of its own: a double array
+                    default = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                                             double_array_value=[float(v) for v in default])
+                node.declare_parameter(d["name"], default, descriptor(d))
             except Exception:  # noqa: BLE001 - InvalidParameterTypeException and others
                 if kind is not float or _declare_double_from_int(node, d) is None:
                     raise

@@ -121,13 +121,16 @@ def run_one(task: Mapping[str, Any]) -> dict:
         from ..inprocess import run_inprocess
         from ..metrics import compute_metrics
         from ..scenarios import Scenario
+        from nfodd_common import topics as T
         scn = Scenario.from_json(task["scenario_json"])
         _inject_failure(row)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             with np.errstate(all="warn"):
                 result = run_inprocess(scn)
-                metrics = compute_metrics(scn.metrics_spec(), result.signals)
+                setpoints = [(k, v) for k, v, _ in result.events[T.ACCEPTED_SETPOINT]]
+                metrics = compute_metrics(scn.metrics_spec(), result.signals,
+                                          setpoints=setpoints)
         extra = _run_extras(result)
         reasons = divergence_reasons(scn, result, metrics, extra)
         if task.get("bag_dir"):
