@@ -17,8 +17,8 @@ from __future__ import annotations
 from typing import Iterable
 import weakref
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType, ParameterValue)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -83,8 +83,8 @@ def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
             try:
                 default = d["default"]
                 if kind is tuple:  # an empty list has no type of its own: a double array
-                    default = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
-                                             double_array_value=[float(v) for v in default])
+                    default = ([float(v) for v in default] if default
+                               else Parameter.Type.DOUBLE_ARRAY)  # not set: the empty list
                 node.declare_parameter(d["name"], default, descriptor(d))
             except Exception:  # noqa: BLE001 - InvalidParameterTypeException and others
                 if kind is not float or _declare_double_from_int(node, d) is None:
@@ -107,8 +107,14 @@ def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
 
 
 def read_params(node: Node, names: Iterable[str]) -> dict:
-    """{name: value} of declared parameters."""
-    return {n: node.get_parameter(n).value for n in names}
+    """{name: value} of declared parameters (None: declared with a type but no value)."""
+    out = {}
+    for n in names:
+        try:
+            out[n] = node.get_parameter(n).value
+        except ParameterUninitializedException:  # an empty list parameter (its type only)
+            out[n] = None
+    return out
 
 
 def declare_optional(node: Node, name: str, description: str, read_only: bool = True):
