@@ -96,7 +96,7 @@ class ControllerConfig:
         20000.0, "flying_height mode: a setpoint change reaches the command as a ramp of at "
         "most this rate (nm/s), never a step (a step is a step of the system error: 1350 nm "
         "tripped the guard's error watch); 20000 = 2 nm per sample, a 2850 nm step in 0.14 s, "
-        "which the bias channel follows within ~100 nm", 1.0, 1.0e9)
+        "which the bias channel follows within a few hundred nm", 1.0, 1.0e9)
     setpoint_floor_nm: float = param(
         200.0, "flying_height mode: a setpoint change is refused when setpoint - 3 x the "
         "rms of the system error about its mean (the ripple the loop leaves, over ~0.1 s "
@@ -109,13 +109,13 @@ class ControllerConfig:
         "separate one-weight NLMS channel on a constant reference (a bias; not in hysteresis "
         "mode, whose sine has no constant part); False = the paper's single FIR on x")
     dc_reference_um: float = param(
-        10.0, "split_dc: the bias channel's constant reference (um); its weight is the bias "
+        1.0, "split_dc: the bias channel's constant reference (um); its weight is the bias "
         "drive per um of reference, so its step does not depend on where the LDV's zero puts "
-        "the command's mean; 10 um makes its filtered reference (the model's DC gain x 10 "
-        "um) large against controller_gamma, so its NLMS step is normalised: the bias follows "
-        "at the same rate whatever the plant's gain at the flying height (1 um: the rate went "
-        "with the gain squared, 10x slower near the disk, and a setpoint step was still "
-        "not settled after 1 s)", 0.01, 100.0)
+        "the command's mean; with 1 um its filtered reference (the model's DC gain, 0.2-0.9) "
+        "is small against controller_gamma and the bias follows at a rate that goes with the "
+        "gain squared (~50 ms at 1650 nm, ~0.5 s near 150 nm); 10 um normalises the step "
+        "(the same rate at every height: the setpoint-steps scenario) but follows a wrong "
+        "model DC gain 10x faster too (flying-height-1650 seed 1009 diverged)", 0.01, 100.0)
     harmonic_orders: int = param(
         0, "spindle-synchronous assist beside the FIR: cancel the residual at harmonics 1..n of "
         "the spindle by a 2-weight filtered-x NLMS each, normalised by the model's gain there "

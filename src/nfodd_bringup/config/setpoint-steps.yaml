@@ -29,5 +29,8 @@
     identification_end_s: 2.0
     control_start_s: 6.0
     setpoint_floor_nm: 100.0
+    # the bias channel's step normalised (the same rate at every height; default 1 um: ~10x
+    # slower near the disk, where the air bearing's gain is low)
+    dc_reference_um: 10.0
     setpoint_schedule: [7.0, 3000.0, 8.2, 150.0, 9.4, 2200.0, 10.6, 300.0, 11.8, 900.0,
                         13.0, 1650.0]
