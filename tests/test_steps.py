@@ -264,3 +264,30 @@ def test_live_status_over_the_last_revolution():
     assert status_phase("control", guard_off=True) == "fault"
     assert status_phase("identify", guard_off=False) == "identifying"
     assert status_phase("idle", guard_off=False) == "free"
+
+
+# ------------------------------------------------------------------ segments of a schedule
+def test_after_window_is_measured_against_the_setpoint_in_force_there():
+    from nfodd_bringup.analysis_spec import AnalysisSpec
+    from nfodd_bringup.metrics import compute_metrics
+    spec = AnalysisSpec(name="steps", kind="flying_height", identification_end_s=2.0,
+                        control_start_s=6.0, duration_s=10.0, setpoint_nm=1650.0)
+    a, b = spec.after_window()
+    n = C.samples(10.0)
+    k_step = int(round((a - 1.0) / TS))  # a step 1 s before the after window
+    fh = np.where(np.arange(n) < k_step, 1650.0, 1200.0) + 3.0  # 3 nm above either setpoint
+    sig = {T.LDV_FLYING_HEIGHT_NM: fh, T.PLANT_FLYING_HEIGHT_NM: fh}
+    m = compute_metrics(spec, sig, setpoints=[(0, 1650.0), (k_step, 1200.0)])
+    assert m["setpoint_nm"] == 1650.0 and m["setpoint_after_nm"] == 1200.0
+    assert m["fh_mean_error_after_nm"] == pytest.approx(3.0)
+    (st,) = m["setpoint_steps"]
+    assert st["to_nm"] == 1200.0 and m["step_settling_max_s"] == st["settling_time_s"]
+    # without the accepted setpoints: against the scenario's
+    m = compute_metrics(spec, sig)
+    assert m["fh_mean_error_after_nm"] == pytest.approx(1200.0 + 3.0 - 1650.0)
+    # a step inside the after window: no single setpoint to compare with, and it says so
+    k_in = int(round((a + b) / 2 / TS))
+    m = compute_metrics(spec, sig, setpoints=[(0, 1650.0), (k_step, 1200.0), (k_in, 900.0)])
+    assert "fh_mean_error_after_nm" not in m
+    assert any(x.startswith("fh_mean_error_after_nm: the setpoint changes inside")
+               for x in m["_missing"]), m["_missing"]
