@@ -51,7 +51,12 @@ def test_block_loop_equals_per_sample_path(guard):
     _same(block, slow)
     # the run went through what it is meant to cover
     assert np.count_nonzero(block.signals[T.LDV_VALIDITY]) > 0  # LDV dropouts
-    assert [e[0] for e in block.events[T.ACCEPTED_SETPOINT]] == [0, 4000]  # 99999: refused
+    # alpha 2 runs away before 4000: the guard froze the AIC (guard on) or the ripple reaches
+    # the supervisor's band (guard off), so that setpoint is refused, and 99999 (out of range)
+    refused = block.stats["refused_setpoints"]
+    assert [e[0] for e in block.events[T.ACCEPTED_SETPOINT]] == [0]
+    assert [(k, v) for k, v, _ in refused] == [(4000, 1200.0), (4500, 99999.0)]
+    assert ("divergence guard" if guard else "ripple") in refused[0][2], refused[0][2]
     assert [e[0] for e in block.events[T.CONTROL_ENABLED]] == [0, 5000, 5500]
     assert len(block.weights[T.MODEL_WEIGHTS][0]) == 90  # every 100 samples
     if guard:
