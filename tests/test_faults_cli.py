@@ -1,4 +1,4 @@
-"""How `nfodd run` ends when something goes wrong (issue 9): exit status, one line, data kept.
+"""How `nfodd run` ends when something goes wrong: exit status, one line, data kept.
 
 1. an AIC that switched itself off exits 4 (degraded) with one line, after bag and JSON, in
    both backends, taken from the recorded guard topic (/nfodd/aic/controller_guard);
@@ -71,8 +71,9 @@ def test_aic_switched_off_exits_4_with_one_line(tmp_path):
         f"{ev[1]['sample_index'] * C.SAMPLE_PERIOD_S:.4f} s ({ev[1]['reason']})")
 
 
-def test_a_run_that_ends_frozen_exits_0_with_a_note(tmp_path):
-    """tracking with alpha 2: the guard freezes on the first control sample and stays frozen."""
+def test_a_run_that_ends_frozen_exits_4_degraded(tmp_path):
+    """tracking with alpha 2: the guard freezes on the first control sample and stays frozen:
+    the AIC stopped adapting, so the run is degraded (exit 4), with one line that says so."""
     text = (ROOT / "src" / "nfodd_bringup" / "config" / "tracking.yaml").read_text()
     assert "    control_start_s: 2.0\n" in text
     scn = tmp_path / "tracking-alpha-2.yaml"
@@ -80,15 +81,17 @@ def test_a_run_that_ends_frozen_exits_0_with_a_note(tmp_path):
                                 "    control_start_s: 2.0\n    controller_alpha: 2.0\n"))
     out, js = tmp_path / "run", tmp_path / "m.json"
     p = _nfodd("run", scn, "--duration", "2.5", "--out", out, "--json", js, "--no-report")
-    assert p.returncode == 0, p.stderr
-    notes = [ln for ln in p.stderr.splitlines() if ln.startswith("nfodd: note: the AIC froze")]
-    assert len(notes) == 1, p.stderr
-    m = json.loads(js.read_text())["metrics"]
+    assert p.returncode == cli.DEGRADED_EXIT_CODE == 4, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("nfodd: degraded: the AIC froze at "), p.stderr
+    assert [ln for ln in p.stderr.splitlines() if "degraded:" in ln] == [last]
+    doc = json.loads(js.read_text())
+    m = doc["metrics"]
     assert m["aic_final_state"] == "frozen"
     frz = [a for a in m["aic_guard_actions"] if a["action"] == "freeze"]
-    assert notes[0].startswith(f"nfodd: note: the AIC froze at {frz[-1]['t_s']:.4f} s and "
-                               "stayed frozen to the end")
-    assert "degraded" not in p.stderr
+    assert last.startswith(f"nfodd: degraded: the AIC froze at {frz[-1]['t_s']:.4f} s and "
+                           "stayed frozen to the end")
+    assert doc["verdict"]["status"] == "degraded" and doc["verdict"]["exit_code"] == 4
 
 
 def test_aic_frozen_reads_the_final_state():
@@ -138,7 +141,8 @@ def test_graph_aic_switched_off_exits_4_from_the_recorded_guard_topic(tmp_path):
 def test_run_help_documents_the_exit_status():
     p = _nfodd("run", "--help", timeout=120)
     text = " ".join(p.stdout.split())
-    assert "3 fault" in text and "4 degraded (the AIC switched itself off" in text
+    assert "3 fault" in text and "4 degraded (the head flew but the AIC switched itself off" \
+        in text and "ended the run frozen" in text and "away from its setpoint" in text
     assert "143 SIGTERM" in text
 
 
@@ -187,25 +191,42 @@ def test_inprocess_run_stopped_by_a_signal_closes_the_bag(tmp_path, sig):
 
 # ------------------------------------------------------------------------------ disk full
 def test_graph_recorder_on_a_full_disk_is_one_line_and_the_bag_stays_readable(tmp_path):
+    """The disk fills during a graph run (another program takes the space at 25 %): the
+    recorder closes a complete bag of what fitted, the run exits 2 with one line after the JSON
+    of that bag is written."""
     pytest.importorskip("rclpy")
+    from test_verdict import _assert_complete_bag, _fill
     disk = tmp_path / "disk"
-    mount_tmpfs(disk, "1m")
+    mount_tmpfs(disk, "40m")
     try:
         out, js = disk / "o", tmp_path / "m.json"
-        p = _nfodd("run", "flying-height-1650", "--duration", "5", "--backend", "graph",
-                   "--out", out, "--json", js, "--no-report")
-        assert p.returncode == 2, p.stderr
-        assert "Traceback" not in p.stderr
-        errors = [ln for ln in p.stderr.splitlines() if ln.startswith("nfodd: error: ")]
-        assert len(errors) == 1, p.stderr
+        p = subprocess.Popen([sys.executable, str(NFODD), "run", "flying-height-1650",
+                              "--duration", "5", "--backend", "graph", "--out", str(out),
+                              "--json", str(js), "--no-report"], stdin=subprocess.DEVNULL,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            seen = []
+            for line in p.stderr:
+                seen.append(line)
+                if line.startswith("graph: 25%"):
+                    break
+            assert p.poll() is None, "".join(seen)
+            _fill(disk, 1024 * 1024)
+            _, err = p.communicate(timeout=900)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        err = "".join(seen) + err
+        assert p.returncode == 2, err
+        assert "Traceback" not in err
+        errors = [ln for ln in err.splitlines() if ln.startswith("nfodd: error: ")]
+        assert len(errors) == 1, err
         mcap = out / "bag" / "bag_0.mcap"
-        size = mcap.stat().st_size
-        assert f"recorder: {mcap}: disk full after {size} bytes written" in errors[0]
-        assert "partial bag kept at" in errors[0]
-        assert sorted(x.name for x in (out / "bag").iterdir()) == ["bag_0.mcap", "metadata.yaml"]
+        assert f"recorder: {mcap}: disk full after " in errors[0], errors[0]
+        assert "a complete MCAP file" in errors[0] and "partial bag kept at" in errors[0]
+        counts = _assert_complete_bag(out / "bag")
+        assert 0 < counts[T.PZT_DRIVE] < C.samples(5.0)
         data = read_bag(out / "bag")
-        n = len(data.float64[T.PZT_DRIVE])
-        assert 0 < n < C.samples(5.0)
         assert np.all(np.isfinite(data.float64[T.PLANT_FLYING_HEIGHT_NM]))
         # the metrics of what the bag holds were written before the exit
         m = json.loads(js.read_text())["metrics"]

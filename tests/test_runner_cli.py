@@ -162,8 +162,13 @@ def test_cli_run_json_matches_analyse(tmp_path, capsys):
     s = sl[i0:i1] - sl[i0:i1].mean()
     want = 10 * math.log10(np.mean(me[i0:i1] ** 2) / np.mean(s ** 2))
     assert m["model_error_db"] == pytest.approx(want, rel=1e-9)
-    conv = m["convergence_time_s"]
-    assert conv is None or 0.0 <= conv <= 0.5 - CTRL_START_S
+    # the run ends 0.2 s after switch-on, the convergence metric's minimum hold: it converged
+    # only if every revolution since switch-on is in its bands; the first one is not within
+    # 5 % of the setpoint (the head took off at ~0.25 s), so the answer is "not converged"
+    fh = data.float64[T.LDV_FLYING_HEIGHT_NM]
+    first_rev = fh[C.samples(CTRL_START_S):C.samples(CTRL_START_S + 1.0 / 90.0)]
+    assert abs(first_rev.mean() - 1650.0) > 0.05 * 1650.0
+    assert m["convergence_time_s"] is None  # NaN in the JSON is null
 
     j2 = tmp_path / "analyse.json"
     capsys.readouterr()
@@ -277,10 +282,15 @@ def test_unreachable_setpoint_is_not_converged(tmp_path, capsys):
     f = _reachable(tmp_path / "limited.yaml", drive_limit_nm=1.0)
     j = tmp_path / "m.json"
     assert cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report",
-                     "--json", str(j)]) == 0
+                     "--json", str(j)]) == cli.DEGRADED_EXIT_CODE
     m = json.loads(j.read_text())["metrics"]
     assert "convergence_time_s" in m and m["convergence_time_s"] is None
-    out = capsys.readouterr().out
+    cap = capsys.readouterr()
+    out = cap.out
+    last = cap.err.strip().splitlines()[-1]
+    assert last.startswith("nfodd: degraded: ") and \
+        "not at setpoint: the flying height ended at " in last, last
+    assert "for a 800 nm setpoint" in last
     row = next(ln for ln in out.splitlines() if ln.startswith("convergence time"))
     assert row.split("|")[-1].strip() == "not converged"
     data = read_bag(tmp_path / "o" / "bag")
@@ -379,7 +389,7 @@ def test_build_stages_rejects_bad_overrides():
             build_stages(scn)
 
 
-# ------------------------------------------------------------------------------- issue 9: user errors
+# ------------------------------------------------------------------------------- user errors
 NFODD = Path(__file__).resolve().parent.parent / "install/nfodd_bringup/lib/nfodd_bringup/nfodd"
 
 
@@ -476,7 +486,8 @@ def test_cli_subprocess_one_line_no_traceback(tmp_path):
     assert "Traceback" not in p.stderr + p.stdout
 
 
-def test_cli_disk_full_is_one_line_and_the_bag_stays_readable(tmp_path, capsys):
+def test_cli_refuses_a_run_whose_bag_cannot_fit(tmp_path, capsys):
+    """A 2 MB disk for a 5 s run (about 17 MB of bag): one line before anything runs."""
     import subprocess
     disk = tmp_path / "disk"
     mount_tmpfs(disk, "2m")
@@ -488,19 +499,10 @@ def test_cli_disk_full_is_one_line_and_the_bag_stays_readable(tmp_path, capsys):
         assert rc == 2
         assert "Traceback" not in cap.err + cap.out
         errors = [ln for ln in cap.err.splitlines() if "error" in ln.lower()]
-        assert len(errors) == 1 and errors[0].startswith("nfodd: error: "), cap.err
-        mcap = out / "bag" / "bag_0.mcap"
-        size = mcap.stat().st_size
-        assert str(mcap) in errors[0] and f"after {size} bytes written" in errors[0]
-        assert "disk full" in errors[0]
-        assert sorted(p.name for p in (out / "bag").iterdir()) == ["bag_0.mcap", "metadata.yaml"]
-        data = read_bag(out / "bag")
-        assert data.truncated
-        n = len(data.float64[T.PZT_DRIVE])
-        assert 0 < n < C.samples(5.0)
-        ref = run_inprocess(load_scenario("flying-height-1650", duration_s=n * TS))
-        for t in (T.PZT_DRIVE, T.PLANT_FLYING_HEIGHT_NM):
-            assert np.array_equal(data.float64[t], ref.signals[t][:n]), t
+        assert len(errors) == 1 and errors[0].startswith(f"nfodd: error: --out {out}: "), cap.err
+        assert "MB free, a 5 s run's bag needs about 20." in errors[0], errors[0]
+        assert not (out / "bag").exists()
+        assert "in-process:" not in cap.err  # refused before the run
     finally:
         subprocess.run(["umount", str(disk)], check=False)
 
@@ -533,5 +535,6 @@ def test_progress_line_on_a_terminal_and_in_a_log():
     b.step(2, 4, "zoom")
     b.close()
     text = tty.getvalue()
-    assert text.count("\r") == 3 and "\n" not in text  # two draws, then the line erased
+    assert "\n" not in text and text.endswith("\r")  # one line redrawn in place, then erased
+    assert text.count("1/4 tracking") == 1  # unchanged: not redrawn
     assert " 25%" in text and "1/4 tracking" in text and "2/4 zoom" in text
