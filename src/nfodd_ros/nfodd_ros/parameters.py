@@ -32,13 +32,15 @@ from typing import Iterable
 import weakref
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from nfodd_common.params import ConfigError, RUN_PARAMS
 
 _PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
+          tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}  # a list of numbers (params.number_list)
 
 
 def descriptor(d: dict) -> ParameterDescriptor:
@@ -93,7 +95,11 @@ def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
         kind = d.get("type", type(d["default"]))
         try:
             try:
-                node.declare_parameter(d["name"], d["default"], descriptor(d))
+                default = d["default"]
+                if kind is tuple:  # an empty list has no type of its own: a double array
+                    default = ([float(v) for v in default] if default
+                               else Parameter.Type.DOUBLE_ARRAY)  # not set: the empty list
+                node.declare_parameter(d["name"], default, descriptor(d))
             except Exception:  # noqa: BLE001 - InvalidParameterTypeException and others
                 if kind is not float or _declare_double_from_int(node, d) is None:
                     raise
@@ -115,8 +121,14 @@ def declare_params(node: Node, entries: Iterable[dict]) -> list[str]:
 
 
 def read_params(node: Node, names: Iterable[str]) -> dict:
-    """{name: value} of declared parameters."""
-    return {n: node.get_parameter(n).value for n in names}
+    """{name: value} of declared parameters (None: declared with a type but no value)."""
+    out = {}
+    for n in names:
+        try:
+            out[n] = node.get_parameter(n).value
+        except ParameterUninitializedException:  # an empty list parameter (its type only)
+            out[n] = None
+    return out
 
 
 def declare_optional(node: Node, name: str, description: str, read_only: bool = True):
