@@ -102,6 +102,22 @@ def test_revolution_mean_removes_the_runout():
     assert np.max(np.abs(m[ok] - 1000.0)) < 0.005 * 300.0
 
 
+def test_a_short_ldv_dropout_does_not_restart_the_settling():
+    # an exponential step with the runout; 4 samples blanked (LDV-invalid) after it settled
+    n, k_step = 12000, 2000
+    fh = _fh_run(n, k_step)
+    clean = step_metrics(fh, [(0, 1650.0), (k_step, 1200.0)])[0]["settling_time_s"]
+    # tau 20 ms, band 5 % of the step: ln(20) tau = 60 ms, within one revolution's mean
+    assert 0.05 <= clean <= 0.06 + REV_SAMPLES * TS
+    dropped = fh.copy()
+    dropped[k_step + 6000:k_step + 6004] = np.nan
+    assert step_metrics(dropped, [(0, 1650.0), (k_step, 1200.0)])[0]["settling_time_s"] == clean
+    # a hole of half a revolution is no mean: the settling is measured after it
+    holed = fh.copy()
+    holed[k_step + 6000:k_step + 6000 + REV_SAMPLES // 2] = np.nan
+    assert step_metrics(holed, [(0, 1650.0), (k_step, 1200.0)])[0]["settling_time_s"] > 0.6
+
+
 # ---------------------------------------------------------------------------------- bags
 def _fh_run(n, k_step, old=1650.0, new=1200.0, tau_s=0.02):
     k = np.arange(n)

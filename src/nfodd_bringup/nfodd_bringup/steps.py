@@ -57,8 +57,18 @@ SETTLING_BAND_FRACTION = 0.05
 SETTLING_HOLD_S = 0.05
 
 
+#: a window of the revolution mean needs this share of its samples finite (an LDV dropout of a
+#: few samples, blanked to NaN, leaves the mean of the others; a hole in a recording is no mean)
+MEAN_MIN_FINITE_FRACTION = 0.9
+
+
 def revolution_mean(x: np.ndarray, span: int = REV_SAMPLES) -> np.ndarray:
-    """Centred moving mean over ``span`` samples; NaN where the window leaves the signal."""
+    """
+    Return the centred moving mean over ``span`` samples of the finite samples.
+
+    NaN where the window leaves the signal or fewer than :data:`MEAN_MIN_FINITE_FRACTION` of
+    its samples are finite.
+    """
     x = np.asarray(x, dtype=float)
     out = np.full(x.size, np.nan)
     if x.size < span or span < 1:
@@ -66,8 +76,10 @@ def revolution_mean(x: np.ndarray, span: int = REV_SAMPLES) -> np.ndarray:
     good = np.isfinite(x)
     c = np.concatenate([[0.0], np.cumsum(np.where(good, x, 0.0))])
     cnt = np.concatenate([[0], np.cumsum(good)])
-    full = (cnt[span:] - cnt[:-span]) == span  # a window with a NaN (a hole) is no mean
-    m = np.where(full, (c[span:] - c[:-span]) / span, np.nan)  # m[i]: mean of x[i .. i+span-1]
+    n_ok = cnt[span:] - cnt[:-span]
+    enough = n_ok >= MEAN_MIN_FINITE_FRACTION * span
+    # m[i]: mean of the finite samples of x[i .. i+span-1]
+    m = np.where(enough, (c[span:] - c[:-span]) / np.maximum(n_ok, 1), np.nan)
     lo = (span - 1) // 2
     out[lo:lo + m.size] = m
     return out
