@@ -69,8 +69,10 @@ def test_tracking_metrics_known_values():
     slider = disk + 30000 + 25 * np.cos(2 * np.pi * 450 * t)
     sig = {T.AIC_SYSTEM_ERROR_NM: err, T.LDV_DISK_NM: disk, T.LDV_SLIDER_NM: slider,
            T.AIC_MODEL_ERROR_NM: 0.01 * slider - 0.01 * slider.mean(),
-           T.PLANT_SUPERVISOR_STATE: np.zeros(t.size)}
+           T.PLANT_SUPERVISOR_STATE: np.zeros(t.size), T.SPINDLE_INDEX: _index_marks(t, 90.0)}
     m = compute_metrics(dict(TRACKING, control_start_s=2.0), sig)
+    # 900 Hz is the spindle's 10th harmonic: all of the error from 2.5 s on repeats
+    assert m["tracking_repeatable_peak_nm"] == pytest.approx(40.0, rel=1e-2)
     assert m["tracking_error_peak_nm"] == pytest.approx(50.0)
     assert m["disk_deformation_pp_nm"] == pytest.approx(2000.0, rel=1e-4)
     assert m["tracking_error_pct"] == pytest.approx(2.5, rel=1e-4)
@@ -87,6 +89,58 @@ def test_tracking_metrics_known_values():
     # the default window follows the control start: 0.45-0.5 s after it (fig. 10: 2.45-2.5 s)
     m4 = compute_metrics(dict(TRACKING, control_start_s=1.96), sig)
     assert m4["tracking_error_peak_nm"] == pytest.approx(40.0, rel=1e-3)  # 2.41-2.46 s
+
+
+def _index_marks(t, rev_hz, phase=0.3):
+    """1.0 on the first sample at or after each revolution start (as the plant's index)."""
+    rev = np.floor(t * rev_hz + phase)
+    out = np.zeros(t.size)
+    out[1:][np.diff(rev) > 0] = 1.0
+    return out
+
+
+def test_tracking_repeatable_part_separates_spindle_harmonics_from_noise():
+    # 5 nm at the 3rd and 2 nm at the 15th spindle harmonic (not on the sample grid: the
+    # revolution is 111.11 samples) under 8 nm rms of broadband noise and a 200 nm spike the LDV
+    # flagged; the repeatable part's peak is the harmonics' (about 7 nm), not the noise's. The
+    # fit takes up sigma sqrt(41 / 5000) = 0.7 nm rms of the noise (41 regressors, 0.5 s)
+    t = t_axis(3.0)
+    rev_hz = 90.0
+    theta = 2 * np.pi * (t * rev_hz + 0.3)
+    rep = 5.0 * np.cos(3 * theta + 0.4) + 2.0 * np.sin(15 * theta)
+    noise = np.random.default_rng(3).standard_normal(t.size) * 8.0
+    err = rep + noise
+    valid = np.zeros(t.size)
+    err[int(2.7 / TS):int(2.7 / TS) + 3] = 200.0
+    valid[int(2.7 / TS):int(2.7 / TS) + 3] = T.LDV_SLIDER_DROPOUT
+    sig = {T.AIC_SYSTEM_ERROR_NM: err, T.SPINDLE_INDEX: _index_marks(t, rev_hz),
+           T.LDV_VALIDITY: valid}
+    m = compute_metrics(dict(TRACKING, control_start_s=2.0), sig)
+    true_peak = np.max(np.abs(rep[int(2.5 / TS):]))
+    assert m["tracking_repeatable_peak_nm"] == pytest.approx(true_peak, abs=2.0)
+    assert m["tracking_error_peak_nm"] > 20.0  # the noise's peak, not the repeatable part's
+    # without index marks there is no angle: not computed, and said why
+    m2 = compute_metrics(dict(TRACKING, control_start_s=2.0),
+                         {T.AIC_SYSTEM_ERROR_NM: err, T.SPINDLE_INDEX: np.zeros(t.size)})
+    assert "tracking_repeatable_peak_nm" not in m2
+    assert any(s.startswith("tracking_repeatable_peak_nm") for s in m2["_missing"])
+
+
+def test_tracking_peak_over_the_flutter_floor():
+    from nfodd_bringup.metrics import FLUTTER_FLOOR
+    t = t_axis(3.0)
+    err = np.zeros(t.size)
+    err[int(2.47 / TS)] = 36.0
+    floor = np.zeros(t.size)
+    floor[int(2.46 / TS)] = -30.0
+    floor[int(2.6 / TS)] = 90.0  # outside the tracking window
+    m = compute_metrics(TRACKING, {T.AIC_SYSTEM_ERROR_NM: err, FLUTTER_FLOOR: floor})
+    assert m["tracking_floor_peak_nm"] == pytest.approx(30.0)
+    assert m["tracking_peak_over_floor"] == pytest.approx(1.2)
+    # without the floor (a caller that did not replay the plant) neither key, and no complaint
+    m2 = compute_metrics(TRACKING, {T.AIC_SYSTEM_ERROR_NM: err})
+    assert "tracking_peak_over_floor" not in m2
+    assert not any("floor" in s for s in m2["_missing"])
 
 
 def test_missing_topics_are_reported_not_raised():

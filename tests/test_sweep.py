@@ -300,13 +300,14 @@ def test_paper_bar_shares_count_failed_runs_as_not_met():
     s = S.summarise("flying-height-1650", rows, paper_experiment="flying-height-1650")
     shares = {b["metric"]: (b["met"], b["runs"]) for b in s["bars"]}
     assert shares == {"fh_variation_reduction_pct": (1, 4), "fh_mean_error_after_nm": (2, 4),
-                      "contact_after_takeoff_samples": (2, 4)}
+                      "contact_after_takeoff_samples": (2, 4), "supervisor_reloads": (0, 4)}
     m = s["metrics"]["fh_variation_reduction_pct"]
     assert m["n"] == 2 and m["worst"] == 60.0 and m["non_finite"] == 2
     assert s["metrics"]["fh_mean_error_after_nm"]["worst"] == -80.0
     assert (s["ok"], s["diverged"], s["failed"]) == (2, 1, 1)
-    assert [b.metric for b in S.PAPER_BARS["tracking"]] == ["disk_deformation_pp_nm",
-                                                            "tracking_error_peak_nm"]
+    assert [b.metric for b in S.PAPER_BARS["tracking"]] == [
+        "disk_deformation_pp_nm", "tracking_error_peak_nm", "tracking_repeatable_peak_nm",
+        "tracking_peak_over_floor", "supervisor_reloads"]
 
 
 def test_divergence_is_non_finite_signals_metrics_or_contact_after_takeoff():

@@ -30,6 +30,20 @@ Keys, each with its run kind and definition:
     revolution (1/90 s) from its start
 ``tracking_error_pct`` (tracking)
     100 x tracking_error_peak_nm / disk_deformation_pp_nm
+``tracking_repeatable_peak_nm`` (tracking)
+    max abs of the spindle-synchronous (repeatable) part of the system error over
+    [control_start_s + 0.5 s, end of run]: a least-squares fit of harmonics 1-20 of the spindle
+    angle (to 1.8 kHz, past the head loop's band) and a constant to the samples the LDV marks
+    valid; the angle is the revolution count fitted (a quadratic in the sample index) through
+    the index marks of the window. What the controller can cancel; the rest is the flutter the
+    air bearing passes on (docs/tracking-floor.md). The fit also takes up sigma sqrt(41 / N) rms
+    of a broadband error of rms sigma over N samples (0.7 nm rms for 7.5 nm over 0.5 s)
+``tracking_floor_peak_nm`` (tracking, if the caller has :data:`FLUTTER_FLOOR` among the signals)
+    max abs of the flutter-only floor over the tracking window: the true slider minus the same
+    plant's slider with the flutter off under the run's own drive (:func:`flutter_floor_nm`),
+    the slider motion no causal controller of this rig can cancel (docs/tracking-floor.md)
+``tracking_peak_over_floor`` (tracking, with ``tracking_floor_peak_nm``)
+    tracking_error_peak_nm / tracking_floor_peak_nm
 ``hysteresis_width_open_pct`` (hysteresis)
     loop width (below) of LDV slider (output) vs PZT drive (input) over the open-loop window
 ``hysteresis_width_aic_pct`` (hysteresis)
@@ -128,6 +142,10 @@ TS = C.SAMPLE_PERIOD_S
 REV_S = 1.0 / C.SPINDLE_HZ
 
 TRACKING_SETTLE_S = 0.5
+#: spindle harmonics fitted for the repeatable part of the tracking error
+REPEATABLE_ORDERS = 20
+#: key of the flutter-only floor among the signals (not a topic: :func:`flutter_floor_nm`)
+FLUTTER_FLOOR = "flutter_floor_nm"
 CONVERGENCE_MEAN_BAND_FRACTION = 0.05
 CONVERGENCE_VARIATION_FRACTION = 0.5
 CONVERGENCE_FREE_SPAN_S = 0.5
@@ -353,6 +371,91 @@ def _tracking(spec: AnalysisSpec, r: _Results) -> None:
                                              if pp > 0 else float("nan"))
             else:
                 r.missing.append("tracking_error_pct: needs tracking_error_peak_nm")
+    _tracking_repeatable(spec, r)
+    _tracking_floor(spec, r)
+
+
+def spindle_revolutions(index: np.ndarray, k: np.ndarray) -> Optional[np.ndarray]:
+    """
+    Return the revolution count at samples ``k`` (fractional), or None with fewer than 3 marks.
+
+    A quadratic in the sample index fitted through the index marks at or after ``k[0]`` (mark
+    i at revolution i): the marks fall on the sample grid, up to a sample late, and the fit
+    averages that lateness out (a slow spin-up is the quadratic term).
+    """
+    marks = np.flatnonzero(index[k[0]:k[-1] + 1] > 0.5) + k[0]
+    if marks.size < 3:
+        return None
+    x0, sc = float(k[0]), float(max(1, k[-1] - k[0]))
+    coef = np.polyfit((marks - x0) / sc, np.arange(marks.size, dtype=float), 2)
+    return np.polyval(coef, (k - x0) / sc)
+
+
+def repeatable_part(e: np.ndarray, revs: np.ndarray, orders: int = REPEATABLE_ORDERS
+                    ) -> np.ndarray:
+    """Least-squares fit of a constant and spindle harmonics 1..orders of ``revs`` to ``e``."""
+    theta = 2.0 * np.pi * revs
+    cols = [np.ones_like(theta)]
+    for h in range(1, orders + 1):
+        cols += [np.cos(h * theta), np.sin(h * theta)]
+    a = np.array(cols).T
+    coef, *_ = np.linalg.lstsq(a, e, rcond=None)
+    return a @ coef
+
+
+def _tracking_repeatable(spec: AnalysisSpec, r: _Results) -> None:
+    keys = ["tracking_repeatable_peak_nm"]
+    se = T.AIC_SYSTEM_ERROR_NM
+    if not r.need(keys, [se, T.SPINDLE_INDEX]):
+        return
+    a = spec.control_start_s + TRACKING_SETTLE_S
+    n = min(len(r.sig[se]), len(r.sig[T.SPINDLE_INDEX]))
+    k = np.arange(max(_idx(a), r.start([se, T.SPINDLE_INDEX])), n)
+    revs = spindle_revolutions(r.sig[T.SPINDLE_INDEX], k) if k.size else None
+    if revs is None or k.size < 4 * (2 * REPEATABLE_ORDERS + 1):
+        r.missing.append(f"tracking_repeatable_peak_nm: too few samples or index marks from "
+                         f"control_start_s + {TRACKING_SETTLE_S:g} s to the end")
+        return
+    e = r.sig[se][k]
+    ok = np.isfinite(e)
+    if T.LDV_VALIDITY in r.sig and len(r.sig[T.LDV_VALIDITY]) >= n:
+        ok &= r.sig[T.LDV_VALIDITY][k] == 0
+    if np.count_nonzero(ok) < 4 * (2 * REPEATABLE_ORDERS + 1):
+        r.missing.append("tracking_repeatable_peak_nm: too few valid samples")
+        return
+    rep = repeatable_part(e[ok], revs[ok])
+    r.out["tracking_repeatable_peak_nm"] = float(np.max(np.abs(rep)))
+
+
+def _tracking_floor(spec: AnalysisSpec, r: _Results) -> None:
+    floor = r.sig.get(FLUTTER_FLOOR)
+    if floor is None:
+        return  # only callers that replayed the plant have it (the sweep)
+    tw = spec.tracking_window()
+    keys = ["tracking_floor_peak_nm", "tracking_peak_over_floor"]
+    if r.inside(keys, tw, [FLUTTER_FLOOR], "tracking window"):
+        f = float(np.max(np.abs(_window(floor, *tw))))
+        r.out["tracking_floor_peak_nm"] = f
+        peak = r.out.get("tracking_error_peak_nm")
+        if peak is not None:
+            r.out["tracking_peak_over_floor"] = peak / f if f > 0 else float("nan")
+
+
+def flutter_floor_nm(plant_params: Mapping, seed: int, drive_nm: np.ndarray,
+                     slider_nm: np.ndarray) -> np.ndarray:
+    """
+    Return the flutter-only floor of a run: its true slider minus the flutter-free plant's.
+
+    The same plant (``plant_params``, ``seed``: the scenario's plant parameters and seed) with
+    ``nonrepeatable_pp_frac`` 0 replays the run's drive; the difference to the run's true slider
+    ``slider_nm`` is the disk flutter the air bearing passed on to the slider (nm per sample).
+    """
+    from nfodd_plant_sim.plant import PlantSim, plant_config_from_mapping
+    params = dict(plant_params)
+    params["nonrepeatable_pp_frac"] = 0.0
+    sim = PlantSim(plant_config_from_mapping(params), seed=int(seed) + C.SEED_OFFSET_PLANT)
+    clean = sim.run(np.asarray(drive_nm, dtype=float))["slider_nm"]
+    return np.asarray(slider_nm, dtype=float)[:clean.size] - clean
 
 
 def _hysteresis(spec: AnalysisSpec, r: _Results) -> None:

@@ -42,12 +42,21 @@ class Bar:
 _NO_CONTACT = Bar("contact_after_takeoff_samples", None, 0.0,
                   "the slider never touches the disk after take-off")
 
+_NO_RELOAD = Bar("supervisor_reloads", None, 0.0,
+                 "beyond the paper: no near-contact retract and reload (the share that has "
+                 "none)")
+
 #: paper experiment (``AnalysisSpec.paper_experiment``, derived from the parameters) -> its
 #: bars (paper section 4; tests/test_paper_results.py).
 PAPER_BARS: Dict[str, Tuple[Bar, ...]] = {
     "tracking": (
         Bar("disk_deformation_pp_nm", 1800.0, 2200.0, "a 2 um deformation (+-10 %)"),
         Bar("tracking_error_peak_nm", None, 50.0, "tracking error within +-50 nm (fig. 10)"),
+        Bar("tracking_repeatable_peak_nm", None, 5.0,
+            "beyond the paper: the repeatable part of the error within 5 nm"),
+        Bar("tracking_peak_over_floor", None, 1.2,
+            "beyond the paper: the peak within 1.2 x the seed's flutter-only floor"),
+        _NO_RELOAD,
     ),
     "hysteresis-50um": (
         Bar("hysteresis_width_open_pct", 13.0, 17.0, "15 % open-loop imprecision (+-2)"),
@@ -58,18 +67,22 @@ PAPER_BARS: Dict[str, Tuple[Bar, ...]] = {
         Bar("fh_variation_reduction_pct", 67.0, None, "flying-height variation -67 % (fig. 14)"),
         Bar("fh_mean_error_after_nm", -50.0, 50.0, "mean flying height at the setpoint (+-50 nm)"),
         _NO_CONTACT,
+        _NO_RELOAD,
     ),
     "flying-height-800": (
         Bar("fh_variation_reduction_pct", 65.0, None, "flying-height variation -65 % (fig. 15)"),
         Bar("fh_mean_error_after_nm", -50.0, 50.0, "mean flying height at the setpoint (+-50 nm)"),
         _NO_CONTACT,
+        _NO_RELOAD,
     ),
 }
 
 #: metric -> "high" (worse when larger), "low" (worse when smaller), "abs" (worse away from 0).
 WORSE_WHEN: Dict[str, str] = {
     "tracking_error_peak_nm": "high", "tracking_error_rms_nm": "high",
-    "tracking_error_vs_disk_peak_nm": "high", "tracking_error_pct": "high",
+    "tracking_error_vs_disk_peak_nm": "high",
+    "tracking_repeatable_peak_nm": "high", "tracking_floor_peak_nm": "low",
+    "tracking_peak_over_floor": "high", "supervisor_reloads": "high", "tracking_error_pct": "high",
     "hysteresis_width_open_pct": "high", "hysteresis_width_aic_pct": "high",
     "hysteresis_reduction_pct": "low",
     "fh_pp_after_nm": "high", "fh_variation_reduction_pct": "low",

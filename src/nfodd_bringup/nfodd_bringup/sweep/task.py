@@ -86,6 +86,18 @@ def _run_extras(result) -> Dict[str, float]:
             "drive_limited_samples": float(result.stats.get("drive_limited_samples", 0))}
 
 
+def _with_floor(scn, result) -> Mapping[str, Any]:
+    """The run's signals, plus the flutter-only floor (metrics.FLUTTER_FLOOR) of a tracking run."""
+    from nfodd_common import topics as T
+
+    from ..metrics import FLUTTER_FLOOR, flutter_floor_nm
+    if scn.analysis_spec().kind != "tracking":
+        return result.signals
+    sig = result.signals
+    return {**sig, FLUTTER_FLOOR: flutter_floor_nm(scn.node_params("plant_sim"), scn.seed,
+                                                   sig[T.PZT_DRIVE], sig[T.PLANT_SLIDER_NM])}
+
+
 def _where() -> str:
     try:
         from distributed import get_worker
@@ -127,7 +139,7 @@ def run_one(task: Mapping[str, Any]) -> dict:
             warnings.simplefilter("always")
             with np.errstate(all="warn"):
                 result = run_inprocess(scn)
-                metrics = compute_metrics(scn.metrics_spec(), result.signals)
+                metrics = compute_metrics(scn.metrics_spec(), _with_floor(scn, result))
         extra = _run_extras(result)
         reasons = divergence_reasons(scn, result, metrics, extra)
         if task.get("bag_dir"):
