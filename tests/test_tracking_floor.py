@@ -111,3 +111,26 @@ def test_5um_loop_with_the_papers_gamma_is_still_closing_at_14s():
     m = _hysteresis_5um(controller_gamma=1.0)
     assert m["hysteresis_width_aic_pct"] > 1.5
     assert m["hysteresis_reduction_pct"] < 90.0
+
+
+def test_flutter_floor_metric_is_the_flutter_the_slider_rode():
+    # the sweep's floor (metrics.flutter_floor_nm): the run's true slider minus the same plant's
+    # with the flutter off under the run's drive. Without flutter it is exactly 0 (the replay is
+    # the run's plant); with the shipped flutter it is the transmitted flutter (> 5 nm rms)
+    from nfodd_bringup.metrics import FLUTTER_FLOOR, flutter_floor_nm
+    for frac in (0.0, None):
+        scn = load_scenario("tracking", seed=1, duration_s=2.6)
+        if frac is not None:
+            scn.params.setdefault("plant_sim", {})["nonrepeatable_pp_frac"] = frac
+        s = run_inprocess(scn).signals
+        floor = flutter_floor_nm(scn.node_params("plant_sim"), scn.seed, s[T.PZT_DRIVE],
+                                 s[T.PLANT_SLIDER_NM])
+        if frac is not None:
+            assert np.array_equal(floor, np.zeros(floor.size))
+            continue
+        assert floor[ONE_S // 2:].std() > 5.0
+        m = compute_metrics(scn.analysis_spec(), {**s, FLUTTER_FLOOR: floor})
+        assert m["tracking_floor_peak_nm"] == np.max(np.abs(floor[int(2.45 / C.SAMPLE_PERIOD_S):
+                                                                  int(2.5 / C.SAMPLE_PERIOD_S)]))
+        assert m["tracking_peak_over_floor"] == (m["tracking_error_peak_nm"]
+                                                 / m["tracking_floor_peak_nm"])
