@@ -27,6 +27,9 @@ METRICS: Dict[str, List[str]] = {
                  "tracking_error_vs_disk_peak_nm", "disk_deformation_pp_nm"],
     "hysteresis": ["hysteresis_width_open_pct", "hysteresis_width_aic_pct",
                    "hysteresis_reduction_pct"],
+    # a flying-height run with timed setpoint steps: the steps' worst settling and overshoot
+    "setpoint_steps": ["fh_pp_before_nm", "fh_pp_after_nm", "fh_mean_error_after_nm",
+                       "step_settling_max_s", "step_overshoot_max_pct"],
 }
 
 #: how far each metric may move before a bar fails, for a file that has none yet (the file's
@@ -44,6 +47,8 @@ DEFAULT_TOLERANCES: Dict[str, float] = {
     "hysteresis_width_open_pct": 0.05,
     "hysteresis_width_aic_pct": 0.05,
     "hysteresis_reduction_pct": 0.3,
+    "step_settling_max_s": 0.025,      # about two one-revolution windows
+    "step_overshoot_max_pct": 0.3,
 }
 
 #: the seeds pinned per scenario (hysteresis: its bench test has no disk, spindle or LDV
@@ -54,20 +59,25 @@ SEEDS: Dict[str, List[int]] = {
     "tracking": [1, 2, 1001],
     "hysteresis-50um": [1, 1001],
     "hysteresis-5um": [1, 1001],
+    "setpoint-steps": [1, 1001],
 }
 
 
 def measure(scenario: str, seed: int) -> Dict[str, Optional[float]]:
     """One in-process run of a shipped scenario: its README metrics (None: NaN, not converged)."""
     from nfodd_bringup.inprocess import run_inprocess
-    from nfodd_bringup.metrics import compute_metrics
+    from nfodd_bringup.metrics import as_spec
     from nfodd_bringup.scenarios import load_scenario
+    from nfodd_bringup.verdict import judge, record_from_result
 
     scn = load_scenario(scenario, seed=seed)
     spec = scn.metrics_spec()
-    m = compute_metrics(spec, run_inprocess(scn).signals)
+    res = run_inprocess(scn)
+    # the run's metrics as `nfodd run` judges them (its setpoint steps included)
+    m = judge(as_spec(spec), record_from_result(res)).metrics
+    kind = "setpoint_steps" if m.get("setpoint_steps") else m_kind(spec)
     out: Dict[str, Optional[float]] = {}
-    for key in METRICS[m_kind(spec)]:
+    for key in METRICS[kind]:
         v = float(m[key])
         out[key] = None if math.isnan(v) else v
     return out

@@ -19,7 +19,7 @@
 # several nm and fails them. Widen one only with the reason in the commit.
 measured:
   date: '2026-12-21'
-  commit: 2b03d6d
+  commit: 9d5ad31
   command: python scripts/pin_regression_bars.py
 tolerances:
   fh_pp_before_nm: 0.5
@@ -34,6 +34,8 @@ tolerances:
   hysteresis_width_open_pct: 0.05
   hysteresis_width_aic_pct: 0.05
   hysteresis_reduction_pct: 0.3
+  step_settling_max_s: 0.025
+  step_overshoot_max_pct: 0.3
 bars:
   flying-height-1650:
     1:
@@ -91,6 +93,19 @@ bars:
       hysteresis_width_open_pct: 6.9439
       hysteresis_width_aic_pct: 0.4599
       hysteresis_reduction_pct: 93.3775
+  setpoint-steps:
+    1:
+      fh_pp_before_nm: 1148.3765
+      fh_pp_after_nm: 10.376
+      fh_mean_error_after_nm: 1.8021
+      step_settling_max_s: 0.2731
+      step_overshoot_max_pct: 0.3102
+    1001:
+      fh_pp_before_nm: 1210.022
+      fh_pp_after_nm: 12.5122
+      fh_mean_error_after_nm: 0.7346
+      step_settling_max_s: 0.271
+      step_overshoot_max_pct: 0.2251
   tracking:
     1:
       tracking_error_peak_nm: 28.3006
