@@ -102,6 +102,12 @@ class AdaptiveModelerNode(SampleNode):
             self.guard_events.update(self.modeler.guard_events)
         return (e,)
 
+    def on_resume(self, sample: int) -> None:
+        # a live session resumes at ``sample``: the snapshot schedule follows the sample index
+        self.modeler.k = sample - 1
+        G.restart(self.modeler.guard, sample, "live session resumed")
+        self.guard_events.update(self.modeler.guard_events)
+
     def diag_values(self) -> dict:
         """Return the diagnostics of the modeler (snapshots, error, guard)."""
         g = self.modeler.guard

@@ -109,6 +109,15 @@ class InverseControllerNode(SampleNode):
         for u in self.ctrl.initial_drives():
             drive.publish(encode_float64(u))
 
+    def on_resume(self, sample: int) -> None:
+        # a live session resumes at ``sample`` (a multiple of the copy period): every snapshot
+        # due before it counts as had (the model copy in use goes on), the modeler's next one
+        # is tagged sample + PERIOD - 1; on_start then refills the drive pipeline
+        self.snapshots = sample // PERIOD
+        self.limit = self.samples_allowed()
+        G.restart(self.ctrl.guard, sample, "live session resumed")
+        self.guard_events.update(self.ctrl.guard_events)
+
     def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
              supervisor: float):
         k = self.k
