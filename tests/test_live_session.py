@@ -91,12 +91,17 @@ class Session:
         return "\n".join(f"{n} ended (exit code {p.returncode}):\n{self.log(n)[-1500:]}"
                          for n, p in self.procs.items() if p.poll() is not None)
 
-    def until(self, condition, what: str, timeout_s: float = 300.0) -> None:
+    def until(self, condition, what: str, timeout_s: float = 600.0) -> None:
         def check():
             self.ex.spin_once(timeout_sec=0.05)
             assert not self.ended(), self.ended()
             return condition()
-        wait_for(check, timeout_s=timeout_s, what=what)
+        try:
+            wait_for(check, timeout_s=timeout_s, what=what)
+        except AssertionError as exc:
+            last = [(m.sample_index, m.phase, round(m.flying_height_mean_nm, 1), m.guard_state)
+                    for m in self.status[-3:]]
+            raise AssertionError(f"{exc} (the last status: {last})") from None
 
     def at_setpoint_after(self, sample: int) -> bool:
         """A status of a sample after ``sample``, controlling, its mean at the setpoint."""
@@ -121,11 +126,16 @@ class Session:
         return codes
 
 
+#: the session is taken as settled at its setpoint from a status after this sample (0.7 s of
+#: control: the loop converged, its weights settled)
+SETTLED_SAMPLE = 10000
+
+
 def _started(tmp_path) -> Session:
     s = Session(tmp_path)
     for _, exe in NODES:
         s.start(exe)
-    s.until(lambda: s.at_setpoint_after(0), "the live session at its setpoint")
+    s.until(lambda: s.at_setpoint_after(SETTLED_SAMPLE), "the live session at its setpoint")
     return s
 
 

@@ -62,9 +62,8 @@ class AdaptiveModelerNode(SampleNode):
 
     def on_resume(self, sample: int) -> None:
         # a live session resumes at ``sample``: the snapshot schedule follows the sample index
+        # (the model goes on: the plant did not change; a restarted modeler learns anew)
         self.modeler.k = sample - 1
-        G.restart(self.modeler.guard, sample, "live session resumed")
-        self.guard_events.update(self.modeler.guard_events)
 
     def diag_values(self) -> dict:
         """Return the diagnostics of the modeler (snapshots, error, guard)."""

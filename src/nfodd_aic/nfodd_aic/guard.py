@@ -360,18 +360,6 @@ def carry_over(old: Optional["DivergenceGuard"], new: "DivergenceGuard", k: int,
                  "over")
 
 
-def restart(guard: "DivergenceGuard", k: int, why: str) -> None:
-    """
-    Start ``guard`` over at sample ``k`` (a live session resumed after a lost node: the head
-    was parked and reloaded, the old baselines say nothing about what follows); the loop keeps
-    its weights. If it was frozen or off, a :data:`RESET` action at ``k`` says so.
-    """
-    state = guard.state
-    guard.reset()
-    if state != OK:
-        guard._act(k, RESET, f"{why} while the guard was {state}: the guard starts over")
-
-
 def initial_record(enabled: bool) -> tuple:
     """
     Return the first record of a guard's event topic: (0, INITIAL, OK, whether it watches).
