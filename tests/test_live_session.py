@@ -10,8 +10,8 @@ paced, so a session reaches control quickly on a loaded machine.
    sample, and the flying height returns to the setpoint (/nfodd/status, samples after the
    resume). The plant's drive timeout is set far out, so only liveliness can have caught the
    loss.
-2. SIGSTOP of the controller for a moment (shorter than ``liveliness_grace_s``), then SIGCONT:
-   the session goes on, no park, no exit.
+2. SIGSTOP of the controller until the plant logged it silent for 2 s (twice the lease; less
+   than ``liveliness_grace_s``), then SIGCONT: the session goes on, no park, no exit.
 
 No fixed sleeps: every wait polls for a condition (a log line, a status message, a process
 state) with a generous deadline.
@@ -183,10 +183,9 @@ def test_a_stalled_controller_does_not_end_the_session(tmp_path):
         pid = s.procs["inverse_controller"].pid
         os.kill(pid, signal.SIGSTOP)
         wait_for(lambda: _state(pid) in ("T", "t"), what="the controller stopped")
-        # stopped until the plant noticed the silence: its heartbeat is past the lease
-        s.until(lambda: "missed its liveliness lease" in s.log("adaptive_modeler")
-                or "missed its liveliness lease" in s.log("plant_sim"),
-                "a node to see the controller's lease lapse")
+        # stopped until the plant logged it silent for 2 s (twice its liveliness lease)
+        s.until(lambda: "inverse_controller missed its liveliness lease" in s.log("plant_sim"),
+                "the plant to see the controller silent")
         os.kill(pid, signal.SIGCONT)
         before = max(m.sample_index for m in s.status)
         s.until(lambda: s.at_setpoint_after(before + 5000),
