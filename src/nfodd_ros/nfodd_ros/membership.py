@@ -11,12 +11,12 @@ per-sample node announces on its 0.25 s tick, also when nothing changed: the ann
 heartbeat, never per sample.
 
 Liveliness of a peer (:meth:`RunMembership.judge`): a peer not heard for
-:data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S` is looked at. On this host its
-process (``pid``) tells: gone (killed, or exited) is lost at once; stopped (SIGSTOP) is lost
-once it stayed silent ``liveliness_grace_s``; running is alive however late its heartbeat (a
-loaded machine; a hung process is the drive watchdog's). On another host a peer silent for
-``liveliness_grace_s`` is lost. A watcher whose own tick was late does not judge peers by the
-silence it slept through.
+:data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S` is looked at. On this host (the same
+host name, boot and pid namespace) its process (``pid``) tells: gone (killed, or exited) is
+lost at once; stopped (SIGSTOP) is lost once it stayed silent ``liveliness_grace_s``; running is
+alive however late its heartbeat (a loaded machine; a hung process is the drive watchdog's). On
+another host a peer silent for ``liveliness_grace_s`` is lost. A watcher whose own tick was late
+does not judge peers by the silence it slept through.
 
 Epochs (live sessions, see docs/architecture.md "Graph protocol"): a live session is cut into
 epochs. When the plant holds the head parked for a lost peer and every peer is back, it
@@ -78,7 +78,23 @@ JOIN_MAX_WAIT_S = 30.0
 EPOCH_OWNER = "plant_sim"
 #: longest gap (s, wall clock) between two announcements of a per-sample node
 HEARTBEAT_S = 0.5
-_HOST = socket.gethostname()
+
+
+def _host_key() -> str:
+    """Who can see this node's pid: the host name, its boot and the pid namespace (two hosts,
+    or two containers of one host, never share all three)."""
+    parts = [socket.gethostname()]
+    for read in (lambda: open("/proc/sys/kernel/random/boot_id").read().strip(),
+                 lambda: os.readlink("/proc/self/ns/pid")):
+        try:
+            parts.append(read())
+        except OSError:
+            parts.append("?")
+    return "/".join(parts)
+
+
+#: the announcement's ``host``: a peer with the same one is a process this node can look at
+_HOST = _host_key()
 
 
 def process_state(pid: int) -> str:
