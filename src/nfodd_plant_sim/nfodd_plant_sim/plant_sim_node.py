@@ -318,10 +318,7 @@ class PlantSimNode(SampleNode):
             return
         if self.fault_cause is not None or not self.started or self.k >= self.n_total:
             return
-        lost = self._lost_peers()
-        if lost:
-            self._drive_fault(self._lost_line(lost), sorted(lost))
-            return
+        # a clean exit first: its publisher leaves the graph before its process ends
         n = self.count_publishers(T.PZT_DRIVE)
         if n > self._drive_pubs:
             self._drive_pubs = n
@@ -331,6 +328,10 @@ class PlantSimNode(SampleNode):
             gone = ", ".join(self._drive_pub_names) or "unknown node"
             self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared",
                               [DRIVE_PEER])
+            return
+        lost = self._lost_peers()
+        if lost:
+            self._drive_fault(self._lost_line(lost), sorted(lost))
             return
         if self.k < WATCHDOG_ARM_SAMPLES or self._drive_queue or self.k >= self.limit:
             self._wait_k = -1  # not waiting for a drive (not armed yet, or held by the flow)
