@@ -87,17 +87,24 @@ def test_analyse_reports_holes_as_holes(tmp_path, capsys):
     assert analyse.main([str(tmp_path / "bag")]) == 0
     out, err = capsys.readouterr()
     assert "invalid" not in out
-    assert max(len(ln) for ln in out.splitlines()) <= 120, out
+    # the table and what is listed below it (the first line names the bag: a path of any length)
+    assert out.startswith("scenario: ")
+    assert max(len(ln) for ln in out.splitlines()[1:]) <= 120, out
     # the holes: one warning per topic, naming how many samples are missing
     hole_lines = [ln for ln in err.splitlines() if "missing inside the recording" in ln]
     assert len(hole_lines) == 7, err
     assert all(f"{holes.size} sample(s) missing" in ln for ln in hole_lines), hole_lines
-    # the transitions listed below the table are the recorded changes: every episode's five
-    # (a hole inside the first retract hides none of them), 100 in all
+    # the transitions listed below the table are the recorded changes: five per episode
+    # (retracting, parked, reloading, degraded, ok); the hole 5010-5039 inside the first retract
+    # hides none, the hole 9000-10044 hides the episodes at 9000 and 9400 (5 each) and the
+    # first three of the one at 9800 (its degraded shows at 10045, its ok at 10100): 87
     lines = out.splitlines()
-    below = lines.index("supervisor transitions:")
+    label = "safety supervisor transitions (time of the new state):"
+    below = lines.index(label)
     listed = [ln.strip() for ln in lines[below + 1:] if ln.startswith("  ")]
-    assert len(listed) == 100, listed
+    assert len(listed) == 87, listed
     assert listed[:5] == ["0.5000 s retracting", "0.5050 s parked", "0.5150 s reloading",
                           "0.5200 s degraded", "0.5300 s ok"]
+    assert "1.0045 s degraded" in listed and "1.0100 s ok" in listed
+    assert "87 entries, listed below" in out
     assert not np.isnan(codes).any()  # the holes are the bag's, not the run's
