@@ -40,7 +40,11 @@ NODES = (("nfodd_plant_sim", "plant_sim"), ("nfodd_sensors", "ldv_sensors"),
 #: drive timeout cannot be what catches a lost node
 ARGS = {
     "plant_sim": ("-p", "real_time_factor:=0.0", "-p", "drive_timeout_s:=3600.0"),
-    "inverse_controller": ("-p", "identification_end_s:=0.2", "-p", "control_start_s:=0.3"),
+    # C_hat's weights here reach ~0.5 (control from 0.3 s), the floor of the paper's phases'
+    # ~0.1; the guard's settling check (|W_c| above the floor trips) would freeze the loop as
+    # it converges again after the resume
+    "inverse_controller": ("-p", "identification_end_s:=0.2", "-p", "control_start_s:=0.3",
+                           "-p", "guard_weight_floor:=2.0"),
 }
 SETPOINT_NM = 1650.0
 #: "at the setpoint": the one-revolution mean of the LDV flying height within this (nm)
