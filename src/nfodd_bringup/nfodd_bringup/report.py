@@ -221,7 +221,8 @@ def format_table(rows: Sequence[Tuple[str, str, str, str]], width: int = TABLE_W
             run = f"{len(entries)} entries, listed below"
         cells.append((label, paper, run))
     w = (w0, w1, w2)
-    out = [" | ".join(h.ljust(n) for h, n in zip(head, w)).rstrip(), "-+-".join("-" * n for n in w)]
+    out = [" | ".join(h.ljust(n) for h, n in zip(head, w)).rstrip(),
+           "-+-".join("-" * n for n in w)]
     for row in cells:
         parts = [textwrap.wrap(c, n, break_on_hyphens=False) or [""] for c, n in zip(row, w)]
         for i in range(max(len(x) for x in parts)):

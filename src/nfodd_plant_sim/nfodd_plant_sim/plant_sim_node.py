@@ -345,8 +345,11 @@ class PlantSimNode(SampleNode):
                               f"(publisher: {who})")
 
     def _drive_fault(self, cause: str, lost=()) -> None:
-        """Stop taking drives; step without one until the head is parked; end the run (an
-        experiment) or hold until ``lost`` are back (a live session)."""
+        """
+        Stop taking drives; step without one until the head is parked.
+
+        Then end the run (an experiment) or hold until ``lost`` are back (a live session).
+        """
         self.fault_cause, self.fault_sample = cause, self.k
         self._drive_queue.clear()
         self.get_logger().warning(f"drive fault at sample {self.k} "
@@ -389,7 +392,7 @@ class PlantSimNode(SampleNode):
             "command)")
 
     def _missing_peers(self) -> list:
-        """The loop's nodes not back yet: unheard, lost or not joined (subscribed) yet."""
+        """Return the loop's nodes not back yet: unheard, lost or not joined (subscribed)."""
         m = self.membership
         lost = self._lost_peers()
         return [n for n in LOOP_PEERS
@@ -400,7 +403,7 @@ class PlantSimNode(SampleNode):
         return all(g.pubs[t].get_subscription_count() >= len(g.expected[t]) for t in g.pubs)
 
     def _watch_held(self) -> None:
-        """Holding tick: resume once every node is back, then once every node acknowledged."""
+        """Resume once every node is back, then go on once every node acknowledged."""
         m = self.membership
         now = time.monotonic()
         missing = self._missing_peers()

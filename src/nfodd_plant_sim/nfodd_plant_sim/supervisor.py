@@ -397,9 +397,10 @@ class Supervisor:
 
     def reload_now(self, k: int, reason: str) -> bool:
         """
-        Reload the parked head from sample ``k`` on, whatever parked it (a live session that
-        resumes after a lost node: the drive input is back); returns False, and changes
-        nothing, unless the head is parked.
+        Reload the parked head from sample ``k`` on, whatever parked it.
+
+        A live session resumes after a lost node: the drive input is back. Returns False, and
+        changes nothing, unless the head is parked.
 
         The same cross-fade as a near-contact reload (limits and gap guard on); it does not
         count against ``max_reloads``.

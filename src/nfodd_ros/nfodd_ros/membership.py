@@ -81,8 +81,11 @@ HEARTBEAT_S = 0.5
 
 
 def _host_key() -> str:
-    """Who can see this node's pid: the host name, its boot and the pid namespace (two hosts,
-    or two containers of one host, never share all three)."""
+    """
+    Return who can see this node's pid: the host name, its boot and the pid namespace.
+
+    Two hosts, or two containers of one host, never share all three.
+    """
     parts = [socket.gethostname()]
     for read in (lambda: open("/proc/sys/kernel/random/boot_id").read().strip(),
                  lambda: os.readlink("/proc/self/ns/pid")):
@@ -202,8 +205,11 @@ class RunMembership:
         return names - {self.name}
 
     def announce(self, sample: int, force: bool = False) -> None:
-        """Publish this node's run id and progress if it changed (or ``force``, or a heartbeat
-        is due: :data:`HEARTBEAT_S`)."""
+        """
+        Publish this node's run id and progress if it changed.
+
+        Also with ``force``, or when a heartbeat is due (:data:`HEARTBEAT_S`).
+        """
         now = time.monotonic()
         if sample == self._sample and not force and now - self._last_pub < HEARTBEAT_S:
             return
@@ -252,8 +258,11 @@ class RunMembership:
         return max(0.0, time.monotonic() - max(p["t"], self._awake_since))
 
     def judging(self) -> None:
-        """Call once per watcher tick: a tick that came late restarts the silence clock (the
-        watcher itself slept; what it did not hear then says nothing about its peers)."""
+        """
+        Call once per watcher tick: a tick that came late restarts the silence clock.
+
+        The watcher itself slept; what it did not hear then says nothing about its peers.
+        """
         now = time.monotonic()
         if now - self._last_judge > SAMPLE_LIVELINESS_LEASE_S:
             self._awake_since = now

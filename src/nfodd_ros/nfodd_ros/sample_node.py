@@ -172,9 +172,12 @@ class SampleNode(Node):
             f"{self.k} (late, stopped or killed): waiting")
 
     def on_resume(self, sample: int) -> None:
-        """Set what the node keeps by sample index for a resume at ``sample`` (its input
-        queues are empty, :attr:`k` is ``sample``); :meth:`on_start` follows once the
-        subscribers matched."""
+        """
+        Set what the node keeps by sample index for a resume at ``sample``.
+
+        Its input queues are empty, :attr:`k` is ``sample``; :meth:`on_start` follows once the
+        subscribers matched.
+        """
 
     # ------------------------------------------------------------------ the skeleton
     def state(self) -> str:
