@@ -114,15 +114,11 @@ class InverseControllerNode(SampleNode):
         # a live session resumes at ``sample`` (a multiple of the copy period) after the head
         # was parked and reloaded: every snapshot due before it counts as had (the model copy
         # in use goes on: the plant did not change), the modeler's next one is tagged
-        # sample + PERIOD - 1. C_hat starts over from the model copy, as at the start of
-        # control (its old weights and history belong to a loop that was cut, and its guard's
-        # baselines to a head that was flying); on_start then refills the drive pipeline
+        # sample + PERIOD - 1; C_hat and its guard go on; on_start then refills the drive
+        # pipeline
         self.snapshots = sample // PERIOD
         self.limit = self.samples_allowed()
-        self.ctrl.reset_controller()
-        self.guard_events.update(self.ctrl.guard_events)
-        self.get_logger().info(f"controller reset for the resume at sample {sample}: C_hat "
-                               "adapts again on the model copy")
+        self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on")
 
     def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
              supervisor: float):
