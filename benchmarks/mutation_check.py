@@ -39,7 +39,11 @@ PACKAGES = ("nfodd_common", "nfodd_plant_sim", "nfodd_sensors", "nfodd_aic", "nf
 #: the fast core tests (no DDS) and the regression bars
 TESTS = [
     "tests/test_nlms.py", "tests/test_aic_control.py", "tests/test_aic_guard.py",
-    "tests/test_plant_core.py", "tests/test_sensors_core.py", "tests/test_supervisor.py",
+    # the plant and sensor cores' unit tests, beside their packages
+    "src/nfodd_plant_sim/test/test_head.py", "src/nfodd_plant_sim/test/test_hysteresis.py",
+    "src/nfodd_plant_sim/test/test_disk.py", "src/nfodd_plant_sim/test/test_plant.py",
+    "src/nfodd_plant_sim/test/test_supervisor.py", "src/nfodd_sensors/test/test_ldv.py",
+    "tests/test_faults_inprocess.py",
     "tests/test_metrics.py", "tests/test_analyse.py", "tests/test_properties.py",
     "tests/test_inprocess_block.py", "tests/test_paper_results.py",
     "tests/test_regression_bars.py",
