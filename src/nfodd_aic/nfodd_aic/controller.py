@@ -930,7 +930,8 @@ class InverseController:
         #: the timed setpoint changes: [(first sample, setpoint_nm)] (the runners apply them)
         self.setpoint_schedule = setpoint_schedule_samples(self.config.setpoint_schedule)
         if self.setpoint_schedule and self.config.mode != "flying_height":
-            raise ValueError(f"setpoint_schedule is for flying_height mode, not {self.config.mode}")
+            raise ValueError("setpoint_schedule is for flying_height mode, "
+                             f"not {self.config.mode}")
         self._seed = seed
         self.reset()
 

@@ -123,7 +123,7 @@ def _run_extras(result) -> Dict[str, float]:
 
 
 def _with_floor(scn, result) -> Mapping[str, Any]:
-    """The run's signals, plus the flutter-only floor (metrics.FLUTTER_FLOOR) of a tracking run."""
+    """Return the run's signals and a tracking run's flutter-only floor (metrics.FLUTTER_FLOOR)."""
     from nfodd_common import topics as T
 
     from ..metrics import FLUTTER_FLOOR, flutter_floor_nm
