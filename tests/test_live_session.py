@@ -166,9 +166,9 @@ def test_a_killed_node_parks_the_head_and_rejoins_when_started_again(tmp_path, v
         assert resumed == int(held.group(1))
         assert f"epoch 1: resuming at sample {resumed}" in s.log(victim)
         assert "rejoining the live session" in s.log(victim)
-        # The flying height's return to the setpoint after the resume is not asserted: the AIC's
-        # guard does not yet tell the reload transient from divergence (docs/live-operation.md,
-        # "Sessions: faults, restarts and recording").
+        s.until(lambda: s.at_setpoint_after(resumed + 5000),
+                "the flying height back at the setpoint after the resume")
+        assert "supervisor: reloading -> degraded" in plant()
     finally:
         codes = s.close()
     for name, rc in codes.items():
