@@ -201,36 +201,6 @@ def test_modeler_identifies_fir_plant():
     assert all(r1 < r0 for r0, r1 in zip(rms[:10], rms[1:11]))  # decreasing while converging
 
 
-def test_modeler_does_not_adapt_without_drive():
-    # After the training signal stops (free flight, drive exactly 0) the slider still moves:
-    # the disk's runout and a slow shift of the mean height, both not caused by the drive.
-    # Through the DC blocker the regressor is then a decaying, nearly constant vector (the
-    # blocker's memory of the last training samples); fitting the slider's motion on it moved
-    # P_hat(1) by more than its own value within 0.1 s. With no drive over the model's memory
-    # the model is left alone; it adapts again as soon as a drive is applied.
-    n = 20000
-    u, d = _white_training(n)
-    m = AdaptiveModeler(ModelerConfig(model_alpha=0.1))
-    for k in range(n):
-        m.step(u[k], d[k])
-    true_dc = H_FIR.sum()
-    assert abs(m.weights.sum() - true_dc) < 1e-3
-    # the plant's response to the last training samples dies out within its FIR length
-    tail = signal.lfilter(H_FIR, [1.0], np.concatenate([u[-H_FIR.size:], np.zeros(H_FIR.size)]))
-    k = np.arange(4000)
-    disturbance = 300.0 * np.sin(2 * np.pi * 90.0 * k * TS) - 200.0 * (1 - np.exp(-k / 300.0))
-    for i in range(k.size):
-        y = tail[H_FIR.size + i] if i < H_FIR.size else 0.0
-        m.step(0.0, y + disturbance[i])
-        if i == C.MODEL_TAPS - 1:  # the last training drive has left the regressor
-            w_idle = m.weights.copy()
-    np.testing.assert_array_equal(m.weights, w_idle)
-    assert m.idle_samples == C.MODEL_TAPS
-    m.step(1000.0, 0.0)
-    assert m.idle_samples == 0
-    assert not np.array_equal(m.weights, w_idle)
-
-
 def test_modeler_default_alpha_time_constant():
     """Default alpha: the weight error after k samples is ~exp(-k alpha / N) of the initial one."""
     n = 25000

@@ -143,11 +143,10 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
 
 #: Layout of the modeler's packed counters: the last sample, the held samples still to come
 #: after a supervisor override, the held and the invalid samples so far, whether it adapts and
-#: the last modelling error (nm), the guard's fallback snapshots kept in the buffer (A_GOOD):
-#: how many (0 ... 2) and the sample of each, oldest first; then the samples since the last
-#: non-zero drive (capped at the taps: the model's memory held no drive at all).
+#: the last modelling error (nm), and the guard's fallback snapshots kept in the buffer (A_GOOD):
+#: how many (0 ... 2) and the sample of each, oldest first.
 (M_K, M_HOLD_LEFT, M_HELD, M_INVALID, M_ADAPTING, M_LAST_E, M_GOOD_N, M_GOOD_K0,
- M_GOOD_K1, M_IDLE) = range(10)
+ M_GOOD_K1) = range(9)
 #: Index of the guard's two fallback snapshots (rows, oldest first) in the modeler's buffer.
 A_GOOD = 8
 #: Layout of the modeler's packed constants (its buffer's last array).
@@ -177,17 +176,6 @@ def modeler_sample(A, u_um, d_um, flags):
     M = view1(A, 6)
     k = int(M[M_K]) + 1
     M[M_K] = k
-    # No drive over the model's whole memory (free flight, a parked head): the regressor the
-    # NLMS sees is then only the DC blocker's decaying memory of drives older than the taps, a
-    # nearly constant vector, while the slider still moves (the disk, the air bearing's mean
-    # height settling after the training stops). Adapting on it fits those motions as DC gain
-    # (the sign of P_hat(1) flipped within 0.1 s on 3 % of seeds), so it does not adapt.
-    if u_um != 0.0:
-        M[M_IDLE] = 0.0
-    elif M[M_IDLE] < taps:
-        M[M_IDLE] += 1.0
-    if M[M_IDLE] >= taps:
-        adapting = False
     if overridden:
         M[M_HOLD_LEFT] = taps + 1
     if M[M_HOLD_LEFT] != 0.0:
@@ -266,9 +254,6 @@ class AdaptiveModeler:
     k = packed_field("_M", M_K, int, doc="index of the last sample processed")
     _hold_left = packed_field("_M", M_HOLD_LEFT, int)
     held_samples = packed_field("_M", M_HELD, int)
-    idle_samples = packed_field(
-        "_M", M_IDLE, int, doc="samples since the last non-zero drive, at most the taps; at the "
-        "taps P_hat does not adapt (no drive over its memory)")
     invalid_samples = packed_field("_M", M_INVALID, int)
     adapting = packed_field("_M", M_ADAPTING, bool, doc="P_hat adapts (while its guard is ok)")
     last_error_nm = packed_field("_M", M_LAST_E, float, doc="e(k) of the last sample (nm)")
@@ -287,7 +272,7 @@ class AdaptiveModeler:
         self._hp_u = _DcBlocker(c.dc_block_hz, self._ts, self._hp[0])
         self._hp_d = _DcBlocker(c.dc_block_hz, self._ts, self._hp[1])
         self._kargs = None  # set below, with the guard's packed arrays
-        self._M = np.zeros(M_IDLE + 1)  # packed counters (M_*), a view of the buffer below
+        self._M = np.zeros(M_GOOD_K1 + 1)  # packed counters (M_*), a view of the buffer below
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
