@@ -284,12 +284,10 @@ def _reset_model_run(seed, reset_k, duration_s=4.5, ctrl=None, plant=None):
 
 
 def test_reset_model_command_during_control_dives_without_the_guard():
-    """Unguarded, seed 2 reset 0.1 s into control dives (to 712 nm from ~1600 nm)."""
+    """The issue's row reproduced: unguarded, seed 2 reset 0.1 s into control dives (230 nm)."""
     r = _reset_model_run(2, 26000, ctrl={"guard_enabled": False},
                          plant={"supervisor_enabled": False})
-    # measured 712 nm (230 nm before the modeler stopped adapting on an empty drive memory: the
-    # reset model now waits for the drive to refill its memory); the guarded run stays ~1600 nm
-    assert r.signals[T.PLANT_FLYING_HEIGHT_NM][26000:].min() < 1000.0
+    assert r.signals[T.PLANT_FLYING_HEIGHT_NM][26000:].min() < 500.0  # (measured: 230 nm)
     assert r.events[T.AIC_CONTROLLER_GUARD][1:] == []
 
 
