@@ -17,6 +17,8 @@ import json
 import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -204,19 +206,24 @@ def test_graph_recorder_on_a_full_disk_is_one_line_and_the_bag_stays_readable(tm
                               "--duration", "5", "--backend", "graph", "--out", str(out),
                               "--json", str(js), "--no-report"], stdin=subprocess.DEVNULL,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        seen = []
+        reader = threading.Thread(target=lambda: seen.extend(p.stderr), daemon=True)
+        reader.start()
+        mcap = out / "bag" / "bag_0.mcap"
         try:
-            seen = []
-            for line in p.stderr:
-                seen.append(line)
-                if line.startswith("graph: 25%"):
-                    break
+            # the bag is being written (its first chunks on disk), the run not over: fill the disk
+            deadline = time.monotonic() + 900
+            while p.poll() is None and time.monotonic() < deadline and not (
+                    mcap.is_file() and mcap.stat().st_size > 2 * 1024 * 1024):
+                time.sleep(0.05)
             assert p.poll() is None, "".join(seen)
             _fill(disk, 1024 * 1024)
-            _, err = p.communicate(timeout=900)
+            p.wait(timeout=900)
+            reader.join(timeout=60)
         finally:
             if p.poll() is None:
                 p.kill()
-        err = "".join(seen) + err
+        err = "".join(seen)
         assert p.returncode == 2, err
         assert "Traceback" not in err
         errors = [ln for ln in err.splitlines() if ln.startswith("nfodd: error: ")]
