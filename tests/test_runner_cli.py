@@ -331,7 +331,8 @@ def test_shipped_scenario_builds(path):
     plant, ldv, modeler, ctrl = build_stages(by_name)  # every override accepted by the cores
     ctrl_params = by_name.controller
     for k, v in ctrl_params.items():
-        assert getattr(ctrl.config, k) == v, k
+        # a list in the file (setpoint_schedule) is the config's tuple
+        assert getattr(ctrl.config, k) == (tuple(v) if isinstance(v, list) else v), k
     spec = by_name.metrics_spec()
     assert spec["name"] == path.stem
     assert spec["kind"] == ctrl.config.mode
