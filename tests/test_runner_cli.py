@@ -349,7 +349,10 @@ def test_shipped_scenario_renamed_is_analysed_alike(path, tmp_path):
     a, b = load_scenario(path.stem).analysis_spec(), load_scenario(str(copy)).analysis_spec()
     assert b.name == "renamed"
     assert b.replace(name=a.name) == a
-    assert a.paper_experiment == path.stem  # each shipped file reproduces its paper experiment
+    # each shipped paper file reproduces its paper experiment; setpoint-steps is a flying-height
+    # run measured in the 1650 nm experiment's windows
+    paper = {"setpoint-steps": "flying-height-1650"}.get(path.stem, path.stem)
+    assert a.paper_experiment == paper
 
 
 def test_shipped_scenario_copy_gives_the_same_metrics(tmp_path):

@@ -98,7 +98,8 @@ def test_local_cluster_one_row_per_combination(local_sweep):
     assert set(df["inverse_controller.control_start_s"]) == {0.3}
     assert set(df["duration_s"]) == {0.5}
     ok = df[df["adaptive_modeler.model_gamma"] == 1]
-    assert set(ok["status"]) <= {"ok", "diverged"}
+    # 0.5 s runs: the verdict calls a run whose AIC ended frozen or off its setpoint degraded
+    assert set(ok["status"]) <= {"ok", "diverged", "degraded"}
     assert np.isfinite(ok["model_error_db_end"]).all() and (ok["wall_s"] > 0).all()
     # the controller guard's end state and action count (from the run's guard records)
     assert set(ok["aic_final_state"]) <= {"ok", "frozen", "off"}

@@ -634,5 +634,5 @@ def test_help_and_scenarios_list_everything():
     faults = sorted(x.stem for x in (ROOT / "src" / "nfodd_bringup" / "config" / "faults")
                     .glob("*.yaml"))
     assert names == ["tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
-                     "flying-height-800", *faults]
+                     "flying-height-800", "setpoint-steps", *faults]
     assert all(len(ln.split("  ")) > 2 for ln in p.stdout.splitlines())  # a description each
