@@ -168,3 +168,23 @@ def mount_tmpfs(path: Path, size: str) -> None:
                        capture_output=True, text=True)
     if r.returncode != 0:
         pytest.skip(f"cannot mount a {size} tmpfs (needs root): {r.stderr.strip()}")
+
+
+def graph_thread(scn, out_dir, domain_id: int, **kwargs):
+    """
+    Return an unstarted daemon thread that runs ``run_graph(scn, out_dir, ...)``, and its box.
+
+    The box gets ``"res"`` (the run's result) or ``"err"`` (what it raised) once the run ended.
+    """
+    import threading
+
+    from nfodd_bringup import graph as G
+    box: dict = {}
+
+    def run():
+        try:
+            box["res"] = G.run_graph(scn, out_dir, domain_id=domain_id, **kwargs)
+        except BaseException as exc:  # noqa: BLE001
+            box["err"] = exc
+
+    return threading.Thread(target=run, daemon=True), box

@@ -15,7 +15,6 @@ No fixed sleeps: every wait polls for its condition with a generous deadline.
 from __future__ import annotations
 
 import dataclasses
-import threading
 
 import pytest
 
@@ -28,7 +27,7 @@ from nfodd_bringup.inprocess import run_inprocess  # noqa: E402
 from nfodd_common import constants as C  # noqa: E402
 from nfodd_common import topics as T  # noqa: E402
 from conditions import assert_bag_equals_run, domain_env, ros_domain  # noqa: E402
-from conditions import short_scenario, wait_for  # noqa: E402
+from conditions import graph_thread, short_scenario, wait_for  # noqa: E402
 
 DOMAIN = ros_domain("test_setpoint_graph")
 
@@ -79,15 +78,7 @@ def test_no_setpoint_accepted_and_ignored_while_the_aic_is_off(tmp_path):
     scn = _with_controller(short_scenario(duration_s=6.0), guard_settle_s=0.01,
                            guard_error_ratio=1.5, guard_error_floor_nm=1.0,
                            guard_recover_samples=5)
-    box: dict = {}
-
-    def run():
-        try:
-            box["res"] = G.run_graph(scn, tmp_path, domain_id=DOMAIN)
-        except BaseException as exc:  # noqa: BLE001
-            box["err"] = exc
-
-    th = threading.Thread(target=run, daemon=True)
+    th, box = graph_thread(scn, tmp_path, DOMAIN)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=DOMAIN)
     node = rclpy.create_node("setpoint_refusal_client", context=ctx)
