@@ -20,7 +20,8 @@ def _tree_state(top: Path) -> dict:
 
 def test_setup_again_changes_nothing():
     stamp = ROOT / "install" / ".nfodd-src-stamp"
-    venv_stamp = Path(os.environ.get("NFODD_VENV") or ROOT / ".venv") / ".nfodd-stamp"
+    venv = Path(os.environ.get("NFODD_VENV") or ROOT / ".venv")
+    venv_stamp = venv / ".nfodd-stamp"
     assert stamp.is_file(), "the suite runs on a workspace scripts/setup.sh has built"
     assert venv_stamp.is_file(), "the suite runs with a venv scripts/setup.sh has set up"
     stamps = {p: (p.stat().st_mtime_ns, p.read_text()) for p in (stamp, venv_stamp)}
@@ -84,14 +85,16 @@ def test_setup_steps_report_their_elapsed_time(tmp_path):
         "from setuptools import setup\nsetup(name='nfodd_probe', version='0.0.0', "
         "packages=['nfodd_probe'], data_files=[('share/ament_index/resource_index/packages', "
         "['resource/nfodd_probe']), ('share/nfodd_probe', ['package.xml'])])\n")
-    venv_stamp = Path(os.environ.get("NFODD_VENV") or ROOT / ".venv") / ".nfodd-stamp"
+    venv = Path(os.environ.get("NFODD_VENV") or ROOT / ".venv")
+    venv_stamp = venv / ".nfodd-stamp"
     want = subprocess.run(
         ["bash", "-c", 'root=$1; mode=$2; source <(sed -n "/^hash_files()/,/^req_stamp=/p" '
          '"$root/scripts/setup.sh"); echo "$req_stamp"', "_", str(ROOT),
          venv_stamp.read_text().split("-")[0]], capture_output=True, text=True).stdout.strip()
     # never let this test reinstall the shared venv: it must be the one this setup.sh made
     assert venv_stamp.read_text().strip() == want, "the venv was set up by another setup.sh"
-    env = {**os.environ, "NFODD_QUIET": "auto"}
+    # the probe workspace uses this venv (not a new one under tmp_path, which would pip-install)
+    env = {**os.environ, "NFODD_QUIET": "auto", "NFODD_VENV": str(venv)}
     r = subprocess.run(["bash", str(tmp_path / "scripts" / "setup.sh")], cwd=tmp_path,
                        capture_output=True, text=True, env=env, stdin=subprocess.DEVNULL)
     assert r.returncode == 0, r.stderr
