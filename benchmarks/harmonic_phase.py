@@ -21,7 +21,8 @@ import multiprocessing as mp
 
 import numpy as np
 
-from nfodd_aic.controller import H_ARG, H_MAG, InverseController
+from nfodd_aic.controller import InverseController
+from nfodd_aic.harmonic import H_ARG, H_MAG
 from nfodd_bringup.inprocess import run_inprocess
 from nfodd_bringup.metrics import compute_metrics
 from nfodd_bringup.scenarios import load_scenario

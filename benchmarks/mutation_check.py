@@ -38,8 +38,11 @@ PACKAGES = ("nfodd_common", "nfodd_plant_sim", "nfodd_sensors", "nfodd_aic", "nf
 
 #: the fast core tests (no DDS) and the regression bars
 TESTS = [
-    "tests/test_nlms.py", "tests/test_aic_control.py", "tests/test_aic_guard.py",
-    # the plant and sensor cores' unit tests, beside their packages
+    "tests/test_aic_guard.py",
+    # the cores' unit tests, beside their packages
+    "src/nfodd_aic/test/test_nlms.py", "src/nfodd_aic/test/test_training.py",
+    "src/nfodd_aic/test/test_controller.py", "src/nfodd_aic/test/test_guard.py",
+    "src/nfodd_aic/test/test_modeler.py", "src/nfodd_aic/test/test_preview.py",
     "src/nfodd_plant_sim/test/test_head.py", "src/nfodd_plant_sim/test/test_hysteresis.py",
     "src/nfodd_plant_sim/test/test_disk.py", "src/nfodd_plant_sim/test/test_plant.py",
     "src/nfodd_plant_sim/test/test_supervisor.py", "src/nfodd_sensors/test/test_ldv.py",
@@ -63,7 +66,7 @@ MUTANTS = [
     Mutant("nlms-step", "NLMS step: mu = alpha / (gamma + 2 X^T X) (half the eq. 41 step)",
            "nfodd_aic/nlms.py", "    den = gamma + energy\n", "    den = gamma + 2.0 * energy\n"),
     Mutant("filtered-x", "filtered-x regressor fed the raw command x instead of P_hat x",
-           "nfodd_aic/controller.py", "        tdl_push(fbuf, fst, xf)\n",
+           "nfodd_aic/controller_kernels.py", "        tdl_push(fbuf, fst, xf)\n",
            "        tdl_push(fbuf, fst, x)\n"),
     Mutant("guard-threshold", "guard weight-norm threshold without its floor (ratio x baseline)",
            "nfodd_aic/guard.py",
@@ -74,7 +77,7 @@ MUTANTS = [
            "            if self._below >= self.config.guard_debounce_samples:\n",
            "            if self._below > self.config.guard_debounce_samples:\n"),
     Mutant("ldv-validity", "compiled controller sample adapts on LDV-invalid samples",
-           "nfodd_aic/controller.py", "    adapt = drives and valid and g_state == 0.0\n",
+           "nfodd_aic/controller_kernels.py", "    adapt = drives and valid and g_state == 0.0\n",
            "    adapt = drives and g_state == 0.0\n"),
     Mutant("hysteresis-loop", "PI operator's play: upper threshold twice as wide (v + 2 r)",
            "nfodd_plant_sim/hysteresis.py", "        elif zi > v + r[i]:\n",

@@ -40,7 +40,7 @@ def clear_caches() -> int:
 def main() -> int:
     t0 = time.perf_counter()
     clear_caches()
-    from nfodd_aic.controller import model_copy_collapsed
+    from nfodd_aic.controller_kernels import model_copy_collapsed
     from nfodd_aic.guard import DivergenceGuard
     from nfodd_aic.preview import RevolutionPreview
     from nfodd_aic.modeler import _DcBlocker

@@ -36,8 +36,9 @@ from typing import Callable, Optional, Sequence, Tuple
 import numpy as np
 
 from nfodd_aic import guard as G
-from nfodd_aic.controller import (A_W, CTRL_DECLINED, CTRL_GUARD, ControllerConfig,
-                                  InverseController, controller_fast, controller_queue)
+from nfodd_aic.controller import ControllerConfig, InverseController
+from nfodd_aic.controller_kernels import A_W, CTRL_DECLINED, CTRL_GUARD, controller_fast, \
+    controller_queue
 from nfodd_aic.modeler import (MF_OVERRIDDEN, MF_VALID, AdaptiveModeler, ModelerConfig,
                                modeler_fast)
 from nfodd_common import constants as C

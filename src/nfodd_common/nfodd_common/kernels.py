@@ -31,8 +31,9 @@ Bit-exactness with the numpy/scipy code the kernels replace:
 * :func:`axpy` is ``y += a x`` with one fused multiply-add per element (:func:`fma`): each
   element rounded once, on every CPU. OpenBLAS's ``daxpy`` does the same on kernels with FMA
   and rounds twice on others (e.g. ``OPENBLAS_CORETYPE=Haswell``), so against another library
-  the two agree within one rounding per element (tests/test_nlms.py); both backends run this
-  kernel, so graph and in-process stay bit-exact whatever BLAS kernel the CPU picks.
+  the two agree within one rounding per element (src/nfodd_aic/test/test_nlms.py); both
+  backends run this kernel, so graph and in-process stay bit-exact whatever BLAS kernel the
+  CPU picks.
 
 ``cache=True`` everywhere: the compiled code is written next to each module (its
 ``__pycache__`` in ./install) by the warm-up step of ``scripts/setup.sh``

@@ -1,8 +1,24 @@
-"""Closed-loop tests of the AIC cores: filtered-x inverse controller, adaptive modeler, revolution
-preview, setpoint validation and the phase schedule (nfodd_aic.controller / nfodd_aic.modeler).
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
 
-Every expectation is computed independently of the code under test: the plants are simulated here
-by their own difference equations (checked against scipy.signal.lfilter), frequency responses come
+"""
+nfodd_aic.controller: the filtered-x inverse controller in closed loop with known plants.
+
+Filtered-x inversion, the model copy's latency, setpoint validation and ramp, the phase schedule,
+the drive limit, the harmonic assist and the bias channel, and the LDV validity argument. Every
+expectation is computed independently of the code under test: the plants are simulated here by
+their own difference equations (checked against scipy.signal.lfilter), frequency responses come
 from scipy.signal.freqz, reference signals are written out analytically.
 """
 
@@ -15,10 +31,12 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from nfodd_aic.controller import ControllerConfig, InverseController, RevolutionPreview
-from nfodd_aic.modeler import AdaptiveModeler, ModelerConfig
+from nfodd_aic import guard as G
+from nfodd_aic.controller import ControllerConfig, InverseController
+from nfodd_aic.modeler import AdaptiveModeler
 from nfodd_aic.training import TrainingConfig, TrainingSignal
 from nfodd_common import constants as C
+from nfodd_common import topics as T
 
 TS = C.SAMPLE_PERIOD_S
 L = C.DRIVE_LATENCY_SAMPLES
@@ -56,7 +74,8 @@ class DiffEqPlant:
 
     def step(self, u):
         self.u.appendleft(float(u))
-        y = sum(bi * ui for bi, ui in zip(self.b, self.u)) - sum(ai * yi for ai, yi in zip(self.a, self.y))
+        y = (sum(bi * ui for bi, ui in zip(self.b, self.u))
+             - sum(ai * yi for ai, yi in zip(self.a, self.y)))
         self.y.appendleft(y)
         return y
 
@@ -79,10 +98,11 @@ def test_diffeq_plant_matches_lfilter(plant):
 
 
 def run_sine_loop(b, a, f_hz, n, model_w, amp_nm=1000.0, **cfg):
-    """The controller in hysteresis mode (sine command, disk ignored) closed around a DiffEqPlant
-    exactly as inprocess.run_inprocess closes it (drive FIFO seeded with initial_drives())."""
+    # The controller in hysteresis mode (sine command, disk ignored) closed around a DiffEqPlant
+    # exactly as inprocess.run_inprocess closes it (drive FIFO seeded with initial_drives()).
     ctrl = InverseController(ControllerConfig(mode="hysteresis", hysteresis_amplitude_nm=amp_nm,
-                                              hysteresis_frequency_hz=f_hz, identification_end_s=0.0,
+                                              hysteresis_frequency_hz=f_hz,
+                                              identification_end_s=0.0,
                                               control_start_s=0.0, **cfg))
     # the snapshot "taken at sample -latency" is the model copy from sample 0 on
     ctrl.queue_model_weights(-C.MODEL_COPY_LATENCY_SAMPLES, model_w)
@@ -101,10 +121,13 @@ def run_sine_loop(b, a, f_hz, n, model_w, amp_nm=1000.0, **cfg):
 
 
 N_LOOP = 6000
+
+
 TAIL = 2000
 
 
-@pytest.mark.parametrize("plant,f_hz", [(PLANT_A, 250.0), (PLANT_B, 300.0)], ids=["A-250Hz", "B-300Hz"])
+@pytest.mark.parametrize("plant,f_hz", [(PLANT_A, 250.0), (PLANT_B, 300.0)],
+                         ids=["A-250Hz", "B-300Hz"])
 def test_filtered_x_inverts_known_plant(plant, f_hz):
     b, a = plant
     ctrl, y, es, cmd = run_sine_loop(b, a, f_hz, N_LOOP, impulse_response(b, a))
@@ -133,7 +156,8 @@ def test_filtered_x_inverts_known_plant(plant, f_hz):
     assert abs(p_w[0] * c_w - np.exp(-1j * w * M_DELAY)) > 0.5
 
 
-@pytest.mark.parametrize("plant,f_hz", [(PLANT_A, 250.0), (PLANT_B, 300.0)], ids=["A-250Hz", "B-300Hz"])
+@pytest.mark.parametrize("plant,f_hz", [(PLANT_A, 250.0), (PLANT_B, 300.0)],
+                         ids=["A-250Hz", "B-300Hz"])
 def test_filtered_x_with_sign_flipped_model_diverges(plant, f_hz):
     """A model copy with a 180 degree phase error turns the gradient step uphill."""
     b, a = plant
@@ -173,104 +197,8 @@ def test_model_copy_takes_effect_after_copy_latency():
     assert ctrl.model_copy.any()
 
 
-# ------------------------------------------------------------------------------- modeler
-H_FIR = np.array([0.0, 0.5, 0.3, -0.2, 0.1, 0.05])  # a short FIR plant (one-sample delay)
-
-
-def _white_training(n, seed=0):
-    rng = np.random.default_rng(seed)
-    u = rng.standard_normal(n) * 1000.0  # 1 um rms in nm
-    d = signal.lfilter(H_FIR, [1.0], u)
-    return u, d
-
-
-def test_modeler_identifies_fir_plant():
-    # With white input and X^T X >> gamma every NLMS weight-error mode decays as (1 - alpha/N)^k:
-    # the default alpha = 0.004 at N = 100 needs ~25 000 samples per time constant, so use
-    # alpha = 0.1 (time constant 1000 samples) to identify exactly in 20 000 samples.
-    # A constant 1.6 um offset on d (the slider flying above the disk) must not bias the model:
-    # the modeler's DC blocker filters u and d alike.
-    n = 20000
-    u, d = _white_training(n)
-    m = AdaptiveModeler(ModelerConfig(model_alpha=0.1))
-    e = np.array([m.step(u[k], d[k] + 1600.0) for k in range(n)])
-    true_w = np.concatenate([H_FIR, np.zeros(C.MODEL_TAPS - H_FIR.size)])
-    assert np.abs(m.weights - true_w).max() < 1e-4
-    rms = [np.sqrt(np.mean(e[i:i + 1000] ** 2)) for i in range(0, n, 1000)]
-    assert rms[-1] < 1e-3 * rms[0]
-    assert all(r1 < r0 for r0, r1 in zip(rms[:10], rms[1:11]))  # decreasing while converging
-
-
-def test_modeler_default_alpha_time_constant():
-    """Default alpha: the weight error after k samples is ~exp(-k alpha / N) of the initial one."""
-    n = 25000
-    u, d = _white_training(n, seed=1)
-    m = AdaptiveModeler()
-    for k in range(n):
-        m.step(u[k], d[k])
-    true_w = np.concatenate([H_FIR, np.zeros(C.MODEL_TAPS - H_FIR.size)])
-    ratio = np.linalg.norm(m.weights - true_w) / np.linalg.norm(true_w)
-    expected = math.exp(-n * C.NLMS_ALPHA / C.MODEL_TAPS)  # e^-1
-    assert 0.7 * expected < ratio < 1.3 * expected, (ratio, expected)
-
-
-@pytest.mark.parametrize("period", [C.MODEL_COPY_PERIOD_SAMPLES, 37])
-def test_modeler_snapshots(period):
-    n = 1000
-    u, d = _white_training(n, seed=2)
-    m = AdaptiveModeler(ModelerConfig(copy_period_samples=period))
-    snaps = []
-    for k in range(n):
-        m.step(u[k], d[k])
-        s = m.pop_snapshot()
-        if s is not None:
-            assert s[0] == k
-            np.testing.assert_array_equal(s[1], m.weights)
-            assert not np.shares_memory(s[1], m.weights)  # a copy, not a view
-            snaps.append(s)
-        assert m.pop_snapshot() is None  # popped once
-    assert [s[0] for s in snaps] == [k for k in range(n) if (k + 1) % period == 0]
-    # snapshots are frozen: the model kept adapting after each of them
-    assert not np.array_equal(snaps[0][1], snaps[-1][1])
-
-
-# ------------------------------------------------------------------------------- preview
-def test_revolution_preview_non_integer_period():
-    p_true = 111.111
-    lead = 20
-    pulses = {int(round(n * p_true)) for n in range(40)}
-    rp = RevolutionPreview(lead, average_revs=16)
-    worst_late = 0.0
-    worst = 0.0
-    for k in range(3000):
-        rp.push(k, math.sin(2 * math.pi * k / p_true), k in pulses)
-        if k >= 3 * 112:  # two marks and one full revolution of history
-            assert rp.ready
-            err = abs(rp.ahead(k) - math.sin(2 * math.pi * (k + lead) / p_true))
-            worst = max(worst, err)
-            if k >= 18 * 112:  # the period estimate averages 16 revolutions
-                worst_late = max(worst_late, err)
-    assert worst < 1e-2
-    assert worst_late < 5e-3
-    assert abs(rp.period_samples - p_true) < 0.07
-
-
-def test_revolution_preview_harmonic_signal():
-    """Several harmonics of the spindle: linear interpolation still well below 1 %."""
-    p_true = 111.111
-    sig = lambda k: (math.sin(2 * math.pi * k / p_true) + 0.3 * math.cos(6 * math.pi * k / p_true + 0.5))
-    pulses = {int(round(n * p_true)) for n in range(40)}
-    rp = RevolutionPreview(20)
-    errs = []
-    for k in range(2500):
-        rp.push(k, sig(k), k in pulses)
-        if k >= 18 * 112:
-            errs.append(rp.ahead(k) - sig(k + 20))
-    assert np.max(np.abs(errs)) < 1e-2
-
-
-# ------------------------------------------------------------------------------- setpoint
-@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), -5, 0, 1e9, "abc", None])
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), -5, 0, 1e9, "abc",
+                                 None])
 def test_set_setpoint_refuses(bad):
     ctrl = InverseController()
     assert ctrl.set_setpoint(1234.0)[0]
@@ -331,10 +259,10 @@ def test_setpoint_refused_while_the_aic_cannot_act_on_it():
     assert not ok and "tracking" in msg
 
 
-# ------------------------------------------------------------------------------- phases
 def test_phase_schedule():
     ident_end, ctrl_start, n = 0.2, 0.3, 4000
-    cfg = ControllerConfig(mode="hysteresis", hysteresis_amplitude_nm=1000.0, hysteresis_frequency_hz=50.0,
+    cfg = ControllerConfig(mode="hysteresis", hysteresis_amplitude_nm=1000.0,
+                           hysteresis_frequency_hz=50.0,
                            identification_end_s=ident_end, control_start_s=ctrl_start)
     seed = 7
     ctrl = InverseController(cfg, seed=seed)
@@ -385,7 +313,8 @@ def test_phase_schedule():
 
     ctl = applied[c_start:]
     assert np.sqrt(np.mean(ctl ** 2)) > 10.0  # the controller drives
-    np.testing.assert_allclose(ctl, [expected_ctrl[j] for j in range(c_start, n)], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ctl, [expected_ctrl[j] for j in range(c_start, n)], rtol=1e-9,
+                               atol=1e-9)
 
 
 def test_control_disabled_and_forced_identification():
@@ -403,7 +332,8 @@ def test_control_disabled_and_forced_identification():
 
 def test_drive_limit():
     cfg = ControllerConfig(mode="hysteresis", identification_end_s=0.0, open_loop_start_s=0.0,
-                           open_loop_end_s=1.0, control_start_s=1.0, hysteresis_amplitude_nm=25000.0,
+                           open_loop_end_s=1.0, control_start_s=1.0,
+                           hysteresis_amplitude_nm=25000.0,
                            hysteresis_frequency_hz=100.0, drive_limit_nm=10000.0)
     ctrl = InverseController(cfg)
     d = np.array([ctrl.step(k, 0.0, 0.0, 0.0)[0] for k in range(200)])
@@ -414,17 +344,17 @@ def test_drive_limit():
         2 * math.pi * 100.0 * j * TS)) > 10000.0))
 
 
-# ---------------------------------------------------------------- spindle-synchronous assist
 def run_tracking_loop(b, a, n, harmonic_orders, amps_nm=(1000.0, 400.0, 150.0, 50.0),
                       model_delay=0, gain_estimate="model", ctrl_out=None):
-    """Tracking a multi-harmonic 'disk' (non-integer 111.11-sample revolution, index pulses on
-    the nearest sample) with the true plant's impulse response as the model copy (delayed by
-    ``model_delay`` samples: a model with a phase error growing with frequency)."""
+    # Tracking a multi-harmonic 'disk' (non-integer 111.11-sample revolution, index pulses on the
+    # nearest sample) with the true plant's impulse response as the model copy (delayed by
+    # ``model_delay`` samples: a model with a phase error growing with frequency).
     per = C.SAMPLES_PER_REV
     k = np.arange(n + 200)
     disk = sum(A * np.sin(2 * np.pi * (h + 1) * k / per + h) for h, A in enumerate(amps_nm))
     marks = set(int(round(m * per)) for m in range(int(n / per) + 3))
-    ctrl = InverseController(ControllerConfig(mode="tracking", identification_end_s=0.0, control_start_s=0.05,
+    ctrl = InverseController(ControllerConfig(mode="tracking", identification_end_s=0.0,
+                                              control_start_s=0.05,
                                               harmonic_orders=harmonic_orders,
                                               harmonic_gain_estimate=gain_estimate))
     if ctrl_out is not None:
@@ -442,8 +372,8 @@ def run_tracking_loop(b, a, n, harmonic_orders, amps_nm=(1000.0, 400.0, 150.0, 5
 
 
 def test_harmonic_assist_cancels_weak_harmonics():
-    """One NLMS FIR over a command dominated by its once-around converges on the weaker harmonics
-    only slowly; per-order normalised channels take them out within a fraction of a second."""
+    # One NLMS FIR over a command dominated by its once-around converges on the weaker harmonics
+    # only slowly; per-order normalised channels take them out within a fraction of a second.
     n = 12000
     es_fir, pp = run_tracking_loop(*PLANT_B, n, harmonic_orders=0)
     es_h, _ = run_tracking_loop(*PLANT_B, n, harmonic_orders=4)
@@ -454,11 +384,11 @@ def test_harmonic_assist_cancels_weak_harmonics():
 
 
 def test_harmonic_channels_with_a_model_phase_error_beyond_90_degrees():
-    """A model copy 8 samples late is 104 degrees off at the 4th harmonic (78 at the 3rd): a
-    filtered-x channel whose model is more than 90 degrees off moves its weights away from the
-    solution, and with the model's G_h (``harmonic_gain_estimate: model``) the loop diverges.
-    With ``data`` each channel's G_h is estimated from the error's response to the drive's
-    changes between revolutions, and the loop converges as with the true model."""
+    # A model copy 8 samples late is 104 degrees off at the 4th harmonic (78 at the 3rd): a
+    # filtered-x channel whose model is more than 90 degrees off moves its weights away from the
+    # solution, and with the model's G_h (``harmonic_gain_estimate: model``) the loop diverges.
+    # With ``data`` each channel's G_h is estimated from the error's response to the drive's
+    # changes between revolutions, and the loop converges as with the true model.
     n = 12000
     b, a = PLANT_B
     tail = slice(n - 2000, n)
@@ -489,13 +419,12 @@ def test_harmonic_gain_estimate_is_checked():
         InverseController(ControllerConfig(harmonic_orders=2, harmonic_gain_estimate="true"))
 
 
-# ------------------------------------------------------------------- DC channel (split_dc)
 @pytest.mark.parametrize("disk_offset_nm", [-800.0, -790.0, 0.0, 3000.0])
 def test_dc_channel_reaches_setpoint_wherever_the_disk_sits(disk_offset_nm):
-    """The slider flies at h_free = 1550 nm above the disk with zero drive; the setpoint is
-    800 nm. The drive's constant part that gets there (-750 nm through a unit-DC-gain plant)
-    has nothing to do with where the LDV's zero puts the disk: at -800 nm the command's mean
-    (disk + setpoint) is 0 um, and a DC weight multiplying it could do nothing at all."""
+    # The slider flies at h_free = 1550 nm above the disk with zero drive; the setpoint is 800 nm.
+    # The drive's constant part that gets there (-750 nm through a unit-DC-gain plant) has nothing
+    # to do with where the LDV's zero puts the disk: at -800 nm the command's mean (disk +
+    # setpoint) is 0 um, and a DC weight multiplying it could do nothing at all.
     b, a = PLANT_B
     h_free, setpoint = 1550.0, 800.0
     per = C.SAMPLES_PER_REV
@@ -518,52 +447,74 @@ def test_dc_channel_reaches_setpoint_wherever_the_disk_sits(disk_offset_nm):
     assert abs(fh[-1000:].mean() - setpoint) < 2.0
 
 
-# ------------------------------------------------------------ spindle angle and preview average
-def test_spindle_angle_from_fitted_revolution_start():
-    """Index marks fall on the first sample at or after each true crossing (up to a sample late,
-    in a 9-revolution pattern for 111.11 samples); the angle the spindle-locked channels use
-    must not inherit that jitter: apart from a constant offset it follows the true angle to
-    within half a sample peak-to-peak (the latest mark alone: a whole sample)."""
-    p_true = 1.0e4 / 90.0
-    marks = set(int(math.ceil(m * p_true)) for m in range(50))
-    rp = RevolutionPreview(20)
-    errs, errs_last = [], []
-
-    def wrap(x):
-        return (x + math.pi) % (2 * math.pi) - math.pi
-
-    for k in range(40 * 112):
-        rp.push(k, 0.0, k in marks)
-        if k > 20 * 112:
-            true_angle = 2 * math.pi * k / p_true
-            errs.append(wrap(rp.angle(k) - true_angle))
-            from_last = 2 * math.pi * (k - rp.last_mark) / rp.period_samples
-            errs_last.append(wrap(from_last - true_angle))
-    to_samples = p_true / (2 * math.pi)
-    assert np.ptp(errs) * to_samples < 0.5, np.ptp(errs) * to_samples
-    assert np.ptp(errs_last) * to_samples > 0.8  # what the fit is for
+def _ctrl(**kw):
+    base = dict(identification_end_s=0.0, control_start_s=0.0, harmonic_orders=2,
+                guard_enabled=True)
+    base.update(kw)
+    c = InverseController(ControllerConfig(**base))
+    c.queue_model_weights(-100, np.r_[np.zeros(10), 0.5, np.zeros(89)])
+    return c
 
 
-def test_revolution_preview_average_rejects_non_repeatable_part():
-    """A repeatable runout plus white non-repeatable noise: read one revolution back, the noise
-    is all prediction error (its full variance); averaged over s revolutions per angle the error
-    variance drops to ~1/(2s - 1) of it, while the repeatable part still comes through."""
-    p_true = 1.0e4 / 90.0
-    rng = np.random.default_rng(3)
-    n = 400 * 112
-    k = np.arange(n + 40)
-    rep = 1000.0 * np.sin(2 * np.pi * k / p_true) + 300.0 * np.cos(4 * np.pi * k / p_true + 0.4)
-    sigma = 10.0
-    noisy = rep + sigma * rng.standard_normal(k.size)
-    marks = set(int(math.ceil(m * p_true)) for m in range(n // 100))
-    res = {}
-    for s in (1.0, 4.0):
-        rp = RevolutionPreview(20, smoothing_revs=s)
-        err = []
-        for i in range(n):
-            rp.push(i, float(noisy[i]), i in marks)
-            if i > 100 * 112:
-                err.append(rp.ahead(i) - rep[i + 20])
-        res[s] = np.std(err)
-    assert 0.85 * sigma < res[1.0] < 1.2 * sigma
-    assert res[4.0] < sigma / math.sqrt(7.0) * 1.25, res
+def _disk(k):
+    return 300.0 * np.sin(2 * np.pi * k / 111.11)
+
+
+def _index(k):
+    return 1.0 if int(k / 111.11) != int((k - 1) / 111.11) else 0.0
+
+
+def test_validity_zero_is_todays_behaviour_bit_for_bit():
+    a, b = _ctrl(), _ctrl()
+    ma, mb = AdaptiveModeler(), AdaptiveModeler()
+    for k in range(3000):
+        s = 1600.0 + 0.3 * _disk(k)
+        assert a.step(k, _disk(k), s, _index(k)) == b.step(k, _disk(k), s, _index(k), 0)
+        assert ma.step(10.0 * np.sin(k), s) == mb.step(10.0 * np.sin(k), s, valid=True)
+    assert np.array_equal(a.weights, b.weights) and np.array_equal(ma.weights, mb.weights)
+
+
+def test_invalid_samples_do_not_adapt_and_short_dropouts_are_bridged():
+    c = _ctrl()
+    for k in range(2000):
+        c.step(k, _disk(k), 1600.0 + 0.3 * _disk(k), _index(k))
+    w, dc = c.weights.copy(), c.dc_weight
+    harm = [list(h) for h in c.harmonic_weights]
+    ref = _ctrl()
+    for k in range(2000):
+        ref.step(k, _disk(k), 1600.0 + 0.3 * _disk(k), _index(k))
+    for k in range(2000, 2030):  # a 30-sample dropout of both beams (held garbage values)
+        out = c.step(k, -5e4, 9e4, _index(k), validity=T.LDV_DISK_DROPOUT
+                     | T.LDV_SLIDER_DROPOUT)
+        assert np.isfinite(out[0])
+    assert np.array_equal(c.weights, w) and c.dc_weight == dc
+    assert [list(h) for h in c.harmonic_weights] == harm
+    assert c.invalid_samples == 30 and c.guard_events == []
+    # the bridged disk is the revolution preview's prediction: the command stays near the
+    # one computed from the true disk
+    cmd_bridged = c.step(2030, _disk(2030), 1600.0, _index(2030))[1]
+    for k in range(2000, 2031):
+        cmd_true = ref.step(k, _disk(k), 1600.0 + 0.3 * _disk(k), _index(k))[1]
+    assert abs(cmd_bridged - cmd_true) < 30.0
+    m = AdaptiveModeler()
+    for k in range(500):
+        m.step(100.0 * np.sin(0.3 * k), 50.0 * np.sin(0.3 * (k - 3)))
+    w = m.weights.copy()
+    assert m.step(100.0, 1e6, valid=False) == 0.0  # bridged by y_hat: no error, no update
+    assert np.array_equal(m.weights, w) and m.invalid_samples == 1
+
+
+def test_long_dropout_is_a_fault_aic_off_drive_ramps_to_zero():
+    c = _ctrl(dropout_limit_samples=20, guard_ramp_nm_per_sample=50.0)
+    for k in range(2000):
+        d = c.step(k, _disk(k), 1600.0 + 0.3 * _disk(k), _index(k))[0]
+    assert abs(d) > 100.0  # the bias drive, for the ramp to have something to do
+    drives = [c.step(k, 0.0, 0.0, _index(k), validity=T.LDV_SLIDER_CLIPPED)[0]
+              for k in range(2000, 2000 + 200)]
+    assert [e.action for e in c.guard_events] == [G.DISABLE]
+    assert c.guard_events[0].sample == 2020 and "LDV invalid for 21" in c.guard_events[0].reason
+    assert np.abs(np.diff(drives[20:])).max() <= 50.0 + 1e-9  # from the fault on: a ramp
+    # valid data again: AIC stays off, the drive reaches 0 and stays there
+    for k in range(2200, 2400):
+        d = c.step(k, _disk(k), 1600.0 + 0.3 * _disk(k), _index(k))[0]
+    assert d == 0.0 and c.guard_state == 2.0

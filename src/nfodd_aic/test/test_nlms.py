@@ -1,4 +1,18 @@
-"""Tests of the adaptive FIR core (nfodd_aic.nlms) and the training signals (nfodd_aic.training)."""
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""nfodd_aic.nlms: the adaptive FIR core (tap-delay line, LMS / NLMS, the compiled sums)."""
 
 from fractions import Fraction
 
@@ -6,10 +20,12 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from nfodd_common.constants import MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA, SAMPLE_RATE_HZ
+from nfodd_common.constants import MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA
 from nfodd_aic.nlms import (FirFilter, LmsFilter, NlmsConfig, NlmsFilter, TapDelayLine,
                             autocorrelation_matrix, lms_mean_stability_bound, regressor_matrix)
-from nfodd_aic.training import TrainingConfig, TrainingSignal, band_limited_noise, prbs
+
+
+from nfodd_aic.modeler import AdaptiveModeler, ModelerConfig
 
 
 def fir_plant(n_taps=20, seed=0):
@@ -27,7 +43,6 @@ def weight_error_curve(flt, h, x, d):
     return np.linalg.norm(hist - h, axis=1)
 
 
-# ----------------------------------------------------------------------------- tap delay line
 def test_tap_delay_line_regressor_and_energy():
     n_taps = 7
     x = np.random.default_rng(1).standard_normal(500) * 3.0
@@ -69,10 +84,10 @@ def test_regressor_matrix_matches_tap_delay_line():
         np.testing.assert_array_equal(m[k], tdl.push(x[k]))
 
 
-# ----------------------------------------------------------------------------- NLMS / LMS
 def test_defaults_come_from_constants():
     f = NlmsFilter()
-    assert (f.n_taps, f.alpha, f.gamma) == (MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA) == (100, 0.004, 1.0)
+    assert (f.n_taps, f.alpha, f.gamma) == (MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA) \
+        == (100, 0.004, 1.0)
     cfg = NlmsConfig()
     assert (cfg.n_taps, cfg.alpha, cfg.gamma) == (100, 0.004, 1.0)
     # eq. 41 exactly
@@ -160,7 +175,8 @@ def test_lms_and_nlms_share_predict():
     np.testing.assert_allclose(b.w, w + 0.01 * e * X, rtol=1e-13)
 
 
-@pytest.mark.parametrize("make", [lambda: NlmsFilter(16, alpha=0.2), lambda: LmsFilter(16, mu=0.01)])
+@pytest.mark.parametrize("make", [lambda: NlmsFilter(16, alpha=0.2),
+                                  lambda: LmsFilter(16, mu=0.01)])
 def test_run_equals_loop_of_predict_adapt(make):
     h = fir_plant(16, seed=9)
     rng = np.random.default_rng(9)
@@ -210,7 +226,8 @@ def test_constant_mu_lms_beyond_stability_bound_diverges():
     lam_max = float(np.linalg.eigvalsh(autocorrelation_matrix(x, n_taps))[-1])
     bound = lms_mean_stability_bound(x, n_taps)
     assert bound == pytest.approx(2.0 / lam_max)
-    # eq. 36 as printed (mu < 1/lambda_max, for eq. 25's factor-2 convention) - well inside: converges
+    # eq. 36 as printed (mu < 1/lambda_max, for eq. 25's factor-2 convention) - well inside:
+    # converges
     stable = LmsFilter(n_taps, mu=0.1 / lam_max)
     stable.run(d, x, keep_history=False)
     assert np.linalg.norm(stable.w - h) < 1e-3
@@ -225,76 +242,14 @@ def test_constant_mu_lms_beyond_stability_bound_diverges():
     assert np.linalg.norm(nl.w - h) < 1e-3
 
 
-# ----------------------------------------------------------------------------- training signals
-@pytest.mark.parametrize("kind", ["noise", "prbs"])
-def test_training_signal_step_equals_generate_and_is_seeded(kind):
-    cfg = TrainingConfig(kind=kind)
-    a = TrainingSignal(cfg, seed=3)
-    stepped = np.array([a.step() for _ in range(5000)])
-    b = TrainingSignal(cfg, seed=3)
-    blocks = np.concatenate([b.generate(1), b.generate(2222), np.array([b.step() for _ in range(777)]),
-                             b.generate(2000)])
-    np.testing.assert_array_equal(stepped, blocks)
-    assert not np.array_equal(TrainingSignal(cfg, seed=4).generate(5000), stepped)
-    b.reset()
-    np.testing.assert_array_equal(b.generate(5000), stepped)
-    assert a.n_samples == 20000  # 0-2 s at 10 kHz
-
-
-def test_band_limited_noise_rms_and_band():
-    x = band_limited_noise(100000, rms_nm=500.0, band_hz=(0.0, 3000.0), seed=1)
-    assert abs(np.std(x) / 500.0 - 1.0) < 0.02
-    assert abs(x[:2000].std() / 500.0 - 1.0) < 0.1  # stationary from the first sample
-    f, p = signal.welch(x, fs=SAMPLE_RATE_HZ, nperseg=1024)
-    in_band = p[(f > 50) & (f < 2500)]
-    out_band = p[f > 4200]
-    assert in_band.min() > 0.3 * in_band.max()  # flat-ish over the plant band
-    assert out_band.max() < 1e-2 * in_band.min()
-    # persistently exciting over the band: R of a 100-tap line is positive definite
-    lam = np.linalg.eigvalsh(autocorrelation_matrix(x, 100))
-    assert lam[0] > 0.0
-
-
-def test_prbs_is_a_maximum_length_sequence():
-    bits = 7
-    period = 2 ** bits - 1
-    x = prbs(3 * period, rms_nm=500.0, bits=bits, seed=2)
-    assert set(np.unique(x)) == {-500.0, 500.0}
-    np.testing.assert_array_equal(x[:period], x[period:2 * period])
-    # two-valued periodic autocorrelation: a^2 at lag 0, -a^2/L elsewhere
-    one = x[:period]
-    r = np.array([np.dot(one, np.roll(one, m)) / period for m in range(period)])
-    assert r[0] == pytest.approx(500.0 ** 2)
-    np.testing.assert_allclose(r[1:], -500.0 ** 2 / period, rtol=1e-12)
-    # clock divider holds each bit
-    held = prbs(40, bits=bits, clock_divider=4, seed=2)
-    np.testing.assert_array_equal(held[0::4], held[1::4])
-    np.testing.assert_array_equal(held[0::4], x[:10])
-
-
-def test_nlms_identifies_a_plant_from_the_training_signal():
-    # The identification phase in miniature: drive a lightly damped 2nd-order plant with the
-    # default band-limited training noise (in um, as inside the AIC), NLMS models it.
-    b, a = signal.butter(2, 800.0, fs=SAMPLE_RATE_HZ)
-    h_true = signal.lfilter(b, a, np.r_[1.0, np.zeros(39)])
-    u_um = TrainingSignal(TrainingConfig(), seed=0).generate(20000) / 1000.0
-    d = signal.lfilter(b, a, u_um)
-    f = NlmsFilter(n_taps=40, alpha=0.2)
-    _, e, _ = f.run(d, u_um, keep_history=False)
-    assert np.sqrt(np.mean(e[-2000:] ** 2)) < 1e-3 * np.std(d)
-    np.testing.assert_allclose(f.w, h_true, atol=2e-3)
-
-
 def test_kernels_sum_in_blas_order():
-    """
-    The compiled dot is BLAS ddot of this process bit for bit; the compiled axpy is daxpy within
-    one rounding per element.
-
-    ``dot`` calls the same BLAS as ``np.dot`` outside a kernel, so the two agree exactly on any
-    CPU. ``axpy`` rounds once per element (a fused multiply-add); OpenBLAS's daxpy does so on
-    kernels with FMA and rounds twice on others (e.g. OPENBLAS_CORETYPE=Haswell), so against
-    another library the bound is one rounding of each term.
-    """
+    # The compiled dot is BLAS ddot of this process bit for bit; the compiled axpy is daxpy within
+    # one rounding per element.
+    #
+    # ``dot`` calls the same BLAS as ``np.dot`` outside a kernel, so the two agree exactly on any
+    # CPU. ``axpy`` rounds once per element (a fused multiply-add); OpenBLAS's daxpy does so on
+    # kernels with FMA and rounds twice on others (e.g. OPENBLAS_CORETYPE=Haswell), so against
+    # another library the bound is one rounding of each term.
     from scipy.linalg import blas
     from nfodd_common.kernels import axpy, dot
     rng = np.random.default_rng(7)
@@ -309,3 +264,18 @@ def test_kernels_sum_in_blas_order():
         once = np.array([float(Fraction(a) * Fraction(xi) + Fraction(yi)) for xi, yi in zip(x, y)])
         np.testing.assert_array_equal(y2, once)
         assert np.all(np.abs(y2 - y1) <= eps * (np.abs(a * x) + np.abs(y))), n
+
+
+def test_nlms_gamma_zero_does_not_divide_by_zero():
+    f = NlmsFilter(n_taps=4, alpha=0.5, gamma=0.0)
+    X = np.zeros(4)
+    assert f.adapt(1.0, X, 0.0) == 1.0  # X = 0: e = d, no update, no ZeroDivisionError
+    assert f.step_size(0.0) == 0.5 / 1e-6
+    assert np.all(f.w == 0.0)
+    X = np.array([2.0, 0.0, 0.0, 0.0])
+    f.adapt(1.0, X)  # W += 0.5 / 4 x 1 x X
+    assert f.w.tolist() == [0.25, 0.0, 0.0, 0.0]
+    m = AdaptiveModeler(ModelerConfig(model_gamma=0.0))
+    assert m.step(0.0, 0.0) == 0.0  # sample 0: X = 0 (it raised ZeroDivisionError)
+    with pytest.raises(ValueError):
+        NlmsFilter(4, min_denominator=0.0)
