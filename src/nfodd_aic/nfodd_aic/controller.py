@@ -52,25 +52,19 @@ import numpy as np
 
 from nfodd_common import constants as C
 from nfodd_common import topics as T
-from nfodd_common.kernels import pack_arrays, packed_field
+from nfodd_common.state import pack_named, state_field
 
 from . import guard as G
 from .controller_config import (ControllerConfig, HARMONIC_GAIN_ESTIMATES, MODES, first_sample_at,
                                 setpoint_schedule_samples)
-from .controller_kernels import (CTRL_DECLINED, CTRL_GUARD, DISK_BAD, FL_ADAPT, FL_CONTROL,
-                                 FL_DRIVES, FL_INDEX, FL_RAMPING, FL_WATCH, F_DC_WEIGHT,
-                                 F_DISK_AVG, F_ES_MEAN, F_ES_SQ, F_FIFO_POS, F_MODEL_SUM, F_SIZE,
-                                 PENDING_MAX, PHASES, Q_AMP, Q_DROP_LIMIT, Q_FAST_OK, Q_FH_AVG,
-                                 Q_FREQ, Q_GAP, Q_GOOD_K0, Q_GOOD_K1, Q_GOOD_N, Q_HARM_STALE,
-                                 Q_HELD, Q_HOLD_LEFT, Q_HYST, Q_INVALID, Q_INVALID_RUN, Q_K,
-                                 Q_LAST_DISK, Q_LAST_DRIVE, Q_LAST_ES, Q_LAST_SLIDER, Q_LIMITED,
-                                 Q_MODEL_RATIO, Q_NEXT_DUE, Q_NONE, Q_PEND_HEAD, Q_PEND_N,
-                                 Q_PH_CODE, Q_PH_HI, Q_PH_LO, Q_RAMPING, Q_SETPOINT, Q_SIZE,
-                                 Q_SP_RATE, Q_TRACKING, Q_TRACK_FROM, Q_TRACK_GAP, SLIDER_BAD,
-                                 STAGE_COMMAND, STAGE_DRIVE, PHASE_CODES, controller_fast,
-                                 controller_sample_packed, controller_step_packed,
-                                 model_copy_collapsed, setpoint_ramp)
-from .harmonic import HARM_COLUMNS, set_harmonic_gains
+from .controller_kernels import (CTRL, CTRL_CONST, CTRL_DECLINED, CTRL_GUARD, CTRL_SCALARS,
+                                 CTRL_STATE, DISK_BAD, FL_ADAPT, FL_CONTROL, FL_DRIVES, FL_INDEX,
+                                 FL_RAMPING, FL_WATCH, GOOD_THIS, PENDING_MAX, PHASE_CODES,
+                                 PHASES, Q_NONE, SLIDER_BAD, STAGE_COMMAND, STAGE_DRIVE,
+                                 controller_fast, controller_sample_packed,
+                                 controller_step_packed, model_copy_collapsed, push_good,
+                                 setpoint_ramp)
+from .harmonic import HARMONIC_CHANNEL, HARMONIC_WEIGHTS, set_harmonic_gains
 from .nlms import NlmsFilter, TapDelayLine
 from .preview import RevolutionPreview
 from .training import TrainingConfig, TrainingSignal
@@ -85,32 +79,32 @@ class InverseController:
     Python step below on the same packed state.
     """
 
-    k = packed_field("_P", Q_K, int, doc="index of the last sample processed")
-    _hold_left = packed_field("_P", Q_HOLD_LEFT, int)
-    held_samples = packed_field("_P", Q_HELD, int)
-    invalid_samples = packed_field("_P", Q_INVALID, int)
-    _invalid_run = packed_field("_P", Q_INVALID_RUN, int)
-    _last_disk_nm = packed_field("_P", Q_LAST_DISK, float)
-    _last_slider_nm = packed_field("_P", Q_LAST_SLIDER, float)
-    _fh_avg = packed_field("_P", Q_FH_AVG, float)
-    _tracking_gap_nm = packed_field("_P", Q_TRACK_GAP, float, math.nan)
-    setpoint_nm = packed_field("_P", Q_SETPOINT, float, doc="flying-height setpoint (nm)")
-    _ph_lo = packed_field("_P", Q_PH_LO, int)
-    _ph_hi = packed_field("_P", Q_PH_HI, int)
-    _harm_stale = packed_field("_P", Q_HARM_STALE, bool)
-    _ramping = packed_field("_P", Q_RAMPING, bool)
-    last_drive_nm = packed_field("_P", Q_LAST_DRIVE, float, doc="the last drive (nm)")
-    last_system_error_nm = packed_field("_P", Q_LAST_ES, float,
-                                        doc="system error of the last sample (nm)")
-    drive_limited_samples = packed_field("_P", Q_LIMITED, int)
+    k = state_field("_q", "k", int, doc="index of the last sample processed")
+    _hold_left = state_field("_q", "hold_left", int)
+    held_samples = state_field("_q", "held", int)
+    invalid_samples = state_field("_q", "invalid", int)
+    _invalid_run = state_field("_q", "invalid_run", int)
+    _last_disk_nm = state_field("_q", "last_disk", float)
+    _last_slider_nm = state_field("_q", "last_slider", float)
+    _fh_avg = state_field("_q", "fh_avg", float)
+    _tracking_gap_nm = state_field("_q", "track_gap", float, math.nan)
+    setpoint_nm = state_field("_q", "setpoint", float, doc="flying-height setpoint (nm)")
+    _ph_lo = state_field("_q", "ph_lo", int)
+    _ph_hi = state_field("_q", "ph_hi", int)
+    _harm_stale = state_field("_q", "harm_stale", bool)
+    _ramping = state_field("_q", "ramping", bool)
+    last_drive_nm = state_field("_q", "last_drive", float, doc="the last drive (nm)")
+    last_system_error_nm = state_field("_q", "last_es", float,
+                                       doc="system error of the last sample (nm)")
+    drive_limited_samples = state_field("_q", "limited", int)
 
     @property
     def _ph_val(self) -> str:
-        return PHASES[int(self._P[Q_PH_CODE])]
+        return PHASES[int(self._q["ph_code"])]
 
     @_ph_val.setter
     def _ph_val(self, phase: str) -> None:
-        self._P[Q_PH_CODE] = PHASE_CODES[phase]
+        self._q["ph_code"] = PHASE_CODES[phase]
 
     @property
     def control_enabled(self) -> bool:
@@ -120,7 +114,7 @@ class InverseController:
     @control_enabled.setter
     def control_enabled(self, value: bool) -> None:
         self._control_enabled = bool(value)
-        self._P[Q_PH_HI] = 0.0  # the phase's span is looked up again
+        self._q["ph_hi"] = 0.0  # the phase's span is looked up again
 
     @property
     def identification_forced(self) -> Optional[bool]:
@@ -130,7 +124,7 @@ class InverseController:
     @identification_forced.setter
     def identification_forced(self, value: Optional[bool]) -> None:
         self._identification_forced = value
-        self._P[Q_PH_HI] = 0.0  # the phase's span is looked up again
+        self._q["ph_hi"] = 0.0  # the phase's span is looked up again
 
     def __init__(self, config: Optional[ControllerConfig] = None, seed: int = 0):
         self.config = config or ControllerConfig()
@@ -150,20 +144,22 @@ class InverseController:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         c = self.config
-        self._F = np.zeros(F_SIZE)  # packed scalars of controller_step (F_*)
+        self._F = CTRL_SCALARS.zeros()  # scalars of controller_step
+        self._f = CTRL_SCALARS.record(self._F)
         keep = getattr(self, "last_drive_nm", 0.0)  # reset_controller ramps from it
-        self._P = np.zeros(Q_SIZE)  # packed per-sample state (Q_*)
-        self._P[Q_LAST_DRIVE] = keep
-        self._P[Q_NEXT_DUE] = Q_NONE
-        self._P[Q_FAST_OK] = c.training_kind == "noise"
-        self._P[Q_HYST] = c.mode == "hysteresis"
-        self._P[Q_AMP] = c.hysteresis_amplitude_nm
-        self._P[Q_FREQ] = c.hysteresis_frequency_hz
-        self._P[Q_DROP_LIMIT] = c.dropout_limit_samples
-        self._P[Q_SP_RATE] = c.setpoint_rate_nm_per_s * C.SAMPLE_PERIOD_S
-        self._P[Q_TRACKING] = c.mode == "tracking"
-        self._P[Q_TRACK_FROM] = first_sample_at(c.control_start_s)
-        self._P[Q_MODEL_RATIO] = c.guard_model_ratio if c.guard_enabled else 0.0
+        self._P = CTRL_STATE.zeros()  # per-sample state
+        self._q = CTRL_STATE.record(self._P)
+        self._q["last_drive"] = keep
+        self._q["next_due"] = Q_NONE
+        self._q["fast_ok"] = c.training_kind == "noise"
+        self._q["hyst"] = c.mode == "hysteresis"
+        self._q["amp"] = c.hysteresis_amplitude_nm
+        self._q["freq"] = c.hysteresis_frequency_hz
+        self._q["drop_limit"] = c.dropout_limit_samples
+        self._q["sp_rate"] = c.setpoint_rate_nm_per_s * C.SAMPLE_PERIOD_S
+        self._q["tracking"] = c.mode == "tracking"
+        self._q["track_from"] = first_sample_at(c.control_start_s)
+        self._q["model_ratio"] = c.guard_model_ratio if c.guard_enabled else 0.0
         # the queued model copies (queue_model_weights): a ring, packed for controller_fast
         self._pend_w = np.zeros(PENDING_MAX * C.MODEL_TAPS)  # slot i: [i * taps, (i + 1) * taps)
         self._pend_k = np.zeros(PENDING_MAX)
@@ -179,13 +175,13 @@ class InverseController:
                            duration_s=max(c.identification_end_s, 1e-4)),
             seed=self._seed)
         self.setpoint_nm = c.setpoint_nm
-        self._P[Q_GAP] = c.setpoint_nm  # no ramp at the start
+        self._q["gap"] = c.setpoint_nm  # no ramp at the start
         self.control_enabled = c.control_enabled
         self.identification_forced = None  # None: follow the schedule
         self._tracking_gap_nm: Optional[float] = None
         self._fh_avg = 0.0
-        self._F[F_DISK_AVG] = 0.0
-        self._F[F_MODEL_SUM] = 0.0
+        self._f["disk_avg"] = 0.0
+        self._f["model_sum"] = 0.0
         self._xac_tdl = TapDelayLine(max(c.controller_taps, C.MODEL_TAPS))
         self._kargs = None
         self.k = -1
@@ -205,18 +201,19 @@ class InverseController:
         c = self.config
         self.filter = NlmsFilter(c.controller_taps, c.controller_alpha, c.controller_gamma)
         self._xf_tdl = TapDelayLine(c.controller_taps)
-        # the filtered-x and bias references delayed by the latency (a ring, F_FIFO_POS)
-        self._fifo = np.zeros((2, c.drive_latency_samples))
-        self._F[F_FIFO_POS] = 0.0
+        # the filtered-x and bias references delayed by the latency (rings at ``fifo_pos``)
+        self._fifo_x = np.zeros(c.drive_latency_samples)
+        self._fifo_dc = np.zeros(c.drive_latency_samples)
+        self._f["fifo_pos"] = 0.0
         self.dc_weight = 0.0
         n = c.harmonic_orders
-        # per order: weights, response and step (harmonic_step), data estimate (H_* columns)
-        self._harm = np.zeros((n, HARM_COLUMNS))
-        self.harmonic_weights = self._harm[:, 0:2]
+        # per order: weights, response and step (harmonic_step), data estimate
+        self._harm = np.zeros((n, HARMONIC_CHANNEL.size))
+        self.harmonic_weights = self._harm[:, HARMONIC_WEIGHTS]
         self._harm_orders = np.arange(1, n + 1, dtype=float)
         # the guard's fallback snapshots (rows: the two kept, this sample's; _good_row)
         self._good = np.zeros((3, c.controller_taps + 1 + 2 * n))
-        self._P[Q_GOOD_N] = 0.0
+        self._q["good_n"] = 0.0
         self._kargs = None
         self._harm_stale = True  # recompute P_hat's gain at the harmonics before the next use
         self.last_system_error_nm = 0.0
@@ -248,41 +245,52 @@ class InverseController:
     @property
     def dc_weight(self) -> float:
         """Weight of the bias channel (um of drive per um of its reference)."""
-        return float(self._F[F_DC_WEIGHT])
+        return float(self._f["dc_weight"])
 
     @dc_weight.setter
     def dc_weight(self, value: float) -> None:
-        self._F[F_DC_WEIGHT] = value
+        self._f["dc_weight"] = value
 
     @property
     def _disk_avg(self) -> float:
-        return float(self._F[F_DISK_AVG])
+        return float(self._f["disk_avg"])
 
     def _kernel_args(self) -> tuple:
         pv = self._preview
         c = self.config
         f = self.filter
         hyst = c.mode == "hysteresis"
-        kc = np.array([not hyst, c.preview, c.split_dc, c.split_dc and not hyst,
-                       c.reference_delay_samples, c.drive_latency_samples, C.AIC_UNIT_NM,
-                       c.dc_reference_um, f.alpha, f.gamma, f.min_denominator,
-                       c.harmonic_orders > 0, c.drive_limit_nm, c.guard_ramp_nm_per_sample,
-                       c.guard_slew_nm], dtype=float)
+        kc = CTRL_CONST.zeros()
+        k = CTRL_CONST.record(kc)
+        k["use_pv"], k["preview"], k["split"] = not hyst, c.preview, c.split_dc
+        k["bias"] = c.split_dc and not hyst
+        k["ref_delay"], k["latency"] = c.reference_delay_samples, c.drive_latency_samples
+        k["unit"], k["dc_ref"] = C.AIC_UNIT_NM, c.dc_reference_um
+        k["alpha"], k["gamma"], k["min_den"] = f.alpha, f.gamma, f.min_denominator
+        k["harmonics"], k["limit"] = c.harmonic_orders > 0, c.drive_limit_nm
+        k["ramp"], k["slew"] = c.guard_ramp_nm_per_sample, c.guard_slew_nm
         g = self.guard
         xt, xa, xf = self._x_tdl, self._xac_tdl, self._xf_tdl
         tr = self._training
-        A, v = pack_arrays([self._F, pv.pv, pv.marks, pv.buf, xt.buf, xt.st, xa.buf, xa.st,
-                            xf.buf, xf.st, self._fifo, self.model_copy, f.w, self._harm, kc,
-                            g.gs, g.gp, self._P, tr.blk, tr.tst, self._pend_w, self._pend_k,
-                            self._good])
+        A, v = pack_named(CTRL, dict(
+            f=self._F, pv=pv.pv, marks=pv.marks, pvbuf=pv.buf, xbuf=xt.buf, xst=xt.st,
+            abuf=xa.buf, ast=xa.st, fbuf=xf.buf, fst=xf.st, fifo_x=self._fifo_x,
+            fifo_dc=self._fifo_dc, mc=self.model_copy, w=f.w, harm=self._harm, kc=kc, gs=g.gs,
+            gp=g.gp, q=self._P, tblk=tr.blk, tst=tr.tst, pend_w=self._pend_w,
+            pend_k=self._pend_k, good=self._good))
         # from here on every part of the state is a view of A (the kernel's one argument)
-        (self._F, pv.pv, pv.marks, pv.buf, xtb, xts, xab, xas, xfb, xfs, self._fifo,
-         self.model_copy, f._w, self._harm, _, g.gs, g.gp, self._P, tr.blk, tr.tst,
-         self._pend_w, self._pend_k, self._good) = v
-        xt.rebind(xtb, xts)
-        xa.rebind(xab, xas)
-        xf.rebind(xfb, xfs)
-        self.harmonic_weights = self._harm[:, 0:2]
+        self._F, self._P = v["f"], v["q"]
+        self._f, self._q = CTRL_SCALARS.record(self._F), CTRL_STATE.record(self._P)
+        pv.pv, pv.marks, pv.buf = v["pv"], v["marks"], v["pvbuf"]
+        self._fifo_x, self._fifo_dc, self.model_copy = v["fifo_x"], v["fifo_dc"], v["mc"]
+        f.rebind(v["w"])
+        self._harm, g.gs, g.gp = v["harm"], v["gs"], v["gp"]
+        tr.blk, tr.tst = v["tblk"], v["tst"]
+        self._pend_w, self._pend_k, self._good = v["pend_w"], v["pend_k"], v["good"]
+        xt.rebind(v["xbuf"], v["xst"])
+        xa.rebind(v["abuf"], v["ast"])
+        xf.rebind(v["fbuf"], v["fst"])
+        self.harmonic_weights = self._harm[:, HARMONIC_WEIGHTS]
         return (A,)
 
     def _snapshot(self):
@@ -325,19 +333,19 @@ class InverseController:
         (a fixed, deterministic schedule). A model shorter than ``MODEL_TAPS`` (the modeler's
         ``model_taps``) is the same FIR with zero tail taps.
         """
-        P = self._P
-        n = int(P[Q_PEND_N])
+        q = self._q
+        n = int(q["pend_n"])
         if n == PENDING_MAX:
             raise RuntimeError(f"inverse controller: more than {PENDING_MAX} model copies queued "
                                "(the modeler's snapshots are not being taken)")
-        slot = (int(P[Q_PEND_HEAD]) + n) % PENDING_MAX
+        slot = (int(q["pend_head"]) + n) % PENDING_MAX
         n_w = C.MODEL_TAPS
         w = np.asarray(weights_um, dtype=float)
         self._pend_w[slot * n_w:slot * n_w + w.size] = w
         self._pend_w[slot * n_w + w.size:(slot + 1) * n_w] = 0.0  # a shorter model: zero taps
         self._pend_k[slot] = sample_index + C.MODEL_COPY_LATENCY_SAMPLES
-        P[Q_PEND_N] = n + 1
-        P[Q_NEXT_DUE] = self._pend_k[int(P[Q_PEND_HEAD])]
+        q["pend_n"] = n + 1
+        q["next_due"] = self._pend_k[int(q["pend_head"])]
 
     def _take_model_copy(self, k: int, w: np.ndarray) -> None:
         """Use a new model copy, unless it collapsed during control (a reset model)."""
@@ -351,7 +359,7 @@ class InverseController:
                             "old copy kept, adaptation frozen")
                 return
         self.model_copy[:] = w  # in place: the kernel's argument
-        self._F[F_MODEL_SUM] = float(self.model_copy.sum())  # once per copy, not per sample
+        self._f["model_sum"] = float(self.model_copy.sum())  # once per copy, not per sample
         self._harm_stale = True
 
     def set_setpoint(self, height_nm: float) -> tuple[bool, str]:
@@ -368,7 +376,7 @@ class InverseController:
         why = self.setpoint_refusal(h)
         if why:
             return False, why
-        old = float(self._P[Q_GAP])
+        old = float(self._q["gap"])
         self.setpoint_nm = h
         if self.config.mode != "flying_height" or old == h:
             return True, f"flying-height setpoint {h:g} nm"
@@ -383,8 +391,8 @@ class InverseController:
         The variation the loop leaves (runout residual, flutter, noise) over the last ~0.1 s
         (``RIPPLE_SAMPLES``), without the slowly varying part (a setpoint ramp's lag).
         """
-        F = self._F
-        var = float(F[F_ES_SQ]) - float(F[F_ES_MEAN]) ** 2
+        f = self._f
+        var = float(f["es_sq"]) - float(f["es_mean"]) ** 2
         return math.sqrt(var) * C.AIC_UNIT_NM if var > 0.0 else 0.0
 
     def setpoint_refusal(self, h: float) -> str:
@@ -524,13 +532,13 @@ class InverseController:
             fh = slider_meas_nm - disk_meas_nm
             self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap (tracking)
         watch = valid and not held  # adapt and guard on this sample
-        P = self._P
-        while P[Q_PEND_N] > 0 and self._pend_k[int(P[Q_PEND_HEAD])] <= k:
-            head = int(P[Q_PEND_HEAD])
+        q = self._q
+        while q["pend_n"] > 0 and self._pend_k[int(q["pend_head"])] <= k:
+            head = int(q["pend_head"])
             w = self._pend_w[head * C.MODEL_TAPS:(head + 1) * C.MODEL_TAPS].copy()
-            P[Q_PEND_HEAD] = head = (head + 1) % PENDING_MAX
-            P[Q_PEND_N] -= 1
-            P[Q_NEXT_DUE] = self._pend_k[head] if P[Q_PEND_N] > 0 else Q_NONE
+            q["pend_head"] = head = (head + 1) % PENDING_MAX
+            q["pend_n"] -= 1
+            q["next_due"] = self._pend_k[head] if q["pend_n"] > 0 else Q_NONE
             self._take_model_copy(k, w)
 
         # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
@@ -553,7 +561,7 @@ class InverseController:
         else:
             phase = self._phase_span(j)
         guard = self.guard
-        g_state = guard.gs[G.S_STATE]  # 0 ok, 1 frozen, 2 off
+        g_state = guard.code  # 0 ok, 1 frozen, 2 off
         control = phase == "control"
         drives = control and g_state != 2.0
         # 3. (control) train C_hat on the system error (fig. 4), then drive with it
@@ -601,29 +609,22 @@ class InverseController:
     def _guard_action(self, k: int, code: int, wn: float, pre) -> None:
         """Record the guard's R_* ``code`` of sample k and act on it (fall back, ramp)."""
         guard = self.guard
-        P, good = self._P, self._good
+        q, good = self._q, self._good
         if code == G.R_SNAP:
             if pre is not None:  # kept in the packed rows, as controller_fast keeps it
                 w, dc, harm = pre
-                good[2, :w.size] = w
-                good[2, w.size] = dc
-                good[2, w.size + 1:] = np.asarray(harm, dtype=float).ravel()
-                n = int(P[Q_GOOD_N])
-                if n == 2:
-                    good[0] = good[1]
-                    P[Q_GOOD_K0] = P[Q_GOOD_K1]
-                    n = 1
-                good[n] = good[2]
-                P[Q_GOOD_K0 + n] = k
-                P[Q_GOOD_N] = n + 1
+                good[GOOD_THIS, :w.size] = w
+                good[GOOD_THIS, w.size] = dc
+                good[GOOD_THIS, w.size + 1:] = np.asarray(harm, dtype=float).ravel()
+                push_good(self._P, good, int(k))
             return
         # the fallback snapshots, as the guard keeps them (oldest first; _snapshot's form)
         nw = self.filter.w.size
-        guard._good = [(int(P[Q_GOOD_K0 + i]),
-                        (good[i, :nw].copy(), float(good[i, nw]),
-                         [list(good[i, nw + 1 + 2 * j:nw + 3 + 2 * j])
-                          for j in range(self._harm.shape[0])]))
-                       for i in range(int(P[Q_GOOD_N]))]
+        guard.set_fallbacks([(int(q["good_k"][i]),
+                              (good[i, :nw].copy(), float(good[i, nw]),
+                               [list(good[i, nw + 1 + 2 * j:nw + 3 + 2 * j])
+                                for j in range(self._harm.shape[0])]))
+                             for i in range(int(q["good_n"]))])
         ev = guard.handle(code, k, wn, None)
         if ev is not None and ev.action == G.FREEZE:
             self._restore(guard.last_good())

@@ -53,6 +53,7 @@ import numpy as np
 from scipy.linalg import blas
 
 from nfodd_common.kernels import njit
+from nfodd_common.state import StateLayout, as_record
 
 _ddot = blas.ddot
 
@@ -78,18 +79,27 @@ class GuardEvent(NamedTuple):
     reason: str
 
 
-#: Layout of a guard's packed state (:func:`guard_step`): state code, first watched sample
-#: (-1: none yet), weight-norm baseline, error-energy baseline and whether it is set, fast
-#: error energy, consecutive saturated samples, trip sample (-1: none), peak ratios and the
-#: value the last action's reason quotes.
-(S_STATE, S_START, S_W_BASE, S_E_BASE, S_E_BASE_SET, S_E_FAST, S_SAT_RUN, S_TRIP, S_PEAK_W,
- S_PEAK_E, S_PAY) = range(11)
-#: Layout of a guard's packed parameters.
-(P_ENABLED, P_SETTLE, P_A_SLOW, P_A_FAST, P_W_RATIO, P_W_FLOOR, P_E_RATIO, P_E_FLOOR, P_SAT,
- P_RECOVER, P_SNAP) = range(11)
+#: A guard's state (:func:`guard_step`).
+GUARD_STATE = StateLayout("guard state", {
+    "state": "0 ok, 1 frozen, 2 off", "start": "first watched sample (-1: none yet)",
+    "w_base": "weight-norm baseline", "e_base": "error-energy baseline",
+    "e_base_set": "1: the error-energy baseline is set", "e_fast": "fast error energy",
+    "sat_run": "consecutive saturated samples", "trip": "trip sample (-1: none)",
+    "peak_w": "largest weight norm / threshold while armed",
+    "peak_e": "largest error energy / threshold while armed",
+    "pay": "the value the last action's reason quotes"})
+#: A guard's parameters.
+GUARD_PARAMS = StateLayout("guard parameters", {
+    "enabled": "1: the guard watches", "settle": "settle_samples",
+    "a_slow": "1 / baseline_samples", "a_fast": "1 / fast_samples",
+    "w_ratio": "weight_ratio", "w_floor": "weight_floor", "e_ratio": "error_ratio",
+    "e_floor": "error_floor", "sat": "saturation_samples", "recover": "recover_samples",
+    "snap": "snapshot_samples"})
+_GS, _GP = GUARD_STATE.dtype, GUARD_PARAMS.dtype
 #: What :func:`guard_step` found: nothing, a snapshot due, or the action and its reason.
-(R_NONE, R_SNAP, R_TRIP_NONFINITE, R_TRIP_SAT, R_TRIP_WEIGHT, R_TRIP_ERROR, R_TRIP_FLOOR,
- R_DIS_NONFINITE, R_DIS_SAT, R_DIS_NORECOVER, R_RECOVERED) = range(11)
+R_NONE, R_SNAP = 0, 1
+R_TRIP_NONFINITE, R_TRIP_SAT, R_TRIP_WEIGHT, R_TRIP_ERROR, R_TRIP_FLOOR = 2, 3, 4, 5, 6
+R_DIS_NONFINITE, R_DIS_SAT, R_DIS_NORECOVER, R_RECOVERED = 7, 8, 9, 10
 _STATE_OF_CODE = {0.0: OK, 1.0: FROZEN, 2.0: OFF}
 
 
@@ -102,28 +112,33 @@ def _max(a, b):
 @njit
 def guard_error_threshold(gs, gp):
     """Return the error-energy threshold: error_ratio x max(baseline, error_floor^2)."""
-    base = gs[S_E_BASE] if gs[S_E_BASE_SET] != 0.0 else 0.0
-    return gp[P_E_RATIO] * _max(base, gp[P_E_FLOOR] * gp[P_E_FLOOR])
+    s = as_record(gs, _GS)
+    p = as_record(gp, _GP)
+    base = s.e_base if s.e_base_set != 0.0 else 0.0
+    return p.e_ratio * _max(base, p.e_floor * p.e_floor)
 
 
 @njit
 def guard_observe(gs, gp, error):
     """Feed the error of an unguarded sample to the baselines (while ok)."""
-    if gs[S_STATE] == 0.0 and math.isfinite(error):
+    s = as_record(gs, _GS)
+    p = as_record(gp, _GP)
+    if s.state == 0.0 and math.isfinite(error):
         e2 = error * error
-        gs[S_E_FAST] += (e2 - gs[S_E_FAST]) * gp[P_A_FAST]
-        if gs[S_E_BASE_SET] == 0.0:
-            gs[S_E_BASE] = e2
-            gs[S_E_BASE_SET] = 1.0
+        s.e_fast += (e2 - s.e_fast) * p.a_fast
+        if s.e_base_set == 0.0:
+            s.e_base = e2
+            s.e_base_set = 1.0
         else:
-            gs[S_E_BASE] += (e2 - gs[S_E_BASE]) * gp[P_A_SLOW]
+            s.e_base += (e2 - s.e_base) * p.a_slow
 
 
 @njit
 def _guard_trip(gs, k, code):
-    gs[S_TRIP] = k
-    gs[S_SAT_RUN] = 0.0  # saturation on the last good weights counts afresh
-    gs[S_STATE] = 1.0
+    s = as_record(gs, _GS)
+    s.trip = k
+    s.sat_run = 0.0  # saturation on the last good weights counts afresh
+    s.state = 1.0
     return code
 
 
@@ -133,65 +148,82 @@ def guard_step(gs, gp, k, weight_norm, error, saturated):
     Watch sample k (the arithmetic of :meth:`DivergenceGuard.step`); return an R_* code.
 
     The state changes are made here (the state code included); the owner records the event
-    (its reason quotes ``gs[S_PAY]``) or, on R_SNAP, keeps a fallback snapshot.
+    (its reason quotes ``s.pay``) or, on R_SNAP, keeps a fallback snapshot.
     """
-    if gp[P_ENABLED] == 0.0 or gs[S_STATE] == 2.0:
+    s = as_record(gs, _GS)
+    p = as_record(gp, _GP)
+    if p.enabled == 0.0 or s.state == 2.0:
         return R_NONE
-    if gs[S_START] < 0.0:
-        gs[S_START] = k
-    gs[S_SAT_RUN] = gs[S_SAT_RUN] + 1.0 if saturated else 0.0
+    if s.start < 0.0:
+        s.start = k
+    s.sat_run = s.sat_run + 1.0 if saturated else 0.0
     finite = math.isfinite(weight_norm) and math.isfinite(error)
     e2 = error * error if finite else math.inf
-    if gs[S_STATE] == 1.0:
+    if s.state == 1.0:
         e2c = 1e300 if 1e300 < e2 else e2
-        gs[S_E_FAST] += (e2c - gs[S_E_FAST]) * gp[P_A_FAST]
+        s.e_fast += (e2c - s.e_fast) * p.a_fast
         if not finite:
-            gs[S_STATE] = 2.0
+            s.state = 2.0
             return R_DIS_NONFINITE
-        if gs[S_SAT_RUN] >= gp[P_SAT]:
-            gs[S_PAY] = gs[S_SAT_RUN]
-            gs[S_STATE] = 2.0
+        if s.sat_run >= p.sat:
+            s.pay = s.sat_run
+            s.state = 2.0
             return R_DIS_SAT
-        if gs[S_TRIP] >= 0.0 and k - int(gs[S_TRIP]) >= gp[P_RECOVER]:
+        if s.trip >= 0.0 and k - int(s.trip) >= p.recover:
             thr = guard_error_threshold(gs, gp)
-            gs[S_PAY] = thr
-            if gs[S_E_FAST] > thr:
-                gs[S_STATE] = 2.0
+            s.pay = thr
+            if s.e_fast > thr:
+                s.state = 2.0
                 return R_DIS_NORECOVER
-            gs[S_TRIP] = -1.0
+            s.trip = -1.0
             return R_RECOVERED
         return R_NONE
     if not finite:
         return _guard_trip(gs, k, R_TRIP_NONFINITE)
-    if gs[S_SAT_RUN] >= gp[P_SAT]:
-        gs[S_PAY] = gs[S_SAT_RUN]
+    if s.sat_run >= p.sat:
+        s.pay = s.sat_run
         return _guard_trip(gs, k, R_TRIP_SAT)
-    gs[S_E_FAST] += (e2 - gs[S_E_FAST]) * gp[P_A_FAST]
-    start = int(gs[S_START])
-    if k - start >= gp[P_SETTLE]:
-        w_thr = _max(gp[P_W_RATIO] * gs[S_W_BASE], gp[P_W_FLOOR])
+    s.e_fast += (e2 - s.e_fast) * p.a_fast
+    start = int(s.start)
+    if k - start >= p.settle:
+        w_thr = _max(p.w_ratio * s.w_base, p.w_floor)
         e_thr = guard_error_threshold(gs, gp)
-        gs[S_PEAK_W] = _max(gs[S_PEAK_W], weight_norm / w_thr)
-        gs[S_PEAK_E] = _max(gs[S_PEAK_E], gs[S_E_FAST] / e_thr)
+        s.peak_w = _max(s.peak_w, weight_norm / w_thr)
+        s.peak_e = _max(s.peak_e, s.e_fast / e_thr)
         if weight_norm > w_thr:
-            gs[S_PAY] = w_thr
+            s.pay = w_thr
             return _guard_trip(gs, k, R_TRIP_WEIGHT)
-        if gs[S_E_FAST] > e_thr:
-            gs[S_PAY] = e_thr
+        if s.e_fast > e_thr:
+            s.pay = e_thr
             return _guard_trip(gs, k, R_TRIP_ERROR)
-    elif weight_norm > gp[P_W_FLOOR]:
+    elif weight_norm > p.w_floor:
         # not armed yet (no baseline): the floor alone
         return _guard_trip(gs, k, R_TRIP_FLOOR)
     # healthy: update the baselines; the owner keeps the fallback snapshots
-    gs[S_W_BASE] += (weight_norm - gs[S_W_BASE]) * gp[P_A_SLOW]
-    if gs[S_E_BASE_SET] == 0.0:
-        gs[S_E_BASE] = e2
-        gs[S_E_BASE_SET] = 1.0
+    s.w_base += (weight_norm - s.w_base) * p.a_slow
+    if s.e_base_set == 0.0:
+        s.e_base = e2
+        s.e_base_set = 1.0
     else:
-        gs[S_E_BASE] += (e2 - gs[S_E_BASE]) * gp[P_A_SLOW]
-    if (k - start) % int(gp[P_SNAP]) == 0:
+        s.e_base += (e2 - s.e_base) * p.a_slow
+    if (k - start) % int(p.snap) == 0:
         return R_SNAP
     return R_NONE
+
+
+@njit
+def guard_code(gs):
+    """Return the guard's state code: 0 ok, 1 frozen, 2 off."""
+    return as_record(gs, _GS).state
+
+
+@njit
+def guard_snapshot_due(gs, gp, k):
+    """Return True if :func:`guard_step` of sample k keeps a fallback snapshot (while ok)."""
+    s = as_record(gs, _GS)
+    p = as_record(gp, _GP)
+    return p.enabled != 0.0 and s.state == 0.0 and (
+        s.start < 0.0 or (k - int(s.start)) % int(p.snap) == 0)
 
 
 class DivergenceGuard:
@@ -218,60 +250,73 @@ class DivergenceGuard:
         self.saturation_samples = int(saturation_samples)
         self.recover_samples = int(recover_samples)
         self.snapshot_samples = max(1, int(snapshot_samples))
-        self.gp = np.array([self.enabled, self.settle_samples, self._a_slow, self._a_fast,
-                            self.weight_ratio, self.weight_floor, self.error_ratio,
-                            self.error_floor, float(self.saturation_samples),
-                            self.recover_samples, self.snapshot_samples], dtype=float)
-        self.gs = np.zeros(11)
+        self.gp = GUARD_PARAMS.zeros()
+        p = GUARD_PARAMS.record(self.gp)
+        p["enabled"], p["settle"] = self.enabled, self.settle_samples
+        p["a_slow"], p["a_fast"] = self._a_slow, self._a_fast
+        p["w_ratio"], p["w_floor"] = self.weight_ratio, self.weight_floor
+        p["e_ratio"], p["e_floor"] = self.error_ratio, self.error_floor
+        p["sat"], p["recover"] = float(self.saturation_samples), self.recover_samples
+        p["snap"] = self.snapshot_samples
+        self.gs = GUARD_STATE.zeros()
         self.events: list[GuardEvent] = []
         self.reset()
+
+    @property
+    def _s(self):
+        """The state record over ``gs`` (which the owner may rebind to a view of its buffer)."""
+        return GUARD_STATE.record(self.gs)
+
+    def set_fallbacks(self, good: list) -> None:
+        """Replace the fallback snapshots: up to two (sample, payload), oldest first."""
+        self._good = list(good)
 
     def reset(self) -> None:
         """Back to ok and unarmed, baselines and snapshots forgotten (events are kept)."""
         self.gs[:] = 0.0
-        self.gs[S_START] = -1.0
-        self.gs[S_TRIP] = -1.0
+        self._s["start"] = -1.0
+        self._s["trip"] = -1.0
         self._good: list = []  # up to two (sample, payload) snapshots, oldest first
 
     # ------------------------------------------------------------------ queries
     @property
     def state(self) -> str:
         """Return the state name (OK, FROZEN, OFF)."""
-        return _STATE_OF_CODE[self.gs[S_STATE]]
+        return _STATE_OF_CODE[self._s["state"]]
 
     @state.setter
     def state(self, value: str) -> None:
-        self.gs[S_STATE] = GUARD_CODES[value]
+        self._s["state"] = GUARD_CODES[value]
 
     @property
     def code(self) -> float:
         """Return the numeric state (0 ok, 1 frozen, 2 off)."""
-        return float(self.gs[S_STATE])
+        return float(self._s["state"])
 
     @property
     def peak_weight_ratio(self) -> float:
         """Return the largest weight norm / threshold seen while armed."""
-        return float(self.gs[S_PEAK_W])
+        return float(self._s["peak_w"])
 
     @property
     def peak_error_ratio(self) -> float:
         """Return the largest error energy / threshold seen while armed."""
-        return float(self.gs[S_PEAK_E])
+        return float(self._s["peak_e"])
 
     @property
     def adapting_allowed(self) -> bool:
         """Return False once the guard froze the loop."""
-        return self.gs[S_STATE] == 0.0
+        return self._s["state"] == 0.0
 
     def armed(self, k: int) -> bool:
         """Return True once ``settle_samples`` passed since the guard started watching."""
-        start = self.gs[S_START]
+        start = self._s["start"]
         return start >= 0.0 and k - int(start) >= self.settle_samples
 
     def snapshot_due(self, k: int) -> bool:
         """Return True if :meth:`step` of sample k keeps a fallback snapshot (while ok)."""
-        start = self.gs[S_START]
-        return self.enabled and self.gs[S_STATE] == 0.0 and (
+        start = self._s["start"]
+        return self.enabled and self._s["state"] == 0.0 and (
             start < 0.0 or (k - int(start)) % self.snapshot_samples == 0)
 
     def last_good(self):
@@ -309,9 +354,9 @@ class DivergenceGuard:
                 if len(self._good) > 2:
                     del self._good[0]
             return None
-        gs = self.gs
-        pay = float(gs[S_PAY])
-        e_fast = float(gs[S_E_FAST])
+        gs = self._s
+        pay = float(gs["pay"])
+        e_fast = float(gs["e_fast"])
         if code == R_DIS_NONFINITE:
             return self._act(k, DISABLE, "non-finite weights or error while frozen")
         if code == R_DIS_SAT:
@@ -331,7 +376,7 @@ class DivergenceGuard:
             reason = f"drive saturated for {int(pay)} consecutive samples"
         elif code == R_TRIP_WEIGHT:
             reason = (f"weight norm {weight_norm:.4g} > {pay:.4g} "
-                      f"({self.weight_ratio:g} x baseline {float(gs[S_W_BASE]):.4g})")
+                      f"({self.weight_ratio:g} x baseline {float(gs['w_base']):.4g})")
         elif code == R_TRIP_ERROR:
             reason = (f"error energy {e_fast:.4g} > {pay:.4g} "
                       f"({self.error_ratio:g} x baseline)")
@@ -344,7 +389,7 @@ class DivergenceGuard:
 
     def _act(self, k: int, action: str, reason: str) -> GuardEvent:
         if action == DISABLE:
-            self.gs[S_STATE] = 2.0
+            self._s["state"] = 2.0
         ev = GuardEvent(int(k), action, reason)
         self.events.append(ev)
         return ev
@@ -352,8 +397,8 @@ class DivergenceGuard:
     def force(self, k: int, action: str, reason: str) -> GuardEvent:
         """Record an action the owner took itself (a reset or a sensor fault), with its reason."""
         if action == FREEZE:
-            self.gs[S_TRIP] = k
-            self.gs[S_STATE] = 1.0
+            self._s["trip"] = k
+            self._s["state"] = 1.0
         return self._act(k, action, reason)
 
 

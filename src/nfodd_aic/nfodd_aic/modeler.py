@@ -134,7 +134,7 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
     hp, buf, st, w = view2(A, 0), view1(A, 1), view1(A, 2), view1(A, 3)
     gs, gp = view1(A, 4), view1(A, 5)
     e = modeler_step(hp, buf, st, w, u_um, d_um, valid,
-                     valid and adapting and gs[G.S_STATE] == 0.0, alpha, gamma, min_den)
+                     valid and adapting and G.guard_code(gs) == 0.0, alpha, gamma, min_den)
     if not valid:
         return e, G.R_NONE, 0.0
     wn = math.sqrt(dot(w, w))
@@ -297,7 +297,8 @@ class AdaptiveModeler:
                             self._M, np.array([f.alpha, f.gamma, f.min_denominator,
                                                c.model_taps, c.copy_period_samples]),
                             np.zeros((2, c.model_taps))])
-        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M, _, self._good = v
+        self._hp, tb, ts_, w, g.gs, g.gp, self._M, _, self._good = v
+        self.filter.rebind(w)
         self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
         self._tdl.rebind(tb, ts_)
         self._kargs = (A,)
@@ -349,8 +350,8 @@ class AdaptiveModeler:
         if code:
             guard = self.guard
             # the fallback snapshots modeler_fast kept, as the guard keeps them (oldest first)
-            guard._good = [(int(self._M[M_GOOD_K0 + i]), self._good[i].copy())
-                           for i in range(int(self._M[M_GOOD_N]))]
+            guard.set_fallbacks([(int(self._M[M_GOOD_K0 + i]), self._good[i].copy())
+                                 for i in range(int(self._M[M_GOOD_N]))])
             ev = guard.handle(code, k, wn, self._weights_copy)
             if ev is not None and ev.action == G.FREEZE:
                 good = guard.last_good()

@@ -211,6 +211,12 @@ class FirFilter:
     def reset(self) -> None:
         self._w[:] = 0.0
 
+    def rebind(self, w: np.ndarray) -> None:
+        """Use ``w`` (n_taps float64 values, e.g. a view of an owner's packed buffer) as W."""
+        if w.size != self.n_taps:
+            raise ValueError(f"expected {self.n_taps} weights, got {w.size}")
+        self._w = w
+
     # ---------------------------------------------------------------- step size
     def step_size(self, energy: float) -> float:  # pragma: no cover - abstract
         """mu(k) given X(k)^T X(k)."""

@@ -18,8 +18,9 @@ The revolution preview: a once-per-revolution signal read one revolution back (s
 The disk's runout repeats once per revolution, so the controller's command "20 samples ahead"
 is read from the previous revolution(s), aligned by the spindle index (a least-squares period
 of ~111.11 samples, not an integer). :class:`RevolutionPreview` is the Python face; the
-``pv_*`` numba kernels are what :func:`nfodd_aic.controller.controller_step` calls per sample,
-on the packed state (``pv``: the PV_* scalars, ``marks``: the index marks, ``buf``: the signal).
+``pv_*`` numba kernels are what :func:`nfodd_aic.controller_kernels.controller_step` calls per
+sample, on the packed state (``pv``: the :data:`PREVIEW_STATE` scalars, ``marks``: the index
+marks, ``buf``: the signal).
 """
 
 from __future__ import annotations
@@ -29,10 +30,17 @@ import math
 import numpy as np
 
 from nfodd_common.kernels import njit
+from nfodd_common.state import StateLayout, as_record
 
 
-#: Layout of the preview's packed scalars (:func:`pv_push`).
-PV_MARKS, PV_PERIOD, PV_ORIGIN, PV_BETA, PV_LEAD = range(5)
+#: The preview's scalars (:func:`pv_push`).
+PREVIEW_STATE = StateLayout("revolution preview", {
+    "marks": "index marks kept (the fit needs 2)",
+    "period": "spindle period (samples; NaN: no fit yet)",
+    "origin": "fractional sample of the latest revolution start (NaN: no fit yet)",
+    "beta": "per-angle average's weight of the new sample (1 / smoothing_revs)",
+    "lead": "samples the preview looks ahead"})
+_PV = PREVIEW_STATE.dtype
 
 
 @njit
@@ -47,10 +55,11 @@ def pv_at(buf, t):
 @njit
 def pv_push(pv, marks, buf, k, value, index_pulse):
     """Push sample k of the signal (:meth:`RevolutionPreview.push`); state in place."""
-    beta = pv[PV_BETA]
-    m = int(pv[PV_MARKS])
+    r = as_record(pv, _PV)
+    beta = r.beta
+    m = int(r.marks)
     if beta < 1.0 and m >= 2:
-        value = beta * value + (1.0 - beta) * pv_at(buf, k - pv[PV_PERIOD])
+        value = beta * value + (1.0 - beta) * pv_at(buf, k - r.period)
     buf[k % buf.size] = value
     if index_pulse:
         if m == marks.size:
@@ -59,7 +68,7 @@ def pv_push(pv, marks, buf, k, value, index_pulse):
             m -= 1
         marks[m] = k
         m += 1
-        pv[PV_MARKS] = m
+        r.marks = m
         if m >= 2:
             # least-squares m_i = a + p i, i = 0 .. m-1 (once per revolution, a few points)
             i_mean = 0.5 * (m - 1)
@@ -72,15 +81,16 @@ def pv_push(pv, marks, buf, k, value, index_pulse):
                 sxy += (i - i_mean) * (marks[i] - m_mean)
             sxx = m * (m * m - 1) / 12.0
             period = sxy / sxx
-            pv[PV_PERIOD] = period
-            pv[PV_ORIGIN] = m_mean + period * (m - 1 - i_mean)
+            r.period = period
+            r.origin = m_mean + period * (m - 1 - i_mean)
 
 
 @njit
 def pv_ahead(pv, buf, k):
     """Estimate of the signal at sample k + lead from the latest whole revolutions."""
-    p = pv[PV_PERIOD]
-    lead = int(pv[PV_LEAD])
+    r = as_record(pv, _PV)
+    p = r.period
+    lead = int(r.lead)
     revs = max(1, math.ceil((lead + 1) / p))
     return pv_at(buf, k + lead - revs * p)
 
@@ -88,7 +98,8 @@ def pv_ahead(pv, buf, k):
 @njit
 def pv_predict(pv, buf, k):
     """Return the signal expected at sample k from the latest whole revolution."""
-    p = pv[PV_PERIOD]
+    r = as_record(pv, _PV)
+    p = r.period
     revs = max(1, math.ceil(1.0 / p))
     return pv_at(buf, k - revs * p)
 
@@ -96,7 +107,20 @@ def pv_predict(pv, buf, k):
 @njit
 def pv_angle(pv, k):
     """Return the spindle's angle in rad (not wrapped) at sample k from the fit."""
-    return 2.0 * math.pi * (k - pv[PV_ORIGIN]) / pv[PV_PERIOD]
+    r = as_record(pv, _PV)
+    return 2.0 * math.pi * (k - r.origin) / r.period
+
+
+@njit
+def pv_ready(pv):
+    """Return True once the preview has a period fit (two index marks)."""
+    return as_record(pv, _PV).marks >= 2
+
+
+@njit
+def pv_period(pv):
+    """Return the spindle period of the fit (samples)."""
+    return as_record(pv, _PV).period
 
 
 class RevolutionPreview:
@@ -124,9 +148,12 @@ class RevolutionPreview:
                  smoothing_revs: float = 1.0):
         self.lead = lead_samples
         self.average_revs = average_revs
-        #: packed state of the kernels: scalars (PV_*), the marks, the signal history
-        self.pv = np.array([0.0, math.nan, math.nan, 1.0 / max(1.0, float(smoothing_revs)),
-                            float(lead_samples)])
+        #: packed state of the kernels: scalars (PREVIEW_STATE), the marks, the signal history
+        self.pv = PREVIEW_STATE.zeros()
+        r = PREVIEW_STATE.record(self.pv)
+        r["period"] = r["origin"] = math.nan
+        r["beta"] = 1.0 / max(1.0, float(smoothing_revs))
+        r["lead"] = float(lead_samples)
         self.marks = np.zeros(average_revs + 1)
         self.buf = np.zeros(history)
 
@@ -135,20 +162,20 @@ class RevolutionPreview:
 
     @property
     def period_samples(self) -> float:
-        return float(self.pv[PV_PERIOD])
+        return float(PREVIEW_STATE.record(self.pv)["period"])
 
     @property
     def origin(self) -> float:
-        return float(self.pv[PV_ORIGIN])
+        return float(PREVIEW_STATE.record(self.pv)["origin"])
 
     @property
     def ready(self) -> bool:
-        return bool(self.pv[PV_MARKS] >= 2)
+        return bool(PREVIEW_STATE.record(self.pv)["marks"] >= 2)
 
     @property
     def last_mark(self) -> int:
         """Sample of the latest spindle index pulse."""
-        return int(self.marks[int(self.pv[PV_MARKS]) - 1])
+        return int(self.marks[int(PREVIEW_STATE.record(self.pv)["marks"]) - 1])
 
     def predict(self, k: int) -> float:
         """Return the signal expected at sample k from the latest whole revolution."""

@@ -67,9 +67,10 @@ from scipy import signal
 
 from nfodd_common.biquad import SosFilter
 from nfodd_common.constants import FILTER_CORNER_MAX_HZ, SAMPLE_RATE_HZ
-from nfodd_common.kernels import packed_field
+from nfodd_common.kernels import njit
 from nfodd_common.params import ConfigError, param
 from nfodd_common.random_stream import BlockStream
+from nfodd_common.state import StateLayout, as_record, state_field
 
 _WARMUP_SAMPLES = 4096  # settles the shaping filter before sample 0 (>= 0.4 s of its dynamics)
 #: step() hands noise out of blocks filtered by sosfilt (bit-identical to per-sample filtering,
@@ -99,20 +100,43 @@ class TrainingConfig:
         2.0, "length of the identification phase (s); paper: 0-2 s", 0.0, 3600.0)
 
 
-#: Layout of the packed position ``TrainingSignal.tst``: next sample of ``blk``, samples so far.
-(TS_POS, TS_SAMPLES) = range(2)
+#: The position ``TrainingSignal.tst`` of the noise block ``blk``.
+TRAINING_POS = StateLayout("training signal position", {
+    "pos": "next sample of the block", "samples": "samples handed out so far"})
+_TS = TRAINING_POS.dtype
+
+
+@njit
+def training_exhausted(blk, tst):
+    """Return True when the block is used up (:meth:`TrainingSignal.step` refills it)."""
+    return as_record(tst, _TS).pos >= blk.size
+
+
+@njit
+def training_take(blk, tst):
+    """Return the next sample of a block that is not exhausted (a compiled caller's step)."""
+    t = as_record(tst, _TS)
+    pos = int(t.pos)
+    t.pos = pos + 1
+    t.samples += 1.0
+    return blk[pos]
 
 
 class TrainingSignal:
     """
     Per-sample or block generator of a training signal (nm); deterministic for a seed.
 
-    ``step`` (noise) hands out the float64 block ``blk`` at ``tst[TS_POS]``: arrays a compiled
-    caller (the controller's kernel) can read and step too, refilled here when exhausted.
+    ``step`` (noise) hands out the float64 block ``blk`` at the position ``tst``
+    (:data:`TRAINING_POS`): arrays a compiled caller (the controller's kernel) can read and step
+    too (:func:`training_take`), refilled here when exhausted.
     """
 
-    samples = packed_field("tst", TS_SAMPLES, int, doc="samples handed out so far")
-    _pos = packed_field("tst", TS_POS, int)
+    samples = state_field("_tpos", "samples", int, doc="samples handed out so far")
+    _pos = state_field("_tpos", "pos", int)
+
+    @property
+    def _tpos(self):
+        return TRAINING_POS.record(self.tst)  # tst may be rebound to a view of a packed buffer
 
     def __init__(self, config: Optional[TrainingConfig] = None,
                  seed: Union[int, np.random.SeedSequence, None] = 0):
@@ -139,7 +163,7 @@ class TrainingSignal:
     def reset(self) -> None:
         """Restart the sequence from the seed."""
         c = self.config
-        self.tst = np.zeros(2)
+        self.tst = TRAINING_POS.zeros()
         self.blk = np.zeros(_STEP_BLOCK)  # samples filtered ahead for step()
         self._pos = _STEP_BLOCK  # exhausted: filtered before its first use
         self.samples = 0

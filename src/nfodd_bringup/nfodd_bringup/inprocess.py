@@ -37,13 +37,14 @@ import numpy as np
 
 from nfodd_aic import guard as G
 from nfodd_aic.controller import ControllerConfig, InverseController
-from nfodd_aic.controller_kernels import A_W, CTRL_DECLINED, CTRL_GUARD, controller_fast, \
+from nfodd_aic.controller_kernels import CTRL, CTRL_DECLINED, CTRL_GUARD, controller_fast, \
     controller_queue
 from nfodd_aic.modeler import (MF_OVERRIDDEN, MF_VALID, AdaptiveModeler, ModelerConfig,
                                modeler_fast)
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.kernels import njit, view1
+from nfodd_common.state import StateLayout, as_record
 from nfodd_common.params import from_mapping
 from nfodd_plant_sim.plant import (PLANT_DECLINED, PLANT_HALF, PlantSim, plant_config_from_mapping,
                                    plant_fast)
@@ -105,11 +106,27 @@ class RunResult:
 #: sample; the plant's supervisor half (:meth:`PlantSim.finish_step`); the sensors on; the
 #: modeler's guard / snapshot part (``AdaptiveModeler._after``) on; the controller; the
 #: controller's guard action; or no sample (the block's end).
-(AT_PLANT, AT_PLANT_HALF, AT_LDV, AT_MODELER_AFTER, AT_CTRL, AT_CTRL_GUARD,
- AT_END) = range(7)
-#: Layout of the values :func:`run_block` leaves for the stage Python finishes.
-(X_D, X_Z, X_H, X_IDX, X_CONTACT, X_Y, X_VPREV, X_W, X_TH, X_DM, X_SM, X_V, X_E, X_MCODE, X_MWN,
- X_MK, X_SNAP, X_CCODE, X_CWN) = range(19)
+AT_PLANT, AT_PLANT_HALF, AT_LDV, AT_MODELER_AFTER, AT_CTRL, AT_CTRL_GUARD = 0, 1, 2, 3, 4, 5
+AT_END = 6
+#: The values :func:`run_block` leaves for the stage Python finishes (``out``).
+HANDOFF = StateLayout("block loop hand-off", {
+    "d": "disk (nm)", "z": "slider (nm)", "h": "flying height (nm)", "idx": "spindle index",
+    "contact": "1: contact", "y": "head displacement (um)", "vprev": "voltage held (V)",
+    "w": "omega (rad/s)", "th": "theta (rad)", "dm": "disk measurement (nm)",
+    "sm": "slider measurement (nm)", "v": "LDV validity mask", "e": "model error (nm)",
+    "mcode": "the modeler's guard code", "mwn": "the modeler's weight norm",
+    "mk": "the modeler's snapshot sample", "snap": "1: a snapshot is due",
+    "ccode": "the controller's guard code", "cwn": "the controller's weight norm"})
+_X = HANDOFF.dtype
+#: One row of the run's per-sample table, in the order of COLUMNS.
+ROW = StateLayout("run row", {
+    "disk": T.PLANT_DISK_NM, "slider": T.PLANT_SLIDER_NM, "fh": T.PLANT_FLYING_HEIGHT_NM,
+    "index": T.SPINDLE_INDEX, "ldv_disk": T.LDV_DISK_NM, "ldv_slider": T.LDV_SLIDER_NM,
+    "ldv_fh": T.LDV_FLYING_HEIGHT_NM, "drive": T.PZT_DRIVE, "command": T.AIC_COMMAND_NM,
+    "system_error": T.AIC_SYSTEM_ERROR_NM, "model_error": T.AIC_MODEL_ERROR_NM,
+    "supervisor": T.PLANT_SUPERVISOR_STATE, "validity": T.LDV_VALIDITY})
+assert tuple(ROW.doc.values()) == COLUMNS
+_ROW = ROW.dtype
 #: Longest block (samples): a KeyboardInterrupt is seen between blocks.
 MAX_BLOCK = 20000
 
@@ -129,7 +146,7 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
     replaces it. ``quiet_ok`` / ``sup_code``: the supervisor may take a quiet sample, its state
     code (both constant over the block: a sample that changes them is not a quiet one). Stops
     at the first sample a core declines or leaves to Python, with the values computed so far
-    in ``out`` (X_*), or at k1 (AT_END). ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the
+    in ``out`` (HANDOFF), or at k1 (AT_END). ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the
     sensors / the controller, on the values in ``out`` (Python did the plant's / the modeler's
     part of it). The modeler's
     weight snapshots go to the controller's queue and to the run's snapshot arrays (``snaps``:
@@ -139,8 +156,9 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
     for k in range(k0, k1):
         u = ring[k % L]
         if k == k0 and start == AT_CTRL:
-            d, z, h, idx = out[X_D], out[X_Z], out[X_H], out[X_IDX]
-            dm, sm, v, e = out[X_DM], out[X_SM], int(out[X_V]), out[X_E]
+            x = as_record(out, _X)
+            d, z, h, idx = x.d, x.z, x.h, x.idx
+            dm, sm, v, e = x.dm, x.sm, int(x.v), x.e
         else:
             d, z, h, idx, dm, sm, v, e, at = _block_sample(
                 pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw, snap_cw,
@@ -152,23 +170,24 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
         if cst == CTRL_DECLINED:
             return k, AT_CTRL
         ring[k % L] = drive
-        r = rows[k]
-        r[0] = d
-        r[1] = z
-        r[2] = h
-        r[3] = idx
-        r[4] = dm
-        r[5] = sm
-        r[6] = sm - dm
-        r[7] = u
-        r[8] = cmd
-        r[9] = es
-        r[10] = e
-        r[11] = sup_code
-        r[12] = v
+        r = as_record(rows[k], _ROW)
+        r.disk = d
+        r.slider = z
+        r.fh = h
+        r.index = idx
+        r.ldv_disk = dm
+        r.ldv_slider = sm
+        r.ldv_fh = sm - dm
+        r.drive = u
+        r.command = cmd
+        r.system_error = es
+        r.model_error = e
+        r.supervisor = sup_code
+        r.validity = v
         if cst == CTRL_GUARD:
-            out[X_CCODE] = ccode
-            out[X_CWN] = cwn
+            x = as_record(out, _X)
+            x.ccode = ccode
+            x.cwn = cwn
             return k, AT_CTRL_GUARD
     return k1, AT_END
 
@@ -177,33 +196,34 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
 def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw, snap_cw,
                   plant_done):
     """Plant, sensors and modeler of one sample of :func:`run_block`; AT_END: all done."""
+    x = as_record(out, _X)
     if plant_done:
-        d, z, h, idx = out[X_D], out[X_Z], out[X_H], out[X_IDX]
+        d, z, h, idx = x.d, x.z, x.h, x.idx
     else:
         st, d, z, h, idx, contact, y, vprev, w, th = plant_fast(pA, u, quiet_ok, sup_code)
         if st == PLANT_DECLINED:
             return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT
-        out[X_D] = d
-        out[X_Z] = z
-        out[X_H] = h
-        out[X_IDX] = idx
-        out[X_CONTACT] = 1.0 if contact else 0.0
-        out[X_Y] = y
-        out[X_VPREV] = vprev
-        out[X_W] = w
-        out[X_TH] = th
+        x.d = d
+        x.z = z
+        x.h = h
+        x.idx = idx
+        x.contact = 1.0 if contact else 0.0
+        x.y = y
+        x.vprev = vprev
+        x.w = w
+        x.th = th
         if st == PLANT_HALF:
             return d, z, h, idx, 0.0, 0.0, 0, 0.0, AT_PLANT_HALF
     ok, dm, sm, v = dual_ldv_fast(dA, sA, d, z)
     if not ok:
         return d, z, h, idx, dm, sm, v, 0.0, AT_LDV
-    out[X_DM] = dm
-    out[X_SM] = sm
-    out[X_V] = v
+    x.dm = dm
+    x.sm = sm
+    x.v = v
     over = sup_code >= _OVERRIDDEN
     flags = (0 if v & _SLIDER_INVALID else MF_VALID) | (MF_OVERRIDDEN if over else 0)
     e, mcode, mwn, mk, snap = modeler_fast(mA, u, sm, flags)
-    out[X_E] = e
+    x.e = e
     if snap and mcode == 0:
         # the weight snapshot after sample k: to the controller's queue and the run's record
         mw = view1(mA, 3)
@@ -212,13 +232,13 @@ def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw
             snaps[0] = i + 1
             snaps[1 + i] = mk
             snap_mw[i, :] = mw
-            snap_cw[i, :] = view1(cA, A_W)
+            snap_cw[i, :] = view1(cA, CTRL.w)
             snap = False
     if mcode != 0 or snap:
-        out[X_MCODE] = mcode
-        out[X_MWN] = mwn
-        out[X_MK] = mk
-        out[X_SNAP] = 1.0 if snap else 0.0
+        x.mcode = mcode
+        x.mwn = mwn
+        x.mk = mk
+        x.snap = 1.0 if snap else 0.0
         return d, z, h, idx, dm, sm, v, e, AT_MODELER_AFTER
     return d, z, h, idx, dm, sm, v, e, AT_END
 
@@ -277,7 +297,8 @@ def run_inprocess(scn: Scenario,
     snap_cw = np.zeros((n_snap, ctrl.config.controller_taps))
     ring = np.array(ctrl.initial_drives(), dtype=float)  # drive of sample k at k % L
     L = ring.size
-    out = np.zeros(X_CWN + 1)
+    out = HANDOFF.zeros()
+    x = HANDOFF.record(out)
     every = max(1, n // 100)
     plant_step, ldv_step, model_step, ctrl_step = plant.step, ldv.step, modeler.step, ctrl.step
     pop_snapshot = modeler.pop_snapshot
@@ -298,7 +319,7 @@ def run_inprocess(scn: Scenario,
 
     def modeler_after(k: int) -> None:
         """Run the modeler's Python part of sample k (run_block stopped at AT_MODELER_AFTER)."""
-        modeler._after(int(out[X_MCODE]), int(out[X_MK]), float(out[X_MWN]), bool(out[X_SNAP]))
+        modeler._after(int(x["mcode"]), int(x["mk"]), float(x["mwn"]), bool(x["snap"]))
         snapshot(k)
 
     def plant_part(k: int, at: int):
@@ -307,9 +328,11 @@ def run_inprocess(scn: Scenario,
         if at == AT_PLANT:
             s = plant_step(u)
         else:
-            s = plant.finish_step(u, *(float(x) for x in out[X_D:X_CONTACT]),
-                                  bool(out[X_CONTACT]), *(float(x) for x in out[X_Y:X_TH + 1]))
-        out[X_D:X_IDX + 1] = s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index
+            s = plant.finish_step(u, float(x["d"]), float(x["z"]), float(x["h"]), float(x["idx"]),
+                                  bool(x["contact"]), float(x["y"]), float(x["vprev"]),
+                                  float(x["w"]), float(x["th"]))
+        x["d"], x["z"], x["h"], x["idx"] = (s.disk_nm, s.slider_nm, s.flying_height_nm,
+                                            s.spindle_index)
         return s
 
     def finish(k: int, at: int) -> None:
@@ -320,13 +343,13 @@ def run_inprocess(scn: Scenario,
             d, z, h, idx, code = s.disk_nm, s.slider_nm, s.flying_height_nm, s.spindle_index, \
                 s.supervisor_state
         else:
-            d, z, h, idx = (float(x) for x in out[X_D:X_IDX + 1])
+            d, z, h, idx = float(x["d"]), float(x["z"]), float(x["h"]), float(x["idx"])
             code = sup.code
         if at <= AT_LDV:
             dm, sm, _ = ldv_step(d, z)
             v = ldv.last_validity
         else:
-            dm, sm, v = float(out[X_DM]), float(out[X_SM]), int(out[X_V])
+            dm, sm, v = float(x["dm"]), float(x["sm"]), int(x["v"])
         over = code >= overridden
         if at <= AT_LDV:
             e = model_step(u, sm, not v & slider_invalid, over)
@@ -335,9 +358,9 @@ def run_inprocess(scn: Scenario,
             modeler_after(k)
             e = modeler.last_error_nm
         else:
-            e = float(out[X_E])
+            e = float(x["e"])
         if at == AT_CTRL_GUARD:
-            ctrl._guard_action(k, int(out[X_CCODE]), float(out[X_CWN]), None)
+            ctrl._guard_action(k, int(x["ccode"]), float(x["cwn"]), None)
             return
         drive, cmd, es, _ = ctrl_step(k, dm, sm, idx, v, over)
         ring[k % L] = drive

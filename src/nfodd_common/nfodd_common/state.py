@@ -29,7 +29,9 @@ one kernel argument, one unboxing per call). Two declarations name what is in it
 
 A record over the buffer costs what an indexed float array costs (the field is a constant offset:
 benchmarks/bench_state_layouts.py, docs/architecture.md), and a field can be a fixed-length
-float64 sub-array (``("pos", 4)``: ``b.pos[i]``). Integers and booleans are stored as float64
+float64 sub-array (``("pos", 4)``: ``b.pos[i]``), and a table of rows (a 2-D array, e.g. one row
+per channel) is read as an array of records (:func:`as_records`, :meth:`StateLayout.records`:
+``h[i].mag``). Integers and booleans are stored as float64
 (exact up to 2**53).
 """
 
@@ -79,6 +81,13 @@ class StateLayout:
         if array.dtype != np.float64 or array.size != self.size or not array.flags.c_contiguous:
             raise ValueError(f"{self.name}: need {self.size} contiguous float64 values")
         return array.view(self.dtype)[0]
+
+    def records(self, array: np.ndarray):
+        """Return the rows of the 2-D float64 ``array`` as a structured array (views)."""
+        if (array.dtype != np.float64 or array.ndim != 2 or array.shape[1] != self.size
+                or not array.flags.c_contiguous):
+            raise ValueError(f"{self.name}: need rows of {self.size} contiguous float64 values")
+        return array.view(self.dtype)[:, 0]
 
     def __repr__(self) -> str:
         return f"StateLayout({self.name!r}, {', '.join(self.fields)})"
@@ -131,6 +140,12 @@ def as_record(arr, dtype):
     return carray(_record_pointer(arr.ctypes.data, dtype), 1)[0]
 
 
+@njit
+def as_records(arr, dtype):
+    """Return the rows of the contiguous 2-D float64 ``arr`` as records of ``dtype`` (kernels)."""
+    return carray(_record_pointer(arr.ctypes.data, dtype), arr.shape[0])
+
+
 def state_field(record_attr: str, name: str, kind=float, none: Optional[float] = None,
                 doc: str = ""):
     """
@@ -154,4 +169,4 @@ def state_field(record_attr: str, name: str, kind=float, none: Optional[float] =
 
 
 __all__: Sequence[str] = ("StateLayout", "array_slots", "pack_named", "record_view",
-                          "as_record", "state_field")
+                          "as_record", "as_records", "state_field")
