@@ -176,10 +176,10 @@ def test_rooms_sweep_and_bag_are_ros_free():
             assert not bad, f"nfodd_bringup/{sub}/{mod.name} imports {sorted(bad)}"
 
 
-def test_pilot_cores_declare_named_state_not_slot_numbers():
-    """The plant and sensor cores name their state (nfodd_common.state), no `(A, B) = range(2)`."""
+def test_cores_declare_named_state_not_slot_numbers():
+    """The cores name their state (nfodd_common.state), no `(A, B) = range(2)` layouts."""
     import ast
-    for pkg in ("nfodd_common", "nfodd_plant_sim", "nfodd_sensors"):
+    for pkg in ("nfodd_common", "nfodd_plant_sim", "nfodd_sensors", "nfodd_aic", "nfodd_bringup"):
         for mod in _modules(pkg):
             for node in ast.walk(ast.parse(mod.read_text())):
                 if (isinstance(node, ast.Assign) and isinstance(node.value, ast.Call)

@@ -489,7 +489,7 @@ class InverseController:
                 float(spindle_index), int(validity), bool(drive_overridden))
             if st != CTRL_DECLINED:
                 if st == CTRL_GUARD:
-                    self._guard_action(k, code, wn, None)
+                    self.apply_guard_code(k, code, wn, None)
                 return drive, x_nm, es_nm, PHASES[int(ph)]
         return self._python_step(k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
                                  drive_overridden)
@@ -601,13 +601,23 @@ class InverseController:
         if limited:
             self.drive_limited_samples += 1
         if code:
-            self._guard_action(k, code, wn, pre)
+            self.apply_guard_code(k, code, wn, pre)
         self.last_drive_nm = drive
         self.last_system_error_nm = e_s * unit
         return drive, x * unit, e_s * unit, phase
 
-    def _guard_action(self, k: int, code: int, wn: float, pre) -> None:
-        """Record the guard's R_* ``code`` of sample k and act on it (fall back, ramp)."""
+    @property
+    def packed(self) -> Optional[np.ndarray]:
+        """Return the packed buffer :func:`controller_fast` steps (None before the first step)."""
+        return None if self._kargs is None else self._kargs[0]
+
+    def apply_guard_code(self, k: int, code: int, wn: float, pre=None) -> None:
+        """
+        Record the guard's R_* ``code`` of sample k and act on it (fall back, ramp).
+
+        ``wn``: the weight norm the guard saw; ``pre``: this sample's fallback snapshot taken
+        before its update (:meth:`_snapshot`), kept on R_SNAP (None: the compiled sample kept it).
+        """
         guard = self.guard
         q, good = self._q, self._good
         if code == G.R_SNAP:

@@ -35,7 +35,7 @@ from nfodd_common.state import StateLayout, array_slots, as_record, as_records, 
 
 from . import guard as G
 from .harmonic import HARMONIC_CHANNEL, harmonic_step
-from .nlms import nlms_apply, tdl_push
+from .nlms import nlms_apply, tdl_energy, tdl_pos, tdl_push
 from .preview import pv_ahead, pv_predict, pv_push, pv_ready
 from .training import training_exhausted, training_take
 
@@ -146,10 +146,10 @@ def controller_step(fa, pv, marks, pvbuf, xbuf, xst, abuf, ast, fbuf, fst, fifo_
     e_s = f.e_s
     drive = 0.0
     if stage & STAGE_DRIVE:
-        p = int(fst[0])
+        p = tdl_pos(fst)
         if adapt:
-            nlms_apply(w, fbuf[p:p + n_c], e_s, fst[1], alpha, gamma, min_den)
-        p = int(ast[0]) if split else int(xst[0])
+            nlms_apply(w, fbuf[p:p + n_c], e_s, tdl_energy(fst), alpha, gamma, min_den)
+        p = tdl_pos(ast) if split else tdl_pos(xst)
         drive = dot(abuf[p:p + n_c] if split else xbuf[p:p + n_c], w)
         if bias:
             xf_dc = f.xf_dc
@@ -227,7 +227,7 @@ PHASES = ("identify", "open_loop", "control", "idle")
 PH_IDENTIFY, PH_OPEN_LOOP, PH_CONTROL, PH_IDLE = 0.0, 1.0, 2.0, 3.0
 PHASE_CODES = {p: float(i) for i, p in enumerate(PHASES)}
 #: What :func:`controller_fast` did: declined (nothing changed), the whole sample, or all but
-#: the guard's action (its R_* code is for :meth:`InverseController._guard_action`).
+#: the guard's action (its R_* code is for :meth:`InverseController.apply_guard_code`).
 CTRL_DECLINED, CTRL_DONE, CTRL_GUARD = 0, 1, 2
 
 
@@ -326,7 +326,7 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     training. A model copy falling due and the guard's
     fallback snapshot are taken here as the Python step takes them. Else it runs the whole
     sample (prologue, :func:`controller_sample_packed`, counters) and returns CTRL_DONE, or
-    CTRL_GUARD when the guard reported an action (:meth:`InverseController._guard_action`
+    CTRL_GUARD when the guard reported an action (:meth:`InverseController.apply_guard_code`
     records it). Returns (status, drive_nm, command_nm, system_error_nm, PH_* code, R_* code,
     weight norm).
     """

@@ -264,7 +264,7 @@ class DivergenceGuard:
 
     @property
     def _s(self):
-        """The state record over ``gs`` (which the owner may rebind to a view of its buffer)."""
+        """Return the state record over ``gs`` (the owner may rebind it to its buffer)."""
         return GUARD_STATE.record(self.gs)
 
     def set_fallbacks(self, good: list) -> None:

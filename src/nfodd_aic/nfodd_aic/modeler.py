@@ -38,11 +38,13 @@ import numpy as np
 from nfodd_common import constants as C
 from nfodd_common.constants import (AIC_UNIT_NM, MODEL_COPY_PERIOD_SAMPLES, MODEL_TAPS,
                                     NLMS_ALPHA, NLMS_GAMMA)
-from nfodd_common.kernels import dot, njit, pack_arrays, packed_field, view1, view2
+from nfodd_common.kernels import dot, njit, view1, view2
 from nfodd_common.params import param
+from nfodd_common.state import StateLayout, array_slots, as_record, pack_named, record_view, \
+    state_field
 
 from . import guard as G
-from .nlms import NlmsFilter, TapDelayLine, nlms_apply, tdl_push
+from .nlms import NlmsFilter, TapDelayLine, nlms_apply, tdl_energy, tdl_push
 
 
 @dataclass
@@ -90,35 +92,42 @@ class ModelerConfig:
         1, 10000000)
 
 
+#: A DC blocker's state (:func:`dc_block`).
+DC_BLOCKER = StateLayout("DC blocker", {
+    "r": "pole (r < 0: off, y = x)", "x1": "x(k-1)", "y1": "y(k-1)"})
+_HP = DC_BLOCKER.dtype
+
+
 @njit
 def dc_block(hp, x):
-    """y(k) = x(k) - x(k-1) + r y(k-1); ``hp`` = (r, x1, y1) in place; r < 0: off (y = x)."""
-    if hp[0] < 0.0:
+    """y(k) = x(k) - x(k-1) + r y(k-1); ``hp`` (:data:`DC_BLOCKER`) in place."""
+    b = as_record(hp, _HP)
+    if b.r < 0.0:
         return x
-    y = x - hp[1] + hp[0] * hp[2]
-    hp[1] = x
-    hp[2] = y
+    y = x - b.x1 + b.r * b.y1
+    b.x1 = x
+    b.y1 = y
     return y
 
 
 @njit
-def modeler_step(hp, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den):
+def modeler_step(hp_u, hp_d, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den):
     """
     One sample of P_hat (:meth:`AdaptiveModeler.step` before its guard); returns e(k) in um.
 
-    ``hp`` rows: the DC blockers of u and d (:func:`dc_block`); ``buf``/``st``: the drive's
-    tap-delay line (:func:`tdl_push`); ``w``: the weights, adapted in place if ``adapt``.
-    An invalid sample bridges d by the prediction (e = 0, no adaptation).
+    ``hp_u`` / ``hp_d``: the DC blockers of u and d (:func:`dc_block`); ``buf``/``st``: the
+    drive's tap-delay line (:func:`tdl_push`); ``w``: the weights, adapted in place if
+    ``adapt``. An invalid sample bridges d by the prediction (e = 0, no adaptation).
     """
-    p = tdl_push(buf, st, dc_block(hp[0], u_um))
+    p = tdl_push(buf, st, dc_block(hp_u, u_um))
     X = buf[p:p + w.size]
     if not valid:
-        hp[1, 2] = dot(X, w)
+        as_record(hp_d, _HP).y1 = dot(X, w)
         return 0.0
-    d = dc_block(hp[1], d_um)
+    d = dc_block(hp_d, d_um)
     e = d - dot(X, w)
     if adapt:
-        nlms_apply(w, X, e, st[1], alpha, gamma, min_den)
+        nlms_apply(w, X, e, tdl_energy(st), alpha, gamma, min_den)
     return e
 
 
@@ -131,9 +140,10 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
     state and parameters). Adapts only while ``adapting`` and the guard is ok; a valid sample
     is watched by the guard. Returns (e(k) in um, the guard's R_* code, the weight norm).
     """
-    hp, buf, st, w = view2(A, 0), view1(A, 1), view1(A, 2), view1(A, 3)
-    gs, gp = view1(A, 4), view1(A, 5)
-    e = modeler_step(hp, buf, st, w, u_um, d_um, valid,
+    w = view1(A, MODELER.w)
+    gs, gp = view1(A, MODELER.gs), view1(A, MODELER.gp)
+    e = modeler_step(view1(A, MODELER.hp_u), view1(A, MODELER.hp_d), view1(A, MODELER.tbuf),
+                     view1(A, MODELER.tst), w, u_um, d_um, valid,
                      valid and adapting and G.guard_code(gs) == 0.0, alpha, gamma, min_den)
     if not valid:
         return e, G.R_NONE, 0.0
@@ -141,18 +151,28 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
     return e, G.guard_step(gs, gp, k, wn, e, False), wn
 
 
-#: Layout of the modeler's packed counters: the last sample, the held samples still to come
-#: after a supervisor override, the held and the invalid samples so far, whether it adapts and
-#: the last modelling error (nm), and the guard's fallback snapshots kept in the buffer (A_GOOD):
-#: how many (0 ... 2) and the sample of each, oldest first.
-(M_K, M_HOLD_LEFT, M_HELD, M_INVALID, M_ADAPTING, M_LAST_E, M_GOOD_N, M_GOOD_K0,
- M_GOOD_K1) = range(9)
-#: Index of the guard's two fallback snapshots (rows, oldest first) in the modeler's buffer.
-A_GOOD = 8
-#: Layout of the modeler's packed constants (its buffer's last array).
-(MK_ALPHA, MK_GAMMA, MK_MIN_DEN, MK_TAPS, MK_COPY_PERIOD) = range(5)
+#: The arrays of the modeler's packed buffer (:meth:`AdaptiveModeler.reset`): the DC blockers
+#: of u and d, the drive's tap-delay line (buffer, state), the weights, the guard's state and
+#: parameters, the counters (MODELER_STATE), the constants (MODELER_CONST) and the guard's two
+#: fallback snapshots (rows, oldest first).
+MODELER = array_slots("ModelerArrays", "hp_u", "hp_d", "tbuf", "tst", "w", "gs", "gp", "m",
+                      "kc", "good")
+#: The modeler's counters.
+MODELER_STATE = StateLayout("modeler state", {
+    "k": "the last sample", "hold_left": "held samples still to come after a supervisor override",
+    "held": "held samples so far", "invalid": "invalid samples so far",
+    "adapting": "1: P_hat adapts (while its guard is ok)",
+    "last_e": "the last modelling error (nm)",
+    "good_n": "fallback snapshots kept (0 ... 2)",
+    ("good_k", 2): "the sample of each fallback snapshot, oldest first"})
+_M = MODELER_STATE.dtype
+#: The modeler's constants.
+MODELER_CONST = StateLayout("modeler constants", {
+    "alpha": "model_alpha", "gamma": "model_gamma", "min_den": "NLMS minimum denominator",
+    "taps": "model_taps", "copy_period": "copy_period_samples"})
+_MK = MODELER_CONST.dtype
 #: Bits of the ``flags`` argument of :func:`modeler_sample`.
-(MF_VALID, MF_OVERRIDDEN, MF_ADAPTING) = (1, 2, 4)
+MF_VALID, MF_OVERRIDDEN, MF_ADAPTING = 1, 2, 4
 
 
 @njit
@@ -161,29 +181,29 @@ def modeler_sample(A, u_um, d_um, flags):
     Run one sample of :meth:`AdaptiveModeler.step` (``A``: its packed buffer).
 
     ``flags``: the MF_* bits (valid, overridden, adapting); the NLMS constants, the taps and
-    the copy period are the buffer's packed constants (MK_*): few arguments, each costs its
+    the copy period are the buffer's constants (MODELER_CONST): few arguments, each costs its
     conversion on every call.
 
     The bridging of supervisor-held samples (``overridden``: this sample and the ``taps``
     after the override ends) and the counters, then :func:`modeler_guarded`. Returns (e(k) in
     um, the guard's R_* code, the weight norm, k, whether a weight snapshot is due after k).
     """
-    kc = view1(A, 7)
-    alpha, gamma, min_den = kc[MK_ALPHA], kc[MK_GAMMA], kc[MK_MIN_DEN]
-    taps, copy_period = int(kc[MK_TAPS]), int(kc[MK_COPY_PERIOD])
+    kc = record_view(A, MODELER.kc, _MK)
+    alpha, gamma, min_den = kc.alpha, kc.gamma, kc.min_den
+    taps, copy_period = int(kc.taps), int(kc.copy_period)
     valid, overridden = (flags & MF_VALID) != 0, (flags & MF_OVERRIDDEN) != 0
     adapting = (flags & MF_ADAPTING) != 0
-    M = view1(A, 6)
-    k = int(M[M_K]) + 1
-    M[M_K] = k
+    m = record_view(A, MODELER.m, _M)
+    k = int(m.k) + 1
+    m.k = k
     if overridden:
-        M[M_HOLD_LEFT] = taps + 1
-    if M[M_HOLD_LEFT] != 0.0:
-        M[M_HOLD_LEFT] -= 1.0
-        M[M_HELD] += 1.0
+        m.hold_left = taps + 1
+    if m.hold_left != 0.0:
+        m.hold_left -= 1.0
+        m.held += 1.0
         valid = False
     elif not valid:
-        M[M_INVALID] += 1.0
+        m.invalid += 1.0
     e, code, wn = modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den)
     return e, code, wn, k, (k + 1) % copy_period == 0
 
@@ -193,31 +213,32 @@ def modeler_fast(A, drive_nm, slider_meas_nm, flags):
     """
     Compute sample k of :meth:`AdaptiveModeler.step` (all of it but the guard's Python part).
 
-    ``flags``: MF_VALID / MF_OVERRIDDEN (the adapting bit is the buffer's, M_ADAPTING).
-    The guard's fallback snapshot (R_SNAP) is kept here, in the buffer (A_GOOD, as
+    ``flags``: MF_VALID / MF_OVERRIDDEN (the adapting bit is the counters' ``adapting``).
+    The guard's fallback snapshot (R_SNAP) is kept here, in the buffer (``good``, as
     :meth:`DivergenceGuard.handle` keeps it: the last two, oldest first). Returns (e(k) in nm,
     the guard's R_* code, the weight norm, k, whether a weight snapshot is due after k); a
-    code (a guard action) or a snapshot is the owner's to handle (:meth:`_after`).
+    code (a guard action) or a snapshot is the owner's to handle
+    (:meth:`AdaptiveModeler.finish_sample`).
     """
-    M = view1(A, 6)
-    if M[M_ADAPTING] != 0.0:
+    m = record_view(A, MODELER.m, _M)
+    if m.adapting != 0.0:
         flags |= MF_ADAPTING
     e, code, wn, k, snap = modeler_sample(A, drive_nm / AIC_UNIT_NM,
                                           slider_meas_nm / AIC_UNIT_NM, flags)
     if code == G.R_SNAP:
-        good = view2(A, A_GOOD)
-        w = view1(A, 3)
-        n = int(M[M_GOOD_N])
+        good = view2(A, MODELER.good)
+        w = view1(A, MODELER.w)
+        n = int(m.good_n)
         if n == 2:
             good[0, :] = good[1, :]
-            M[M_GOOD_K0] = M[M_GOOD_K1]
+            m.good_k[0] = m.good_k[1]
             n = 1
         good[n, :] = w
-        M[M_GOOD_K0 + n] = k
-        M[M_GOOD_N] = n + 1
+        m.good_k[n] = k
+        m.good_n = n + 1
         code = G.R_NONE
     e_nm = e * AIC_UNIT_NM
-    M[M_LAST_E] = e_nm
+    m.last_e = e_nm
     return e_nm, code, wn, k, snap
 
 
@@ -227,22 +248,24 @@ class _DcBlocker:
     __slots__ = ("hp",)
 
     def __init__(self, corner_hz: float, ts: float, hp: Optional[np.ndarray] = None):
-        #: packed (r, x1, y1) of :func:`dc_block` (r = -1: off)
-        self.hp = np.zeros(3) if hp is None else hp
-        self.hp[:] = (float(np.exp(-2.0 * np.pi * corner_hz * ts)) if corner_hz > 0 else -1.0,
-                      0.0, 0.0)
+        #: the state of :func:`dc_block` (DC_BLOCKER; r = -1: off)
+        self.hp = DC_BLOCKER.zeros() if hp is None else hp
+        self.hp[:] = 0.0
+        DC_BLOCKER.record(self.hp)["r"] = (float(np.exp(-2.0 * np.pi * corner_hz * ts))
+                                           if corner_hz > 0 else -1.0)
 
     @property
     def r(self) -> Optional[float]:
-        return float(self.hp[0]) if self.hp[0] >= 0.0 else None
+        r = float(DC_BLOCKER.record(self.hp)["r"])
+        return r if r >= 0.0 else None
 
     @property
     def y1(self) -> float:
-        return float(self.hp[2])
+        return float(DC_BLOCKER.record(self.hp)["y1"])
 
     @y1.setter
     def y1(self, value: float) -> None:
-        self.hp[2] = value
+        DC_BLOCKER.record(self.hp)["y1"] = value
 
     def __call__(self, x: float) -> float:
         return dc_block(self.hp, float(x))
@@ -251,12 +274,12 @@ class _DcBlocker:
 class AdaptiveModeler:
     """P_hat(z): ``step(drive_nm, slider_meas_nm) -> model_error_nm`` once per sample."""
 
-    k = packed_field("_M", M_K, int, doc="index of the last sample processed")
-    _hold_left = packed_field("_M", M_HOLD_LEFT, int)
-    held_samples = packed_field("_M", M_HELD, int)
-    invalid_samples = packed_field("_M", M_INVALID, int)
-    adapting = packed_field("_M", M_ADAPTING, bool, doc="P_hat adapts (while its guard is ok)")
-    last_error_nm = packed_field("_M", M_LAST_E, float, doc="e(k) of the last sample (nm)")
+    k = state_field("_m", "k", int, doc="index of the last sample processed")
+    _hold_left = state_field("_m", "hold_left", int)
+    held_samples = state_field("_m", "held", int)
+    invalid_samples = state_field("_m", "invalid", int)
+    adapting = state_field("_m", "adapting", bool, doc="P_hat adapts (while its guard is ok)")
+    last_error_nm = state_field("_m", "last_e", float, doc="e(k) of the last sample (nm)")
 
     def __init__(self, config: Optional[ModelerConfig] = None, ts: float = 1.0e-4):
         self.config = config or ModelerConfig()
@@ -268,11 +291,11 @@ class AdaptiveModeler:
         c = self.config
         self.filter = NlmsFilter(c.model_taps, c.model_alpha, c.model_gamma)
         self._tdl = TapDelayLine(c.model_taps)
-        self._hp = np.zeros((2, 3))
-        self._hp_u = _DcBlocker(c.dc_block_hz, self._ts, self._hp[0])
-        self._hp_d = _DcBlocker(c.dc_block_hz, self._ts, self._hp[1])
+        self._hp_u = _DcBlocker(c.dc_block_hz, self._ts)
+        self._hp_d = _DcBlocker(c.dc_block_hz, self._ts)
         self._kargs = None  # set below, with the guard's packed arrays
-        self._M = np.zeros(M_GOOD_K1 + 1)  # packed counters (M_*), a view of the buffer below
+        self._M = MODELER_STATE.zeros()  # the counters, a view of the buffer below
+        self._m = MODELER_STATE.record(self._M)
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
@@ -293,14 +316,19 @@ class AdaptiveModeler:
             self.guard.events = old.events
         # the kernel's arrays in one buffer (kernels.pack_arrays); the attributes are views
         g, f = self.guard, self.filter
-        A, v = pack_arrays([self._hp, self._tdl.buf, self._tdl.st, self.filter.w, g.gs, g.gp,
-                            self._M, np.array([f.alpha, f.gamma, f.min_denominator,
-                                               c.model_taps, c.copy_period_samples]),
-                            np.zeros((2, c.model_taps))])
-        self._hp, tb, ts_, w, g.gs, g.gp, self._M, _, self._good = v
-        self.filter.rebind(w)
-        self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
-        self._tdl.rebind(tb, ts_)
+        kc = MODELER_CONST.zeros()
+        kr = MODELER_CONST.record(kc)
+        kr["alpha"], kr["gamma"], kr["min_den"] = f.alpha, f.gamma, f.min_denominator
+        kr["taps"], kr["copy_period"] = c.model_taps, c.copy_period_samples
+        A, v = pack_named(MODELER, dict(
+            hp_u=self._hp_u.hp, hp_d=self._hp_d.hp, tbuf=self._tdl.buf, tst=self._tdl.st,
+            w=self.filter.w, gs=g.gs, gp=g.gp, m=self._M, kc=kc,
+            good=np.zeros((2, c.model_taps))))
+        g.gs, g.gp, self._M, self._good = v["gs"], v["gp"], v["m"], v["good"]
+        self._m = MODELER_STATE.record(self._M)
+        self.filter.rebind(v["w"])
+        self._hp_u.hp, self._hp_d.hp = v["hp_u"], v["hp_d"]
+        self._tdl.rebind(v["tbuf"], v["tst"])
         self._kargs = (A,)
 
     def reset_model(self) -> None:
@@ -342,16 +370,22 @@ class AdaptiveModeler:
             self._kargs[0], float(drive_nm), float(slider_meas_nm),
             (MF_VALID if valid else 0) | (MF_OVERRIDDEN if drive_overridden else 0))
         if code or snap:
-            self._after(code, k, wn, snap)
+            self.finish_sample(code, k, wn, snap)
         return e_nm
 
-    def _after(self, code: int, k: int, wn: float, snap: bool) -> None:
+    @property
+    def packed(self) -> np.ndarray:
+        """Return the packed buffer :func:`modeler_fast` steps (the attributes are its views)."""
+        return self._kargs[0]
+
+    def finish_sample(self, code: int, k: int, wn: float, snap: bool) -> None:
         """Run the Python part of sample k after :func:`modeler_fast` (guard action, snapshot)."""
         if code:
             guard = self.guard
             # the fallback snapshots modeler_fast kept, as the guard keeps them (oldest first)
-            guard.set_fallbacks([(int(self._M[M_GOOD_K0 + i]), self._good[i].copy())
-                                 for i in range(int(self._M[M_GOOD_N]))])
+            m = self._m
+            guard.set_fallbacks([(int(m["good_k"][i]), self._good[i].copy())
+                                 for i in range(int(m["good_n"]))])
             ev = guard.handle(code, k, wn, self._weights_copy)
             if ev is not None and ev.action == G.FREEZE:
                 good = guard.last_good()

@@ -56,6 +56,7 @@ import numpy as np
 from nfodd_common.constants import MODEL_TAPS, NLMS_ALPHA, NLMS_GAMMA
 from nfodd_common.kernels import axpy, dot, njit
 from nfodd_common.params import param
+from nfodd_common.state import StateLayout, as_record
 
 
 @dataclass
@@ -79,31 +80,52 @@ class LmsConfig:
         0.0, 1.0e12)
 
 
+#: A tap-delay line's state ``st`` (:func:`tdl_push`).
+TDL_STATE = StateLayout("tap-delay line", {
+    "pos": "write position p: the regressor is buf[p:p + N]",
+    "energy": "X^T X, maintained incrementally", "count": "pushes since the last reset",
+    "every": "pushes between two exact recomputations of the energy"})
+_TDL = TDL_STATE.dtype
+
+
 @njit
 def tdl_push(buf, st, x):
     """
     Shift x(k) into the doubled circular buffer ``buf`` (2N); returns the write position p.
 
-    ``st`` = (p, energy, count, recompute_every), updated in place; the regressor X(k) is
-    ``buf[p:p + N]``. See :class:`TapDelayLine`.
+    ``st`` (:data:`TDL_STATE`) is updated in place; the regressor X(k) is ``buf[p:p + N]``.
+    See :class:`TapDelayLine`.
     """
+    t = as_record(st, _TDL)
     n = buf.size // 2
-    p = int(st[0]) - 1
+    p = int(t.pos) - 1
     if p < 0:
         p = n - 1
     dropped = buf[p]  # x(k-N) lives where x(k) goes
     buf[p] = x
     buf[p + n] = x
-    st[0] = p
-    count = st[2] + 1.0
-    st[2] = count
-    if count % st[3] == 0.0:
+    t.pos = p
+    count = t.count + 1.0
+    t.count = count
+    if count % t.every == 0.0:
         view = buf[p:p + n]
-        st[1] = dot(view, view)
+        t.energy = dot(view, view)
     else:
-        e = st[1] + (x * x - dropped * dropped)
-        st[1] = e if e > 0.0 else 0.0
+        e = t.energy + (x * x - dropped * dropped)
+        t.energy = e if e > 0.0 else 0.0
     return p
+
+
+@njit
+def tdl_pos(st):
+    """Return the write position p of a tap-delay line (its regressor is buf[p:p + N])."""
+    return int(as_record(st, _TDL).pos)
+
+
+@njit
+def tdl_energy(st):
+    """Return the regressor's energy X^T X of a tap-delay line."""
+    return as_record(st, _TDL).energy
 
 
 class TapDelayLine:
@@ -126,8 +148,9 @@ class TapDelayLine:
             raise ValueError("n_taps must be >= 1")
         self.n_taps = int(n_taps)
         self.buf = np.zeros(2 * self.n_taps)
-        self.st = np.zeros(4)
-        self.st[3] = int(recompute_every) if recompute_every else 64 * self.n_taps
+        self.st = TDL_STATE.zeros()
+        TDL_STATE.record(self.st)["every"] = (int(recompute_every) if recompute_every
+                                              else 64 * self.n_taps)
         # Precomputed views (one per write position) so regressor access allocates nothing.
         self._views = [self.buf[p:p + self.n_taps] for p in range(self.n_taps)]
         self.reset()
@@ -140,7 +163,8 @@ class TapDelayLine:
     def reset(self) -> None:
         """All past samples zero (the filter's initial state, x(k<0) = 0)."""
         self.buf[:] = 0.0
-        self.st[:3] = 0.0
+        t = TDL_STATE.record(self.st)
+        t["pos"] = t["energy"] = t["count"] = 0.0
 
     def push(self, x: float) -> np.ndarray:
         """Shift in x(k); returns the regressor X(k) (a view, valid until the next push)."""
@@ -149,21 +173,21 @@ class TapDelayLine:
     @property
     def regressor(self) -> np.ndarray:
         """X(k), newest sample first (a view into the buffer; copy it to keep it)."""
-        return self._views[int(self.st[0])]
+        return self._views[tdl_pos(self.st)]
 
     @property
     def energy(self) -> float:
         """X(k)^T X(k), maintained incrementally."""
-        return float(self.st[1])
+        return float(TDL_STATE.record(self.st)["energy"])
 
     @property
     def count(self) -> int:
         """Return the number of samples pushed since the last reset."""
-        return int(self.st[2])
+        return int(TDL_STATE.record(self.st)["count"])
 
     @property
     def _recompute_every(self) -> int:
-        return int(self.st[3])
+        return int(TDL_STATE.record(self.st)["every"])
 
 
 def regressor_matrix(x, n_taps: int) -> np.ndarray:

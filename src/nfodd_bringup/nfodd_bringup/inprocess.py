@@ -39,8 +39,8 @@ from nfodd_aic import guard as G
 from nfodd_aic.controller import ControllerConfig, InverseController
 from nfodd_aic.controller_kernels import CTRL, CTRL_DECLINED, CTRL_GUARD, controller_fast, \
     controller_queue
-from nfodd_aic.modeler import (MF_OVERRIDDEN, MF_VALID, AdaptiveModeler, ModelerConfig,
-                               modeler_fast)
+from nfodd_aic.modeler import (MF_OVERRIDDEN, MF_VALID, MODELER, AdaptiveModeler,
+                               ModelerConfig, modeler_fast)
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_common.kernels import njit, view1
@@ -104,7 +104,7 @@ class RunResult:
 
 #: Where :func:`run_block` stopped in sample k: the stage Python finishes it from. The whole
 #: sample; the plant's supervisor half (:meth:`PlantSim.finish_step`); the sensors on; the
-#: modeler's guard / snapshot part (``AdaptiveModeler._after``) on; the controller; the
+#: modeler's guard / snapshot part (``AdaptiveModeler.finish_sample``) on; the controller; the
 #: controller's guard action; or no sample (the block's end).
 AT_PLANT, AT_PLANT_HALF, AT_LDV, AT_MODELER_AFTER, AT_CTRL, AT_CTRL_GUARD = 0, 1, 2, 3, 4, 5
 AT_END = 6
@@ -226,7 +226,7 @@ def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw
     x.e = e
     if snap and mcode == 0:
         # the weight snapshot after sample k: to the controller's queue and the run's record
-        mw = view1(mA, 3)
+        mw = view1(mA, MODELER.w)
         if controller_queue(cA, mk, mw):
             i = int(snaps[0])
             snaps[0] = i + 1
@@ -319,7 +319,7 @@ def run_inprocess(scn: Scenario,
 
     def modeler_after(k: int) -> None:
         """Run the modeler's Python part of sample k (run_block stopped at AT_MODELER_AFTER)."""
-        modeler._after(int(x["mcode"]), int(x["mk"]), float(x["mwn"]), bool(x["snap"]))
+        modeler.finish_sample(int(x["mcode"]), int(x["mk"]), float(x["mwn"]), bool(x["snap"]))
         snapshot(k)
 
     def plant_part(k: int, at: int):
@@ -360,7 +360,7 @@ def run_inprocess(scn: Scenario,
         else:
             e = float(x["e"])
         if at == AT_CTRL_GUARD:
-            ctrl._guard_action(k, int(x["ccode"]), float(x["cwn"]), None)
+            ctrl.apply_guard_code(k, int(x["ccode"]), float(x["cwn"]))
             return
         drive, cmd, es, _ = ctrl_step(k, dm, sm, idx, v, over)
         ring[k % L] = drive
@@ -376,14 +376,14 @@ def run_inprocess(scn: Scenario,
                     _, _, name, v = todo.pop(0)
                     _apply_command(ctrl, k, name, v, events, modeler)
                 next_cmd = todo[0][0] if todo else n
-            if per_sample or ctrl._kargs is None:
+            if per_sample or ctrl.packed is None:
                 at = AT_PLANT
             else:
                 # up to the next command, progress mark (sample k1 - 1) or MAX_BLOCK samples
                 k1 = min(next_cmd, n, k + MAX_BLOCK)
                 if progress is not None:
                     k1 = min(k1, -(-k // every) * every + 1)
-                mA, cA = modeler._kargs[0], ctrl._kargs[0]
+                mA, cA = modeler.packed, ctrl.packed
                 start = AT_PLANT
                 while True:
                     k, at = run_block(pA, sup.quiet_ok, float(sup.code), dA,
