@@ -94,7 +94,7 @@ def main() -> int:
     g.observe_error(0.1)
     g.step(0, 0.5, 0.1, False)
     Supervisor().step(0, 0.0, 1000.0, False)
-    model_copy_collapsed(np.ones(4), np.zeros(4), 0.5)  # the Python step's model-copy check
+    model_copy_collapsed(np.ones(4), np.zeros(4), 0.5)  # the model-copy check on its own
     pv = RevolutionPreview(2)
     for k in range(30):
         pv.push(k, 1.0, k % 10 == 0)

@@ -58,12 +58,10 @@ from . import guard as G
 from .controller_config import (ControllerConfig, HARMONIC_GAIN_ESTIMATES, MODES, first_sample_at,
                                 setpoint_schedule_samples)
 from .controller_kernels import (CTRL, CTRL_CONST, CTRL_DECLINED, CTRL_GUARD, CTRL_SCALARS,
-                                 CTRL_STATE, DISK_BAD, FL_ADAPT, FL_CONTROL, FL_DRIVES, FL_INDEX,
-                                 FL_RAMPING, FL_WATCH, GOOD_THIS, PENDING_MAX, PHASE_CODES,
-                                 PHASES, Q_NONE, SLIDER_BAD, STAGE_COMMAND, STAGE_DRIVE,
-                                 controller_fast, controller_sample_packed,
-                                 controller_step_packed, model_copy_collapsed, push_good,
-                                 setpoint_ramp)
+                                 CTRL_STATE, GOOD_THIS, NEED_DROPOUT, NEED_PHASE, NEED_REFUSE_COPY,
+                                 NEED_TRAINING, PENDING_MAX, PHASE_CODES, PHASES, Q_NONE,
+                                 controller_fast, controller_queue, controller_refuse_copy,
+                                 controller_resume, push_good)
 from .harmonic import HARMONIC_CHANNEL, HARMONIC_WEIGHTS, set_harmonic_gains
 from .nlms import NlmsFilter, TapDelayLine
 from .preview import RevolutionPreview
@@ -74,9 +72,9 @@ class InverseController:
     """
     C_hat(z) with its filtered-x training; ``step`` once per sample.
 
-    A sample is one compiled call (:func:`controller_fast`) when it is a common one; the rest
-    (invalid or held samples, model copies, phase edges, guard snapshots and actions) runs the
-    Python step below on the same packed state.
+    Every sample is the compiled :func:`controller_fast` on the packed state; Python does only
+    what is not per-sample, when the kernel asks for it: the phase's span, a training block, a
+    guard event and its action, a refused model copy, the harmonic gains of a new model copy.
     """
 
     k = state_field("_q", "k", int, doc="index of the last sample processed")
@@ -151,7 +149,6 @@ class InverseController:
         self._q = CTRL_STATE.record(self._P)
         self._q["last_drive"] = keep
         self._q["next_due"] = Q_NONE
-        self._q["fast_ok"] = c.training_kind == "noise"
         self._q["hyst"] = c.mode == "hysteresis"
         self._q["amp"] = c.hysteresis_amplitude_nm
         self._q["freq"] = c.hysteresis_frequency_hz
@@ -194,7 +191,6 @@ class InverseController:
         self._hold_left = 0
         self._ph_lo = self._ph_hi = 0  # the phase's span (_phase_span): none yet
         self._ph_val = "idle"
-        self._ph_forced = self._ph_enabled = None
 
     def reset_controller(self) -> None:
         """Forget C_hat (weights to zero) and its filtered-x history."""
@@ -333,34 +329,12 @@ class InverseController:
         (a fixed, deterministic schedule). A model shorter than ``MODEL_TAPS`` (the modeler's
         ``model_taps``) is the same FIR with zero tail taps.
         """
-        q = self._q
-        n = int(q["pend_n"])
-        if n == PENDING_MAX:
+        if self._kargs is None:
+            self._kargs = self._kernel_args()
+        w = np.ascontiguousarray(weights_um, dtype=float)
+        if not controller_queue(self._kargs[0], int(sample_index), w):
             raise RuntimeError(f"inverse controller: more than {PENDING_MAX} model copies queued "
                                "(the modeler's snapshots are not being taken)")
-        slot = (int(q["pend_head"]) + n) % PENDING_MAX
-        n_w = C.MODEL_TAPS
-        w = np.asarray(weights_um, dtype=float)
-        self._pend_w[slot * n_w:slot * n_w + w.size] = w
-        self._pend_w[slot * n_w + w.size:(slot + 1) * n_w] = 0.0  # a shorter model: zero taps
-        self._pend_k[slot] = sample_index + C.MODEL_COPY_LATENCY_SAMPLES
-        q["pend_n"] = n + 1
-        q["next_due"] = self._pend_k[int(q["pend_head"])]
-
-    def _take_model_copy(self, k: int, w: np.ndarray) -> None:
-        """Use a new model copy, unless it collapsed during control (a reset model)."""
-        c = self.config
-        if (c.guard_enabled and c.guard_model_ratio > 0.0
-                and self.phase(k + c.drive_latency_samples) == "control"
-                and self.guard.state != G.OFF):
-            collapsed, old, new = model_copy_collapsed(self.model_copy, w, c.guard_model_ratio)
-            if collapsed:
-                self.freeze(f"model copy norm fell from {old:.4g} to {new:.4g} (model reset?): "
-                            "old copy kept, adaptation frozen")
-                return
-        self.model_copy[:] = w  # in place: the kernel's argument
-        self._f["model_sum"] = float(self.model_copy.sum())  # once per copy, not per sample
-        self._harm_stale = True
 
     def set_setpoint(self, height_nm: float) -> tuple[bool, str]:
         """Validate and apply a flying-height setpoint; the old one stays if refused."""
@@ -463,7 +437,6 @@ class InverseController:
             else:
                 hi = min(hi, b)
         self._ph_lo, self._ph_hi, self._ph_val = lo, hi, ph
-        self._ph_forced, self._ph_enabled = self.identification_forced, self.control_enabled
         return ph
 
     # ------------------------------------------------------------------ per sample
@@ -483,128 +456,44 @@ class InverseController:
         usual. Returns ``(drive_nm, command_nm, system_error_nm, phase)``: ``drive_nm`` is for
         sample k + L; command and system error are the values of sample k.
         """
-        if self._kargs is not None:
-            st, drive, x_nm, es_nm, ph, code, wn = controller_fast(
-                self._kargs[0], int(k), float(disk_meas_nm), float(slider_meas_nm),
-                float(spindle_index), int(validity), bool(drive_overridden))
-            if st != CTRL_DECLINED:
-                if st == CTRL_GUARD:
-                    self.apply_guard_code(k, code, wn, None)
-                return drive, x_nm, es_nm, PHASES[int(ph)]
-        return self._python_step(k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
-                                 drive_overridden)
-
-    def _python_step(self, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
-                     drive_overridden) -> tuple:
-        """Run a sample :func:`controller_fast` declines (the reference of its compiled path)."""
-        c = self.config
-        self.k = k
-        unit = C.AIC_UNIT_NM
-        valid = True
-        held = False
-        if drive_overridden:
-            self._hold_left = C.MODEL_TAPS + 1
-        if self._hold_left:
-            # the supervisor drove the head (e.g. parked, the slider LDV out of range): these
-            # samples are not the controller's loop and no LDV dropout episode either
-            self._hold_left -= 1
-            self.held_samples += 1
-            held = True
-            self._invalid_run = 0
-        if validity:
-            valid = False
-            if not held:
-                self._invalid_run += 1
-            self.invalid_samples += 1
-            if validity & DISK_BAD:
-                disk_meas_nm = (self._preview.predict(k) if self._preview.ready
-                                else self._last_disk_nm)
-            if validity & SLIDER_BAD:
-                slider_meas_nm = self._last_slider_nm
-            if self._invalid_run == c.dropout_limit_samples + 1 and self.guard.state != G.OFF:
-                self.guard.force(k, G.DISABLE, f"LDV invalid for {self._invalid_run} samples "
-                                 f"(mask {int(validity)}): AIC off, drive ramps to 0")
-                self._ramping = True
-        else:
-            self._invalid_run = 0
-            self._last_disk_nm = disk_meas_nm
-            self._last_slider_nm = slider_meas_nm
-            fh = slider_meas_nm - disk_meas_nm
-            self._fh_avg += (fh - self._fh_avg) * 0.01  # ~10 ms average of the gap (tracking)
-        watch = valid and not held  # adapt and guard on this sample
-        q = self._q
-        while q["pend_n"] > 0 and self._pend_k[int(q["pend_head"])] <= k:
-            head = int(q["pend_head"])
-            w = self._pend_w[head * C.MODEL_TAPS:(head + 1) * C.MODEL_TAPS].copy()
-            q["pend_head"] = head = (head + 1) % PENDING_MAX
-            q["pend_n"] -= 1
-            q["next_due"] = self._pend_k[head] if q["pend_n"] > 0 else Q_NONE
-            self._take_model_copy(k, w)
-
-        # 1. command x(k) (um), as a slowly varying part x_dc and the variation x_ac
-        hyst = c.mode == "hysteresis"
-        x_ac = gap = 0.0
-        if hyst:
-            x_ac = c.hysteresis_amplitude_nm * math.sin(
-                2.0 * math.pi * c.hysteresis_frequency_hz
-                * (k + c.reference_delay_samples) * C.SAMPLE_PERIOD_S) / unit
-        elif c.mode == "tracking":
-            if self._tracking_gap_nm is None and k * C.SAMPLE_PERIOD_S >= c.control_start_s:
-                self._tracking_gap_nm = self._fh_avg
-            gap = self._tracking_gap_nm if self._tracking_gap_nm is not None else self._fh_avg
-        else:
-            gap = None  # the setpoint's ramp, below (after the fallback snapshot)
-        j = k + c.drive_latency_samples
-        if (self._ph_lo <= j < self._ph_hi and self._ph_forced == self.identification_forced
-                and self._ph_enabled == self.control_enabled):
-            phase = self._ph_val
-        else:
-            phase = self._phase_span(j)
-        guard = self.guard
-        g_state = guard.code  # 0 ok, 1 frozen, 2 off
-        control = phase == "control"
-        drives = control and g_state != 2.0
-        # 3. (control) train C_hat on the system error (fig. 4), then drive with it
-        adapt = drives and watch and g_state == 0.0
-        # the fallback copy is taken before this sample's update
-        pre = self._snapshot() if adapt and guard.snapshot_due(k) else None
         if self._kargs is None:
             self._kargs = self._kernel_args()
-        if gap is None:
-            gap = setpoint_ramp(self._P)
-        # (hysteresis mode: a command without a constant part, the bench sine: no bias channel)
-        # one draw per sample, whatever the phase: the same sequence in every run
-        training = self._training.step()
-        if phase == "identify":
-            other = training
-        elif phase == "open_loop":
-            other = c.hysteresis_amplitude_nm * math.sin(
-                2.0 * math.pi * c.hysteresis_frequency_hz * j * C.SAMPLE_PERIOD_S)
-        else:
-            other = 0.0
         A = self._kargs[0]
-        stage = STAGE_COMMAND | STAGE_DRIVE if drives else STAGE_COMMAND
-        index = spindle_index > 0.5
-        if drives and c.harmonic_orders and self._harm_stale:
-            # a new model copy: its response at the harmonics, at the period of this sample
-            controller_step_packed(A, STAGE_COMMAND, k, float(disk_meas_nm),
-                                   float(slider_meas_nm), index, x_ac, float(gap), adapt)
-            if self._preview.ready:
-                self._harmonic_gains()
-            stage = STAGE_DRIVE
-        flags = (stage | (FL_ADAPT if adapt else 0) | (FL_CONTROL if control else 0)
-                 | (FL_DRIVES if drives else 0) | (FL_WATCH if watch else 0)
-                 | (FL_INDEX if index else 0) | (FL_RAMPING if self._ramping else 0))
-        drive, x, e_s, limited, self._ramping, code, wn = controller_sample_packed(
-            A, flags, k, float(disk_meas_nm), float(slider_meas_nm), x_ac, float(gap), other,
-            self.last_drive_nm)
-        if limited:
-            self.drive_limited_samples += 1
-        if code:
-            self.apply_guard_code(k, code, wn, pre)
-        self.last_drive_nm = drive
-        self.last_system_error_nm = e_s * unit
-        return drive, x * unit, e_s * unit, phase
+        q = self._q
+        while True:
+            if q["resume"]:
+                # NEED_HARMONIC: a new model copy's response at the harmonics, at this
+                # sample's period (the command part of the sample ran), then the drive part
+                if self._preview.ready:
+                    self._harmonic_gains()
+                st, drive, x_nm, es_nm, ph, code, wn = controller_resume(A, int(k))
+            else:
+                st, drive, x_nm, es_nm, ph, code, wn = controller_fast(
+                    A, int(k), float(disk_meas_nm), float(slider_meas_nm),
+                    float(spindle_index), int(validity), bool(drive_overridden))
+            if st != CTRL_DECLINED:
+                break
+            self._act_on(int(code), int(k), int(validity))
+        if st == CTRL_GUARD:
+            self.apply_guard_code(k, code, wn)
+        return drive, x_nm, es_nm, PHASES[int(ph)]
+
+    def _act_on(self, need: int, k: int, validity: int) -> None:
+        """Take the action a sample :func:`controller_fast` declined needs (its NEED_* code)."""
+        if need == NEED_PHASE:
+            self._phase_span(k + self.config.drive_latency_samples)
+        elif need == NEED_TRAINING:
+            self._training.refill()
+        elif need == NEED_DROPOUT:
+            n = int(self._q["invalid_run"]) + 1
+            self.guard.force(k, G.DISABLE, f"LDV invalid for {n} samples (mask {validity}): "
+                             "AIC off, drive ramps to 0")
+            self._ramping = True
+        elif need == NEED_REFUSE_COPY:
+            old, new = controller_refuse_copy(self._kargs[0])
+            if self.guard.state == G.OK:
+                self.guard.force(k, G.FREEZE, f"model copy norm fell from {old:.4g} to "
+                                 f"{new:.4g} (model reset?): old copy kept, adaptation frozen")
 
     @property
     def packed(self) -> Optional[np.ndarray]:

@@ -202,7 +202,6 @@ CTRL_STATE = StateLayout("controller state", {
     "last_drive": "the last drive (nm)",
     "last_es": "the last system error (nm)",
     "limited": "drive-limited samples",
-    "fast_ok": "1: the compiled sample may run (noise training)",
     "tracking": "1: tracking mode",
     "track_from": "first sample of control_start_s (the tracking gap is taken there)",
     "pend_head": "queued model copies' ring: head",
@@ -216,6 +215,13 @@ CTRL_STATE = StateLayout("controller state", {
     "drop_limit": "dropout_limit_samples",
     "gap": "flying-height gap the command uses now (nm; the setpoint's ramp)",
     "sp_rate": "setpoint ramp rate (nm per sample)",
+    "resume": "1: controller_resume finishes the sample (after NEED_HARMONIC)",
+    "r_flags": "controller_resume: the flags of the drive part",
+    "r_disk": "controller_resume: the disk measurement (nm)",
+    "r_slider": "controller_resume: the slider measurement (nm)",
+    "r_x_ac": "controller_resume: the command's variation input (um)",
+    "r_gap": "controller_resume: the command's gap (nm)",
+    "r_other": "controller_resume: the drive of another phase (nm)",
 })
 _Q = CTRL_STATE.dtype
 #: The row of ``good`` that holds this sample's snapshot, taken before its update (rows 0, 1:
@@ -226,9 +232,12 @@ Q_NONE = 1.0e18
 PHASES = ("identify", "open_loop", "control", "idle")
 PH_IDENTIFY, PH_OPEN_LOOP, PH_CONTROL, PH_IDLE = 0.0, 1.0, 2.0, 3.0
 PHASE_CODES = {p: float(i) for i, p in enumerate(PHASES)}
-#: What :func:`controller_fast` did: declined (nothing changed), the whole sample, or all but
-#: the guard's action (its R_* code is for :meth:`InverseController.apply_guard_code`).
+#: What :func:`controller_fast` did: declined (an action of the owner first, NEED_*), the whole
+#: sample, or all but the guard's action (its R_* code is for
+#: :meth:`InverseController.apply_guard_code`).
 CTRL_DECLINED, CTRL_DONE, CTRL_GUARD = 0, 1, 2
+#: The owner's actions a declined sample needs (see :func:`controller_fast`).
+NEED_PHASE, NEED_TRAINING, NEED_DROPOUT, NEED_REFUSE_COPY, NEED_HARMONIC = 1, 2, 3, 4, 5
 
 
 @njit
@@ -317,42 +326,41 @@ def controller_finish_packed(A, k, drive_um, e_s, control, drives, other_nm, pre
 @njit
 def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity, overridden):
     """
-    Run the common sample of :meth:`InverseController.step` compiled, or decline it untouched.
+    Run sample k of :meth:`InverseController.step` compiled: the one implementation of it.
 
-    Declines (CTRL_DECLINED, nothing changed) when the sample needs the Python step: a
-    supervisor override or the held samples after one, an LDV-invalid run reaching its limit,
-    a model copy the guard refuses (or two falling due at once), the edge of the phase's span,
-    the tracking gap being taken, stale harmonic gains, a training block to refill, or PRBS
-    training. A model copy falling due and the guard's
-    fallback snapshot are taken here as the Python step takes them. Else it runs the whole
-    sample (prologue, :func:`controller_sample_packed`, counters) and returns CTRL_DONE, or
-    CTRL_GUARD when the guard reported an action (:meth:`InverseController.apply_guard_code`
-    records it). Returns (status, drive_nm, command_nm, system_error_nm, PH_* code, R_* code,
-    weight norm).
+    Returns (status, drive_nm, command_nm, system_error_nm, PH_* code, code, weight norm).
+    CTRL_DONE: the whole sample ran; CTRL_GUARD: it ran and the guard reported an action (its
+    R_* ``code``: :meth:`InverseController.apply_guard_code` records it). CTRL_DECLINED: the
+    sample needs an action of the owner first (``code``: NEED_*) and nothing changed yet,
+    except NEED_HARMONIC: the command part ran and :func:`controller_resume` finishes the
+    sample once the harmonic gains are set. The owner's actions: the phase's span
+    (NEED_PHASE), a training block (NEED_TRAINING), the AIC off after an LDV-invalid run
+    (NEED_DROPOUT), a model copy the guard refuses (NEED_REFUSE_COPY).
     """
     Q = view1(A, CTRL.q)
     q = as_record(Q, _Q)
     kk = record_view(A, CTRL.kc, _K)
-    valid = validity == 0
-    if _declines(A, q, kk, k, valid, overridden):
-        return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, G.R_NONE, 0.0
+    need = _needs(A, q, kk, k, validity, overridden)
+    if need != 0:
+        return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, need, 0.0
     j = k + int(kk.latency)
     gs = view1(A, CTRL.gs)
+    control = q.ph_code == PH_CONTROL
+    while q.next_due <= k:  # the model copies falling due (InverseController.queue_model_weights)
+        if _copy_refused(A, q, control, gs):
+            return CTRL_DECLINED, 0.0, 0.0, 0.0, 0.0, NEED_REFUSE_COPY, 0.0
+        _take_model_copy(A, q)
     g_state = G.guard_code(gs)
     phase = q.ph_code
-    control = phase == PH_CONTROL
     drives = control and g_state != 2.0
-    adapt = drives and valid and g_state == 0.0
-    snap = adapt and G.guard_snapshot_due(gs, view1(A, CTRL.gp), k)
-    if q.next_due <= k:
-        _take_model_copy(A, q)
-    good = view2(A, CTRL.good)
-    if snap:
+    held = _hold(q, overridden)
+    watch = validity == 0 and not held  # adapt and guard on this sample
+    adapt = drives and watch and g_state == 0.0
+    if adapt and G.guard_snapshot_due(gs, view1(A, CTRL.gp), k):
         # the fallback copy is taken before this sample's update (InverseController._snapshot)
-        _good_row(A, good[GOOD_THIS])
-    # a sample not held: what the Python step does on it
+        _good_row(A, view2(A, CTRL.good)[GOOD_THIS])
     q.k = k
-    disk_meas_nm, slider_meas_nm = _measurements(A, q, k, validity, disk_meas_nm,
+    disk_meas_nm, slider_meas_nm = _measurements(A, q, k, validity, held, disk_meas_nm,
                                                  slider_meas_nm)
     x_ac, gap = _command_input(Q, q, kk, k)
     training = training_take(view1(A, CTRL.tblk), view1(A, CTRL.tst))  # one draw per sample
@@ -369,16 +377,42 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
         flags |= FL_CONTROL
     if drives:
         flags |= FL_DRIVES
-    if valid:
+    if watch:
         flags |= FL_WATCH
     if spindle_index > 0.5:
         flags |= FL_INDEX
     if q.ramping != 0.0:
         flags |= FL_RAMPING
+    if drives and kk.harmonics != 0.0 and q.harm_stale != 0.0:
+        # a new model copy: its response at the harmonics, at the period of this sample (the
+        # owner sets it between the command and the drive: controller_resume)
+        controller_step_packed(A, STAGE_COMMAND, k, disk_meas_nm, slider_meas_nm,
+                               (flags & FL_INDEX) != 0, x_ac, gap, adapt)
+        q.resume = 1.0
+        q.r_flags = flags & ~STAGE_COMMAND
+        q.r_disk, q.r_slider = disk_meas_nm, slider_meas_nm
+        q.r_x_ac, q.r_gap, q.r_other = x_ac, gap, other
+        return CTRL_DECLINED, 0.0, 0.0, 0.0, phase, NEED_HARMONIC, 0.0
+    return _sample_tail(A, Q, q, k, flags, disk_meas_nm, slider_meas_nm, x_ac, gap, other)
+
+
+@njit
+def controller_resume(A, k):
+    """Finish sample k after its NEED_HARMONIC (the drive part); returns as controller_fast."""
+    Q = view1(A, CTRL.q)
+    q = as_record(Q, _Q)
+    q.resume = 0.0
+    return _sample_tail(A, Q, q, k, int(q.r_flags), q.r_disk, q.r_slider, q.r_x_ac, q.r_gap,
+                        q.r_other)
+
+
+@njit
+def _sample_tail(A, Q, q, k, flags, disk_meas_nm, slider_meas_nm, x_ac, gap, other):
+    """Run the drive and the guard of sample k (:func:`controller_sample_packed`), count."""
     drive, x, e_s, limited, ramping, code, wn = controller_sample_packed(
         A, flags, k, disk_meas_nm, slider_meas_nm, x_ac, gap, other, q.last_drive)
     if code == G.R_SNAP:
-        push_good(Q, good, k)
+        push_good(Q, view2(A, CTRL.good), k)
         code = G.R_NONE
     if limited:
         q.limited += 1.0
@@ -387,65 +421,95 @@ def controller_fast(A, k, disk_meas_nm, slider_meas_nm, spindle_index, validity,
     es_nm = e_s * AIC_UNIT_NM
     q.last_es = es_nm
     return (CTRL_GUARD if code != G.R_NONE else CTRL_DONE), drive, x * AIC_UNIT_NM, es_nm, \
-        phase, code, wn
+        q.ph_code, code, wn
 
 
 @njit
-def _declines(A, q, kk, k, valid, overridden):
-    """Return True if :func:`controller_fast` declines sample k (see there; nothing changed)."""
+def _needs(A, q, kk, k, validity, overridden):
+    """Return the NEED_* code of sample k the owner acts on first (0: none; nothing changed)."""
     j = k + int(kk.latency)
-    if q.fast_ok == 0.0 or overridden or q.hold_left != 0.0 or not (q.ph_lo <= j < q.ph_hi):
-        return True
-    g_state = G.guard_code(view1(A, CTRL.gs))
-    if not valid and q.invalid_run + 1.0 == q.drop_limit + 1.0 and g_state != 2.0:
-        return True  # the guard.force of a fault
-    if q.tracking != 0.0 and math.isnan(q.track_gap) and k >= q.track_from:
-        return True  # the tracking gap is taken
+    if not (q.ph_lo <= j < q.ph_hi):
+        return NEED_PHASE
     if training_exhausted(view1(A, CTRL.tblk), view1(A, CTRL.tst)):
-        return True
-    control = q.ph_code == PH_CONTROL
-    take = q.next_due <= k  # a model copy falls due (InverseController._take_model_copy)
-    if take:
-        pk = view1(A, CTRL.pend_k)
-        head = int(q.pend_head)
-        if q.pend_n > 1.0 and pk[(head + 1) % pk.size] <= k:
-            return True
-        ratio = q.model_ratio
-        if ratio > 0.0 and control and g_state != 2.0:
-            mc = view1(A, CTRL.mc)
-            new_w = view1(A, CTRL.pend_w)[head * mc.size:(head + 1) * mc.size]
-            if model_copy_collapsed(mc, new_w, ratio)[0]:
-                return True
-    drives = control and g_state != 2.0
-    return drives and kk.harmonics != 0.0 and (q.harm_stale != 0.0 or take)
+        return NEED_TRAINING
+    held = overridden or q.hold_left != 0.0
+    if (validity != 0 and not held and q.invalid_run + 1.0 == q.drop_limit + 1.0
+            and G.guard_code(view1(A, CTRL.gs)) != 2.0):
+        return NEED_DROPOUT  # the sample that reaches dropout_limit_samples + 1: AIC off
+    return 0
+
+
+@njit
+def _copy_refused(A, q, control, gs):
+    """Return True if the guard refuses the first queued model copy (its norm collapsed)."""
+    ratio = q.model_ratio
+    if not (ratio > 0.0 and control and G.guard_code(gs) != 2.0):
+        return False
+    mc = view1(A, CTRL.mc)
+    head = int(q.pend_head)
+    new_w = view1(A, CTRL.pend_w)[head * mc.size:(head + 1) * mc.size]
+    return model_copy_collapsed(mc, new_w, ratio)[0]
+
+
+@njit
+def _pop_model_copy(A, q):
+    """Take the first queued model copy off the ring; return its weights (a view)."""
+    pk = view1(A, CTRL.pend_k)
+    head = int(q.pend_head)
+    n_w = view1(A, CTRL.mc).size
+    w = view1(A, CTRL.pend_w)[head * n_w:(head + 1) * n_w]
+    head = (head + 1) % pk.size
+    q.pend_head = head
+    q.pend_n -= 1.0
+    q.next_due = pk[head] if q.pend_n > 0.0 else Q_NONE
+    return w
 
 
 @njit
 def _take_model_copy(A, q):
     """Make the first queued model copy the one in use (its harmonic gains go stale)."""
-    pk = view1(A, CTRL.pend_k)
-    head = int(q.pend_head)
     mc = view1(A, CTRL.mc)
-    mc[:] = view1(A, CTRL.pend_w)[head * mc.size:(head + 1) * mc.size]
+    mc[:] = _pop_model_copy(A, q)
     record_view(A, CTRL.f, _F).model_sum = np_sum(mc)
     q.harm_stale = 1.0
-    head = (head + 1) % pk.size
-    q.pend_head = head
-    q.pend_n -= 1.0
-    q.next_due = pk[head] if q.pend_n > 0.0 else Q_NONE
 
 
 @njit
-def _measurements(A, q, k, validity, disk_meas_nm, slider_meas_nm):
+def controller_refuse_copy(A):
+    """Drop the first queued model copy (NEED_REFUSE_COPY); return (|copy in use|, |new|)."""
+    q = record_view(A, CTRL.q, _Q)
+    w = _pop_model_copy(A, q)
+    _, old, new = model_copy_collapsed(view1(A, CTRL.mc), w, q.model_ratio)
+    return old, new
+
+
+@njit
+def _hold(q, overridden):
+    """Return True if sample k is held (the supervisor's override and the MODEL_TAPS after)."""
+    if overridden:
+        q.hold_left = C.MODEL_TAPS + 1
+    if q.hold_left == 0.0:
+        return False
+    # the supervisor drove the head (e.g. parked, the slider LDV out of range): these samples
+    # are not the controller's loop and no LDV dropout episode either
+    q.hold_left -= 1.0
+    q.held += 1.0
+    q.invalid_run = 0.0
+    return True
+
+
+@njit
+def _measurements(A, q, k, validity, held, disk_meas_nm, slider_meas_nm):
     """Count sample k's validity and bridge an invalid measurement; return (disk, slider) nm."""
     if validity == 0:
         q.invalid_run = 0.0
         q.last_disk = disk_meas_nm
         q.last_slider = slider_meas_nm
         fh = slider_meas_nm - disk_meas_nm
-        q.fh_avg += (fh - q.fh_avg) * 0.01
+        q.fh_avg += (fh - q.fh_avg) * 0.01  # ~10 ms average of the gap (tracking)
         return disk_meas_nm, slider_meas_nm
-    q.invalid_run += 1.0
+    if not held:
+        q.invalid_run += 1.0
     q.invalid += 1.0
     if validity & DISK_BAD:
         pv = view1(A, CTRL.pv)
@@ -464,6 +528,8 @@ def _command_input(Q, q, kk, k):
                                 * C.SAMPLE_PERIOD_S) / AIC_UNIT_NM
         return x_ac, 0.0
     if q.tracking != 0.0:
+        if math.isnan(q.track_gap) and k >= q.track_from:
+            q.track_gap = q.fh_avg  # the gap held at control start
         return 0.0, (q.fh_avg if math.isnan(q.track_gap) else q.track_gap)
     return 0.0, setpoint_ramp(Q)
 
@@ -524,7 +590,7 @@ def model_copy_collapsed(old_w, new_w, ratio):
     Return (collapsed, |old|, |new|) of a new model copy against the copy in use.
 
     Collapsed: its norm fell below ``ratio`` x the old one's (a reset model), which the
-    controller refuses during control (compiled and Python step alike).
+    controller refuses during control (:func:`controller_fast`: NEED_REFUSE_COPY).
     """
     old = math.sqrt(dot(old_w, old_w))
     new = math.sqrt(dot(new_w, new_w))

@@ -181,7 +181,8 @@ class TrainingSignal:
             bits, _ = signal.max_len_seq(c.prbs_bits, state=state)
             seq = np.where(bits > 0, c.rms_nm, -c.rms_nm)
             self._period = np.repeat(seq, c.prbs_clock_divider).astype(float)
-            self._period_list = self._period.tolist()
+            self.blk = self._period.copy()  # step() reads the period as its block
+            self._pos = 0
 
     @property
     def n_samples(self) -> int:
@@ -191,17 +192,15 @@ class TrainingSignal:
     # --------------------------------------------------------------- output
     def step(self) -> float:
         """Return the next sample (nm)."""
-        k = self.samples
-        self.samples = k + 1
-        if self.config.kind == "prbs":
-            p = self._period_list
-            return p[k % len(p)]
-        i = self._pos
-        if i >= _STEP_BLOCK:
+        if training_exhausted(self.blk, self.tst):
+            self.refill()
+        return float(training_take(self.blk, self.tst))
+
+    def refill(self) -> None:
+        """Start the next block ``blk`` (noise: the next samples filtered; prbs: its period)."""
+        if self.config.kind == "noise":
             self.blk[:] = self._filtered(_STEP_BLOCK)
-            i = 0
-        self._pos = i + 1
-        return float(self.blk[i])
+        self._pos = 0
 
     def _filtered(self, n: int) -> np.ndarray:
         """Return the next n noise samples, scaled and filtered (whole-record sosfilt)."""
@@ -216,6 +215,7 @@ class TrainingSignal:
         k = self.samples
         self.samples = k + n
         if self.config.kind == "prbs":
+            self._pos = self.samples % self._period.size
             return self._period[np.arange(k, k + n) % self._period.size]
         i = self._pos
         ahead = self.blk[i:i + n].copy()  # filtered ahead by step()

@@ -518,3 +518,20 @@ def test_long_dropout_is_a_fault_aic_off_drive_ramps_to_zero():
     for k in range(2200, 2400):
         d = c.step(k, _disk(k), 1600.0 + 0.3 * _disk(k), _index(k))[0]
     assert d == 0.0 and c.guard_state == 2.0
+
+
+@pytest.mark.parametrize("kind", ["noise", "prbs"])
+def test_identification_drive_is_the_training_signal(kind):
+    # the compiled sample draws the training signal (both kinds) as TrainingSignal.generate
+    # gives it, L samples ahead (the drive of sample k is for k + L)
+    cfg = ControllerConfig(training_kind=kind, identification_end_s=0.05, control_start_s=1.0)
+    ctrl = InverseController(cfg, seed=7)
+    n = 3000  # past the 1024-sample noise block and the 1023-sample PRBS period
+    drives = [ctrl.step(k, 0.0, 1600.0, 0.0)[0] for k in range(n)]
+    ref = TrainingSignal(TrainingConfig(kind=kind, rms_nm=cfg.training_rms_nm,
+                                        band_high_hz=cfg.training_band_hz,
+                                        duration_s=cfg.identification_end_s), seed=7)
+    expected = ref.generate(n)
+    n_ident = int(round(cfg.identification_end_s / TS))
+    assert drives[:n_ident - L] == list(expected[:n_ident - L])
+    assert all(d == 0.0 for d in drives[n_ident - L:])
