@@ -73,8 +73,8 @@ def _exit_error(tmp_path):
 
 
 def _exit_fault(tmp_path):
-    # the spindle never turns: no air bearing, the head stays on the disk
-    f = _fh800(tmp_path / "still.yaml", 1.5, plant="spindle_rpm: 0.0")
+    # a stuck slider: a meniscus force far above the film's lift keeps the head on the disk
+    f = _fh800(tmp_path / "stuck.yaml", 1.5, plant="meniscus_force_mn: 1000.0")
     return ["run", f], "nfodd: fault: the head never took off"
 
 
@@ -618,10 +618,14 @@ def test_run_set_applies_a_node_parameter_and_refuses_a_bad_one(tmp_path):
                                   "inverse_controller.controller_alpha=3", "--out",
                                   tmp_path / "r1", "--no-report"))
     assert "'controller_alpha' = 3.0 is outside its range" in line, line
-    p = _nfodd("run", _fh800(tmp_path / "s.yaml", 1.5), "--set", "spindle_rpm=0",
+    p = _nfodd("run", _fh800(tmp_path / "s.yaml", 1.5), "--set", "meniscus_force_mn=1000",
                "--out", tmp_path / "r2", "--no-report")
     assert p.returncode == EXIT_FAULT, p.stderr
     assert p.stderr.strip().splitlines()[-1].startswith("nfodd: fault: the head never took off")
+    # a stopped disk is outside the spindle's declared range: refused up front
+    line = _one_error_line(_nfodd("run", "flying-height-800", "--set", "spindle_rpm=0",
+                                  "--out", tmp_path / "r3", "--no-report"))
+    assert "'spindle_rpm' = 0.0 is outside its range" in line, line
 
 
 def test_help_and_scenarios_list_everything():

@@ -111,7 +111,10 @@ class DiskConfig:
         "disk_deformation_pp_um", 0.0, 1.0)
     nonrepeatable_low_hz: float = param(150.0, "flutter band lower edge (Hz)", 1.0, 4000.0)
     nonrepeatable_high_hz: float = param(1500.0, "flutter band upper edge (Hz)", 2.0, 4900.0)
-    spindle_rpm: float = param(SPINDLE_RPM, "final spindle speed (rpm; paper: 5400)", 0.0, 20000.0)
+    spindle_rpm: float = param(
+        SPINDLE_RPM, "final spindle speed (rpm; paper: 5400). A drive's disk spins: a stopped "
+        "disk (0) is no scenario; the slowest declared speed, 600 rpm (10 Hz once-around), "
+        "still flies and converges", 600.0, 20000.0)
     spinup_profile: str = param(
         "first_order", "'ramp': constant angular acceleration (current-limited spindle motor) up "
         "to spindle_rpm in spinup_time_s; 'first_order': omega = omega_f (1 - exp(-t / "
