@@ -160,7 +160,7 @@ def fmt_metric(key: str, v) -> str:
 
 
 #: Metrics that count (samples, changes, reloads, actions): printed as integers, "7" not "7.00".
-COUNT_KEYS = ("setpoint_changes", "supervisor_reloads", "aic_guard_actions")
+COUNT_KEYS = ("setpoint_changes", "supervisor_reloads", "aic_guard_actions", "steps_not_settled")
 
 
 def is_count_key(key: str) -> bool:
@@ -211,14 +211,38 @@ def not_computed(metrics: Mapping) -> dict:
     return out
 
 
-def format_table(rows: Sequence[Tuple[str, str, str, str]]) -> str:
-    """Format the rows as a plain-text table: metric | paper | this run."""
+#: Width of the plain-text metrics table (a terminal's 120 columns); long cells wrap.
+TABLE_COLUMNS = 120
+#: The paper column never takes more than this; the run column gets the rest.
+PAPER_COLUMN_MAX = 24
+
+
+def format_table(rows: Sequence[Tuple[str, str, str, str]],
+                 columns: int = TABLE_COLUMNS) -> str:
+    """
+    Format the rows as a plain-text table: metric | paper | this run, at most ``columns`` wide.
+
+    A cell longer than its column wraps at spaces onto continuation lines whose other cells
+    are blank, so a long verdict or event list stays in its row and the table fits a terminal.
+    """
+    import textwrap
     head = ("metric", "paper", "this run")
     body = [(r[1], r[2] or "-", r[3]) for r in rows]
-    w = [max(len(x[i]) for x in [head] + body) for i in range(3)]
-    line = "-+-".join("-" * n for n in w)
-    out = [" | ".join(h.ljust(n) for h, n in zip(head, w)), line]
-    out += [" | ".join(c.ljust(n) for c, n in zip(r, w)) for r in body]
+    w0 = max(len(x[0]) for x in [head] + body)
+    w1 = min(max(len(x[1]) for x in [head] + body), PAPER_COLUMN_MAX)
+    w2 = max(columns - w0 - w1 - 6, 24)
+    w2 = min(w2, max(len(x[2]) for x in [head] + body))
+    w = (w0, w1, w2)
+
+    def lines(row):
+        cells = [textwrap.wrap(c, n, break_on_hyphens=False) or [""] for c, n in zip(row, w)]
+        for i in range(max(len(c) for c in cells)):
+            yield " | ".join((c[i] if i < len(c) else "").ljust(n)
+                             for c, n in zip(cells, w)).rstrip()
+
+    out = list(lines(head)) + ["-+-".join("-" * n for n in w)]
+    for r in body:
+        out += lines(r)
     return "\n".join(out)
 
 
