@@ -202,6 +202,15 @@ def test_verdict_never_flown_is_a_fault():
     assert judge(SPEC, _record(np.zeros(C.samples(0.5)))).status == "ok"
 
 
+def test_a_run_that_ends_before_control_says_so():
+    fh = _flight(800.0)[:C.samples(5.0)]  # the AIC switches on at 6 s
+    out = judge(SPEC, _record(fh))
+    ((kind, text),) = out.lines
+    assert out.status == "ok" and kind == "note"
+    assert text.startswith("the run ends at 5 s, before the AIC's control start at 6 s")
+    assert judge(SPEC, _record(_flight(800.0))).lines == []  # 7.5 s: no such note
+
+
 def test_verdict_parked_is_a_fault_and_not_also_judged_at_its_setpoint():
     codes = np.zeros(N)
     codes[C.samples(6.5):] = 3.0  # parked

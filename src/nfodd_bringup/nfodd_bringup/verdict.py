@@ -216,6 +216,19 @@ def takeoff_reason(rec: RunRecord) -> Optional[str]:
             f"{int(np.count_nonzero(fh <= 0.0))} samples on the disk)")
 
 
+def phases_note(spec: AnalysisSpec, rec: RunRecord) -> Optional[str]:
+    """One line if the run ended before the AIC's control start (it measured no control)."""
+    lengths = [len(v) + rec.first_samples.get(k, 0) for k, v in rec.signals.items()]
+    if not lengths:
+        return None
+    end_s = max(lengths) * C.SAMPLE_PERIOD_S
+    if end_s >= spec.control_start_s:
+        return None
+    return (f"the run ends at {end_s:g} s, before the AIC's control start at "
+            f"{spec.control_start_s:g} s: it shows the identification and free flight only, "
+            f"no control (the scenario's phases need a longer --duration)")
+
+
 def judge(spec: AnalysisSpec, rec: RunRecord,
           metrics: Optional[Dict[str, object]] = None) -> Outcome:
     """
@@ -244,6 +257,9 @@ def judge(spec: AnalysisSpec, rec: RunRecord,
     note = supervisor_note(metrics)
     if note:
         notes.append(note)
+    short = phases_note(spec, rec)
+    if short:
+        notes.append(short)
     # one line per kind, the exit's cause last
     lines = [("note", n) for n in notes]
     lines += [(kind, "; ".join(rs)) for kind, rs in (("degraded", degraded), ("fault", faults))
