@@ -221,7 +221,8 @@ def fh_signal(seconds=12.0, t_conv=9.0, before=(2250.0, 750.0), after=(1650.0, 2
 def test_flying_height_metrics():
     t, fh = fh_signal()
     plant = fh.copy()
-    plant[100:105] = -3.0  # five samples of contact
+    plant[:50] = 0.0  # 5 ms on the disk, then the flight (take-off: 10 ms above 0)
+    plant[300:305] = -3.0  # five samples of contact after take-off: not landed
     m = compute_metrics(flying_height(1650.0),
                         {T.LDV_FLYING_HEIGHT_NM: fh, T.PLANT_FLYING_HEIGHT_NM: plant})
     assert m["setpoint_nm"] == 1650.0
@@ -234,14 +235,14 @@ def test_flying_height_metrics():
     assert m["fh_mean_error_after_nm"] == pytest.approx(0.0, abs=1.0)
     # the step is at 9.0 s = 6 s + 270 revolutions: converged after 3.0 s
     assert m["convergence_time_s"] == pytest.approx(3.0, abs=1e-9)
-    assert m["contact_samples"] == 5.0
+    assert m["landed_samples_before_takeoff"] == 50.0
     # another setpoint, windows overridden: settled 850 nm above it, so not converged
     m2 = compute_metrics(flying_height(800.0, window_before_s=[1, 1.1], window_after_s=[11, 11.1]),
                          {T.LDV_FLYING_HEIGHT_NM: fh})
     assert m2["setpoint_nm"] == 800.0
     assert m2["fh_mean_error_after_nm"] == pytest.approx(850.0, abs=1.0)
     assert math.isnan(m2["convergence_time_s"])
-    assert any("contact_samples" in x for x in m2["_missing"])
+    assert any("landed_samples_before_takeoff" in x for x in m2["_missing"])
     # the default windows follow the control start (paper: 5-5.1 s and 9-9.1 s for 6 s)
     m3 = compute_metrics(flying_height(1650.0, control_start_s=4.5), {T.LDV_FLYING_HEIGHT_NM: fh})
     assert m3["fh_mean_before_nm"] == pytest.approx(2250.0, abs=1.0)  # 3.5-3.6 s

@@ -146,7 +146,7 @@ def test_cli_run_json_matches_analyse(tmp_path, capsys):
                 "fh_mean_error_after_nm"):
         assert key not in m
         assert any(s.startswith(key.split("_nm")[0]) or key in s for s in m["_missing"]), key
-    assert {"setpoint_nm", "convergence_time_s", "contact_samples", "model_error_db",
+    assert {"setpoint_nm", "convergence_time_s", "landed_samples_before_takeoff", "model_error_db",
             "model_error_db_end"} <= set(m)
     assert m["setpoint_nm"] == 1650.0
 
@@ -156,7 +156,10 @@ def test_cli_run_json_matches_analyse(tmp_path, capsys):
     assert data.float64[T.LDV_FLYING_HEIGHT_NM].size == n
     # independent recomputation of two metrics from the bag's signals
     fh_true = data.float64[T.PLANT_FLYING_HEIGHT_NM]
-    assert m["contact_samples"] == float(np.count_nonzero(fh_true <= 0))
+    flying = np.convolve(fh_true > 0, np.ones(C.samples(0.01)), "valid") == C.samples(0.01)
+    k_takeoff = int(np.argmax(flying))  # the first sample of a 10 ms flight
+    assert flying.any() and k_takeoff > 0
+    assert m["landed_samples_before_takeoff"] == float(np.count_nonzero(fh_true[:k_takeoff] <= 0))
     me, sl = data.float64[T.AIC_MODEL_ERROR_NM], data.float64[T.LDV_SLIDER_NM]
     i0, i1 = C.samples(IDENT_END_S - 0.2), C.samples(IDENT_END_S)
     s = sl[i0:i1] - sl[i0:i1].mean()
@@ -264,7 +267,7 @@ def test_cli_yaml_with_a_name_of_its_own(tmp_path, capsys):
     doc = json.loads(j.read_text())
     assert doc["scenario"] == "myrun"
     assert doc["metrics"]["setpoint_nm"] == 1200.0
-    assert {"contact_samples", "model_error_db"} <= set(doc["metrics"])
+    assert {"landed_samples_before_takeoff", "model_error_db"} <= set(doc["metrics"])
     assert "flying-height setpoint (nm)" in cap.out and "1200" in cap.out
 
 

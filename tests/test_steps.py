@@ -162,9 +162,19 @@ def test_late_partial_bag_is_analysed_with_reasons(tmp_path, capsys):
     assert st["t_s"] == pytest.approx(k_step * TS) and st["to_nm"] == 1200.0
     assert 0.05 < st["settling_time_s"] < 0.07  # tau ln 20 = 60 ms (checked above exactly)
     assert m["supervisor_final_state"] == "ok" and m["supervisor_transitions"] == []
-    # one line per metric not computed, in the table too
+    # one line per metric not computed, in the table too (a long cell wraps onto the
+    # continuation lines below its row, whose metric cell is blank)
+    cells = []
+    for ln in out.splitlines():
+        parts = ln.split(" | ")
+        if len(parts) != 3:
+            continue
+        if parts[0].strip() or not cells:
+            cells.append(parts[2].strip())
+        else:
+            cells[-1] += " " + parts[2].strip()
     for key, reason in why.items():
-        assert f"not computed: {reason}" in out, key
+        assert any(c.startswith(f"not computed: {reason}") for c in cells), key
     assert "starts late: first sample 30000" in err
 
 
@@ -177,7 +187,7 @@ def test_late_bag_windows_before_the_recording_say_so(tmp_path, capsys):
     why = json.loads(jf.read_text())["not_computed"]
     assert "begins before the recording (it starts at 5.6 s)" in why["fh_mean_before_nm"]
     assert "recording starts at 5.6 s" in why["convergence_time_s"]
-    assert T.PLANT_FLYING_HEIGHT_NM in why["contact_samples"]
+    assert T.PLANT_FLYING_HEIGHT_NM in why["landed_samples_before_takeoff"]
     assert T.PLANT_SUPERVISOR_STATE in why["supervisor_final_state"]
 
 

@@ -292,16 +292,16 @@ def test_worker_functions_pickle_by_reference_to_their_module():
 
 def test_paper_bar_shares_count_failed_runs_as_not_met():
     rows = [{"run_id": "a", "status": "ok", "fh_variation_reduction_pct": 70.0,
-             "fh_mean_error_after_nm": 10.0, "contact_after_takeoff_samples": 0.0},
+             "fh_mean_error_after_nm": 10.0, "contact_samples_after_takeoff": 0.0},
             {"run_id": "b", "status": "ok", "fh_variation_reduction_pct": 60.0,
-             "fh_mean_error_after_nm": -80.0, "contact_after_takeoff_samples": 0.0},
+             "fh_mean_error_after_nm": -80.0, "contact_samples_after_takeoff": 0.0},
             {"run_id": "c", "status": "diverged", "fh_variation_reduction_pct": math.nan,
-             "fh_mean_error_after_nm": 5.0, "contact_after_takeoff_samples": 3.0},
+             "fh_mean_error_after_nm": 5.0, "contact_samples_after_takeoff": 3.0},
             {"run_id": "d", "status": "failed"}]
     s = S.summarise("flying-height-1650", rows, paper_experiment="flying-height-1650")
     shares = {b["metric"]: (b["met"], b["runs"]) for b in s["bars"]}
     assert shares == {"fh_variation_reduction_pct": (1, 4), "fh_mean_error_after_nm": (2, 4),
-                      "contact_after_takeoff_samples": (2, 4), "supervisor_reloads": (0, 4)}
+                      "contact_samples_after_takeoff": (2, 4), "supervisor_reloads": (0, 4)}
     m = s["metrics"]["fh_variation_reduction_pct"]
     assert m["n"] == 2 and m["worst"] == 60.0 and m["non_finite"] == 2
     assert s["metrics"]["fh_mean_error_after_nm"]["worst"] == -80.0

@@ -83,8 +83,15 @@ Keys, each with its run kind and definition:
     see :func:`convergence_time_s`, over the samples before the first setpoint change after
     switch-on (if any); NaN (JSON null, "not converged") if the run never settles in
     the bands
-``contact_samples`` (flying_height)
-    number of samples with true flying height <= 0 (plant topic; count as a float)
+``fh_measured_minus_true_after_nm`` (flying_height, with the plant's true flying height)
+    mean of the LDV flying height (slider minus disk beam: what the loop regulates) minus the
+    true flying height over the after window. The loop holds the LDV reading at the setpoint,
+    so a positive value is how far the true gap sits below the setpoint (the beams' noise,
+    their sample-and-hold and the air-bearing film's response to the runout at the spot)
+``landed_samples_before_takeoff`` (flying_height)
+    samples with true flying height <= 0 before the take-off (the head resting on the disk
+    while it spins up: landed, not a contact; all of them if it never took off). Contact
+    after the take-off is ``contact_samples_after_takeoff``
 ``model_error_db`` (all)
     10 log10(mean(model_error^2) / mean(s^2)) over [identification_end_s - 0.2,
     identification_end_s], s = LDV slider minus its mean over that window
@@ -603,6 +610,11 @@ def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
             out[f"fh_mean_{suffix}_nm"] = _stat(np.mean, x)
             out[f"fh_pp_{suffix}_nm"] = _pp(x)
             out[f"fh_midrange_{suffix}_nm"] = _stat(lambda v: (np.max(v) + np.min(v)) / 2.0, x)
+    key = "fh_measured_minus_true_after_nm"
+    if r.need([key], [fh, T.PLANT_FLYING_HEIGHT_NM]) and \
+            r.inside([key], wa, [fh, T.PLANT_FLYING_HEIGHT_NM], "after window"):
+        out[key] = _stat(np.mean, _window(sig[fh], *wa) -
+                         _window(sig[T.PLANT_FLYING_HEIGHT_NM], *wa))
     if "fh_pp_before_nm" in out and "fh_pp_after_nm" in out:
         ppb = out["fh_pp_before_nm"]
         out["fh_variation_reduction_pct"] = (100.0 * (1.0 - out["fh_pp_after_nm"] / ppb)
@@ -630,8 +642,11 @@ def _flying_height(spec: AnalysisSpec, r: _Results) -> None:
             r.missing.append(f"convergence_time_s: {why}")
         else:
             out["convergence_time_s"] = convergence_time_s(x, sp, spec.control_start_s)
-    if r.need(["contact_samples"], [T.PLANT_FLYING_HEIGHT_NM]):
-        out["contact_samples"] = float(np.count_nonzero(sig[T.PLANT_FLYING_HEIGHT_NM] <= 0))
+    if r.need(["landed_samples_before_takeoff"], [T.PLANT_FLYING_HEIGHT_NM]):
+        fh_true = sig[T.PLANT_FLYING_HEIGHT_NM]
+        k0 = takeoff_sample(fh_true)
+        out["landed_samples_before_takeoff"] = float(
+            np.count_nonzero(fh_true[:k0 if k0 is not None else fh_true.size] <= 0))
 
 
 def _model_error(spec: AnalysisSpec, r: _Results) -> None:

@@ -55,5 +55,5 @@ def test_narrower_budget_is_respected():
 def test_counts_print_as_integers():
     from nfodd_bringup.report import fmt_metric
     assert fmt_metric("steps_not_settled", 0.0) == "0"
-    assert fmt_metric("contact_samples", 2486.0) == "2486"
+    assert fmt_metric("landed_samples_before_takeoff", 2486.0) == "2486"
     assert fmt_metric("supervisor_reloads", 3.0) == "3"

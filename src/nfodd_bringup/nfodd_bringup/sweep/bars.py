@@ -53,7 +53,7 @@ class Bar:
         return f"{self.metric} <= {self.hi:g}"
 
 
-_NO_CONTACT = Bar("contact_after_takeoff_samples", None, 0.0,
+_NO_CONTACT = Bar("contact_samples_after_takeoff", None, 0.0,
                   "the slider never touches the disk after take-off")
 
 _NO_RELOAD = Bar("supervisor_reloads", None, 0.0,
@@ -101,7 +101,7 @@ WORSE_WHEN: Dict[str, str] = {
     "hysteresis_reduction_pct": "low",
     "fh_pp_after_nm": "high", "fh_variation_reduction_pct": "low",
     "fh_mean_error_after_nm": "abs", "convergence_time_s": "high",
-    "contact_samples": "high", "contact_after_takeoff_samples": "high",
+    "landed_samples_before_takeoff": "high", "contact_samples_after_takeoff": "high",
     "model_error_db": "high", "model_error_db_end": "high",
 }
 

@@ -81,7 +81,7 @@ class Journal:
 #: the row's key columns, first in the table
 FIRST_COLUMNS = ("run_id", "scenario", "seed", "duration_s")
 #: the run facts that are not metrics, last in the table
-LAST_COLUMNS = ("takeoff_time_s", "touchdown_time_s", "contact_after_takeoff_samples",
+LAST_COLUMNS = ("takeoff_time_s", "touchdown_time_s",
                 "drive_limited_samples", "missing_metrics", "warnings", "bag", "worker",
                 "finished_utc")
 

@@ -104,21 +104,12 @@ def _status(outcome, reasons: List[str]):
 
 
 def _run_extras(result) -> Dict[str, float]:
-    import numpy as np
-
-    from nfodd_common import constants as C
-    from nfodd_common import topics as T
     plant = result.stats.get("plant", {})
     nan = float("nan")
     takeoff = plant.get("takeoff_time_s")
     touchdown = plant.get("first_touchdown_time_s")
-    fh = result.signals.get(T.PLANT_FLYING_HEIGHT_NM)
-    after = nan
-    if takeoff is not None and fh is not None:
-        after = float(np.count_nonzero(fh[C.samples(takeoff):] <= 0.0))
     return {"takeoff_time_s": nan if takeoff is None else float(takeoff),
             "touchdown_time_s": nan if touchdown is None else float(touchdown),
-            "contact_after_takeoff_samples": after,
             "drive_limited_samples": float(result.stats.get("drive_limited_samples", 0))}
 
 
