@@ -41,6 +41,7 @@ from nfodd_bringup import analyse
 from nfodd_bringup.bag import msgtypes
 from nfodd_common import constants as C
 from nfodd_common import topics as T
+from tables import run_cells
 
 mcap_writer = pytest.importorskip("mcap.writer")
 pytest.importorskip("rosbags.typesys")
@@ -226,8 +227,9 @@ def test_nfodd_analyse_reads_a_late_partial_ros2_bag_record_bag(tmp_path, capsys
     # the topics not recorded: each metric that needs one says which
     assert T.AIC_MODEL_ERROR_NM in why["model_error_db"]
     assert T.PLANT_SUPERVISOR_STATE in why["supervisor_final_state"]
+    cells = run_cells(out)
     for key, reason in why.items():
-        assert f"not computed: {reason}" in out, key
+        assert any(c.startswith(f"not computed: {reason}") for c in cells), key
 
 
 def test_wall_clock_ros2_bag_record_bag_is_one_line(tmp_path, capsys):

@@ -21,6 +21,7 @@ from nfodd_bringup.steps import (REV_SAMPLES, SETTLING_BAND_FRACTION, revolution
                                  setpoint_steps, step_metrics)
 from nfodd_common import constants as C
 from nfodd_common import topics as T
+from tables import run_cells
 
 TS = C.SAMPLE_PERIOD_S
 
@@ -164,15 +165,7 @@ def test_late_partial_bag_is_analysed_with_reasons(tmp_path, capsys):
     assert m["supervisor_final_state"] == "ok" and m["supervisor_transitions"] == []
     # one line per metric not computed, in the table too (a long cell wraps onto the
     # continuation lines below its row, whose metric cell is blank)
-    cells = []
-    for ln in out.splitlines():
-        parts = ln.split(" | ")
-        if len(parts) != 3:
-            continue
-        if parts[0].strip() or not cells:
-            cells.append(parts[2].strip())
-        else:
-            cells[-1] += " " + parts[2].strip()
+    cells = run_cells(out)
     for key, reason in why.items():
         assert any(c.startswith(f"not computed: {reason}") for c in cells), key
     assert "starts late: first sample 30000" in err
