@@ -25,6 +25,16 @@ LTI plant by the same filter leaves the plant unchanged, but it keeps the large 
 of d (the ~1.6 um the slider flies above the disk) and of u (the drive that sets the mean flying
 height) out of the FIR, which has no bias tap and would otherwise bend its weights to fit an
 offset that is a disturbance, not plant dynamics.
+
+The NLMS step of eq. 41 is normalised by the larger of the regressor's energy X^T X and its
+running mean over ``model_energy_memory_s`` (a power-normalised NLMS). While the drive excites
+the plant the two agree and the step is eq. 41's. When the drive stops (the end of the training
+signal, a parked head) the DC-blocked regressor is the blocker's decaying memory of the last
+drive: a small, nearly constant vector that carries no information about the plant, and with
+eq. 41 alone (gamma >> X^T X) NLMS fitted the slider's slow free-flight motion on it as DC gain
+(flying-height-800 seed 1009: P_hat(1) 0.71 -> -2.80 within 0.2 s of the training's end, and
+the controller then drove the head away). The running mean keeps the step there at the size it
+had under excitation, so such a vector moves the weights by its own small share.
 """
 
 from __future__ import annotations
@@ -56,6 +66,11 @@ class ModelerConfig:
     model_alpha: float = param(
         NLMS_ALPHA, "NLMS step numerator alpha of eq. 41 for P_hat", 0.0, 2.0)
     model_gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma of eq. 41 (um^2)", 0.0, 1.0e6)
+    model_energy_memory_s: float = param(
+        1.0, "the NLMS step (eq. 41) is normalised by max(X^T X, its running mean over this "
+        "time constant): a regressor that fades (the drive stopped) keeps the step it had "
+        "under excitation instead of a 1/gamma one; longer than the DC blocker's memory "
+        "(1 / (2 pi dc_block_hz)); 0 = eq. 41 alone (s)", 0.0, 3600.0)
     dc_block_hz: float = param(
         1.0, "corner of the DC blocker applied to u and d before the NLMS (Hz); 0 = off",
         0.0, 100.0)
@@ -102,24 +117,33 @@ def dc_block(hp, x):
 
 
 @njit
-def modeler_step(hp, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den):
+def modeler_step(hp, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den, pw):
     """
     One sample of P_hat (:meth:`AdaptiveModeler.step` before its guard); returns e(k) in um.
 
     ``hp`` rows: the DC blockers of u and d (:func:`dc_block`); ``buf``/``st``: the drive's
-    tap-delay line (:func:`tdl_push`); ``w``: the weights, adapted in place if ``adapt``.
-    An invalid sample bridges d by the prediction (e = 0, no adaptation).
+    tap-delay line (:func:`tdl_push`); ``w``: the weights, adapted in place if ``adapt``;
+    ``pw`` = (running mean of X^T X, its update factor 1 - exp(-Ts / memory); 0: off). The
+    step is eq. 41's with max(X^T X, that mean) for X^T X. An invalid sample bridges d by the
+    prediction (e = 0, no adaptation).
     """
     p = tdl_push(buf, st, dc_block(hp[0], u_um))
     X = buf[p:p + w.size]
+    energy = st[1]
+    norm = energy if energy > pw[0] else pw[0]
+    pw[0] += (energy - pw[0]) * pw[1]
     if not valid:
         hp[1, 2] = dot(X, w)
         return 0.0
     d = dc_block(hp[1], d_um)
     e = d - dot(X, w)
     if adapt:
-        nlms_apply(w, X, e, st[1], alpha, gamma, min_den)
+        nlms_apply(w, X, e, norm, alpha, gamma, min_den)
     return e
+
+
+#: Index of the step normaliser's state (:func:`modeler_step`'s ``pw``) in the modeler's buffer.
+A_POWER = 9
 
 
 @njit
@@ -134,7 +158,8 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
     hp, buf, st, w = view2(A, 0), view1(A, 1), view1(A, 2), view1(A, 3)
     gs, gp = view1(A, 4), view1(A, 5)
     e = modeler_step(hp, buf, st, w, u_um, d_um, valid,
-                     valid and adapting and gs[G.S_STATE] == 0.0, alpha, gamma, min_den)
+                     valid and adapting and gs[G.S_STATE] == 0.0, alpha, gamma, min_den,
+                     view1(A, A_POWER))
     if not valid:
         return e, G.R_NONE, 0.0
     wn = math.sqrt(dot(w, w))
@@ -149,7 +174,7 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
  M_GOOD_K1) = range(9)
 #: Index of the guard's two fallback snapshots (rows, oldest first) in the modeler's buffer.
 A_GOOD = 8
-#: Layout of the modeler's packed constants (its buffer's last array).
+#: Layout of the modeler's packed constants (its buffer's array 7).
 (MK_ALPHA, MK_GAMMA, MK_MIN_DEN, MK_TAPS, MK_COPY_PERIOD) = range(5)
 #: Bits of the ``flags`` argument of :func:`modeler_sample`.
 (MF_VALID, MF_OVERRIDDEN, MF_ADAPTING) = (1, 2, 4)
@@ -296,8 +321,10 @@ class AdaptiveModeler:
         A, v = pack_arrays([self._hp, self._tdl.buf, self._tdl.st, self.filter.w, g.gs, g.gp,
                             self._M, np.array([f.alpha, f.gamma, f.min_denominator,
                                                c.model_taps, c.copy_period_samples]),
-                            np.zeros((2, c.model_taps))])
-        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M, _, self._good = v
+                            np.zeros((2, c.model_taps)),
+                            np.array([0.0, -math.expm1(-self._ts / c.model_energy_memory_s)
+                                      if c.model_energy_memory_s > 0.0 else 0.0])])
+        self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M, _, self._good, self._pw = v
         self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
         self._tdl.rebind(tb, ts_)
         self._kargs = (A,)
