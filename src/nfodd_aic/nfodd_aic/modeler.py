@@ -26,15 +26,16 @@ of d (the ~1.6 um the slider flies above the disk) and of u (the drive that sets
 height) out of the FIR, which has no bias tap and would otherwise bend its weights to fit an
 offset that is a disturbance, not plant dynamics.
 
-The NLMS step of eq. 41 is normalised by the larger of the regressor's energy X^T X and its
-running mean over ``model_energy_memory_s`` (a power-normalised NLMS). While the drive excites
-the plant the two agree and the step is eq. 41's. When the drive stops (the end of the training
-signal, a parked head) the DC-blocked regressor is the blocker's decaying memory of the last
-drive: a small, nearly constant vector that carries no information about the plant, and with
-eq. 41 alone (gamma >> X^T X) NLMS fitted the slider's slow free-flight motion on it as DC gain
-(flying-height-800 seed 1009: P_hat(1) 0.71 -> -2.80 within 0.2 s of the training's end, and
-the controller then drove the head away). The running mean keeps the step there at the size it
-had under excitation, so such a vector moves the weights by its own small share.
+While a drive is in the model's memory (any of the last ``model_taps`` samples of u non-zero)
+the NLMS step is eq. 41's. When the drive has stopped (the end of the training signal, free
+flight before control) the DC-blocked regressor is the blocker's decaying memory of the last
+drive: a small, nearly constant vector that carries no information about the plant; with eq. 41
+alone (gamma >> X^T X there) NLMS fitted the slider's slow free-flight motion on it as DC gain
+(flying-height-800 seed 1009: P_hat(1) 0.71 -> -2.80 within 0.5 s of the training's end, and the
+controller then drove the head away). There the step is normalised by the larger of X^T X and
+its running mean over ``model_energy_memory_s`` (taken while the drive was on, fading with that
+time constant), so the blocker's memory moves the weights by its own small share of the energy
+the identification had, and the model stays where the identification left it.
 """
 
 from __future__ import annotations
@@ -67,10 +68,11 @@ class ModelerConfig:
         NLMS_ALPHA, "NLMS step numerator alpha of eq. 41 for P_hat", 0.0, 2.0)
     model_gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma of eq. 41 (um^2)", 0.0, 1.0e6)
     model_energy_memory_s: float = param(
-        1.0, "the NLMS step (eq. 41) is normalised by max(X^T X, its running mean over this "
-        "time constant): a regressor that fades (the drive stopped) keeps the step it had "
-        "under excitation instead of a 1/gamma one; longer than the DC blocker's memory "
-        "(1 / (2 pi dc_block_hz)); 0 = eq. 41 alone (s)", 0.0, 3600.0)
+        1.0, "while no drive is in the model's memory (the last model_taps drives all 0), the "
+        "NLMS step (eq. 41) is normalised by max(X^T X, its running mean over this time "
+        "constant), so the DC blocker's fading memory of the last drive does not adapt P_hat "
+        "with a 1/gamma step; longer than that memory (1 / (2 pi dc_block_hz)); 0 = eq. 41 "
+        "throughout (s)", 0.0, 3600.0)
     dc_block_hz: float = param(
         1.0, "corner of the DC blocker applied to u and d before the NLMS (Hz); 0 = off",
         0.0, 100.0)
@@ -123,14 +125,18 @@ def modeler_step(hp, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den
 
     ``hp`` rows: the DC blockers of u and d (:func:`dc_block`); ``buf``/``st``: the drive's
     tap-delay line (:func:`tdl_push`); ``w``: the weights, adapted in place if ``adapt``;
-    ``pw`` = (running mean of X^T X, its update factor 1 - exp(-Ts / memory); 0: off). The
-    step is eq. 41's with max(X^T X, that mean) for X^T X. An invalid sample bridges d by the
-    prediction (e = 0, no adaptation).
+    ``pw`` = (running mean of X^T X, its update factor 1 - exp(-Ts / memory) (0: off), the
+    samples since the drive u was last non-zero). The step is eq. 41's; once the last
+    ``w.size`` drives were all 0, with max(X^T X, that mean) for X^T X. An invalid sample
+    bridges d by the prediction (e = 0, no adaptation).
     """
     p = tdl_push(buf, st, dc_block(hp[0], u_um))
     X = buf[p:p + w.size]
     energy = st[1]
-    norm = energy if energy > pw[0] else pw[0]
+    pw[2] = 0.0 if u_um != 0.0 else pw[2] + 1.0
+    norm = energy
+    if pw[2] >= w.size and pw[0] > energy:
+        norm = pw[0]  # no drive in the memory: the blocker's fading memory of the last one
     pw[0] += (energy - pw[0]) * pw[1]
     if not valid:
         hp[1, 2] = dot(X, w)
@@ -323,7 +329,7 @@ class AdaptiveModeler:
                                                c.model_taps, c.copy_period_samples]),
                             np.zeros((2, c.model_taps)),
                             np.array([0.0, -math.expm1(-self._ts / c.model_energy_memory_s)
-                                      if c.model_energy_memory_s > 0.0 else 0.0])])
+                                      if c.model_energy_memory_s > 0.0 else 0.0, 0.0])])
         self._hp, tb, ts_, self.filter._w, g.gs, g.gp, self._M, _, self._good, self._pw = v
         self._hp_u.hp, self._hp_d.hp = self._hp[0], self._hp[1]
         self._tdl.rebind(tb, ts_)
