@@ -273,20 +273,28 @@ def _supervisor_guard_nm() -> float:
     return sup.min_flying_height_nm + sup.guard_margin_nm
 
 
-def _reset_model_run(seed, reset_k, duration_s=4.5, ctrl=None, plant=None):
+def _reset_model_run(seed, reset_k, duration_s=4.5, ctrl=None, plant=None, modeler=None):
     from nfodd_bringup.inprocess import run_inprocess
     from nfodd_bringup.scenarios import load_scenario
     scn = load_scenario("flying-height-1650", seed=seed, duration_s=duration_s)
     scn.params["inverse_controller"].update(control_start_s=2.5, **(ctrl or {}))
     scn.params.setdefault("plant_sim", {}).update(plant or {})
+    scn.params.setdefault("adaptive_modeler", {}).update(modeler or {})
     cmds = [] if reset_k is None else [(reset_k, "reset_model", None)]
     return run_inprocess(scn, commands=cmds)
 
 
 def test_reset_model_command_during_control_dives_without_the_guard():
-    """The issue's row reproduced: unguarded, seed 2 reset 0.1 s into control dives (230 nm)."""
+    """
+    The issue's row reproduced: unguarded, seed 2 reset 0.1 s into control dives (230 nm).
+
+    Measured with the modeler's step normalised by eq. 41 throughout (``model_energy_memory_s``
+    0), as when the row was filed: the shipped normaliser also acts in the free flight before
+    control, so the loop the reset hits differs and the same reset goes to 677 nm instead.
+    """
     r = _reset_model_run(2, 26000, ctrl={"guard_enabled": False},
-                         plant={"supervisor_enabled": False})
+                         plant={"supervisor_enabled": False},
+                         modeler={"model_energy_memory_s": 0.0})
     assert r.signals[T.PLANT_FLYING_HEIGHT_NM][26000:].min() < 500.0  # (measured: 230 nm)
     assert r.events[T.AIC_CONTROLLER_GUARD][1:] == []
 

@@ -41,15 +41,17 @@ from conditions import wait_for as _wait_for  # noqa: E402
 DOMAIN = ros_domain("test_faults_graph")  # this module's own, isolated from other runs
 ROOT = Path(__file__).resolve().parent.parent
 FAULTS = ROOT / "src" / "nfodd_bringup" / "config" / "faults"
-CONTROL_START_S = 0.4
+CONTROL_START_S = 0.8
 #: the supervisor codes of docs/plant.md section 9 (written out: not read from the code)
 OK, DEGRADED, RETRACTING, PARKED, RELOADING = 0.0, 1.0, 2.0, 3.0, 5.0  # contact 4
 
 
 def fault_scenario(duration_s: float = 2.0) -> Scenario:
-    """Flying height with control on at 0.4 s; seed 3 flies without a supervisor event to 0.8 s
-    (in-process), so any retract in these tests is the fault's."""
-    return short_scenario(duration_s, seed=3, identification_end_s=0.3,
+    """Flying height with control on at 0.8 s after 0.7 s of training (0.45 s of it in flight);
+    seed 3 flies without a supervisor event to the end (in-process), so any retract in these
+    tests is the fault's. (With 0.3 s of training seeds 1-12 all retracted after switch-on:
+    docs/results.md.)"""
+    return short_scenario(duration_s, seed=3, identification_end_s=0.7,
                           control_start_s=CONTROL_START_S)
 
 
