@@ -636,3 +636,25 @@ def test_help_and_scenarios_list_everything():
     assert names == ["tracking", "hysteresis-50um", "hysteresis-5um", "flying-height-1650",
                      "flying-height-800", "setpoint-steps", *faults]
     assert all(len(ln.split("  ")) > 2 for ln in p.stdout.splitlines())  # a description each
+
+
+def test_verdict_diverging_at_the_setpoint_is_degraded():
+    """A flying-height run whose variation grew past its free flight's, its mean at the
+    setpoint and the supervisor never acting, is not ok (it was exit 0)."""
+    spec = load_scenario("flying-height-1650").analysis_spec()  # control from 6 s
+    t = np.arange(C.samples(10.0)) * C.SAMPLE_PERIOD_S
+    amp = np.where(t < 6.0, 600.0, 600.0 + 150.0 * (t - 6.0))  # 1200 -> 2400 nm p-p
+    fh = 1650.0 + amp * np.sin(2 * np.pi * 90 * t)
+    fh[t < 0.2] = 0.0
+    rec = _record(fh)
+    rec.setpoints[0]["setpoint_nm"] = 1650.0
+    out = judge(spec, rec)
+    assert (out.status, out.exit_code) == ("degraded", EXIT_DEGRADED)
+    ((kind, text),) = out.lines
+    assert kind == "degraded" and text.startswith("diverging: the flying height varied ")
+    assert "more than the 1200 nm of the free flight before control" in text
+    # the same run with its variation reduced to a third is ok
+    fh_ok = np.where(t < 6.0, fh, 1650.0 + 200.0 * np.sin(2 * np.pi * 90 * t))
+    rec_ok = _record(fh_ok)
+    rec_ok.setpoints[0]["setpoint_nm"] = 1650.0
+    assert judge(spec, rec_ok).status == "ok"

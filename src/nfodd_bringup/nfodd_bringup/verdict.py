@@ -34,7 +34,9 @@ Status and exit code (:data:`EXIT_STATUS` is the table ``nfodd run --help`` prin
     drive on its last good weights), or the flying height ended away from its setpoint (the
     mean over the last :data:`END_WINDOW_S` of valid LDV samples more than
     :data:`SETPOINT_BAND_FRACTION` of the setpoint off; a flying-height run that lasted
-    :data:`END_SETTLE_S` past the control start)
+    :data:`END_SETTLE_S` past the control start) or diverging at it (its peak-to-peak over
+    that window larger than over the same length of free flight just before control: the
+    loop made the variation worse than no control)
 ``ok`` (0)
     none of these
 
@@ -73,14 +75,15 @@ END_SETTLE_S = 1.0
 
 EXIT_STATUS = (
     "Exit status: 0 ok (the head flew, the supervisor ended ok, the AIC adapted to the end and "
-    "a flying-height run ended at its setpoint); 2 error (bad arguments or scenario, no room "
-    "for the bag, a node of the graph died: the metrics of the partial bag are still "
-    "written); 3 fault (the safety supervisor retracted the head and did not reload, the head "
-    "touched the disk, or it never took off); 4 degraded (the head flew but the AIC switched "
-    "itself off, ended the run frozen, or the flying height ended away from its setpoint); "
-    "128 + N stopped by signal N (130 SIGINT, 143 SIGTERM, 129 SIGHUP: every node stopped, "
-    "the bag closed). A fault or degraded run prints one line naming each cause after the "
-    "bag, JSON and report are written.")
+    "a flying-height run ended at its setpoint with less variation than its free flight); 2 "
+    "error (bad arguments or scenario, no room for the bag, a node of the graph died: the "
+    "metrics of the partial bag are still written); 3 fault (the safety supervisor retracted "
+    "the head and did not reload, the head touched the disk, or it never took off); 4 "
+    "degraded (the head flew but the AIC switched itself off, ended the run frozen, or the "
+    "flying height ended away from its setpoint or diverging, with more p-p than the free "
+    "flight); 128 + N stopped by signal N (130 SIGINT, 143 SIGTERM, 129 SIGHUP: every node "
+    "stopped, the bag closed). A fault or degraded run prints one line naming each cause after "
+    "the bag, JSON and report are written.")
 
 
 @dataclass
@@ -203,6 +206,28 @@ def setpoint_reason(spec: AnalysisSpec, rec: RunRecord, metrics: Mapping) -> Opt
             f"{100 * SETPOINT_BAND_FRACTION:g} %)")
 
 
+def variation_reason(spec: AnalysisSpec, rec: RunRecord) -> Optional[str]:
+    """One line if a flying-height run ended with more variation than its free flight had."""
+    if spec.kind != "flying_height":
+        return None
+    fh = _valid_ldv(rec, T.LDV_FLYING_HEIGHT_NM)
+    if fh is None:
+        return None
+    n, k_on, w = fh.size, C.samples(spec.control_start_s), C.samples(END_WINDOW_S)
+    if n * C.SAMPLE_PERIOD_S < spec.control_start_s + END_SETTLE_S or k_on < w:
+        return None
+    end, free = fh[-w:], fh[k_on - w:k_on]
+    if np.count_nonzero(np.isfinite(end)) < w // 2 or np.count_nonzero(np.isfinite(free)) < w // 2:
+        return None  # too few valid samples in a window to compare
+    pp_end = float(np.nanmax(end) - np.nanmin(end))
+    pp_free = float(np.nanmax(free) - np.nanmin(free))
+    if pp_end <= pp_free:
+        return None
+    return (f"diverging: the flying height varied {pp_end:.0f} nm p-p over the last "
+            f"{END_WINDOW_S:g} s, more than the {pp_free:.0f} nm of the free flight before "
+            f"control")
+
+
 def takeoff_reason(rec: RunRecord) -> Optional[str]:
     """One line if the head never flew in a run of at least TAKEOFF_DEADLINE_S, else None."""
     from .metrics import takeoff_sample
@@ -241,6 +266,9 @@ def judge(spec: AnalysisSpec, rec: RunRecord,
     away = setpoint_reason(spec, rec, metrics) if not faults else None
     if away:
         degraded.append(away)
+    wild = variation_reason(spec, rec) if not faults else None
+    if wild:
+        degraded.append(wild)
     note = supervisor_note(metrics)
     if note:
         notes.append(note)
