@@ -49,8 +49,8 @@ OK, DEGRADED, RETRACTING, PARKED, RELOADING = 0.0, 1.0, 2.0, 3.0, 5.0  # contact
 def fault_scenario(duration_s: float = 2.0) -> Scenario:
     """Flying height with control on at 0.8 s after 0.7 s of training (0.45 s of it in flight);
     seed 3 flies without a supervisor event to the end (in-process), so any retract in these
-    tests is the fault's. (With 0.3 s of training seeds 1-12 all retracted after switch-on:
-    docs/results.md.)"""
+    tests is the fault's. (With 0.3 s of training the supervisor acted on every seed 1-12
+    after switch-on: docs/results.md.)"""
     return short_scenario(duration_s, seed=3, identification_end_s=0.7,
                           control_start_s=CONTROL_START_S)
 
