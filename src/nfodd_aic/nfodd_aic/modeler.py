@@ -367,7 +367,7 @@ class AdaptiveModeler:
         self._kargs = (A,)
 
     def _step_norm(self) -> np.ndarray:
-        """The step normaliser's initial state (:data:`STEP_NORM`): no energy seen yet."""
+        """Return the step normaliser's initial state (:data:`STEP_NORM`): no energy seen yet."""
         pw = STEP_NORM.zeros()
         mem = self.config.model_energy_memory_s
         STEP_NORM.record(pw)["rate"] = -math.expm1(-self._ts / mem) if mem > 0.0 else 0.0
