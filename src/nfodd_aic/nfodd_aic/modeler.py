@@ -25,6 +25,17 @@ LTI plant by the same filter leaves the plant unchanged, but it keeps the large 
 of d (the ~1.6 um the slider flies above the disk) and of u (the drive that sets the mean flying
 height) out of the FIR, which has no bias tap and would otherwise bend its weights to fit an
 offset that is a disturbance, not plant dynamics.
+
+While a drive is in the model's memory (any of the last ``model_taps`` samples of u non-zero)
+the NLMS step is eq. 41's. When the drive has stopped (the end of the training signal, free
+flight before control) the DC-blocked regressor is the blocker's decaying memory of the last
+drive: a small, nearly constant vector that carries no information about the plant; with eq. 41
+alone (gamma >> X^T X there) NLMS fitted the slider's slow free-flight motion on it as DC gain
+(flying-height-800 seed 1009: P_hat(1) 0.71 -> -2.80 within 0.5 s of the training's end, and the
+controller then drove the head away). There the step is normalised by the larger of X^T X and
+its running mean over ``model_energy_memory_s`` (taken while the drive was on, fading with that
+time constant), so the blocker's memory moves the weights by its own small share of the energy
+the identification had, and the model stays where the identification left it.
 """
 
 from __future__ import annotations
@@ -58,6 +69,12 @@ class ModelerConfig:
     model_alpha: float = param(
         NLMS_ALPHA, "NLMS step numerator alpha of eq. 41 for P_hat", 0.0, 2.0)
     model_gamma: float = param(NLMS_GAMMA, "NLMS regulariser gamma of eq. 41 (um^2)", 0.0, 1.0e6)
+    model_energy_memory_s: float = param(
+        1.0, "while no drive is in the model's memory (the last model_taps drives all 0), the "
+        "NLMS step (eq. 41) is normalised by max(X^T X, its running mean over this time "
+        "constant), so the DC blocker's fading memory of the last drive does not adapt P_hat "
+        "with a 1/gamma step; longer than that memory (1 / (2 pi dc_block_hz)); 0 = eq. 41 "
+        "throughout (s)", 0.0, 3600.0)
     dc_block_hz: float = param(
         1.0, "corner of the DC blocker applied to u and d before the NLMS (Hz); 0 = off",
         0.0, 100.0)
@@ -110,24 +127,41 @@ def dc_block(hp, x):
     return y
 
 
+#: The step normaliser's state (:func:`modeler_step`).
+STEP_NORM = StateLayout("modeler step normaliser", {
+    "mean": "running mean of X^T X (um^2)",
+    "rate": "its update factor 1 - exp(-Ts / model_energy_memory_s) (0: off, eq. 41 throughout)",
+    "idle": "samples since the drive u was last non-zero"})
+_PW = STEP_NORM.dtype
+
+
 @njit
-def modeler_step(hp_u, hp_d, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den):
+def modeler_step(hp_u, hp_d, buf, st, w, u_um, d_um, valid, adapt, alpha, gamma, min_den, pw):
     """
     One sample of P_hat (:meth:`AdaptiveModeler.step` before its guard); returns e(k) in um.
 
     ``hp_u`` / ``hp_d``: the DC blockers of u and d (:func:`dc_block`); ``buf``/``st``: the
     drive's tap-delay line (:func:`tdl_push`); ``w``: the weights, adapted in place if
-    ``adapt``. An invalid sample bridges d by the prediction (e = 0, no adaptation).
+    ``adapt``; ``pw``: the step normaliser (:data:`STEP_NORM`). The step is eq. 41's; once the
+    last ``w.size`` drives were all 0, with max(X^T X, its running mean) for X^T X. An invalid
+    sample bridges d by the prediction (e = 0, no adaptation).
     """
     p = tdl_push(buf, st, dc_block(hp_u, u_um))
     X = buf[p:p + w.size]
+    energy = tdl_energy(st)
+    n = as_record(pw, _PW)
+    n.idle = 0.0 if u_um != 0.0 else n.idle + 1.0
+    norm = energy
+    if n.idle >= w.size and n.mean > energy:
+        norm = n.mean  # no drive in the memory: the blocker's fading memory of the last one
+    n.mean += (energy - n.mean) * n.rate
     if not valid:
         as_record(hp_d, _HP).y1 = dot(X, w)
         return 0.0
     d = dc_block(hp_d, d_um)
     e = d - dot(X, w)
     if adapt:
-        nlms_apply(w, X, e, tdl_energy(st), alpha, gamma, min_den)
+        nlms_apply(w, X, e, norm, alpha, gamma, min_den)
     return e
 
 
@@ -144,7 +178,8 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
     gs, gp = view1(A, MODELER.gs), view1(A, MODELER.gp)
     e = modeler_step(view1(A, MODELER.hp_u), view1(A, MODELER.hp_d), view1(A, MODELER.tbuf),
                      view1(A, MODELER.tst), w, u_um, d_um, valid,
-                     valid and adapting and G.guard_code(gs) == 0.0, alpha, gamma, min_den)
+                     valid and adapting and G.guard_code(gs) == 0.0, alpha, gamma, min_den,
+                     view1(A, MODELER.pw))
     if not valid:
         return e, G.R_NONE, 0.0
     wn = math.sqrt(dot(w, w))
@@ -153,10 +188,10 @@ def modeler_guarded(A, k, u_um, d_um, valid, adapting, alpha, gamma, min_den):
 
 #: The arrays of the modeler's packed buffer (:meth:`AdaptiveModeler.reset`): the DC blockers
 #: of u and d, the drive's tap-delay line (buffer, state), the weights, the guard's state and
-#: parameters, the counters (MODELER_STATE), the constants (MODELER_CONST) and the guard's two
-#: fallback snapshots (rows, oldest first).
+#: parameters, the counters (MODELER_STATE), the constants (MODELER_CONST), the guard's two
+#: fallback snapshots (rows, oldest first) and the step normaliser (STEP_NORM).
 MODELER = array_slots("ModelerArrays", "hp_u", "hp_d", "tbuf", "tst", "w", "gs", "gp", "m",
-                      "kc", "good")
+                      "kc", "good", "pw")
 #: The modeler's counters.
 MODELER_STATE = StateLayout("modeler state", {
     "k": "the last sample", "hold_left": "held samples still to come after a supervisor override",
@@ -323,13 +358,20 @@ class AdaptiveModeler:
         A, v = pack_named(MODELER, dict(
             hp_u=self._hp_u.hp, hp_d=self._hp_d.hp, tbuf=self._tdl.buf, tst=self._tdl.st,
             w=self.filter.w, gs=g.gs, gp=g.gp, m=self._M, kc=kc,
-            good=np.zeros((2, c.model_taps))))
+            good=np.zeros((2, c.model_taps)), pw=self._step_norm()))
         g.gs, g.gp, self._M, self._good = v["gs"], v["gp"], v["m"], v["good"]
         self._m = MODELER_STATE.record(self._M)
         self.filter.rebind(v["w"])
         self._hp_u.hp, self._hp_d.hp = v["hp_u"], v["hp_d"]
         self._tdl.rebind(v["tbuf"], v["tst"])
         self._kargs = (A,)
+
+    def _step_norm(self) -> np.ndarray:
+        """Return the step normaliser's initial state (:data:`STEP_NORM`): no energy seen yet."""
+        pw = STEP_NORM.zeros()
+        mem = self.config.model_energy_memory_s
+        STEP_NORM.record(pw)["rate"] = -math.expm1(-self._ts / mem) if mem > 0.0 else 0.0
+        return pw
 
     def reset_model(self) -> None:
         """
