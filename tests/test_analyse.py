@@ -326,3 +326,20 @@ def test_truncated_bag_is_analysed_with_a_warning(tracking_bag, tmp_path, capsys
     assert "warning:" in err and "truncated" in err and "Traceback" not in err
     assert "TRUNCATED" in out
     assert json.loads(jf.read_text())["metrics"]["tracking_error_peak_nm"] > 0
+
+
+@pytest.mark.parametrize("name", ["flying-height-1650", "tracking", "hysteresis-5um"])
+def test_analysis_topics_give_the_metrics_of_every_topic(name):
+    """The per-sample topics an analysis reads give the metrics all of them give."""
+    from nfodd_bringup.inprocess import run_inprocess
+    from nfodd_bringup.analysis_spec import analysis_spec
+    scn = load_scenario(name, duration_s=1.2)
+    spec = analysis_spec(scn)
+    r = run_inprocess(scn)
+    sps = [(k, v) for k, v, _ in r.events[T.ACCEPTED_SETPOINT]]
+    every = compute_metrics(spec, r.signals, setpoints=sps)
+    used = compute_metrics(spec, {t: v for t, v in r.signals.items()
+                                  if t not in analyse.topics_not_read(spec.kind)}, setpoints=sps)
+    assert json.dumps(json_safe(used), sort_keys=True) == json.dumps(json_safe(every),
+                                                                     sort_keys=True)
+    assert analyse.topics_not_read(spec.kind)  # something is left out

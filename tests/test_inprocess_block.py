@@ -92,3 +92,35 @@ def test_a_model_copy_every_sample_and_a_short_model(model_taps, copy_period):
     block = run_inprocess(scn)
     _same(block, run_inprocess(scn, per_sample=True))
     assert len(block.weights[T.MODEL_WEIGHTS][0]) == 5000 // copy_period
+
+
+def test_streamed_rows_are_the_kept_rows(tmp_path):
+    """A run with a sink holds a bounded window and hands over every row once, in order."""
+    import nfodd_bringup.inprocess as ip
+    from nfodd_bringup.bag import read_bag
+    from nfodd_bringup.recording import StreamedBag
+    scn = _scenario(guard=True)
+    kept = run_inprocess(scn, commands=COMMANDS)
+    got, starts = [], []
+    old = ip.ROW_WINDOW
+    ip.ROW_WINDOW = 777  # many windows, edges at no special sample
+    try:
+        streamed = run_inprocess(scn, commands=COMMANDS,
+                                 sink=lambda k0, r: (starts.append(k0), got.append(r.copy())))
+        with StreamedBag(scn, tmp_path / "bag", ip.COLUMNS) as bag:
+            bag.finish(run_inprocess(scn, commands=COMMANDS, sink=bag.rows))
+    finally:
+        ip.ROW_WINDOW = old
+    assert streamed.signals == {} and streamed.n_samples == kept.n_samples
+    assert max(len(r) for r in got) <= 777
+    assert starts == list(np.cumsum([0] + [len(r) for r in got[:-1]]))
+    rows = np.concatenate(got)
+    for i, topic in enumerate(ip.COLUMNS):
+        assert rows[:, i].tobytes() == kept.signals[topic].tobytes(), topic
+    data = read_bag(tmp_path / "bag")
+    for topic in ip.COLUMNS:
+        assert data.float64[topic].tobytes() == kept.signals[topic].tobytes(), topic
+        assert np.array_equal(data.log_time_ns[topic], np.arange(kept.n_samples) * 100_000)
+    for topic, (k, w) in kept.weights.items():
+        assert np.array_equal(data.weights[topic][0], k) and np.array_equal(
+            data.weights[topic][1], w), topic

@@ -34,7 +34,6 @@ from .analysis_spec import (AFTER_WINDOW_FROM_CONTROL_S, BEFORE_WINDOW_FROM_CONT
                             TAKEOFF_ZOOM_S, TRACKING_WINDOW_FROM_CONTROL_S, AnalysisSpec,
                             MetricsError, analysis_spec)
 from .bag import BagError, msgtypes, read_bag
-from .metrics import compute_metrics, json_safe
 from .progress import Progress
 from .recording import KEY_SCENARIO_FULL
 from .scenarios import SCENARIOS, Scenario, load_scenario
@@ -45,6 +44,23 @@ REQUIRED_TOPICS = {
     "hysteresis": [T.LDV_SLIDER_NM, T.AIC_COMMAND_NM],
     "flying_height": [T.LDV_FLYING_HEIGHT_NM],
 }
+
+#: The per-sample topics the metrics and figures of each kind read (the other per-sample
+#: topics of a bag are not loaded: a long bag's analysis holds what it uses;
+#: tests/test_analyse.py checks the metrics from these are those from every topic).
+_COMMON_TOPICS = (T.LDV_FLYING_HEIGHT_NM, T.PLANT_FLYING_HEIGHT_NM, T.PLANT_SUPERVISOR_STATE,
+                  T.AIC_MODEL_ERROR_NM, T.LDV_SLIDER_NM, T.LDV_VALIDITY)
+ANALYSIS_TOPICS = {
+    "flying_height": _COMMON_TOPICS,
+    "tracking": _COMMON_TOPICS + (T.AIC_SYSTEM_ERROR_NM, T.LDV_DISK_NM),
+    "hysteresis": _COMMON_TOPICS + (T.PZT_DRIVE, T.AIC_COMMAND_NM),
+}
+
+
+def topics_not_read(kind: str) -> set:
+    """The per-sample topics an analysis of this kind does not read (``read_bag(exclude=)``)."""
+    return set(T.PER_SAMPLE_TOPICS) - set(ANALYSIS_TOPICS[kind])
+
 
 _SCENARIO_KEYS = (bagmod.KEY_SCENARIO, "scenario_name")
 _PARAM_KEYS = (bagmod.KEY_SCENARIO_PARAMS, "scenario_parameters", "parameters")
@@ -201,6 +217,13 @@ def place_samples(data) -> Tuple[Dict[str, np.ndarray], Dict[str, int], List[str
         v = data.float64.get(topic)
         if v is None or not len(v):
             continue
+        run = data.log_time_ns.run(topic) if hasattr(data.log_time_ns, "run") else None
+        if run is not None and run[1] == len(v) and run[0] % P == 0 and \
+                run[0] + (run[1] - 1) * P <= _MAX_SIM_TIME_NS:
+            # one message a sample on consecutive samples (the reader's compact log times)
+            signals[topic] = np.asarray(v, dtype=float)
+            first[topic] = run[0] // P
+            continue
         lt = np.asarray(data.log_time_ns.get(topic, np.arange(len(v)) * P), dtype=np.int64)
         if lt.size != len(v):
             lt = np.arange(len(v), dtype=np.int64) * P
@@ -326,19 +349,40 @@ def guards_in_bag(data) -> dict:
 def json_doc(scenario: str, metrics: dict, notes: Sequence[str] = ()) -> dict:
     """Return the --json document: metrics, each metric not computed with why, the notes."""
     from .report import not_computed
+    from .metrics import json_safe
     return {"scenario": scenario, "metrics": json_safe(metrics),
             "not_computed": not_computed(metrics), "notes": list(notes)}
 
 
-def analyse(args: argparse.Namespace, out=None, err=None) -> int:
-    """Run the analysis for parsed arguments; raises BagError/AnalyseError for user errors."""
+def kind_before_reading(bag, scenario_arg: Optional[str] = None) -> Optional[str]:
+    """The kind of a bag's run from its metadata.yaml alone (None: it does not say)."""
+    try:
+        _, meta, _ = bagmod.metadata.resolve_bag(bag)
+        return spec_for_bag(bagmod.metadata.custom_data_of(meta), scenario_arg).kind
+    except Exception:  # noqa: BLE001 - read_bag then reads every topic and says what is wrong
+        return None
+
+
+def read_for_analysis(bag, progress=None, scenario_arg: Optional[str] = None):
+    """read_bag of what the analysis uses (every topic when the kind is not known yet)."""
+    kind = kind_before_reading(bag, scenario_arg)
+    return read_bag(bag, progress=progress, exclude=topics_not_read(kind) if kind else None)
+
+
+def analyse(args: argparse.Namespace, out=None, err=None, data=None) -> int:
+    """
+    Run the analysis for parsed arguments; raises BagError/AnalyseError for user errors.
+
+    ``data``: the bag as already read (:func:`read_for_analysis`), else it is read here.
+    """
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
-    bar = Progress("reading bag", err, plain=False, keep=False)
-    try:
-        data = read_bag(args.bag, progress=bar.fraction)
-    finally:
-        bar.close()
+    if data is None:
+        bar = Progress("reading bag", err, plain=False, keep=False)
+        try:
+            data = read_for_analysis(args.bag, bar.fraction, args.scenario)
+        finally:
+            bar.close()
     for wmsg in data.warnings:
         print(f"warning: {wmsg}", file=err)
     spec = spec_for_bag(data.custom_data, args.scenario)
@@ -366,6 +410,7 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
     for note in notes:
         print(f"warning: {note}", file=err)
     setpoints = events_in_bag(data, T.ACCEPTED_SETPOINT)
+    from .metrics import compute_metrics  # the cores' constants: not for --help
     metrics = compute_metrics(spec, signals, first_samples=first,
                               setpoints=setpoint_pairs(setpoints))
     add_event_metrics(metrics, spec, setpoints, events_in_bag(data, T.CONTROL_ENABLED))
@@ -421,15 +466,19 @@ def analyse(args: argparse.Namespace, out=None, err=None) -> int:
     return 0
 
 
-def main(argv: Optional[Sequence[str]] = None, prog: str = "nfodd analyse") -> int:
-    """Entry point (console script ``analyse``; also ``nfodd analyse``). Returns the exit code."""
+def main(argv: Optional[Sequence[str]] = None, prog: str = "nfodd analyse", data=None) -> int:
+    """
+    Entry point (console script ``analyse``; also ``nfodd analyse``). Returns the exit code.
+
+    ``data``: the bag already read by the caller (``nfodd run``), not read again.
+    """
     parser = build_parser(prog)
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help (0) or a usage error (2): argparse already printed
         return int(e.code) if isinstance(e.code, int) else 2
     try:
-        return analyse(args)
+        return analyse(args, data=data)
     except (BagError, AnalyseError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

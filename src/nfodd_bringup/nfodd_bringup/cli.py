@@ -118,10 +118,36 @@ class _StopSignals:
         if self.pending is None:
             self.pending = signum
 
+    def held(self) -> "_Held":
+        """A block a signal does not cut (a write to the bag): it is raised at its end."""
+        return _Held(self)
+
     def __exit__(self, *exc):
         import signal
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        return False
+
+
+class _Held:
+    """:meth:`_StopSignals.held`: a signal inside the block is raised when it ends."""
+
+    def __init__(self, stop: _StopSignals):
+        self._stop = stop
+        self._was = False
+
+    def __enter__(self):
+        self._was, self._stop.raising = self._stop.raising, False
+
+    def __exit__(self, *exc):
+        stop = self._stop
+        if not self._was:
+            return False
+        if stop.pending is not None and exc[0] is None:
+            from .graph import RunStopped
+            signum, stop.pending = stop.pending, None
+            raise RunStopped(signum)
+        stop.raising = True
         return False
 
 
@@ -204,17 +230,24 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     stop = _StopSignals()
     if args.backend == "inprocess":
-        from .inprocess import run_inprocess
-        from .recording import write_inprocess_bag
+        from .inprocess import COLUMNS, run_inprocess
+        from .recording import StreamedBag
         bar = Progress("in-process")
         with stop:
             try:
-                result = run_inprocess(scn, progress=bar, keep_on_interrupt=True)
-            finally:
-                stop.raising = False  # from here on a signal waits for the bag to be closed
-                bar.close()
-            try:
-                write_inprocess_bag(result, bag_dir)
+                # the samples stream to the bag as they are computed (memory bounded by a window)
+                with StreamedBag(scn, bag_dir, COLUMNS) as bag:
+                    try:
+                        def sink(k0, rows):
+                            with stop.held():  # a chunk is written whole, then the signal
+                                bag.rows(k0, rows)
+
+                        result = run_inprocess(scn, progress=bar, keep_on_interrupt=True,
+                                               sink=sink)
+                    finally:
+                        stop.raising = False  # from here on a signal waits for the bag's close
+                        bar.close()
+                    bag.finish(result)
             except BagError as e:  # e.g. disk full: one line, the bag cut at its last chunk
                 raise CliError(str(e)) from None
             sps = [{"sample_index": k, "setpoint_nm": v, "source": src}
@@ -223,10 +256,14 @@ def cmd_run(args: argparse.Namespace) -> int:
                    for k, v, src in result.events[T.CONTROL_ENABLED]]
             guards = {t: analysemod.guard_messages(result.events[t])
                       for t, _ in analysemod.GUARD_LOOPS}
-            metrics = compute_metrics(spec, result.signals,
+            # the metrics of the samples as the bag holds them (the run kept none)
+            data = read_bag(bag_dir, exclude=analysemod.topics_not_read(spec.kind))
+            signals, first, notes = analysemod.place_samples(data)
+            metrics = compute_metrics(spec, signals,
                                       result.stats["supervisor"]["transitions"],
-                                      setpoints=analysemod.setpoint_pairs(sps))
-            notes: list = []
+                                      setpoints=analysemod.setpoint_pairs(sps),
+                                      first_samples=first)
+            del signals, first
             if result.interrupted is not None:
                 analysemod.add_event_metrics(metrics, spec, sps, ens)
                 analysemod.add_guard_metrics(metrics, guards)
@@ -258,7 +295,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             bar.close()
         if err is not None:
             return _partial_graph_run(args, scn, spec, out, bag_dir, err)
-        data = read_bag(g.bag_dir)
+        data = read_bag(g.bag_dir, exclude=analysemod.topics_not_read(spec.kind))
         for w in data.warnings:
             print(f"warning: {w}", file=sys.stderr)
         try:
@@ -283,7 +320,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     # The report is the bag's analysis: what a user gets from `nfodd analyse` on this run.
     argv = [str(bag_dir)]
     argv += ["--no-report"] if args.no_report else ["--report", str(out / "report")]
-    rc = analysemod.main(argv)
+    rc = analysemod.main(argv, data=data)  # the bag as read above, not read again
+    del data
     if rc == 0 and not args.no_report:
         print(f"nfodd: open {(out / 'report' / 'index.html').resolve()}", file=sys.stderr)
     fault = supervisor_fault(metrics)  # after the bag, metrics and report are written
@@ -346,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_scenarios(args: argparse.Namespace) -> int:
     from .scenarios import scenario_path
     for name in SCENARIOS:
-        scn = load_scenario(name)
+        scn = load_scenario(name, check_nodes=False)  # the cores are not imported to list
         print(f"{name:20s} {scn.duration_s:5.1f} s  {scenario_path(name)}")
     return 0
 

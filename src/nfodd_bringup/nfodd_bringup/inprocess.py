@@ -75,10 +75,12 @@ class RunResult:
     #: the KeyboardInterrupt (e.g. graph.RunStopped of a SIGTERM) that stopped the run early;
     #: the signals then hold the samples completed before it
     interrupted: Optional[BaseException] = None
+    #: samples completed (a run with a ``sink`` keeps no signals: they went to the sink)
+    samples: int = 0
 
     @property
     def n_samples(self) -> int:
-        return len(next(iter(self.signals.values())))
+        return self.samples
 
     @property
     def real_time_factor(self) -> float:
@@ -97,6 +99,13 @@ class RunResult:
  X_MK, X_SNAP, X_CCODE, X_CWN) = range(19)
 #: Longest block (samples): a KeyboardInterrupt is seen between blocks.
 MAX_BLOCK = 20000
+#: Rows a run with a ``sink`` holds (samples): the window handed to the sink when full.
+ROW_WINDOW = 2 * MAX_BLOCK
+
+#: Where the rows of a streamed run go: ``sink(k0, rows)`` gets the rows of samples
+#: k0 .. k0 + len(rows) - 1 (columns in :data:`COLUMNS` order) once, in sample order; the
+#: array is reused after the call returns.
+RowSink = Callable[[int, np.ndarray], None]
 
 _OVERRIDDEN = T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
 _SLIDER_INVALID = T.LDV_SLIDER_INVALID
@@ -104,15 +113,15 @@ _UNIT = C.AIC_UNIT_NM
 
 
 @njit
-def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, start, snaps,
-              snap_mw, snap_cw):
+def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, base, k0, k1, out, start,
+              snaps, snap_mw, snap_cw):
     """
     Run samples k0 .. k1-1 of the loop compiled, in dataflow order; return (k, AT_* stage).
 
     Plant, sensors, modeler, controller through their compiled common samples; the drive of
     sample k is ``ring[k % L]`` (the pipeline of L drives) and the controller's drive for k + L
-    replaces it. ``quiet_ok`` / ``sup_code``: the supervisor may take a quiet sample, its state
-    code (both constant over the block: a sample that changes them is not a quiet one). Stops
+    replaces it; the row of sample k is ``rows[k - base]``. ``quiet_ok`` / ``sup_code``: the
+    supervisor may take a quiet sample, its state code (both constant over the block: a sample that changes them is not a quiet one). Stops
     at the first sample a core declines or leaves to Python, with the values computed so far
     in ``out`` (X_*), or at k1 (AT_END). ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the
     sensors / the controller, on the values in ``out`` (Python did the plant's / the modeler's
@@ -137,7 +146,7 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
         if cst == CTRL_DECLINED:
             return k, AT_CTRL
         ring[k % L] = drive
-        r = rows[k]
+        r = rows[k - base]
         r[0] = d
         r[1] = z
         r[2] = h
@@ -230,7 +239,7 @@ def _apply_command(ctrl: InverseController, k: int, name: str, value, events: di
 def run_inprocess(scn: Scenario,
                   progress: Optional[Callable[[int, int], None]] = None,
                   commands: Sequence[Command] = (), keep_on_interrupt: bool = False,
-                  per_sample: bool = False) -> RunResult:
+                  per_sample: bool = False, sink: Optional[RowSink] = None) -> RunResult:
     """
     Play a scenario without ROS; deterministic for the scenario's seed.
 
@@ -240,6 +249,9 @@ def run_inprocess(scn: Scenario,
     far and the exception in ``interrupted``, so the caller can still write the bag (otherwise
     it propagates). ``per_sample``: every sample through the cores' ``step`` methods, as the
     nodes run them, instead of the compiled block loop (the same numbers; tests compare them).
+    ``sink``: stream the rows (:data:`RowSink`) instead of keeping them: the run then holds
+    :data:`ROW_WINDOW` rows whatever its length, and ``signals`` is empty (``wall_s`` includes
+    the sink's time, also in ``stats["sink_s"]``).
     """
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
@@ -248,7 +260,11 @@ def run_inprocess(scn: Scenario,
     todo = sorted(((int(k), i, name, v) for i, (k, name, v) in enumerate(commands)),
                   key=lambda c: (c[0], c[1]))
     next_cmd = todo[0][0] if todo else n
-    rows = np.empty((n, len(COLUMNS)))  # one row per sample (a contiguous write)
+    # one row per sample (a contiguous write): every sample, or a window a sink empties
+    window = n if sink is None else max(1, min(n, ROW_WINDOW))
+    rows = np.empty((window, len(COLUMNS)))
+    base = 0  # the sample of rows[0]
+    sink_s = 0.0
     # the modeler's weight snapshots (one every copy period) and C_hat's at the same samples
     n_snap = n // modeler.config.copy_period_samples + 1
     snaps = np.zeros(1 + n_snap)  # count, then the sample of each
@@ -320,13 +336,26 @@ def run_inprocess(scn: Scenario,
             return
         drive, cmd, es, _ = ctrl_step(k, dm, sm, idx, v, over)
         ring[k % L] = drive
-        rows[k] = (d, z, h, idx, dm, sm, sm - dm, u, cmd, es, e, code, v)
+        rows[k - base] = (d, z, h, idx, dm, sm, sm - dm, u, cmd, es, e, code, v)
+
+    def flush(upto: int) -> None:
+        """Hand the rows of samples base .. upto - 1 to the sink."""
+        nonlocal base, sink_s
+        lo, base = base, upto  # handed over once, even if the sink raises
+        if upto > lo:
+            ts = time.perf_counter()
+            try:
+                sink(lo, rows[:upto - lo])
+            finally:
+                sink_s += time.perf_counter() - ts
 
     t0 = time.perf_counter()
     k = 0
     interrupted = None
     try:
         while k < n:
+            if k - base >= window:
+                flush(k)
             if k >= next_cmd:
                 while todo and todo[0][0] <= k:
                     _, _, name, v = todo.pop(0)
@@ -336,15 +365,15 @@ def run_inprocess(scn: Scenario,
                 at = AT_PLANT
             else:
                 # up to the next command, progress mark (sample k1 - 1) or MAX_BLOCK samples
-                k1 = min(next_cmd, n, k + MAX_BLOCK)
+                k1 = min(next_cmd, n, k + MAX_BLOCK, base + window)
                 if progress is not None:
                     k1 = min(k1, -(-k // every) * every + 1)
                 mA, cA = modeler._kargs[0], ctrl._kargs[0]
                 start = AT_PLANT
                 while True:
                     k, at = run_block(pA, sup.enabled and not sup._latched, float(sup.code), dA,
-                                      sA, mA, cA, ring, rows, k, k1, out, start, snaps, snap_mw,
-                                      snap_cw)
+                                      sA, mA, cA, ring, rows, base, k, k1, out, start, snaps,
+                                      snap_mw, snap_cw)
                     # Python's part of sample k (the plant's, the modeler's), then sample k
                     # resumes compiled
                     if at == AT_MODELER_AFTER:
@@ -365,20 +394,22 @@ def run_inprocess(scn: Scenario,
             raise
         interrupted = exc
     done = k if interrupted is not None else n  # sample k was under way: not kept
+    if sink is not None:
+        flush(done)
     # the guards' actions as the nodes publish them (nfodd_aic.guard records)
     events[T.AIC_CONTROLLER_GUARD] = [G.initial_record(ctrl.config.guard_enabled)] + [
         G.action_record(ev) for ev in ctrl.guard_events]
     events[T.AIC_MODEL_GUARD] = [G.initial_record(modeler.config.guard_enabled)] + [
         G.action_record(ev) for ev in modeler.guard_events]
     wall = time.perf_counter() - t0
-    cols = rows[:done].T.copy()
+    cols = rows[:done].T.copy() if sink is None else np.zeros((len(COLUMNS), 0))
     snap_k = snaps[1:1 + int(snaps[0])].astype(np.int64)
     if interrupted is not None:
         snap_k = snap_k[snap_k < done]
         events = {t: [ev for ev in evs if ev[0] < max(done, 1)] for t, evs in events.items()}
     elif progress is not None:
         progress(n, n)
-    signals = {name: cols[i] for i, name in enumerate(COLUMNS)}
+    signals = {name: cols[i] for i, name in enumerate(COLUMNS)} if sink is None else {}
     weights = {}
     if snap_k.size:
         weights = {T.MODEL_WEIGHTS: (snap_k, snap_mw[:snap_k.size].copy()),
@@ -387,6 +418,7 @@ def run_inprocess(scn: Scenario,
              "supervisor": plant.supervisor.stats(),
              # the AIC guards' actions: (sample, action, reason) (nfodd_aic.guard)
              "controller_guard_events": [tuple(ev) for ev in ctrl.guard_events],
-             "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events]}
+             "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events],
+             "sink_s": sink_s}
     return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats,
-                     events=events, interrupted=interrupted)
+                     events=events, interrupted=interrupted, samples=done)

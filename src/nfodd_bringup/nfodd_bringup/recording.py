@@ -15,8 +15,6 @@ from typing import Optional
 import numpy as np
 
 from nfodd_common import topics as T
-from nfodd_plant_sim.head import head_frequency_response
-from nfodd_plant_sim.plant import plant_config_from_mapping
 
 from . import bag as bagmod
 from .scenarios import Scenario
@@ -26,6 +24,8 @@ KEY_SCENARIO_FULL = "nfodd_scenario"  # Scenario.to_json(): every node's paramet
 
 def true_plant_frd(scn: Scenario, n: int = 200) -> str:
     """JSON frequency response of the head loop (linear part of P) for the Bode figure."""
+    from nfodd_plant_sim.head import head_frequency_response  # the plant core: when writing
+    from nfodd_plant_sim.plant import plant_config_from_mapping
     cfg = plant_config_from_mapping(scn.node_params("plant_sim"))
     f = np.logspace(0, np.log10(4999.0), n)
     h = head_frequency_response(cfg.head, f)
@@ -66,15 +66,60 @@ def write_events(w, events: dict) -> None:
                           reason=str(reason))
 
 
+def _write_rest(w, result) -> None:
+    """The weight snapshots and events of an in-process run (after its samples)."""
+    for topic in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
+        if topic in result.weights:
+            idx, ws = result.weights[topic]
+            for k, row in zip(idx.tolist(), ws):
+                w.write_filter_weights(topic, int(k), row)
+    write_events(w, getattr(result, "events", {}))
+
+
 def write_inprocess_bag(result, bag_dir: Path) -> Path:
     """Write the in-process run as a bag with the same topics the graph's recorder writes."""
     custom = run_custom_data(result.scenario, "inprocess", result.wall_s, result.real_time_factor)
     with bagmod.BagWriter(bag_dir, custom_data=custom) as w:
         w.write_float64_block(0, result.signals)
-        for topic in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
-            if topic in result.weights:
-                idx, ws = result.weights[topic]
-                for k, row in zip(idx.tolist(), ws):
-                    w.write_filter_weights(topic, int(k), row)
-        write_events(w, getattr(result, "events", {}))
+        _write_rest(w, result)
     return Path(bag_dir)
+
+
+class StreamedBag:
+    """
+    The in-process run's bag written while it runs: ``run_inprocess(..., sink=bag.rows)``.
+
+    Each window of rows goes to the writer as it comes (the run holds a bounded window, not
+    its samples); :meth:`finish` adds the weight snapshots, the events and the run's wall
+    time, and closes the bag. Its messages are those :func:`write_inprocess_bag` writes of the
+    same run. Use as a context manager: leaving it
+    closes the bag whatever happened (a run stopped by a signal keeps the samples so far).
+    """
+
+    def __init__(self, scn: Scenario, bag_dir: Path, columns):
+        self.bag_dir = Path(bag_dir)
+        self._columns = tuple(columns)
+        self._w = bagmod.BagWriter(bag_dir, custom_data=run_custom_data(scn, "inprocess"))
+        for topic in self._columns:  # channels in column order, as the block writer registers
+            self._w.write_float64_block(0, {topic: ()})
+
+    def rows(self, k0: int, rows: np.ndarray) -> None:
+        """A :data:`..inprocess.RowSink`: the rows of samples k0 .. k0 + len(rows) - 1."""
+        self._w.write_float64_block(k0, {t: rows[:, i] for i, t in enumerate(self._columns)})
+
+    def finish(self, result) -> Path:
+        """Write the run's snapshots, events and wall time; close the bag."""
+        self._w.update_custom_data(run_custom_data(result.scenario, "inprocess", result.wall_s,
+                                                   result.real_time_factor))
+        _write_rest(self._w, result)
+        self._w.close()
+        return self.bag_dir
+
+    def close(self) -> None:
+        self._w.close()
+
+    def __enter__(self) -> "StreamedBag":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._w.close()

@@ -172,12 +172,15 @@ class Scenario:
 
 
 def load_scenario(name_or_path: str, seed: Optional[int] = None,
-                  duration_s: Optional[float] = None, unbounded_ok: bool = False) -> Scenario:
+                  duration_s: Optional[float] = None, unbounded_ok: bool = False,
+                  check_nodes: bool = True) -> Scenario:
     """
     Load a scenario file; ``seed`` and ``duration_s`` override the file's.
 
     A duration of 0 (unbounded, until Ctrl-C: nodes started by hand) is refused unless
     ``unbounded_ok`` (the graph's recorder): an experiment needs a duration.
+    ``check_nodes=False``: the node sections are kept as written, not checked against the
+    cores' parameter metadata (which imports the cores: listing scenarios does not need it).
     """
     path = scenario_path(name_or_path)
     try:
@@ -203,7 +206,7 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
     for key in ("seed", "duration_s", "scenario", "require_recorder"):
         if key in run:
             run[key] = check_run_value(key, run[key], where)
-    for node, values in params.items():
+    for node, values in (params.items() if check_nodes else ()):
         params[node] = check_node_params(node, values, where)
     name = str(run.get("scenario", path.stem))
     seed = run.get("seed", 1) if seed is None else check_run_value("seed", seed, "--seed: ")

@@ -19,6 +19,7 @@ import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import MutableMapping
 from typing import Callable, Dict, Iterable, List, Optional, Tuple, Union
 
 import numpy as np
@@ -36,6 +37,64 @@ from .records import (ENC_LE, FIXED_LEN, FIXED_REC, MCAP_MAGIC, NFODD_METADATA_N
 _REC_HEAD = struct.Struct("<BQ")  # every record: opcode, body length
 _LEN_AT = struct.Struct("<Q").unpack_from
 _FIXED_TYPES = (msgtypes.FLOAT64, msgtypes.UINT64)
+#: how much of the mapped file the reader keeps resident (pages behind it are released)
+_RELEASE_BYTES = 32 << 20
+
+
+class LogTimes(MutableMapping):
+    """
+    ``BagData.log_time_ns``: topic -> int64 log times, with the common case held compactly.
+
+    A per-sample topic whose messages sit one per sample on consecutive samples (both nfodd
+    backends write them so) is held as its first log time and count, not as an array of 8
+    bytes a message; reading ``log_times[topic]`` builds the array (each time: it is not
+    kept). :meth:`run` and :meth:`first` answer without building it.
+    """
+
+    def __init__(self):
+        self._arrays: Dict[str, np.ndarray] = {}
+        self._runs: Dict[str, Tuple[int, int]] = {}
+
+    def set_run(self, topic: str, first_ns: int, count: int) -> None:
+        """Topic's log times are ``first_ns + i * SAMPLE_PERIOD_NS`` for i < count."""
+        self._arrays.pop(topic, None)
+        self._runs[topic] = (int(first_ns), int(count))
+
+    def run(self, topic: str) -> Optional[Tuple[int, int]]:
+        """(first log time, count) of a topic held compactly, else None."""
+        return self._runs.get(topic)
+
+    def first(self, topic: str) -> Optional[int]:
+        """The first log time of a topic (None: no messages)."""
+        r = self._runs.get(topic)
+        if r is not None:
+            return r[0] if r[1] else None
+        a = self._arrays[topic]
+        return int(a[0]) if a.size else None
+
+    def __getitem__(self, topic: str) -> np.ndarray:
+        r = self._runs.get(topic)
+        if r is not None:
+            return r[0] + np.arange(r[1], dtype=np.int64) * SAMPLE_PERIOD_NS
+        return self._arrays[topic]
+
+    def __setitem__(self, topic: str, value) -> None:
+        self._runs.pop(topic, None)
+        self._arrays[topic] = value
+
+    def __delitem__(self, topic: str) -> None:
+        if self._runs.pop(topic, None) is None:
+            del self._arrays[topic]
+
+    def __iter__(self):
+        yield from self._runs
+        yield from self._arrays
+
+    def __len__(self) -> int:
+        return len(self._runs) + len(self._arrays)
+
+    def __contains__(self, topic) -> bool:
+        return topic in self._runs or topic in self._arrays
 
 
 @dataclass
@@ -44,7 +103,7 @@ class BagData:
 
     path: str = ""
     float64: Dict[str, np.ndarray] = field(default_factory=dict)
-    log_time_ns: Dict[str, np.ndarray] = field(default_factory=dict)
+    log_time_ns: LogTimes = field(default_factory=LogTimes)
     weights: Dict[str, Tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     uint64: Dict[str, np.ndarray] = field(default_factory=dict)
     other: Dict[str, List[Tuple[int, bytes]]] = field(default_factory=dict)
@@ -91,6 +150,8 @@ class _FileReader:
             if size < len(MCAP_MAGIC) or f.read(8) != MCAP_MAGIC:
                 raise BagError(f"{path}: not an MCAP file")
             mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        self._mm = mm
+        self._released = 0
         try:
             self._scan(memoryview(mm), size)
         finally:
@@ -98,6 +159,21 @@ class _FileReader:
                 mm.close()
             except BufferError:  # a numpy view still refers to it; freed with it
                 pass
+
+    def _release(self, pos: int) -> None:
+        """
+        Drop the mapped pages before ``pos`` from this process (the file is read once).
+
+        They stay in the page cache (a later access maps them again), so the reader's
+        resident memory is bounded by :data:`_RELEASE_BYTES` of the file, not its size.
+        """
+        upto = pos - pos % mmap.PAGESIZE
+        if upto > self._released and hasattr(self._mm, "madvise"):
+            try:
+                self._mm.madvise(mmap.MADV_DONTNEED, 0, upto)
+            except (OSError, ValueError, AttributeError):
+                return
+        self._released = upto
 
     def _no_chunk_yet(self, chunks: int) -> bool:
         return chunks == 0 and not self.s["any_chunk"]
@@ -154,6 +230,8 @@ class _FileReader:
                 problem = f"corrupt {what} at byte {pos} ({type(e).__name__}: {e})"
                 break
             pos = end
+            if pos - self._released >= _RELEASE_BYTES:
+                self._release(pos)
             if self.progress is not None and pos - last_report > (1 << 22):
                 last_report = pos
                 self._report(pos)
@@ -278,21 +356,69 @@ class _FileReader:
             self.s["counts"][topic] = self.s["counts"].get(topic, 0) + int(np.count_nonzero(sel))
             if want is not None and topic not in want:
                 continue
-            self.s["fixed"].setdefault(cid, []).append((lts[sel], fx["enc"][sel], fx["val"][sel]))
+            self.s["fixed"].setdefault(cid, []).append(_fixed_part(lts[sel], fx["enc"][sel],
+                                                                   fx["val"][sel]))
+
+
+def _fixed_part(lt: np.ndarray, enc: np.ndarray, val: np.ndarray):
+    """
+    One chunk's fixed-size messages of one channel, as kept until the end of the read.
+
+    ``(log times or (first log time, count), encodings or None, 8-byte values)``: log times
+    one sample apart are kept as their first and count, and the encodings only if some
+    message is big-endian (its value is swapped where it is decoded), so a per-sample topic
+    costs 8 bytes a message while the bag is read.
+    """
+    n = lt.size
+    if n and int(lt[-1]) - int(lt[0]) == (n - 1) * SAMPLE_PERIOD_NS and (
+            n < 3 or bool(np.all(np.diff(lt) == SAMPLE_PERIOD_NS))):
+        lt = (int(lt[0]), n)
+    return lt, (enc if bool(np.any(enc != ENC_LE)) else None), val
+
+
+def _part_times(lt) -> np.ndarray:
+    if isinstance(lt, tuple):
+        return lt[0] + np.arange(lt[1], dtype=np.uint64) * np.uint64(SAMPLE_PERIOD_NS)
+    return lt
+
+
+def _one_run(parts: list) -> Optional[Tuple[int, int]]:
+    """(first log time, count) if the parts' log times are consecutive samples, else None."""
+    first, count = None, 0
+    for lt, _, _ in parts:
+        if not isinstance(lt, tuple):
+            return None
+        if first is None:
+            first = lt[0]
+        elif lt[0] != first + count * SAMPLE_PERIOD_NS:
+            return None
+        count += lt[1]
+    return (first, count) if first is not None else None
 
 
 def _fixed_topic(typ: str, parts: list, var: list, topic: str, out: BagData) -> None:
     """Float64 / UInt64 values of one channel: numpy runs plus any odd-sized messages."""
-    lt_list, val_list = [], []
+    dtype = np.float64 if typ == msgtypes.FLOAT64 else np.uint64
+    run = None if var else _one_run(parts)
+    val_list = []
     for lt_a, enc_a, val_a in parts:
-        lt_list.append(lt_a)
         v = val_a.view("<u8") if typ == msgtypes.UINT64 else val_a
-        be = enc_a != ENC_LE
-        if be.any():
+        if enc_a is not None:
+            be = enc_a != ENC_LE
             v = v.copy()
             v[be] = v[be].byteswap()
         val_list.append(v)
-    dtype = np.float64 if typ == msgtypes.FLOAT64 else np.uint64
+    if run is not None:  # the common case: no log-time array, one copy of the values
+        v_all = np.concatenate(val_list) if len(val_list) > 1 else val_list[0]
+        parts.clear()
+        val_list.clear()
+        if typ == msgtypes.FLOAT64:
+            out.float64[topic] = v_all.astype(np.float64, copy=False)
+        else:
+            out.uint64[topic] = v_all
+        out.log_time_ns.set_run(topic, *run)
+        return
+    lt_list = [_part_times(p[0]) for p in parts]
     if var:
         dec = decode_float64 if typ == msgtypes.FLOAT64 else decode_uint64
         bad = 0
@@ -343,13 +469,26 @@ def _weights_topic(var: list, topic: str, out: BagData) -> None:
         if not bad else np.array([k * SAMPLE_PERIOD_NS for k in ks], dtype=np.int64)
 
 
+class _AllBut:
+    """The topics to decode when ``read_bag(exclude=...)``: every one but those."""
+
+    def __init__(self, exclude: Iterable[str]):
+        self._exclude = frozenset(exclude)
+
+    def __contains__(self, topic) -> bool:
+        return topic not in self._exclude
+
+
 def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = None,
              progress: Optional[Callable[[float], None]] = None,
-             require_topics: Optional[Iterable[str]] = None) -> BagData:
+             require_topics: Optional[Iterable[str]] = None,
+             exclude: Optional[Iterable[str]] = None) -> BagData:
     """
     Read a bag directory (or one ``.mcap`` file) into numpy arrays.
 
-    ``topics``: decode only these (None: all). ``progress(fraction)`` is called as file bytes
+    ``topics``: decode only these (None: all); ``exclude``: decode all but these (their
+    message counts are still counted; a long bag's analysis leaves out what it does not
+    use). ``progress(fraction)`` is called as file bytes
     are consumed. ``require_topics``: raise :class:`BagError` if any of them is absent.
     Raises :class:`BagError` for a missing, empty, non-MCAP or unreadable bag. A truncated file
     is read up to its last complete chunk, with ``truncated`` set and a warning.
@@ -357,7 +496,7 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
     files, meta, warnings = md.resolve_bag(bag)
     out = BagData(path=str(bag), warnings=list(warnings), metadata=meta,
                   files=[str(f) for f in files])
-    want = set(topics) if topics is not None else None
+    want = set(topics) if topics is not None else _AllBut(exclude) if exclude else None
     state = {"schemas": {}, "channels": {}, "fixed": {}, "var": {}, "counts": {},
              "t_min": None, "t_max": None, "nfodd_meta": None, "any_chunk": False,
              "bytes_done": 0, "bytes_total": sum(f.stat().st_size for f in files)}
@@ -376,13 +515,15 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
     for cid, (topic, typ, _) in state["channels"].items():
         if want is not None and topic not in want:
             continue
-        parts = state["fixed"].get(cid, [])
+        parts = state["fixed"].pop(cid, [])  # freed topic by topic
         var = state["var"].get(cid, [])
         if parts and typ not in _FIXED_TYPES:
             # other 12-byte messages (e.g. Clock, Time) took the fixed-record path: back to bytes
             for lt_a, enc_a, val_a in parts:
+                lt_a = _part_times(lt_a)
                 raw = np.empty(lt_a.size, dtype=[("enc", "<u4"), ("val", "<f8")])
-                raw["enc"], raw["val"] = enc_a, val_a
+                raw["enc"] = ENC_LE if enc_a is None else enc_a
+                raw["val"] = val_a
                 b = raw.tobytes()
                 var = var + [(int(lt), b[12 * i:12 * i + 12]) for i, lt in enumerate(lt_a)]
             var.sort(key=lambda x: x[0])
@@ -395,7 +536,7 @@ def read_bag(bag: Union[str, os.PathLike], topics: Optional[Iterable[str]] = Non
             out.other[topic] = list(var)
             out.log_time_ns[topic] = np.array([lt for lt, _ in var], dtype=np.int64)
 
-    if want is not None:
+    if topics is not None:
         out.missing_topics = sorted(t for t in want if t not in out.topics)
     if require_topics is not None:
         missing = sorted(t for t in require_topics if t not in out.topics)
@@ -434,7 +575,7 @@ def _align(bag, out: BagData) -> None:
     if len(set(lengths.values())) > 1:
         short = min(lengths, key=lengths.get)
         long_ = max(lengths, key=lengths.get)
-        starts = {t: int(out.log_time_ns[t][0]) for t in lengths
+        starts = {t: out.log_time_ns.first(t) for t in lengths
                   if lengths[t] and t in out.log_time_ns}
         where = ("aligned from sample 0" if not any(starts.values()) else
                  "placed by their log times (the analysis does, nfodd analyse)")
