@@ -680,3 +680,21 @@ def test_disk_full_is_one_bag_error_and_the_bag_stays_readable(tmp_path, monkeyp
         assert np.array_equal(got, vals[t][:len(got)]), t
     if frac >= 0.7:
         assert len(data.float64[FLOAT_TOPICS[0]]) > 0
+
+
+def test_metadata_template_is_pyyaml_text(tmp_path):
+    """The writer's metadata.yaml template gives PyYAML's text for any counts and times."""
+    from nfodd_bringup.bag import metadata as mdm
+    topics = [mdm.TopicEntry(f"/t{i}", "std_msgs/msg/Float64", mdm.qos_yaml("sensor_reliable"),
+                             "RIHS01_x", count=0) for i in range(3)]
+    custom = {"scenario": "x", "note": "87654321098765000 is not a slot"}
+    tpl = mdm.MetadataTemplate()
+    for n, (t0, t1) in enumerate([(None, None), (0, 100_000), (5, 9_999_999_999_999)]):
+        for i, t in enumerate(topics):
+            t.count = 7 * n + i
+        want = mdm.metadata_yaml_text(mdm.bagfile_information(
+            "b_0.mcap", topics, 21 * n, t0, t1, custom))
+        assert tpl.text(1, "b_0.mcap", topics, 21 * n, t0, t1, custom) == want
+    custom["more"] = "y"  # a new key: the template is made again
+    want = mdm.metadata_yaml_text(mdm.bagfile_information("b_0.mcap", topics, 3, 0, 0, custom))
+    assert tpl.text(2, "b_0.mcap", topics, 3, 0, 0, custom) == want

@@ -12,10 +12,12 @@ the ``KEY_*`` names below.
 
 from __future__ import annotations
 
+import functools
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterable, List, Mapping, Optional, Tuple, Union
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 import yaml
 
@@ -128,12 +130,24 @@ class TopicEntry:
     count: int = 0
 
 
+@functools.lru_cache(maxsize=256)
+def _qos_list(qos: str) -> list:
+    """The parsed ``offered_qos_profiles`` text (parsed once per distinct text; not mutated)."""
+    return yaml.safe_load(qos) if qos else []
+
+
 def bagfile_information(file_name: str, topics: Iterable[TopicEntry], message_count: int,
                         start_ns: Optional[int], end_ns: Optional[int],
                         custom_data: Mapping[str, str]) -> dict:
     """Return the ``rosbag2_bagfile_information`` mapping of a one-file MCAP bag."""
     start = start_ns or 0
-    duration = max(0, (end_ns or 0) - start)
+    topics = list(topics)
+    return _information(file_name, topics, message_count, start, max(0, (end_ns or 0) - start),
+                        [t.count for t in topics], custom_data)
+
+
+def _information(file_name: str, topics: Sequence[TopicEntry], message_count: int, start: int,
+                 duration: int, counts: Sequence[int], custom_data: Mapping[str, str]) -> dict:
     return {
         "version": METADATA_VERSION,
         "storage_identifier": "mcap",
@@ -145,11 +159,11 @@ def bagfile_information(file_name: str, topics: Iterable[TopicEntry], message_co
                 "name": t.name,
                 "type": t.msg_type,
                 "serialization_format": "cdr",
-                "offered_qos_profiles": yaml.safe_load(t.qos) if t.qos else [],
+                "offered_qos_profiles": _qos_list(t.qos),
                 "type_description_hash": t.type_hash,
             },
-            "message_count": t.count,
-        } for t in topics],
+            "message_count": n,
+        } for t, n in zip(topics, counts)],
         "compression_format": "",
         "compression_mode": "",
         "relative_file_paths": [file_name],
@@ -169,10 +183,69 @@ def serialized_metadata(info: dict) -> str:
     return yaml.safe_dump(info, sort_keys=False)
 
 
-def write_metadata_yaml(path: Path, info: dict, durable: bool) -> None:
-    """Replace ``path`` atomically with the metadata.yaml of ``info``; fsync if ``durable``."""
-    text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False,
+def metadata_yaml_text(info: dict) -> str:
+    """The text of metadata.yaml holding ``info`` (PyYAML, block style)."""
+    return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False,
                           default_flow_style=False, width=1 << 20)
+
+
+#: stand-ins for the numbers of a metadata.yaml template (never a real count or time)
+_SENTINEL = 8_765_432_109_876_500_000
+
+
+class MetadataTemplate:
+    """
+    A writer's metadata.yaml text, made by PyYAML once per set of topics and custom data.
+
+    :meth:`text` fills in the counts and times of the moment: the same text
+    :func:`metadata_yaml_text` gives for them, without serialising the whole mapping again
+    (a bag writes it every few seconds while it records).
+    """
+
+    def __init__(self):
+        self._key = None
+        self._parts: Optional[List[str]] = None
+        self._slots: List[int] = []
+
+    def text(self, key, file_name: str, topics: Sequence[TopicEntry], message_count: int,
+             start_ns: Optional[int], end_ns: Optional[int],
+             custom_data: Mapping[str, str]) -> str:
+        """``key`` changes whenever the topics or the custom data do."""
+        start = start_ns or 0
+        values = [message_count, start, max(0, (end_ns or 0) - start)] + [t.count for t in topics]
+        if key != self._key or self._parts is None:
+            self._build(file_name, topics, custom_data, len(values))
+            self._key = key
+        if self._parts is None:  # a sentinel clashed with the text: PyYAML every time
+            return metadata_yaml_text(_information(file_name, topics, values[0], values[1],
+                                                   values[2], values[3:], custom_data))
+        out = [self._parts[0]]
+        for slot, part in zip(self._slots, self._parts[1:]):
+            out.append(str(values[slot]))
+            out.append(part)
+        return "".join(out)
+
+    def _build(self, file_name, topics, custom_data, n_values: int) -> None:
+        sent = [_SENTINEL + i for i in range(n_values)]
+        text = metadata_yaml_text(_information(file_name, topics, sent[0], sent[1], sent[2],
+                                               sent[3:], custom_data))
+        pieces = re.split(r"(%s\d{2})" % str(_SENTINEL)[:-2], text)
+        slots = [int(p) - _SENTINEL for p in pieces[1::2]]
+        expected = sorted([0, 0, 1, 1, 2, 2] + list(range(3, n_values)))
+        if sorted(slots) != expected or n_values > 100:
+            self._parts = None
+            return
+        self._parts = pieces[0::2]
+        self._slots = slots
+
+
+def write_metadata_yaml(path: Path, info: Union[dict, str], durable: bool) -> None:
+    """
+    Replace ``path`` atomically with the metadata.yaml of ``info``; fsync if ``durable``.
+
+    ``info``: the information mapping, or the text already made (:class:`MetadataTemplate`).
+    """
+    text = info if isinstance(info, str) else metadata_yaml_text(info)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as f:
         f.write(text)

@@ -60,7 +60,7 @@ class BagWriter:
     """
 
     def __init__(self, bag_dir: Union[str, os.PathLike], *, custom_data: Optional[Mapping] = None,
-                 compression: str = "zstd", chunk_size: int = 1 << 20, compression_level: int = 3,
+                 compression: str = "zstd", chunk_size: int = 1 << 20, compression_level: int = 1,
                  message_index: bool = True, float64_qos: Union[str, Mapping] = "sensor_reliable",
                  metadata_interval_s: float = 2.0, fsync: bool = True):
         self.bag_dir = Path(bag_dir)
@@ -101,6 +101,8 @@ class BagWriter:
         self._t_max: Optional[int] = None
         self._closed = False
         self._last_meta_write = 0.0
+        self._meta_template = md.MetadataTemplate()
+        self._meta_version = 0  # changes with the topics and the custom data
         #: the write error that ended the recording (raised again by later writes)
         self._failed: Optional[BagError] = None
         #: file offsets where a complete record (a chunk: with its message indexes) ends
@@ -123,6 +125,7 @@ class BagWriter:
     def update_custom_data(self, values: Mapping) -> None:
         """Add or change custom_data entries (written to the bag at close)."""
         self._custom.update({str(k): str(v) for k, v in values.items()})
+        self._meta_version += 1
 
     def add_topic(self, name: str, msg_type: str, qos: Union[str, Mapping, None] = "default", *,
                   msgdef: Optional[str] = None, type_hash: Optional[str] = None) -> int:
@@ -161,7 +164,9 @@ class BagWriter:
         if msg_type == msgtypes.FLOAT64:
             self._fbuf[name] = []
             self._fblocks[name] = []
-        self._write_metadata_yaml()
+        self._meta_version += 1
+        # the channel record is in the file already; metadata.yaml gets it at the next interval
+        self._maybe_write_metadata_yaml()
         return cid
 
     def write_float64(self, topic: str, sample_index: int, value: float) -> None:
@@ -439,9 +444,7 @@ class BagWriter:
             chunk_length=len(chunk), message_index_offsets=mi_offsets,
             message_index_length=pos - mi_start, compression=self.compression,
             compressed_size=len(comp), uncompressed_size=len(data)))
-        now = time.monotonic()
-        if now - self._last_meta_write >= self._metadata_interval_s:
-            self._write_metadata_yaml()
+        self._maybe_write_metadata_yaml()
 
     def _write_summary(self) -> None:
         stats = Statistics(
@@ -464,10 +467,18 @@ class BagWriter:
         return md.bagfile_information(self.file_name, self._topics.values(), self._msg_count,
                                       self._t_min, self._t_max, self._custom)
 
+    def _maybe_write_metadata_yaml(self) -> None:
+        """metadata.yaml again if the last one is ``metadata_interval_s`` old (crash safety)."""
+        if time.monotonic() - self._last_meta_write >= self._metadata_interval_s:
+            self._write_metadata_yaml()
+
     def _write_metadata_yaml(self, force: bool = False) -> None:
         self._last_meta_write = time.monotonic()
         try:
-            md.write_metadata_yaml(self.metadata_path, self._information(), self._fsync or force)
+            text = self._meta_template.text(
+                self._meta_version, self.file_name, list(self._topics.values()), self._msg_count,
+                self._t_min, self._t_max, self._custom)
+            md.write_metadata_yaml(self.metadata_path, text, self._fsync or force)
         except OSError as exc:
             # no stray metadata.yaml.tmp; the previous metadata.yaml (if any) stays
             self.metadata_path.with_name(self.metadata_path.name + ".tmp").unlink(
