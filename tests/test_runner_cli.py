@@ -162,8 +162,13 @@ def test_cli_run_json_matches_analyse(tmp_path, capsys):
     s = sl[i0:i1] - sl[i0:i1].mean()
     want = 10 * math.log10(np.mean(me[i0:i1] ** 2) / np.mean(s ** 2))
     assert m["model_error_db"] == pytest.approx(want, rel=1e-9)
-    conv = m["convergence_time_s"]
-    assert conv is None or 0.0 <= conv <= 0.5 - CTRL_START_S
+    # the run ends 0.2 s after switch-on, the convergence metric's minimum hold: it converged
+    # only if every revolution since switch-on is in its bands; the first one is not within
+    # 5 % of the setpoint (the head took off at ~0.25 s), so the answer is "not converged"
+    fh = data.float64[T.LDV_FLYING_HEIGHT_NM]
+    first_rev = fh[C.samples(CTRL_START_S):C.samples(CTRL_START_S + 1.0 / 90.0)]
+    assert abs(first_rev.mean() - 1650.0) > 0.05 * 1650.0
+    assert m["convergence_time_s"] is None  # NaN in the JSON is null
 
     j2 = tmp_path / "analyse.json"
     capsys.readouterr()
@@ -277,10 +282,15 @@ def test_unreachable_setpoint_is_not_converged(tmp_path, capsys):
     f = _reachable(tmp_path / "limited.yaml", drive_limit_nm=1.0)
     j = tmp_path / "m.json"
     assert cli.main(["run", str(f), "--out", str(tmp_path / "o"), "--no-report",
-                     "--json", str(j)]) == 0
+                     "--json", str(j)]) == cli.DEGRADED_EXIT_CODE
     m = json.loads(j.read_text())["metrics"]
     assert "convergence_time_s" in m and m["convergence_time_s"] is None
-    out = capsys.readouterr().out
+    cap = capsys.readouterr()
+    out = cap.out
+    last = cap.err.strip().splitlines()[-1]
+    assert last.startswith("nfodd: degraded: ") and \
+        "not at setpoint: the flying height ended at " in last, last
+    assert "for a 800 nm setpoint" in last
     row = next(ln for ln in out.splitlines() if ln.startswith("convergence time"))
     assert row.split("|")[-1].strip() == "not converged"
     data = read_bag(tmp_path / "o" / "bag")
@@ -379,7 +389,7 @@ def test_build_stages_rejects_bad_overrides():
             build_stages(scn)
 
 
-# ------------------------------------------------------------------------------- issue 9: user errors
+# ------------------------------------------------------------------------------- user errors
 NFODD = Path(__file__).resolve().parent.parent / "install/nfodd_bringup/lib/nfodd_bringup/nfodd"
 
 

@@ -121,8 +121,8 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, base, k0, k1, 
     Plant, sensors, modeler, controller through their compiled common samples; the drive of
     sample k is ``ring[k % L]`` (the pipeline of L drives) and the controller's drive for k + L
     replaces it; the row of sample k is ``rows[k - base]``. ``quiet_ok`` / ``sup_code``: the
-    supervisor may take a quiet sample, its state code (both constant over the block: a sample that changes them is not a quiet one). Stops
-    at the first sample a core declines or leaves to Python, with the values computed so far
+    supervisor may take a quiet sample, its state code (both constant over the block: a sample
+    that changes them is not a quiet one). Stops at the first sample a core declines or leaves to Python, with the values computed so far
     in ``out`` (X_*), or at k1 (AT_END). ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the
     sensors / the controller, on the values in ``out`` (Python did the plant's / the modeler's
     part of it). The modeler's
@@ -278,7 +278,7 @@ def run_inprocess(scn: Scenario,
     pop_snapshot = modeler.pop_snapshot
     slider_invalid, overridden = T.LDV_SLIDER_INVALID, T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
     sup = plant.supervisor
-    pA, dA, sA = plant._A, ldv.disk.packed, ldv.slider.packed
+    pA, dA, sA = plant.packed, ldv.disk.packed, ldv.slider.packed
 
     def snapshot(k: int) -> None:
         """Hand the modeler's weight snapshot of sample k, if one is due, to the controller."""
@@ -371,7 +371,7 @@ def run_inprocess(scn: Scenario,
                 mA, cA = modeler._kargs[0], ctrl._kargs[0]
                 start = AT_PLANT
                 while True:
-                    k, at = run_block(pA, sup.enabled and not sup._latched, float(sup.code), dA,
+                    k, at = run_block(pA, sup.quiet_ok, float(sup.code), dA,
                                       sA, mA, cA, ring, rows, base, k, k1, out, start, snaps,
                                       snap_mw, snap_cw)
                     # Python's part of sample k (the plant's, the modeler's), then sample k
