@@ -161,6 +161,8 @@ class RecorderNode(Node):
         self.late = False
         #: messages beyond a topic's expected count; (count, time) of each topic's last change
         self.extra = [0] * len(self.topics)
+        #: messages written per per-sample topic (counts - first - received: samples lost)
+        self.received = [0] * len(self.topics)
         self._allowed_extra = [C.DRIVE_LATENCY_SAMPLES if t == T.PZT_DRIVE else 0
                                for t in self.topics]
         # the gap rule (sample_gaps.GapWatch): a stop of L + one credit period is no gap
@@ -317,6 +319,7 @@ class RecorderNode(Node):
         n = self.n_total
 
         extra = self.extra
+        received = self.received
 
         def cb(data, info=None) -> None:
             k = counts[i]
@@ -346,6 +349,7 @@ class RecorderNode(Node):
             except bagmod.BagError as exc:
                 self._bag_failed(exc)
                 return
+            received[i] += 1
             self._total += 1
             if self._total >= self._next_check:
                 self._check()
@@ -515,11 +519,26 @@ class RecorderNode(Node):
                 self.get_logger().error(f"recording stopped: {self.error}")
                 self.exit_code = 1
         self._write_status(wall, rtf)
+        for line in self.lost_lines():
+            self.get_logger().warning(line)
         what = (f"samples {start}-{max(start, self.recorded - 1)} (joined late)" if self.late
                 else f"{self.recorded}/{samples_text(self.n_total)} samples")
         self.get_logger().info(f"recorded {what}; "
                                f"bag closed: {self.bag_dir} (wall {wall:.2f} s, "
                                f"real-time factor {rtf if rtf is not None else float('nan'):.3f})")
+
+    def lost_lines(self) -> list:
+        """One line per per-sample topic that lost samples between its first and last one."""
+        lines = []
+        for i, topic in enumerate(self.topics):
+            if self.first[i] is None:
+                continue
+            span = self.counts[i] - self.first[i]
+            lost = span - self.received[i]
+            if lost > 0:
+                lines.append(f"{topic} lost {lost} of {span} samples ({self.first[i]}-"
+                             f"{self.counts[i] - 1}): holes in the bag")
+        return lines
 
 
 def main(args=None) -> None:
