@@ -51,7 +51,10 @@ def main(argv=None) -> int:
     ap.add_argument("--durations", type=float, nargs="+", default=[10.0, 60.0, 600.0])
     ap.add_argument("--keep", metavar="DIR", help="keep the runs in DIR (default: a temp dir)")
     args = ap.parse_args(argv)
-    nfodd = str(ROOT / "nfodd")
+    # the installed command (after `source scripts/env.sh`), not the wrapper: its setup check
+    # would be timed too
+    entry = ROOT / "install" / "nfodd_bringup" / "lib" / "nfodd_bringup" / "nfodd"
+    nfodd = str(entry) if entry.exists() else str(ROOT / "nfodd")
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="nfodd-mem-"))
     rows = []
     try:
