@@ -123,10 +123,10 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, base, k0, k1, 
     replaces it; the row of sample k is ``rows[k - base]``. ``quiet_ok`` / ``sup_code``: the
     supervisor may take a quiet sample, its state code (both constant over the block: a sample
     that changes them is not a quiet one). Stops at the first sample a core declines or leaves
-    to Python, with the values computed so far in ``out`` (X_*), or at k1 (AT_END). ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the
-    sensors / the controller, on the values in ``out`` (Python did the plant's / the modeler's
-    part of it). The modeler's
-    weight snapshots go to the controller's queue and to the run's snapshot arrays (``snaps``:
+    to Python, with the values computed so far in ``out`` (X_*), or at k1 (AT_END). ``start``
+    AT_LDV / AT_CTRL: sample k0 resumes at the sensors / the controller, on the values in
+    ``out`` (Python did the plant's / the modeler's part of it). The modeler's weight
+    snapshots go to the controller's queue and to the run's snapshot arrays (``snaps``:
     count then sample indices; ``snap_mw`` / ``snap_cw``: P_hat and C_hat weights).
     """
     L = ring.size
