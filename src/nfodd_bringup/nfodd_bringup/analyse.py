@@ -1,3 +1,17 @@
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 ``nfodd analyse <bag>``: the paper's metrics of a recorded run.
 
@@ -366,8 +380,10 @@ def write_json(path: str, scenario: str, outcome) -> None:
 
 def record_from_bag(data, spec: AnalysisSpec, where: str = "") -> RunRecord:
     """
-    The record of a bag (:class:`~nfodd_bringup.verdict.RunRecord`): its per-sample topics
-    placed at their samples, its setpoints, control_enabled changes and guard actions.
+    Return the record of a bag (:class:`~nfodd_bringup.verdict.RunRecord`).
+
+    Its per-sample topics placed at their samples, its setpoints, control_enabled changes and
+    guard actions.
 
     Raises :class:`AnalyseError` for a bag with no per-sample topic at all.
     """
@@ -389,7 +405,7 @@ def record_from_bag(data, spec: AnalysisSpec, where: str = "") -> RunRecord:
 
 
 def verdict_row(outcome) -> Tuple[str, str, str]:
-    """The table's row of the verdict (label, paper, this run)."""
+    """Return the table's row of the verdict (label, paper, this run)."""
     text = outcome.status
     if outcome.reasons:
         text += ": " + "; ".join(outcome.reasons)

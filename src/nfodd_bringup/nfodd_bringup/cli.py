@@ -1,3 +1,17 @@
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 ``nfodd``: run the paper's experiments (in-process or as a ROS 2 node graph) and analyse bags.
 
@@ -25,11 +39,11 @@ from nfodd_common.params import ConfigError
 from .analysis_spec import MetricsError, analysis_spec
 from .progress import Progress
 from .scenarios import SCENARIOS, load_scenario
-
-
-from .verdict import EXIT_DEGRADED as DEGRADED_EXIT_CODE  # noqa: F401 (the exit codes)
-from .verdict import EXIT_FAULT as FAULT_EXIT_CODE  # noqa: F401
+from .verdict import EXIT_DEGRADED, EXIT_FAULT
 from .verdict import EXIT_STATUS as RUN_EXIT_STATUS
+
+#: the run's exit codes, by the names callers of the CLI module use
+DEGRADED_EXIT_CODE, FAULT_EXIT_CODE = EXIT_DEGRADED, EXIT_FAULT
 
 
 class CliError(Exception):
@@ -173,11 +187,12 @@ class _Finished:
 
 
 def _load_run(args):
-    """The scenario and its analysis, every node parameter checked before anything runs."""
+    """Load the scenario and its analysis, every node parameter checked before anything runs."""
     from .inprocess import build_stages
     from nfodd_common.params import run_samples
     try:
         scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+        _apply_sets(scn, getattr(args, "sets", ()))
         run_samples(scn.duration_s)  # at least one sample
         spec = analysis_spec(scn)  # the controller's mode is one the analysis knows
         build_stages(scn)
@@ -190,8 +205,29 @@ def _load_run(args):
     return scn, spec
 
 
+def _apply_sets(scn, sets: Sequence[str]) -> None:
+    """Apply ``--set NODE.PARAM=V`` options to the scenario (checked by the caller's build)."""
+    from .scenarios import check_node_params
+    from .sweep.plan import SweepError, parse_set
+    seen = set()
+    for text in sets:
+        try:
+            key, values = parse_set(text)
+        except SweepError as e:
+            raise CliError(str(e)) from None
+        if len(values) != 1:
+            raise CliError(f"--set {text}: one value per parameter for a run (nfodd sweep "
+                           "sweeps several)")
+        if key in seen:
+            raise CliError(f"--set {key} is given twice")
+        seen.add(key)
+        node, name = key.split(".", 1)
+        values = check_node_params(node, {name: values[0]}, "--set: ")
+        scn.params.setdefault(node, {}).update(values)
+
+
 def _check_outputs(args, scn) -> Tuple[Path, Path]:
-    """The output directory and bag path, checked before the run (no run lost to a bad path)."""
+    """Return the output directory and bag path, checked before the run (no run lost to them)."""
     out = Path(args.out) if args.out else _default_out(scn.name, args.backend)
     bag_dir = out / "bag"
     if bag_dir.is_dir() and any(bag_dir.iterdir()):
@@ -205,7 +241,7 @@ def _check_outputs(args, scn) -> Tuple[Path, Path]:
     try:
         check_room(out, scn.duration_s, option="--out")
     except OSError as e:
-        raise CliError(str(e)) from None
+        raise CliError(e.strerror or str(e)) from None
     return out, bag_dir
 
 
@@ -322,7 +358,7 @@ def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> None:
 
 
 def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
-    """A run stopped by a signal: its metrics as far as it got, one line, 128 + signal."""
+    """Report a run stopped by a signal: its metrics as far as it got, one line, 128 + signal."""
     from .verdict import judge
     _write_json(args.json, scn.name, judge(spec, run.record), bag_dir)
     name = _signal_name(run.signum)
@@ -336,7 +372,7 @@ def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
 
 
 def _write_outputs(args, scn, spec, run: _Finished, outcome, out: Path, bag_dir: Path) -> None:
-    """The run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
+    """Write the run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
     from .analyse import AnalyseError, present, topics_not_read
     from .bag import read_bag
     _write_json(args.json, scn.name, outcome, bag_dir)
@@ -387,7 +423,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="nfodd",
         description="Adaptive inverse control of a near-field optical disk drive pickup head "
                     "(ROS 2 Jazzy): run the paper's experiments and analyse recorded bags.",
-        epilog="Scenarios: " + ", ".join(SCENARIOS) + ". Example: nfodd run flying-height-1650 "
+        epilog="Commands of the ./nfodd script beside these: setup (build the workspace into "
+               "./install and compile the kernels), test [PYTEST ARGS] (the test suite), shell (a "
+               "shell with the environment). Scenarios: " + ", ".join(SCENARIOS) + " and the "
+               "fault files (nfodd scenarios). Example: nfodd run flying-height-1650 "
                "--backend graph --out runs/fh1650")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     r = sub.add_parser("run", help="run a paper experiment and report on it",
@@ -410,6 +449,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the table only, no figures/HTML")
     r.add_argument("--composed", action="store_true",
                    help="graph backend: all nodes in one process (one executor)")
+    r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a node parameter over the scenario's (repeatable): NODE.PARAM=V "
+                        "or PARAM=V for a name one node declares, V read as ROS 2 reads "
+                        "'-p PARAM:=V' (as in nfodd sweep --set, one value)")
     r.set_defaults(func=cmd_run)
     a = sub.add_parser("analyse", help="analyse a recorded bag (see: nfodd analyse --help)",
                        add_help=False)
@@ -423,10 +466,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    from .scenarios import scenario_path
-    for name in SCENARIOS:
-        scn = load_scenario(name, check_nodes=False)  # the cores are not imported to list
-        print(f"{name:20s} {scn.duration_s:5.1f} s  {scenario_path(name)}")
+    """Every shipped scenario and fault file, one line each: name, duration, first comment."""
+    from .scenarios import config_dir, scenario_path
+    faults = sorted((config_dir() / "faults").glob("*.yaml"))
+    paths = [scenario_path(n) for n in SCENARIOS] + faults
+    for path in paths:
+        scn = load_scenario(str(path), check_nodes=False)  # no cores imported to list
+        about = next((ln.lstrip("# ").strip() for ln in path.read_text().splitlines()
+                      if ln.startswith("#")), "")
+        name = path.stem if path.parent.name == "faults" else scn.name
+        print(f"{name:22s} {scn.duration_s:5.1f} s  {about[:70]}  ({path})")
     return 0
 
 

@@ -1,3 +1,17 @@
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The node-graph backend: start the nfodd nodes as processes, wait for the bag, tear down.
 
@@ -78,7 +92,7 @@ STALE_CHECK_S = 3.0
 
 
 class RunStopped(KeyboardInterrupt):
-    """SIGTERM / SIGHUP stopped the run: every node stopped, the bag closed (one-line message)."""
+    """A signal stopped the run: every node stopped, the bag closed (one-line message)."""
 
     def __init__(self, signum: int, message: str = ""):
         super().__init__(message)
@@ -389,19 +403,15 @@ def run_graph(scn: Scenario, out_dir: Path, *, domain_id: Optional[int] = None,
                 raise GraphError(f"no progress for {stall_timeout_s:g} s at sample "
                                  f"{max(last_n, 0)}/{n_total}; see the logs in {log_dir}",
                                  tail(rec.log), node=None)
-    except RunStopped as exc:
-        stopping.append(exc.signum)
+    except KeyboardInterrupt as exc:  # RunStopped (SIGTERM, SIGHUP) or a plain ^C (SIGINT)
+        signum = getattr(exc, "signum", signal.SIGINT)
+        stopping.append(signum)
         _stop_recorder_first(procs, rec_name)
         stop_all(procs)
         st = read_status(status_path)
         got = f"{st.recorded}/{st.total} samples" if st is not None else "no samples"
-        raise RunStopped(exc.signum, f"{signal.Signals(exc.signum).name}: every node stopped, "
-                                     f"bag closed with {got}: {bag_dir}") from None
-    except KeyboardInterrupt:
-        stopping.append(signal.SIGINT)
-        _stop_recorder_first(procs, rec_name)
-        stop_all(procs)
-        raise
+        raise RunStopped(signum, f"{signal.Signals(signum).name}: every node stopped, "
+                                 f"bag closed with {got}: {bag_dir}") from None
     except GraphError:
         stopping.append(0)
         _stop_recorder_first(procs, rec_name)

@@ -1,3 +1,17 @@
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The paper's figures of merit, computed from per-sample signals.
 
@@ -156,7 +170,7 @@ def _window(sig: np.ndarray, a: float, b: float) -> np.ndarray:
 
 
 def _valid(x: np.ndarray) -> np.ndarray:
-    """The samples of ``x`` that are not NaN (LDV-invalid samples are NaN: skipped)."""
+    """Return the samples of ``x`` that are not NaN (LDV-invalid samples are NaN: skipped)."""
     x = np.asarray(x, dtype=float)
     return x[~np.isnan(x)]
 
@@ -311,7 +325,7 @@ class _Results:
         self.skipped = self._skip_ldv_invalid()
 
     def _skip_ldv_invalid(self) -> int:
-        """NaN the LDV-derived samples the LDV flagged invalid; return how many samples."""
+        """Set the LDV-derived samples the LDV flagged invalid to NaN; return how many."""
         v = self.sig.get(T.LDV_VALIDITY)
         if v is None or v.size == 0:
             return 0

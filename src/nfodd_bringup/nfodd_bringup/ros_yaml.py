@@ -1,3 +1,17 @@
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 YAML scalars read as ROS 2's own parameter-file parser reads them (rcl_yaml_param_parser).
 
@@ -47,7 +61,7 @@ _DBL_MIN = 2.2250738585072014e-308
 
 
 def _strtod(text: str) -> Optional[float]:
-    """The double C's strtod reads from all of ``text``; None if it does not, or ERANGE."""
+    """Return the double C's strtod reads from all of ``text``; None if it does not, or ERANGE."""
     if _C_INF_NAN.fullmatch(text):
         low = text.lower()
         v = math.nan if "nan" in low else math.inf
@@ -77,7 +91,7 @@ def _strtod(text: str) -> Optional[float]:
 
 def scalar(text: str) -> Any:
     """
-    The value rcl_yaml_param_parser gives a plain (unquoted, untagged) YAML scalar ``text``.
+    Return the value rcl_yaml_param_parser gives a plain (unquoted, untagged) YAML scalar ``text``.
 
     None for an empty one (rcl refuses it: "No value").
     """

@@ -1,3 +1,17 @@
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The paper's experiments as ROS 2 parameter files (``share/nfodd_bringup/config/<name>.yaml``).
 
@@ -206,11 +220,11 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
         why = " ".join(str(exc).split())
         raise ConfigError(f"cannot read scenario file {path}: {why}") from None
     if doc is None:
-        raise ConfigError(f"scenario file {path} is empty (a ROS 2 parameter file: a '/**' "
+        raise ConfigError(f"{path}: is empty (a scenario is a ROS 2 parameter file: a '/**' "
                           "section with ros__parameters scenario, seed, duration_s, and one "
                           "section per node)")
     if not isinstance(doc, dict):
-        raise ConfigError(f"scenario file {path} is not a ROS 2 parameter file (its document "
+        raise ConfigError(f"{path}: is not a ROS 2 parameter file (its document "
                           f"is a {type(doc).__name__}, not a mapping of node sections)")
     run: dict = {}
     params: dict = {}

@@ -1,3 +1,17 @@
+# Copyright 2026 nfodd maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 BagWriter: a rosbag2 bag directory with one MCAP file, fast for 10 kHz Float64 topics.
 
@@ -56,7 +70,7 @@ BAG_BYTES_PER_S = 4_000_000
 
 
 def expected_bag_bytes(duration_s: float) -> int:
-    """An upper estimate of the bytes an nfodd run of ``duration_s`` writes (bag + reserve)."""
+    """Estimate from above the bytes an nfodd run of ``duration_s`` writes (bag + reserve)."""
     return int(BAG_BYTES_PER_S * max(0.0, float(duration_s))) + RESERVE_BYTES + 64 * 1024
 
 
