@@ -122,10 +122,36 @@ class _StopSignals:
         if self.pending is None:
             self.pending = signum
 
+    def held(self) -> "_Held":
+        """A block a signal does not cut (a write to the bag): it is raised at its end."""
+        return _Held(self)
+
     def __exit__(self, *exc):
         import signal
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        return False
+
+
+class _Held:
+    """:meth:`_StopSignals.held`: a signal inside the block is raised when it ends."""
+
+    def __init__(self, stop: _StopSignals):
+        self._stop = stop
+        self._was = False
+
+    def __enter__(self):
+        self._was, self._stop.raising = self._stop.raising, False
+
+    def __exit__(self, *exc):
+        stop = self._stop
+        if not self._was:
+            return False
+        if stop.pending is not None and exc[0] is None:
+            from .graph import RunStopped
+            signum, stop.pending = stop.pending, None
+            raise RunStopped(signum)
+        stop.raising = True
         return False
 
 
@@ -156,6 +182,8 @@ class _Finished:
     #: the signal that stopped the run (during it, or while its bag was written), else None
     signum: Optional[int] = None
     during_run: bool = True
+    #: the bag as read for the record (the report's figures use it too), if it was read
+    data: object = None
 
 
 def _load_run(args):
@@ -218,29 +246,50 @@ def _check_outputs(args, scn) -> Tuple[Path, Path]:
 
 
 def _run_inprocess(args, scn, spec, bag_dir: Path) -> _Finished:
-    """Run the cores in this process and write the bag (a signal stops the run, not the bag)."""
-    from .bag import BagError
-    from .inprocess import run_inprocess
-    from .recording import write_inprocess_bag
+    """
+    Run the cores in this process, streaming the samples to the bag (a signal stops the run,
+    not the bag); the record's samples are read back from the bag (the run keeps none).
+    """
+    from .analyse import record_from_bag, topics_not_read
+    from .bag import BagError, read_bag
+    from .inprocess import COLUMNS, run_inprocess
+    from .recording import StreamedBag
     from .verdict import judge, record_from_result
     stop = _StopSignals()
     bar = Progress("in-process")
+
+    def read_back():
+        data = read_bag(bag_dir, exclude=topics_not_read(spec.kind))
+        return data, record_from_bag(data, spec, f"{bag_dir}: ")
+
     with stop:
         try:
-            result = run_inprocess(scn, progress=bar, keep_on_interrupt=True)
-        finally:
-            stop.raising = False  # from here on a signal waits for the bag to be closed
-            bar.close()
-        rec = record_from_result(result)
-        try:
-            write_inprocess_bag(result, bag_dir)
+            with StreamedBag(scn, bag_dir, COLUMNS) as bag:
+                def sink(k0, rows):
+                    with stop.held():  # a window is written whole, then the signal
+                        bag.rows(k0, rows)
+
+                try:
+                    result = run_inprocess(scn, progress=bar, keep_on_interrupt=True,
+                                           sink=sink)
+                finally:
+                    stop.raising = False  # from here on a signal waits for the bag's close
+                    bar.close()
+                bag.finish(result)
         except BagError as e:  # e.g. disk full: the bag closed at its last complete chunk
             kept = "no --json: the metrics are not kept"
-            if args.json:  # the run's metrics are in memory: keep them
-                _write_json(args.json, scn.name, judge(spec, rec), bag_dir)
-                kept = f"the run's metrics are in {args.json}"
+            if args.json:
+                try:
+                    _write_json(args.json, scn.name, judge(spec, read_back()[1]), bag_dir)
+                    kept = f"the metrics of the samples the bag kept are in {args.json}"
+                except Exception:  # noqa: BLE001 - nothing readable was kept
+                    kept = "no metrics: the bag kept no readable samples"
             raise CliError(f"{e}; {kept}") from None
-    run = _Finished(rec, result.wall_s, result.n_samples)
+        data, from_bag = read_back()
+        rec = record_from_result(result)
+        rec.signals, rec.first_samples, rec.notes = (from_bag.signals, from_bag.first_samples,
+                                                     from_bag.notes)
+    run = _Finished(rec, result.wall_s, result.n_samples, data=data)
     if result.interrupted is not None:
         run.signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
     elif stop.pending is not None:
@@ -250,7 +299,7 @@ def _run_inprocess(args, scn, spec, bag_dir: Path) -> _Finished:
 
 def _run_graph(args, scn, spec, out: Path, bag_dir: Path) -> _Finished:
     """Run the node graph, then read its bag (a node that died: what its bag holds, exit 2)."""
-    from .analyse import AnalyseError, record_from_bag
+    from .analyse import AnalyseError, record_from_bag, topics_not_read
     from .bag import read_bag
     from .graph import GraphError, run_graph
     bar = Progress("graph")
@@ -264,14 +313,16 @@ def _run_graph(args, scn, spec, out: Path, bag_dir: Path) -> _Finished:
         bar.close()
     if err is not None:
         _partial_graph_run(args, scn, spec, out, bag_dir, err)
-    data = read_bag(g.bag_dir)
+    data = read_bag(g.bag_dir, exclude=topics_not_read(spec.kind))
     for w in data.warnings:
         print(f"warning: {w}", file=sys.stderr)
     try:
         rec = record_from_bag(data, spec, f"{g.bag_dir}: ")
     except AnalyseError as e:
         raise CliError(str(e)) from None
-    return _Finished(rec, g.wall_s, len(rec.signals.get(T.PZT_DRIVE, ())))
+    n = (len(rec.signals[T.PZT_DRIVE]) if T.PZT_DRIVE in rec.signals  # (not read: counted)
+         else int(data.message_counts.get(T.PZT_DRIVE, 0)))
+    return _Finished(rec, g.wall_s, n, data=data)
 
 
 def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> None:
@@ -322,13 +373,14 @@ def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
 
 def _write_outputs(args, scn, spec, run: _Finished, outcome, out: Path, bag_dir: Path) -> None:
     """Write the run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
-    from .analyse import AnalyseError, present
+    from .analyse import AnalyseError, present, topics_not_read
     from .bag import read_bag
     _write_json(args.json, scn.name, outcome, bag_dir)
     try:
         index = present(spec, run.record, outcome, bag_path=str(bag_dir),
                         duration_s=run.n_samples * C.SAMPLE_PERIOD_S,
-                        data_for_report=lambda: read_bag(bag_dir),
+                        data_for_report=lambda: run.data if run.data is not None else
+                        read_bag(bag_dir, exclude=topics_not_read(spec.kind)),
                         report_dir=None if args.no_report else str(out / "report"))
     except AnalyseError as e:
         raise CliError(f"{e} (the bag {bag_dir} is kept)") from None
@@ -419,7 +471,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     faults = sorted((config_dir() / "faults").glob("*.yaml"))
     paths = [scenario_path(n) for n in SCENARIOS] + faults
     for path in paths:
-        scn = load_scenario(str(path))
+        scn = load_scenario(str(path), check_nodes=False)  # no cores imported to list
         about = next((ln.lstrip("# ").strip() for ln in path.read_text().splitlines()
                       if ln.startswith("#")), "")
         name = path.stem if path.parent.name == "faults" else scn.name
