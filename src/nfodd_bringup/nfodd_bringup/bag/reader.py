@@ -192,17 +192,21 @@ class _FileReader:
             except BufferError:  # a numpy view still refers to it; freed with it
                 pass
 
-    def _release(self, pos: int) -> None:
+    def _release(self, pos: int, since: Optional[int] = None) -> None:
         """
         Drop the mapped pages before ``pos`` from this process (the file is read once).
 
         They stay in the page cache (a later access maps them again), so the reader's
         resident memory is bounded by :data:`_RELEASE_BYTES` of the file, not its size.
+        ``since``: the pages from there on were mapped again (the data-end CRC reads the
+        file a second time).
         """
         upto = pos - pos % mmap.PAGESIZE
+        if since is not None:
+            self._released = min(self._released, since - since % mmap.PAGESIZE)
         if upto > self._released and hasattr(self._mm, "madvise"):
             try:
-                self._mm.madvise(mmap.MADV_DONTNEED, 0, upto)
+                self._mm.madvise(mmap.MADV_DONTNEED, self._released, upto - self._released)
             except (OSError, ValueError, AttributeError):
                 return
         self._released = upto
@@ -287,7 +291,11 @@ class _FileReader:
         want = struct.unpack_from("<I", mv, pos + 9)[0]
         if want == 0:
             return
-        got = zlib.crc32(mv[:pos])
+        got = 0
+        for a in range(0, pos, _RELEASE_BYTES):  # piece by piece, each released once summed
+            b = min(pos, a + _RELEASE_BYTES)
+            got = zlib.crc32(mv[a:b], got)
+            self._release(b, since=a)
         if got != want:
             raise BagError(f"{self.path}: data section CRC mismatch (the data-end record at "
                            f"byte {pos} says 0x{want:08x}, the bytes before it give "
@@ -438,8 +446,41 @@ class _FileReader:
             self.s["counts"][topic] = self.s["counts"].get(topic, 0) + int(np.count_nonzero(sel))
             if want is not None and topic not in want:
                 continue
-            self.s["fixed"].setdefault(topic, []).append(
-                _fixed_part(lts[sel], fx["enc"][sel], fx["val"][sel]))
+            parts = self.s["fixed"].get(topic)
+            if parts is None:
+                parts = self.s["fixed"][topic] = _Parts()
+            parts.add(lts[sel], fx["enc"][sel], fx["val"][sel])
+
+
+#: values a :class:`_Parts` block holds (8 MB): a long bag's values sit in a few large blocks
+#: instead of one small array per chunk and topic, which left the heap fragmented
+_BLOCK_VALUES = 1 << 20
+
+
+class _Parts(list):
+    """
+    One channel's fixed-size messages, chunk by chunk: a list of :func:`_fixed_part` triples.
+
+    The values of each part are a view into a block (4096 values, doubling up to
+    :data:`_BLOCK_VALUES`; a new block when a part does not fit in the rest of the last one).
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._block: Optional[np.ndarray] = None
+        self._used = 0
+
+    def add(self, lt: np.ndarray, enc: np.ndarray, val: np.ndarray) -> None:
+        n = val.size
+        if self._block is None or self._used + n > self._block.size \
+                or self._block.dtype != val.dtype:
+            size = 4096 if self._block is None else min(2 * self._block.size, _BLOCK_VALUES)
+            self._block = np.empty(max(n, size), dtype=val.dtype)
+            self._used = 0
+        view = self._block[self._used:self._used + n]
+        view[...] = val
+        self._used += n
+        self.append(_fixed_part(lt, enc, view))
 
 
 def _fixed_part(lt: np.ndarray, enc: np.ndarray, val: np.ndarray):
@@ -491,7 +532,7 @@ def _fixed_topic(typ: str, parts: list, var: list, topic: str, out: BagData) -> 
             v[be] = v[be].byteswap()
         val_list.append(v)
     if run is not None:  # the common case: no log-time array, one copy of the values
-        v_all = np.concatenate(val_list) if len(val_list) > 1 else val_list[0]
+        v_all = np.concatenate(val_list)  # a copy: the parts' blocks are freed with them
         parts.clear()
         val_list.clear()
         if typ == msgtypes.FLOAT64:
