@@ -106,17 +106,27 @@ def test_streamed_rows_are_the_kept_rows(tmp_path):
     from nfodd_bringup.recording import StreamedBag
     scn = _scenario(guard=True)
     kept = run_inprocess(scn, commands=COMMANDS)
-    got, starts = [], []
+    got, starts, snaps = [], [], []
     old = ip.ROW_WINDOW
     ip.ROW_WINDOW = 777  # many windows, edges at no special sample
     try:
         streamed = run_inprocess(scn, commands=COMMANDS,
-                                 sink=lambda k0, r: (starts.append(k0), got.append(r.copy())))
+                                 sink=lambda k0, r: (starts.append(k0), got.append(r.copy())),
+                                 weights_sink=lambda k, mw, cw: snaps.append(
+                                     (k.copy(), mw.copy(), cw.copy())))
         with StreamedBag(scn, tmp_path / "bag", ip.COLUMNS) as bag:
-            bag.finish(run_inprocess(scn, commands=COMMANDS, sink=bag.rows))
+            bag.finish(run_inprocess(scn, commands=COMMANDS, sink=bag.rows,
+                                     weights_sink=bag.weights))
     finally:
         ip.ROW_WINDOW = old
-    assert streamed.signals == {} and streamed.n_samples == kept.n_samples
+    assert streamed.signals == {} and streamed.weights == {}
+    assert streamed.n_samples == kept.n_samples
+    # the snapshots streamed with the windows (a window's worth at a time) are the kept ones
+    assert max(len(k) for k, _, _ in snaps) <= 777 // 100 + 1
+    for i, topic in enumerate((T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS)):
+        k, w = kept.weights[topic]
+        assert np.array_equal(np.concatenate([s[0] for s in snaps]), k), topic
+        assert np.concatenate([s[1 + i] for s in snaps]).tobytes() == w.tobytes(), topic
     assert max(len(r) for r in got) <= 777
     assert starts == list(np.cumsum([0] + [len(r) for r in got[:-1]]))
     rows = np.concatenate(got)
@@ -129,3 +139,23 @@ def test_streamed_rows_are_the_kept_rows(tmp_path):
     for topic, (k, w) in kept.weights.items():
         assert np.array_equal(data.weights[topic][0], k) and np.array_equal(
             data.weights[topic][1], w), topic
+
+
+@pytest.mark.parametrize("copy_period", [1, 3])
+def test_streamed_snapshots_every_few_samples(copy_period):
+    """A snapshot every sample or every 3: a window's snapshots fit, none lost or repeated."""
+    import nfodd_bringup.inprocess as ip
+    scn = _scenario(guard=False)
+    scn.params.setdefault("adaptive_modeler", {}).update(copy_period_samples=copy_period)
+    kept = run_inprocess(scn)
+    snaps = []
+    old = ip.ROW_WINDOW
+    ip.ROW_WINDOW = 500
+    try:
+        run_inprocess(scn, sink=lambda k0, r: None,
+                      weights_sink=lambda k, mw, cw: snaps.append((k.copy(), mw.copy())))
+    finally:
+        ip.ROW_WINDOW = old
+    k, w = kept.weights[T.MODEL_WEIGHTS]
+    assert np.array_equal(np.concatenate([s[0] for s in snaps]), k)
+    assert np.concatenate([s[1] for s in snaps]).tobytes() == w.tobytes()

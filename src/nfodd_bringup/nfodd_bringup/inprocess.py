@@ -120,6 +120,11 @@ ROW_WINDOW = 2 * MAX_BLOCK
 #: k0 .. k0 + len(rows) - 1 (columns in :data:`COLUMNS` order) once, in sample order; the
 #: array is reused after the call returns.
 RowSink = Callable[[int, np.ndarray], None]
+#: Where the weight snapshots of a streamed run go: ``weights_sink(k, model_w, controller_w)``
+#: gets the samples of some snapshots (int64), the modeler's P_hat weights and the
+#: controller's C_hat weights at each (one row a snapshot), in sample order, once each; the
+#: arrays are reused after the call returns.
+WeightsSink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
 
 _OVERRIDDEN = T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
 _SLIDER_INVALID = T.LDV_SLIDER_INVALID
@@ -256,7 +261,8 @@ def _apply_command(ctrl: InverseController, k: int, name: str, value, events: di
 def run_inprocess(scn: Scenario,
                   progress: Optional[Callable[[int, int], None]] = None,
                   commands: Sequence[Command] = (), keep_on_interrupt: bool = False,
-                  per_sample: bool = False, sink: Optional[RowSink] = None) -> RunResult:
+                  per_sample: bool = False, sink: Optional[RowSink] = None,
+                  weights_sink: Optional[WeightsSink] = None) -> RunResult:
     """
     Play a scenario without ROS; deterministic for the scenario's seed.
 
@@ -268,8 +274,12 @@ def run_inprocess(scn: Scenario,
     nodes run them, instead of the compiled block loop (the same numbers; tests compare them).
     ``sink``: stream the rows (:data:`RowSink`) instead of keeping them: the run then holds
     :data:`ROW_WINDOW` rows whatever its length, and ``signals`` is empty (``wall_s`` includes
-    the sink's time, also in ``stats["sink_s"]``).
+    the sink's time, also in ``stats["sink_s"]``). ``weights_sink``: stream the weight
+    snapshots too (:data:`WeightsSink`, with each window of rows; only with ``sink``):
+    ``weights`` is then empty and the run holds a window's snapshots.
     """
+    if weights_sink is not None and sink is None:
+        raise ValueError("weights_sink needs a sink")
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
     events = {T.ACCEPTED_SETPOINT: [(0, float(ctrl.setpoint_nm), "initial")],
@@ -286,7 +296,9 @@ def run_inprocess(scn: Scenario,
     base = 0  # the sample of rows[0]
     sink_s = 0.0
     # the modeler's weight snapshots (one every copy period) and C_hat's at the same samples
-    n_snap = n // modeler.config.copy_period_samples + 1
+    period = modeler.config.copy_period_samples
+    # one a copy period (the schedule follows the sample count): a window's worth, streamed
+    n_snap = (n if weights_sink is None else window) // period + 2
     snaps = np.zeros(1 + n_snap)  # count, then the sample of each
     snap_mw = np.zeros((n_snap, modeler.config.model_taps))
     snap_cw = np.zeros((n_snap, ctrl.config.controller_taps))
@@ -310,6 +322,8 @@ def run_inprocess(scn: Scenario,
             snaps[1 + i] = snap[0]
             snap_mw[i] = snap[1]
             snap_cw[i] = ctrl.weights
+            if i + 2 >= n_snap:
+                flush_snaps(k + 1)
 
     def modeler_after(k: int) -> None:
         """Run the modeler's Python part of sample k (run_block stopped at AT_MODELER_AFTER)."""
@@ -358,8 +372,31 @@ def run_inprocess(scn: Scenario,
         ring[k % L] = drive
         rows[k - base] = (d, z, h, idx, dm, sm, sm - dm, u, cmd, es, e, code, v)
 
-    def flush(upto: int) -> None:
-        """Hand the rows of samples base .. upto - 1 to the sink."""
+    def flush_snaps(upto: int, last: bool = False) -> None:
+        """
+        Hand the weight snapshots of samples before ``upto`` to the weights sink (``last``:
+        the run's end; a later snapshot, of an interrupted sample, is dropped).
+        """
+        nonlocal sink_s
+        m = int(snaps[0])
+        if weights_sink is None or m == 0:
+            return
+        ks = snaps[1:1 + m].astype(np.int64)
+        give = int(np.count_nonzero(ks < upto))  # in sample order
+        rest = 0 if last else m - give
+        ts = time.perf_counter()
+        try:
+            if give:
+                weights_sink(ks[:give], snap_mw[:give], snap_cw[:give])
+        finally:  # handed over once, even if the sink raises
+            snaps[1:1 + rest] = snaps[1 + give:1 + m][:rest]
+            snap_mw[:rest] = snap_mw[give:m][:rest]
+            snap_cw[:rest] = snap_cw[give:m][:rest]
+            snaps[0] = rest
+            sink_s += time.perf_counter() - ts
+
+    def flush(upto: int, last: bool = False) -> None:
+        """Hand the rows of samples base .. upto - 1 (and their snapshots) to the sinks."""
         nonlocal base, sink_s
         lo, base = base, upto  # handed over once, even if the sink raises
         if upto > lo:
@@ -368,6 +405,8 @@ def run_inprocess(scn: Scenario,
                 sink(lo, rows[:upto - lo])
             finally:
                 sink_s += time.perf_counter() - ts
+        flush_snaps(upto, last)
+
 
     t0 = time.perf_counter()
     k = 0
@@ -386,6 +425,8 @@ def run_inprocess(scn: Scenario,
             else:
                 # up to the next command, progress mark (sample k1 - 1) or MAX_BLOCK samples
                 k1 = min(next_cmd, n, k + MAX_BLOCK, base + window)
+                if weights_sink is not None and int(snaps[0]) + (k1 - k) // period + 2 > n_snap:
+                    flush_snaps(k)  # room for the block's snapshots (a window holds its own)
                 if progress is not None:
                     k1 = min(k1, -(-k // every) * every + 1)
                 mA, cA = modeler._kargs[0], ctrl._kargs[0]
@@ -415,7 +456,7 @@ def run_inprocess(scn: Scenario,
         interrupted = exc
     done = k if interrupted is not None else n  # sample k was under way: not kept
     if sink is not None:
-        flush(done)
+        flush(done, last=True)
     # the guards' actions as the nodes publish them (nfodd_aic.guard records)
     events[T.AIC_CONTROLLER_GUARD] = [G.initial_record(ctrl.config.guard_enabled)] + [
         G.action_record(ev) for ev in ctrl.guard_events]

@@ -101,11 +101,13 @@ def write_inprocess_bag(result, bag_dir: Path) -> Path:
 
 class StreamedBag:
     """
-    The in-process run's bag written while it runs: ``run_inprocess(..., sink=bag.rows)``.
+    The in-process run's bag written while it runs:
+    ``run_inprocess(..., sink=bag.rows, weights_sink=bag.weights)``.
 
-    Each window of rows goes to the writer as it comes (the run holds a bounded window, not
-    its samples); :meth:`finish` adds the weight snapshots, the events and the run's wall
-    time, and closes the bag. Its messages are those :func:`write_inprocess_bag` writes of the
+    Each window of rows and weight snapshots goes to the writer as it comes (the run holds a
+    bounded window, not its samples); :meth:`finish` adds the weight snapshots the run still
+    holds (none with ``weights_sink``), the events and the run's wall time, and closes the
+    bag. Its messages are those :func:`write_inprocess_bag` writes of the
     same run. Use as a context manager: leaving it
     closes the bag whatever happened (a run stopped by a signal keeps the samples so far).
     """
@@ -120,6 +122,12 @@ class StreamedBag:
     def rows(self, k0: int, rows: np.ndarray) -> None:
         """A :data:`..inprocess.RowSink`: the rows of samples k0 .. k0 + len(rows) - 1."""
         self._w.write_float64_block(k0, {t: rows[:, i] for i, t in enumerate(self._columns)})
+
+    def weights(self, ks: np.ndarray, model_w: np.ndarray, controller_w: np.ndarray) -> None:
+        """A :data:`..inprocess.WeightsSink`: the snapshots of samples ``ks``."""
+        for topic, ws in ((T.MODEL_WEIGHTS, model_w), (T.CONTROLLER_WEIGHTS, controller_w)):
+            for k, row in zip(ks.tolist(), ws):
+                self._w.write_filter_weights(topic, int(k), row)
 
     def finish(self, result) -> Path:
         """Write the run's snapshots, events and wall time; close the bag."""
