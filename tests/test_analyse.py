@@ -356,12 +356,14 @@ def test_truncated_bag_is_analysed_with_a_warning(tracking_bag, tmp_path, capsys
     assert json.loads(jf.read_text())["metrics"]["tracking_error_peak_nm"] > 0
 
 
-@pytest.mark.parametrize("name", ["flying-height-1650", "tracking", "hysteresis-5um"])
-def test_analysis_topics_give_the_metrics_of_every_topic(name):
-    """The per-sample topics an analysis reads give the metrics all of them give."""
+@pytest.mark.parametrize("name,duration_s", [("flying-height-1650", 1.2), ("tracking", 3.0),
+                                             ("hysteresis-5um", 1.2)])
+def test_analysis_topics_give_the_metrics_of_every_topic(name, duration_s):
+    """The per-sample topics an analysis reads give the metrics all of them give (long enough
+    for the tracking window's metrics, the repeatable part's among them)."""
     from nfodd_bringup.inprocess import run_inprocess
     from nfodd_bringup.analysis_spec import analysis_spec
-    scn = load_scenario(name, duration_s=1.2)
+    scn = load_scenario(name, duration_s=duration_s)
     spec = analysis_spec(scn)
     r = run_inprocess(scn)
     sps = [(k, v) for k, v, _ in r.events[T.ACCEPTED_SETPOINT]]
@@ -371,3 +373,4 @@ def test_analysis_topics_give_the_metrics_of_every_topic(name):
     assert json.dumps(json_safe(used), sort_keys=True) == json.dumps(json_safe(every),
                                                                      sort_keys=True)
     assert analyse.topics_not_read(spec.kind)  # something is left out
+    assert not [m for m in every["_missing"] if "missing topic" in m]
