@@ -248,48 +248,59 @@ def _check_outputs(args, scn) -> Tuple[Path, Path]:
 def _run_inprocess(args, scn, spec, bag_dir: Path) -> _Finished:
     """
     Run the cores in this process, streaming the samples to the bag (a signal stops the run,
-    not the bag); the record's samples are read back from the bag (the run keeps none).
+    not the bag). The run keeps the per-sample topics its analysis reads (one array each),
+    so a bag that failed (a full disk) still leaves the whole run's metrics.
     """
-    from .analyse import record_from_bag, topics_not_read
+    import numpy as np
+    from .analyse import ANALYSIS_TOPICS
     from .bag import BagError, read_bag
     from .inprocess import COLUMNS, run_inprocess
     from .recording import StreamedBag
     from .verdict import judge, record_from_result
     stop = _StopSignals()
     bar = Progress("in-process")
+    used = [i for i, t in enumerate(COLUMNS) if t in ANALYSIS_TOPICS[spec.kind]]
+    kept = np.empty((len(used), C.samples(scn.duration_s)))
+    failed = []  # the bag's write error; the run goes on without its bag
 
-    def read_back():
-        data = read_bag(bag_dir, exclude=topics_not_read(spec.kind))
-        return data, record_from_bag(data, spec, f"{bag_dir}: ")
-
+    try:
+        bag = StreamedBag(scn, bag_dir, COLUMNS)
+    except BagError as e:  # no room to start it
+        raise CliError(str(e)) from None
     with stop:
-        try:
-            with StreamedBag(scn, bag_dir, COLUMNS) as bag:
-                def sink(k0, rows):
-                    with stop.held():  # a window is written whole, then the signal
-                        bag.rows(k0, rows)
+        with bag:
+            def to_bag(write, *a):
+                if not failed:
+                    try:
+                        with stop.held():  # a window is written whole, then the signal
+                            write(*a)
+                    except BagError as e:  # e.g. disk full: closed at its last whole chunk
+                        failed.append(e)
 
-                try:
-                    result = run_inprocess(scn, progress=bar, keep_on_interrupt=True,
-                                           sink=sink)
-                finally:
-                    stop.raising = False  # from here on a signal waits for the bag's close
-                    bar.close()
-                bag.finish(result)
-        except BagError as e:  # e.g. disk full: the bag closed at its last complete chunk
-            kept = "no --json: the metrics are not kept"
-            if args.json:
-                try:
-                    _write_json(args.json, scn.name, judge(spec, read_back()[1]), bag_dir)
-                    kept = f"the metrics of the samples the bag kept are in {args.json}"
-                except Exception:  # noqa: BLE001 - nothing readable was kept
-                    kept = "no metrics: the bag kept no readable samples"
-            raise CliError(f"{e}; {kept}") from None
-        data, from_bag = read_back()
+            def sink(k0, rows):
+                kept[:, k0:k0 + len(rows)] = rows[:, used].T
+                to_bag(bag.rows, k0, rows)
+
+            def weights_sink(ks, model_w, controller_w):
+                to_bag(bag.weights, ks, model_w, controller_w)
+
+            try:
+                result = run_inprocess(scn, progress=bar, keep_on_interrupt=True, sink=sink,
+                                       weights_sink=weights_sink)
+            finally:
+                stop.raising = False  # from here on a signal waits for the bag's close
+                bar.close()
+            to_bag(bag.finish, result)
         rec = record_from_result(result)
-        rec.signals, rec.first_samples, rec.notes = (from_bag.signals, from_bag.first_samples,
-                                                     from_bag.notes)
-    run = _Finished(rec, result.wall_s, result.n_samples, data=data)
+        rec.signals = {COLUMNS[i]: kept[j, :result.n_samples] for j, i in enumerate(used)}
+        rec.signals_owned = True  # nobody else reads them: the metrics mask them in place
+        if failed:
+            kept_json = "no --json: the metrics are not kept"
+            if args.json:  # the run's metrics are in memory: keep them
+                _write_json(args.json, scn.name, judge(spec, rec), bag_dir)
+                kept_json = f"the run's metrics are in {args.json}"
+            raise CliError(f"{failed[0]}; {kept_json}") from None
+    run = _Finished(rec, result.wall_s, result.n_samples)
     if result.interrupted is not None:
         run.signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
     elif stop.pending is not None:
@@ -373,11 +384,17 @@ def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
 
 def _write_outputs(args, scn, spec, run: _Finished, outcome, out: Path, bag_dir: Path) -> None:
     """Write the run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
-    from .analyse import AnalyseError, present, topics_not_read
+    from .analyse import AnalyseError, present, record_from_bag, topics_not_read
     from .bag import read_bag
     _write_json(args.json, scn.name, outcome, bag_dir)
+    rec = run.record
     try:
-        index = present(spec, run.record, outcome, bag_path=str(bag_dir),
+        if rec.signals_owned and not args.no_report:
+            # the metrics masked the record's samples: the figures take them from the bag
+            run.record.signals = {}
+            run.data = read_bag(bag_dir, exclude=topics_not_read(spec.kind))
+            rec = record_from_bag(run.data, spec, f"{bag_dir}: ")
+        index = present(spec, rec, outcome, bag_path=str(bag_dir),
                         duration_s=run.n_samples * C.SAMPLE_PERIOD_S,
                         data_for_report=lambda: run.data if run.data is not None else
                         read_bag(bag_dir, exclude=topics_not_read(spec.kind)),

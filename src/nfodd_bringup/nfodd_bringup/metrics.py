@@ -182,6 +182,10 @@ LOOP_GRID_POINTS = 201
 # ---------------------------------------------------------------------------------------------
 # helpers
 
+#: samples a metric handles at a time where it can go piece by piece (1 M: 8 MB a float array)
+_PIECE = 1 << 20
+
+
 def _idx(t: float) -> int:
     return int(round(t / TS))
 
@@ -330,10 +334,11 @@ class _Results:
     """The metrics of one run as they are computed, and what could not be, with why."""
 
     def __init__(self, signals: Mapping[str, np.ndarray],
-                 first_samples: Optional[Mapping[str, int]] = None):
+                 first_samples: Optional[Mapping[str, int]] = None, in_place: bool = False):
         #: topic -> sample of the first recorded element (0 unless the recording started late)
         self.first = {k: int(v) for k, v in (first_samples or {}).items() if int(v) > 0}
         self.sig = {}
+        self._callers = set()  # topics whose array here is the caller's (not a copy)
         for k, v in signals.items():
             if v is None:
                 continue
@@ -341,14 +346,16 @@ class _Results:
             k0 = self.first.get(k, 0)
             if k0 and x.size:  # element i is sample i: NaN before the first recorded sample
                 x = np.concatenate([np.full(k0, np.nan), x])
+            if np.may_share_memory(x, v):
+                self._callers.add(k)
             self.sig[k] = x
         self.out: Dict[str, object] = {}
         self.missing: List[str] = []
         #: the accepted setpoints (sample, nm), if the caller has them
         self.setpoints: Optional[Sequence[Tuple[int, float]]] = None
-        self.skipped = self._skip_ldv_invalid()
+        self.skipped = self._skip_ldv_invalid(in_place)
 
-    def _skip_ldv_invalid(self) -> int:
+    def _skip_ldv_invalid(self, in_place: bool = False) -> int:
         """Set the LDV-derived samples the LDV flagged invalid to NaN; return how many."""
         v = self.sig.get(T.LDV_VALIDITY)
         if v is None or v.size == 0:
@@ -360,7 +367,8 @@ class _Results:
         for topic in LDV_DERIVED_TOPICS:
             x = self.sig.get(topic)
             if x is not None and x.size:
-                x = x.copy()
+                if topic in self._callers and not in_place:
+                    x = x.copy()
                 x[bad[bad < x.size]] = np.nan
                 self.sig[topic] = x
         return int(bad.size)
@@ -674,11 +682,17 @@ def _ldv_validity(r: _Results) -> None:
     if v is None or v.size == 0:
         return  # a bag from before the validity topic: nothing to say, nothing missing
     v = r.recorded(T.LDV_VALIDITY)
-    r.out["ldv_invalid_samples"] = float(np.count_nonzero(v != 0.0))
-    is_mask = np.isfinite(v) & (v >= 0.0) & (v < 16.0) & (v == np.floor(v))
-    bits = np.where(is_mask, v, 0.0).astype(np.int64)
-    for key, bit in LDV_VALIDITY_KEYS.items():
-        r.out[key] = float(np.count_nonzero(bits & bit))
+    invalid, per_bit = 0, dict.fromkeys(LDV_VALIDITY_KEYS, 0)
+    for a in range(0, v.size, _PIECE):  # piece by piece: a long run's temporaries are bounded
+        p = v[a:a + _PIECE]
+        invalid += int(np.count_nonzero(p != 0.0))
+        is_mask = np.isfinite(p) & (p >= 0.0) & (p < 16.0) & (p == np.floor(p))
+        bits = np.where(is_mask, p, 0.0).astype(np.int64)
+        for key, bit in LDV_VALIDITY_KEYS.items():
+            per_bit[key] += int(np.count_nonzero(bits & bit))
+    r.out["ldv_invalid_samples"] = float(invalid)
+    for key in LDV_VALIDITY_KEYS:
+        r.out[key] = float(per_bit[key])
 
 
 def takeoff_sample(fh: np.ndarray) -> Optional[int]:
@@ -712,7 +726,7 @@ def supervisor_metrics(codes: np.ndarray, fh: Optional[np.ndarray] = None,
     def name(c) -> str:
         return STATE_NAMES.get(int(c), f"code {c:g}") if math.isfinite(c) else "invalid"
 
-    change = np.flatnonzero(np.diff(codes) != 0) + 1
+    change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
     if codes[0] != 0.0:
         change = np.concatenate([[0], change])
     trs = []
@@ -888,17 +902,20 @@ def json_safe(obj):
 def compute_metrics(spec: Union[AnalysisSpec, Mapping], signals: Mapping[str, np.ndarray],
                     transitions: Optional[Sequence[Mapping]] = None,
                     setpoints: Optional[Sequence[Tuple[int, float]]] = None,
-                    first_samples: Optional[Mapping[str, int]] = None) -> Dict[str, object]:
+                    first_samples: Optional[Mapping[str, int]] = None,
+                    in_place: bool = False) -> Dict[str, object]:
     """
     Compute the figures of merit of one run (see the module docstring for every key).
 
     ``transitions``: the supervisor's own record with reasons (in-process runs), if any.
     ``setpoints``: the accepted setpoints as (sample, nm), for ``setpoint_steps``; None: not
     known (no ``setpoint_steps`` key, nothing in ``_missing``). ``first_samples``: topic -> the
-    sample of its first element (a late recording; default 0).
+    sample of its first element (a late recording; default 0). ``in_place``: the signals are
+    the caller's to change (float64 arrays): their LDV-invalid samples are set to NaN in them
+    instead of in copies (a long run's memory).
     """
     spec = as_spec(spec)
-    r = _Results(signals, first_samples)
+    r = _Results(signals, first_samples, in_place)
     r.setpoints = setpoints
     _BY_KIND[spec.kind](spec, r)
     if spec.kind == "flying_height":

@@ -99,6 +99,9 @@ class RunRecord:
     transitions: Optional[Sequence[Mapping]] = None
     #: notes on how the samples were placed (holes, receive times, a late start)
     notes: List[str] = field(default_factory=list)
+    #: the signals are the record's own (float64): the metrics set their LDV-invalid samples
+    #: to NaN in place instead of in copies (a long in-process run's memory)
+    signals_owned: bool = False
 
 
 @dataclass
@@ -152,27 +155,33 @@ def run_metrics(spec: AnalysisSpec, rec: RunRecord) -> Dict[str, object]:
     from .metrics import compute_metrics
     metrics = compute_metrics(spec, rec.signals, rec.transitions,
                               setpoints=setpoint_pairs(rec.setpoints),
-                              first_samples=rec.first_samples)
+                              first_samples=rec.first_samples, in_place=rec.signals_owned)
     add_event_metrics(metrics, spec, rec.setpoints, rec.enabled)
     add_guard_metrics(metrics, rec.guards)
     return metrics
 
 
-def _valid_ldv(rec: RunRecord, topic: str) -> Optional[np.ndarray]:
-    """Return a topic's samples (from sample 0, NaN where not recorded), LDV-invalid ones NaN."""
+def _valid_ldv(rec: RunRecord, topic: str,
+               tail: Optional[int] = None) -> Tuple[int, Optional[np.ndarray]]:
+    """
+    Return (n, samples): a topic's n samples from sample 0 (NaN where not recorded),
+    LDV-invalid ones NaN; ``tail``: only the last ``tail`` of them. (0, None): not recorded.
+    """
     x = rec.signals.get(topic)
     if x is None or not len(x):
-        return None
+        return 0, None
     x = np.asarray(x, dtype=float)
     k0 = int(rec.first_samples.get(topic, 0))
-    x = np.concatenate([np.full(k0, np.nan), x]) if k0 else x.copy()
+    n = k0 + x.size
+    a = 0 if tail is None else max(0, n - tail)  # the first sample returned
+    x = np.concatenate([np.full(max(0, k0 - a), np.nan), x[max(0, a - k0):]])
     v = rec.signals.get(T.LDV_VALIDITY)
     if v is not None and len(v):
         kv = int(rec.first_samples.get(T.LDV_VALIDITY, 0))
-        v = np.asarray(v, dtype=float)
-        bad = np.flatnonzero(v != 0.0) + kv
+        v = np.asarray(v, dtype=float)[max(0, a - kv):]
+        bad = np.flatnonzero(v != 0.0) + max(kv, a) - a
         x[bad[bad < x.size]] = np.nan
-    return x
+    return n, x
 
 
 def end_setpoint_nm(spec: AnalysisSpec, metrics: Mapping) -> float:
@@ -185,13 +194,12 @@ def setpoint_reason(spec: AnalysisSpec, rec: RunRecord, metrics: Mapping) -> Opt
     """One line if a flying-height run ended away from its setpoint, else None."""
     if spec.kind != "flying_height":
         return None
-    fh = _valid_ldv(rec, T.LDV_FLYING_HEIGHT_NM)
-    if fh is None:
+    n, last = _valid_ldv(rec, T.LDV_FLYING_HEIGHT_NM, tail=C.samples(END_WINDOW_S))
+    if last is None:
         return None
-    end_s = fh.size * C.SAMPLE_PERIOD_S
+    end_s = n * C.SAMPLE_PERIOD_S
     if end_s < spec.control_start_s + END_SETTLE_S:
         return None  # the AIC has not had time to bring it there
-    last = fh[-C.samples(END_WINDOW_S):]
     if not np.any(np.isfinite(last)):
         return None  # the LDV saw nothing valid at the end: nothing to judge
     mean = float(np.nanmean(last))
