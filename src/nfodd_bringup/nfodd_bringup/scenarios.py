@@ -226,7 +226,8 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
     A duration of 0 (unbounded, until Ctrl-C: nodes started by hand) is refused unless
     ``unbounded_ok`` (the graph's recorder): an experiment needs a duration.
     ``check_nodes=False``: the node sections are kept as written, not checked against the
-    cores' parameter metadata (which imports the cores: listing scenarios does not need it).
+    cores' parameter metadata nor the controller's setpoint_schedule rules (both import the
+    cores: listing scenarios does not need them).
     """
     path = scenario_path(name_or_path)
     try:
@@ -270,9 +271,10 @@ def load_scenario(name_or_path: str, seed: Optional[int] = None,
             if run[key] is None:
                 raise ConfigError(f"{where}parameter '{key}' has no value")
             run[key] = check_run_value(key, run[key], where)
-    for node, values in (params.items() if check_nodes else ()):
-        params[node] = check_node_params(node, values, where)
-    check_setpoint_schedule(params.get("inverse_controller", {}), where)
+    if check_nodes:
+        for node, values in params.items():
+            params[node] = check_node_params(node, values, where)
+        check_setpoint_schedule(params.get("inverse_controller", {}), where)
     name = str(run.get("scenario", path.stem))
     seed = run.get("seed", 1) if seed is None else check_run_value("seed", seed, "--seed: ")
     dur = (run.get("duration_s", 10.0) if duration_s is None
