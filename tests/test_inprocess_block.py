@@ -159,3 +159,16 @@ def test_streamed_snapshots_every_few_samples(copy_period):
     k, w = kept.weights[T.MODEL_WEIGHTS]
     assert np.array_equal(np.concatenate([s[0] for s in snaps]), k)
     assert np.concatenate([s[1] for s in snaps]).tobytes() == w.tobytes()
+
+
+def test_load_kernels_loads_the_run_s_own_signature():
+    """load_kernels (before the timed loop) calls run_block with the argument types a run
+    passes: a run after it adds no signature (none compiled or loaded inside the loop)."""
+    import nfodd_bringup.inprocess as ip
+    scn = load_scenario("flying-height-1650", duration_s=0.05)
+    ip._kernels_loaded = False
+    ip.load_kernels(scn)
+    loaded = list(ip.run_block.signatures)
+    assert loaded
+    run_inprocess(scn)
+    assert list(ip.run_block.signatures) == loaded

@@ -236,6 +236,32 @@ def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw
     return d, z, h, idx, dm, sm, v, e, AT_END
 
 
+_kernels_loaded = False
+
+
+def load_kernels(scn: Scenario) -> None:
+    """
+    Load the compiled kernels of a run from their cache (once per process), so that the
+    first run's timed loop does not: one sample through a throwaway set of the scenario's
+    stages (their ``step`` methods), and :func:`run_block` on no samples.
+    """
+    global _kernels_loaded
+    if _kernels_loaded:
+        return
+    plant, ldv, modeler, ctrl = build_stages(scn)
+    u = float(ctrl.initial_drives()[0])
+    s = plant.step(u)
+    dm, sm, _ = ldv.step(s.disk_nm, s.slider_nm)
+    v = ldv.last_validity
+    over = s.supervisor_state >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
+    modeler.step(u, sm, not v & T.LDV_SLIDER_INVALID, over)
+    ctrl.step(0, dm, sm, s.spindle_index, v, over)
+    f1 = np.zeros(1)
+    run_block(f1, True, 0.0, f1, f1, f1, f1, f1, np.zeros((1, len(COLUMNS))), 0, 0, 0,
+              f1, AT_PLANT, f1, np.zeros((1, 1)), np.zeros((1, 1)))
+    _kernels_loaded = True
+
+
 def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict,
                    modeler: AdaptiveModeler) -> None:
     """Apply one command as the nodes do: refused setpoints leave no event."""
@@ -280,6 +306,7 @@ def run_inprocess(scn: Scenario,
     """
     if weights_sink is not None and sink is None:
         raise ValueError("weights_sink needs a sink")
+    load_kernels(scn)
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
     events = {T.ACCEPTED_SETPOINT: [(0, float(ctrl.setpoint_nm), "initial")],
