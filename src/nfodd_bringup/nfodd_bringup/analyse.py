@@ -74,7 +74,7 @@ ANALYSIS_TOPICS = {
 
 
 def topics_not_read(kind: str) -> set:
-    """The per-sample topics an analysis of this kind does not read (``read_bag(exclude=)``)."""
+    """Return the per-sample topics an analysis of this kind does not read (``exclude=``)."""
     return set(T.PER_SAMPLE_TOPICS) - set(ANALYSIS_TOPICS[kind])
 
 
@@ -473,7 +473,7 @@ def present(spec: AnalysisSpec, rec: RunRecord, outcome, *, bag_path: str, durat
 
 
 def kind_before_reading(bag, scenario_arg: Optional[str] = None) -> Optional[str]:
-    """The kind of a bag's run from its metadata.yaml alone (None: it does not say)."""
+    """Return the kind of a bag's run from its metadata.yaml alone (None: it does not say)."""
     try:
         _, meta, _ = bagmod.metadata.resolve_bag(bag)
         return spec_for_bag(bagmod.metadata.custom_data_of(meta), scenario_arg).kind

@@ -123,7 +123,7 @@ class _StopSignals:
             self.pending = signum
 
     def held(self) -> "_Held":
-        """A block a signal does not cut (a write to the bag): it is raised at its end."""
+        """Return a block a signal does not cut (a write to the bag): raised at its end."""
         return _Held(self)
 
     def __exit__(self, *exc):
@@ -247,13 +247,15 @@ def _check_outputs(args, scn) -> Tuple[Path, Path]:
 
 def _run_inprocess(args, scn, spec, bag_dir: Path) -> _Finished:
     """
-    Run the cores in this process, streaming the samples to the bag (a signal stops the run,
-    not the bag). The run keeps the per-sample topics its analysis reads (one array each),
-    so a bag that failed (a full disk) still leaves the whole run's metrics.
+    Run the cores in this process, streaming the samples to the bag.
+
+    A signal stops the run, not the bag. The run keeps the per-sample topics its analysis
+    reads (one array each), so a bag that failed (a full disk) still leaves the whole run's
+    metrics.
     """
     import numpy as np
     from .analyse import ANALYSIS_TOPICS
-    from .bag import BagError, read_bag
+    from .bag import BagError
     from .inprocess import COLUMNS, run_inprocess
     from .recording import StreamedBag
     from .verdict import judge, record_from_result

@@ -241,9 +241,10 @@ _kernels_loaded = False
 
 def load_kernels(scn: Scenario) -> None:
     """
-    Load the compiled kernels of a run from their cache (once per process), so that the
-    first run's timed loop does not: one sample through a throwaway set of the scenario's
-    stages (their ``step`` methods), and :func:`run_block` on no samples.
+    Load the compiled kernels of a run from their cache (once per process).
+
+    So that the first run's timed loop does not: one sample through a throwaway set of the
+    scenario's stages (their ``step`` methods), and :func:`run_block` on no samples.
     """
     global _kernels_loaded
     if _kernels_loaded:
@@ -401,8 +402,9 @@ def run_inprocess(scn: Scenario,
 
     def flush_snaps(upto: int, last: bool = False) -> None:
         """
-        Hand the weight snapshots of samples before ``upto`` to the weights sink (``last``:
-        the run's end; a later snapshot, of an interrupted sample, is dropped).
+        Hand the weight snapshots of samples before ``upto`` to the weights sink.
+
+        ``last``: the run's end (a later snapshot, of an interrupted sample, is dropped).
         """
         nonlocal sink_s
         m = int(snaps[0])
@@ -433,7 +435,6 @@ def run_inprocess(scn: Scenario,
             finally:
                 sink_s += time.perf_counter() - ts
         flush_snaps(upto, last)
-
 
     t0 = time.perf_counter()
     k = 0

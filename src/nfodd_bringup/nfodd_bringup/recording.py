@@ -81,7 +81,7 @@ def write_events(w, events: dict) -> None:
 
 
 def _write_rest(w, result) -> None:
-    """The weight snapshots and events of an in-process run (after its samples)."""
+    """Write the weight snapshots and events of an in-process run (after its samples)."""
     for topic in (T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS):
         if topic in result.weights:
             idx, ws = result.weights[topic]
@@ -101,7 +101,8 @@ def write_inprocess_bag(result, bag_dir: Path) -> Path:
 
 class StreamedBag:
     """
-    The in-process run's bag written while it runs:
+    The in-process run's bag, written while it runs.
+
     ``run_inprocess(..., sink=bag.rows, weights_sink=bag.weights)``.
 
     Each window of rows and weight snapshots goes to the writer as it comes (the run holds a
@@ -120,11 +121,11 @@ class StreamedBag:
             self._w.write_float64_block(0, {topic: ()})
 
     def rows(self, k0: int, rows: np.ndarray) -> None:
-        """A :data:`..inprocess.RowSink`: the rows of samples k0 .. k0 + len(rows) - 1."""
+        """Write the rows of samples k0 .. k0 + len(rows) - 1 (a :data:`..inprocess.RowSink`)."""
         self._w.write_float64_block(k0, {t: rows[:, i] for i, t in enumerate(self._columns)})
 
     def weights(self, ks: np.ndarray, model_w: np.ndarray, controller_w: np.ndarray) -> None:
-        """A :data:`..inprocess.WeightsSink`: the snapshots of samples ``ks``."""
+        """Write the snapshots of samples ``ks`` (a :data:`..inprocess.WeightsSink`)."""
         for topic, ws in ((T.MODEL_WEIGHTS, model_w), (T.CONTROLLER_WEIGHTS, controller_w)):
             for k, row in zip(ks.tolist(), ws):
                 self._w.write_filter_weights(topic, int(k), row)

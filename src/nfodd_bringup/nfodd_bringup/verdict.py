@@ -164,8 +164,9 @@ def run_metrics(spec: AnalysisSpec, rec: RunRecord) -> Dict[str, object]:
 def _valid_ldv(rec: RunRecord, topic: str,
                tail: Optional[int] = None) -> Tuple[int, Optional[np.ndarray]]:
     """
-    Return (n, samples): a topic's n samples from sample 0 (NaN where not recorded),
-    LDV-invalid ones NaN; ``tail``: only the last ``tail`` of them. (0, None): not recorded.
+    Return (n, samples): a topic's n samples from sample 0, LDV-invalid ones NaN.
+
+    NaN where not recorded; ``tail``: only the last ``tail`` of them. (0, None): not recorded.
     """
     x = rec.signals.get(topic)
     if x is None or not len(x):

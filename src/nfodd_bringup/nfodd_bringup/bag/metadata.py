@@ -146,7 +146,7 @@ class TopicEntry:
 
 @functools.lru_cache(maxsize=256)
 def _qos_list(qos: str) -> list:
-    """The parsed ``offered_qos_profiles`` text (parsed once per distinct text; not mutated)."""
+    """Parse an ``offered_qos_profiles`` text (once per distinct text; not to be mutated)."""
     return yaml.safe_load(qos) if qos else []
 
 
@@ -198,7 +198,7 @@ def serialized_metadata(info: dict) -> str:
 
 
 def metadata_yaml_text(info: dict) -> str:
-    """The text of metadata.yaml holding ``info`` (PyYAML, block style)."""
+    """Return the text of metadata.yaml holding ``info`` (PyYAML, block style)."""
     return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False,
                           default_flow_style=False, width=1 << 20)
 

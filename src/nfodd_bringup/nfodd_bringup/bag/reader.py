@@ -91,7 +91,7 @@ class LogTimes(MutableMapping):
         return self._runs.get(topic)
 
     def first(self, topic: str) -> Optional[int]:
-        """The first log time of a topic (None: no messages)."""
+        """Return the first log time of a topic (None: no messages)."""
         r = self._runs.get(topic)
         if r is not None:
             return r[0] if r[1] else None
