@@ -97,3 +97,78 @@ def test_a_model_copy_every_sample_and_a_short_model(model_taps, copy_period):
     block = run_inprocess(scn)
     _same(block, run_inprocess(scn, per_sample=True))
     assert len(block.weights[T.MODEL_WEIGHTS][0]) == 5000 // copy_period
+
+
+def test_streamed_rows_are_the_kept_rows(tmp_path):
+    """A run with a sink holds a bounded window and hands over every row once, in order."""
+    import nfodd_bringup.inprocess as ip
+    from nfodd_bringup.bag import read_bag
+    from nfodd_bringup.recording import StreamedBag
+    scn = _scenario(guard=True)
+    kept = run_inprocess(scn, commands=COMMANDS)
+    got, starts, snaps = [], [], []
+    old = ip.ROW_WINDOW
+    ip.ROW_WINDOW = 777  # many windows, edges at no special sample
+    try:
+        streamed = run_inprocess(scn, commands=COMMANDS,
+                                 sink=lambda k0, r: (starts.append(k0), got.append(r.copy())),
+                                 weights_sink=lambda k, mw, cw: snaps.append(
+                                     (k.copy(), mw.copy(), cw.copy())))
+        with StreamedBag(scn, tmp_path / "bag", ip.COLUMNS) as bag:
+            bag.finish(run_inprocess(scn, commands=COMMANDS, sink=bag.rows,
+                                     weights_sink=bag.weights))
+    finally:
+        ip.ROW_WINDOW = old
+    assert streamed.signals == {} and streamed.weights == {}
+    assert streamed.n_samples == kept.n_samples
+    # the snapshots streamed with the windows (a window's worth at a time) are the kept ones
+    assert max(len(k) for k, _, _ in snaps) <= 777 // 100 + 1
+    for i, topic in enumerate((T.MODEL_WEIGHTS, T.CONTROLLER_WEIGHTS)):
+        k, w = kept.weights[topic]
+        assert np.array_equal(np.concatenate([s[0] for s in snaps]), k), topic
+        assert np.concatenate([s[1 + i] for s in snaps]).tobytes() == w.tobytes(), topic
+    assert max(len(r) for r in got) <= 777
+    assert starts == list(np.cumsum([0] + [len(r) for r in got[:-1]]))
+    rows = np.concatenate(got)
+    for i, topic in enumerate(ip.COLUMNS):
+        assert rows[:, i].tobytes() == kept.signals[topic].tobytes(), topic
+    data = read_bag(tmp_path / "bag")
+    for topic in ip.COLUMNS:
+        assert data.float64[topic].tobytes() == kept.signals[topic].tobytes(), topic
+        assert np.array_equal(data.log_time_ns[topic], np.arange(kept.n_samples) * 100_000)
+    for topic, (k, w) in kept.weights.items():
+        assert np.array_equal(data.weights[topic][0], k) and np.array_equal(
+            data.weights[topic][1], w), topic
+
+
+@pytest.mark.parametrize("copy_period", [1, 3])
+def test_streamed_snapshots_every_few_samples(copy_period):
+    """A snapshot every sample or every 3: a window's snapshots fit, none lost or repeated."""
+    import nfodd_bringup.inprocess as ip
+    scn = _scenario(guard=False)
+    scn.params.setdefault("adaptive_modeler", {}).update(copy_period_samples=copy_period)
+    kept = run_inprocess(scn)
+    snaps = []
+    old = ip.ROW_WINDOW
+    ip.ROW_WINDOW = 500
+    try:
+        run_inprocess(scn, sink=lambda k0, r: None,
+                      weights_sink=lambda k, mw, cw: snaps.append((k.copy(), mw.copy())))
+    finally:
+        ip.ROW_WINDOW = old
+    k, w = kept.weights[T.MODEL_WEIGHTS]
+    assert np.array_equal(np.concatenate([s[0] for s in snaps]), k)
+    assert np.concatenate([s[1] for s in snaps]).tobytes() == w.tobytes()
+
+
+def test_load_kernels_loads_the_run_s_own_signature():
+    """load_kernels (before the timed loop) calls run_block with the argument types a run
+    passes: a run after it adds no signature (none compiled or loaded inside the loop)."""
+    import nfodd_bringup.inprocess as ip
+    scn = load_scenario("flying-height-1650", duration_s=0.05)
+    ip._kernels_loaded = False
+    ip.load_kernels(scn)
+    loaded = list(ip.run_block.signatures)
+    assert loaded
+    run_inprocess(scn)
+    assert list(ip.run_block.signatures) == loaded

@@ -122,10 +122,36 @@ class _StopSignals:
         if self.pending is None:
             self.pending = signum
 
+    def held(self) -> "_Held":
+        """Return a block a signal does not cut (a write to the bag): raised at its end."""
+        return _Held(self)
+
     def __exit__(self, *exc):
         import signal
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        return False
+
+
+class _Held:
+    """:meth:`_StopSignals.held`: a signal inside the block is raised when it ends."""
+
+    def __init__(self, stop: _StopSignals):
+        self._stop = stop
+        self._was = False
+
+    def __enter__(self):
+        self._was, self._stop.raising = self._stop.raising, False
+
+    def __exit__(self, *exc):
+        stop = self._stop
+        if not self._was:
+            return False
+        if stop.pending is not None and exc[0] is None:
+            from .graph import RunStopped
+            signum, stop.pending = stop.pending, None
+            raise RunStopped(signum)
+        stop.raising = True
         return False
 
 
@@ -156,6 +182,8 @@ class _Finished:
     #: the signal that stopped the run (during it, or while its bag was written), else None
     signum: Optional[int] = None
     during_run: bool = True
+    #: the bag as read for the record (the report's figures use it too), if it was read
+    data: object = None
 
 
 def _load_run(args):
@@ -218,28 +246,62 @@ def _check_outputs(args, scn) -> Tuple[Path, Path]:
 
 
 def _run_inprocess(args, scn, spec, bag_dir: Path) -> _Finished:
-    """Run the cores in this process and write the bag (a signal stops the run, not the bag)."""
+    """
+    Run the cores in this process, streaming the samples to the bag.
+
+    A signal stops the run, not the bag. The run keeps the per-sample topics its analysis
+    reads (one array each), so a bag that failed (a full disk) still leaves the whole run's
+    metrics.
+    """
+    import numpy as np
+    from .analyse import ANALYSIS_TOPICS
     from .bag import BagError
-    from .inprocess import run_inprocess
-    from .recording import write_inprocess_bag
+    from .inprocess import COLUMNS, run_inprocess
+    from .recording import StreamedBag
     from .verdict import judge, record_from_result
     stop = _StopSignals()
     bar = Progress("in-process")
+    used = [i for i, t in enumerate(COLUMNS) if t in ANALYSIS_TOPICS[spec.kind]]
+    kept = np.empty((len(used), C.samples(scn.duration_s)))
+    failed = []  # the bag's write error; the run goes on without its bag
+
+    try:
+        bag = StreamedBag(scn, bag_dir, COLUMNS)
+    except BagError as e:  # no room to start it
+        raise CliError(str(e)) from None
     with stop:
-        try:
-            result = run_inprocess(scn, progress=bar, keep_on_interrupt=True)
-        finally:
-            stop.raising = False  # from here on a signal waits for the bag to be closed
-            bar.close()
+        with bag:
+            def to_bag(write, *a):
+                if not failed:
+                    try:
+                        with stop.held():  # a window is written whole, then the signal
+                            write(*a)
+                    except BagError as e:  # e.g. disk full: closed at its last whole chunk
+                        failed.append(e)
+
+            def sink(k0, rows):
+                kept[:, k0:k0 + len(rows)] = rows[:, used].T
+                to_bag(bag.rows, k0, rows)
+
+            def weights_sink(ks, model_w, controller_w):
+                to_bag(bag.weights, ks, model_w, controller_w)
+
+            try:
+                result = run_inprocess(scn, progress=bar, keep_on_interrupt=True, sink=sink,
+                                       weights_sink=weights_sink)
+            finally:
+                stop.raising = False  # from here on a signal waits for the bag's close
+                bar.close()
+            to_bag(bag.finish, result)
         rec = record_from_result(result)
-        try:
-            write_inprocess_bag(result, bag_dir)
-        except BagError as e:  # e.g. disk full: the bag closed at its last complete chunk
-            kept = "no --json: the metrics are not kept"
+        rec.signals = {COLUMNS[i]: kept[j, :result.n_samples] for j, i in enumerate(used)}
+        rec.signals_owned = True  # nobody else reads them: the metrics mask them in place
+        if failed:
+            kept_json = "no --json: the metrics are not kept"
             if args.json:  # the run's metrics are in memory: keep them
                 _write_json(args.json, scn.name, judge(spec, rec), bag_dir)
-                kept = f"the run's metrics are in {args.json}"
-            raise CliError(f"{e}; {kept}") from None
+                kept_json = f"the run's metrics are in {args.json}"
+            raise CliError(f"{failed[0]}; {kept_json}") from None
     run = _Finished(rec, result.wall_s, result.n_samples)
     if result.interrupted is not None:
         run.signum = getattr(result.interrupted, "signum", None) or 2  # plain ^C: SIGINT
@@ -250,7 +312,7 @@ def _run_inprocess(args, scn, spec, bag_dir: Path) -> _Finished:
 
 def _run_graph(args, scn, spec, out: Path, bag_dir: Path) -> _Finished:
     """Run the node graph, then read its bag (a node that died: what its bag holds, exit 2)."""
-    from .analyse import AnalyseError, record_from_bag
+    from .analyse import AnalyseError, record_from_bag, topics_not_read
     from .bag import read_bag
     from .graph import GraphError, run_graph
     bar = Progress("graph")
@@ -264,14 +326,16 @@ def _run_graph(args, scn, spec, out: Path, bag_dir: Path) -> _Finished:
         bar.close()
     if err is not None:
         _partial_graph_run(args, scn, spec, out, bag_dir, err)
-    data = read_bag(g.bag_dir)
+    data = read_bag(g.bag_dir, exclude=topics_not_read(spec.kind))
     for w in data.warnings:
         print(f"warning: {w}", file=sys.stderr)
     try:
         rec = record_from_bag(data, spec, f"{g.bag_dir}: ")
     except AnalyseError as e:
         raise CliError(str(e)) from None
-    return _Finished(rec, g.wall_s, len(rec.signals.get(T.PZT_DRIVE, ())))
+    n = (len(rec.signals[T.PZT_DRIVE]) if T.PZT_DRIVE in rec.signals  # (not read: counted)
+         else int(data.message_counts.get(T.PZT_DRIVE, 0)))
+    return _Finished(rec, g.wall_s, n, data=data)
 
 
 def _partial_graph_run(args, scn, spec, out: Path, bag_dir: Path, err) -> None:
@@ -322,13 +386,20 @@ def _stopped(args, scn, spec, run: _Finished, bag_dir: Path) -> int:
 
 def _write_outputs(args, scn, spec, run: _Finished, outcome, out: Path, bag_dir: Path) -> None:
     """Write the run's table, JSON and report (the bag's analysis, as `nfodd analyse` gives it)."""
-    from .analyse import AnalyseError, present
+    from .analyse import AnalyseError, present, record_from_bag, topics_not_read
     from .bag import read_bag
     _write_json(args.json, scn.name, outcome, bag_dir)
+    rec = run.record
     try:
-        index = present(spec, run.record, outcome, bag_path=str(bag_dir),
+        if rec.signals_owned and not args.no_report:
+            # the metrics masked the record's samples: the figures take them from the bag
+            run.record.signals = {}
+            run.data = read_bag(bag_dir, exclude=topics_not_read(spec.kind))
+            rec = record_from_bag(run.data, spec, f"{bag_dir}: ")
+        index = present(spec, rec, outcome, bag_path=str(bag_dir),
                         duration_s=run.n_samples * C.SAMPLE_PERIOD_S,
-                        data_for_report=lambda: read_bag(bag_dir),
+                        data_for_report=lambda: run.data if run.data is not None else
+                        read_bag(bag_dir, exclude=topics_not_read(spec.kind)),
                         report_dir=None if args.no_report else str(out / "report"))
     except AnalyseError as e:
         raise CliError(f"{e} (the bag {bag_dir} is kept)") from None
@@ -419,7 +490,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     faults = sorted((config_dir() / "faults").glob("*.yaml"))
     paths = [scenario_path(n) for n in SCENARIOS] + faults
     for path in paths:
-        scn = load_scenario(str(path))
+        scn = load_scenario(str(path), check_nodes=False)  # no cores imported to list
         about = next((ln.lstrip("# ").strip() for ln in path.read_text().splitlines()
                       if ln.startswith("#")), "")
         name = path.stem if path.parent.name == "faults" else scn.name

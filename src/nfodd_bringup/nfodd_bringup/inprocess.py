@@ -91,10 +91,12 @@ class RunResult:
     #: the KeyboardInterrupt (e.g. graph.RunStopped of a SIGTERM) that stopped the run early;
     #: the signals then hold the samples completed before it
     interrupted: Optional[BaseException] = None
+    #: samples completed (a run with a ``sink`` keeps no signals: they went to the sink)
+    samples: int = 0
 
     @property
     def n_samples(self) -> int:
-        return len(next(iter(self.signals.values())))
+        return self.samples
 
     @property
     def real_time_factor(self) -> float:
@@ -129,6 +131,18 @@ assert tuple(ROW.doc.values()) == COLUMNS
 _ROW = ROW.dtype
 #: Longest block (samples): a KeyboardInterrupt is seen between blocks.
 MAX_BLOCK = 20000
+#: Rows a run with a ``sink`` holds (samples): the window handed to the sink when full.
+ROW_WINDOW = 2 * MAX_BLOCK
+
+#: Where the rows of a streamed run go: ``sink(k0, rows)`` gets the rows of samples
+#: k0 .. k0 + len(rows) - 1 (columns in :data:`COLUMNS` order) once, in sample order; the
+#: array is reused after the call returns.
+RowSink = Callable[[int, np.ndarray], None]
+#: Where the weight snapshots of a streamed run go: ``weights_sink(k, model_w, controller_w)``
+#: gets the samples of some snapshots (int64), the modeler's P_hat weights and the
+#: controller's C_hat weights at each (one row a snapshot), in sample order, once each; the
+#: arrays are reused after the call returns.
+WeightsSink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
 
 _OVERRIDDEN = T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
 _SLIDER_INVALID = T.LDV_SLIDER_INVALID
@@ -136,20 +150,20 @@ _UNIT = C.AIC_UNIT_NM
 
 
 @njit
-def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, start, snaps,
-              snap_mw, snap_cw):
+def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, base, k0, k1, out, start,
+              snaps, snap_mw, snap_cw):
     """
     Run samples k0 .. k1-1 of the loop compiled, in dataflow order; return (k, AT_* stage).
 
     Plant, sensors, modeler, controller through their compiled common samples; the drive of
     sample k is ``ring[k % L]`` (the pipeline of L drives) and the controller's drive for k + L
-    replaces it. ``quiet_ok`` / ``sup_code``: the supervisor may take a quiet sample, its state
-    code (both constant over the block: a sample that changes them is not a quiet one). Stops
-    at the first sample a core declines or leaves to Python, with the values computed so far
-    in ``out`` (HANDOFF), or at k1 (AT_END). ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the
-    sensors / the controller, on the values in ``out`` (Python did the plant's / the modeler's
-    part of it). The modeler's
-    weight snapshots go to the controller's queue and to the run's snapshot arrays (``snaps``:
+    replaces it; the row of sample k is ``rows[k - base]``. ``quiet_ok`` / ``sup_code``: the
+    supervisor may take a quiet sample, its state code (both constant over the block: a sample
+    that changes them is not a quiet one). Stops at the first sample a core declines or leaves
+    to Python, with the values computed so far in ``out`` (HANDOFF), or at k1 (AT_END).
+    ``start`` AT_LDV / AT_CTRL: sample k0 resumes at the sensors / the controller, on the
+    values in ``out`` (Python did the plant's / the modeler's part of it). The modeler's weight
+    snapshots go to the controller's queue and to the run's snapshot arrays (``snaps``:
     count then sample indices; ``snap_mw`` / ``snap_cw``: P_hat and C_hat weights).
     """
     L = ring.size
@@ -170,7 +184,7 @@ def run_block(pA, quiet_ok, sup_code, dA, sA, mA, cA, ring, rows, k0, k1, out, s
         if cst == CTRL_DECLINED:
             return k, AT_CTRL
         ring[k % L] = drive
-        r = as_record(rows[k], _ROW)
+        r = as_record(rows[k - base], _ROW)
         r.disk = d
         r.slider = z
         r.fh = h
@@ -243,6 +257,33 @@ def _block_sample(pA, quiet_ok, sup_code, dA, sA, mA, cA, u, out, snaps, snap_mw
     return d, z, h, idx, dm, sm, v, e, AT_END
 
 
+_kernels_loaded = False
+
+
+def load_kernels(scn: Scenario) -> None:
+    """
+    Load the compiled kernels of a run from their cache (once per process).
+
+    So that the first run's timed loop does not: one sample through a throwaway set of the
+    scenario's stages (their ``step`` methods), and :func:`run_block` on no samples.
+    """
+    global _kernels_loaded
+    if _kernels_loaded:
+        return
+    plant, ldv, modeler, ctrl = build_stages(scn)
+    u = float(ctrl.initial_drives()[0])
+    s = plant.step(u)
+    dm, sm, _ = ldv.step(s.disk_nm, s.slider_nm)
+    v = ldv.last_validity
+    over = s.supervisor_state >= T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
+    modeler.step(u, sm, not v & T.LDV_SLIDER_INVALID, over)
+    ctrl.step(0, dm, sm, s.spindle_index, v, over)
+    f1 = np.zeros(1)
+    run_block(f1, True, 0.0, f1, f1, f1, f1, f1, np.zeros((1, len(COLUMNS))), 0, 0, 0,
+              f1, AT_PLANT, f1, np.zeros((1, 1)), np.zeros((1, 1)))
+    _kernels_loaded = True
+
+
 def _apply_command(ctrl: InverseController, k: int, name: str, value, events: dict,
                    modeler: AdaptiveModeler) -> None:
     """Apply one command as the nodes do: refused setpoints leave no event."""
@@ -268,7 +309,8 @@ def _apply_command(ctrl: InverseController, k: int, name: str, value, events: di
 def run_inprocess(scn: Scenario,
                   progress: Optional[Callable[[int, int], None]] = None,
                   commands: Sequence[Command] = (), keep_on_interrupt: bool = False,
-                  per_sample: bool = False) -> RunResult:
+                  per_sample: bool = False, sink: Optional[RowSink] = None,
+                  weights_sink: Optional[WeightsSink] = None) -> RunResult:
     """
     Play a scenario without ROS; deterministic for the scenario's seed.
 
@@ -278,7 +320,15 @@ def run_inprocess(scn: Scenario,
     far and the exception in ``interrupted``, so the caller can still write the bag (otherwise
     it propagates). ``per_sample``: every sample through the cores' ``step`` methods, as the
     nodes run them, instead of the compiled block loop (the same numbers; tests compare them).
+    ``sink``: stream the rows (:data:`RowSink`) instead of keeping them: the run then holds
+    :data:`ROW_WINDOW` rows whatever its length, and ``signals`` is empty (``wall_s`` includes
+    the sink's time, also in ``stats["sink_s"]``). ``weights_sink``: stream the weight
+    snapshots too (:data:`WeightsSink`, with each window of rows; only with ``sink``):
+    ``weights`` is then empty and the run holds a window's snapshots.
     """
+    if weights_sink is not None and sink is None:
+        raise ValueError("weights_sink needs a sink")
+    load_kernels(scn)
     plant, ldv, modeler, ctrl = build_stages(scn)
     n = C.samples(scn.duration_s)
     events = {T.ACCEPTED_SETPOINT: [(0, float(ctrl.setpoint_nm), "initial")],
@@ -289,9 +339,15 @@ def run_inprocess(scn: Scenario,
     todo = sorted(((int(k), i, name, v) for i, (k, name, v) in enumerate(sched + list(commands))),
                   key=lambda c: (c[0], c[1]))
     next_cmd = todo[0][0] if todo else n
-    rows = np.empty((n, len(COLUMNS)))  # one row per sample (a contiguous write)
+    # one row per sample (a contiguous write): every sample, or a window a sink empties
+    window = n if sink is None else max(1, min(n, ROW_WINDOW))
+    rows = np.empty((window, len(COLUMNS)))
+    base = 0  # the sample of rows[0]
+    sink_s = 0.0
     # the modeler's weight snapshots (one every copy period) and C_hat's at the same samples
-    n_snap = n // modeler.config.copy_period_samples + 1
+    period = modeler.config.copy_period_samples
+    # one a copy period (the schedule follows the sample count): a window's worth, streamed
+    n_snap = (n if weights_sink is None else window) // period + 2
     snaps = np.zeros(1 + n_snap)  # count, then the sample of each
     snap_mw = np.zeros((n_snap, modeler.config.model_taps))
     snap_cw = np.zeros((n_snap, ctrl.config.controller_taps))
@@ -316,6 +372,8 @@ def run_inprocess(scn: Scenario,
             snaps[1 + i] = snap[0]
             snap_mw[i] = snap[1]
             snap_cw[i] = ctrl.weights
+            if i + 2 >= n_snap:
+                flush_snaps(k + 1)
 
     def modeler_after(k: int) -> None:
         """Run the modeler's Python part of sample k (run_block stopped at AT_MODELER_AFTER)."""
@@ -364,13 +422,51 @@ def run_inprocess(scn: Scenario,
             return
         drive, cmd, es, _ = ctrl_step(k, dm, sm, idx, v, over)
         ring[k % L] = drive
-        rows[k] = (d, z, h, idx, dm, sm, sm - dm, u, cmd, es, e, code, v)
+        rows[k - base] = (d, z, h, idx, dm, sm, sm - dm, u, cmd, es, e, code, v)
+
+    def flush_snaps(upto: int, last: bool = False) -> None:
+        """
+        Hand the weight snapshots of samples before ``upto`` to the weights sink.
+
+        ``last``: the run's end (a later snapshot, of an interrupted sample, is dropped).
+        """
+        nonlocal sink_s
+        m = int(snaps[0])
+        if weights_sink is None or m == 0:
+            return
+        ks = snaps[1:1 + m].astype(np.int64)
+        give = int(np.count_nonzero(ks < upto))  # in sample order
+        rest = 0 if last else m - give
+        ts = time.perf_counter()
+        try:
+            if give:
+                weights_sink(ks[:give], snap_mw[:give], snap_cw[:give])
+        finally:  # handed over once, even if the sink raises
+            snaps[1:1 + rest] = snaps[1 + give:1 + m][:rest]
+            snap_mw[:rest] = snap_mw[give:m][:rest]
+            snap_cw[:rest] = snap_cw[give:m][:rest]
+            snaps[0] = rest
+            sink_s += time.perf_counter() - ts
+
+    def flush(upto: int, last: bool = False) -> None:
+        """Hand the rows of samples base .. upto - 1 (and their snapshots) to the sinks."""
+        nonlocal base, sink_s
+        lo, base = base, upto  # handed over once, even if the sink raises
+        if upto > lo:
+            ts = time.perf_counter()
+            try:
+                sink(lo, rows[:upto - lo])
+            finally:
+                sink_s += time.perf_counter() - ts
+        flush_snaps(upto, last)
 
     t0 = time.perf_counter()
     k = 0
     interrupted = None
     try:
         while k < n:
+            if k - base >= window:
+                flush(k)
             if k >= next_cmd:
                 while todo and todo[0][0] <= k:
                     _, _, name, v = todo.pop(0)
@@ -380,15 +476,17 @@ def run_inprocess(scn: Scenario,
                 at = AT_PLANT
             else:
                 # up to the next command, progress mark (sample k1 - 1) or MAX_BLOCK samples
-                k1 = min(next_cmd, n, k + MAX_BLOCK)
+                k1 = min(next_cmd, n, k + MAX_BLOCK, base + window)
+                if weights_sink is not None and int(snaps[0]) + (k1 - k) // period + 2 > n_snap:
+                    flush_snaps(k)  # room for the block's snapshots (a window holds its own)
                 if progress is not None:
                     k1 = min(k1, -(-k // every) * every + 1)
                 mA, cA = modeler.packed, ctrl.packed
                 start = AT_PLANT
                 while True:
                     k, at = run_block(pA, sup.quiet_ok, float(sup.code), dA,
-                                      sA, mA, cA, ring, rows, k, k1, out, start, snaps, snap_mw,
-                                      snap_cw)
+                                      sA, mA, cA, ring, rows, base, k, k1, out, start, snaps,
+                                      snap_mw, snap_cw)
                     # Python's part of sample k (the plant's, the modeler's), then sample k
                     # resumes compiled
                     if at == AT_MODELER_AFTER:
@@ -409,20 +507,22 @@ def run_inprocess(scn: Scenario,
             raise
         interrupted = exc
     done = k if interrupted is not None else n  # sample k was under way: not kept
+    if sink is not None:
+        flush(done, last=True)
     # the guards' actions as the nodes publish them (nfodd_aic.guard records)
     events[T.AIC_CONTROLLER_GUARD] = [G.initial_record(ctrl.config.guard_enabled)] + [
         G.action_record(ev) for ev in ctrl.guard_events]
     events[T.AIC_MODEL_GUARD] = [G.initial_record(modeler.config.guard_enabled)] + [
         G.action_record(ev) for ev in modeler.guard_events]
     wall = time.perf_counter() - t0
-    cols = rows[:done].T.copy()
+    cols = rows[:done].T.copy() if sink is None else np.zeros((len(COLUMNS), 0))
     snap_k = snaps[1:1 + int(snaps[0])].astype(np.int64)
     if interrupted is not None:
         snap_k = snap_k[snap_k < done]
         events = {t: [ev for ev in evs if ev[0] < max(done, 1)] for t, evs in events.items()}
     elif progress is not None:
         progress(n, n)
-    signals = {name: cols[i] for i, name in enumerate(COLUMNS)}
+    signals = {name: cols[i] for i, name in enumerate(COLUMNS)} if sink is None else {}
     weights = {}
     if snap_k.size:
         weights = {T.MODEL_WEIGHTS: (snap_k, snap_mw[:snap_k.size].copy()),
@@ -433,6 +533,7 @@ def run_inprocess(scn: Scenario,
              "controller_guard_events": [tuple(ev) for ev in ctrl.guard_events],
              "modeler_guard_events": [tuple(ev) for ev in modeler.guard_events],
              # refused setpoint commands: (sample, value, reason), as the node logs them
-             "refused_setpoints": events.pop("refused_setpoints", [])}
+             "refused_setpoints": events.pop("refused_setpoints", []),
+             "sink_s": sink_s}
     return RunResult(scenario=scn, signals=signals, weights=weights, wall_s=wall, stats=stats,
-                     events=events, interrupted=interrupted)
+                     events=events, interrupted=interrupted, samples=done)
