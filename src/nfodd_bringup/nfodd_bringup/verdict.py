@@ -219,10 +219,10 @@ def variation_reason(spec: AnalysisSpec, rec: RunRecord) -> Optional[str]:
     """One line if a flying-height run ended with more variation than its free flight had."""
     if spec.kind != "flying_height":
         return None
-    fh = _valid_ldv(rec, T.LDV_FLYING_HEIGHT_NM)
+    n, fh = _valid_ldv(rec, T.LDV_FLYING_HEIGHT_NM)
     if fh is None:
         return None
-    n, k_on, w = fh.size, C.samples(spec.control_start_s), C.samples(END_WINDOW_S)
+    k_on, w = C.samples(spec.control_start_s), C.samples(END_WINDOW_S)
     if n * C.SAMPLE_PERIOD_S < spec.control_start_s + END_SETTLE_S or k_on < w:
         return None
     end, free = fh[-w:], fh[k_on - w:k_on]
