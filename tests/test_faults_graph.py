@@ -4,8 +4,9 @@
    (its liveliness lost, or the drive publisher gone) steps without a drive, the supervisor holds, retracts
    and parks the head; the bag is readable and ends parked, no contact after take-off, the
    run's error names the node that died and the plant's fault;
-2. SIGSTOP of the controller: its liveliness lease runs out (a stopped process asserts
-   nothing), the same retract; the plant ends the run with its fault line;
+2. SIGSTOP of the controller: its heartbeat stops and its process stays stopped for
+   ``liveliness_grace_s`` (a stopped process asserts nothing), the same retract; the plant ends
+   the run with its fault line;
 3. a ``reset_model`` service call during control: the controller freezes first (a recorded
    guard event), no dive, the bag equal to the in-process run with the reset at that sample;
 4. ``nfodd run`` of each shipped fault scenario (in-process) exits 3 with one ``nfodd: fault:``

@@ -74,6 +74,11 @@ class AdaptiveModelerNode(SampleNode):
             self.guard_events.update(self.modeler.guard_events)
         return (e,)
 
+    def on_resume(self, sample: int) -> None:
+        # a live session resumes at ``sample``: the snapshot schedule follows the sample index
+        # (the model goes on: the plant did not change; a restarted modeler learns anew)
+        self.modeler.k = sample - 1
+
     def diag_values(self) -> dict:
         """Return the diagnostics of the modeler (snapshots, error, guard)."""
         g = self.modeler.guard

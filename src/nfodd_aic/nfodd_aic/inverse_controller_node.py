@@ -127,6 +127,16 @@ class InverseControllerNode(SampleNode):
         for u in self.ctrl.initial_drives():
             drive.publish(encode_float64(u))
 
+    def on_resume(self, sample: int) -> None:
+        # a live session resumes at ``sample`` (a multiple of the copy period) after the head
+        # was parked and reloaded: every snapshot due before it counts as had (the model copy
+        # in use goes on: the plant did not change), the modeler's next one is tagged
+        # sample + PERIOD - 1; C_hat and its guard go on; on_start then refills the drive
+        # pipeline
+        self.snapshots = sample // PERIOD
+        self.limit = self.samples_allowed()
+        self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on")
+
     def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
              supervisor: float):
         k = self.k

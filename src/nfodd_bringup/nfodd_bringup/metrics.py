@@ -712,9 +712,15 @@ def supervisor_metrics(codes: np.ndarray, fh: Optional[np.ndarray] = None,
     def name(c) -> str:
         return STATE_NAMES.get(int(c), f"code {c:g}") if math.isfinite(c) else "invalid"
 
-    change = np.flatnonzero(np.diff(codes) != 0) + 1
-    if codes[0] != 0.0:
-        change = np.concatenate([[0], change])
+    # a hole in the recording (NaN: samples the recorder did not get) is no state: a change
+    # is between two recorded samples, across any hole (the holes are the reader's warning)
+    rec = np.flatnonzero(np.isfinite(codes))
+    if rec.size == 0:
+        return out
+    vals = codes[rec]
+    change = rec[np.flatnonzero(np.diff(vals) != 0) + 1]
+    if vals[0] != 0.0:
+        change = np.concatenate([[rec[0]], change])
     trs = []
     for k in change.tolist():
         st = name(codes[k])
@@ -722,7 +728,7 @@ def supervisor_metrics(codes: np.ndarray, fh: Optional[np.ndarray] = None,
         if (k + k_first, st) in reasons:
             tr["reason"] = reasons[(k + k_first, st)]
         trs.append(tr)
-    out["supervisor_final_state"] = name(codes[-1])
+    out["supervisor_final_state"] = name(vals[-1])
     out["supervisor_transitions"] = trs
     out["supervisor_reloads"] = float(sum(t["state"] == "reloading" for t in trs))
     retract = np.flatnonzero(codes >= 2.0)

@@ -28,6 +28,7 @@ import html
 import json
 import math
 import os
+import textwrap
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -211,14 +212,48 @@ def not_computed(metrics: Mapping) -> dict:
     return out
 
 
-def format_table(rows: Sequence[Tuple[str, str, str, str]]) -> str:
-    """Format the rows as a plain-text table: metric | paper | this run."""
+#: widest line of the plain-text metrics table (a terminal)
+TABLE_WIDTH = 120
+#: widest metric and paper columns of the table (the rest is the run's value)
+_LABEL_MAX, _PAPER_MAX = 40, 24
+
+
+def format_table(rows: Sequence[Tuple[str, str, str, str]], width: int = TABLE_WIDTH) -> str:
+    """
+    Format the rows as a plain-text table: metric | paper | this run, no line over ``width``.
+
+    A list value (entries joined by "; ": transitions, guard actions, setpoints) too long for
+    its cell is listed below the table, one entry a line, and its cell says how many entries
+    there are; any other long text wraps inside its column.
+    """
     head = ("metric", "paper", "this run")
     body = [(r[1], r[2] or "-", r[3]) for r in rows]
-    w = [max(len(x[i]) for x in [head] + body) for i in range(3)]
-    line = "-+-".join("-" * n for n in w)
-    out = [" | ".join(h.ljust(n) for h, n in zip(head, w)), line]
-    out += [" | ".join(c.ljust(n) for c, n in zip(r, w)) for r in body]
+    w0 = min(_LABEL_MAX, max(len(x[0]) for x in [head] + body))
+    w1 = min(_PAPER_MAX, max(len(x[1]) for x in [head] + body))
+    w2 = max(20, width - w0 - w1 - 6)
+    w2 = min(w2, max(len(x[2]) for x in [head] + body))
+    lists = []
+    cells = []
+    for label, paper, run in body:
+        if len(run) > w2 and "; " in run:
+            entries = run.split("; ")
+            lists.append((label, entries))
+            run = f"{len(entries)} entries, listed below"
+        cells.append((label, paper, run))
+    w = (w0, w1, w2)
+    out = [" | ".join(h.ljust(n) for h, n in zip(head, w)).rstrip(),
+           "-+-".join("-" * n for n in w)]
+    for row in cells:
+        parts = [textwrap.wrap(c, n, break_on_hyphens=False) or [""] for c, n in zip(row, w)]
+        for i in range(max(len(x) for x in parts)):
+            out.append(" | ".join((x[i] if i < len(x) else "").ljust(n)
+                                  for x, n in zip(parts, w)).rstrip())
+    for label, entries in lists:
+        out.append("")
+        out.append(f"{label}:")
+        for e in entries:
+            out.extend(textwrap.wrap(e, width, initial_indent="  ", subsequent_indent="    ",
+                                     break_on_hyphens=False))
     return "\n".join(out)
 
 

@@ -201,7 +201,14 @@ RUN_PARAMS = (
                     "the id of the graph it joins)", "lo": None, "hi": None, "read_only": True},
     {"name": "input_lost_grace_s", "default": 5.0, "type": float, "lo": 0.0, "hi": 3600.0,
      "description": "wall-clock seconds a node waits after an input lost its publisher before "
-                    "it stops with exit code 1", "read_only": True},
+                    "it stops with exit code 1 (an experiment; a live session waits for it to "
+                    "come back)", "read_only": True},
+    {"name": "liveliness_grace_s", "default": 10.0, "type": float, "lo": 1.0, "hi": 3600.0,
+     "description": "wall-clock seconds a silent peer is waited for before it counts as lost: "
+                    "a stopped process (SIGSTOP) on this host, or any peer on another host. A "
+                    "killed peer on this host is lost once its 1 s liveliness lease lapsed and "
+                    "its process is gone; a running one is late, never lost by silence (a "
+                    "loaded machine)", "read_only": True},
 )
 
 

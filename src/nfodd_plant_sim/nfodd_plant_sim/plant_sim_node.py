@@ -35,18 +35,21 @@ achieved factor (simulated time over wall time since the first sample, on the pa
 never above the target) is in /diagnostics (``real_time_factor_achieved``).
 
 Drive watchdog (the graph's side of the supervisor's missing-drive input, docs/plant.md
-section 9): once the whole loop runs (:data:`WATCHDOG_ARM_SAMPLES` processed: the controller
-has used the modeler's first snapshot, so every node's subscriber gate is open; before that a
-node still waiting for its subscribers holds the drives back), a *lost* drive is a fault:
+section 9): once the graph runs (the gate open), a *lost* node is a fault:
 
-- its publisher lost its DDS liveliness (:data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S`:
-  the controller's process was killed or stopped; a process that is only slow, on a loaded
-  machine, keeps asserting it and is waited for: in the simulator no simulated time passes
-  while the plant waits);
-- its publisher disappeared (its count drops to zero after it had matched: a clean exit);
-- or the plant waited for the drive of one sample longer than ``drive_timeout_s`` (wall clock;
-  not while the flow window or the pacing holds it: a paced plant waits for its grant, not for
-  the drive): the backstop for a process that is alive but hung.
+- a node of the loop (:data:`LOOP_PEERS`: the sensors, the modeler, the controller) lost its
+  liveliness, judged from its heartbeat on ``/nfodd/run`` by
+  :meth:`~nfodd_ros.membership.RunMembership.judge`: silent for
+  :data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S` and its process gone (killed) is
+  lost at once; a stopped process after ``liveliness_grace_s``; a process that is only slow, on
+  a loaded machine, is waited for (in the simulator no simulated time passes while the plant
+  waits);
+- the drive's publisher disappeared (its count drops to zero after it had matched: a clean
+  exit);
+- or, once :data:`WATCHDOG_ARM_SAMPLES` were processed, the plant waited for the drive of one
+  sample longer than ``drive_timeout_s`` (wall clock; not while the flow window or the pacing
+  holds it: a paced plant waits for its grant, not for the drive): the backstop for a process
+  that is alive but hung.
 
 After a fault the plant stops taking drives for good: every later drive is ignored (the retract
 is latched), it steps with no drive (``PlantSim.step(None)``: the supervisor holds, then
@@ -57,6 +60,14 @@ clock only decides at which sample the drive stops; what follows is the same for
 It cannot finish the scenario: the controller's topics stop, so the recorder's bag can never be
 complete; exiting at once with the cause lets ``nfodd run`` fail fast with a bag that ends with
 the head parked.
+
+In a live session (``duration_s`` 0, no ``run_id``: nodes started by hand) the plant does not
+exit: it steps until the head is parked (plus ``FAULT_RUN_ON_SAMPLES``, ending on a multiple of
+the model copy period), then *holds* (publishes nothing, simulated time stands still) until
+every node of the loop is back and joined (the lost one started again). Then it starts a new
+epoch (``nfodd_ros.membership``): it announces the resume sample R, waits for every node's
+acknowledgement, reloads the head (``Supervisor.reload_now``) and goes on from sample R. Each
+step is one log line (``holding: ...``, ``resuming: ...``, ``epoch N: ...``).
 """
 
 from __future__ import annotations
@@ -97,6 +108,13 @@ FAULT_MAX_SAMPLES = SAMPLE_QOS_DEPTH // 4
 #: this always runs out then; it must outlast a recorder slow on a loaded machine, because the
 #: samples it has not received when the plant exits are gone (3 s lost 600 here under load)
 FAULT_ACK_TIMEOUT_S = 15.0
+
+#: the nodes of the loop the plant watches (every per-sample publisher but the plant)
+LOOP_PEERS = tuple(sorted({who for _, who, _ in T.PER_SAMPLE_TOPICS.values()} - {"plant_sim"}))
+#: a loop node silent this long (s) but alive is logged as late (once per episode)
+LATE_LOG_S = 2.0 * C.SAMPLE_LIVELINESS_LEASE_S
+#: the controller: its loss is the drive's (the wording the fault line has)
+DRIVE_PEER = T.PER_SAMPLE_TOPICS[T.PZT_DRIVE][1]
 
 #: period (s, wall clock) of the pacing timer: at real_time_factor 1 it grants 100 samples
 PACE_PERIOD_S = 0.01
@@ -165,6 +183,14 @@ class PlantSimNode(SampleNode):
         self._drive_pubs = 0  # most drive publishers matched so far, and their nodes
         self._drive_pub_names: list = []
         self._drive_queue = self.inputs[T.PZT_DRIVE]
+        #: live session: the lost nodes the plant holds the head parked for (None: not
+        #: holding), the epoch it resumes at (None: not resuming) and the rate-limited log
+        self._held = None
+        self._resume_epoch = None
+        self._held_log = 0.0
+        #: the loop's nodes whose heartbeat is late (logged once per episode)
+        self._late: set = set()
+        self._stall, self.stall = self.stall, self._stall_unless_held
         self._watchdog = steady_timer(self, min(0.05, self.drive_timeout_s / 10), self._watch)
         #: samples the recorder wrote (None: no recorder required, no flow control)
         self.credit = 0 if self.require_recorder else None
@@ -199,11 +225,13 @@ class PlantSimNode(SampleNode):
 
     def on_start(self) -> None:
         if self.rtf_target > 0:
-            # the pacing clock starts with the first sample: nothing granted yet
+            # the pacing clock starts with the first sample (and again at a resume): nothing
+            # granted yet
             self._pace_t0 = self._pace_t = time.monotonic()
             self._pace_granted = float(self.k)
             self._update_limit()
-            self._pace_timer = steady_timer(self, PACE_PERIOD_S, self._pace)
+            if self._pace_timer is None:
+                self._pace_timer = steady_timer(self, PACE_PERIOD_S, self._pace)
 
     def _pace(self) -> None:
         """Pacing tick: grant the samples of the wall time since the last tick."""
@@ -246,8 +274,9 @@ class PlantSimNode(SampleNode):
     def process_ready(self) -> None:
         if self.fault_cause is None:
             SampleNode.process_ready(self)
-        else:
+        elif self._resume_epoch is None:
             self._drive_queue.clear()  # latched: a late drive is ignored
+        # resuming: the drives of the new epoch wait in the queue
 
     def on_input_lost(self, topic: str) -> None:
         """Hand a lost drive publisher to the safety supervisor (not the default stop)."""
@@ -255,17 +284,55 @@ class PlantSimNode(SampleNode):
             SampleNode.on_input_lost(self, topic)
         elif self.fault_cause is None and self.started and self.k < self.n_total:
             gone = ", ".join(self._drive_pub_names) or "unknown node"
-            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
+            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared",
+                              [DRIVE_PEER])
 
     def on_input_not_alive(self, topic: str) -> None:
         """Leave a drive publisher that lost its liveliness to the watchdog (:meth:`_watch`)."""
         if topic != T.PZT_DRIVE:
             SampleNode.on_input_not_alive(self, topic)
 
+    def _lost_peers(self) -> dict:
+        """{name: why} of the loop's nodes judged lost now (their heartbeats)."""
+        m = self.membership
+        if m is None:
+            return {}
+        m.judging()
+        out = {}
+        for name in LOOP_PEERS:
+            why = m.judge(name)
+            if why is not None:
+                out[name] = why
+                self._late.discard(name)
+            elif m.silence(name) >= LATE_LOG_S:
+                if name not in self._late:
+                    self._late.add(name)
+                    self.get_logger().warning(
+                        f"{name} missed its liveliness lease (silent {m.silence(name):.1f} s) "
+                        "but its process is there: waiting (late is not lost; stopped, it is "
+                        f"lost after liveliness_grace_s {m.grace_s:g} s)")
+            elif name in self._late:
+                self._late.discard(name)
+                self.get_logger().info(f"{name} is heard again")
+        return out
+
+    @staticmethod
+    def _lost_line(lost: dict) -> str:
+        parts = []
+        for name, why in sorted(lost.items()):
+            who = (f"the publisher of {T.PZT_DRIVE} ({name})" if name == DRIVE_PEER
+                   else f"{name}")
+            parts.append(f"{who} lost its liveliness ({why})")
+        return "; ".join(parts)
+
     def _watch(self) -> None:
-        """Watchdog tick (wall clock): a drive publisher gone, or a drive overdue."""
+        """Watchdog tick (wall clock): a node lost, a drive publisher gone, a drive overdue."""
+        if self._held is not None:
+            self._watch_held()
+            return
         if self.fault_cause is not None or not self.started or self.k >= self.n_total:
             return
+        # a clean exit first: its publisher leaves the graph before its process ends
         n = self.count_publishers(T.PZT_DRIVE)
         if n > self._drive_pubs:
             self._drive_pubs = n
@@ -273,13 +340,12 @@ class PlantSimNode(SampleNode):
                 i.node_name for i in self.get_publishers_info_by_topic(T.PZT_DRIVE))
         elif n == 0 and self._drive_pubs > 0:
             gone = ", ".join(self._drive_pub_names) or "unknown node"
-            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared")
+            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({gone}) disappeared",
+                              [DRIVE_PEER])
             return
-        if self.k >= WATCHDOG_ARM_SAMPLES and T.PZT_DRIVE in self.inputs_not_alive:
-            who = ", ".join(self._drive_pub_names) or "unknown node"
-            self._drive_fault(f"the publisher of {T.PZT_DRIVE} ({who}) lost its liveliness "
-                              f"(no sign of life for {C.SAMPLE_LIVELINESS_LEASE_S:g} s: killed "
-                              "or stopped)")
+        lost = self._lost_peers()
+        if lost:
+            self._drive_fault(self._lost_line(lost), sorted(lost))
             return
         if self.k < WATCHDOG_ARM_SAMPLES or self._drive_queue or self.k >= self.limit:
             self._wait_k = -1  # not waiting for a drive (not armed yet, or held by the flow)
@@ -292,8 +358,12 @@ class PlantSimNode(SampleNode):
             self._drive_fault(f"no drive for sample {self.k} within {self.drive_timeout_s:g} s "
                               f"(publisher: {who})")
 
-    def _drive_fault(self, cause: str) -> None:
-        """Stop taking drives; step without one until the head is parked; end the run."""
+    def _drive_fault(self, cause: str, lost=()) -> None:
+        """
+        Stop taking drives; step without one until the head is parked.
+
+        Then end the run (an experiment) or hold until ``lost`` are back (a live session).
+        """
         self.fault_cause, self.fault_sample = cause, self.k
         self._drive_queue.clear()
         self.get_logger().warning(f"drive fault at sample {self.k} "
@@ -304,16 +374,97 @@ class PlantSimNode(SampleNode):
         end = min(self.n_total, self.k + FAULT_MAX_SAMPLES)
         k = self.k
         parked_at = None  # this fault's park (an earlier park, before a reload, does not count)
-        while k < end:
+        period = C.MODEL_COPY_PERIOD_SAMPLES if self.live else 1
+        while k < end or k % period:
             if parked_at is None and sup.state == PARKED:
                 parked_at = k
-            if parked_at is not None and k > parked_at + FAULT_RUN_ON_SAMPLES:
+            if parked_at is not None and k > parked_at + FAULT_RUN_ON_SAMPLES \
+                    and k % period == 0:
                 break
             for pub, v in zip(publish, step(None)):
                 pub(encode_float64(v))
             k += 1
             self.k = k
-        self._end_faulted()
+        if self.live:
+            self._hold(lost or self._drive_pub_names or [DRIVE_PEER])
+        else:
+            self._end_faulted()
+
+    # ------------------------------------------------------------------ live session: hold
+    def _hold(self, lost) -> None:
+        """Hold the head parked (publish nothing) until ``lost`` are back (live session)."""
+        m = self.membership
+        self._held = sorted(lost)
+        for name in self._held:
+            m.forget(name)  # its next announcement is the restarted process
+        m.extra["held"] = True
+        m.announce(self.k, force=True)
+        state = self.supervisor.state
+        self.get_logger().warning(
+            f"holding: head {state} at sample {self.k} ({self.k * C.SAMPLE_PERIOD_S:.4f} s); "
+            f"waiting for {', '.join(self._held)} to come back (start it again with the same "
+            "command)")
+
+    def _missing_peers(self) -> list:
+        """Return the loop's nodes not back yet: unheard, lost or not joined (subscribed)."""
+        m = self.membership
+        lost = self._lost_peers()
+        return [n for n in LOOP_PEERS
+                if n in lost or n not in m.peers or not m.peers[n]["joined"]]
+
+    def _outputs_matched(self) -> bool:
+        g = self.gate
+        return all(g.pubs[t].get_subscription_count() >= len(g.expected[t]) for t in g.pubs)
+
+    def _watch_held(self) -> None:
+        """Resume once every node is back, then go on once every node acknowledged."""
+        m = self.membership
+        now = time.monotonic()
+        missing = self._missing_peers()
+        if not missing and not self._outputs_matched():
+            missing = ["the subscriptions of " + ", ".join(self.gate.missing())]
+        if self._resume_epoch is None:
+            if missing:
+                if now - self._held_log >= 10.0:
+                    self._held_log = now
+                    self.get_logger().info(f"holding the head parked at sample {self.k}: "
+                                           f"waiting for {', '.join(missing)}")
+                return
+            self._resume_epoch = m.epoch + 1
+            self._drive_queue.clear()  # the old epoch's drives (all here: the loop was idle)
+            m.epoch = self._resume_epoch
+            m.extra["resume_at"] = self.k
+            m.announce(self.k, force=True)
+            self.get_logger().info(
+                f"resuming: {', '.join(self._held)} back; epoch {m.epoch} starts at sample "
+                f"{self.k}, waiting for every node to acknowledge")
+            return
+        if missing:
+            self._resume_epoch = None
+            m.extra.pop("resume_at", None)
+            m.announce(self.k, force=True)
+            self.get_logger().warning(f"resume of epoch {m.epoch} called off: "
+                                      f"{', '.join(missing)} lost again")
+            return
+        if any(m.peers[n]["epoch"] != m.epoch for n in LOOP_PEERS):
+            return
+        why = f"epoch {m.epoch}: {', '.join(self._held)} rejoined"
+        reloaded = self.supervisor.reload_now(self.k, why)
+        self.get_logger().info(
+            f"{why}: every node acknowledged; " + (
+                f"reloading the head from sample {self.k}" if reloaded else
+                f"the supervisor is {self.supervisor.state}: the head stays parked"))
+        self._held = None
+        self._resume_epoch = None
+        self.fault_cause = self.fault_sample = None
+        m.extra.pop("resume_at", None)
+        m.extra["held"] = False
+        self._wait_k = -1
+        self._drive_pubs = 0
+        self.started = False  # on_start again: the pacing clock restarts at this sample
+        self._update_limit()
+        m.announce(self.k, force=True)
+        self.process_ready()
 
     def _end_faulted(self) -> None:
         deadline = time.monotonic() + FAULT_ACK_TIMEOUT_S
@@ -343,12 +494,18 @@ class PlantSimNode(SampleNode):
         if not self.done.done():
             self.done.set_result(True)
 
+    def _stall_unless_held(self, k, n_total, extra=()) -> None:
+        if self._held is None:  # holding: said in its own lines
+            self._stall(k, n_total, extra)
+
     def stall_extra(self):
         held = (self.inputs[T.PZT_DRIVE] and self.credit is not None
                 and self.k >= self.credit + self.window)
         return [f"{T.FLOW_CREDIT} (recorded {self.credit})"] if held else []
 
     def state(self) -> str:
+        if self._held is not None:
+            return "holding the head parked: waiting for " + ", ".join(self._held)
         if self.fault_cause is not None:
             return "error"
         return super().state()

@@ -376,6 +376,7 @@ class Supervisor:
         self._parked_k: Optional[int] = None  # sample the park drive was reached
         self._reload_j = 0    # reload: cross-fade step j of n
         self.reloads = 0
+        self._resume_reload = False  # the current reload is a resume's (reload_now)
 
     # ------------------------------------------------------------------ transitions
     def _to(self, k: int, state: str, reason: str) -> None:
@@ -407,6 +408,24 @@ class Supervisor:
             else:
                 why = f"latched: {self.reloads} of {self.config.max_reloads} reloads used"
             self._to(k, RETRACTING, f"{reason}; {why}")
+
+    def reload_now(self, k: int, reason: str) -> bool:
+        """
+        Reload the parked head from sample ``k`` on, whatever parked it.
+
+        A live session resumes after a lost node: the drive input is back. Returns False, and
+        changes nothing, unless the head is parked.
+
+        The same cross-fade as a near-contact reload (limits and gap guard on); it does not
+        count against ``max_reloads``.
+        """
+        if not self.enabled or self.state != PARKED:
+            return False
+        self._reload_j = 0
+        self._below = self._fast = self._dips = 0
+        self._resume_reload = True
+        self._to(k, RELOADING, f"{reason}: reload over {self._reload_n} samples")
+        return True
 
     # ------------------------------------------------------------------ per sample
     def drive_missing(self, k: int, gap_nm: Optional[float] = None,
@@ -602,8 +621,10 @@ class Supervisor:
             self.latched = self._reloadable = False
             self._dips = self._limited = self._missing = self._quiet = 0
             self._event = True
-            self._to(k, DEGRADED, f"reload {self.reloads} of {self.config.max_reloads} "
-                     f"complete: the drive input applies again")
+            what = ("resume reload" if self._resume_reload
+                    else f"reload {self.reloads} of {self.config.max_reloads}")
+            self._resume_reload = False
+            self._to(k, DEGRADED, f"{what} complete: the drive input applies again")
         return u
 
     # ------------------------------------------------------------------ report

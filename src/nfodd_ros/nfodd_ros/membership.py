@@ -16,16 +16,35 @@
 Run identity: which run a node belongs to, and whether it may join the graph it finds.
 
 Every node of the graph announces itself on :data:`RUN_TOPIC` (std_msgs/String, JSON
-``{"run_id": str, "node": str, "sample": int}``, a per-sample node adds
-``"waits_for_recorder": bool``, its ``require_recorder``; RELIABLE, TRANSIENT_LOCAL, depth 1: a
-late subscriber gets each live node's latest announcement at once). ``sample`` is how far the node
-got (samples processed, for the recorder samples recorded); it is re-announced at most every
-tick (0.25 s) when it changed, never per sample.
+``{"run_id": str, "node": str, "sample": int, "pid": int, "host": str, "epoch": int}``, a
+per-sample node adds ``"waits_for_recorder": bool``, its ``require_recorder``; the plant adds
+``"held": bool`` and, while it resumes a session, ``"resume_at": int``; RELIABLE,
+TRANSIENT_LOCAL, depth 1: a late subscriber gets each live node's latest announcement at once).
+``sample`` is how far the node got (samples processed, for the recorder samples recorded). A
+per-sample node announces on its 0.25 s tick, also when nothing changed: the announcement is its
+heartbeat, never per sample.
+
+Liveliness of a peer (:meth:`RunMembership.judge`): a peer not heard for
+:data:`~nfodd_common.constants.SAMPLE_LIVELINESS_LEASE_S` is looked at. On this host (the same
+host name, boot and pid namespace) its process (``pid``) tells: gone (killed, or exited) is
+lost at once; stopped (SIGSTOP) is lost once it stayed silent ``liveliness_grace_s``; running is
+alive however late its heartbeat (a loaded machine; a hung process is the drive watchdog's). On
+another host a peer silent for ``liveliness_grace_s`` is lost. A watcher whose own tick was late
+does not judge peers by the silence it slept through.
+
+Epochs (live sessions, see docs/architecture.md "Graph protocol"): a live session is cut into
+epochs. When the plant holds the head parked for a lost peer and every peer is back, it
+announces ``epoch`` e + 1 with ``resume_at`` R; each node drops what its input queues hold,
+continues at sample R (:meth:`RunMembership.on_resume`) and announces epoch e + 1; once every
+peer did, the plant publishes sample R. From then on the n-th message of a topic since the
+resume is sample R + n, as from sample 0 at the start.
 
 A node joins before it subscribes to its per-sample inputs. Nothing in the graph advances past
 sample 0 before every node subscribed (the subscriber gates), so a node that finds a peer past
-sample 0 came late (a restart, a stale node): its sample 0 would be the run's sample N, and it
-refuses in one line instead of joining shifted. The recorder may join a run in progress
+sample 0 came late (a restart, a stale node): its sample 0 would be the run's sample N. In an
+experiment (a bounded run) it refuses in one line instead of joining shifted; in a live session
+(``rejoin_ok``: duration 0, no ``run_id`` given) it *rejoins*: it subscribes, processes nothing
+and waits for the plant's next epoch (``rejoining``). The recorder may join a run in progress
 (``late_ok``): it places each message by its publisher's sequence number, not by counting, so it
 needs every publisher of its inputs to be a node that announces itself here (a separate process,
 whose n-th message over DDS is its sample n). A node whose ``run_id`` parameter is set (the nfodd
@@ -36,6 +55,8 @@ a node started by hand (``run_id`` empty) adopts the id of the first peer that h
 from __future__ import annotations
 
 import json
+import os
+import socket
 import time
 from typing import Iterable, Optional
 
@@ -43,6 +64,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from nfodd_common import topics as T
+from nfodd_common.constants import SAMPLE_LIVELINESS_LEASE_S
 
 #: the run announcement topic (belongs in nfodd_common.topics; kept here until it moves there)
 RUN_TOPIC = T.NAMESPACE + "/run"
@@ -66,6 +88,48 @@ JOIN_WAIT_S = 5.0
 #: how long (s) a node waits for a publisher of its inputs that it sees in the ROS graph but
 #: has not heard on RUN_TOPIC yet (the latched announcement follows the match); then it joins
 JOIN_MAX_WAIT_S = 30.0
+#: the node whose epochs the others follow (the graph's clock master)
+EPOCH_OWNER = "plant_sim"
+#: longest gap (s, wall clock) between two announcements of a per-sample node
+HEARTBEAT_S = 0.5
+
+
+def _host_key() -> str:
+    """
+    Return who can see this node's pid: the host name, its boot and the pid namespace.
+
+    Two hosts, or two containers of one host, never share all three.
+    """
+    parts = [socket.gethostname()]
+    for read in (lambda: open("/proc/sys/kernel/random/boot_id").read().strip(),
+                 lambda: os.readlink("/proc/self/ns/pid")):
+        try:
+            parts.append(read())
+        except OSError:
+            parts.append("?")
+    return "/".join(parts)
+
+
+#: the announcement's ``host``: a peer with the same one is a process this node can look at
+_HOST = _host_key()
+
+
+def process_state(pid: int) -> str:
+    """``gone`` (no such process, or a zombie), ``stopped`` (SIGSTOP, traced) or ``running``."""
+    try:
+        stat = open(f"/proc/{int(pid)}/stat", "rb").read().decode(errors="replace")
+    except OSError:
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return "gone"
+        except (PermissionError, OSError):
+            pass
+        return "running"
+    state = stat.rsplit(")", 1)[1].split()[0]
+    if state in ("Z", "X", "x"):
+        return "gone"
+    return "stopped" if state in ("T", "t") else "running"
 
 
 class RunMembership:
@@ -80,9 +144,23 @@ class RunMembership:
     """
 
     def __init__(self, node, run_id: str, inputs: Iterable[str] = (),
-                 waits_for_recorder: Optional[bool] = None, late_ok: bool = False):
+                 waits_for_recorder: Optional[bool] = None, late_ok: bool = False,
+                 rejoin_ok: bool = False, grace_s: float = 10.0):
         self.node = node
         self.late_ok = late_ok
+        self.rejoin_ok = rejoin_ok
+        #: wall-clock seconds a silent peer (stopped, or on another host) is waited for
+        self.grace_s = float(grace_s)
+        #: True from a rejoin (a live session in progress) until the plant's next epoch
+        self.rejoining = False
+        #: this node's epoch (-1 while rejoining); what the plant adds to its announcement
+        self.epoch = 0
+        self.extra: dict = {}
+        #: called with (resume sample, epoch) when the plant announces a new epoch
+        self.on_resume = None
+        self._last_pub = 0.0
+        self._last_judge = time.monotonic()
+        self._awake_since = self._last_judge
         #: the furthest peer's sample when a ``late_ok`` node joined a run in progress, else 0
         self.joined_at = 0
         self.waits_for_recorder = waits_for_recorder
@@ -107,9 +185,31 @@ class RunMembership:
             name, run_id, sample = str(d["node"]), str(d["run_id"]), int(d["sample"])
         except (ValueError, KeyError, TypeError):
             return  # not ours
-        if name != self.name:
-            self.peers[name] = {"run_id": run_id, "sample": sample,
-                                "waits_for_recorder": d.get("waits_for_recorder")}
+        if name == self.name:
+            return
+        old = self.peers.get(name)
+        pid, host = d.get("pid"), d.get("host")
+        p = {"run_id": run_id, "sample": sample,
+             "waits_for_recorder": d.get("waits_for_recorder"), "pid": pid, "host": host,
+             "epoch": int(d.get("epoch", 0)), "held": bool(d.get("held", False)),
+             "resume_at": d.get("resume_at"), "joined": bool(d.get("joined", False)),
+             "t": time.monotonic(),
+             "restarted": False}
+        if old is not None:
+            # a new process under the same name: the old one is gone (restarted)
+            p["restarted"] = old["restarted"] or (pid is not None and old["pid"] is not None
+                                                  and (pid, host) != (old["pid"], old["host"]))
+        self.peers[name] = p
+        if self.on_resume is not None and self.pending_resume() is not None:
+            self.on_resume(*self.pending_resume())
+
+    def pending_resume(self) -> Optional[tuple]:
+        """(sample R, epoch) when the plant resumes at an epoch after this node's, else None."""
+        p = self.peers.get(EPOCH_OWNER)
+        if (not self.rejoin_ok or p is None or p["resume_at"] is None
+                or p["epoch"] <= self.epoch):
+            return None
+        return int(p["resume_at"]), int(p["epoch"])
 
     def _visible(self) -> set:
         """Names of the nodes the ROS graph shows publishing one of the inputs."""
@@ -118,15 +218,73 @@ class RunMembership:
             names.update(i.node_name for i in self.node.get_publishers_info_by_topic(t))
         return names - {self.name}
 
-    def announce(self, sample: int) -> None:
-        """Publish this node's run id and progress if the progress changed."""
-        if sample == self._sample:
+    def announce(self, sample: int, force: bool = False) -> None:
+        """
+        Publish this node's run id and progress if it changed.
+
+        Also with ``force``, or when a heartbeat is due (:data:`HEARTBEAT_S`).
+        """
+        now = time.monotonic()
+        if sample == self._sample and not force and now - self._last_pub < HEARTBEAT_S:
             return
         self._sample = sample
-        d = {"run_id": self.run_id, "node": self.name, "sample": int(sample)}
+        self._last_pub = now
+        d = {"run_id": self.run_id, "node": self.name, "sample": int(sample),
+             "pid": os.getpid(), "host": _HOST, "epoch": int(self.epoch), **self.extra}
         if self.waits_for_recorder is not None:
             d["waits_for_recorder"] = bool(self.waits_for_recorder)
         self._pub.publish(String(data=json.dumps(d)))
+
+    def judge(self, name: str) -> Optional[str]:
+        """
+        None while peer ``name`` is alive (or was never heard), else why it is lost.
+
+        See the module docstring: silent for the lease, then its process decides on this
+        host; elsewhere (or with no pid) only ``grace_s`` of silence does.
+        """
+        p = self.peers.get(name)
+        if p is None:
+            return None
+        now = time.monotonic()
+        if p["restarted"]:
+            return "restarted (a new process announced itself)"
+        silent = now - max(p["t"], self._awake_since)
+        if silent < SAMPLE_LIVELINESS_LEASE_S:
+            return None
+        if p["pid"] is not None and p["host"] == _HOST:
+            state = process_state(p["pid"])
+            if state == "gone":
+                return f"process {p['pid']} is gone: killed or exited"
+            if state == "running":
+                return None  # late, not dead (a hung process is the drive watchdog's)
+            if silent >= self.grace_s:
+                return f"process {p['pid']} stopped for {silent:.1f} s (grace {self.grace_s:g} s)"
+            return None
+        if silent >= self.grace_s:
+            return f"not heard for {silent:.1f} s (grace {self.grace_s:g} s)"
+        return None
+
+    def silence(self, name: str) -> float:
+        """Wall-clock seconds peer ``name`` has not been heard (0 if never heard)."""
+        p = self.peers.get(name)
+        if p is None:
+            return 0.0
+        return max(0.0, time.monotonic() - max(p["t"], self._awake_since))
+
+    def judging(self) -> None:
+        """
+        Call once per watcher tick: a tick that came late restarts the silence clock.
+
+        The watcher itself slept; what it did not hear then says nothing about its peers.
+        """
+        now = time.monotonic()
+        if now - self._last_judge > SAMPLE_LIVELINESS_LEASE_S:
+            self._awake_since = now
+        self._last_judge = now
+
+    def forget(self, name: str) -> None:
+        """Forget peer ``name`` (lost): its next announcement is a new process."""
+        self.peers.pop(name, None)
 
     def unannounced(self) -> list:
         """Return the publishers of the inputs seen for JOIN_MAX_WAIT_S and never heard here."""
@@ -172,6 +330,9 @@ class RunMembership:
             return self.unannounced_line(unheard)
         if ahead and self.late_ok:
             self.joined_at = max(ahead)[0]
+        elif ahead and self.rejoin_ok and not self.given:
+            self.rejoining = True
+            self.epoch = -1
         elif ahead:
             sample, name = max(ahead)
             run = self.run_id or next((p["run_id"] for p in self.peers.values() if p["run_id"]),

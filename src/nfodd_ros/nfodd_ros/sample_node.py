@@ -29,14 +29,21 @@ launch file set it true: no sample lost from sample 0), and runs until Ctrl-C (`
 (bounded by the pipeline: the drive latency, the flow window, the model snapshot period).
 
 Run identity and lost peers (separate processes; the composed process has no outside peers):
-the node first joins the run (:class:`~nfodd_ros.membership.RunMembership`: it refuses, in one
-line and with exit code 1, a graph that is past sample 0 or runs another ``run_id``) and only
-then subscribes to its inputs; an input whose publisher count drops to zero after it had
-matched calls :meth:`SampleNode.on_input_lost` (default: one line, then exit code 1 after
-``input_lost_grace_s``). The inputs ask for the publishers' liveliness lease
-(:data:`~nfodd_ros.qos.SAMPLE_QOS`): an input whose every publisher stopped asserting
-liveliness (its process killed or stopped; a slow process stays alive) calls
-:meth:`SampleNode.on_input_not_alive` (default: one warning line; back alive, one info line).
+the node first joins the run (:class:`~nfodd_ros.membership.RunMembership`: in an experiment it
+refuses, in one line and with exit code 1, a graph that is past sample 0 or runs another
+``run_id``) and only then subscribes to its inputs; an input whose publisher count drops to
+zero after it had matched calls :meth:`SampleNode.on_input_lost` (default: one line, then, in
+an experiment, exit code 1 after ``input_lost_grace_s``). The inputs ask for the publishers'
+liveliness lease (:data:`~nfodd_ros.qos.SAMPLE_QOS`): an input whose every publisher missed
+its lease calls :meth:`SampleNode.on_input_not_alive` (default: one warning line; back alive,
+one info line); whether the peer is lost is judged by
+:meth:`~nfodd_ros.membership.RunMembership.judge` (the plant's).
+
+Live session (``duration_s`` 0 and no ``run_id``: nodes started by hand): a lost input is
+waited for, never an exit. A node started again while the session is past sample 0 rejoins
+(it subscribes and processes nothing); when the plant announces a new epoch with its resume
+sample R, every node drops its input queues, continues at sample R (:meth:`on_resume`, then
+:meth:`on_start` again once its subscribers matched) and announces the epoch.
 """
 
 from __future__ import annotations
@@ -50,10 +57,10 @@ from std_msgs.msg import Float64
 
 from nfodd_common import topics as T
 from nfodd_common.cdr import decode_float64, encode_float64
-from nfodd_common.params import run_samples
+from nfodd_common.params import UNBOUNDED_SAMPLES, run_samples
 
 from .diagnostics import Diagnostics
-from .membership import RunMembership
+from .membership import EPOCH_OWNER, RunMembership
 from .node import Node
 from .parameters import declare_run_params
 from .qos import SAMPLE_QOS
@@ -111,11 +118,19 @@ class SampleNode(Node):
         self.inputs_not_alive: set = set()
         self._not_alive_seen: set = set()
         self._stop_at: Optional[float] = None
+        #: a live session (runs until Ctrl-C, no run_id: started by hand): a lost peer is
+        #: waited for and may rejoin; an experiment fails fast
+        self.live = self.n_total >= UNBOUNDED_SAMPLES and not run["run_id"]
+        #: True from a rejoin until the plant's next epoch: nothing is processed
+        self.awaiting_resume = False
         #: the run this node belongs to (None in the composed process: joined at once)
         self.membership = None
         if self.bus is None:
             self.membership = RunMembership(self, run["run_id"], inputs,
-                                            waits_for_recorder=self.require_recorder)
+                                            waits_for_recorder=self.require_recorder,
+                                            rejoin_ok=self.live,
+                                            grace_s=float(run["liveliness_grace_s"]))
+            self.membership.on_resume = self._resume
         else:
             self._subscribe_inputs()
         self.stall = StallWatch(self, self.inputs)
@@ -147,6 +162,11 @@ class SampleNode(Node):
         overrides this to hand over to its safety supervisor.
         """
         who = T.PER_SAMPLE_TOPICS.get(topic, ("", "its publisher"))[1]
+        if self.live:
+            self.get_logger().warning(
+                f"input {topic} lost its publisher ({who}) at sample {self.k}: waiting for "
+                "it to come back (live session)")
+            return
         self.get_logger().warning(
             f"input {topic} lost its publisher ({who}) at sample {self.k}: stopping in "
             f"{self.input_lost_grace_s:g} s")
@@ -162,8 +182,16 @@ class SampleNode(Node):
         """
         who = T.PER_SAMPLE_TOPICS.get(topic, ("", "its publisher"))[1]
         self.get_logger().warning(
-            f"input {topic}: its publisher ({who}) lost its liveliness at sample {self.k} "
-            "(killed or stopped): waiting")
+            f"input {topic}: its publisher ({who}) missed its liveliness lease at sample "
+            f"{self.k} (late, stopped or killed): waiting")
+
+    def on_resume(self, sample: int) -> None:
+        """
+        Set what the node keeps by sample index for a resume at ``sample``.
+
+        Its input queues are empty, :attr:`k` is ``sample``; :meth:`on_start` follows once the
+        subscribers matched.
+        """
 
     # ------------------------------------------------------------------ the skeleton
     def state(self) -> str:
@@ -184,8 +212,9 @@ class SampleNode(Node):
         per sample, so its fixed cost counts as much as the loop's.
         """
         if not self.started:
-            # not before the node joined the run (a snapshot or a credit may come first)
-            if not self.input_subs or not self.gate.check():
+            # not before the node joined the run (a snapshot or a credit may come first),
+            # nor while it waits for the epoch it rejoins at
+            if self.awaiting_resume or not self.input_subs or not self.gate.check():
                 return
             self.started = True
             self.on_start()
@@ -273,13 +302,52 @@ class SampleNode(Node):
             self.membership = None
             return False
         self._subscribe_inputs()
+        if m.rejoining:
+            self.awaiting_resume = True
+            at = max((p["sample"] for p in m.peers.values()), default=0)
+            self.get_logger().info(
+                f"rejoining the live session (its nodes are at sample {at}): waiting for "
+                f"{EPOCH_OWNER} to resume it")
         return True
+
+    def inputs_matched(self) -> bool:
+        """Whether every input subscription has matched a publisher."""
+        return all(sub is not None and sub.get_publisher_count() > 0
+                   for sub in self.input_subs.values())
+
+    def _resume(self, sample: int, epoch: int) -> None:
+        """Continue at ``sample`` in ``epoch`` (the plant's announcement); see the module doc."""
+        m = self.membership
+        if m is None or not self.input_subs or not self.inputs_matched():
+            return  # not joined yet: the tick tries again
+        for q in self._queues:
+            q.clear()
+        dropped = self.k
+        self.k = int(sample)
+        self.limit = self.n_total
+        self.started = False
+        self.gate.open = False  # check the subscribers again (a restarted peer's)
+        self.awaiting_resume = False
+        m.rejoining = False
+        m.epoch = int(epoch)
+        self.lost_inputs.clear()
+        self._stop_at = None
+        self.on_resume(self.k)
+        self.get_logger().info(f"epoch {epoch}: resuming at sample {self.k} (was at {dropped}; "
+                               "input queues dropped)")
+        m.announce(self.k, force=True)
+        self.process_ready()
 
     def _watch_inputs(self) -> None:
         """Call :meth:`on_input_lost` once for each input whose publishers all left."""
         for topic, sub in self.input_subs.items():
-            if sub is None or topic in self.lost_inputs:
+            if sub is None:
                 continue
+            if topic in self.lost_inputs:
+                if not self.live or sub.get_publisher_count() == 0:
+                    continue
+                self.lost_inputs.remove(topic)  # a live session: its publisher is back
+                self.get_logger().info(f"input {topic}: a publisher is back")
             if sub.get_publisher_count() > 0:
                 self._matched.add(topic)
             elif topic in self._matched and self.k < self.n_total:
@@ -314,10 +382,15 @@ class SampleNode(Node):
     def _on_tick(self) -> None:
         if self.done.done() or not self._join():
             return
-        if self.membership is not None:
-            self.membership.announce(self.k)
+        m = self.membership
+        if m is not None:
+            if m.pending_resume() is not None:
+                self._resume(*m.pending_resume())
+            m.extra["joined"] = not self.awaiting_resume or self.inputs_matched()
+            m.announce(self.k)
         self._watch_inputs()
         if not self.gate.ready():
             return
         self.process_ready()
-        self.stall(self.k, self.n_total, self.stall_extra())
+        if not (self.lost_inputs or self.inputs_not_alive or self.awaiting_resume):
+            self.stall(self.k, self.n_total, self.stall_extra())  # (a lost peer: said once)
