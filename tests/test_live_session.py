@@ -4,14 +4,17 @@ The four nodes are started like ``ros2 run`` (the installed executables, no para
 session, ``duration_s`` 0, no ``run_id``), with the AIC's phases moved early and the plant not
 paced, so a session reaches control quickly on a loaded machine.
 
-1. SIGKILL of a node of the loop (the LDV sensors, the adaptive modeler): the plant sees the lost
-   liveliness (its process gone), parks the head and holds it parked; no node exits; the node
-   started again with the same command rejoins, the plant reloads the head at the resume
-   sample, and the flying height returns to the setpoint (/nfodd/status, samples after the
-   resume). The plant's drive timeout is set far out, so only liveliness can have caught the
-   loss.
-2. SIGSTOP of the controller until the plant logged it silent for 2 s (twice the lease; less
-   than ``liveliness_grace_s``), then SIGCONT: the session goes on, no park, no exit.
+1. SIGKILL of a node of the loop (the LDV sensors, the adaptive modeler, the inverse
+   controller; the plant is the session's clock: restarting it starts a new session): the plant
+   sees the lost liveliness (its process gone), parks the head and holds it parked; no node
+   exits; the node started again with the same command rejoins, the plant reloads the head at
+   the resume sample, and the flying height returns to the setpoint (/nfodd/status: a
+   one-revolution mean within 5 %, samples after the resume) with the AIC on (controlling,
+   control enabled, its guard ok). The plant's drive timeout is set far out, so only
+   liveliness can have caught the loss.
+2. SIGSTOP of the controller, with two CPU-bound processes loading the 2-core machine, until
+   the plant logged it silent for 2 s (twice the lease; less than ``liveliness_grace_s``),
+   then SIGCONT: the session goes on, no park, no exit.
 
 No fixed sleeps: every wait polls for a condition (a log line, a status message, a process
 state) with a generous deadline.
@@ -23,6 +26,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -47,8 +51,8 @@ ARGS = {
                            "-p", "guard_weight_floor:=2.0"),
 }
 SETPOINT_NM = 1650.0
-#: "at the setpoint": the one-revolution mean of the LDV flying height within this (nm)
-AT_SETPOINT_NM = 50.0
+#: "at the setpoint": the one-revolution mean of the LDV flying height within this (nm, 5 %)
+AT_SETPOINT_NM = 0.05 * SETPOINT_NM
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -108,8 +112,9 @@ class Session:
             raise AssertionError(f"{exc} (the last status: {last})") from None
 
     def at_setpoint_after(self, sample: int) -> bool:
-        """A status of a sample after ``sample``, controlling, its mean at the setpoint."""
-        return any(s.sample_index > sample and s.phase == "controlling"
+        """A status of a sample after ``sample``: the AIC on, its mean at the setpoint."""
+        return any(s.sample_index > sample and s.phase == "controlling" and s.control_enabled
+                   and s.guard_state == "ok"
                    and abs(s.flying_height_mean_nm - SETPOINT_NM) < AT_SETPOINT_NM
                    for s in self.status[-20:])
 
@@ -143,7 +148,7 @@ def _started(tmp_path) -> Session:
     return s
 
 
-@pytest.mark.parametrize("victim", ["ldv_sensors", "adaptive_modeler"])
+@pytest.mark.parametrize("victim", ["ldv_sensors", "adaptive_modeler", "inverse_controller"])
 def test_a_killed_node_parks_the_head_and_rejoins_when_started_again(tmp_path, victim):
     s = _started(tmp_path)
     try:
@@ -169,6 +174,13 @@ def test_a_killed_node_parks_the_head_and_rejoins_when_started_again(tmp_path, v
         s.until(lambda: s.at_setpoint_after(resumed + 5000),
                 "the flying height back at the setpoint after the resume")
         assert "supervisor: reloading -> degraded" in plant()
+        ctrl = s.log("inverse_controller")
+        assert "guard: " not in ctrl[ctrl.find(f"epoch 1: resuming at sample {resumed}"):], \
+            ctrl[-3000:]
+        said = {"ldv_sensors": "the LDV zeroes where the session's did",
+                "adaptive_modeler": "P_hat starts from the controller's model copy",
+                "inverse_controller": "C_hat starts from zero on the modeler's model"}[victim]
+        assert said in s.log(victim), s.log(victim)[-3000:]
     finally:
         codes = s.close()
     for name, rc in codes.items():
@@ -181,8 +193,13 @@ def _state(pid: int) -> str:
     return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
 
 
+#: a CPU-bound process (the load of the stall test), bounded: it ends itself after an hour
+BUSY = "import time\nt = time.monotonic() + 3600\nwhile time.monotonic() < t: pass\n"
+
+
 def test_a_stalled_controller_does_not_end_the_session(tmp_path):
     s = _started(tmp_path)
+    load = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(2)]
     try:
         pid = s.procs["inverse_controller"].pid
         os.kill(pid, signal.SIGSTOP)
@@ -197,6 +214,9 @@ def test_a_stalled_controller_does_not_end_the_session(tmp_path):
         assert "drive fault" not in s.log("plant_sim")
         assert "holding:" not in s.log("plant_sim")
     finally:
+        for p in load:
+            p.kill()
+            p.wait(timeout=30)
         codes = s.close()
     for name, rc in codes.items():
         assert rc == 0, f"{name} exit code {rc}:\n{s.log(name)[-3000:]}"

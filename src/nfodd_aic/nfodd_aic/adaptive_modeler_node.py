@@ -21,7 +21,9 @@ of sample k arrived (a drive the supervisor overrode is not learnt from). Publis
 modelling error per sample and, every ``copy_period_samples``, a weight snapshot
 (nfodd_interfaces/FilterWeights, sample_index = the snapshot's sample, header.stamp = its
 simulated time).
-Service /nfodd/aic/reset_model (std_srvs/Trigger) forgets the model; during control the
+In a live session a restarted modeler starts from the controller's model copy
+(/nfodd/aic/model_copy, published at the resume). Service /nfodd/aic/reset_model
+(std_srvs/Trigger) forgets the model; during control the
 inverse controller does not take the collapsed model copy and freezes on its old one (see
 ``InverseController``), so a reset does not drop the head. The divergence guard's actions are
 logged with their reasons, published on /nfodd/aic/model_guard (nfodd_interfaces/GuardEvent,
@@ -37,7 +39,7 @@ from nfodd_common.params import describe, from_mapping
 from nfodd_interfaces.msg import FilterWeights
 from nfodd_ros.events import GuardEvents, weights_msg
 from nfodd_ros.parameters import declare_params, read_params
-from nfodd_ros.qos import WEIGHTS_QOS
+from nfodd_ros.qos import MODEL_COPY_QOS, WEIGHTS_QOS
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 
@@ -61,6 +63,12 @@ class AdaptiveModelerNode(SampleNode):
         self._w_pub = self.create_publisher(FilterWeights, T.MODEL_WEIGHTS, WEIGHTS_QOS)
         self.gate.add(T.MODEL_WEIGHTS, self._w_pub)
         self.create_service(Trigger, T.RESET_MODEL, self._on_reset)
+        #: a live session: the controller's model copy of the latest resume (sample, weights),
+        #: and the resume sample a restarted modeler waits for it at (None: not waiting)
+        self._copy = None
+        self._copy_for = None
+        self.create_subscription(FilterWeights, T.MODEL_COPY, self._on_model_copy,
+                                 MODEL_COPY_QOS)
 
     def step(self, drive_nm: float, slider_nm: float, validity: float, supervisor: float):
         """Process one sample: modelling error out, a weight snapshot when one is due."""
@@ -75,9 +83,39 @@ class AdaptiveModelerNode(SampleNode):
         return (e,)
 
     def on_resume(self, sample: int) -> None:
-        # a live session resumes at ``sample``: the snapshot schedule follows the sample index
-        # (the model goes on: the plant did not change; a restarted modeler learns anew)
+        # a live session resumes at ``sample``: the snapshot schedule follows the sample index.
+        # The model goes on (the plant did not change); a restarted modeler (no sample
+        # processed yet) starts from the controller's model copy, which the controller
+        # publishes at its resume: nothing is processed before it is here
+        restarted = self.modeler.k < 0
         self.modeler.k = sample - 1
+        if not restarted:
+            self.get_logger().info(f"resume at sample {sample}: P_hat goes on")
+            return
+        self._copy_for = sample
+        self.limit = sample
+        self._take_copy()
+
+    def _on_model_copy(self, msg) -> None:
+        self._copy = (int(msg.sample_index), list(msg.weights))
+        self._take_copy()
+
+    def _take_copy(self) -> None:
+        """Start a restarted modeler from the controller's copy of this resume, once here."""
+        if self._copy_for is None or self._copy is None or self._copy[0] < self._copy_for:
+            return
+        sample, w = self._copy_for, self._copy[1]
+        self._copy_for = None
+        if any(w):
+            self.modeler.load_weights(w)
+            norm = sum(x * x for x in w) ** 0.5
+            self.get_logger().info(f"resume at sample {sample}: P_hat starts from the "
+                                   f"controller's model copy (norm {norm:.4g})")
+        else:
+            self.get_logger().info(f"resume at sample {sample}: the controller has no model "
+                                   "copy: P_hat learns anew")
+        self.limit = self.n_total
+        self.process_ready()
 
     def diag_values(self) -> dict:
         """Return the diagnostics of the modeler (snapshots, error, guard)."""

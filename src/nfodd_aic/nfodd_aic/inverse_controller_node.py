@@ -56,7 +56,8 @@ from nfodd_interfaces.msg import ControlEnabled, FilterWeights, Setpoint, Status
 from nfodd_interfaces.srv import SetFlyingHeight
 from nfodd_ros.events import GuardEvents, weights_msg
 from nfodd_ros.parameters import declare_params, read_params
-from nfodd_ros.qos import LATCHED_EVENT_QOS, SETPOINT_QOS, STATUS_QOS, WEIGHTS_QOS
+from nfodd_ros.qos import (LATCHED_EVENT_QOS, MODEL_COPY_QOS, SETPOINT_QOS, STATUS_QOS,
+                           WEIGHTS_QOS)
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 from nfodd_ros.watch import steady_timer
@@ -102,6 +103,7 @@ class InverseControllerNode(SampleNode):
         self._w_pub = self.create_publisher(FilterWeights, T.CONTROLLER_WEIGHTS, WEIGHTS_QOS)
         self.gate.add(T.CONTROLLER_WEIGHTS, self._w_pub)
         self.create_subscription(FilterWeights, T.MODEL_WEIGHTS, self._on_weights, WEIGHTS_QOS)
+        self._copy_pub = self.create_publisher(FilterWeights, T.MODEL_COPY, MODEL_COPY_QOS)
         self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint_topic,
                                  SETPOINT_QOS)
         self.create_service(SetFlyingHeight, T.SET_FLYING_HEIGHT, self._on_set_srv)
@@ -133,9 +135,18 @@ class InverseControllerNode(SampleNode):
         # in use goes on: the plant did not change), the modeler's next one is tagged
         # sample + PERIOD - 1; C_hat and its guard go on; on_start then refills the drive
         # pipeline
+        # (a restarted controller: C_hat starts from zero on the modeler's next snapshot). The
+        # model copy goes on /nfodd/aic/model_copy for a restarted modeler (zero: none)
+        restarted = self.ctrl.k < 0
         self.snapshots = sample // PERIOD
         self.limit = self.samples_allowed()
-        self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on")
+        self._copy_pub.publish(weights_msg(sample, self.ctrl.model_copy))
+        if restarted:
+            self.get_logger().info(
+                f"resume at sample {sample}: C_hat starts from zero on the modeler's model (its "
+                f"snapshot of sample {sample + PERIOD - 1}); setpoint {self.ctrl.setpoint_nm:g} nm")
+        else:
+            self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on")
 
     def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
              supervisor: float):

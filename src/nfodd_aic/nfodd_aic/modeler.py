@@ -315,6 +315,17 @@ class AdaptiveModeler:
         self.k = k
         G.carry_over(old, self.guard, k + 1, "model")
 
+    def load_weights(self, weights_um) -> None:
+        """
+        Start from the model ``weights_um`` (a copy of P_hat; longer: its first taps used).
+
+        Between two samples, as :meth:`reset_model`; the signal history stays as it is.
+        """
+        w = np.asarray(weights_um, dtype=float)
+        n = min(w.size, self.filter.w.size)
+        self.filter.w[:] = 0.0
+        self.filter.w[:n] = w[:n]
+
     @property
     def guard_events(self) -> list:
         """Every guard action so far: (sample, action, reason)."""

@@ -85,6 +85,10 @@ PER_SAMPLE_TOPICS = {
 # --- low-rate and event topics --------------------------------------------------------
 MODEL_WEIGHTS = "/nfodd/aic/model_weights"  # nfodd_interfaces/msg/FilterWeights
 CONTROLLER_WEIGHTS = "/nfodd/aic/controller_weights"  # nfodd_interfaces/msg/FilterWeights
+#: The inverse controller's model copy (nfodd_interfaces/msg/FilterWeights, sample_index = the
+#: resume sample), published at each resume of a live session; latched (the last one): a
+#: restarted adaptive_modeler starts from it instead of from zero (all zero: no copy).
+MODEL_COPY = "/nfodd/aic/model_copy"
 FLYING_HEIGHT_SETPOINT = "/nfodd/flying_height_setpoint"  # std_msgs/msg/Float64, nm (input)
 #: The setpoint the controller accepted (topic, service or parameter; refused ones are not
 #: here), nfodd_interfaces/msg/Setpoint: once at the start and once per accepted change, with

@@ -258,6 +258,10 @@ class PlantSimNode(SampleNode):
     def step(self, drive_nm):
         # the outputs: disk, slider, flying height, spindle index, supervisor state
         s = self.plant.step(drive_nm)
+        if self.k == 0 and self.membership is not None:
+            # the true disk and slider of sample 0, where the LDV beams zeroed: a restarted
+            # ldv_sensors zeroes on them (announced, see nfodd_ros.membership)
+            self.membership.extra["ldv_zero_nm"] = [float(s[0]), float(s[1])]
         if len(self.supervisor.transitions) > self._logged:
             self._log_transitions()
         if (self.k + 1) % self.clock_period == 0:

@@ -18,7 +18,9 @@ Run identity: which run a node belongs to, and whether it may join the graph it 
 Every node of the graph announces itself on :data:`RUN_TOPIC` (std_msgs/String, JSON
 ``{"run_id": str, "node": str, "sample": int, "pid": int, "host": str, "epoch": int}``, a
 per-sample node adds ``"waits_for_recorder": bool``, its ``require_recorder``; the plant adds
-``"held": bool`` and, while it resumes a session, ``"resume_at": int``; RELIABLE,
+``"held": bool``, ``"ldv_zero_nm": [disk, slider]`` (the true displacements of its sample 0,
+where the LDV zeroed: a restarted ``ldv_sensors`` zeroes on them) and, while it resumes a
+session, ``"resume_at": int``; RELIABLE,
 TRANSIENT_LOCAL, depth 1: a late subscriber gets each live node's latest announcement at once).
 ``sample`` is how far the node got (samples processed, for the recorder samples recorded). A
 per-sample node announces on its 0.25 s tick, also when nothing changed: the announcement is its
@@ -193,6 +195,7 @@ class RunMembership:
              "waits_for_recorder": d.get("waits_for_recorder"), "pid": pid, "host": host,
              "epoch": int(d.get("epoch", 0)), "held": bool(d.get("held", False)),
              "resume_at": d.get("resume_at"), "joined": bool(d.get("joined", False)),
+             "ldv_zero_nm": d.get("ldv_zero_nm"),
              "t": time.monotonic(),
              "restarted": False}
         if old is not None:

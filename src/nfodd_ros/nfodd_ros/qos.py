@@ -41,6 +41,10 @@ SETPOINT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=Histor
 #: Weight snapshots (publishers): reliable, the last 100 kept for late joiners.
 WEIGHTS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                          depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: The controller's model copy at a resume (latched: a restarted modeler gets the last one).
+MODEL_COPY_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                            history=HistoryPolicy.KEEP_LAST, depth=1,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Flow credit (recorder -> plant): only the latest matters.
 CREDIT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                         depth=10, durability=DurabilityPolicy.VOLATILE)

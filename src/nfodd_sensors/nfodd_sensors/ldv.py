@@ -550,6 +550,9 @@ class Ldv:
         self.st[:] = 0.0  # not calibrated yet (started 0)
         self._rec["pos"][:] = BLOCK  # every block exhausted: drawn before its first use
         self._safe = 0  # samples the blocks surely last (each takes at most one per row)
+        #: the true displacement the decoder reads as ``zero_offset_nm`` (None: its first
+        #: sample's, the power-on calibration; :meth:`zero_at`)
+        self.zero_reference_nm: Optional[float] = None
         for f in (self._dec, self._aa):
             if f is not None:
                 f.reset()
@@ -558,7 +561,12 @@ class Ldv:
         # Calibration (stage 6): the decoder is zeroed at the first sample.
         c = self.config
         rec = self._rec
-        rec["offset"] = c.zero_offset_nm if c.zero_at_start else true0 + c.zero_offset_nm
+        if not c.zero_at_start:
+            rec["offset"] = true0 + c.zero_offset_nm
+        elif self.zero_reference_nm is not None:
+            rec["offset"] = true0 - self.zero_reference_nm + c.zero_offset_nm
+        else:
+            rec["offset"] = c.zero_offset_nm
         rec["prev_true"] = true0
         if self._aa is not None:
             # Steady state at the start level: the anti-alias filter adds no start transient.
@@ -580,6 +588,19 @@ class Ldv:
             self._safe = BLOCK - int(pos.max())
         self._safe -= 1
         return first
+
+    def zero_at(self, reference_nm: float) -> None:
+        """
+        Calibrate on ``reference_nm`` instead of the first sample (before the first sample).
+
+        The decoder then reads x(k) - reference + ``zero_offset_nm``: what an instrument
+        zeroed where the true displacement was ``reference_nm`` reads (a node started again
+        in a live session measures on the zero of the session's first sample). No effect
+        with ``zero_at_start`` false (absolute calibration).
+        """
+        if self._started:
+            raise RuntimeError("the LDV is calibrated at its first sample: zero_at comes before")
+        self.zero_reference_nm = float(reference_nm)
 
     _started = state_field("_rec", "started", bool)
     _safe = state_field("_rec", "safe", int)
@@ -633,6 +654,16 @@ class DualLdv:
         """Reset both beams to power-on (see :meth:`Ldv.reset`)."""
         self.slider.reset()
         self.disk.reset()
+
+    def zero_at(self, disk_reference_nm: float, slider_reference_nm: float) -> None:
+        """Calibrate both beams on these true displacements (:meth:`Ldv.zero_at`)."""
+        self.disk.zero_at(disk_reference_nm)
+        self.slider.zero_at(slider_reference_nm)
+
+    @property
+    def started(self) -> bool:
+        """Whether the beams measured a sample (and so are calibrated)."""
+        return self.disk._started
 
     @property
     def last_validity(self) -> int:

@@ -32,6 +32,7 @@ import dataclasses
 from nfodd_common import constants as C
 from nfodd_common import topics as T
 from nfodd_ros.parameters import declare_optional, declare_params, given_params
+from nfodd_ros.membership import EPOCH_OWNER
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 
@@ -69,6 +70,26 @@ class LdvSensorsNode(SampleNode):
     def step(self, disk_nm: float, slider_nm: float):
         d, s, fh = self._ldv_step(disk_nm, slider_nm)
         return d, s, fh, float(self.ldv.last_validity)
+
+    def on_resume(self, sample: int) -> None:
+        # a live session resumes at ``sample``; a restarted node's LDV has not measured yet:
+        # zeroed on its first sample (the parked head) it would read the flying height off by
+        # the park displacement, so it zeroes where the session's LDV did (the plant's sample 0)
+        if self.ldv.started:
+            return
+        plant = self.membership.peers.get(EPOCH_OWNER) if self.membership else None
+        zero = plant.get("ldv_zero_nm") if plant else None
+        if not zero:
+            self.get_logger().warning(
+                f"resume at sample {sample}: {EPOCH_OWNER} announced no LDV zero: the LDV zeroes "
+                "on its first sample (the parked head), so it reads the flying height off by the "
+                "park displacement")
+            return
+        disk_nm, slider_nm = (float(x) for x in zero)
+        self.ldv.zero_at(disk_nm, slider_nm)
+        self.get_logger().info(
+            f"resume at sample {sample}: the LDV zeroes where the session's did (true disk "
+            f"{disk_nm:.1f} nm, slider {slider_nm:.1f} nm at sample 0), not on the parked head")
 
     def diag_values(self) -> dict:
         backlog = "/".join(str(len(q)) for q in self.inputs.values())

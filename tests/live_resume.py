@@ -1,0 +1,121 @@
+"""The cores through a live session's loss, hold and resume, as the graph's nodes take them.
+
+Not a test module: tests/test_live_resume.py runs it. One sample at a time through the four
+cores (plant, dual LDV, modeler, controller), as ``nfodd_bringup.inprocess`` runs them with
+``per_sample``, until ``loss_k``; then what the plant node does when a node of the loop is lost
+(``plant_sim_node``: the drive fault, steps without a drive until the head is parked, holds at a
+multiple of the model copy period R), and what each node does at the resume (``on_resume`` of
+``ldv_sensors``, ``adaptive_modeler``, ``inverse_controller``): the lost node is a fresh core, the
+survivors continue at sample R with nothing of the samples in between, the controller's
+pipeline is refilled with its initial drives and the supervisor reloads the head
+(``Supervisor.reload_now``). A restarted LDV zeroes on the plant's sample 0
+(``DualLdv.zero_at``), a restarted modeler starts from the controller's model copy
+(``AdaptiveModeler.load_weights``): ``restart_as_nodes`` False leaves both out (a fresh core
+as it powers on), to show what they are for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nfodd_bringup.inprocess import build_stages
+from nfodd_bringup.scenarios import Scenario
+from nfodd_common import constants as C
+from nfodd_common import topics as T
+from nfodd_plant_sim.plant_sim_node import FAULT_RUN_ON_SAMPLES
+from nfodd_plant_sim.supervisor import PARKED
+
+#: the parameters of tests/test_live_session.py: early phases (a session controls from 0.3 s)
+LIVE_PARAMS = {"inverse_controller": {"identification_end_s": 0.2, "control_start_s": 0.3,
+                                      "guard_weight_floor": 2.0}}
+
+
+@dataclass
+class Resumed:
+    """What a replay gives: the resume sample, per-sample columns from 0, the cores."""
+
+    resume_k: int
+    measured_fh_nm: np.ndarray   # the LDV's flying height (what /nfodd/status averages)
+    true_fh_nm: np.ndarray
+    supervisor_code: np.ndarray
+    ctrl: object
+    modeler: object
+    supervisor: object
+
+
+def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
+           restart_as_nodes: bool = True, params=None) -> Resumed:
+    """Lose ``victim`` at sample ``loss_k``, hold, resume; run ``after`` samples past it."""
+    scn = Scenario(name="live", seed=seed, duration_s=0.0,
+                   params=params if params is not None else LIVE_PARAMS)
+    plant, ldv, modeler, ctrl = build_stages(scn)
+    L = ctrl.config.drive_latency_samples
+    ring = dict(enumerate(ctrl.initial_drives()))
+    over_code = T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
+    cols = []
+    zero = []
+
+    def sample(k: int, u: float) -> None:
+        s = plant.step(u)
+        if k == 0:
+            zero.extend([s.disk_nm, s.slider_nm])  # what plant_sim announces (ldv_zero_nm)
+        dm, sm, _ = ldv.step(s.disk_nm, s.slider_nm)
+        v = ldv.last_validity
+        over = s.supervisor_state >= over_code
+        modeler.step(u, sm, not v & T.LDV_SLIDER_INVALID, over)
+        snap = modeler.pop_snapshot()
+        if snap is not None:
+            ctrl.queue_model_weights(*snap)
+        ring[k + L] = ctrl.step(k, dm, sm, s.spindle_index, v, over)[0]
+        cols.append((sm - dm, s.flying_height_nm, s.supervisor_state))
+
+    k = 0
+    while k < loss_k:
+        sample(k, ring.pop(k))
+        k += 1
+    # the drive fault: the plant steps without a drive (the survivors' LDV measures it; the
+    # modeler and the controller get none of it) until parked, then holds at a period multiple
+    sup = plant.supervisor
+    parked_at = None
+    while True:
+        if parked_at is None and sup.state == PARKED:
+            parked_at = k
+        if (parked_at is not None and k > parked_at + FAULT_RUN_ON_SAMPLES
+                and k % C.MODEL_COPY_PERIOD_SAMPLES == 0):
+            break
+        s = plant.step(None)
+        if victim != "ldv_sensors":
+            ldv.step(s.disk_nm, s.slider_nm)
+        cols.append((np.nan, s.flying_height_nm, s.supervisor_state))
+        k += 1
+    resume_k = k
+    _, ldv2, modeler2, ctrl2 = build_stages(scn)
+    if victim == "ldv_sensors":
+        ldv = ldv2
+        if restart_as_nodes:
+            ldv.zero_at(*zero)
+    elif victim == "adaptive_modeler":
+        modeler = modeler2
+        if restart_as_nodes:
+            modeler.load_weights(ctrl.model_copy)
+    elif victim == "inverse_controller":
+        ctrl = ctrl2
+    else:
+        raise ValueError(f"no such node of the loop: {victim}")
+    modeler.k = resume_k - 1  # the snapshot schedule follows the sample index
+    assert sup.reload_now(resume_k, "resume")
+    ring = {resume_k + i: u for i, u in enumerate(ctrl.initial_drives())}
+    while k < resume_k + after:
+        sample(k, ring.pop(k))
+        k += 1
+    a = np.array(cols)
+    return Resumed(resume_k, a[:, 0], a[:, 1], a[:, 2], ctrl, modeler, sup)
+
+
+def revolution_means(fh_nm: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """Means of ``fh_nm`` over consecutive revolutions (round(SAMPLES_PER_REV) samples each)."""
+    rev = int(round(C.SAMPLES_PER_REV))
+    n = (stop - start) // rev
+    return fh_nm[start:start + n * rev].reshape(n, rev).mean(axis=1)
