@@ -104,7 +104,7 @@ def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
         ctrl = ctrl2
     else:
         raise ValueError(f"no such node of the loop: {victim}")
-    modeler.k = resume_k - 1  # the snapshot schedule follows the sample index
+    modeler.resume(resume_k)
     assert sup.reload_now(resume_k, "resume")
     ring = {resume_k + i: u for i, u in enumerate(ctrl.initial_drives())}
     while k < resume_k + after:
@@ -119,3 +119,47 @@ def revolution_means(fh_nm: np.ndarray, start: int, stop: int) -> np.ndarray:
     rev = int(round(C.SAMPLES_PER_REV))
     n = (stop - start) // rev
     return fh_nm[start:start + n * rev].reshape(n, rev).mean(axis=1)
+
+
+def settling_s(r: Resumed, setpoint_nm: float, after: int, band: float = 0.05) -> float:
+    """Seconds from the resume to the revolution from which every mean is within the band."""
+    means = revolution_means(r.measured_fh_nm, r.resume_k, r.resume_k + after)
+    out = np.abs(means - setpoint_nm) > band * setpoint_nm
+    if out[-1]:
+        return float("nan")  # not settled
+    last_out = int(np.nonzero(out)[0][-1]) + 1 if out.any() else 0
+    return last_out * round(C.SAMPLES_PER_REV) * C.SAMPLE_PERIOD_S
+
+
+def main(argv=None) -> None:
+    """Print the resume of each node over seeds: ``python tests/live_resume.py 1-5 1000-1004``."""
+    import argparse
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("seeds", nargs="+", help="seed ranges, e.g. 1-5 1000-1004")
+    ap.add_argument("--loss-s", type=float, nargs="+", default=[1.0, 3.0],
+                    help="when the node is lost (s of simulated time)")
+    ap.add_argument("--after-s", type=float, default=2.0, help="replayed after the resume (s)")
+    a = ap.parse_args(argv)
+    seeds = [s for r in a.seeds for s in range(int(r.split("-")[0]), int(r.split("-")[-1]) + 1)]
+    after = C.samples(a.after_s)
+    for victim in ("ldv_sensors", "adaptive_modeler", "inverse_controller"):
+        for loss_s in a.loss_s:
+            rows = []
+            for seed in seeds:
+                r = replay(victim, seed=seed, loss_k=C.samples(loss_s), after=after)
+                end = r.resume_k + after
+                tail = revolution_means(r.measured_fh_nm, end - 5000, end)
+                ev = [e.action for e in r.ctrl.guard_events if e.sample >= r.resume_k]
+                rows.append((seed, settling_s(r, 1650.0, after),
+                             float(np.max(np.abs(tail - 1650.0))), ev, r.ctrl.guard.state))
+            st = np.array([x[1] for x in rows])
+            print(f"{victim} lost at {loss_s:g} s, seeds {a.seeds}: settling (s) p5/p50/p95/worst "
+                  f"{' / '.join(f'{v:.3f}' for v in np.nanpercentile(st, [5, 50, 95, 100]))}, "
+                  f"not settled {int(np.isnan(st).sum())}; worst |tail mean - setpoint| "
+                  f"{max(x[2] for x in rows):.1f} nm; guard actions "
+                  f"{sum(len(x[3]) for x in rows)}; guard not ok at the end: "
+                  f"{[x[0] for x in rows if x[4] != 'ok']}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -83,18 +83,26 @@ class AdaptiveModelerNode(SampleNode):
         return (e,)
 
     def on_resume(self, sample: int) -> None:
-        # a live session resumes at ``sample``: the snapshot schedule follows the sample index.
+        # a live session resumes at ``sample``: the snapshot schedule follows the sample index
+        # and the signal history starts over once the head flies (AdaptiveModeler.resume).
         # The model goes on (the plant did not change); a restarted modeler (no sample
         # processed yet) starts from the controller's model copy, which the controller
         # publishes at its resume: nothing is processed before it is here
         restarted = self.modeler.k < 0
-        self.modeler.k = sample - 1
+        self.modeler.resume(sample)
         if not restarted:
-            self.get_logger().info(f"resume at sample {sample}: P_hat goes on")
+            self.get_logger().info(f"resume at sample {sample}: P_hat goes on, its signal "
+                                   "history starts over when the reload ends")
             return
         self._copy_for = sample
         self.limit = sample
         self._take_copy()
+
+    def stall_extra(self):
+        if self._copy_for is not None:
+            return [f"{T.MODEL_COPY} (the controller's copy for the resume at sample "
+                    f"{self._copy_for})"]
+        return []
 
     def _on_model_copy(self, msg) -> None:
         self._copy = (int(msg.sample_index), list(msg.weights))

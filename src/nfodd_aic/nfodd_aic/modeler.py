@@ -276,6 +276,7 @@ class AdaptiveModeler:
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
+        self._restart_signals = False  # resume(): restart_signals at the next flown sample
         self.last_error_nm = 0.0
         self.invalid_samples = 0
         self.held_samples = 0
@@ -315,6 +316,32 @@ class AdaptiveModeler:
         self.k = k
         G.carry_over(old, self.guard, k + 1, "model")
 
+    def resume(self, sample: int) -> None:
+        """
+        Continue at ``sample`` after a gap in the samples (a live session's resume).
+
+        The weights go on (the plant did not change); the signal history starts over at the
+        first sample the supervisor does not override (:meth:`restart_signals`): the DC
+        blockers' memory is of samples before the gap, and a step from it would decay for
+        ~1 / (2 pi dc_block_hz) and be fitted as plant (a fit the controller refuses as a
+        collapsed model copy).
+        """
+        self.k = sample - 1  # the snapshot schedule follows the sample index
+        self._restart_signals = True
+
+    def restart_signals(self, drive_nm: float, slider_meas_nm: float) -> None:
+        """
+        Start the signal history over at this sample's values (called before its step).
+
+        The DC blockers start at rest on the values (their outputs 0, no step), the drive's
+        tap-delay line empty, and this sample and the ``model_taps`` after it are bridged (no
+        adaptation) while the regressor fills.
+        """
+        self._hp[0, 1:] = (drive_nm / AIC_UNIT_NM, 0.0)
+        self._hp[1, 1:] = (slider_meas_nm / AIC_UNIT_NM, 0.0)
+        self._tdl.reset()
+        self._hold_left = self.config.model_taps + 1
+
     def load_weights(self, weights_um) -> None:
         """
         Start from the model ``weights_um`` (a copy of P_hat; longer: its first taps used).
@@ -348,6 +375,9 @@ class AdaptiveModeler:
         sample and the ``model_taps`` after the override ends (their regressor still holds
         drives that were not applied) are bridged the same way.
         """
+        if self._restart_signals and not drive_overridden:
+            self._restart_signals = False
+            self.restart_signals(drive_nm, slider_meas_nm)
         e_nm, code, wn, k, snap = modeler_fast(
             self._kargs[0], float(drive_nm), float(slider_meas_nm),
             (MF_VALID if valid else 0) | (MF_OVERRIDDEN if drive_overridden else 0))
