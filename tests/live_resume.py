@@ -10,8 +10,9 @@ survivors continue at sample R with nothing of the samples in between, the contr
 pipeline is refilled with its initial drives and the supervisor reloads the head
 (``Supervisor.reload_now``). A restarted LDV zeroes on the plant's sample 0
 (``DualLdv.zero_at``), a restarted modeler starts from the controller's model copy
-(``AdaptiveModeler.load_weights``): ``restart_as_nodes`` False leaves both out (a fresh core
-as it powers on), to show what they are for.
+(``AdaptiveModeler.load_weights``) and every modeler starts its signal history over once the
+reload ends (``AdaptiveModeler.resume``): ``restart_as_nodes`` False leaves the first two out
+(a fresh core as it powers on), ``modeler_resume`` False the last, to show what they are for.
 """
 
 from __future__ import annotations
@@ -43,10 +44,13 @@ class Resumed:
     ctrl: object
     modeler: object
     supervisor: object
+    #: the controller's guard state and the last revolution's mean (LDV) when the node was lost
+    guard_before: str = ""
+    mean_before_nm: float = float("nan")
 
 
 def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
-           restart_as_nodes: bool = True, params=None) -> Resumed:
+           restart_as_nodes: bool = True, params=None, modeler_resume: bool = True) -> Resumed:
     """Lose ``victim`` at sample ``loss_k``, hold, resume; run ``after`` samples past it."""
     scn = Scenario(name="live", seed=seed, duration_s=0.0,
                    params=params if params is not None else LIVE_PARAMS)
@@ -75,6 +79,8 @@ def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
     while k < loss_k:
         sample(k, ring.pop(k))
         k += 1
+    guard_before = ctrl.guard.state
+    mean_before = float(np.mean([c[0] for c in cols[-round(C.SAMPLES_PER_REV):]]))
     # the drive fault: the plant steps without a drive (the survivors' LDV measures it; the
     # modeler and the controller get none of it) until parked, then holds at a period multiple
     sup = plant.supervisor
@@ -104,14 +110,18 @@ def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
         ctrl = ctrl2
     else:
         raise ValueError(f"no such node of the loop: {victim}")
-    modeler.resume(resume_k)
+    if modeler_resume:
+        modeler.resume(resume_k)
+    else:  # only the snapshot schedule moved: the signal history of before the gap goes on
+        modeler.k = resume_k - 1
     assert sup.reload_now(resume_k, "resume")
     ring = {resume_k + i: u for i, u in enumerate(ctrl.initial_drives())}
     while k < resume_k + after:
         sample(k, ring.pop(k))
         k += 1
     a = np.array(cols)
-    return Resumed(resume_k, a[:, 0], a[:, 1], a[:, 2], ctrl, modeler, sup)
+    return Resumed(resume_k, a[:, 0], a[:, 1], a[:, 2], ctrl, modeler, sup, guard_before,
+                   mean_before)
 
 
 def revolution_means(fh_nm: np.ndarray, start: int, stop: int) -> np.ndarray:
@@ -150,10 +160,19 @@ def main(argv=None) -> None:
                 end = r.resume_k + after
                 tail = revolution_means(r.measured_fh_nm, end - 5000, end)
                 ev = [e.action for e in r.ctrl.guard_events if e.sample >= r.resume_k]
+                healthy = (r.guard_before == "ok"
+                           and abs(r.mean_before_nm - 1650.0) <= 0.05 * 1650.0)
+                if not healthy:
+                    print(f"  {victim} seed {seed}: not at its setpoint with the AIC on when "
+                          f"lost (guard {r.guard_before}, mean {r.mean_before_nm:.0f} nm): "
+                          "left out", flush=True)
+                    continue
                 rows.append((seed, settling_s(r, 1650.0, after),
                              float(np.max(np.abs(tail - 1650.0))), ev, r.ctrl.guard.state))
+            if not rows:
+                continue
             st = np.array([x[1] for x in rows])
-            print(f"{victim} lost at {loss_s:g} s, seeds {a.seeds}: settling (s) p5/p50/p95/worst "
+            print(f"{victim} lost at {loss_s:g} s, {len(rows)} seeds of {a.seeds}: settling (s) p5/p50/p95/worst "
                   f"{' / '.join(f'{v:.3f}' for v in np.nanpercentile(st, [5, 50, 95, 100]))}, "
                   f"not settled {int(np.isnan(st).sum())}; worst |tail mean - setpoint| "
                   f"{max(x[2] for x in rows):.1f} nm; guard actions "

@@ -1,12 +1,13 @@
 """A live session's resume, on the cores (tests/live_resume.py; the graph: test_live_session.py).
 
-A node of the loop lost at 3 s (0.3 s after control began), the head parked and held, the node
-restarted as a fresh core and the head reloaded: the flying height is back at the setpoint
+A node of the loop lost at 1.0 s or 3.0 s (0.7 s or 2.7 s after control began), the head
+parked and held, the node restarted as a fresh core and the head reloaded: the flying height is back at the setpoint
 (every one-revolution mean of the LDV's flying height within 5 % of it over the last 0.5 s of
 the 2 s after the resume) with the AIC on and adapting (its guard ok, no guard action after the
 resume), and the supervisor's only transitions after the resume are the reload's. Without what
 a restarted node does (the LDV zeroed on the session's zero, the modeler started from the
-controller's copy) the same resume fails: the tests can fail.
+controller's copy), or without the modeler's signal history started over, the same resume
+fails: the tests can fail.
 """
 
 import numpy as np
@@ -32,9 +33,11 @@ def _after_resume(r):
 
 
 @pytest.mark.parametrize("seed", [1, 1007])
+@pytest.mark.parametrize("loss_k", [10027, 30000])
 @pytest.mark.parametrize("victim", ["ldv_sensors", "adaptive_modeler", "inverse_controller"])
-def test_the_flying_height_returns_to_the_setpoint_after_a_restart(victim, seed):
-    r = replay(victim, seed=seed, after=AFTER)
+def test_the_flying_height_returns_to_the_setpoint_after_a_restart(victim, loss_k, seed):
+    r = replay(victim, seed=seed, loss_k=loss_k, after=AFTER)
+    assert r.guard_before == G.OK and abs(r.mean_before_nm - SETPOINT_NM) < 0.05 * SETPOINT_NM
     means, events, path = _after_resume(r)
     worst = float(np.max(np.abs(means - SETPOINT_NM)))
     assert worst <= 0.05 * SETPOINT_NM, (victim, seed, worst, events, path)
@@ -65,6 +68,15 @@ def test_a_restarted_modeler_from_zero_freezes_the_controller():
     assert events and events[0].action == G.FREEZE, events
     assert "model copy norm fell" in events[0].reason
     assert r.ctrl.guard.state != G.OK
+
+
+def test_a_modeler_that_goes_on_with_its_signal_history_fits_the_gap():
+    # the sensors restarted 0.7 s into control (tests/test_live_session.py's kill): the DC
+    # blockers' memory of the samples before the loss steps when the head flies again
+    r = replay("ldv_sensors", loss_k=10027, after=AFTER, modeler_resume=False)
+    _, events, _ = _after_resume(r)
+    assert events and events[0].action == G.FREEZE, events
+    assert "model copy norm fell" in events[0].reason
 
 
 def test_the_resume_is_at_a_copy_period_multiple_after_the_park():

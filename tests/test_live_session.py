@@ -160,7 +160,9 @@ def test_a_killed_node_parks_the_head_and_rejoins_when_started_again(tmp_path, v
         s.until(lambda: "holding: head parked" in plant(), "the plant to hold the head parked")
         fault = [ln for ln in plant().splitlines() if "drive fault at sample" in ln]
         assert len(fault) == 1, plant()[-3000:]
-        assert f"{victim} lost its liveliness (process {pid} is gone" in fault[0], fault[0]
+        # (the controller is also the drive's publisher: "the publisher of ... (NODE) lost ...")
+        assert re.search(rf"\b{victim}\)? lost its liveliness \(process {pid} is gone",
+                         fault[0]), fault[0]
         held = re.search(r"holding: head parked at sample (\d+)", plant())
         assert held is not None and int(held.group(1)) % 100 == 0, plant()[-2000:]
         # the survivors wait: nobody exits (until() asserts it) while the victim is away
