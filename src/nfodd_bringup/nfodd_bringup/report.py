@@ -161,7 +161,7 @@ def fmt_metric(key: str, v) -> str:
 
 
 #: Metrics that count (samples, changes, reloads, actions): printed as integers, "7" not "7.00".
-COUNT_KEYS = ("setpoint_changes", "supervisor_reloads", "aic_guard_actions")
+COUNT_KEYS = ("setpoint_changes", "supervisor_reloads", "aic_guard_actions", "steps_not_settled")
 
 
 def is_count_key(key: str) -> bool:
@@ -212,48 +212,54 @@ def not_computed(metrics: Mapping) -> dict:
     return out
 
 
-#: widest line of the plain-text metrics table (a terminal)
-TABLE_WIDTH = 120
-#: widest metric and paper columns of the table (the rest is the run's value)
-_LABEL_MAX, _PAPER_MAX = 40, 24
+#: Width of the plain-text metrics table (a terminal's 120 columns); long cells wrap.
+TABLE_COLUMNS = 120
+#: The paper column never takes more than this; the run column gets the rest.
+PAPER_COLUMN_MAX = 24
+#: The metrics whose value is a list of events ("; "-separated, :func:`fmt_metric`): one too
+#: long for its cell is listed below the table, one entry a line.
+LIST_METRICS = ("supervisor_transitions", "accepted_setpoints", "control_enabled_changes",
+                "aic_guard_actions")
 
 
-def format_table(rows: Sequence[Tuple[str, str, str, str]], width: int = TABLE_WIDTH) -> str:
+def format_table(rows: Sequence[Tuple[str, str, str, str]],
+                 columns: int = TABLE_COLUMNS) -> str:
     """
-    Format the rows as a plain-text table: metric | paper | this run, no line over ``width``.
+    Format the rows as a plain-text table: metric | paper | this run, at most ``columns`` wide.
 
-    A list value (entries joined by "; ": transitions, guard actions, setpoints) too long for
-    its cell is listed below the table, one entry a line, and its cell says how many entries
-    there are; any other long text wraps inside its column.
+    A cell longer than its column wraps at spaces onto continuation lines whose other cells
+    are blank, so a long verdict stays in its row and the table fits a terminal. A list
+    metric (:data:`LIST_METRICS`) too long for its cell says how many entries it has and is
+    listed below the table, one entry a line.
     """
     head = ("metric", "paper", "this run")
     body = [(r[1], r[2] or "-", r[3]) for r in rows]
-    w0 = min(_LABEL_MAX, max(len(x[0]) for x in [head] + body))
-    w1 = min(_PAPER_MAX, max(len(x[1]) for x in [head] + body))
-    w2 = max(20, width - w0 - w1 - 6)
-    w2 = min(w2, max(len(x[2]) for x in [head] + body))
+    w0 = max(len(x[0]) for x in [head] + body)
+    w1 = min(max(len(x[1]) for x in [head] + body), PAPER_COLUMN_MAX)
+    w2 = max(columns - w0 - w1 - 6, 24)
     lists = []
-    cells = []
-    for label, paper, run in body:
-        if len(run) > w2 and "; " in run:
+    for i, (r, (label, paper, run)) in enumerate(zip(rows, body)):
+        if r[0] in LIST_METRICS and len(run) > w2 and "; " in run:
             entries = run.split("; ")
             lists.append((label, entries))
-            run = f"{len(entries)} entries, listed below"
-        cells.append((label, paper, run))
+            body[i] = (label, paper, f"{len(entries)} entries, listed below")
+    w2 = min(w2, max(len(x[2]) for x in [head] + body))
     w = (w0, w1, w2)
-    out = [" | ".join(h.ljust(n) for h, n in zip(head, w)).rstrip(),
-           "-+-".join("-" * n for n in w)]
-    for row in cells:
-        parts = [textwrap.wrap(c, n, break_on_hyphens=False) or [""] for c, n in zip(row, w)]
-        for i in range(max(len(x) for x in parts)):
-            out.append(" | ".join((x[i] if i < len(x) else "").ljust(n)
-                                  for x, n in zip(parts, w)).rstrip())
+
+    def lines(row):
+        cells = [textwrap.wrap(c, n, break_on_hyphens=False) or [""] for c, n in zip(row, w)]
+        for i in range(max(len(c) for c in cells)):
+            yield " | ".join((c[i] if i < len(c) else "").ljust(n)
+                             for c, n in zip(cells, w)).rstrip()
+
+    out = list(lines(head)) + ["-+-".join("-" * n for n in w)]
+    for r in body:
+        out += lines(r)
     for label, entries in lists:
-        out.append("")
-        out.append(f"{label}:")
+        out += ["", f"{label}:"]
         for e in entries:
-            out.extend(textwrap.wrap(e, width, initial_indent="  ", subsequent_indent="    ",
-                                     break_on_hyphens=False))
+            out += textwrap.wrap(e, columns, initial_indent="  ", subsequent_indent="    ",
+                                 break_on_hyphens=False)
     return "\n".join(out)
 
 
