@@ -10,9 +10,10 @@ survivors continue at sample R with nothing of the samples in between, the contr
 pipeline is refilled with its initial drives and the supervisor reloads the head
 (``Supervisor.reload_now``). A restarted LDV zeroes on the plant's sample 0
 (``DualLdv.zero_at``), a restarted modeler starts from the controller's model copy
-(``AdaptiveModeler.load_weights``), a restarted controller takes the modeler's newest
-snapshot as its model copy at the resume, and every modeler starts its signal history over once the
-reload ends (``AdaptiveModeler.resume``): ``restart_as_nodes`` False leaves the first three out
+(``AdaptiveModeler.load_weights``), a restarted controller's first model copy is the
+modeler's first snapshot after the resume (it queues none of the latched older ones), and
+every modeler starts its signal history over once the
+reload ends (``AdaptiveModeler.resume``): ``restart_as_nodes`` False leaves the first two out
 (a fresh core as it powers on), ``modeler_resume`` False the last, to show what they are for.
 """
 
@@ -61,7 +62,6 @@ def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
     over_code = T.SUPERVISOR_DRIVE_OVERRIDDEN_CODE
     cols = []
     zero = []
-    last_snap = []  # the modeler's newest snapshot (latched on /nfodd/aic/model_weights)
 
     def sample(k: int, u: float) -> None:
         s = plant.step(u)
@@ -74,7 +74,7 @@ def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
         snap = modeler.pop_snapshot()
         if snap is not None:
             ctrl.queue_model_weights(*snap)
-            last_snap[:] = [snap]
+
         ring[k + L] = ctrl.step(k, dm, sm, s.spindle_index, v, over)[0]
         cols.append((sm - dm, s.flying_height_nm, s.supervisor_state))
 
@@ -111,8 +111,6 @@ def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
             modeler.load_weights(ctrl.model_copy)
     elif victim == "inverse_controller":
         ctrl = ctrl2
-        if restart_as_nodes:  # the newest snapshot is its model copy from the resume on
-            ctrl.queue_model_weights(resume_k - C.MODEL_COPY_LATENCY_SAMPLES, last_snap[0][1])
     else:
         raise ValueError(f"no such node of the loop: {victim}")
     if modeler_resume:
@@ -177,7 +175,8 @@ def main(argv=None) -> None:
             if not rows:
                 continue
             st = np.array([x[1] for x in rows])
-            print(f"{victim} lost at {loss_s:g} s, {len(rows)} seeds of {a.seeds}: settling (s) p5/p50/p95/worst "
+            print(f"{victim} lost at {loss_s:g} s, {len(rows)} seeds of {a.seeds}: settling (s) "
+                  "p5/p50/p95/worst "
                   f"{' / '.join(f'{v:.3f}' for v in np.nanpercentile(st, [5, 50, 95, 100]))}, "
                   f"not settled {int(np.isnan(st).sum())}; worst |tail mean - setpoint| "
                   f"{max(x[2] for x in rows):.1f} nm; guard actions "

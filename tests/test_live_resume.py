@@ -1,13 +1,13 @@
 """A live session's resume, on the cores (tests/live_resume.py; the graph: test_live_session.py).
 
-A node of the loop lost at 1.0 s or 3.0 s (0.7 s or 2.7 s after control began), the head
-parked and held, the node restarted as a fresh core and the head reloaded: the flying height is back at the setpoint
-(every one-revolution mean of the LDV's flying height within 5 % of it over the last 0.5 s of
-the 2 s after the resume) with the AIC on and adapting (its guard ok, no guard action after the
-resume), and the supervisor's only transitions after the resume are the reload's. Without what
-a restarted node does (the LDV zeroed on the session's zero, the modeler started from the
-controller's copy), or without the modeler's signal history started over, the same resume
-fails: the tests can fail.
+A node of the loop lost at 1.0 s or 3.0 s (0.7 s or 2.7 s after control began), the head parked
+and held, the node restarted as a fresh core and the head reloaded: the flying height is back at
+the setpoint (every one-revolution mean of the LDV's flying height within 5 % of it over the
+last 0.5 s of the 2 s after the resume) with the AIC on and adapting (its guard ok, no guard
+action after the resume), and the supervisor's only transitions after the resume are the
+reload's. Without what a restarted node does (the LDV zeroed on the session's zero, the modeler
+started from the controller's copy), or without the modeler's signal history started over, the
+same resume fails: the tests can fail.
 """
 
 import numpy as np

@@ -91,10 +91,8 @@ class InverseControllerNode(SampleNode):
             raise ConfigError(f"inverse_controller: {exc}") from None
         #: model snapshots received
         self.snapshots = 0
-        #: a live session: the first sample of this epoch (older snapshots are not queued) and,
-        #: while a restarted controller waits for its resume, the newest latched snapshot
+        #: a live session: the first sample of this epoch (older snapshots are not queued)
         self._epoch_k = 0
-        self._latest = None
         #: the guard's actions: logged, and published on /nfodd/aic/controller_guard
         self.guard_events = GuardEvents(self, T.AIC_CONTROLLER_GUARD,
                                         G.initial_record(cfg.guard_enabled), G.action_record)
@@ -147,16 +145,11 @@ class InverseControllerNode(SampleNode):
         self.limit = self.samples_allowed()
         self._copy_pub.publish(weights_msg(sample, self.ctrl.model_copy))
         if restarted:
-            # the modeler's newest snapshot (latched: it came with the subscription) is the
-            # model copy from sample R on
-            latest, self._latest = self._latest, None
-            if latest is not None:
-                self.ctrl.queue_model_weights(sample - LATENCY, latest[1])
-            which = (f"its snapshot of sample {latest[0]}" if latest is not None
-                     else f"none yet: its snapshot of sample {sample + PERIOD - 1}")
+            # its first model copy is the modeler's first snapshot of this epoch; the latched
+            # ones of the session so far were dropped (_on_weights)
             self.get_logger().info(
-                f"resume at sample {sample}: C_hat starts from zero on the modeler's model "
-                f"({which}); setpoint {self.ctrl.setpoint_nm:g} nm")
+                f"resume at sample {sample}: C_hat starts from zero on the modeler's model (its "
+                f"snapshot of sample {sample + PERIOD - 1}); setpoint {self.ctrl.setpoint_nm:g} nm")
         else:
             self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on")
 
@@ -197,10 +190,9 @@ class InverseControllerNode(SampleNode):
         k = int(msg.sample_index)
         if self.awaiting_resume or not self.input_subs:
             # not joined yet, or rejoining: a restarted controller gets the latched snapshots
-            # of the session so far (the last 100) with the subscription; only the newest is
-            # of use (at the resume). (A first start has none: the modeler needs its drives.)
-            if self._latest is None or k > self._latest[0]:
-                self._latest = (k, np.asarray(msg.weights, dtype=float))
+            # of the session so far (the last 100) with the subscription, of samples that are
+            # gone; taken in turn, an early session's falling norms froze it as collapsed
+            # copies. (A first start gets none before it joins: the modeler needs its drives.)
             return
         if k < self._epoch_k:
             return  # of an earlier epoch (its samples are gone)
