@@ -52,7 +52,8 @@ class Resumed:
 
 
 def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
-           restart_as_nodes: bool = True, params=None, modeler_resume: bool = True) -> Resumed:
+           restart_as_nodes: bool = True, params=None, modeler_resume: bool = True,
+           ctrl_resume: bool = True) -> Resumed:
     """Lose ``victim`` at sample ``loss_k``, hold, resume; run ``after`` samples past it."""
     scn = Scenario(name="live", seed=seed, duration_s=0.0,
                    params=params if params is not None else LIVE_PARAMS)
@@ -113,6 +114,8 @@ def replay(victim: str, seed: int = 1, loss_k: int = 30000, after: int = 30000,
         ctrl = ctrl2
     else:
         raise ValueError(f"no such node of the loop: {victim}")
+    if ctrl_resume:
+        ctrl.resume(resume_k)
     if modeler_resume:
         modeler.resume(resume_k)
     else:  # only the snapshot schedule moved: the signal history of before the gap goes on
@@ -152,14 +155,19 @@ def main(argv=None) -> None:
     ap.add_argument("--loss-s", type=float, nargs="+", default=[1.0, 3.0],
                     help="when the node is lost (s of simulated time)")
     ap.add_argument("--after-s", type=float, default=2.0, help="replayed after the resume (s)")
+    ap.add_argument("--paper-phases", action="store_true",
+                    help="the nodes' default phases (identification 0-2 s, control from 6 s) "
+                         "instead of LIVE_PARAMS")
     a = ap.parse_args(argv)
+    params = {} if a.paper_phases else None
     seeds = [s for r in a.seeds for s in range(int(r.split("-")[0]), int(r.split("-")[-1]) + 1)]
     after = C.samples(a.after_s)
     for victim in ("ldv_sensors", "adaptive_modeler", "inverse_controller"):
         for loss_s in a.loss_s:
             rows = []
             for seed in seeds:
-                r = replay(victim, seed=seed, loss_k=C.samples(loss_s), after=after)
+                r = replay(victim, seed=seed, loss_k=C.samples(loss_s), after=after,
+                           params=params)
                 end = r.resume_k + after
                 tail = revolution_means(r.measured_fh_nm, end - 5000, end)
                 ev = [e.action for e in r.ctrl.guard_events if e.sample >= r.resume_k]

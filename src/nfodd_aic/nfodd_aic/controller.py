@@ -1023,6 +1023,19 @@ class InverseController:
         self._ramping = getattr(self, "last_drive_nm", 0.0) != 0.0
         self.last_drive_nm = getattr(self, "last_drive_nm", 0.0)
 
+    def resume(self, sample: int) -> None:
+        """
+        Go on at ``sample`` after a gap in the samples (a live session's resume).
+
+        C_hat, its model copy and the bias and harmonic channels go on (the plant did not
+        change); the divergence guard watches again as from a switch-on
+        (:meth:`DivergenceGuard.rewatch`: armed ``guard_settle_s`` after the first sample it
+        watches, the error-energy baseline from there), since the loop settles again after the
+        reload (a 16 x baseline error energy froze it 180 samples after a reload otherwise).
+        The supervisor's reload itself is not watched (``drive_overridden``).
+        """
+        self.guard.rewatch()
+
     @property
     def guard_events(self) -> list:
         """Every guard action so far: (sample, action, reason)."""

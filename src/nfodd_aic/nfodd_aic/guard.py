@@ -233,6 +233,22 @@ class DivergenceGuard:
         self.gs[S_TRIP] = -1.0
         self._good: list = []  # up to two (sample, payload) snapshots, oldest first
 
+    def rewatch(self) -> None:
+        """
+        Watch again as from a start, if ok: unarmed until ``settle_samples`` after the next
+        watched sample, the error-energy baseline seeded again from it.
+
+        For a loop that goes on after a gap in its samples (a live session's resume): the error
+        energy right after it is the loop settling again, not a divergence. The weight-norm
+        baseline, the fallback snapshots and the events are kept; a frozen or off guard stays so.
+        """
+        if self.gs[S_STATE] != 0.0:
+            return
+        self.gs[S_START] = -1.0
+        self.gs[S_E_BASE_SET] = 0.0
+        self.gs[S_E_FAST] = 0.0
+        self.gs[S_SAT_RUN] = 0.0
+
     # ------------------------------------------------------------------ queries
     @property
     def state(self) -> str:

@@ -140,6 +140,7 @@ class InverseControllerNode(SampleNode):
         # (a restarted controller: C_hat starts from zero on the modeler's next snapshot). The
         # model copy goes on /nfodd/aic/model_copy for a restarted modeler (zero: none)
         restarted = self.ctrl.k < 0
+        self.ctrl.resume(sample)
         self._epoch_k = sample
         self.snapshots = sample // PERIOD
         self.limit = self.samples_allowed()
@@ -151,7 +152,8 @@ class InverseControllerNode(SampleNode):
                 f"resume at sample {sample}: C_hat starts from zero on the modeler's model (its "
                 f"snapshot of sample {sample + PERIOD - 1}); setpoint {self.ctrl.setpoint_nm:g} nm")
         else:
-            self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on")
+            self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on, "
+                                   "its guard watches again as from a switch-on")
 
     def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
              supervisor: float):
