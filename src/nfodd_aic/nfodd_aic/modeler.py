@@ -248,6 +248,14 @@ class _DcBlocker:
         return dc_block(self.hp, float(x))
 
 
+#: After a live session's resume the model is held (not adapted) this long from the first
+#: flown sample while the head settles from the reload: the slider's settling is not in the
+#: restarted regressor (flying-height defaults, seed 7, sensors restarted 1 s into control:
+#: with 0.01 s the model's norm went 0.12 -> 0.19 -> 0.087 and the controller froze on the
+#: collapsed copy; with 0.5 s or 1 s no guard action)
+RESUME_HOLD_S = 0.5
+
+
 class AdaptiveModeler:
     """P_hat(z): ``step(drive_nm, slider_meas_nm) -> model_error_nm`` once per sample."""
 
@@ -334,13 +342,14 @@ class AdaptiveModeler:
         Start the signal history over at this sample's values (called before its step).
 
         The DC blockers start at rest on the values (their outputs 0, no step), the drive's
-        tap-delay line empty, and this sample and the ``model_taps`` after it are bridged (no
-        adaptation) while the regressor fills.
+        tap-delay line empty, and this sample and those of the next :data:`RESUME_HOLD_S`
+        (at least ``model_taps``) are bridged (no adaptation) while the regressor fills and the
+        head settles from the reload.
         """
         self._hp[0, 1:] = (drive_nm / AIC_UNIT_NM, 0.0)
         self._hp[1, 1:] = (slider_meas_nm / AIC_UNIT_NM, 0.0)
         self._tdl.reset()
-        self._hold_left = self.config.model_taps + 1
+        self._hold_left = max(self.config.model_taps + 1, round(RESUME_HOLD_S / self._ts))
 
     def load_weights(self, weights_um) -> None:
         """
