@@ -84,3 +84,21 @@ def test_the_resume_is_at_a_copy_period_multiple_after_the_park():
     assert r.resume_k % C.MODEL_COPY_PERIOD_SAMPLES == 0
     parked = [t.sample for t in r.supervisor.transitions if t.to_state == "parked"]
     assert parked and parked[-1] < r.resume_k
+
+
+@pytest.mark.parametrize("seed", [1, 7])
+def test_a_restart_with_the_paper_phases(seed):
+    # the flying-height defaults (control from 6 s), the sensors lost 1 s into control: seed 1
+    # needs the controller's guard to watch again from the resume, seed 7 the modeler's hold
+    r = replay("ldv_sensors", seed=seed, loss_k=70000, after=AFTER, params={})
+    assert r.guard_before == G.OK
+    means, events, path = _after_resume(r)
+    assert float(np.max(np.abs(means - SETPOINT_NM))) <= 0.05 * SETPOINT_NM
+    assert events == [] and r.ctrl.guard.state == G.OK, events
+
+
+def test_a_guard_that_goes_on_with_its_baseline_takes_the_reload_for_divergence():
+    r = replay("ldv_sensors", seed=1, loss_k=70000, after=AFTER, params={}, ctrl_resume=False)
+    _, events, _ = _after_resume(r)
+    assert events and events[0].action == G.FREEZE, events
+    assert "error energy" in events[0].reason
