@@ -235,10 +235,10 @@ class DivergenceGuard:
 
     def rewatch(self) -> None:
         """
-        Watch again as from a start, if ok: unarmed until ``settle_samples`` after the next
-        watched sample, the error-energy baseline seeded again from it.
+        Watch again as from a start (if ok), the error-energy baseline seeded again.
 
-        For a loop that goes on after a gap in its samples (a live session's resume): the error
+        Unarmed until ``settle_samples`` after the next watched sample, the baseline seeded
+        from that sample. For a loop that goes on after a gap in its samples (a live session's resume): the error
         energy right after it is the loop settling again, not a divergence. The weight-norm
         baseline, the fallback snapshots and the events are kept; a frozen or off guard stays so.
         """

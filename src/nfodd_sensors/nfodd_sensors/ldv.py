@@ -662,7 +662,7 @@ class DualLdv:
 
     @property
     def started(self) -> bool:
-        """Whether the beams measured a sample (and so are calibrated)."""
+        """Return whether the beams measured a sample (and so are calibrated)."""
         return self.disk._started
 
     @property
