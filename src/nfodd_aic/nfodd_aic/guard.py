@@ -238,9 +238,10 @@ class DivergenceGuard:
         Watch again as from a start (if ok), the error-energy baseline seeded again.
 
         Unarmed until ``settle_samples`` after the next watched sample, the baseline seeded
-        from that sample. For a loop that goes on after a gap in its samples (a live session's resume): the error
-        energy right after it is the loop settling again, not a divergence. The weight-norm
-        baseline, the fallback snapshots and the events are kept; a frozen or off guard stays so.
+        from that sample. For a loop that goes on after a gap in its samples (a live
+        session's resume): the error energy right after it is the loop settling again, not a
+        divergence. The weight-norm baseline, the fallback snapshots and the events are kept;
+        a frozen or off guard stays so.
         """
         if self.gs[S_STATE] != 0.0:
             return

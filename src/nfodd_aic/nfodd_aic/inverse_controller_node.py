@@ -150,7 +150,8 @@ class InverseControllerNode(SampleNode):
             # ones of the session so far were dropped (_on_weights)
             self.get_logger().info(
                 f"resume at sample {sample}: C_hat starts from zero on the modeler's model (its "
-                f"snapshot of sample {sample + PERIOD - 1}); setpoint {self.ctrl.setpoint_nm:g} nm")
+                f"snapshot of sample {sample + PERIOD - 1}); setpoint "
+                f"{self.ctrl.setpoint_nm:g} nm")
         else:
             self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on, "
                                    "its guard watches again as from a switch-on")
