@@ -288,12 +288,11 @@ class DivergenceGuard:
         divergence. The weight-norm baseline, the fallback snapshots and the events are kept;
         a frozen or off guard stays so.
         """
-        if self.gs[S_STATE] != 0.0:
+        s = self._s
+        if s["state"] != 0.0:
             return
-        self.gs[S_START] = -1.0
-        self.gs[S_E_BASE_SET] = 0.0
-        self.gs[S_E_FAST] = 0.0
-        self.gs[S_SAT_RUN] = 0.0
+        s["start"] = -1.0
+        s["e_base_set"] = s["e_fast"] = s["sat_run"] = 0.0
 
     # ------------------------------------------------------------------ queries
     @property

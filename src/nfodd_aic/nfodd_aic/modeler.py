@@ -375,8 +375,9 @@ class AdaptiveModeler:
         (at least ``model_taps``) are bridged (no adaptation) while the regressor fills and the
         head settles from the reload.
         """
-        self._hp[0, 1:] = (drive_nm / AIC_UNIT_NM, 0.0)
-        self._hp[1, 1:] = (slider_meas_nm / AIC_UNIT_NM, 0.0)
+        for blocker, x in ((self._hp_u, drive_nm), (self._hp_d, slider_meas_nm)):
+            rec = DC_BLOCKER.record(blocker.hp)
+            rec["x1"], rec["y1"] = x / AIC_UNIT_NM, 0.0
         self._tdl.reset()
         self._hold_left = max(self.config.model_taps + 1, round(RESUME_HOLD_S / self._ts))
 
