@@ -278,6 +278,22 @@ class DivergenceGuard:
         self._s["trip"] = -1.0
         self._good: list = []  # up to two (sample, payload) snapshots, oldest first
 
+    def rewatch(self) -> None:
+        """
+        Watch again as from a start (if ok), the error-energy baseline seeded again.
+
+        Unarmed until ``settle_samples`` after the next watched sample, the baseline seeded
+        from that sample. For a loop that goes on after a gap in its samples (a live
+        session's resume): the error energy right after it is the loop settling again, not a
+        divergence. The weight-norm baseline, the fallback snapshots and the events are kept;
+        a frozen or off guard stays so.
+        """
+        s = self._s
+        if s["state"] != 0.0:
+            return
+        s["start"] = -1.0
+        s["e_base_set"] = s["e_fast"] = s["sat_run"] = 0.0
+
     # ------------------------------------------------------------------ queries
     @property
     def state(self) -> str:

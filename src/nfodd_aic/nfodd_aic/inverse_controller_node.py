@@ -56,7 +56,8 @@ from nfodd_interfaces.msg import ControlEnabled, FilterWeights, Setpoint, Status
 from nfodd_interfaces.srv import SetFlyingHeight
 from nfodd_ros.events import GuardEvents, weights_msg
 from nfodd_ros.parameters import declare_params, read_params
-from nfodd_ros.qos import LATCHED_EVENT_QOS, SETPOINT_QOS, STATUS_QOS, WEIGHTS_QOS
+from nfodd_ros.qos import (LATCHED_EVENT_QOS, MODEL_COPY_QOS, SETPOINT_QOS, STATUS_QOS,
+                           WEIGHTS_QOS)
 from nfodd_ros.runner import main_for
 from nfodd_ros.sample_node import SampleNode
 from nfodd_ros.watch import steady_timer
@@ -90,6 +91,8 @@ class InverseControllerNode(SampleNode):
             raise ConfigError(f"inverse_controller: {exc}") from None
         #: model snapshots received
         self.snapshots = 0
+        #: a live session: the first sample of this epoch (older snapshots are not queued)
+        self._epoch_k = 0
         #: the guard's actions: logged, and published on /nfodd/aic/controller_guard
         self.guard_events = GuardEvents(self, T.AIC_CONTROLLER_GUARD,
                                         G.initial_record(cfg.guard_enabled), G.action_record)
@@ -102,6 +105,7 @@ class InverseControllerNode(SampleNode):
         self._w_pub = self.create_publisher(FilterWeights, T.CONTROLLER_WEIGHTS, WEIGHTS_QOS)
         self.gate.add(T.CONTROLLER_WEIGHTS, self._w_pub)
         self.create_subscription(FilterWeights, T.MODEL_WEIGHTS, self._on_weights, WEIGHTS_QOS)
+        self._copy_pub = self.create_publisher(FilterWeights, T.MODEL_COPY, MODEL_COPY_QOS)
         self.create_subscription(Float64, T.FLYING_HEIGHT_SETPOINT, self._on_setpoint_topic,
                                  SETPOINT_QOS)
         self.create_service(SetFlyingHeight, T.SET_FLYING_HEIGHT, self._on_set_srv)
@@ -126,6 +130,31 @@ class InverseControllerNode(SampleNode):
         drive = self.sample_pubs[T.PZT_DRIVE]
         for u in self.ctrl.initial_drives():
             drive.publish(encode_float64(u))
+
+    def on_resume(self, sample: int) -> None:
+        # a live session resumes at ``sample`` (a multiple of the copy period) after the head
+        # was parked and reloaded: every snapshot due before it counts as had (the model copy
+        # in use goes on: the plant did not change), the modeler's next one is tagged
+        # sample + PERIOD - 1; C_hat and its guard go on; on_start then refills the drive
+        # pipeline
+        # (a restarted controller: C_hat starts from zero on the modeler's next snapshot). The
+        # model copy goes on /nfodd/aic/model_copy for a restarted modeler (zero: none)
+        restarted = self.ctrl.k < 0
+        self.ctrl.resume(sample)
+        self._epoch_k = sample
+        self.snapshots = sample // PERIOD
+        self.limit = self.samples_allowed()
+        self._copy_pub.publish(weights_msg(sample, self.ctrl.model_copy))
+        if restarted:
+            # its first model copy is the modeler's first snapshot of this epoch; the latched
+            # ones of the session so far were dropped (_on_weights)
+            self.get_logger().info(
+                f"resume at sample {sample}: C_hat starts from zero on the modeler's model (its "
+                f"snapshot of sample {sample + PERIOD - 1}); setpoint "
+                f"{self.ctrl.setpoint_nm:g} nm")
+        else:
+            self.get_logger().info(f"resume at sample {sample}: C_hat and its model copy go on, "
+                                   "its guard watches again as from a switch-on")
 
     def step(self, disk_nm: float, slider_nm: float, index: float, validity: float,
              supervisor: float):
@@ -161,7 +190,16 @@ class InverseControllerNode(SampleNode):
         return []
 
     def _on_weights(self, msg) -> None:
-        self.ctrl.queue_model_weights(int(msg.sample_index), np.asarray(msg.weights, dtype=float))
+        k = int(msg.sample_index)
+        if self.awaiting_resume or not self.input_subs:
+            # not joined yet, or rejoining: a restarted controller gets the latched snapshots
+            # of the session so far (the last 100) with the subscription, of samples that are
+            # gone; taken in turn, an early session's falling norms froze it as collapsed
+            # copies. (A first start gets none before it joins: the modeler needs its drives.)
+            return
+        if k < self._epoch_k:
+            return  # of an earlier epoch (its samples are gone)
+        self.ctrl.queue_model_weights(k, np.asarray(msg.weights, dtype=float))
         self.snapshots += 1
         self.limit = self.samples_allowed()
         self.process_ready()

@@ -306,6 +306,14 @@ class _DcBlocker:
         return dc_block(self.hp, float(x))
 
 
+#: After a live session's resume the model is held (not adapted) this long from the first
+#: flown sample while the head settles from the reload: the slider's settling is not in the
+#: restarted regressor (flying-height defaults, seed 7, sensors restarted 1 s into control:
+#: with 0.01 s the model's norm went 0.12 -> 0.19 -> 0.087 and the controller froze on the
+#: collapsed copy; with 0.5 s or 1 s no guard action)
+RESUME_HOLD_S = 0.5
+
+
 class AdaptiveModeler:
     """P_hat(z): ``step(drive_nm, slider_meas_nm) -> model_error_nm`` once per sample."""
 
@@ -334,6 +342,7 @@ class AdaptiveModeler:
         self.adapting = True
         self.k = -1  # index of the last sample processed
         self._snapshot: Optional[tuple[int, np.ndarray]] = None
+        self._restart_signals = False  # resume(): restart_signals at the next flown sample
         self.last_error_nm = 0.0
         self.invalid_samples = 0
         self.held_samples = 0
@@ -386,6 +395,45 @@ class AdaptiveModeler:
         self.k = k
         G.carry_over(old, self.guard, k + 1, "model")
 
+    def resume(self, sample: int) -> None:
+        """
+        Continue at ``sample`` after a gap in the samples (a live session's resume).
+
+        The weights go on (the plant did not change); the signal history starts over at the
+        first sample the supervisor does not override (:meth:`restart_signals`): the DC
+        blockers' memory is of samples before the gap, and a step from it would decay for
+        ~1 / (2 pi dc_block_hz) and be fitted as plant (a fit the controller refuses as a
+        collapsed model copy).
+        """
+        self.k = sample - 1  # the snapshot schedule follows the sample index
+        self._restart_signals = True
+
+    def restart_signals(self, drive_nm: float, slider_meas_nm: float) -> None:
+        """
+        Start the signal history over at this sample's values (called before its step).
+
+        The DC blockers start at rest on the values (their outputs 0, no step), the drive's
+        tap-delay line empty, and this sample and those of the next :data:`RESUME_HOLD_S`
+        (at least ``model_taps``) are bridged (no adaptation) while the regressor fills and the
+        head settles from the reload.
+        """
+        for blocker, x in ((self._hp_u, drive_nm), (self._hp_d, slider_meas_nm)):
+            rec = DC_BLOCKER.record(blocker.hp)
+            rec["x1"], rec["y1"] = x / AIC_UNIT_NM, 0.0
+        self._tdl.reset()
+        self._hold_left = max(self.config.model_taps + 1, round(RESUME_HOLD_S / self._ts))
+
+    def load_weights(self, weights_um) -> None:
+        """
+        Start from the model ``weights_um`` (a copy of P_hat; longer: its first taps used).
+
+        Between two samples, as :meth:`reset_model`; the signal history stays as it is.
+        """
+        w = np.asarray(weights_um, dtype=float)
+        n = min(w.size, self.filter.w.size)
+        self.filter.w[:] = 0.0
+        self.filter.w[:n] = w[:n]
+
     @property
     def guard_events(self) -> list:
         """Every guard action so far: (sample, action, reason)."""
@@ -408,6 +456,9 @@ class AdaptiveModeler:
         sample and the ``model_taps`` after the override ends (their regressor still holds
         drives that were not applied) are bridged the same way.
         """
+        if self._restart_signals and not drive_overridden:
+            self._restart_signals = False
+            self.restart_signals(drive_nm, slider_meas_nm)
         e_nm, code, wn, k, snap = modeler_fast(
             self._kargs[0], float(drive_nm), float(slider_meas_nm),
             (MF_VALID if valid else 0) | (MF_OVERRIDDEN if drive_overridden else 0))

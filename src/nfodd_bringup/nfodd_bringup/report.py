@@ -28,6 +28,7 @@ import html
 import json
 import math
 import os
+import textwrap
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -216,6 +217,10 @@ def not_computed(metrics: Mapping) -> dict:
 TABLE_COLUMNS = 120
 #: The paper column never takes more than this; the run column gets the rest.
 PAPER_COLUMN_MAX = 24
+#: The metrics whose value is a list of events ("; "-separated, :func:`fmt_metric`): one too
+#: long for its cell is listed below the table, one entry a line.
+LIST_METRICS = ("supervisor_transitions", "accepted_setpoints", "control_enabled_changes",
+                "aic_guard_actions")
 
 
 def format_table(rows: Sequence[Tuple[str, str, str, str]],
@@ -224,14 +229,21 @@ def format_table(rows: Sequence[Tuple[str, str, str, str]],
     Format the rows as a plain-text table: metric | paper | this run, at most ``columns`` wide.
 
     A cell longer than its column wraps at spaces onto continuation lines whose other cells
-    are blank, so a long verdict or event list stays in its row and the table fits a terminal.
+    are blank, so a long verdict stays in its row and the table fits a terminal. A list
+    metric (:data:`LIST_METRICS`) too long for its cell says how many entries it has and is
+    listed below the table, one entry a line.
     """
-    import textwrap
     head = ("metric", "paper", "this run")
     body = [(r[1], r[2] or "-", r[3]) for r in rows]
     w0 = max(len(x[0]) for x in [head] + body)
     w1 = min(max(len(x[1]) for x in [head] + body), PAPER_COLUMN_MAX)
     w2 = max(columns - w0 - w1 - 6, 24)
+    lists = []
+    for i, (r, (label, paper, run)) in enumerate(zip(rows, body)):
+        if r[0] in LIST_METRICS and len(run) > w2 and "; " in run:
+            entries = run.split("; ")
+            lists.append((label, entries))
+            body[i] = (label, paper, f"{len(entries)} entries, listed below")
     w2 = min(w2, max(len(x[2]) for x in [head] + body))
     w = (w0, w1, w2)
 
@@ -244,6 +256,11 @@ def format_table(rows: Sequence[Tuple[str, str, str, str]],
     out = list(lines(head)) + ["-+-".join("-" * n for n in w)]
     for r in body:
         out += lines(r)
+    for label, entries in lists:
+        out += ["", f"{label}:"]
+        for e in entries:
+            out += textwrap.wrap(e, columns, initial_indent="  ", subsequent_indent="    ",
+                                 break_on_hyphens=False)
     return "\n".join(out)
 
 
