@@ -31,8 +31,12 @@ from nfodd_plant_sim.plant_sim_node import FAULT_RUN_ON_SAMPLES
 from nfodd_plant_sim.supervisor import PARKED
 
 #: the parameters of tests/test_live_session.py: early phases (a session controls from 0.3 s)
+#: The modeler's step is eq. 41 throughout (model_energy_memory_s 0): with the running-mean
+#: normaliser after a 0.2 s identification, seed 1007 diverges before any loss (an immature
+#: model's harmonic step; docs/results.md), which is not what these tests are about.
 LIVE_PARAMS = {"inverse_controller": {"identification_end_s": 0.2, "control_start_s": 0.3,
-                                      "guard_weight_floor": 2.0}}
+                                      "guard_weight_floor": 2.0},
+               "adaptive_modeler": {"model_energy_memory_s": 0.0}}
 
 
 @dataclass

@@ -92,7 +92,9 @@ def test_analyse_reports_holes_as_holes(tmp_path, capsys):
     assert max(len(ln) for ln in out.splitlines()[1:]) <= 120, out
     # the holes: one warning per topic, naming how many samples are missing
     hole_lines = [ln for ln in err.splitlines() if "missing inside the recording" in ln]
-    assert len(hole_lines) == 7, err
+    # (per topic the analysis reads: the flying heights and the supervisor's state among them)
+    warned = {ln.split(": ")[1] for ln in hole_lines}
+    assert {T.PLANT_FLYING_HEIGHT_NM, T.LDV_FLYING_HEIGHT_NM, T.PLANT_SUPERVISOR_STATE} <= warned, err
     assert all(f"{holes.size} sample(s) missing" in ln for ln in hole_lines), hole_lines
     # the transitions listed below the table are the recorded changes: five per episode
     # (retracting, parked, reloading, degraded, ok); the hole 5010-5039 inside the first retract

@@ -49,6 +49,8 @@ ARGS = {
     # it converges again after the resume
     "inverse_controller": ("-p", "identification_end_s:=0.2", "-p", "control_start_s:=0.3",
                            "-p", "guard_weight_floor:=2.0"),
+    # eq. 41 throughout, as tests/live_resume.py's LIVE_PARAMS (why there)
+    "adaptive_modeler": ("-p", "model_energy_memory_s:=0.0"),
 }
 SETPOINT_NM = 1650.0
 #: "at the setpoint": the one-revolution mean of the LDV flying height within this (nm, 5 %)
