@@ -228,7 +228,8 @@ def test_reset_model_service_during_control_freezes_first_and_equals_inprocess(t
     from nfodd_bringup.inprocess import run_inprocess
     from nfodd_plant_sim.plant import plant_config_from_mapping
 
-    scn = fault_scenario(duration_s=1.5)
+    # 2.2 s of control after the switch-on: room for the service call to reach a loaded graph
+    scn = fault_scenario(duration_s=3.0)
     th, box, _ = _graph_in_control(tmp_path, scn)
     # `ros2 param set` of the table's parameters on the running graph: refused, nothing changes
     # (the bag below equals the in-process run that never had them)

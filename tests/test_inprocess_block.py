@@ -51,12 +51,17 @@ def test_block_loop_equals_per_sample_path(guard):
     _same(block, slow)
     # the run went through what it is meant to cover
     assert np.count_nonzero(block.signals[T.LDV_VALIDITY]) > 0  # LDV dropouts
-    # alpha 2 runs away before 4000: the guard froze the AIC (guard on) or the ripple reaches
-    # the supervisor's band (guard off), so that setpoint is refused, and 99999 (out of range)
+    # alpha 2 runs away: with the guard on it froze the AIC before 4000, so that setpoint is
+    # refused (the guard's reason); with it off the ripple at 4000 is still above the floor, so
+    # it is accepted (the accepted path); 99999 (out of range) is refused either way
     refused = block.stats["refused_setpoints"]
-    assert [e[0] for e in block.events[T.ACCEPTED_SETPOINT]] == [0]
-    assert [(k, v) for k, v, _ in refused] == [(4000, 1200.0), (4500, 99999.0)]
-    assert ("divergence guard" if guard else "ripple") in refused[0][2], refused[0][2]
+    if guard:
+        assert [e[0] for e in block.events[T.ACCEPTED_SETPOINT]] == [0]
+        assert [(k, v) for k, v, _ in refused] == [(4000, 1200.0), (4500, 99999.0)]
+        assert "divergence guard" in refused[0][2], refused[0][2]
+    else:
+        assert [e[0] for e in block.events[T.ACCEPTED_SETPOINT]] == [0, 4000]
+        assert [(k, v) for k, v, _ in refused] == [(4500, 99999.0)]
     assert [e[0] for e in block.events[T.CONTROL_ENABLED]] == [0, 5000, 5500]
     assert len(block.weights[T.MODEL_WEIGHTS][0]) == 90  # every 100 samples
     if guard:

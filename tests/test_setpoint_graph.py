@@ -37,6 +37,12 @@ def _domain():
     yield from domain_env(DOMAIN)
 
 
+def _short(duration_s: float):
+    """flying-height-1650 seed 3, 0.7 s of training, control from 0.8 s (with 0.3 s of training
+    the supervisor acts after switch-on on every seed tried: docs/results.md)."""
+    return short_scenario(duration_s=duration_s, identification_end_s=0.7, control_start_s=0.8)
+
+
 def _with_controller(scn, **values):
     params = {k: dict(v) for k, v in scn.params.items()}
     params.setdefault("inverse_controller", {}).update(values)
@@ -45,20 +51,19 @@ def _with_controller(scn, **values):
 
 # ------------------------------------------------------------------------------ 1
 def test_setpoint_schedule_graph_equals_inprocess(tmp_path):
-    # control from 0.4 s; steps down and up under control, each a ramp
-    scn = _with_controller(short_scenario(duration_s=0.8),
-                           setpoint_schedule=[0.5, 1200.0, 0.62, 1900.0])
+    # control from 0.8 s (0.7 s of training); steps down and up under control, each a ramp
+    scn = _with_controller(_short(1.2), setpoint_schedule=[0.9, 1200.0, 1.02, 1900.0])
     ref = run_inprocess(scn)
     want = [(k, v) for k, v, _ in ref.events[T.ACCEPTED_SETPOINT]]
-    assert want == [(0, 1650.0), (5000, 1200.0), (6200, 1900.0)]
+    assert want == [(0, 1650.0), (9000, 1200.0), (10200, 1900.0)]
     res = G.run_graph(scn, tmp_path, domain_id=DOMAIN)
     data = read_bag(res.bag_dir)
     n = C.samples(scn.duration_s)
     assert_bag_equals_run(data, ref, n)
     got = [(m["sample_index"], m["setpoint_nm"], m["source"])
            for m in events_in_bag(data, T.ACCEPTED_SETPOINT)]
-    assert got == [(0, 1650.0, "initial"), (5000, 1200.0, "schedule"),
-                   (6200, 1900.0, "schedule")]
+    assert got == [(0, 1650.0, "initial"), (9000, 1200.0, "schedule"),
+                   (10200, 1900.0, "schedule")]
     log = (tmp_path / "logs" / "inverse_controller.log").read_text()
     assert "setpoint_schedule: flying-height setpoint 1200 nm" in log, log[-2000:]
 
@@ -75,9 +80,11 @@ def test_no_setpoint_accepted_and_ignored_while_the_aic_is_off(tmp_path):
 
     # a guard that trips as soon as it is armed and gives up at once: the AIC is switched off
     # a few ms after control starts (the state this test is about, not how it came about)
+    # (control from 0.4 s, seed 3: in-process the guard freezes at sample 4090 and, given one
+    # sample to recover, switches the AIC off at 4091, with no supervisor action)
     scn = _with_controller(short_scenario(duration_s=6.0), guard_settle_s=0.01,
                            guard_error_ratio=1.5, guard_error_floor_nm=1.0,
-                           guard_recover_samples=5)
+                           guard_recover_samples=1)
     th, box = graph_thread(scn, tmp_path, DOMAIN)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=DOMAIN)
